@@ -1,0 +1,550 @@
+//! The pose-graph builder (paper Sec. 4.4): every image starts as its own component; candidate
+//! edges are visited rank-1 of every query, then rank-2, …; an edge whose ends are already in one
+//! component is skipped **without RANSAC**; any other edge is verified and joins the components iff
+//! it has more than `min_inliers` inliers.
+//!
+//! Parallelism without changing the result: the edge sequence is fixed up front, verification
+//! results depend only on the pair, so the builder verifies the still-useful edges of a window
+//! in parallel and then applies the window in order. The outcome equals the sequential algorithm's
+//! for any thread count; RANSACs run on edges that an earlier edge of the same window made
+//! redundant are counted as `speculative_wasted`.
+//!
+//! Beyond the paper, for real collections (all documented in `docs/formats.md`):
+//! - `max_failures`: a query stops being tried after that many consecutive failed RANSACs
+//!   (cross-scene candidates are the main waste in mixed folders).
+//! - bridge rule: an edge joining two components that both hold ≥ `bridge_min_size` images
+//!   needs ≥ `bridge_min_inliers` inliers (a false bridge merges two scenes for the mapper).
+//! - densification: after connectivity, up to `extra` more verified edges per image among its
+//!   candidates, never across components and never a pair that failed, so the mapper has loops.
+
+use crate::verify::{pair_seed, Verification, Verifier};
+use petgraph::unionfind::UnionFind;
+use rand::seq::SliceRandom;
+use rand::SeedableRng;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::collections::{BTreeMap, HashMap, HashSet};
+use vop_score::candidates::CandidateList;
+
+/// In which order queries are visited within a round.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum VisitOrder {
+    /// One seeded shuffle of the queries, used for every round (paper).
+    #[default]
+    Shuffle,
+    /// By the predicted score of the round's candidate, highest first.
+    Score,
+}
+
+impl std::str::FromStr for VisitOrder {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "shuffle" => Ok(VisitOrder::Shuffle),
+            "score" => Ok(VisitOrder::Score),
+            _ => Err(format!("unknown order {s:?} (shuffle, score)")),
+        }
+    }
+}
+
+/// Builder settings.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct BuilderConfig {
+    /// An edge is kept iff it has more than this many inliers. Default 10 (paper).
+    pub min_inliers: usize,
+    /// Query order within a round. Default shuffle.
+    pub order: VisitOrder,
+    /// Seed of the shuffle and of every RANSAC.
+    pub seed: u64,
+    /// Stop when one component remains. Default true.
+    pub early_stop: bool,
+    /// Use candidates up to this rank only; `None` = all.
+    pub max_rank: Option<usize>,
+    /// Edges examined per parallel window (1 = strictly sequential). Default 8.
+    pub window: usize,
+    /// Densification: extra verified edges per image after connectivity. Default 0.
+    pub extra: usize,
+    /// Give up on a query after this many consecutive failures; 0 = never. Default 0.
+    pub max_failures: usize,
+    /// Bridge rule applies when both components have at least this many images; 0 = off.
+    pub bridge_min_size: usize,
+    /// Inliers an edge needs to bridge two large components.
+    pub bridge_min_inliers: usize,
+}
+
+impl Default for BuilderConfig {
+    fn default() -> Self {
+        BuilderConfig {
+            min_inliers: 10,
+            order: VisitOrder::Shuffle,
+            seed: 0,
+            early_stop: true,
+            max_rank: None,
+            window: 8,
+            extra: 0,
+            max_failures: 0,
+            bridge_min_size: 0,
+            bridge_min_inliers: 0,
+        }
+    }
+}
+
+impl BuilderConfig {
+    /// The paper-faithful settings: no densification, no failure bound, no bridge rule.
+    pub fn paper(seed: u64) -> Self {
+        BuilderConfig {
+            seed,
+            ..Default::default()
+        }
+    }
+}
+
+/// What happened to one candidate edge.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Outcome {
+    /// Both ends already in one component: no RANSAC.
+    Skipped,
+    /// Verified with enough inliers; components joined.
+    Accepted,
+    /// Verified, too few inliers.
+    Failed,
+    /// The same pair was verified before (other direction / other rank): result reused.
+    Repeated,
+    /// Enough inliers, but rejected by the bridge rule.
+    BridgeRejected,
+    /// The query had given up after `max_failures` consecutive failures.
+    GaveUp,
+    /// Verification raised an error (unreadable image).
+    Error,
+}
+
+/// One processed candidate edge, in processing order.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct ProcessedEdge {
+    /// Query image.
+    pub a: usize,
+    /// Candidate image.
+    pub b: usize,
+    /// Candidate rank.
+    pub rank: usize,
+    /// Predicted score.
+    pub score: f32,
+    /// What happened.
+    pub outcome: Outcome,
+    /// Inliers, when verified.
+    pub inliers: Option<usize>,
+    /// Number of components after this edge.
+    pub components: usize,
+}
+
+/// A verified edge of the output graph.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct GraphEdge {
+    /// Smaller image position.
+    pub a: usize,
+    /// Larger image position.
+    pub b: usize,
+    /// Inlier count.
+    pub inliers: usize,
+}
+
+/// Counters of a build (all in the JSON report).
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+pub struct BuildStats {
+    /// Images.
+    pub images: usize,
+    /// Candidate edges in the visiting sequence.
+    pub candidate_edges: usize,
+    /// Edges processed before stopping (1-based index of the last processed edge).
+    pub processed: usize,
+    /// Skipped without RANSAC (same component).
+    pub skipped: usize,
+    /// Accepted edges.
+    pub successful: usize,
+    /// Verified and failed.
+    pub failed: usize,
+    /// Reused an earlier verification of the same pair.
+    pub repeated: usize,
+    /// Rejected by the bridge rule.
+    pub bridge_rejected: usize,
+    /// Not tried because the query gave up.
+    pub gave_up: usize,
+    /// Verification errors.
+    pub errors: usize,
+    /// RANSACs actually run while building (including speculative ones).
+    pub ransac_runs: usize,
+    /// Speculative RANSACs whose result was not needed.
+    pub speculative_wasted: usize,
+    /// RANSACs a "verify every candidate" scheme would run (distinct unordered pairs).
+    pub naive_ransacs: usize,
+    /// Components at the end (before densification, which never merges).
+    pub components: usize,
+    /// Largest component size.
+    pub max_component: usize,
+    /// Number of components after each processed edge (paper Fig. 5).
+    pub curve: Vec<usize>,
+    /// Densification: pairs verified.
+    pub densify_ransacs: usize,
+    /// Densification: edges added.
+    pub densify_added: usize,
+}
+
+impl BuildStats {
+    /// Percentages of skipped / successful / failed among processed edges.
+    pub fn percentages(&self) -> (f64, f64, f64) {
+        let p = self.processed.max(1) as f64;
+        (
+            100.0 * self.skipped as f64 / p,
+            100.0 * self.successful as f64 / p,
+            100.0 * (self.failed + self.bridge_rejected) as f64 / p,
+        )
+    }
+}
+
+/// Everything the builder produced.
+#[derive(Debug, Clone, Default)]
+pub struct BuildResult {
+    /// Processed edges in order.
+    pub processed: Vec<ProcessedEdge>,
+    /// Spanning-forest edges (accepted by the union-find rounds).
+    pub tree_edges: Vec<GraphEdge>,
+    /// Densification edges.
+    pub extra_edges: Vec<GraphEdge>,
+    /// Every verification run, by unordered pair (lo, hi); errors as strings.
+    pub verifications: BTreeMap<(usize, usize), Result<Verification, String>>,
+    /// Final components (image positions), largest first, members ascending.
+    pub components: Vec<Vec<usize>>,
+    /// Counters.
+    pub stats: BuildStats,
+}
+
+impl BuildResult {
+    /// All output edges, tree first then densification.
+    pub fn edges(&self) -> impl Iterator<Item = &GraphEdge> {
+        self.tree_edges.iter().chain(&self.extra_edges)
+    }
+}
+
+struct Step {
+    a: usize,
+    b: usize,
+    rank: usize,
+    score: f32,
+}
+
+fn key(a: usize, b: usize) -> (usize, usize) {
+    (a.min(b), a.max(b))
+}
+
+/// The fixed visiting sequence: rank 1 of every query, then rank 2, …
+fn sequence(cands: &CandidateList, cfg: &BuilderConfig) -> Vec<Step> {
+    let n = cands.names.len();
+    let mut by_query: Vec<Vec<(usize, usize, f32)>> = vec![Vec::new(); n];
+    for c in &cands.pairs {
+        if c.query != c.db && c.query < n && c.db < n {
+            by_query[c.query].push((c.rank, c.db, c.score));
+        }
+    }
+    for v in &mut by_query {
+        v.sort_by(|x, y| x.0.cmp(&y.0));
+    }
+    let max_rank = by_query.iter().map(|v| v.len()).max().unwrap_or(0);
+    let max_rank = cfg.max_rank.map_or(max_rank, |m| m.min(max_rank));
+    let mut queries: Vec<usize> = (0..n).collect();
+    queries.shuffle(&mut rand_chacha::ChaCha8Rng::seed_from_u64(cfg.seed));
+    let mut seq = Vec::new();
+    for r in 0..max_rank {
+        let mut round: Vec<Step> = queries
+            .iter()
+            .filter_map(|&q| {
+                by_query[q].get(r).map(|&(rank, db, score)| Step { a: q, b: db, rank, score })
+            })
+            .collect();
+        if cfg.order == VisitOrder::Score {
+            round.sort_by(|x, y| y.score.total_cmp(&x.score).then(x.a.cmp(&y.a)));
+        }
+        seq.extend(round);
+    }
+    seq
+}
+
+type Cache = BTreeMap<(usize, usize), Result<Verification, String>>;
+
+fn verify_all(verifier: &dyn Verifier, pairs: &[(usize, usize)], seed: u64) -> Vec<Result<Verification, String>> {
+    pairs
+        .par_iter()
+        .map(|&(a, b)| verifier.verify(a, b, pair_seed(seed, a, b)).map_err(|e| e.to_string()))
+        .collect()
+}
+
+/// Builds the verified pose graph from ranked candidates.
+pub fn build(cands: &CandidateList, verifier: &dyn Verifier, cfg: &BuilderConfig) -> BuildResult {
+    let n = cands.names.len();
+    let seq = sequence(cands, cfg);
+    let mut uf = UnionFind::<usize>::new(n);
+    let mut size = vec![1usize; n];
+    let mut components = n;
+    let mut cache: Cache = BTreeMap::new();
+    let mut used: HashSet<(usize, usize)> = HashSet::new();
+    let mut fails_in_row = vec![0usize; n];
+    let mut res = BuildResult::default();
+    let st = &mut res.stats;
+    st.images = n;
+    st.candidate_edges = seq.len();
+    st.naive_ransacs = seq.iter().map(|s| key(s.a, s.b)).collect::<HashSet<_>>().len();
+    let window = cfg.window.max(1);
+    let gave_up = |f: &[usize], q: usize| cfg.max_failures > 0 && f[q] >= cfg.max_failures;
+    let mut i = 0;
+    'outer: while i < seq.len() {
+        if cfg.early_stop && components <= 1 {
+            break;
+        }
+        let end = (i + window).min(seq.len());
+        // Edges of the window that may still need a RANSAC given the current state.
+        let mut todo = Vec::new();
+        for s in &seq[i..end] {
+            let k = key(s.a, s.b);
+            if uf.find(s.a) != uf.find(s.b) && !cache.contains_key(&k) && !gave_up(&fails_in_row, s.a) && !todo.contains(&k) {
+                todo.push(k);
+            }
+        }
+        let results = verify_all(verifier, &todo, cfg.seed);
+        st.ransac_runs += todo.len();
+        let fresh: HashSet<(usize, usize)> = todo.iter().copied().collect();
+        for (k, r) in todo.into_iter().zip(results) {
+            cache.insert(k, r);
+        }
+        for s in &seq[i..end] {
+            if cfg.early_stop && components <= 1 {
+                break 'outer;
+            }
+            let k = key(s.a, s.b);
+            let (ra, rb) = (uf.find(s.a), uf.find(s.b));
+            let mut inliers = None;
+            let outcome = if ra == rb {
+                Outcome::Skipped
+            } else if gave_up(&fails_in_row, s.a) {
+                Outcome::GaveUp
+            } else {
+                let first_use = used.insert(k);
+                match cache.get(&k) {
+                    Some(Ok(v)) => {
+                        inliers = Some(v.inliers);
+                        if !first_use && v.inliers <= cfg.min_inliers {
+                            Outcome::Repeated
+                        } else if v.inliers <= cfg.min_inliers {
+                            fails_in_row[s.a] += 1;
+                            Outcome::Failed
+                        } else if cfg.bridge_min_size > 0
+                            && size[ra] >= cfg.bridge_min_size
+                            && size[rb] >= cfg.bridge_min_size
+                            && v.inliers < cfg.bridge_min_inliers
+                        {
+                            Outcome::BridgeRejected
+                        } else {
+                            uf.union(ra, rb);
+                            let root = uf.find(ra);
+                            let merged = size[ra] + size[rb];
+                            size[root] = merged;
+                            components -= 1;
+                            fails_in_row[s.a] = 0;
+                            res.tree_edges.push(GraphEdge { a: k.0, b: k.1, inliers: v.inliers });
+                            Outcome::Accepted
+                        }
+                    }
+                    Some(Err(_)) | None => Outcome::Error,
+                }
+            };
+            match outcome {
+                Outcome::Skipped => st.skipped += 1,
+                Outcome::Accepted => st.successful += 1,
+                Outcome::Failed => st.failed += 1,
+                Outcome::Repeated => st.repeated += 1,
+                Outcome::BridgeRejected => st.bridge_rejected += 1,
+                Outcome::GaveUp => st.gave_up += 1,
+                Outcome::Error => st.errors += 1,
+            }
+            st.curve.push(components);
+            res.processed.push(ProcessedEdge { a: s.a, b: s.b, rank: s.rank, score: s.score, outcome, inliers, components });
+        }
+        st.speculative_wasted += fresh.iter().filter(|k| !used.contains(k)).count();
+        i = end;
+    }
+    st.processed = res.processed.len();
+    st.components = components;
+    if cfg.extra > 0 {
+        densify(cands, verifier, cfg, &mut uf, &mut cache, &mut res);
+    }
+    let mut groups: HashMap<usize, Vec<usize>> = HashMap::new();
+    for v in 0..n {
+        groups.entry(uf.find(v)).or_default().push(v);
+    }
+    let mut comps: Vec<Vec<usize>> = groups.into_values().collect();
+    comps.sort_by(|x, y| y.len().cmp(&x.len()).then(x[0].cmp(&y[0])));
+    res.stats.max_component = comps.first().map_or(0, |c| c.len());
+    res.components = comps;
+    res.verifications = cache;
+    res
+}
+
+/// Adds up to `cfg.extra` verified edges per image among its candidates, in waves by rank,
+/// never across components and never a pair that failed.
+fn densify(
+    cands: &CandidateList,
+    verifier: &dyn Verifier,
+    cfg: &BuilderConfig,
+    uf: &mut UnionFind<usize>,
+    cache: &mut Cache,
+    res: &mut BuildResult,
+) {
+    let n = cands.names.len();
+    let mut by_query: Vec<Vec<(usize, usize)>> = vec![Vec::new(); n];
+    for c in &cands.pairs {
+        if c.query != c.db && c.query < n && c.db < n {
+            by_query[c.query].push((c.rank, c.db));
+        }
+    }
+    for v in &mut by_query {
+        v.sort();
+    }
+    let mut have: HashSet<(usize, usize)> = res.tree_edges.iter().map(|e| (e.a, e.b)).collect();
+    let mut added = vec![0usize; n];
+    let max_rank = by_query.iter().map(|v| v.len()).max().unwrap_or(0);
+    for r in 0..max_rank {
+        let wave: Vec<(usize, usize)> = (0..n)
+            .filter(|&q| added[q] < cfg.extra)
+            .filter_map(|q| by_query[q].get(r).map(|&(_, d)| (q, d)))
+            .filter(|&(q, d)| uf.find(q) == uf.find(d) && !have.contains(&key(q, d)))
+            .filter(|&(q, d)| match cache.get(&key(q, d)) {
+                Some(Ok(v)) => v.inliers > cfg.min_inliers,
+                Some(Err(_)) => false,
+                None => true,
+            })
+            .collect();
+        let mut todo: Vec<(usize, usize)> = wave.iter().map(|&(q, d)| key(q, d)).filter(|k| !cache.contains_key(k)).collect();
+        todo.sort();
+        todo.dedup();
+        let results = verify_all(verifier, &todo, cfg.seed);
+        res.stats.densify_ransacs += todo.len();
+        for (k, r) in todo.into_iter().zip(results) {
+            cache.insert(k, r);
+        }
+        for (q, d) in wave {
+            let k = key(q, d);
+            if have.contains(&k) {
+                continue;
+            }
+            if let Some(Ok(v)) = cache.get(&k) {
+                if v.inliers > cfg.min_inliers {
+                    have.insert(k);
+                    added[q] += 1;
+                    res.extra_edges.push(GraphEdge { a: k.0, b: k.1, inliers: v.inliers });
+                }
+            }
+        }
+    }
+    res.stats.densify_added = res.extra_edges.len();
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::verify::ReplayVerifier;
+    use vop_score::candidates::Candidate;
+
+    fn list(n: usize, pairs: &[(usize, usize, usize)]) -> CandidateList {
+        CandidateList {
+            names: (0..n).map(|i| format!("i{i}")).collect(),
+            pairs: pairs
+                .iter()
+                .map(|&(q, d, rank)| Candidate { query: q, db: d, score: 1.0 / rank as f32, rank })
+                .collect(),
+            settings: serde_json::Value::Null,
+        }
+    }
+
+    fn replay(counts: &[((usize, usize), usize)]) -> ReplayVerifier {
+        ReplayVerifier::from_counts(counts.iter().map(|&(k, v)| (key(k.0, k.1), v)).collect())
+    }
+
+    #[test]
+    fn hand_made_sequence_of_skips_and_verifications() {
+        // 4 images. Rank 1: 0→1 (ok), 1→0 (same comp: skip), 2→3 (fails), 3→2 (repeated).
+        // Rank 2: 0→2 (ok, joins {0,1} and {2}), 1→3 (ok, joins 3), then everything is one.
+        let cands = list(4, &[(0, 1, 1), (1, 0, 1), (2, 3, 1), (3, 2, 1), (0, 2, 2), (1, 3, 2), (2, 0, 2), (3, 1, 2)]);
+        let v = replay(&[((0, 1), 50), ((2, 3), 5), ((0, 2), 30), ((1, 3), 11)]);
+        let mut cfg = BuilderConfig::paper(0);
+        cfg.order = VisitOrder::Score; // equal scores within a round → query order 0,1,2,3
+        for window in [1, 3, 16] {
+            cfg.window = window;
+            let r = build(&cands, &v, &cfg);
+            let got: Vec<_> = r.processed.iter().map(|e| (e.a, e.b, e.outcome)).collect();
+            assert_eq!(
+                got,
+                vec![
+                    (0, 1, Outcome::Accepted),
+                    (1, 0, Outcome::Skipped),
+                    (2, 3, Outcome::Failed),
+                    (3, 2, Outcome::Repeated),
+                    (0, 2, Outcome::Accepted),
+                    (1, 3, Outcome::Accepted),
+                ],
+                "window {window}"
+            );
+            assert_eq!(r.stats.curve, vec![3, 3, 3, 3, 2, 1]);
+            assert_eq!(r.components, vec![vec![0, 1, 2, 3]]);
+            assert_eq!(r.stats.processed, 6, "early stop after the last join");
+            assert_eq!(r.stats.naive_ransacs, 4);
+        }
+        // Strictly sequential: exactly 4 RANSACs (0-1, 2-3, 0-2, 1-3), none wasted.
+        cfg.window = 1;
+        let r = build(&cands, &v, &cfg);
+        assert_eq!((r.stats.ransac_runs, r.stats.speculative_wasted), (4, 0));
+    }
+
+    #[test]
+    fn separate_scenes_stay_apart_and_densify_within() {
+        // Scene A = {0,1,2}, scene B = {3,4}; one cross candidate 2→3 fails.
+        let cands = list(5, &[(0, 1, 1), (1, 2, 1), (2, 3, 1), (3, 4, 1), (4, 3, 1), (0, 2, 2), (2, 0, 2), (3, 2, 2)]);
+        let v = replay(&[((0, 1), 40), ((1, 2), 40), ((3, 4), 40), ((0, 2), 25)]);
+        let mut cfg = BuilderConfig::paper(3);
+        cfg.extra = 2;
+        let r = build(&cands, &v, &cfg);
+        assert_eq!(r.components, vec![vec![0, 1, 2], vec![3, 4]]);
+        assert_eq!(r.extra_edges, vec![GraphEdge { a: 0, b: 2, inliers: 25 }]);
+        assert!(r.edges().all(|e| (e.a < 3) == (e.b < 3)), "no edge across scenes");
+    }
+
+    #[test]
+    fn bridge_rule_rejects_a_single_strong_cross_edge() {
+        // Two chains of 4; the only link between them (3→4) has 40 inliers.
+        let cands = list(8, &[(0, 1, 1), (1, 2, 1), (2, 3, 1), (4, 5, 1), (5, 6, 1), (6, 7, 1), (3, 4, 2)]);
+        let v = replay(&[((0, 1), 60), ((1, 2), 60), ((2, 3), 60), ((4, 5), 60), ((5, 6), 60), ((6, 7), 60), ((3, 4), 40)]);
+        let mut cfg = BuilderConfig::paper(0);
+        cfg.order = VisitOrder::Score;
+        cfg.bridge_min_size = 3;
+        cfg.bridge_min_inliers = 100;
+        let r = build(&cands, &v, &cfg);
+        assert_eq!(r.stats.bridge_rejected, 1);
+        assert_eq!(r.components.len(), 2);
+        cfg.bridge_min_size = 0;
+        assert_eq!(build(&cands, &v, &cfg).components.len(), 1, "without the rule it merges");
+    }
+
+    #[test]
+    fn failure_bound_stops_hopeless_queries() {
+        // Image 0 is unrelated; all its candidates fail.
+        let pairs: Vec<_> = (1..6).map(|d| (0, d, d)).chain([(1, 2, 1), (2, 3, 1), (3, 4, 1), (4, 5, 1)]).collect();
+        let cands = list(6, &pairs);
+        let v = replay(&[((1, 2), 50), ((2, 3), 50), ((3, 4), 50), ((4, 5), 50)]);
+        let mut cfg = BuilderConfig::paper(1);
+        cfg.max_failures = 2;
+        let r = build(&cands, &v, &cfg);
+        assert_eq!(r.stats.failed, 2);
+        assert_eq!(r.stats.gave_up, 3);
+        cfg.max_failures = 0;
+        assert_eq!(build(&cands, &v, &cfg).stats.failed, 5);
+    }
+}

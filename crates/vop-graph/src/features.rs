@@ -1,0 +1,450 @@
+//! Local features for verification: a DoG scale-space detector with SIFT-style orientation
+//! assignment and 128-d gradient-histogram descriptors (Lowe 2004), in pure Rust.
+//!
+//! Scale- and rotation-aware, deterministic, and cached per image by the verifier. Keypoints are
+//! in pixels of the original (upright) image with COLMAP's convention: the centre of the top-left
+//! pixel is (0.5, 0.5).
+
+use image::RgbImage;
+use rayon::prelude::*;
+
+/// Detector/descriptor settings.
+#[derive(Debug, Clone, Copy, serde::Serialize, serde::Deserialize)]
+pub struct FeatureConfig {
+    /// Images are downscaled so that the long side is at most this many pixels. Default 1024.
+    pub max_side: u32,
+    /// Keep at most this many keypoints (strongest DoG response). Default 2048.
+    pub max_keypoints: usize,
+    /// DoG contrast threshold (Lowe: 0.04 over 3 scales). Default 0.04.
+    pub contrast_threshold: f32,
+    /// Edge threshold r on the Hessian ratio. Default 10.
+    pub edge_threshold: f32,
+}
+
+impl Default for FeatureConfig {
+    fn default() -> Self {
+        FeatureConfig {
+            max_side: 1024,
+            max_keypoints: 2048,
+            contrast_threshold: 0.04,
+            edge_threshold: 10.0,
+        }
+    }
+}
+
+/// A keypoint: position (pixels), scale (σ in pixels), orientation (radians).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Keypoint {
+    /// x in original-image pixels (COLMAP convention).
+    pub x: f32,
+    /// y in original-image pixels.
+    pub y: f32,
+    /// Blob scale σ in original-image pixels.
+    pub scale: f32,
+    /// Dominant gradient orientation in radians.
+    pub orientation: f32,
+    /// |DoG| response, for ranking.
+    pub response: f32,
+}
+
+/// Features of one image: keypoints and unit-length 128-d descriptors (row-major).
+#[derive(Debug, Clone, Default)]
+pub struct Features {
+    /// Keypoints.
+    pub keypoints: Vec<Keypoint>,
+    /// `keypoints.len() × 128` values, each row L2-normalised.
+    pub descriptors: Vec<f32>,
+    /// Image width in pixels.
+    pub width: u32,
+    /// Image height in pixels.
+    pub height: u32,
+}
+
+/// Descriptor length.
+pub const DESC_DIM: usize = 128;
+const SCALES: usize = 3;
+const SIGMA0: f32 = 1.6;
+
+#[derive(Clone)]
+struct Plane {
+    w: usize,
+    h: usize,
+    v: Vec<f32>,
+}
+
+impl Plane {
+    #[inline]
+    fn at(&self, x: usize, y: usize) -> f32 {
+        self.v[y * self.w + x]
+    }
+}
+
+fn gaussian_kernel(sigma: f32) -> Vec<f32> {
+    let r = (3.0 * sigma).ceil().max(1.0) as i32;
+    let mut k: Vec<f32> = (-r..=r)
+        .map(|i| (-(i * i) as f32 / (2.0 * sigma * sigma)).exp())
+        .collect();
+    let s: f32 = k.iter().sum();
+    k.iter_mut().for_each(|x| *x /= s);
+    k
+}
+
+fn blur(p: &Plane, sigma: f32) -> Plane {
+    let k = gaussian_kernel(sigma);
+    let r = (k.len() / 2) as isize;
+    let (w, h) = (p.w, p.h);
+    let mut tmp = vec![0f32; w * h];
+    tmp.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
+        let src = &p.v[y * w..(y + 1) * w];
+        for (x, out) in row.iter_mut().enumerate() {
+            let mut acc = 0.0;
+            for (i, kv) in k.iter().enumerate() {
+                let xx = (x as isize + i as isize - r).clamp(0, w as isize - 1) as usize;
+                acc += kv * src[xx];
+            }
+            *out = acc;
+        }
+    });
+    let mut out = vec![0f32; w * h];
+    out.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
+        for (i, kv) in k.iter().enumerate() {
+            let yy = (y as isize + i as isize - r).clamp(0, h as isize - 1) as usize;
+            let src = &tmp[yy * w..(yy + 1) * w];
+            for (o, s) in row.iter_mut().zip(src) {
+                *o += kv * s;
+            }
+        }
+    });
+    Plane { w, h, v: out }
+}
+
+fn downsample(p: &Plane) -> Plane {
+    let (w, h) = (p.w / 2, p.h / 2);
+    let mut v = Vec::with_capacity(w * h);
+    for y in 0..h {
+        for x in 0..w {
+            v.push(p.at(2 * x, 2 * y));
+        }
+    }
+    Plane { w, h, v }
+}
+
+/// Grayscale plane in [0, 1], area-downscaled so the long side ≤ `max_side`; returns the scale
+/// factor from plane pixels to original pixels.
+fn gray_plane(rgb: &RgbImage, max_side: u32) -> (Plane, f32) {
+    let (w0, h0) = (rgb.width() as usize, rgb.height() as usize);
+    let f = (w0.max(h0) as f32 / max_side as f32).max(1.0).ceil() as usize;
+    let (w, h) = ((w0 / f).max(1), (h0 / f).max(1));
+    let raw = rgb.as_raw();
+    let mut v = vec![0f32; w * h];
+    for y in 0..h {
+        for x in 0..w {
+            let mut acc = 0.0;
+            for dy in 0..f {
+                for dx in 0..f {
+                    let i = ((y * f + dy) * w0 + x * f + dx) * 3;
+                    acc += 0.299 * f32::from(raw[i]) + 0.587 * f32::from(raw[i + 1]) + 0.114 * f32::from(raw[i + 2]);
+                }
+            }
+            v[y * w + x] = acc / (255.0 * (f * f) as f32);
+        }
+    }
+    (Plane { w, h, v }, f as f32)
+}
+
+struct Octave {
+    gauss: Vec<Plane>,
+    dog: Vec<Plane>,
+}
+
+fn build_octaves(base: Plane) -> Vec<Octave> {
+    let k = 2f32.powf(1.0 / SCALES as f32);
+    let mut octaves = Vec::new();
+    let mut first = blur(&base, (SIGMA0 * SIGMA0 - 0.25).sqrt());
+    while first.w >= 24 && first.h >= 24 {
+        let mut gauss = vec![first.clone()];
+        for s in 1..SCALES + 3 {
+            let prev = SIGMA0 * k.powi(s as i32 - 1);
+            let inc = ((prev * k).powi(2) - prev * prev).sqrt();
+            let next = blur(&gauss[s - 1], inc);
+            gauss.push(next);
+        }
+        let dog = gauss
+            .windows(2)
+            .map(|g| Plane {
+                w: g[0].w,
+                h: g[0].h,
+                v: g[1].v.iter().zip(&g[0].v).map(|(a, b)| a - b).collect(),
+            })
+            .collect();
+        let next_first = downsample(&gauss[SCALES]);
+        octaves.push(Octave { gauss, dog });
+        first = next_first;
+    }
+    octaves
+}
+
+/// Detects and describes features in `rgb`.
+pub fn extract(rgb: &RgbImage, cfg: &FeatureConfig) -> Features {
+    let (base, scale_to_orig) = gray_plane(rgb, cfg.max_side);
+    let octaves = build_octaves(base);
+    let thr = 0.5 * cfg.contrast_threshold / SCALES as f32;
+    let mut kps: Vec<(Keypoint, usize, usize, f32, f32, f32)> = Vec::new(); // kp, octave, scale idx, ox, oy, σ_oct
+    for (o, oct) in octaves.iter().enumerate() {
+        let octave_scale = (1usize << o) as f32;
+        for s in 1..=SCALES {
+            let (d0, d1, d2) = (&oct.dog[s - 1], &oct.dog[s], &oct.dog[s + 1]);
+            let (w, h) = (d1.w, d1.h);
+            let found: Vec<_> = (5..h.saturating_sub(5))
+                .into_par_iter()
+                .flat_map_iter(|y| {
+                    let mut out = Vec::new();
+                    for x in 5..w.saturating_sub(5) {
+                        let v = d1.at(x, y);
+                        if v.abs() <= thr {
+                            continue;
+                        }
+                        if !is_extremum(d0, d1, d2, x, y, v) {
+                            continue;
+                        }
+                        if let Some(r) = refine(oct, s, x, y, cfg) {
+                            out.push(r);
+                        }
+                    }
+                    out.into_iter()
+                })
+                .collect();
+            for (x, y, si, resp) in found {
+                let sigma_oct = SIGMA0 * 2f32.powf(si / SCALES as f32);
+                let kp = Keypoint {
+                    x: (x + 0.5) * octave_scale * scale_to_orig,
+                    y: (y + 0.5) * octave_scale * scale_to_orig,
+                    scale: sigma_oct * octave_scale * scale_to_orig,
+                    orientation: 0.0,
+                    response: resp,
+                };
+                kps.push((kp, o, s, x, y, sigma_oct));
+            }
+        }
+    }
+    // Strongest first; stable order for determinism.
+    kps.sort_by(|a, b| b.0.response.total_cmp(&a.0.response).then(a.0.x.total_cmp(&b.0.x)).then(a.0.y.total_cmp(&b.0.y)));
+    kps.truncate(cfg.max_keypoints);
+    let described: Vec<Vec<(Keypoint, [f32; DESC_DIM])>> = kps
+        .par_iter()
+        .map(|(kp, o, s, x, y, sigma)| {
+            let g = &octaves[*o].gauss[*s];
+            orientations(g, *x, *y, *sigma)
+                .into_iter()
+                .map(|ori| {
+                    let mut k = *kp;
+                    k.orientation = ori;
+                    (k, describe(g, *x, *y, *sigma, ori))
+                })
+                .collect()
+        })
+        .collect();
+    let mut feats = Features {
+        width: rgb.width(),
+        height: rgb.height(),
+        ..Default::default()
+    };
+    for (k, d) in described.into_iter().flatten() {
+        if feats.keypoints.len() >= cfg.max_keypoints {
+            break;
+        }
+        feats.keypoints.push(k);
+        feats.descriptors.extend_from_slice(&d);
+    }
+    feats
+}
+
+fn is_extremum(d0: &Plane, d1: &Plane, d2: &Plane, x: usize, y: usize, v: f32) -> bool {
+    let greater = v > 0.0;
+    for p in [d0, d1, d2] {
+        for yy in y - 1..=y + 1 {
+            for xx in x - 1..=x + 1 {
+                let u = p.at(xx, yy);
+                if std::ptr::eq(p, d1) && xx == x && yy == y {
+                    continue;
+                }
+                if (greater && u >= v) || (!greater && u <= v) {
+                    return false;
+                }
+            }
+        }
+    }
+    true
+}
+
+/// Quadratic refinement; returns (x, y, fractional scale index, |response|) in octave pixels.
+fn refine(oct: &Octave, s: usize, x: usize, y: usize, cfg: &FeatureConfig) -> Option<(f32, f32, f32, f32)> {
+    let (d0, d1, d2) = (&oct.dog[s - 1], &oct.dog[s], &oct.dog[s + 1]);
+    let dx = (d1.at(x + 1, y) - d1.at(x - 1, y)) / 2.0;
+    let dy = (d1.at(x, y + 1) - d1.at(x, y - 1)) / 2.0;
+    let ds = (d2.at(x, y) - d0.at(x, y)) / 2.0;
+    let v2 = 2.0 * d1.at(x, y);
+    let dxx = d1.at(x + 1, y) + d1.at(x - 1, y) - v2;
+    let dyy = d1.at(x, y + 1) + d1.at(x, y - 1) - v2;
+    let dss = d2.at(x, y) + d0.at(x, y) - v2;
+    let dxy = (d1.at(x + 1, y + 1) - d1.at(x - 1, y + 1) - d1.at(x + 1, y - 1) + d1.at(x - 1, y - 1)) / 4.0;
+    let dxs = (d2.at(x + 1, y) - d2.at(x - 1, y) - d0.at(x + 1, y) + d0.at(x - 1, y)) / 4.0;
+    let dys = (d2.at(x, y + 1) - d2.at(x, y - 1) - d0.at(x, y + 1) + d0.at(x, y - 1)) / 4.0;
+    let hm = nalgebra::Matrix3::new(dxx, dxy, dxs, dxy, dyy, dys, dxs, dys, dss);
+    let off = hm.lu().solve(&nalgebra::Vector3::new(-dx, -dy, -ds))?;
+    if off.iter().any(|v| v.abs() > 0.6) {
+        // Keep the integer location but trust only small offsets.
+        return None;
+    }
+    let resp = d1.at(x, y) + 0.5 * (dx * off[0] + dy * off[1] + ds * off[2]);
+    if resp.abs() < cfg.contrast_threshold / SCALES as f32 {
+        return None;
+    }
+    let tr = dxx + dyy;
+    let det = dxx * dyy - dxy * dxy;
+    let r = cfg.edge_threshold;
+    if det <= 0.0 || tr * tr * r >= (r + 1.0) * (r + 1.0) * det {
+        return None;
+    }
+    Some((x as f32 + off[0], y as f32 + off[1], s as f32 + off[2], resp.abs()))
+}
+
+#[inline]
+fn grad(g: &Plane, x: usize, y: usize) -> (f32, f32) {
+    (g.at(x + 1, y) - g.at(x - 1, y), g.at(x, y + 1) - g.at(x, y - 1))
+}
+
+/// Dominant orientations: peaks of a 36-bin histogram ≥ 0.8 × max (at most two).
+fn orientations(g: &Plane, x: f32, y: f32, sigma: f32) -> Vec<f32> {
+    let sw = 1.5 * sigma;
+    let r = (3.0 * sw).round() as i32;
+    let (cx, cy) = (x.round() as i32, y.round() as i32);
+    let mut hist = [0f32; 36];
+    for dy in -r..=r {
+        for dx in -r..=r {
+            let (xx, yy) = (cx + dx, cy + dy);
+            if xx < 1 || yy < 1 || xx >= g.w as i32 - 1 || yy >= g.h as i32 - 1 {
+                continue;
+            }
+            let (gx, gy) = grad(g, xx as usize, yy as usize);
+            let wgt = (-((dx * dx + dy * dy) as f32) / (2.0 * sw * sw)).exp();
+            let a = gy.atan2(gx).rem_euclid(std::f32::consts::TAU);
+            let b = ((a / std::f32::consts::TAU * 36.0) as usize).min(35);
+            hist[b] += wgt * (gx * gx + gy * gy).sqrt();
+        }
+    }
+    // Smooth twice with [1 1 1]/3.
+    for _ in 0..2 {
+        let h0 = hist;
+        for i in 0..36 {
+            hist[i] = (h0[(i + 35) % 36] + h0[i] + h0[(i + 1) % 36]) / 3.0;
+        }
+    }
+    let max = hist.iter().cloned().fold(0.0, f32::max);
+    if max <= 0.0 {
+        return vec![0.0];
+    }
+    let mut peaks: Vec<(f32, f32)> = Vec::new();
+    for i in 0..36 {
+        let (l, c, rr) = (hist[(i + 35) % 36], hist[i], hist[(i + 1) % 36]);
+        if c > l && c > rr && c >= 0.8 * max {
+            let off = 0.5 * (l - rr) / (l - 2.0 * c + rr);
+            let bin = (i as f32 + off + 0.5).rem_euclid(36.0);
+            peaks.push((c, bin / 36.0 * std::f32::consts::TAU));
+        }
+    }
+    peaks.sort_by(|a, b| b.0.total_cmp(&a.0));
+    peaks.truncate(2);
+    peaks.into_iter().map(|p| p.1).collect()
+}
+
+/// 4×4 spatial × 8 orientation histogram, trilinear interpolation, normalise–clip–normalise.
+fn describe(g: &Plane, x: f32, y: f32, sigma: f32, ori: f32) -> [f32; DESC_DIM] {
+    let hist_w = 3.0 * sigma;
+    let radius = (hist_w * std::f32::consts::SQRT_2 * 5.0 * 0.5).round() as i32;
+    let (c, s) = (ori.cos(), ori.sin());
+    let (cx, cy) = (x.round() as i32, y.round() as i32);
+    let mut h = [0f32; DESC_DIM];
+    for dy in -radius..=radius {
+        for dx in -radius..=radius {
+            let (xx, yy) = (cx + dx, cy + dy);
+            if xx < 1 || yy < 1 || xx >= g.w as i32 - 1 || yy >= g.h as i32 - 1 {
+                continue;
+            }
+            let (fx, fy) = (xx as f32 - x, yy as f32 - y);
+            let rx = (c * fx + s * fy) / hist_w;
+            let ry = (-s * fx + c * fy) / hist_w;
+            let (bx, by) = (rx + 1.5, ry + 1.5);
+            if bx <= -1.0 || bx >= 4.0 || by <= -1.0 || by >= 4.0 {
+                continue;
+            }
+            let (gx, gy) = grad(g, xx as usize, yy as usize);
+            let mag = (gx * gx + gy * gy).sqrt();
+            let a = (gy.atan2(gx) - ori).rem_euclid(std::f32::consts::TAU);
+            let bo = a / std::f32::consts::TAU * 8.0;
+            let wgt = (-(rx * rx + ry * ry) / 8.0).exp() * mag;
+            let (x0, y0, o0) = (bx.floor(), by.floor(), bo.floor());
+            let (fxr, fyr, fo) = (bx - x0, by - y0, bo - o0);
+            for (iy, wy) in [(y0 as i32, 1.0 - fyr), (y0 as i32 + 1, fyr)] {
+                if !(0..4).contains(&iy) {
+                    continue;
+                }
+                for (ix, wx) in [(x0 as i32, 1.0 - fxr), (x0 as i32 + 1, fxr)] {
+                    if !(0..4).contains(&ix) {
+                        continue;
+                    }
+                    for (io, wo) in [(o0 as i32, 1.0 - fo), (o0 as i32 + 1, fo)] {
+                        let io = io.rem_euclid(8) as usize;
+                        h[(iy as usize * 4 + ix as usize) * 8 + io] += wgt * wy * wx * wo;
+                    }
+                }
+            }
+        }
+    }
+    let n = h.iter().map(|v| v * v).sum::<f32>().sqrt().max(1e-12);
+    h.iter_mut().for_each(|v| *v = (*v / n).min(0.2));
+    let n = h.iter().map(|v| v * v).sum::<f32>().sqrt().max(1e-12);
+    h.iter_mut().for_each(|v| *v /= n);
+    h
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn blobs(shift: u32) -> RgbImage {
+        RgbImage::from_fn(300, 240, |x, y| {
+            let mut v = 40.0f32;
+            for (i, (cx, cy)) in [(60u32, 50u32), (150, 120), (230, 80), (90, 180), (200, 200)].iter().enumerate() {
+                let (dx, dy) = (x as f32 - (cx + shift) as f32, y as f32 - *cy as f32);
+                v += 180.0 * (-(dx * dx + dy * dy) / (2.0 * (4.0 + i as f32 * 2.0).powi(2))).exp();
+            }
+            let v = v.min(255.0) as u8;
+            image::Rgb([v, v, v])
+        })
+    }
+
+    #[test]
+    fn detects_blobs_and_follows_a_shift() {
+        let cfg = FeatureConfig::default();
+        let a = extract(&blobs(0), &cfg);
+        let b = extract(&blobs(10), &cfg);
+        assert!(a.keypoints.len() >= 5, "{} keypoints", a.keypoints.len());
+        // The strongest keypoints of b sit 10 px right of a's.
+        let k = &a.keypoints[0];
+        let moved = b.keypoints.iter().any(|q| (q.x - k.x - 10.0).abs() < 1.5 && (q.y - k.y).abs() < 1.5);
+        assert!(moved, "{k:?} not found shifted in b");
+        for d in a.descriptors.chunks(DESC_DIM) {
+            let n: f32 = d.iter().map(|v| v * v).sum();
+            assert!((n - 1.0).abs() < 1e-3);
+        }
+    }
+
+    #[test]
+    fn flat_image_has_no_features() {
+        let img = RgbImage::from_pixel(100, 100, image::Rgb([128, 128, 128]));
+        assert!(extract(&img, &FeatureConfig::default()).keypoints.is_empty());
+        let tiny = RgbImage::from_pixel(1, 1, image::Rgb([0, 0, 0]));
+        assert!(extract(&tiny, &FeatureConfig::default()).keypoints.is_empty());
+    }
+}

@@ -1,0 +1,19 @@
+//! # vop-graph — verify only the edges that grow the reconstruction
+//!
+//! Turns ranked candidate pairs (from `vop-score`) into a verified, connected pose graph while
+//! running as few RANSACs as possible ([`builder`]). Verification is a small trait ([`verify`])
+//! with a pure-Rust feature pipeline behind it: DoG keypoints and SIFT-like descriptors
+//! ([`features`]), mutual ratio-test matching ([`matching`]), and seeded RANSAC with local
+//! optimisation ([`ransac`]) on the normalised 8-point fundamental matrix ([`geometry`]).
+
+pub mod builder;
+pub mod error;
+pub mod features;
+pub mod geometry;
+pub mod matching;
+pub mod ransac;
+pub mod verify;
+
+pub use builder::{build, BuildResult, BuilderConfig};
+pub use error::GraphError;
+pub use verify::{Verification, Verifier};

@@ -1,0 +1,336 @@
+//! Verifiers: decide whether an image pair has a consistent two-view geometry.
+//!
+//! A [`Verifier`] is the only place where pixels meet geometry. Variants plug in behind that one
+//! method: [`BuiltinVerifier`] (pure-Rust DoG features, mutual ratio matching, RANSAC on F),
+//! [`ColmapVerifier`] (same matching and RANSAC on the SIFT features COLMAP already extracted into
+//! its database), and [`ReplayVerifier`] (recorded inlier counts: re-run the builder with other
+//! settings without any image work). Results depend only on the pair and the seed, never on the
+//! order of calls, which is what lets the builder verify speculatively in parallel.
+
+use crate::error::{GraphError, Result};
+use crate::features::{extract, FeatureConfig, Features, DESC_DIM};
+use crate::geometry::{calibration, essential_from_fundamental};
+use crate::matching::{match_descriptors, MatchConfig};
+use crate::ransac::{ransac, FundamentalEstimator, RansacConfig};
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, OnceLock};
+
+/// COLMAP `TwoViewGeometry::ConfigurationType` codes that vop writes.
+pub mod config_type {
+    /// No geometry.
+    pub const UNDEFINED: u32 = 0;
+    /// Too few inliers.
+    pub const DEGENERATE: u32 = 1;
+    /// Essential matrix (focal lengths known).
+    pub const CALIBRATED: u32 = 2;
+    /// Fundamental matrix.
+    pub const UNCALIBRATED: u32 = 3;
+}
+
+/// Outcome of verifying one pair.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Verification {
+    /// Tentative matches before RANSAC.
+    pub tentative: usize,
+    /// Inlier matches (keypoint index in a, keypoint index in b).
+    pub inlier_matches: Vec<[u32; 2]>,
+    /// Inlier count (equals `inlier_matches.len()` except for replayed results).
+    pub inliers: usize,
+    /// Fundamental matrix, row-major, when estimated.
+    pub f: Option<[f64; 9]>,
+    /// Essential matrix, row-major, when focal lengths are known.
+    pub e: Option<[f64; 9]>,
+    /// COLMAP configuration type (see [`config_type`]).
+    pub config: u32,
+}
+
+/// A pair verifier. Implementations must be deterministic per (pair, seed).
+pub trait Verifier: Send + Sync {
+    /// Verifies images `a` and `b` (positions in the builder's image list).
+    fn verify(&self, a: usize, b: usize, seed: u64) -> Result<Verification>;
+    /// Keypoints of image `i` (x, y in pixels), for exporters; empty when not applicable.
+    fn keypoints(&self, _i: usize) -> Option<Arc<Features>> {
+        None
+    }
+}
+
+/// Settings of the feature-based verifiers.
+#[derive(Debug, Clone, Copy, Default, serde::Serialize, serde::Deserialize)]
+pub struct VerifyConfig {
+    /// Detector/descriptor.
+    pub features: FeatureConfig,
+    /// Matching.
+    pub matching: MatchConfig,
+    /// RANSAC.
+    pub ransac: RansacConfig,
+}
+
+/// Per-pair seed: independent of visiting order.
+pub fn pair_seed(seed: u64, a: usize, b: usize) -> u64 {
+    let (lo, hi) = (a.min(b) as u64, a.max(b) as u64);
+    let mut z = seed ^ (lo << 32 | hi).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// Matches and verifies two feature sets; focal lengths (pixels) upgrade F to E.
+pub fn verify_features(
+    fa: &Features,
+    fb: &Features,
+    focal: (Option<f64>, Option<f64>),
+    cfg: &VerifyConfig,
+    seed: u64,
+) -> Verification {
+    let m = match_descriptors(&fa.descriptors, &fb.descriptors, &cfg.matching);
+    let pa: Vec<[f64; 2]> = m
+        .iter()
+        .map(|&(i, _, _)| {
+            let k = fa.keypoints[i as usize];
+            [f64::from(k.x), f64::from(k.y)]
+        })
+        .collect();
+    let pb: Vec<[f64; 2]> = m
+        .iter()
+        .map(|&(_, j, _)| {
+            let k = fb.keypoints[j as usize];
+            [f64::from(k.x), f64::from(k.y)]
+        })
+        .collect();
+    let mut v = Verification {
+        tentative: m.len(),
+        ..Default::default()
+    };
+    let est = FundamentalEstimator { a: &pa, b: &pb };
+    let Some(c) = ransac(&est, &cfg.ransac, seed) else {
+        v.config = config_type::DEGENERATE;
+        return v;
+    };
+    v.inlier_matches = c.inliers.iter().map(|&k| [m[k].0, m[k].1]).collect();
+    v.inliers = v.inlier_matches.len();
+    v.f = Some(row_major(&c.model));
+    v.config = config_type::UNCALIBRATED;
+    if let (Some(f1), Some(f2)) = focal {
+        let e = essential_from_fundamental(
+            &c.model,
+            &calibration(f1, fa.width, fa.height),
+            &calibration(f2, fb.width, fb.height),
+        );
+        v.e = Some(row_major(&e));
+        v.config = config_type::CALIBRATED;
+    }
+    v
+}
+
+fn row_major(m: &nalgebra::Matrix3<f64>) -> [f64; 9] {
+    let mut o = [0.0; 9];
+    for r in 0..3 {
+        for c in 0..3 {
+            o[r * 3 + c] = m[(r, c)];
+        }
+    }
+    o
+}
+
+/// The built-in verifier: features extracted once per image (lazily, thread-safe) and cached.
+pub struct BuiltinVerifier {
+    paths: Vec<PathBuf>,
+    focal_px: Vec<Option<f64>>,
+    cfg: VerifyConfig,
+    cache: Vec<OnceLock<std::result::Result<Arc<Features>, String>>>,
+}
+
+impl BuiltinVerifier {
+    /// A verifier over `paths` (builder positions), with optional focal lengths in pixels.
+    pub fn new(paths: Vec<PathBuf>, focal_px: Vec<Option<f64>>, cfg: VerifyConfig) -> Self {
+        let cache = (0..paths.len()).map(|_| OnceLock::new()).collect();
+        BuiltinVerifier {
+            paths,
+            focal_px,
+            cfg,
+            cache,
+        }
+    }
+
+    /// Features of image `i`, extracted on first use.
+    pub fn features(&self, i: usize) -> Result<Arc<Features>> {
+        let slot = self
+            .cache
+            .get(i)
+            .ok_or_else(|| GraphError::Invalid(format!("image position {i} out of range")))?;
+        slot.get_or_init(|| {
+            vop_score::image_io::load_image(&self.paths[i], vop_score::image_io::DEFAULT_MAX_ALLOC_BYTES)
+                .map(|img| Arc::new(extract(&img.rgb, &self.cfg.features)))
+                .map_err(|e| e.to_string())
+        })
+        .clone()
+        .map_err(|reason| GraphError::Invalid(reason))
+    }
+}
+
+impl Verifier for BuiltinVerifier {
+    fn verify(&self, a: usize, b: usize, seed: u64) -> Result<Verification> {
+        let (fa, fb) = (self.features(a)?, self.features(b)?);
+        let focal = (
+            self.focal_px.get(a).copied().flatten(),
+            self.focal_px.get(b).copied().flatten(),
+        );
+        Ok(verify_features(&fa, &fb, focal, &self.cfg, seed))
+    }
+    fn keypoints(&self, i: usize) -> Option<Arc<Features>> {
+        self.features(i).ok()
+    }
+}
+
+/// Verifies with the SIFT features that COLMAP's `feature_extractor` wrote into `database.db`.
+pub struct ColmapVerifier {
+    features: Vec<Arc<Features>>,
+    cfg: VerifyConfig,
+}
+
+impl ColmapVerifier {
+    /// Loads keypoints and descriptors of `names` (builder order) from the database at `db`.
+    pub fn open(db: &Path, names: &[String], cfg: VerifyConfig) -> Result<Self> {
+        let err = |r: String| GraphError::Database {
+            path: db.display().to_string(),
+            reason: r,
+        };
+        let conn = rusqlite::Connection::open_with_flags(db, rusqlite::OpenFlags::SQLITE_OPEN_READ_ONLY)
+            .map_err(|e| err(e.to_string()))?;
+        let mut ids = HashMap::new();
+        {
+            let mut st = conn
+                .prepare("SELECT image_id, name FROM images")
+                .map_err(|e| err(format!("not a COLMAP database ({e})")))?;
+            let rows = st
+                .query_map([], |r| Ok((r.get::<_, i64>(0)?, r.get::<_, String>(1)?)))
+                .map_err(|e| err(e.to_string()))?;
+            for row in rows {
+                let (id, name) = row.map_err(|e| err(e.to_string()))?;
+                ids.insert(name, id);
+            }
+        }
+        let mut features = Vec::with_capacity(names.len());
+        for name in names {
+            let id = *ids.get(name).ok_or_else(|| err(format!("image {name} is not in the database")))?;
+            let (rows, cols, kp): (i64, i64, Vec<u8>) = conn
+                .query_row("SELECT rows, cols, data FROM keypoints WHERE image_id = ?1", [id], |r| {
+                    Ok((r.get(0)?, r.get(1)?, r.get::<_, Option<Vec<u8>>>(2)?.unwrap_or_default()))
+                })
+                .map_err(|e| err(format!("keypoints of {name}: {e}")))?;
+            let (drows, dcols, desc): (i64, i64, Vec<u8>) = conn
+                .query_row("SELECT rows, cols, data FROM descriptors WHERE image_id = ?1", [id], |r| {
+                    Ok((r.get(0)?, r.get(1)?, r.get::<_, Option<Vec<u8>>>(2)?.unwrap_or_default()))
+                })
+                .map_err(|e| err(format!("descriptors of {name}: {e}")))?;
+            let f = decode_colmap_features(rows, cols, &kp, drows, dcols, &desc)
+                .map_err(|r| err(format!("{name}: {r}")))?;
+            features.push(Arc::new(f));
+        }
+        Ok(ColmapVerifier { features, cfg })
+    }
+}
+
+/// Decodes COLMAP keypoint (float32, 2/4/6 columns) and descriptor (uint8, 128 columns) blobs.
+pub fn decode_colmap_features(
+    rows: i64,
+    cols: i64,
+    kp: &[u8],
+    drows: i64,
+    dcols: i64,
+    desc: &[u8],
+) -> std::result::Result<Features, String> {
+    if rows < 0 || !(cols == 2 || cols == 4 || cols == 6) {
+        return Err(format!("keypoints blob has shape {rows}×{cols}"));
+    }
+    let (rows, cols) = (rows as usize, cols as usize);
+    if kp.len() != rows.checked_mul(cols * 4).ok_or("keypoint size overflows")? {
+        return Err(format!("keypoints blob has {} bytes, expected {}", kp.len(), rows * cols * 4));
+    }
+    if drows as usize != rows || dcols as usize != DESC_DIM || desc.len() != rows * DESC_DIM {
+        return Err(format!("descriptors blob has shape {drows}×{dcols}, {} bytes", desc.len()));
+    }
+    let mut f = Features::default();
+    for r in 0..rows {
+        let at = |c: usize| {
+            let o = (r * cols + c) * 4;
+            f32::from_le_bytes([kp[o], kp[o + 1], kp[o + 2], kp[o + 3]])
+        };
+        f.keypoints.push(crate::features::Keypoint {
+            x: at(0),
+            y: at(1),
+            scale: 1.0,
+            orientation: 0.0,
+            response: 0.0,
+        });
+        let d = &desc[r * DESC_DIM..(r + 1) * DESC_DIM];
+        let n = d.iter().map(|&v| f32::from(v).powi(2)).sum::<f32>().sqrt().max(1e-6);
+        f.descriptors.extend(d.iter().map(|&v| f32::from(v) / n));
+    }
+    Ok(f)
+}
+
+impl Verifier for ColmapVerifier {
+    fn verify(&self, a: usize, b: usize, seed: u64) -> Result<Verification> {
+        let (fa, fb) = (
+            self.features.get(a).ok_or_else(|| GraphError::Invalid(format!("no image {a}")))?,
+            self.features.get(b).ok_or_else(|| GraphError::Invalid(format!("no image {b}")))?,
+        );
+        Ok(verify_features(fa, fb, (None, None), &self.cfg, seed))
+    }
+    fn keypoints(&self, i: usize) -> Option<Arc<Features>> {
+        self.features.get(i).cloned()
+    }
+}
+
+/// Replays recorded inlier counts (`nameA nameB inliers` per line, `#` comments); pairs missing
+/// from the file have 0 inliers.
+pub struct ReplayVerifier {
+    counts: HashMap<(usize, usize), usize>,
+}
+
+impl ReplayVerifier {
+    /// Parses `text`; names are resolved against `names` (builder order).
+    pub fn parse(text: &str, origin: &str, names: &[String]) -> Result<Self> {
+        let pos: HashMap<&str, usize> = names.iter().enumerate().map(|(i, n)| (n.as_str(), i)).collect();
+        let mut counts = HashMap::new();
+        for (i, line) in text.lines().enumerate() {
+            let line = line.trim();
+            if line.is_empty() || line.starts_with('#') {
+                continue;
+            }
+            let bad = |r: String| GraphError::Replay {
+                path: origin.into(),
+                line: i + 1,
+                reason: r,
+            };
+            let f: Vec<&str> = line.split_whitespace().collect();
+            if f.len() != 3 {
+                return Err(bad("expected `nameA nameB inliers`".into()));
+            }
+            let a = *pos.get(f[0]).ok_or_else(|| bad(format!("unknown image {}", f[0])))?;
+            let b = *pos.get(f[1]).ok_or_else(|| bad(format!("unknown image {}", f[1])))?;
+            let n: usize = f[2].parse().map_err(|_| bad(format!("bad inlier count {:?}", f[2])))?;
+            counts.insert((a.min(b), a.max(b)), n);
+        }
+        Ok(ReplayVerifier { counts })
+    }
+
+    /// From a map of unordered pairs (lo, hi) to inlier counts.
+    pub fn from_counts(counts: HashMap<(usize, usize), usize>) -> Self {
+        ReplayVerifier { counts }
+    }
+}
+
+impl Verifier for ReplayVerifier {
+    fn verify(&self, a: usize, b: usize, _seed: u64) -> Result<Verification> {
+        let n = self.counts.get(&(a.min(b), a.max(b))).copied().unwrap_or(0);
+        Ok(Verification {
+            tentative: n,
+            inliers: n,
+            config: if n > 0 { config_type::UNCALIBRATED } else { config_type::DEGENERATE },
+            ..Default::default()
+        })
+    }
+}

@@ -1,0 +1,233 @@
+//! Finding and decoding images. Discovery is recursive and deterministic (sorted by relative name);
+//! decoding is bounded in memory, applies EXIF orientation first, and turns every failure into a
+//! [`ScoreError::Image`] that names the file, so callers can report it and carry on.
+
+use crate::error::{Result, ScoreError};
+use image::{ImageDecoder, ImageReader, RgbImage};
+use std::collections::HashSet;
+use std::path::{Path, PathBuf};
+
+/// Extensions that count as images (compared case-insensitively).
+pub const IMAGE_EXTENSIONS: &[&str] = &["jpg", "jpeg", "png"];
+
+/// Largest decoded allocation in bytes (a 20 000 × 20 000 RGB photo needs 1.2 GB and is refused).
+pub const DEFAULT_MAX_ALLOC_BYTES: u64 = 512 * 1024 * 1024;
+
+/// One image found under the image root.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ImageEntry {
+    /// Path relative to the root with `/` separators, as COLMAP and hloc name images.
+    pub name: String,
+    /// Full path on disk.
+    pub path: PathBuf,
+}
+
+/// Result of scanning a folder: the images, and what was passed over with the reason.
+#[derive(Debug, Default)]
+pub struct Discovery {
+    /// Images sorted by name.
+    pub images: Vec<ImageEntry>,
+    /// Paths that look like images but cannot be used, with a one-line reason.
+    pub skipped: Vec<(PathBuf, String)>,
+}
+
+/// Options of [`discover_images`].
+#[derive(Debug, Clone, Copy, Default)]
+pub struct DiscoverOptions {
+    /// Refuse names that differ only in case (they collide on case-insensitive file systems).
+    pub reject_case_duplicates: bool,
+}
+
+fn has_image_extension(path: &Path) -> bool {
+    path.extension()
+        .and_then(|e| e.to_str())
+        .map(|e| IMAGE_EXTENSIONS.iter().any(|x| e.eq_ignore_ascii_case(x)))
+        .unwrap_or(false)
+}
+
+/// Recursively lists the images under `root`. Symlinked folders are followed once (loops are cut);
+/// names that are not UTF-8 are skipped with a reason, because COLMAP stores names as text.
+pub fn discover_images(root: &Path, opts: DiscoverOptions) -> Result<Discovery> {
+    let meta = std::fs::metadata(root).map_err(|e| ScoreError::io(root, e))?;
+    if !meta.is_dir() {
+        return Err(ScoreError::io(
+            root,
+            std::io::Error::other("not a directory"),
+        ));
+    }
+    let mut out = Discovery::default();
+    let mut seen_dirs = HashSet::new();
+    let mut stack = vec![root.to_path_buf()];
+    while let Some(dir) = stack.pop() {
+        let canon = std::fs::canonicalize(&dir).unwrap_or_else(|_| dir.clone());
+        if !seen_dirs.insert(canon) {
+            out.skipped
+                .push((dir.clone(), "directory already visited (symlink loop)".into()));
+            continue;
+        }
+        let entries = match std::fs::read_dir(&dir) {
+            Ok(e) => e,
+            Err(e) => {
+                out.skipped.push((dir.clone(), format!("cannot list: {e}")));
+                continue;
+            }
+        };
+        for entry in entries.flatten() {
+            let path = entry.path();
+            let meta = match std::fs::metadata(&path) {
+                Ok(m) => m,
+                Err(e) => {
+                    if has_image_extension(&path) {
+                        out.skipped.push((path, format!("cannot stat: {e}")));
+                    }
+                    continue;
+                }
+            };
+            if meta.is_dir() {
+                stack.push(path);
+                continue;
+            }
+            if !has_image_extension(&path) {
+                continue;
+            }
+            let rel = path.strip_prefix(root).unwrap_or(&path);
+            let mut parts = Vec::new();
+            let mut utf8 = true;
+            for c in rel.components() {
+                match c.as_os_str().to_str() {
+                    Some(s) => parts.push(s.to_string()),
+                    None => utf8 = false,
+                }
+            }
+            if !utf8 {
+                out.skipped
+                    .push((path, "file name is not valid UTF-8; rename it".into()));
+                continue;
+            }
+            out.images.push(ImageEntry {
+                name: parts.join("/"),
+                path,
+            });
+        }
+    }
+    out.images.sort_by(|a, b| a.name.cmp(&b.name));
+    out.skipped.sort();
+    if opts.reject_case_duplicates {
+        let mut seen = std::collections::HashMap::new();
+        let mut keep = Vec::with_capacity(out.images.len());
+        for img in std::mem::take(&mut out.images) {
+            let key = img.name.to_lowercase();
+            if let Some(first) = seen.get(&key) {
+                out.skipped.push((
+                    img.path.clone(),
+                    format!("name differs from {first} only in case"),
+                ));
+            } else {
+                seen.insert(key, img.name.clone());
+                keep.push(img);
+            }
+        }
+        out.images = keep;
+    }
+    Ok(out)
+}
+
+/// A decoded image, upright, in 8-bit RGB.
+#[derive(Debug, Clone)]
+pub struct LoadedImage {
+    /// Pixels after EXIF orientation.
+    pub rgb: RgbImage,
+    /// Focal length in pixels from EXIF `FocalLengthIn35mmFilm`, when present.
+    pub focal_px: Option<f64>,
+}
+
+/// Decodes `path` to upright RGB8 within `max_alloc_bytes`. Grayscale, 16-bit and CMYK inputs are
+/// converted; empty, truncated, corrupt or oversized files give an error naming the file.
+pub fn load_image(path: &Path, max_alloc_bytes: u64) -> Result<LoadedImage> {
+    let bytes = std::fs::read(path).map_err(|e| ScoreError::io(path, e))?;
+    decode_image(path, &bytes, max_alloc_bytes)
+}
+
+/// Like [`load_image`] on bytes already in memory; `path` only names the file in errors.
+pub fn decode_image(path: &Path, bytes: &[u8], max_alloc_bytes: u64) -> Result<LoadedImage> {
+    if bytes.is_empty() {
+        return Err(ScoreError::image(path, "file is empty"));
+    }
+    let mut reader = ImageReader::new(std::io::Cursor::new(bytes))
+        .with_guessed_format()
+        .map_err(|e| ScoreError::image(path, e.to_string()))?;
+    let mut limits = image::Limits::default();
+    limits.max_alloc = Some(max_alloc_bytes);
+    reader.limits(limits);
+    let mut decoder = reader
+        .into_decoder()
+        .map_err(|e| ScoreError::image(path, e.to_string()))?;
+    let (w, h) = decoder.dimensions();
+    if w == 0 || h == 0 {
+        return Err(ScoreError::image(path, "image has zero size"));
+    }
+    if u64::from(w) * u64::from(h) * 3 > max_alloc_bytes {
+        return Err(ScoreError::image(
+            path,
+            format!("{w}x{h} px exceeds the decode memory limit of {max_alloc_bytes} bytes"),
+        ));
+    }
+    let orientation = decoder
+        .orientation()
+        .unwrap_or(image::metadata::Orientation::NoTransforms);
+    let mut img = image::DynamicImage::from_decoder(decoder)
+        .map_err(|e| ScoreError::image(path, e.to_string()))?;
+    img.apply_orientation(orientation);
+    let rgb = img.into_rgb8();
+    let focal_px = exif_focal_px(bytes, rgb.width().max(rgb.height()));
+    Ok(LoadedImage { rgb, focal_px })
+}
+
+/// Focal length in pixels from the 35 mm-equivalent EXIF tag: f_px = f35 / 36 mm × long side.
+fn exif_focal_px(bytes: &[u8], long_side: u32) -> Option<f64> {
+    let exif = exif::Reader::new()
+        .read_from_container(&mut std::io::Cursor::new(bytes))
+        .ok()?;
+    let field = exif.get_field(exif::Tag::FocalLengthIn35mmFilm, exif::In::PRIMARY)?;
+    let f35 = field.value.get_uint(0)?;
+    (f35 > 0).then(|| f64::from(f35) / 36.0 * f64::from(long_side))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn empty_and_garbage_are_errors_naming_the_file() {
+        let p = Path::new("dir/bad.jpg");
+        let e = decode_image(p, b"", DEFAULT_MAX_ALLOC_BYTES).unwrap_err();
+        assert!(e.to_string().contains("dir/bad.jpg"), "{e}");
+        let e = decode_image(p, b"\xff\xd8\xff\xe0garbage", DEFAULT_MAX_ALLOC_BYTES).unwrap_err();
+        assert!(e.to_string().contains("bad.jpg"), "{e}");
+    }
+
+    #[test]
+    fn png_roundtrip_and_grayscale() {
+        let mut buf = Vec::new();
+        let g = image::GrayImage::from_fn(5, 3, |x, _| image::Luma([x as u8 * 40]));
+        image::DynamicImage::ImageLuma8(g)
+            .write_to(&mut std::io::Cursor::new(&mut buf), image::ImageFormat::Png)
+            .unwrap();
+        let img = decode_image(Path::new("g.png"), &buf, DEFAULT_MAX_ALLOC_BYTES).unwrap();
+        assert_eq!(img.rgb.dimensions(), (5, 3));
+        assert_eq!(img.rgb.get_pixel(2, 1).0, [80, 80, 80]);
+    }
+
+    #[test]
+    fn discovery_is_recursive_sorted_and_case_insensitive() {
+        let d = tempfile::tempdir().unwrap();
+        std::fs::create_dir_all(d.path().join("sub/deeper")).unwrap();
+        std::fs::create_dir_all(d.path().join("fake.jpg")).unwrap();
+        for f in ["b.JPG", "a.png", "sub/c.jpeg", "sub/deeper/d.Jpg", "notes.txt"] {
+            std::fs::write(d.path().join(f), b"x").unwrap();
+        }
+        let found = discover_images(d.path(), DiscoverOptions::default()).unwrap();
+        let names: Vec<_> = found.images.iter().map(|i| i.name.as_str()).collect();
+        assert_eq!(names, ["a.png", "b.JPG", "sub/c.jpeg", "sub/deeper/d.Jpg"]);
+    }
+}

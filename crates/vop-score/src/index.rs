@@ -1,0 +1,450 @@
+//! The embedding index: one versioned, checksummed file holding every image's name, size, patch
+//! embeddings (f16) and global descriptor (f32), plus the embedder identity.
+//!
+//! Layout (all integers little-endian, see `docs/formats.md`):
+//! ```text
+//! "VOPINDEX" | u32 format version | u32 0 | u64 header length | header JSON | zero pad to 16
+//! patches: N × 256 × D f16 | globals: N × G f32 | BLAKE3 of all preceding bytes (32 bytes)
+//! ```
+//! The file is memory-mapped for reading; embeddings are used in place, never copied whole.
+
+use crate::atomic::write_atomic;
+use crate::embed::{Embedder, EmbedderId, Embedding};
+use crate::error::{Result, ScoreError};
+use crate::image_io::{load_image, ImageEntry, DEFAULT_MAX_ALLOC_BYTES};
+use crate::preprocess::preprocess;
+use crate::PATCHES;
+use half::f16;
+use half::slice::HalfFloatSliceExt;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// File magic.
+pub const MAGIC: &[u8; 8] = b"VOPINDEX";
+/// Current binary format version.
+pub const FORMAT_VERSION: u32 = 1;
+const CHECKSUM_LEN: usize = 32;
+const ALIGN: usize = 16;
+
+/// One indexed image.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct IndexedImage {
+    /// Name relative to the image root, `/`-separated.
+    pub name: String,
+    /// Width after EXIF orientation, pixels.
+    pub width: u32,
+    /// Height after EXIF orientation, pixels.
+    pub height: u32,
+    /// Focal length in pixels from EXIF, when known.
+    pub focal_px: Option<f64>,
+}
+
+/// The JSON header of an index file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct IndexHeader {
+    /// Always `vop-index`.
+    pub format: String,
+    /// Same as the binary format version.
+    pub version: u32,
+    /// Who made the embeddings.
+    pub embedder: EmbedderId,
+    /// Images in index order.
+    pub images: Vec<IndexedImage>,
+    /// Tool that wrote the file.
+    pub created_by: String,
+}
+
+enum Store {
+    Mapped {
+        map: memmap2::Mmap,
+        patches: std::ops::Range<usize>,
+        globals: std::ops::Range<usize>,
+    },
+    Owned {
+        patches: Vec<f16>,
+        globals: Vec<f32>,
+    },
+}
+
+/// An embedding index, in memory or memory-mapped from a file.
+pub struct Index {
+    header: IndexHeader,
+    store: Store,
+}
+
+impl std::fmt::Debug for Index {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Index")
+            .field("embedder", &self.header.embedder)
+            .field("images", &self.header.images.len())
+            .finish()
+    }
+}
+
+impl Index {
+    /// Builds an in-memory index from embeddings (one per image, same order).
+    pub fn from_embeddings(
+        embedder: EmbedderId,
+        images: Vec<IndexedImage>,
+        embeddings: &[Embedding],
+    ) -> Result<Self> {
+        if images.len() != embeddings.len() {
+            return Err(ScoreError::Invalid(format!(
+                "{} images but {} embeddings",
+                images.len(),
+                embeddings.len()
+            )));
+        }
+        let (d, g) = (embedder.dim, embedder.global_dim);
+        let mut patches = Vec::with_capacity(embeddings.len() * PATCHES * d);
+        let mut globals = Vec::with_capacity(embeddings.len() * g);
+        for (e, img) in embeddings.iter().zip(&images) {
+            if e.patches.len() != PATCHES * d || e.global.len() != g {
+                return Err(ScoreError::Invalid(format!(
+                    "{}: embedding has {} patch values and {} global values, expected {} and {}",
+                    img.name,
+                    e.patches.len(),
+                    e.global.len(),
+                    PATCHES * d,
+                    g
+                )));
+            }
+            let start = patches.len();
+            patches.resize(start + e.patches.len(), f16::ZERO);
+            patches[start..].convert_from_f32_slice(&e.patches);
+            globals.extend_from_slice(&e.global);
+        }
+        Ok(Index {
+            header: IndexHeader {
+                format: "vop-index".into(),
+                version: FORMAT_VERSION,
+                embedder,
+                images,
+                created_by: format!("vop {}", env!("CARGO_PKG_VERSION")),
+            },
+            store: Store::Owned { patches, globals },
+        })
+    }
+
+    /// The header (embedder, images).
+    pub fn header(&self) -> &IndexHeader {
+        &self.header
+    }
+    /// Embedder identity.
+    pub fn embedder(&self) -> &EmbedderId {
+        &self.header.embedder
+    }
+    /// Images in index order.
+    pub fn images(&self) -> &[IndexedImage] {
+        &self.header.images
+    }
+    /// Number of images.
+    pub fn len(&self) -> usize {
+        self.header.images.len()
+    }
+    /// True when the index holds no image.
+    pub fn is_empty(&self) -> bool {
+        self.header.images.is_empty()
+    }
+    /// Patch dimension D.
+    pub fn dim(&self) -> usize {
+        self.header.embedder.dim
+    }
+
+    fn all_patches(&self) -> &[f16] {
+        match &self.store {
+            Store::Mapped { map, patches, .. } => bytemuck::cast_slice(&map[patches.clone()]),
+            Store::Owned { patches, .. } => patches,
+        }
+    }
+
+    fn all_globals(&self) -> &[f32] {
+        match &self.store {
+            Store::Mapped { map, globals, .. } => bytemuck::cast_slice(&map[globals.clone()]),
+            Store::Owned { globals, .. } => globals,
+        }
+    }
+
+    /// The 256 × D patch embeddings of image `i`, f16, in place.
+    pub fn patches_f16(&self, i: usize) -> &[f16] {
+        let n = PATCHES * self.dim();
+        &self.all_patches()[i * n..(i + 1) * n]
+    }
+
+    /// Image `i`'s patches converted to f32 into `out` (length 256 × D).
+    pub fn patches_into(&self, i: usize, out: &mut [f32]) {
+        self.patches_f16(i).convert_to_f32_slice(out);
+    }
+
+    /// Image `i`'s patches as a new f32 vector.
+    pub fn patches_f32(&self, i: usize) -> Vec<f32> {
+        let mut v = vec![0f32; PATCHES * self.dim()];
+        self.patches_into(i, &mut v);
+        v
+    }
+
+    /// Global descriptor of image `i`.
+    pub fn global(&self, i: usize) -> &[f32] {
+        let g = self.header.embedder.global_dim;
+        &self.all_globals()[i * g..(i + 1) * g]
+    }
+
+    /// Position of image `name`, if indexed.
+    pub fn position(&self, name: &str) -> Option<usize> {
+        self.header.images.iter().position(|i| i.name == name)
+    }
+
+    /// Writes the index to `path` atomically (temp file, fsync, rename).
+    pub fn write(&self, path: &Path) -> Result<()> {
+        let header = serde_json::to_vec(&self.header)
+            .map_err(|e| ScoreError::Invalid(format!("cannot serialise index header: {e}")))?;
+        let mut bytes = Vec::new();
+        bytes.extend_from_slice(MAGIC);
+        bytes.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
+        bytes.extend_from_slice(&0u32.to_le_bytes());
+        bytes.extend_from_slice(&(header.len() as u64).to_le_bytes());
+        bytes.extend_from_slice(&header);
+        while bytes.len() % ALIGN != 0 {
+            bytes.push(0);
+        }
+        for v in self.all_patches() {
+            bytes.extend_from_slice(&v.to_le_bytes());
+        }
+        for v in self.all_globals() {
+            bytes.extend_from_slice(&v.to_le_bytes());
+        }
+        let hash = blake3::hash(&bytes);
+        write_atomic(path, |w| {
+            w.write_all(&bytes)?;
+            w.write_all(hash.as_bytes())
+        })
+    }
+
+    /// Memory-maps and validates the index at `path` (magic, version, checksum, sizes).
+    pub fn open(path: &Path) -> Result<Self> {
+        let file = std::fs::File::open(path).map_err(|e| ScoreError::io(path, e))?;
+        // SAFETY-free: memmap2's `Mmap::map` is unsafe only because another process may modify the
+        // file; vop writes indexes by rename, so a mapped file is never modified in place.
+        let map = map_readonly(&file).map_err(|e| ScoreError::io(path, e))?;
+        let bad = |r: &str| ScoreError::index(path, r.to_string());
+        if map.len() < 24 + CHECKSUM_LEN {
+            return Err(bad("file is too short (truncated?)"));
+        }
+        if &map[..8] != MAGIC {
+            return Err(bad("not a vop index (bad magic)"));
+        }
+        let version = u32::from_le_bytes(map[8..12].try_into().map_err(|_| bad("header"))?);
+        if version != FORMAT_VERSION {
+            return Err(bad(&format!(
+                "format version {version}, this vop reads {FORMAT_VERSION}; re-run `vop index`"
+            )));
+        }
+        let body_len = map.len() - CHECKSUM_LEN;
+        let hash = blake3::hash(&map[..body_len]);
+        if hash.as_bytes() != &map[body_len..] {
+            return Err(bad("checksum mismatch (file truncated or corrupted); re-run `vop index`"));
+        }
+        let hlen = u64::from_le_bytes(map[16..24].try_into().map_err(|_| bad("header"))?) as usize;
+        if hlen > body_len - 24 {
+            return Err(bad("header length exceeds file"));
+        }
+        let header: IndexHeader = serde_json::from_slice(&map[24..24 + hlen])
+            .map_err(|e| bad(&format!("header: {e}")))?;
+        if header.format != "vop-index" || header.version != FORMAT_VERSION {
+            return Err(bad("header format/version mismatch"));
+        }
+        let n = header.images.len();
+        let pstart = (24 + hlen).div_ceil(ALIGN) * ALIGN;
+        let plen = n
+            .checked_mul(PATCHES * header.embedder.dim * 2)
+            .ok_or_else(|| bad("sizes overflow"))?;
+        let glen = n
+            .checked_mul(header.embedder.global_dim * 4)
+            .ok_or_else(|| bad("sizes overflow"))?;
+        if pstart + plen + glen != body_len {
+            return Err(bad("data size does not match the header"));
+        }
+        let patches = pstart..pstart + plen;
+        let globals = pstart + plen..body_len;
+        if bytemuck::try_cast_slice::<u8, f16>(&map[patches.clone()]).is_err()
+            || bytemuck::try_cast_slice::<u8, f32>(&map[globals.clone()]).is_err()
+        {
+            return Err(bad("misaligned data section"));
+        }
+        Ok(Index {
+            header,
+            store: Store::Mapped {
+                map,
+                patches,
+                globals,
+            },
+        })
+    }
+
+    /// Checks that `other` comes from the same embedder as this index.
+    pub fn check_same_embedder(&self, other: &EmbedderId) -> Result<()> {
+        if &self.header.embedder != other {
+            return Err(ScoreError::EmbedderMismatch(format!(
+                "index was built with {}, but {} was requested; rebuild the index or pick the same embedder",
+                self.header.embedder, other
+            )));
+        }
+        Ok(())
+    }
+}
+
+#[allow(unsafe_code)]
+fn map_readonly(file: &std::fs::File) -> std::io::Result<memmap2::Mmap> {
+    // SAFETY: vop replaces index files by atomic rename and never writes them in place, so the
+    // mapped bytes do not change while mapped (a foreign writer is outside vop's contract; the
+    // checksum verified at open catches files changed before).
+    unsafe { memmap2::Mmap::map(file) }
+}
+
+/// One image that could not be embedded, with the reason.
+#[derive(Debug, Clone)]
+pub struct SkippedImage {
+    /// Name relative to the root.
+    pub name: String,
+    /// One-line reason naming the file.
+    pub reason: String,
+}
+
+/// Decodes, preprocesses and embeds `entries` in parallel (rayon), in input order. Images that fail
+/// are returned as skipped; `progress` is called once per image handled.
+pub fn embed_images(
+    embedder: &dyn Embedder,
+    entries: &[ImageEntry],
+    progress: &(dyn Fn(usize) + Sync),
+) -> Result<(Vec<IndexedImage>, Vec<Embedding>, Vec<SkippedImage>)> {
+    let layout = embedder.id().layout;
+    let batch = embedder.batch_size().max(1);
+    let mut images = Vec::new();
+    let mut embeddings = Vec::new();
+    let mut skipped = Vec::new();
+    // Chunks bound memory: decoded pixels live only for one chunk.
+    let chunk = (batch * rayon::current_num_threads()).max(16);
+    for group in entries.chunks(chunk) {
+        let decoded: Vec<_> = group
+            .par_iter()
+            .map(|e| {
+                let r = load_image(&e.path, DEFAULT_MAX_ALLOC_BYTES).map(|img| {
+                    let meta = IndexedImage {
+                        name: e.name.clone(),
+                        width: img.rgb.width(),
+                        height: img.rgb.height(),
+                        focal_px: img.focal_px,
+                    };
+                    (meta, preprocess(&img.rgb, layout))
+                });
+                r
+            })
+            .collect();
+        let mut ok = Vec::new();
+        for (e, r) in group.iter().zip(decoded) {
+            match r {
+                Ok(v) => ok.push(v),
+                Err(err) => {
+                    skipped.push(SkippedImage {
+                        name: e.name.clone(),
+                        reason: err.to_string(),
+                    });
+                    progress(1);
+                }
+            }
+        }
+        let results: Vec<Result<Vec<Embedding>>> = ok
+            .par_chunks(batch)
+            .map(|c| {
+                let inputs: Vec<_> = c.iter().map(|(_, p)| p.clone()).collect();
+                let r = embedder.embed_batch(&inputs);
+                progress(c.len());
+                r
+            })
+            .collect();
+        let mut metas = ok.into_iter().map(|(m, _)| m);
+        for r in results {
+            for e in r? {
+                if let Some(m) = metas.next() {
+                    images.push(m);
+                    embeddings.push(e);
+                }
+            }
+        }
+    }
+    Ok((images, embeddings, skipped))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::preprocess::Layout;
+
+    pub(crate) fn toy_index(n: usize, dim: usize) -> Index {
+        let id = EmbedderId {
+            name: "toy".into(),
+            version: 1,
+            model_hash: None,
+            dim,
+            global_dim: 3,
+            layout: Layout::Paper,
+        };
+        let images = (0..n)
+            .map(|i| IndexedImage {
+                name: format!("img{i}.jpg"),
+                width: 100,
+                height: 80,
+                focal_px: None,
+            })
+            .collect();
+        let embs: Vec<_> = (0..n)
+            .map(|i| Embedding {
+                patches: (0..PATCHES * dim)
+                    .map(|k| ((k * 31 + i * 7) % 17) as f32 / 17.0)
+                    .collect(),
+                global: vec![i as f32, 1.0, 0.5],
+            })
+            .collect();
+        Index::from_embeddings(id, images, &embs).unwrap()
+    }
+
+    #[test]
+    fn round_trip_is_identical() {
+        let idx = toy_index(3, 8);
+        let d = tempfile::tempdir().unwrap();
+        let p = d.path().join("x.vopi");
+        idx.write(&p).unwrap();
+        let back = Index::open(&p).unwrap();
+        assert_eq!(back.header(), idx.header());
+        for i in 0..3 {
+            assert_eq!(back.patches_f16(i), idx.patches_f16(i));
+            assert_eq!(back.global(i), idx.global(i));
+        }
+    }
+
+    #[test]
+    fn truncated_and_bitflipped_files_are_refused() {
+        let idx = toy_index(2, 8);
+        let d = tempfile::tempdir().unwrap();
+        let p = d.path().join("x.vopi");
+        idx.write(&p).unwrap();
+        let bytes = std::fs::read(&p).unwrap();
+        std::fs::write(&p, &bytes[..bytes.len() - 100]).unwrap();
+        let e = Index::open(&p).unwrap_err().to_string();
+        assert!(e.contains("x.vopi") && e.contains("checksum"), "{e}");
+        let mut flipped = bytes.clone();
+        let k = flipped.len() / 2;
+        flipped[k] ^= 0x10;
+        std::fs::write(&p, &flipped).unwrap();
+        assert!(Index::open(&p).is_err());
+        std::fs::write(&p, b"").unwrap();
+        assert!(Index::open(&p).unwrap_err().to_string().contains("too short"));
+    }
+
+    #[test]
+    fn f16_storage_fits_the_budget() {
+        // 256 patches × 256 dims × 2 bytes = 128 kB per image at the paper's D.
+        assert_eq!(PATCHES * 256 * std::mem::size_of::<f16>(), 128 * 1024);
+    }
+}

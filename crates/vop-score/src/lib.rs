@@ -1,0 +1,34 @@
+//! # vop-score — which images overlap?
+//!
+//! The overlap scorer of vop, after "Breaking the Frame: Visual Place Recognition by Overlap
+//! Prediction" (VOP, WACV 2025). An image becomes 16×16 = 256 L2-normalised patch embeddings plus one
+//! global descriptor ([`embed`]). The embeddings of a collection are stored in a versioned,
+//! checksummed, memory-mapped [`index`]. Retrieval ([`retrieve`]) shortlists database images by their
+//! global descriptors, finds every database patch within a similarity radius of each query patch
+//! ([`search`]), and lets the patches vote with TF-IDF weights ([`vote`]).
+//!
+//! The data path is strictly one way: images → [`preprocess`] → [`embed`] → [`index`] → [`retrieve`] →
+//! candidate pairs. Nothing here knows about geometry; verification lives in `vop-graph`.
+
+pub mod atomic;
+pub mod builtin;
+pub mod candidates;
+pub mod embed;
+pub mod error;
+pub mod histogram;
+pub mod image_io;
+pub mod index;
+#[cfg(feature = "onnx")]
+pub mod onnx;
+pub mod preprocess;
+pub mod retrieve;
+pub mod search;
+pub mod vote;
+
+pub use embed::{Embedder, EmbedderId, Embedding};
+pub use error::ScoreError;
+
+/// Patches per side of the VOP grid (224 px input / 14 px patches).
+pub const GRID: usize = 16;
+/// Patches per image.
+pub const PATCHES: usize = GRID * GRID;
