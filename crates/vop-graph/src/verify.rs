@@ -133,50 +133,62 @@ fn row_major(m: &nalgebra::Matrix3<f64>) -> [f64; 9] {
     o
 }
 
+type Cached = std::result::Result<(Arc<Features>, Option<f64>), String>;
+
 /// The built-in verifier: features extracted once per image (lazily, thread-safe) and cached.
 pub struct BuiltinVerifier {
     paths: Vec<PathBuf>,
-    focal_px: Vec<Option<f64>>,
+    focal_override: Option<f64>,
     cfg: VerifyConfig,
-    cache: Vec<OnceLock<std::result::Result<Arc<Features>, String>>>,
+    cache: Vec<OnceLock<Cached>>,
 }
 
 impl BuiltinVerifier {
-    /// A verifier over `paths` (builder positions), with optional focal lengths in pixels.
-    pub fn new(paths: Vec<PathBuf>, focal_px: Vec<Option<f64>>, cfg: VerifyConfig) -> Self {
+    /// A verifier over `paths` (builder positions). Focal lengths come from EXIF unless
+    /// `focal_override` (pixels) is given for all images.
+    pub fn new(paths: Vec<PathBuf>, focal_override: Option<f64>, cfg: VerifyConfig) -> Self {
         let cache = (0..paths.len()).map(|_| OnceLock::new()).collect();
         BuiltinVerifier {
             paths,
-            focal_px,
+            focal_override,
             cfg,
             cache,
         }
     }
 
-    /// Features of image `i`, extracted on first use.
-    pub fn features(&self, i: usize) -> Result<Arc<Features>> {
+    fn cached(&self, i: usize) -> Result<(Arc<Features>, Option<f64>)> {
         let slot = self
             .cache
             .get(i)
             .ok_or_else(|| GraphError::Invalid(format!("image position {i} out of range")))?;
         slot.get_or_init(|| {
             vop_score::image_io::load_image(&self.paths[i], vop_score::image_io::DEFAULT_MAX_ALLOC_BYTES)
-                .map(|img| Arc::new(extract(&img.rgb, &self.cfg.features)))
+                .map(|img| (Arc::new(extract(&img.rgb, &self.cfg.features)), self.focal_override.or(img.focal_px)))
                 .map_err(|e| e.to_string())
         })
         .clone()
-        .map_err(|reason| GraphError::Invalid(reason))
+        .map_err(GraphError::Invalid)
+    }
+
+    /// Features of image `i`, extracted on first use.
+    pub fn features(&self, i: usize) -> Result<Arc<Features>> {
+        self.cached(i).map(|c| c.0)
+    }
+
+    /// Extracts the features of every image now (in parallel), e.g. to time extraction.
+    pub fn warm_up(&self, progress: &(dyn Fn() + Sync)) {
+        use rayon::prelude::*;
+        (0..self.paths.len()).into_par_iter().for_each(|i| {
+            let _ = self.cached(i);
+            progress();
+        });
     }
 }
 
 impl Verifier for BuiltinVerifier {
     fn verify(&self, a: usize, b: usize, seed: u64) -> Result<Verification> {
-        let (fa, fb) = (self.features(a)?, self.features(b)?);
-        let focal = (
-            self.focal_px.get(a).copied().flatten(),
-            self.focal_px.get(b).copied().flatten(),
-        );
-        Ok(verify_features(&fa, &fb, focal, &self.cfg, seed))
+        let ((fa, focal_a), (fb, focal_b)) = (self.cached(a)?, self.cached(b)?);
+        Ok(verify_features(&fa, &fb, (focal_a, focal_b), &self.cfg, seed))
     }
     fn keypoints(&self, i: usize) -> Option<Arc<Features>> {
         self.features(i).ok()

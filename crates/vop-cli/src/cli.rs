@@ -1,0 +1,257 @@
+//! Command-line definition (clap). Every flag documents its default and why one would change it.
+
+use clap::{Args, Parser, Subcommand};
+use std::path::PathBuf;
+
+/// vop — choose which image pairs an SfM pipeline should match.
+///
+/// Predicts overlapping image pairs from patch embeddings (VOP: global prefilter + patch radius
+/// voting with TF-IDF), then verifies only the edges that grow the pose graph (RANSAC only where an
+/// edge joins two components). Writes pairs files for COLMAP `matches_importer` and hloc, a COLMAP
+/// database, a JSON report and a rerun recording.
+#[derive(Debug, Parser)]
+#[command(name = "vop", version, propagate_version = true)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+    #[command(flatten)]
+    pub global: GlobalArgs,
+}
+
+#[derive(Debug, Args)]
+pub struct GlobalArgs {
+    /// Seed for every random choice (ε sampling, visiting order, RANSAC). Same input + seed → same output.
+    #[arg(long, global = true, default_value_t = 0)]
+    pub seed: u64,
+    /// Worker threads (0 = all cores). Results do not depend on it.
+    #[arg(long, global = true, default_value_t = 0)]
+    pub threads: usize,
+    /// Print only errors (no progress bars, no summary).
+    #[arg(short, long, global = true)]
+    pub quiet: bool,
+    /// More log output (-v info, -vv debug, -vvv trace); RUST_LOG overrides.
+    #[arg(short, long, global = true, action = clap::ArgAction::Count)]
+    pub verbose: u8,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Embed every image under IMAGE_DIR into an index file (images → embeddings).
+    Index(IndexCmd),
+    /// Rank candidate pairs from an index (embeddings → candidates).
+    Retrieve(RetrieveCmd),
+    /// Verify candidates into a pose graph and write the selected pairs (candidates → graph → pairs).
+    Graph(GraphCmd),
+    /// Run index, retrieve and graph in one go: IMAGE_DIR → pairs file.
+    Pairs(PairsCmd),
+    /// Measure speed of the hot paths on synthetic data and write a markdown table.
+    Bench(BenchCmd),
+}
+
+#[derive(Debug, Args, Clone)]
+pub struct EmbedArgs {
+    /// Embedder backend: `builtin` (default, no download), `histogram` (colour baseline), `onnx` (DINOv2 + VOP head, needs --model).
+    #[arg(long, default_value = "builtin")]
+    pub embedder: String,
+    /// ONNX model for `--embedder onnx` (see scripts/export_onnx.py and docs/formats.md for the contract).
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// onnxruntime shared library (libonnxruntime.so); default: $ORT_DYLIB_PATH.
+    #[arg(long)]
+    pub ort_lib: Option<PathBuf>,
+    /// Images per ONNX inference batch.
+    #[arg(long, default_value_t = 8)]
+    pub batch_size: usize,
+    /// Refuse image names that differ only in case (they collide on case-insensitive file systems).
+    #[arg(long)]
+    pub reject_case_duplicates: bool,
+}
+
+#[derive(Debug, Args)]
+pub struct IndexCmd {
+    /// Folder of images (searched recursively for .jpg, .jpeg, .png).
+    pub image_dir: PathBuf,
+    /// Index file to write (atomically).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Add only images not yet in the existing index at --out (old embeddings are kept as they are).
+    #[arg(long)]
+    pub append: bool,
+    #[command(flatten)]
+    pub embed: EmbedArgs,
+}
+
+#[derive(Debug, Args, Clone)]
+pub struct RetrieveArgs {
+    /// Candidates kept per query image.
+    #[arg(long, short = 'k', default_value_t = 10)]
+    pub top_k: usize,
+    /// Global-descriptor shortlist per query before patch voting (paper: 20 small DB, 100 for 5k images; 0 = off).
+    #[arg(long, default_value_t = 20)]
+    pub prefilter: usize,
+    /// Voting: `paper-soft` (Σ max(δ−ε,0) over best patches), `paper-count`, or `reference` (every neighbour votes with its cosine).
+    #[arg(long, default_value = "paper-soft")]
+    pub mode: String,
+    /// Disable TF-IDF patch weights.
+    #[arg(long)]
+    pub no_tfidf: bool,
+    /// Similarity threshold ε (cosine); default: estimated from 100 seeded random samples, rounded to 0.1.
+    #[arg(long)]
+    pub epsilon: Option<f32>,
+    /// Quantile of sampled similarities that sets ε (paper: median = 0.5); default depends on the embedder.
+    #[arg(long)]
+    pub epsilon_quantile: Option<f32>,
+    /// Radius-search backend: `brute` (blocked dot products) or `kdtree` (kiddo). Same results.
+    #[arg(long, default_value = "brute")]
+    pub search: String,
+    /// Ranking: `vop` (patch voting) or `global` (global descriptor only, a baseline).
+    #[arg(long, default_value = "vop")]
+    pub method: String,
+}
+
+#[derive(Debug, Args)]
+pub struct RetrieveCmd {
+    /// Index file written by `vop index`.
+    pub index: PathBuf,
+    /// Candidates file to write (`query db score rank` lines, see docs/formats.md).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Rank only queries that are not in this earlier index (after `vop index --append`).
+    #[arg(long)]
+    pub new_only: Option<PathBuf>,
+    /// Keep each unordered pair once (its best-ranked direction).
+    #[arg(long)]
+    pub dedup: bool,
+    #[command(flatten)]
+    pub retrieve: RetrieveArgs,
+}
+
+#[derive(Debug, Args, Clone)]
+pub struct GraphArgs {
+    /// Paper-faithful builder: no densification, no failure bound, no bridge rule.
+    #[arg(long)]
+    pub paper: bool,
+    /// An edge is kept iff it has more than this many RANSAC inliers.
+    #[arg(long, default_value_t = 10)]
+    pub min_inliers: usize,
+    /// Query order within a round: `shuffle` (seeded) or `score` (highest predicted overlap first).
+    #[arg(long, default_value = "shuffle")]
+    pub order: String,
+    /// Keep visiting candidates after everything is connected.
+    #[arg(long)]
+    pub no_early_stop: bool,
+    /// Use candidates up to this rank only.
+    #[arg(long)]
+    pub max_rank: Option<usize>,
+    /// Densification: extra verified edges per image after connectivity (loops for the mapper). Default 2; 0 with --paper.
+    #[arg(long)]
+    pub extra: Option<usize>,
+    /// Give up on a query after this many consecutive failed RANSACs (0 = never). Default 4; 0 with --paper.
+    #[arg(long)]
+    pub max_failures: Option<usize>,
+    /// Bridge rule: joining two components of at least this many images needs --bridge-min-inliers. Default 5; off with --paper.
+    #[arg(long)]
+    pub bridge_min_size: Option<usize>,
+    /// Inliers an edge needs to bridge two large components.
+    #[arg(long, default_value_t = 40)]
+    pub bridge_min_inliers: usize,
+    /// Candidate edges verified in parallel per window (results are identical for any value).
+    #[arg(long, default_value_t = 8)]
+    pub window: usize,
+    /// Verifier: `builtin` (pure-Rust features + RANSAC), `colmap` (COLMAP's SIFT from --colmap-db), `replay` (inlier counts from --replay).
+    #[arg(long, default_value = "builtin")]
+    pub verifier: String,
+    /// COLMAP database with extracted features, for `--verifier colmap`; verified matches are added to it.
+    #[arg(long)]
+    pub colmap_db: Option<PathBuf>,
+    /// Recorded inlier counts (`nameA nameB inliers`), for `--verifier replay`.
+    #[arg(long)]
+    pub replay: Option<PathBuf>,
+    /// Save every verification's inlier count here (replay format) to re-run the builder cheaply.
+    #[arg(long)]
+    pub save_geometry: Option<PathBuf>,
+    /// Write a complete new COLMAP database (cameras, images, keypoints, verified matches) from vop's features.
+    #[arg(long)]
+    pub database: Option<PathBuf>,
+    /// Focal length in pixels for all images (default: EXIF when present, else uncalibrated).
+    #[arg(long)]
+    pub focal: Option<f64>,
+    /// RANSAC Sampson threshold in pixels.
+    #[arg(long, default_value_t = 1.5)]
+    pub ransac_threshold: f64,
+    /// Most keypoints per image for the built-in verifier.
+    #[arg(long, default_value_t = 2048)]
+    pub max_keypoints: usize,
+    /// Pairs file layout: `colmap` (one line per unordered pair) or `hloc` (query db per direction).
+    #[arg(long, default_value = "colmap")]
+    pub format: String,
+    /// Which pairs to write: `verified-densified`, `verified` (spanning forest only) or `candidates` (all top-k).
+    #[arg(long, default_value = "verified-densified")]
+    pub select: String,
+    /// JSON report with every statistic and setting (docs/formats.md).
+    #[arg(long)]
+    pub report: Option<PathBuf>,
+    /// Save the graph growth as a rerun recording (.rrd).
+    #[arg(long)]
+    pub rerun: Option<PathBuf>,
+    /// Stream the graph growth to a newly spawned rerun viewer.
+    #[arg(long)]
+    pub rerun_spawn: bool,
+    /// Stream the graph growth to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy.
+    #[arg(long)]
+    pub rerun_connect: Option<String>,
+}
+
+#[derive(Debug, Args)]
+pub struct GraphCmd {
+    /// Candidates file from `vop retrieve`, or any hloc/COLMAP pairs file.
+    pub candidates: PathBuf,
+    /// Image root the names are relative to.
+    #[arg(long)]
+    pub images: PathBuf,
+    /// Pairs file to write.
+    #[arg(long)]
+    pub out: PathBuf,
+    #[command(flatten)]
+    pub graph: GraphArgs,
+}
+
+#[derive(Debug, Args)]
+pub struct PairsCmd {
+    /// Folder of images (searched recursively).
+    pub image_dir: PathBuf,
+    /// Pairs file to write.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Also keep the index here.
+    #[arg(long)]
+    pub save_index: Option<PathBuf>,
+    /// Also keep the candidates here.
+    #[arg(long)]
+    pub save_candidates: Option<PathBuf>,
+    #[command(flatten)]
+    pub embed: EmbedArgs,
+    #[command(flatten)]
+    pub retrieve: RetrieveArgs,
+    #[command(flatten)]
+    pub graph: GraphArgs,
+}
+
+#[derive(Debug, Args)]
+pub struct BenchCmd {
+    /// Markdown file to write the results to (printed to stdout as well).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Real image folder for the embedding and feature timings (optional).
+    #[arg(long)]
+    pub images: Option<PathBuf>,
+    /// Database sizes for the all-vs-all retrieval timings.
+    #[arg(long, value_delimiter = ',', default_value = "500,1000")]
+    pub sizes: Vec<usize>,
+    /// Patch dimension of the synthetic embeddings.
+    #[arg(long, default_value_t = 256)]
+    pub dim: usize,
+    /// Queries timed per configuration.
+    #[arg(long, default_value_t = 20)]
+    pub queries: usize,
+}

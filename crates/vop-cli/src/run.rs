@@ -1,0 +1,397 @@
+//! The sub-commands: glue between the CLI, the libraries and the terminal.
+
+use crate::cli::{Cli, Command, EmbedArgs, GlobalArgs, GraphArgs, GraphCmd, IndexCmd, PairsCmd, RetrieveArgs, RetrieveCmd};
+use crate::progress::bar;
+use anyhow::{Context, Result};
+use std::path::{Path, PathBuf};
+use vop_export::report::{Report, SkippedEntry};
+use vop_graph::builder::{BuildResult, BuilderConfig};
+use vop_graph::verify::{BuiltinVerifier, ColmapVerifier, ReplayVerifier, Verification, Verifier, VerifyConfig};
+use vop_score::candidates::CandidateList;
+use vop_score::embed::Embedder;
+use vop_score::image_io::{discover_images, DiscoverOptions};
+use vop_score::index::{embed_images, Index};
+use vop_score::retrieve::{retrieve, RetrieveConfig};
+
+/// An error caused by the user's input (exit code 1), as opposed to a failure (exit code 2).
+#[derive(Debug)]
+pub struct InputError(pub String);
+
+impl std::fmt::Display for InputError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for InputError {}
+
+fn input(e: impl std::fmt::Display) -> anyhow::Error {
+    anyhow::Error::new(InputError(e.to_string()))
+}
+
+/// Dispatches the parsed command line.
+pub fn run(cli: &Cli) -> Result<()> {
+    let g = &cli.global;
+    match &cli.command {
+        Command::Index(c) => cmd_index(c, g),
+        Command::Retrieve(c) => cmd_retrieve(c, g),
+        Command::Graph(c) => cmd_graph(c, g),
+        Command::Pairs(c) => cmd_pairs(c, g),
+        Command::Bench(c) => crate::bench::run(c, g),
+    }
+}
+
+/// ε quantile used when neither --epsilon nor --epsilon-quantile is given. The built-in
+/// embedder's descriptors are non-negative histograms whose cosines crowd near the median, so a
+/// high quantile picks out the few truly similar patches (measured in docs/evaluation.md).
+fn default_quantile(embedder: &str) -> f32 {
+    match embedder {
+        "builtin-grad" | "histogram" => 0.9,
+        _ => 0.5,
+    }
+}
+
+fn make_embedder(a: &EmbedArgs) -> Result<Box<dyn Embedder>> {
+    match a.embedder.as_str() {
+        "builtin" => Ok(Box::new(vop_score::builtin::BuiltinEmbedder)),
+        "histogram" => Ok(Box::new(vop_score::histogram::HistogramEmbedder)),
+        #[cfg(feature = "onnx")]
+        "onnx" => {
+            let model = a
+                .model
+                .as_ref()
+                .ok_or_else(|| input("--embedder onnx needs --model MODEL.onnx"))?;
+            let e = vop_score::onnx::OnnxEmbedder::load(model, a.ort_lib.as_deref(), a.batch_size).map_err(input)?;
+            Ok(Box::new(e))
+        }
+        #[cfg(not(feature = "onnx"))]
+        "onnx" => Err(input("this vop was built without the `onnx` feature")),
+        other => Err(input(format!("unknown embedder {other:?} (builtin, histogram, onnx)"))),
+    }
+}
+
+/// Discovers and embeds the images of `dir`; images already in `existing` are kept as they are.
+fn index_folder(dir: &Path, a: &EmbedArgs, g: &GlobalArgs, existing: Option<&Index>) -> Result<(Index, Vec<SkippedEntry>)> {
+    let embedder = make_embedder(a)?;
+    let found = discover_images(dir, DiscoverOptions { reject_case_duplicates: a.reject_case_duplicates }).map_err(input)?;
+    let mut skipped: Vec<SkippedEntry> = found
+        .skipped
+        .iter()
+        .map(|(p, r)| SkippedEntry { name: p.display().to_string(), reason: r.clone() })
+        .collect();
+    let (mut images, mut embeddings) = (Vec::new(), Vec::new());
+    let mut todo = found.images;
+    if let Some(old) = existing {
+        old.check_same_embedder(&embedder.id()).map_err(input)?;
+        todo.retain(|e| old.position(&e.name).is_none());
+        for i in 0..old.len() {
+            images.push(old.images()[i].clone());
+            embeddings.push(vop_score::Embedding { patches: old.patches_f32(i), global: old.global(i).to_vec() });
+        }
+    }
+    let pb = bar(todo.len(), "embed", g.quiet);
+    let (new_images, new_embeddings, bad) = embed_images(embedder.as_ref(), &todo, &|n| pb.inc(n as u64))?;
+    pb.finish_and_clear();
+    for s in bad {
+        let path = dir.join(&s.name);
+        skipped.push(SkippedEntry { name: path.display().to_string(), reason: s.reason });
+    }
+    for s in &skipped {
+        eprintln!("vop: skipped {}", one_line(&s.reason, &s.name));
+    }
+    images.extend(new_images);
+    embeddings.extend(new_embeddings);
+    // Keep index order sorted by name so appending equals indexing everything at once.
+    let mut order: Vec<usize> = (0..images.len()).collect();
+    order.sort_by(|&x, &y| images[x].name.cmp(&images[y].name));
+    let images: Vec<_> = order.iter().map(|&i| images[i].clone()).collect();
+    let embeddings: Vec<_> = order.iter().map(|&i| embeddings[i].clone()).collect();
+    if images.len() < 2 {
+        return Err(input(format!(
+            "{}: need at least 2 readable images, found {} ({} skipped)",
+            dir.display(),
+            images.len(),
+            skipped.len()
+        )));
+    }
+    let index = Index::from_embeddings(embedder.id(), images, &embeddings)?;
+    Ok((index, skipped))
+}
+
+/// "name: reason" unless the reason already names the file.
+fn one_line(reason: &str, name: &str) -> String {
+    if reason.contains(name) {
+        reason.to_string()
+    } else {
+        format!("{name}: {reason}")
+    }
+}
+
+fn cmd_index(c: &IndexCmd, g: &GlobalArgs) -> Result<()> {
+    let existing = if c.append && c.out.exists() {
+        Some(Index::open(&c.out).map_err(input)?)
+    } else {
+        None
+    };
+    let before = existing.as_ref().map_or(0, Index::len);
+    let (index, skipped) = index_folder(&c.image_dir, &c.embed, g, existing.as_ref())?;
+    index.write(&c.out).with_context(|| format!("writing {}", c.out.display()))?;
+    if !g.quiet {
+        eprintln!(
+            "vop: indexed {} images ({} new, {} skipped) with {} → {}",
+            index.len(),
+            index.len() - before,
+            skipped.len(),
+            index.embedder(),
+            c.out.display()
+        );
+    }
+    Ok(())
+}
+
+fn retrieve_config(a: &RetrieveArgs, seed: u64, embedder: &str) -> Result<RetrieveConfig> {
+    Ok(RetrieveConfig {
+        prefilter: a.prefilter,
+        top_k: a.top_k,
+        mode: a.mode.parse().map_err(input)?,
+        tfidf: !a.no_tfidf,
+        epsilon: a.epsilon,
+        epsilon_quantile: a.epsilon_quantile.unwrap_or_else(|| default_quantile(embedder)),
+        seed,
+        search: a.search.parse().map_err(input)?,
+        method: a.method.parse().map_err(input)?,
+    })
+}
+
+fn run_retrieval(index: &Index, a: &RetrieveArgs, g: &GlobalArgs, queries: Option<&[usize]>) -> Result<CandidateList> {
+    let cfg = retrieve_config(a, g.seed, &index.embedder().name)?;
+    let n = queries.map_or(index.len(), <[usize]>::len);
+    let pb = bar(n, "retrieve", g.quiet);
+    let r = retrieve(index, &cfg, queries, &|| pb.inc(1)).map_err(input)?;
+    pb.finish_and_clear();
+    tracing::info!(epsilon = r.epsilon, "retrieval done");
+    Ok(r.candidates)
+}
+
+fn cmd_retrieve(c: &RetrieveCmd, g: &GlobalArgs) -> Result<()> {
+    let index = Index::open(&c.index).map_err(input)?;
+    let queries = match &c.new_only {
+        Some(old) => {
+            let old = Index::open(old).map_err(input)?;
+            index.check_same_embedder(old.embedder()).map_err(input)?;
+            Some((0..index.len()).filter(|&i| old.position(&index.images()[i].name).is_none()).collect::<Vec<_>>())
+        }
+        None => None,
+    };
+    let mut cands = run_retrieval(&index, &c.retrieve, g, queries.as_deref())?;
+    if c.dedup {
+        cands.dedup_unordered();
+    }
+    cands.write(&c.out).map_err(input)?;
+    if !g.quiet {
+        eprintln!("vop: {} candidate pairs for {} images → {}", cands.pairs.len(), index.len(), c.out.display());
+    }
+    Ok(())
+}
+
+fn builder_config(a: &GraphArgs, seed: u64) -> Result<BuilderConfig> {
+    let mut cfg = if a.paper { BuilderConfig::paper(seed) } else { BuilderConfig { seed, ..Default::default() } };
+    cfg.min_inliers = a.min_inliers;
+    cfg.order = a.order.parse().map_err(input)?;
+    cfg.early_stop = !a.no_early_stop;
+    cfg.max_rank = a.max_rank;
+    cfg.window = a.window.max(1);
+    let dflt = |v: Option<usize>, normal: usize| v.unwrap_or(if a.paper { 0 } else { normal });
+    cfg.extra = dflt(a.extra, 2);
+    cfg.max_failures = dflt(a.max_failures, 4);
+    cfg.bridge_min_size = dflt(a.bridge_min_size, 5);
+    cfg.bridge_min_inliers = a.bridge_min_inliers;
+    Ok(cfg)
+}
+
+/// Counts RANSACs on a progress bar.
+struct Ticking<'a> {
+    inner: &'a dyn Verifier,
+    pb: indicatif::ProgressBar,
+}
+
+impl Verifier for Ticking<'_> {
+    fn verify(&self, a: usize, b: usize, seed: u64) -> vop_graph::error::Result<Verification> {
+        let r = self.inner.verify(a, b, seed);
+        self.pb.inc(1);
+        r
+    }
+    fn keypoints(&self, i: usize) -> Option<std::sync::Arc<vop_graph::features::Features>> {
+        self.inner.keypoints(i)
+    }
+}
+
+fn run_graph(cands: &CandidateList, images: &Path, out: &Path, a: &GraphArgs, g: &GlobalArgs, skipped: Vec<SkippedEntry>) -> Result<()> {
+    let cfg = builder_config(a, g.seed)?;
+    let mut vcfg = VerifyConfig::default();
+    vcfg.ransac.threshold_px = a.ransac_threshold;
+    vcfg.features.max_keypoints = a.max_keypoints;
+    let format = a.format.parse().map_err(input)?;
+    let select = a.select.parse().map_err(input)?;
+    for n in &cands.names {
+        vop_score::candidates::check_name(n).map_err(input)?;
+    }
+    let paths: Vec<PathBuf> = cands.names.iter().map(|n| images.join(n)).collect();
+    let verifier: Box<dyn Verifier> = match a.verifier.as_str() {
+        "builtin" => {
+            if let Some(p) = paths.iter().find(|p| !p.is_file()) {
+                return Err(input(format!("{}: image listed in the candidates does not exist under --images", p.display())));
+            }
+            let v = BuiltinVerifier::new(paths.clone(), a.focal, vcfg);
+            let pb = bar(paths.len(), "features", g.quiet);
+            v.warm_up(&|| pb.inc(1));
+            pb.finish_and_clear();
+            Box::new(v)
+        }
+        "colmap" => {
+            let db = a.colmap_db.as_ref().ok_or_else(|| input("--verifier colmap needs --colmap-db DATABASE"))?;
+            Box::new(ColmapVerifier::open(db, &cands.names, vcfg).map_err(input)?)
+        }
+        "replay" => {
+            let f = a.replay.as_ref().ok_or_else(|| input("--verifier replay needs --replay FILE"))?;
+            let text = std::fs::read_to_string(f).map_err(|e| input(format!("{}: {e}", f.display())))?;
+            Box::new(ReplayVerifier::parse(&text, &f.display().to_string(), &cands.names).map_err(input)?)
+        }
+        other => return Err(input(format!("unknown verifier {other:?} (builtin, colmap, replay)"))),
+    };
+    let ticking = Ticking { inner: verifier.as_ref(), pb: bar(0, "ransac", g.quiet) };
+    ticking.pb.set_length(cands.pairs.len() as u64);
+    let build = vop_graph::build(cands, &ticking, &cfg);
+    ticking.pb.finish_and_clear();
+    for ((x, y), r) in &build.verifications {
+        if let Err(e) = r {
+            eprintln!("vop: could not verify {} {}: {e}", cands.names[*x], cands.names[*y]);
+        }
+    }
+    let pairs = vop_export::pairs::select(cands, Some(&build), select);
+    let written = vop_export::pairs::write_pairs(out, &cands.names, &pairs, format)?;
+    if let Some(p) = &a.report {
+        let report = Report::new(
+            &cands.names,
+            &build,
+            &cfg,
+            cands.settings.clone(),
+            serde_json::json!({"kind": a.verifier, "config": vcfg}),
+            skipped,
+        );
+        report.write(p)?;
+    }
+    if let Some(p) = &a.save_geometry {
+        vop_export::report::write_replay(p, &cands.names, &build)?;
+    }
+    if let Some(db) = &a.database {
+        write_database(db, &cands.names, &paths, &build, verifier.as_ref())?;
+    }
+    if a.verifier == "colmap" {
+        if let Some(db) = &a.colmap_db {
+            vop_export::colmap_db::add_verified(db, &cands.names, &build)?;
+        }
+    }
+    log_rerun(a, &cands.names, &paths, &build)?;
+    if !g.quiet {
+        summary(&build, written, out);
+    }
+    Ok(())
+}
+
+fn write_database(db: &Path, names: &[String], paths: &[PathBuf], build: &BuildResult, v: &dyn Verifier) -> Result<()> {
+    let mut imgs = Vec::with_capacity(names.len());
+    for (n, p) in names.iter().zip(paths) {
+        let feats = v.keypoints(imgs.len());
+        let (w, h) = match &feats {
+            Some(f) if f.width > 0 => (f.width, f.height),
+            _ => image::image_dimensions(p).map_err(|e| input(format!("{}: {e}", p.display())))?,
+        };
+        let focal = vop_score::image_io::load_image(p, vop_score::image_io::DEFAULT_MAX_ALLOC_BYTES).ok().and_then(|i| i.focal_px);
+        imgs.push(vop_export::colmap_db::DbImage { name: n.clone(), width: w, height: h, focal_px: focal });
+    }
+    let s = vop_export::colmap_db::create_database(db, &imgs, &|i| v.keypoints(i), build)?;
+    tracing::info!(images = s.images, geometries = s.geometries, "wrote {}", db.display());
+    Ok(())
+}
+
+#[cfg(feature = "rerun")]
+fn log_rerun(a: &GraphArgs, names: &[String], paths: &[PathBuf], build: &BuildResult) -> Result<()> {
+    use vop_export::rerun_log::{log_growth, Sink};
+    let mut sinks = Vec::new();
+    if let Some(p) = &a.rerun {
+        sinks.push(Sink::File(p.clone()));
+    }
+    if a.rerun_spawn {
+        sinks.push(Sink::Spawn);
+    }
+    if let Some(u) = &a.rerun_connect {
+        sinks.push(Sink::Connect(u.clone()));
+    }
+    for s in sinks {
+        log_growth(&s, names, build, &|i| thumbnail(&paths[i]))?;
+    }
+    Ok(())
+}
+
+#[cfg(not(feature = "rerun"))]
+fn log_rerun(a: &GraphArgs, _: &[String], _: &[PathBuf], _: &BuildResult) -> Result<()> {
+    if a.rerun.is_some() || a.rerun_spawn || a.rerun_connect.is_some() {
+        return Err(input("this vop was built without the `rerun` feature"));
+    }
+    Ok(())
+}
+
+/// A 160-px JPEG thumbnail for the viewer.
+#[cfg(feature = "rerun")]
+fn thumbnail(p: &Path) -> Option<Vec<u8>> {
+    let img = vop_score::image_io::load_image(p, vop_score::image_io::DEFAULT_MAX_ALLOC_BYTES).ok()?;
+    let t = image::DynamicImage::ImageRgb8(img.rgb).thumbnail(160, 160);
+    let mut buf = Vec::new();
+    t.write_to(&mut std::io::Cursor::new(&mut buf), image::ImageFormat::Jpeg).ok()?;
+    Some(buf)
+}
+
+fn summary(b: &BuildResult, written: usize, out: &Path) {
+    let s = &b.stats;
+    let (ps, pok, pf) = s.percentages();
+    eprintln!(
+        "vop: {} images, {} candidate edges; processed {} (skipped {:.0}%, successful {:.0}%, failed {:.0}%); \
+         {} RANSACs ({} speculative wasted, {} densification) vs {} for verify-all",
+        s.images, s.candidate_edges, s.processed, ps, pok, pf, s.ransac_runs, s.speculative_wasted, s.densify_ransacs, s.naive_ransacs
+    );
+    let singles = b.components.iter().filter(|c| c.len() == 1).count();
+    eprintln!(
+        "vop: {} components (largest {}, {} singletons); {} tree + {} extra edges; wrote {} pairs → {}",
+        s.components,
+        s.max_component,
+        singles,
+        b.tree_edges.len(),
+        b.extra_edges.len(),
+        written,
+        out.display()
+    );
+}
+
+fn cmd_graph(c: &GraphCmd, g: &GlobalArgs) -> Result<()> {
+    let cands = CandidateList::read(&c.candidates).map_err(input)?;
+    if cands.names.len() < 2 {
+        return Err(input(format!("{}: fewer than two images", c.candidates.display())));
+    }
+    run_graph(&cands, &c.images, &c.out, &c.graph, g, Vec::new())
+}
+
+fn cmd_pairs(c: &PairsCmd, g: &GlobalArgs) -> Result<()> {
+    let (index, skipped) = index_folder(&c.image_dir, &c.embed, g, None)?;
+    if let Some(p) = &c.save_index {
+        index.write(p)?;
+    }
+    let cands = run_retrieval(&index, &c.retrieve, g, None)?;
+    if let Some(p) = &c.save_candidates {
+        cands.write(p)?;
+    }
+    if !g.quiet && !skipped.is_empty() {
+        eprintln!("vop: {} files skipped, continuing with {} images", skipped.len(), index.len());
+    }
+    run_graph(&cands, &c.image_dir, &c.out, &c.graph, g, skipped)
+}

@@ -1,0 +1,139 @@
+//! The graph growth as a rerun recording: one step of the `step` timeline per processed candidate
+//! edge. Entities (documented in `docs/formats.md`):
+//! - `graph/nodes`    GraphNodes: one node per image, label = name, colour = its component
+//! - `graph/accepted` GraphEdges: accepted (tree) edges so far
+//! - `graph/failed`   GraphEdges: pairs whose RANSAC failed so far (drawn in red)
+//! - `stats/components`, `stats/max_component`, `stats/skipped`, `stats/ransac_failed`: scalars
+//! - `images/<name>`  each image's thumbnail (static)
+//!
+//! The full node and edge lists are re-logged at every step (latest wins), so scrubbing the
+//! timeline shows the graph as it was after that edge.
+
+use crate::error::{ExportError, Result};
+use std::path::Path;
+use vop_graph::builder::{BuildResult, Outcome};
+
+/// Where the recording goes.
+#[derive(Debug, Clone)]
+pub enum Sink {
+    /// Save to an `.rrd` file.
+    File(std::path::PathBuf),
+    /// Spawn a local viewer and stream to it.
+    Spawn,
+    /// Stream to a running viewer at this gRPC URL (e.g. `rerun+http://127.0.0.1:9876/proxy`).
+    Connect(String),
+}
+
+fn colour(component: usize) -> rerun::Color {
+    // Golden-angle hues: neighbouring labels get distant colours.
+    let h = (component as f32 * 137.508) % 360.0;
+    let (s, v) = (0.65f32, 0.95f32);
+    let c = v * s;
+    let x = c * (1.0 - ((h / 60.0) % 2.0 - 1.0).abs());
+    let (r, g, b) = match (h / 60.0) as u32 {
+        0 => (c, x, 0.0),
+        1 => (x, c, 0.0),
+        2 => (0.0, c, x),
+        3 => (0.0, x, c),
+        4 => (x, 0.0, c),
+        _ => (c, 0.0, x),
+    };
+    let m = v - c;
+    rerun::Color::from_rgb(((r + m) * 255.0) as u8, ((g + m) * 255.0) as u8, ((b + m) * 255.0) as u8)
+}
+
+fn err(e: impl std::fmt::Display) -> ExportError {
+    ExportError::Rerun(e.to_string())
+}
+
+/// Logs the growth of `build` over images `names`; `thumbnail(i)` gives JPEG bytes of image `i`.
+pub fn log_growth(
+    sink: &Sink,
+    names: &[String],
+    build: &BuildResult,
+    thumbnail: &dyn Fn(usize) -> Option<Vec<u8>>,
+) -> Result<()> {
+    let builder = rerun::RecordingStreamBuilder::new("vop");
+    let rec = match sink {
+        Sink::File(p) => builder.save(p).map_err(err)?,
+        Sink::Spawn => builder.spawn().map_err(err)?,
+        Sink::Connect(url) => builder.connect_grpc_opts(url.clone()).map_err(err)?,
+    };
+    for (i, n) in names.iter().enumerate() {
+        if let Some(jpeg) = thumbnail(i) {
+            rec.log_static(format!("images/{n}"), &rerun::EncodedImage::from_file_contents(jpeg))
+                .map_err(err)?;
+        }
+    }
+    let mut uf = singleton_labels(names.len());
+    let mut accepted: Vec<(String, String)> = Vec::new();
+    let mut failed: Vec<(String, String)> = Vec::new();
+    let (mut skipped, mut n_failed) = (0i64, 0i64);
+    let step_nodes = |rec: &rerun::RecordingStream, uf: &mut Vec<usize>| -> Result<()> {
+        let labels: Vec<usize> = (0..names.len()).map(|i| find(uf, i)).collect();
+        let mut sizes = std::collections::HashMap::new();
+        for &l in &labels {
+            *sizes.entry(l).or_insert(0usize) += 1;
+        }
+        rec.log(
+            "graph/nodes",
+            &rerun::GraphNodes::new(names.iter().map(String::as_str))
+                .with_labels(names.iter().map(String::as_str))
+                .with_colors(labels.iter().map(|&l| colour(l))),
+        )
+        .map_err(err)?;
+        rec.log("stats/components", &rerun::Scalars::single(sizes.len() as f64)).map_err(err)?;
+        rec.log("stats/max_component", &rerun::Scalars::single(*sizes.values().max().unwrap_or(&0) as f64))
+            .map_err(err)?;
+        Ok(())
+    };
+    rec.set_time_sequence("step", 0);
+    step_nodes(&rec, &mut uf)?;
+    for (k, e) in build.processed.iter().enumerate() {
+        rec.set_time_sequence("step", (k + 1) as i64);
+        let pair = (names[e.a].clone(), names[e.b].clone());
+        match e.outcome {
+            Outcome::Accepted => {
+                let (ra, rb) = (find(&mut uf, e.a), find(&mut uf, e.b));
+                uf[ra.max(rb)] = ra.min(rb);
+                accepted.push(pair);
+            }
+            Outcome::Failed | Outcome::BridgeRejected | Outcome::Error => {
+                n_failed += 1;
+                failed.push(pair);
+            }
+            Outcome::Skipped => skipped += 1,
+            Outcome::Repeated | Outcome::GaveUp => {}
+        }
+        step_nodes(&rec, &mut uf)?;
+        rec.log("graph/accepted", &rerun::GraphEdges::new(accepted.clone()).with_undirected_edges())
+            .map_err(err)?;
+        rec.log(
+            "graph/failed",
+            &rerun::GraphEdges::new(failed.clone()).with_undirected_edges(),
+        )
+        .map_err(err)?;
+        rec.log("stats/skipped", &rerun::Scalars::single(skipped as f64)).map_err(err)?;
+        rec.log("stats/ransac_failed", &rerun::Scalars::single(n_failed as f64)).map_err(err)?;
+    }
+    rec.flush_blocking().map_err(err)?;
+    Ok(())
+}
+
+/// A tiny union-find for replaying the growth (labels = smallest member, stable colours).
+fn singleton_labels(n: usize) -> Vec<usize> {
+    (0..n).collect()
+}
+
+fn find(uf: &mut [usize], mut i: usize) -> usize {
+    while uf[i] != i {
+        uf[i] = uf[uf[i]];
+        i = uf[i];
+    }
+    i
+}
+
+/// Convenience: save to `path`.
+pub fn save_growth(path: &Path, names: &[String], build: &BuildResult, thumbnail: &dyn Fn(usize) -> Option<Vec<u8>>) -> Result<()> {
+    log_growth(&Sink::File(path.to_path_buf()), names, build, thumbnail)
+}
