@@ -35,6 +35,7 @@ pub struct GlobalArgs {
 }
 
 #[derive(Debug, Subcommand)]
+#[allow(clippy::large_enum_variant)] // parsed once; boxing would only obscure the clap derive
 pub enum Command {
     /// Embed every image under IMAGE_DIR into an index file (images → embeddings).
     Index(IndexCmd),
@@ -182,6 +183,9 @@ pub struct GraphArgs {
     /// Most keypoints per image for the built-in verifier.
     #[arg(long, default_value_t = 2048)]
     pub max_keypoints: usize,
+    /// Built-in verifier: start the DoG pyramid at 2× resolution (more keypoints, ~4× slower extraction).
+    #[arg(long)]
+    pub upsample: bool,
     /// Pairs file layout: `colmap` (one line per unordered pair) or `hloc` (query db per direction).
     #[arg(long, default_value = "colmap")]
     pub format: String,

@@ -22,7 +22,10 @@ fn main() -> ExitCode {
     };
     init_logging(&cli.global);
     if cli.global.threads > 0 {
-        if let Err(e) = rayon::ThreadPoolBuilder::new().num_threads(cli.global.threads).build_global() {
+        if let Err(e) = rayon::ThreadPoolBuilder::new()
+            .num_threads(cli.global.threads)
+            .build_global()
+        {
             eprintln!("vop: cannot set up {} threads: {e}", cli.global.threads);
             return ExitCode::from(2);
         }

@@ -1,12 +1,17 @@
 //! The sub-commands: glue between the CLI, the libraries and the terminal.
 
-use crate::cli::{Cli, Command, EmbedArgs, GlobalArgs, GraphArgs, GraphCmd, IndexCmd, PairsCmd, RetrieveArgs, RetrieveCmd};
+use crate::cli::{
+    Cli, Command, EmbedArgs, GlobalArgs, GraphArgs, GraphCmd, IndexCmd, PairsCmd, RetrieveArgs,
+    RetrieveCmd,
+};
 use crate::progress::bar;
 use anyhow::{Context, Result};
 use std::path::{Path, PathBuf};
 use vop_export::report::{Report, SkippedEntry};
 use vop_graph::builder::{BuildResult, BuilderConfig};
-use vop_graph::verify::{BuiltinVerifier, ColmapVerifier, ReplayVerifier, Verification, Verifier, VerifyConfig};
+use vop_graph::verify::{
+    BuiltinVerifier, ColmapVerifier, ReplayVerifier, Verification, Verifier, VerifyConfig,
+};
 use vop_score::candidates::CandidateList;
 use vop_score::embed::Embedder;
 use vop_score::image_io::{discover_images, DiscoverOptions};
@@ -61,23 +66,40 @@ fn make_embedder(a: &EmbedArgs) -> Result<Box<dyn Embedder>> {
                 .model
                 .as_ref()
                 .ok_or_else(|| input("--embedder onnx needs --model MODEL.onnx"))?;
-            let e = vop_score::onnx::OnnxEmbedder::load(model, a.ort_lib.as_deref(), a.batch_size).map_err(input)?;
+            let e = vop_score::onnx::OnnxEmbedder::load(model, a.ort_lib.as_deref(), a.batch_size)
+                .map_err(input)?;
             Ok(Box::new(e))
         }
         #[cfg(not(feature = "onnx"))]
         "onnx" => Err(input("this vop was built without the `onnx` feature")),
-        other => Err(input(format!("unknown embedder {other:?} (builtin, histogram, onnx)"))),
+        other => Err(input(format!(
+            "unknown embedder {other:?} (builtin, histogram, onnx)"
+        ))),
     }
 }
 
 /// Discovers and embeds the images of `dir`; images already in `existing` are kept as they are.
-fn index_folder(dir: &Path, a: &EmbedArgs, g: &GlobalArgs, existing: Option<&Index>) -> Result<(Index, Vec<SkippedEntry>)> {
+fn index_folder(
+    dir: &Path,
+    a: &EmbedArgs,
+    g: &GlobalArgs,
+    existing: Option<&Index>,
+) -> Result<(Index, Vec<SkippedEntry>)> {
     let embedder = make_embedder(a)?;
-    let found = discover_images(dir, DiscoverOptions { reject_case_duplicates: a.reject_case_duplicates }).map_err(input)?;
+    let found = discover_images(
+        dir,
+        DiscoverOptions {
+            reject_case_duplicates: a.reject_case_duplicates,
+        },
+    )
+    .map_err(input)?;
     let mut skipped: Vec<SkippedEntry> = found
         .skipped
         .iter()
-        .map(|(p, r)| SkippedEntry { name: p.display().to_string(), reason: r.clone() })
+        .map(|(p, r)| SkippedEntry {
+            name: p.display().to_string(),
+            reason: r.clone(),
+        })
         .collect();
     let (mut images, mut embeddings) = (Vec::new(), Vec::new());
     let mut todo = found.images;
@@ -86,15 +108,22 @@ fn index_folder(dir: &Path, a: &EmbedArgs, g: &GlobalArgs, existing: Option<&Ind
         todo.retain(|e| old.position(&e.name).is_none());
         for i in 0..old.len() {
             images.push(old.images()[i].clone());
-            embeddings.push(vop_score::Embedding { patches: old.patches_f32(i), global: old.global(i).to_vec() });
+            embeddings.push(vop_score::Embedding {
+                patches: old.patches_f32(i),
+                global: old.global(i).to_vec(),
+            });
         }
     }
     let pb = bar(todo.len(), "embed", g.quiet);
-    let (new_images, new_embeddings, bad) = embed_images(embedder.as_ref(), &todo, &|n| pb.inc(n as u64))?;
+    let (new_images, new_embeddings, bad) =
+        embed_images(embedder.as_ref(), &todo, &|n| pb.inc(n as u64))?;
     pb.finish_and_clear();
     for s in bad {
         let path = dir.join(&s.name);
-        skipped.push(SkippedEntry { name: path.display().to_string(), reason: s.reason });
+        skipped.push(SkippedEntry {
+            name: path.display().to_string(),
+            reason: s.reason,
+        });
     }
     for s in &skipped {
         eprintln!("vop: skipped {}", one_line(&s.reason, &s.name));
@@ -135,7 +164,9 @@ fn cmd_index(c: &IndexCmd, g: &GlobalArgs) -> Result<()> {
     };
     let before = existing.as_ref().map_or(0, Index::len);
     let (index, skipped) = index_folder(&c.image_dir, &c.embed, g, existing.as_ref())?;
-    index.write(&c.out).with_context(|| format!("writing {}", c.out.display()))?;
+    index
+        .write(&c.out)
+        .with_context(|| format!("writing {}", c.out.display()))?;
     if !g.quiet {
         eprintln!(
             "vop: indexed {} images ({} new, {} skipped) with {} → {}",
@@ -156,14 +187,21 @@ fn retrieve_config(a: &RetrieveArgs, seed: u64, embedder: &str) -> Result<Retrie
         mode: a.mode.parse().map_err(input)?,
         tfidf: !a.no_tfidf,
         epsilon: a.epsilon,
-        epsilon_quantile: a.epsilon_quantile.unwrap_or_else(|| default_quantile(embedder)),
+        epsilon_quantile: a
+            .epsilon_quantile
+            .unwrap_or_else(|| default_quantile(embedder)),
         seed,
         search: a.search.parse().map_err(input)?,
         method: a.method.parse().map_err(input)?,
     })
 }
 
-fn run_retrieval(index: &Index, a: &RetrieveArgs, g: &GlobalArgs, queries: Option<&[usize]>) -> Result<CandidateList> {
+fn run_retrieval(
+    index: &Index,
+    a: &RetrieveArgs,
+    g: &GlobalArgs,
+    queries: Option<&[usize]>,
+) -> Result<CandidateList> {
     let cfg = retrieve_config(a, g.seed, &index.embedder().name)?;
     let n = queries.map_or(index.len(), <[usize]>::len);
     let pb = bar(n, "retrieve", g.quiet);
@@ -179,7 +217,11 @@ fn cmd_retrieve(c: &RetrieveCmd, g: &GlobalArgs) -> Result<()> {
         Some(old) => {
             let old = Index::open(old).map_err(input)?;
             index.check_same_embedder(old.embedder()).map_err(input)?;
-            Some((0..index.len()).filter(|&i| old.position(&index.images()[i].name).is_none()).collect::<Vec<_>>())
+            Some(
+                (0..index.len())
+                    .filter(|&i| old.position(&index.images()[i].name).is_none())
+                    .collect::<Vec<_>>(),
+            )
         }
         None => None,
     };
@@ -189,13 +231,25 @@ fn cmd_retrieve(c: &RetrieveCmd, g: &GlobalArgs) -> Result<()> {
     }
     cands.write(&c.out).map_err(input)?;
     if !g.quiet {
-        eprintln!("vop: {} candidate pairs for {} images → {}", cands.pairs.len(), index.len(), c.out.display());
+        eprintln!(
+            "vop: {} candidate pairs for {} images → {}",
+            cands.pairs.len(),
+            index.len(),
+            c.out.display()
+        );
     }
     Ok(())
 }
 
 fn builder_config(a: &GraphArgs, seed: u64) -> Result<BuilderConfig> {
-    let mut cfg = if a.paper { BuilderConfig::paper(seed) } else { BuilderConfig { seed, ..Default::default() } };
+    let mut cfg = if a.paper {
+        BuilderConfig::paper(seed)
+    } else {
+        BuilderConfig {
+            seed,
+            ..Default::default()
+        }
+    };
     cfg.min_inliers = a.min_inliers;
     cfg.order = a.order.parse().map_err(input)?;
     cfg.early_stop = !a.no_early_stop;
@@ -226,11 +280,19 @@ impl Verifier for Ticking<'_> {
     }
 }
 
-fn run_graph(cands: &CandidateList, images: &Path, out: &Path, a: &GraphArgs, g: &GlobalArgs, skipped: Vec<SkippedEntry>) -> Result<()> {
+fn run_graph(
+    cands: &CandidateList,
+    images: &Path,
+    out: &Path,
+    a: &GraphArgs,
+    g: &GlobalArgs,
+    skipped: Vec<SkippedEntry>,
+) -> Result<()> {
     let cfg = builder_config(a, g.seed)?;
     let mut vcfg = VerifyConfig::default();
     vcfg.ransac.threshold_px = a.ransac_threshold;
     vcfg.features.max_keypoints = a.max_keypoints;
+    vcfg.features.upsample = a.upsample;
     let format = a.format.parse().map_err(input)?;
     let select = a.select.parse().map_err(input)?;
     for n in &cands.names {
@@ -240,7 +302,10 @@ fn run_graph(cands: &CandidateList, images: &Path, out: &Path, a: &GraphArgs, g:
     let verifier: Box<dyn Verifier> = match a.verifier.as_str() {
         "builtin" => {
             if let Some(p) = paths.iter().find(|p| !p.is_file()) {
-                return Err(input(format!("{}: image listed in the candidates does not exist under --images", p.display())));
+                return Err(input(format!(
+                    "{}: image listed in the candidates does not exist under --images",
+                    p.display()
+                )));
             }
             let v = BuiltinVerifier::new(paths.clone(), a.focal, vcfg);
             let pb = bar(paths.len(), "features", g.quiet);
@@ -249,23 +314,43 @@ fn run_graph(cands: &CandidateList, images: &Path, out: &Path, a: &GraphArgs, g:
             Box::new(v)
         }
         "colmap" => {
-            let db = a.colmap_db.as_ref().ok_or_else(|| input("--verifier colmap needs --colmap-db DATABASE"))?;
+            let db = a
+                .colmap_db
+                .as_ref()
+                .ok_or_else(|| input("--verifier colmap needs --colmap-db DATABASE"))?;
             Box::new(ColmapVerifier::open(db, &cands.names, vcfg).map_err(input)?)
         }
         "replay" => {
-            let f = a.replay.as_ref().ok_or_else(|| input("--verifier replay needs --replay FILE"))?;
-            let text = std::fs::read_to_string(f).map_err(|e| input(format!("{}: {e}", f.display())))?;
-            Box::new(ReplayVerifier::parse(&text, &f.display().to_string(), &cands.names).map_err(input)?)
+            let f = a
+                .replay
+                .as_ref()
+                .ok_or_else(|| input("--verifier replay needs --replay FILE"))?;
+            let text =
+                std::fs::read_to_string(f).map_err(|e| input(format!("{}: {e}", f.display())))?;
+            Box::new(
+                ReplayVerifier::parse(&text, &f.display().to_string(), &cands.names)
+                    .map_err(input)?,
+            )
         }
-        other => return Err(input(format!("unknown verifier {other:?} (builtin, colmap, replay)"))),
+        other => {
+            return Err(input(format!(
+                "unknown verifier {other:?} (builtin, colmap, replay)"
+            )))
+        }
     };
-    let ticking = Ticking { inner: verifier.as_ref(), pb: bar(0, "ransac", g.quiet) };
+    let ticking = Ticking {
+        inner: verifier.as_ref(),
+        pb: bar(0, "ransac", g.quiet),
+    };
     ticking.pb.set_length(cands.pairs.len() as u64);
     let build = vop_graph::build(cands, &ticking, &cfg);
     ticking.pb.finish_and_clear();
     for ((x, y), r) in &build.verifications {
         if let Err(e) = r {
-            eprintln!("vop: could not verify {} {}: {e}", cands.names[*x], cands.names[*y]);
+            eprintln!(
+                "vop: could not verify {} {}: {e}",
+                cands.names[*x], cands.names[*y]
+            );
         }
     }
     let pairs = vop_export::pairs::select(cands, Some(&build), select);
@@ -299,7 +384,13 @@ fn run_graph(cands: &CandidateList, images: &Path, out: &Path, a: &GraphArgs, g:
     Ok(())
 }
 
-fn write_database(db: &Path, names: &[String], paths: &[PathBuf], build: &BuildResult, v: &dyn Verifier) -> Result<()> {
+fn write_database(
+    db: &Path,
+    names: &[String],
+    paths: &[PathBuf],
+    build: &BuildResult,
+    v: &dyn Verifier,
+) -> Result<()> {
     let mut imgs = Vec::with_capacity(names.len());
     for (n, p) in names.iter().zip(paths) {
         let feats = v.keypoints(imgs.len());
@@ -307,16 +398,34 @@ fn write_database(db: &Path, names: &[String], paths: &[PathBuf], build: &BuildR
             Some(f) if f.width > 0 => (f.width, f.height),
             _ => image::image_dimensions(p).map_err(|e| input(format!("{}: {e}", p.display())))?,
         };
-        let focal = vop_score::image_io::load_image(p, vop_score::image_io::DEFAULT_MAX_ALLOC_BYTES).ok().and_then(|i| i.focal_px);
-        imgs.push(vop_export::colmap_db::DbImage { name: n.clone(), width: w, height: h, focal_px: focal });
+        let focal =
+            vop_score::image_io::load_image(p, vop_score::image_io::DEFAULT_MAX_ALLOC_BYTES)
+                .ok()
+                .and_then(|i| i.focal_px);
+        imgs.push(vop_export::colmap_db::DbImage {
+            name: n.clone(),
+            width: w,
+            height: h,
+            focal_px: focal,
+        });
     }
     let s = vop_export::colmap_db::create_database(db, &imgs, &|i| v.keypoints(i), build)?;
-    tracing::info!(images = s.images, geometries = s.geometries, "wrote {}", db.display());
+    tracing::info!(
+        images = s.images,
+        geometries = s.geometries,
+        "wrote {}",
+        db.display()
+    );
     Ok(())
 }
 
 #[cfg(feature = "rerun")]
-fn log_rerun(a: &GraphArgs, names: &[String], paths: &[PathBuf], build: &BuildResult) -> Result<()> {
+fn log_rerun(
+    a: &GraphArgs,
+    names: &[String],
+    paths: &[PathBuf],
+    build: &BuildResult,
+) -> Result<()> {
     use vop_export::rerun_log::{log_growth, Sink};
     let mut sinks = Vec::new();
     if let Some(p) = &a.rerun {
@@ -345,10 +454,15 @@ fn log_rerun(a: &GraphArgs, _: &[String], _: &[PathBuf], _: &BuildResult) -> Res
 /// A 160-px JPEG thumbnail for the viewer.
 #[cfg(feature = "rerun")]
 fn thumbnail(p: &Path) -> Option<Vec<u8>> {
-    let img = vop_score::image_io::load_image(p, vop_score::image_io::DEFAULT_MAX_ALLOC_BYTES).ok()?;
+    let img =
+        vop_score::image_io::load_image(p, vop_score::image_io::DEFAULT_MAX_ALLOC_BYTES).ok()?;
     let t = image::DynamicImage::ImageRgb8(img.rgb).thumbnail(160, 160);
     let mut buf = Vec::new();
-    t.write_to(&mut std::io::Cursor::new(&mut buf), image::ImageFormat::Jpeg).ok()?;
+    t.write_to(
+        &mut std::io::Cursor::new(&mut buf),
+        image::ImageFormat::Jpeg,
+    )
+    .ok()?;
     Some(buf)
 }
 
@@ -376,7 +490,10 @@ fn summary(b: &BuildResult, written: usize, out: &Path) {
 fn cmd_graph(c: &GraphCmd, g: &GlobalArgs) -> Result<()> {
     let cands = CandidateList::read(&c.candidates).map_err(input)?;
     if cands.names.len() < 2 {
-        return Err(input(format!("{}: fewer than two images", c.candidates.display())));
+        return Err(input(format!(
+            "{}: fewer than two images",
+            c.candidates.display()
+        )));
     }
     run_graph(&cands, &c.images, &c.out, &c.graph, g, Vec::new())
 }
@@ -391,7 +508,11 @@ fn cmd_pairs(c: &PairsCmd, g: &GlobalArgs) -> Result<()> {
         cands.write(p)?;
     }
     if !g.quiet && !skipped.is_empty() {
-        eprintln!("vop: {} files skipped, continuing with {} images", skipped.len(), index.len());
+        eprintln!(
+            "vop: {} files skipped, continuing with {} images",
+            skipped.len(),
+            index.len()
+        );
     }
     run_graph(&cands, &c.image_dir, &c.out, &c.graph, g, skipped)
 }

@@ -92,7 +92,12 @@ fn check_schema(conn: &Connection, path: &Path) -> Result<()> {
     let want: &[(&str, &[&str])] = &[
         ("images", &["image_id", "name", "camera_id"]),
         ("matches", &["pair_id", "rows", "cols", "data"]),
-        ("two_view_geometries", &["pair_id", "rows", "cols", "data", "config", "F", "E", "H", "qvec", "tvec"]),
+        (
+            "two_view_geometries",
+            &[
+                "pair_id", "rows", "cols", "data", "config", "F", "E", "H", "qvec", "tvec",
+            ],
+        ),
     ];
     for (table, cols) in want {
         let mut st = conn
@@ -115,7 +120,12 @@ fn check_schema(conn: &Connection, path: &Path) -> Result<()> {
     Ok(())
 }
 
-fn write_geometry(tx: &rusqlite::Transaction, id_a: i64, id_b: i64, v: &Verification) -> rusqlite::Result<()> {
+fn write_geometry(
+    tx: &rusqlite::Transaction,
+    id_a: i64,
+    id_b: i64,
+    v: &Verification,
+) -> rusqlite::Result<()> {
     let (pid, swapped) = pair_id(id_a, id_b);
     let mut data = Vec::with_capacity(v.inlier_matches.len() * 8);
     for m in &v.inlier_matches {
@@ -125,33 +135,42 @@ fn write_geometry(tx: &rusqlite::Transaction, id_a: i64, id_b: i64, v: &Verifica
     }
     let rows = v.inlier_matches.len() as i64;
     // F maps a → b; swapping the images transposes it.
-    let f = v.f.map(|f| if swapped { [f[0], f[3], f[6], f[1], f[4], f[7], f[2], f[5], f[8]] } else { f });
-    let e = v.e.map(|e| if swapped { [e[0], e[3], e[6], e[1], e[4], e[7], e[2], e[5], e[8]] } else { e });
-    let ident = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0];
+    let f = v.f.map(|f| {
+        if swapped {
+            [f[0], f[3], f[6], f[1], f[4], f[7], f[2], f[5], f[8]]
+        } else {
+            f
+        }
+    });
+    let e = v.e.map(|e| {
+        if swapped {
+            [e[0], e[3], e[6], e[1], e[4], e[7], e[2], e[5], e[8]]
+        } else {
+            e
+        }
+    });
+    // Written as UNCALIBRATED with F, as COLMAP's own matcher does; no relative pose (qvec/tvec
+    // NULL): the mapper estimates it. A stored identity pose would be taken as zero baseline.
     tx.execute(
         "INSERT OR REPLACE INTO matches (pair_id, rows, cols, data) VALUES (?1, ?2, 2, ?3)",
         params![pid, rows, data],
     )?;
-    // Written as UNCALIBRATED with F (and E when known): the mapper re-estimates the relative pose.
     tx.execute(
         "INSERT OR REPLACE INTO two_view_geometries (pair_id, rows, cols, data, config, F, E, H, qvec, tvec) \
-         VALUES (?1, ?2, 2, ?3, ?4, ?5, ?6, ?7, ?8, ?9)",
+         VALUES (?1, ?2, 2, ?3, ?4, ?5, ?6, NULL, NULL, NULL)",
         params![
             pid,
             rows,
             data,
             i64::from(if rows > 0 { config_type::UNCALIBRATED } else { config_type::DEGENERATE }),
-            f64_blob(&f.unwrap_or([0.0; 9])),
-            f64_blob(&e.unwrap_or([0.0; 9])),
-            f64_blob(&ident),
-            f64_blob(&[1.0, 0.0, 0.0, 0.0]),
-            f64_blob(&[0.0, 0.0, 0.0]),
+            f.map(|f| f64_blob(&f)),
+            e.map(|e| f64_blob(&e)),
         ],
     )?;
     Ok(())
 }
 
-fn graph_verifications<'a>(build: &'a BuildResult) -> Vec<(usize, usize, &'a Verification)> {
+fn graph_verifications(build: &BuildResult) -> Vec<(usize, usize, &Verification)> {
     build
         .edges()
         .filter_map(|e| match build.verifications.get(&(e.a, e.b)) {
@@ -170,24 +189,35 @@ pub fn add_verified(path: &Path, names: &[String], build: &BuildResult) -> Resul
     }
     let mut conn = Connection::open_with_flags(path, rusqlite::OpenFlags::SQLITE_OPEN_READ_WRITE)
         .map_err(|e| db_err(path, e))?;
-    conn.busy_timeout(std::time::Duration::from_millis(500)).map_err(|e| db_err(path, e))?;
+    conn.busy_timeout(std::time::Duration::from_millis(500))
+        .map_err(|e| db_err(path, e))?;
     check_schema(&conn, path)?;
     let mut ids = Vec::with_capacity(names.len());
     for n in names {
         let id: i64 = conn
-            .query_row("SELECT image_id FROM images WHERE name = ?1", [n], |r| r.get(0))
+            .query_row("SELECT image_id FROM images WHERE name = ?1", [n], |r| {
+                r.get(0)
+            })
             .map_err(|_| db_err(path, format!("image {n} is not in the database")))?;
         ids.push(id);
     }
     let tx = conn
         .transaction_with_behavior(rusqlite::TransactionBehavior::Immediate)
-        .map_err(|e| db_err(path, format!("cannot lock for writing (in use by another process?): {e}")))?;
+        .map_err(|e| {
+            db_err(
+                path,
+                format!("cannot lock for writing (in use by another process?): {e}"),
+            )
+        })?;
     let vs = graph_verifications(build);
     for &(a, b, v) in &vs {
         write_geometry(&tx, ids[a], ids[b], v).map_err(|e| db_err(path, e))?;
     }
     tx.commit().map_err(|e| db_err(path, e))?;
-    Ok(DbSummary { images: 0, geometries: vs.len() })
+    Ok(DbSummary {
+        images: 0,
+        geometries: vs.len(),
+    })
 }
 
 /// Creates a complete COLMAP database at `path` from vop's features (`features(i)` for image
@@ -198,7 +228,10 @@ pub fn create_database(
     features: &dyn Fn(usize) -> Option<Arc<Features>>,
     build: &BuildResult,
 ) -> Result<DbSummary> {
-    let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    let dir = path
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
     let tmp = tempfile::Builder::new()
         .prefix(".vop-db-")
         .suffix(".db")
@@ -211,25 +244,53 @@ pub fn create_database(
         for (i, img) in images.iter().enumerate() {
             vop_score::candidates::check_name(&img.name)?;
             let id = (i + 1) as i64;
-            let f = img.focal_px.unwrap_or(1.2 * f64::from(img.width.max(img.height)));
-            let params_blob = f64_blob(&[f, f64::from(img.width) / 2.0, f64::from(img.height) / 2.0, 0.0]);
+            let f = img
+                .focal_px
+                .unwrap_or(1.2 * f64::from(img.width.max(img.height)));
+            let params_blob = f64_blob(&[
+                f,
+                f64::from(img.width) / 2.0,
+                f64::from(img.height) / 2.0,
+                0.0,
+            ]);
             let insert = || -> rusqlite::Result<()> {
                 tx.execute(
                     "INSERT INTO cameras (camera_id, model, width, height, params, prior_focal_length) VALUES (?1, ?2, ?3, ?4, ?5, ?6)",
                     params![id, SIMPLE_RADIAL, img.width, img.height, params_blob, i64::from(img.focal_px.is_some())],
                 )?;
-                tx.execute("INSERT INTO rigs (rig_id, ref_sensor_id, ref_sensor_type) VALUES (?1, ?1, ?2)", params![id, SENSOR_CAMERA])?;
-                tx.execute("INSERT INTO images (image_id, name, camera_id) VALUES (?1, ?2, ?1)", params![id, img.name])?;
-                tx.execute("INSERT INTO frames (frame_id, rig_id) VALUES (?1, ?1)", params![id])?;
+                tx.execute(
+                    "INSERT INTO rigs (rig_id, ref_sensor_id, ref_sensor_type) VALUES (?1, ?1, ?2)",
+                    params![id, SENSOR_CAMERA],
+                )?;
+                tx.execute(
+                    "INSERT INTO images (image_id, name, camera_id) VALUES (?1, ?2, ?1)",
+                    params![id, img.name],
+                )?;
+                tx.execute(
+                    "INSERT INTO frames (frame_id, rig_id) VALUES (?1, ?1)",
+                    params![id],
+                )?;
                 tx.execute(
                     "INSERT INTO frame_data (frame_id, data_id, sensor_id, sensor_type) VALUES (?1, ?1, ?1, ?2)",
                     params![id, SENSOR_CAMERA],
                 )?;
                 let feats = features(i).unwrap_or_default();
-                let kp: Vec<u8> = feats.keypoints.iter().flat_map(|k| [k.x, k.y]).flat_map(f32::to_le_bytes).collect();
-                let desc: Vec<u8> = feats.descriptors.iter().map(|&d| (d * 512.0).round().clamp(0.0, 255.0) as u8).collect();
+                let kp: Vec<u8> = feats
+                    .keypoints
+                    .iter()
+                    .flat_map(|k| [k.x, k.y])
+                    .flat_map(f32::to_le_bytes)
+                    .collect();
+                let desc: Vec<u8> = feats
+                    .descriptors
+                    .iter()
+                    .map(|&d| (d * 512.0).round().clamp(0.0, 255.0) as u8)
+                    .collect();
                 let n = feats.keypoints.len() as i64;
-                tx.execute("INSERT INTO keypoints (image_id, rows, cols, data) VALUES (?1, ?2, 2, ?3)", params![id, n, kp])?;
+                tx.execute(
+                    "INSERT INTO keypoints (image_id, rows, cols, data) VALUES (?1, ?2, 2, ?3)",
+                    params![id, n, kp],
+                )?;
                 tx.execute(
                     "INSERT INTO descriptors (image_id, type, rows, cols, data) VALUES (?1, 0, ?2, ?3, ?4)",
                     params![id, n, DESC_DIM as i64, desc],
@@ -269,10 +330,13 @@ mod tests {
         let d = tempfile::tempdir().unwrap();
         let p = d.path().join("other.db");
         let c = Connection::open(&p).unwrap();
-        c.execute_batch("CREATE TABLE images (id INTEGER, title TEXT);").unwrap();
+        c.execute_batch("CREATE TABLE images (id INTEGER, title TEXT);")
+            .unwrap();
         drop(c);
         let before = std::fs::read(&p).unwrap();
-        let e = add_verified(&p, &[], &BuildResult::default()).unwrap_err().to_string();
+        let e = add_verified(&p, &[], &BuildResult::default())
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("other.db") && e.contains("schema"), "{e}");
         assert_eq!(std::fs::read(&p).unwrap(), before);
     }
@@ -283,10 +347,15 @@ mod tests {
         let p = d.path().join("db.db");
         let c = Connection::open(&p).unwrap();
         c.execute_batch(SCHEMA).unwrap();
-        c.execute("INSERT INTO cameras VALUES (1, 2, 10, 10, NULL, 0)", []).unwrap();
-        c.execute("INSERT INTO images VALUES (1, 'a.jpg', 1)", []).unwrap();
-        c.execute_batch("BEGIN EXCLUSIVE; INSERT INTO matches VALUES (5, 0, 2, NULL);").unwrap();
-        let e = add_verified(&p, &["a.jpg".into()], &BuildResult::default()).unwrap_err().to_string();
+        c.execute("INSERT INTO cameras VALUES (1, 2, 10, 10, NULL, 0)", [])
+            .unwrap();
+        c.execute("INSERT INTO images VALUES (1, 'a.jpg', 1)", [])
+            .unwrap();
+        c.execute_batch("BEGIN EXCLUSIVE; INSERT INTO matches VALUES (5, 0, 2, NULL);")
+            .unwrap();
+        let e = add_verified(&p, &["a.jpg".into()], &BuildResult::default())
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("db.db"), "{e}");
         c.execute_batch("ROLLBACK").unwrap();
     }

@@ -52,15 +52,23 @@ impl std::str::FromStr for PairSelection {
             "candidates" => Ok(PairSelection::Candidates),
             "verified" => Ok(PairSelection::Verified),
             "verified-densified" => Ok(PairSelection::VerifiedDensified),
-            _ => Err(format!("unknown selection {s:?} (candidates, verified, verified-densified)")),
+            _ => Err(format!(
+                "unknown selection {s:?} (candidates, verified, verified-densified)"
+            )),
         }
     }
 }
 
 /// The directed pairs of a selection, in a deterministic order.
-pub fn select(cands: &CandidateList, build: Option<&BuildResult>, sel: PairSelection) -> Vec<(usize, usize)> {
+pub fn select(
+    cands: &CandidateList,
+    build: Option<&BuildResult>,
+    sel: PairSelection,
+) -> Vec<(usize, usize)> {
     match (sel, build) {
-        (PairSelection::Candidates, _) | (_, None) => cands.pairs.iter().map(|c| (c.query, c.db)).collect(),
+        (PairSelection::Candidates, _) | (_, None) => {
+            cands.pairs.iter().map(|c| (c.query, c.db)).collect()
+        }
         (PairSelection::Verified, Some(b)) => b.tree_edges.iter().map(|e| (e.a, e.b)).collect(),
         (PairSelection::VerifiedDensified, Some(b)) => b.edges().map(|e| (e.a, e.b)).collect(),
     }
@@ -81,7 +89,12 @@ pub fn normalise(pairs: &[(usize, usize)], format: PairFormat) -> Vec<(usize, us
 }
 
 /// Writes `pairs` (positions into `names`) atomically; refuses unexpressible names first.
-pub fn write_pairs(path: &Path, names: &[String], pairs: &[(usize, usize)], format: PairFormat) -> Result<usize> {
+pub fn write_pairs(
+    path: &Path,
+    names: &[String],
+    pairs: &[(usize, usize)],
+    format: PairFormat,
+) -> Result<usize> {
     let pairs = normalise(pairs, format);
     for &(a, b) in &pairs {
         check_name(&names[a])?;
@@ -104,20 +117,35 @@ mod tests {
     fn colmap_merges_directions_hloc_keeps_them() {
         let p = [(0, 1), (1, 0), (0, 0), (2, 1), (0, 1)];
         assert_eq!(normalise(&p, PairFormat::Colmap), vec![(0, 1), (2, 1)]);
-        assert_eq!(normalise(&p, PairFormat::Hloc), vec![(0, 1), (1, 0), (2, 1)]);
+        assert_eq!(
+            normalise(&p, PairFormat::Hloc),
+            vec![(0, 1), (1, 0), (2, 1)]
+        );
     }
 
     #[test]
     fn written_file_reads_back_and_spaces_are_refused() {
         let d = tempfile::tempdir().unwrap();
-        let names: Vec<String> = ["a.jpg", "sub/b.jpg", "c d.jpg"].iter().map(|s| s.to_string()).collect();
+        let names: Vec<String> = ["a.jpg", "sub/b.jpg", "c d.jpg"]
+            .iter()
+            .map(|s| s.to_string())
+            .collect();
         let f = d.path().join("pairs.txt");
-        assert_eq!(write_pairs(&f, &names, &[(0, 1), (1, 0)], PairFormat::Colmap).unwrap(), 1);
+        assert_eq!(
+            write_pairs(&f, &names, &[(0, 1), (1, 0)], PairFormat::Colmap).unwrap(),
+            1
+        );
         assert_eq!(std::fs::read_to_string(&f).unwrap(), "a.jpg sub/b.jpg\n");
         let back = CandidateList::read(&f).unwrap();
         assert_eq!(back.names, ["a.jpg", "sub/b.jpg"]);
-        let e = write_pairs(&f, &names, &[(0, 2)], PairFormat::Colmap).unwrap_err().to_string();
+        let e = write_pairs(&f, &names, &[(0, 2)], PairFormat::Colmap)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("c d.jpg"), "{e}");
-        assert_eq!(std::fs::read_to_string(&f).unwrap(), "a.jpg sub/b.jpg\n", "old file intact");
+        assert_eq!(
+            std::fs::read_to_string(&f).unwrap(),
+            "a.jpg sub/b.jpg\n",
+            "old file intact"
+        );
     }
 }

@@ -110,7 +110,10 @@ impl Report {
             } else {
                 let mut images: Vec<String> = c.iter().map(|&i| names[i].clone()).collect();
                 images.sort();
-                scenes.push(Scene { size: c.len(), images });
+                scenes.push(Scene {
+                    size: c.len(),
+                    images,
+                });
             }
         }
         singletons.sort();
@@ -119,7 +122,12 @@ impl Report {
             .iter()
             .map(|e| (e, "tree"))
             .chain(build.extra_edges.iter().map(|e| (e, "extra")))
-            .map(|(e, kind)| OutputEdge { a: names[e.a].clone(), b: names[e.b].clone(), inliers: e.inliers, kind })
+            .map(|(e, kind)| OutputEdge {
+                a: names[e.a].clone(),
+                b: names[e.b].clone(),
+                inliers: e.inliers,
+                kind,
+            })
             .collect();
         let processed = build
             .processed
@@ -153,7 +161,8 @@ impl Report {
 
     /// Writes the report atomically as pretty JSON.
     pub fn write(&self, path: &Path) -> Result<()> {
-        let text = serde_json::to_string_pretty(self).map_err(|e| vop_score::ScoreError::Invalid(e.to_string()))?;
+        let text = serde_json::to_string_pretty(self)
+            .map_err(|e| vop_score::ScoreError::Invalid(e.to_string()))?;
         write_string_atomic(path, &text)?;
         Ok(())
     }

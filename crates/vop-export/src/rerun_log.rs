@@ -39,7 +39,11 @@ fn colour(component: usize) -> rerun::Color {
         _ => (c, 0.0, x),
     };
     let m = v - c;
-    rerun::Color::from_rgb(((r + m) * 255.0) as u8, ((g + m) * 255.0) as u8, ((b + m) * 255.0) as u8)
+    rerun::Color::from_rgb(
+        ((r + m) * 255.0) as u8,
+        ((g + m) * 255.0) as u8,
+        ((b + m) * 255.0) as u8,
+    )
 }
 
 fn err(e: impl std::fmt::Display) -> ExportError {
@@ -61,8 +65,11 @@ pub fn log_growth(
     };
     for (i, n) in names.iter().enumerate() {
         if let Some(jpeg) = thumbnail(i) {
-            rec.log_static(format!("images/{n}"), &rerun::EncodedImage::from_file_contents(jpeg))
-                .map_err(err)?;
+            rec.log_static(
+                format!("images/{n}"),
+                &rerun::EncodedImage::from_file_contents(jpeg),
+            )
+            .map_err(err)?;
         }
     }
     let mut uf = singleton_labels(names.len());
@@ -82,9 +89,16 @@ pub fn log_growth(
                 .with_colors(labels.iter().map(|&l| colour(l))),
         )
         .map_err(err)?;
-        rec.log("stats/components", &rerun::Scalars::single(sizes.len() as f64)).map_err(err)?;
-        rec.log("stats/max_component", &rerun::Scalars::single(*sizes.values().max().unwrap_or(&0) as f64))
-            .map_err(err)?;
+        rec.log(
+            "stats/components",
+            &rerun::Scalars::single(sizes.len() as f64),
+        )
+        .map_err(err)?;
+        rec.log(
+            "stats/max_component",
+            &rerun::Scalars::single(*sizes.values().max().unwrap_or(&0) as f64),
+        )
+        .map_err(err)?;
         Ok(())
     };
     rec.set_time_sequence("step", 0);
@@ -106,15 +120,23 @@ pub fn log_growth(
             Outcome::Repeated | Outcome::GaveUp => {}
         }
         step_nodes(&rec, &mut uf)?;
-        rec.log("graph/accepted", &rerun::GraphEdges::new(accepted.clone()).with_undirected_edges())
-            .map_err(err)?;
+        rec.log(
+            "graph/accepted",
+            &rerun::GraphEdges::new(accepted.clone()).with_undirected_edges(),
+        )
+        .map_err(err)?;
         rec.log(
             "graph/failed",
             &rerun::GraphEdges::new(failed.clone()).with_undirected_edges(),
         )
         .map_err(err)?;
-        rec.log("stats/skipped", &rerun::Scalars::single(skipped as f64)).map_err(err)?;
-        rec.log("stats/ransac_failed", &rerun::Scalars::single(n_failed as f64)).map_err(err)?;
+        rec.log("stats/skipped", &rerun::Scalars::single(skipped as f64))
+            .map_err(err)?;
+        rec.log(
+            "stats/ransac_failed",
+            &rerun::Scalars::single(n_failed as f64),
+        )
+        .map_err(err)?;
     }
     rec.flush_blocking().map_err(err)?;
     Ok(())
@@ -134,6 +156,11 @@ fn find(uf: &mut [usize], mut i: usize) -> usize {
 }
 
 /// Convenience: save to `path`.
-pub fn save_growth(path: &Path, names: &[String], build: &BuildResult, thumbnail: &dyn Fn(usize) -> Option<Vec<u8>>) -> Result<()> {
+pub fn save_growth(
+    path: &Path,
+    names: &[String],
+    build: &BuildResult,
+    thumbnail: &dyn Fn(usize) -> Option<Vec<u8>>,
+) -> Result<()> {
     log_growth(&Sink::File(path.to_path_buf()), names, build, thumbnail)
 }

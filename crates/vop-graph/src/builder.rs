@@ -248,7 +248,7 @@ fn sequence(cands: &CandidateList, cfg: &BuilderConfig) -> Vec<Step> {
         }
     }
     for v in &mut by_query {
-        v.sort_by(|x, y| x.0.cmp(&y.0));
+        v.sort_by_key(|x| x.0);
     }
     let max_rank = by_query.iter().map(|v| v.len()).max().unwrap_or(0);
     let max_rank = cfg.max_rank.map_or(max_rank, |m| m.min(max_rank));
@@ -259,7 +259,12 @@ fn sequence(cands: &CandidateList, cfg: &BuilderConfig) -> Vec<Step> {
         let mut round: Vec<Step> = queries
             .iter()
             .filter_map(|&q| {
-                by_query[q].get(r).map(|&(rank, db, score)| Step { a: q, b: db, rank, score })
+                by_query[q].get(r).map(|&(rank, db, score)| Step {
+                    a: q,
+                    b: db,
+                    rank,
+                    score,
+                })
             })
             .collect();
         if cfg.order == VisitOrder::Score {
@@ -272,10 +277,18 @@ fn sequence(cands: &CandidateList, cfg: &BuilderConfig) -> Vec<Step> {
 
 type Cache = BTreeMap<(usize, usize), Result<Verification, String>>;
 
-fn verify_all(verifier: &dyn Verifier, pairs: &[(usize, usize)], seed: u64) -> Vec<Result<Verification, String>> {
+fn verify_all(
+    verifier: &dyn Verifier,
+    pairs: &[(usize, usize)],
+    seed: u64,
+) -> Vec<Result<Verification, String>> {
     pairs
         .par_iter()
-        .map(|&(a, b)| verifier.verify(a, b, pair_seed(seed, a, b)).map_err(|e| e.to_string()))
+        .map(|&(a, b)| {
+            verifier
+                .verify(a, b, pair_seed(seed, a, b))
+                .map_err(|e| e.to_string())
+        })
         .collect()
 }
 
@@ -293,7 +306,11 @@ pub fn build(cands: &CandidateList, verifier: &dyn Verifier, cfg: &BuilderConfig
     let st = &mut res.stats;
     st.images = n;
     st.candidate_edges = seq.len();
-    st.naive_ransacs = seq.iter().map(|s| key(s.a, s.b)).collect::<HashSet<_>>().len();
+    st.naive_ransacs = seq
+        .iter()
+        .map(|s| key(s.a, s.b))
+        .collect::<HashSet<_>>()
+        .len();
     let window = cfg.window.max(1);
     let gave_up = |f: &[usize], q: usize| cfg.max_failures > 0 && f[q] >= cfg.max_failures;
     let mut i = 0;
@@ -306,7 +323,11 @@ pub fn build(cands: &CandidateList, verifier: &dyn Verifier, cfg: &BuilderConfig
         let mut todo = Vec::new();
         for s in &seq[i..end] {
             let k = key(s.a, s.b);
-            if uf.find(s.a) != uf.find(s.b) && !cache.contains_key(&k) && !gave_up(&fails_in_row, s.a) && !todo.contains(&k) {
+            if uf.find(s.a) != uf.find(s.b)
+                && !cache.contains_key(&k)
+                && !gave_up(&fails_in_row, s.a)
+                && !todo.contains(&k)
+            {
                 todo.push(k);
             }
         }
@@ -350,7 +371,11 @@ pub fn build(cands: &CandidateList, verifier: &dyn Verifier, cfg: &BuilderConfig
                             size[root] = merged;
                             components -= 1;
                             fails_in_row[s.a] = 0;
-                            res.tree_edges.push(GraphEdge { a: k.0, b: k.1, inliers: v.inliers });
+                            res.tree_edges.push(GraphEdge {
+                                a: k.0,
+                                b: k.1,
+                                inliers: v.inliers,
+                            });
                             Outcome::Accepted
                         }
                     }
@@ -367,7 +392,15 @@ pub fn build(cands: &CandidateList, verifier: &dyn Verifier, cfg: &BuilderConfig
                 Outcome::Error => st.errors += 1,
             }
             st.curve.push(components);
-            res.processed.push(ProcessedEdge { a: s.a, b: s.b, rank: s.rank, score: s.score, outcome, inliers, components });
+            res.processed.push(ProcessedEdge {
+                a: s.a,
+                b: s.b,
+                rank: s.rank,
+                score: s.score,
+                outcome,
+                inliers,
+                components,
+            });
         }
         st.speculative_wasted += fresh.iter().filter(|k| !used.contains(k)).count();
         i = end;
@@ -423,7 +456,11 @@ fn densify(
                 None => true,
             })
             .collect();
-        let mut todo: Vec<(usize, usize)> = wave.iter().map(|&(q, d)| key(q, d)).filter(|k| !cache.contains_key(k)).collect();
+        let mut todo: Vec<(usize, usize)> = wave
+            .iter()
+            .map(|&(q, d)| key(q, d))
+            .filter(|k| !cache.contains_key(k))
+            .collect();
         todo.sort();
         todo.dedup();
         let results = verify_all(verifier, &todo, cfg.seed);
@@ -440,7 +477,11 @@ fn densify(
                 if v.inliers > cfg.min_inliers {
                     have.insert(k);
                     added[q] += 1;
-                    res.extra_edges.push(GraphEdge { a: k.0, b: k.1, inliers: v.inliers });
+                    res.extra_edges.push(GraphEdge {
+                        a: k.0,
+                        b: k.1,
+                        inliers: v.inliers,
+                    });
                 }
             }
         }
@@ -459,7 +500,12 @@ mod tests {
             names: (0..n).map(|i| format!("i{i}")).collect(),
             pairs: pairs
                 .iter()
-                .map(|&(q, d, rank)| Candidate { query: q, db: d, score: 1.0 / rank as f32, rank })
+                .map(|&(q, d, rank)| Candidate {
+                    query: q,
+                    db: d,
+                    score: 1.0 / rank as f32,
+                    rank,
+                })
                 .collect(),
             settings: serde_json::Value::Null,
         }
@@ -473,7 +519,19 @@ mod tests {
     fn hand_made_sequence_of_skips_and_verifications() {
         // 4 images. Rank 1: 0→1 (ok), 1→0 (same comp: skip), 2→3 (fails), 3→2 (repeated).
         // Rank 2: 0→2 (ok, joins {0,1} and {2}), 1→3 (ok, joins 3), then everything is one.
-        let cands = list(4, &[(0, 1, 1), (1, 0, 1), (2, 3, 1), (3, 2, 1), (0, 2, 2), (1, 3, 2), (2, 0, 2), (3, 1, 2)]);
+        let cands = list(
+            4,
+            &[
+                (0, 1, 1),
+                (1, 0, 1),
+                (2, 3, 1),
+                (3, 2, 1),
+                (0, 2, 2),
+                (1, 3, 2),
+                (2, 0, 2),
+                (3, 1, 2),
+            ],
+        );
         let v = replay(&[((0, 1), 50), ((2, 3), 5), ((0, 2), 30), ((1, 3), 11)]);
         let mut cfg = BuilderConfig::paper(0);
         cfg.order = VisitOrder::Score; // equal scores within a round → query order 0,1,2,3
@@ -507,21 +565,62 @@ mod tests {
     #[test]
     fn separate_scenes_stay_apart_and_densify_within() {
         // Scene A = {0,1,2}, scene B = {3,4}; one cross candidate 2→3 fails.
-        let cands = list(5, &[(0, 1, 1), (1, 2, 1), (2, 3, 1), (3, 4, 1), (4, 3, 1), (0, 2, 2), (2, 0, 2), (3, 2, 2)]);
+        let cands = list(
+            5,
+            &[
+                (0, 1, 1),
+                (1, 2, 1),
+                (2, 3, 1),
+                (3, 4, 1),
+                (4, 3, 1),
+                (0, 2, 2),
+                (2, 0, 2),
+                (3, 2, 2),
+            ],
+        );
         let v = replay(&[((0, 1), 40), ((1, 2), 40), ((3, 4), 40), ((0, 2), 25)]);
         let mut cfg = BuilderConfig::paper(3);
         cfg.extra = 2;
         let r = build(&cands, &v, &cfg);
         assert_eq!(r.components, vec![vec![0, 1, 2], vec![3, 4]]);
-        assert_eq!(r.extra_edges, vec![GraphEdge { a: 0, b: 2, inliers: 25 }]);
-        assert!(r.edges().all(|e| (e.a < 3) == (e.b < 3)), "no edge across scenes");
+        assert_eq!(
+            r.extra_edges,
+            vec![GraphEdge {
+                a: 0,
+                b: 2,
+                inliers: 25
+            }]
+        );
+        assert!(
+            r.edges().all(|e| (e.a < 3) == (e.b < 3)),
+            "no edge across scenes"
+        );
     }
 
     #[test]
     fn bridge_rule_rejects_a_single_strong_cross_edge() {
         // Two chains of 4; the only link between them (3→4) has 40 inliers.
-        let cands = list(8, &[(0, 1, 1), (1, 2, 1), (2, 3, 1), (4, 5, 1), (5, 6, 1), (6, 7, 1), (3, 4, 2)]);
-        let v = replay(&[((0, 1), 60), ((1, 2), 60), ((2, 3), 60), ((4, 5), 60), ((5, 6), 60), ((6, 7), 60), ((3, 4), 40)]);
+        let cands = list(
+            8,
+            &[
+                (0, 1, 1),
+                (1, 2, 1),
+                (2, 3, 1),
+                (4, 5, 1),
+                (5, 6, 1),
+                (6, 7, 1),
+                (3, 4, 2),
+            ],
+        );
+        let v = replay(&[
+            ((0, 1), 60),
+            ((1, 2), 60),
+            ((2, 3), 60),
+            ((4, 5), 60),
+            ((5, 6), 60),
+            ((6, 7), 60),
+            ((3, 4), 40),
+        ]);
         let mut cfg = BuilderConfig::paper(0);
         cfg.order = VisitOrder::Score;
         cfg.bridge_min_size = 3;
@@ -530,13 +629,20 @@ mod tests {
         assert_eq!(r.stats.bridge_rejected, 1);
         assert_eq!(r.components.len(), 2);
         cfg.bridge_min_size = 0;
-        assert_eq!(build(&cands, &v, &cfg).components.len(), 1, "without the rule it merges");
+        assert_eq!(
+            build(&cands, &v, &cfg).components.len(),
+            1,
+            "without the rule it merges"
+        );
     }
 
     #[test]
     fn failure_bound_stops_hopeless_queries() {
         // Image 0 is unrelated; all its candidates fail.
-        let pairs: Vec<_> = (1..6).map(|d| (0, d, d)).chain([(1, 2, 1), (2, 3, 1), (3, 4, 1), (4, 5, 1)]).collect();
+        let pairs: Vec<_> = (1..6)
+            .map(|d| (0, d, d))
+            .chain([(1, 2, 1), (2, 3, 1), (3, 4, 1), (4, 5, 1)])
+            .collect();
         let cands = list(6, &pairs);
         let v = replay(&[((1, 2), 50), ((2, 3), 50), ((3, 4), 50), ((4, 5), 50)]);
         let mut cfg = BuilderConfig::paper(1);

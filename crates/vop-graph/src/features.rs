@@ -15,10 +15,13 @@ pub struct FeatureConfig {
     pub max_side: u32,
     /// Keep at most this many keypoints (strongest DoG response). Default 2048.
     pub max_keypoints: usize,
-    /// DoG contrast threshold (Lowe: 0.04 over 3 scales). Default 0.04.
+    /// DoG contrast threshold (Lowe: 0.04; COLMAP: 0.02). Default 0.02.
     pub contrast_threshold: f32,
     /// Edge threshold r on the Hessian ratio. Default 10.
     pub edge_threshold: f32,
+    /// Start the pyramid at twice the resolution (Lowe's and COLMAP's first octave −1): about
+    /// three times more small-scale keypoints, at about four times the extraction cost. Default false.
+    pub upsample: bool,
 }
 
 impl Default for FeatureConfig {
@@ -26,8 +29,9 @@ impl Default for FeatureConfig {
         FeatureConfig {
             max_side: 1024,
             max_keypoints: 2048,
-            contrast_threshold: 0.04,
+            contrast_threshold: 0.02,
             edge_threshold: 10.0,
+            upsample: false,
         }
     }
 }
@@ -143,7 +147,9 @@ fn gray_plane(rgb: &RgbImage, max_side: u32) -> (Plane, f32) {
             for dy in 0..f {
                 for dx in 0..f {
                     let i = ((y * f + dy) * w0 + x * f + dx) * 3;
-                    acc += 0.299 * f32::from(raw[i]) + 0.587 * f32::from(raw[i + 1]) + 0.114 * f32::from(raw[i + 2]);
+                    acc += 0.299 * f32::from(raw[i])
+                        + 0.587 * f32::from(raw[i + 1])
+                        + 0.114 * f32::from(raw[i + 2]);
                 }
             }
             v[y * w + x] = acc / (255.0 * (f * f) as f32);
@@ -157,10 +163,34 @@ struct Octave {
     dog: Vec<Plane>,
 }
 
-fn build_octaves(base: Plane) -> Vec<Octave> {
+/// Bilinear 2× upsampling; output pixel centre (x + 0.5)/2 − 0.5 in input coordinates.
+fn upsample(p: &Plane) -> Plane {
+    let (w, h) = (p.w * 2, p.h * 2);
+    let mut v = vec![0f32; w * h];
+    for y in 0..h {
+        let sy = ((y as f32 + 0.5) / 2.0 - 0.5).clamp(0.0, (p.h - 1) as f32);
+        let (y0, fy) = (sy.floor() as usize, sy - sy.floor());
+        let y1 = (y0 + 1).min(p.h - 1);
+        for x in 0..w {
+            let sx = ((x as f32 + 0.5) / 2.0 - 0.5).clamp(0.0, (p.w - 1) as f32);
+            let (x0, fx) = (sx.floor() as usize, sx - sx.floor());
+            let x1 = (x0 + 1).min(p.w - 1);
+            let top = p.at(x0, y0) * (1.0 - fx) + p.at(x1, y0) * fx;
+            let bot = p.at(x0, y1) * (1.0 - fx) + p.at(x1, y1) * fx;
+            v[y * w + x] = top * (1.0 - fy) + bot * fy;
+        }
+    }
+    Plane { w, h, v }
+}
+
+/// `assumed_blur`: blur already in `base` (0.5 for a camera image, 1.0 after 2× upsampling).
+fn build_octaves(base: Plane, assumed_blur: f32) -> Vec<Octave> {
     let k = 2f32.powf(1.0 / SCALES as f32);
     let mut octaves = Vec::new();
-    let mut first = blur(&base, (SIGMA0 * SIGMA0 - 0.25).sqrt());
+    let mut first = blur(
+        &base,
+        (SIGMA0 * SIGMA0 - assumed_blur * assumed_blur).sqrt(),
+    );
     while first.w >= 24 && first.h >= 24 {
         let mut gauss = vec![first.clone()];
         for s in 1..SCALES + 3 {
@@ -186,8 +216,13 @@ fn build_octaves(base: Plane) -> Vec<Octave> {
 
 /// Detects and describes features in `rgb`.
 pub fn extract(rgb: &RgbImage, cfg: &FeatureConfig) -> Features {
-    let (base, scale_to_orig) = gray_plane(rgb, cfg.max_side);
-    let octaves = build_octaves(base);
+    let (plane, plane_to_orig) = gray_plane(rgb, cfg.max_side);
+    let (base, assumed_blur, scale_to_orig) = if cfg.upsample && plane.w >= 2 && plane.h >= 2 {
+        (upsample(&plane), 1.0, plane_to_orig / 2.0)
+    } else {
+        (plane, 0.5, plane_to_orig)
+    };
+    let octaves = build_octaves(base, assumed_blur);
     let thr = 0.5 * cfg.contrast_threshold / SCALES as f32;
     let mut kps: Vec<(Keypoint, usize, usize, f32, f32, f32)> = Vec::new(); // kp, octave, scale idx, ox, oy, σ_oct
     for (o, oct) in octaves.iter().enumerate() {
@@ -216,9 +251,12 @@ pub fn extract(rgb: &RgbImage, cfg: &FeatureConfig) -> Features {
                 .collect();
             for (x, y, si, resp) in found {
                 let sigma_oct = SIGMA0 * 2f32.powf(si / SCALES as f32);
+                // Octave pixel x samples base pixel x·2^o (decimation keeps even pixels), whose
+                // centre is at x·2^o + 0.5 in base coordinates; `scale_to_orig` maps base to
+                // original pixel units (area downscale ×f, upsampling ×½).
                 let kp = Keypoint {
-                    x: (x + 0.5) * octave_scale * scale_to_orig,
-                    y: (y + 0.5) * octave_scale * scale_to_orig,
+                    x: (x * octave_scale + 0.5) * scale_to_orig,
+                    y: (y * octave_scale + 0.5) * scale_to_orig,
                     scale: sigma_oct * octave_scale * scale_to_orig,
                     orientation: 0.0,
                     response: resp,
@@ -228,7 +266,12 @@ pub fn extract(rgb: &RgbImage, cfg: &FeatureConfig) -> Features {
         }
     }
     // Strongest first; stable order for determinism.
-    kps.sort_by(|a, b| b.0.response.total_cmp(&a.0.response).then(a.0.x.total_cmp(&b.0.x)).then(a.0.y.total_cmp(&b.0.y)));
+    kps.sort_by(|a, b| {
+        b.0.response
+            .total_cmp(&a.0.response)
+            .then(a.0.x.total_cmp(&b.0.x))
+            .then(a.0.y.total_cmp(&b.0.y))
+    });
     kps.truncate(cfg.max_keypoints);
     let described: Vec<Vec<(Keypoint, [f32; DESC_DIM])>> = kps
         .par_iter()
@@ -278,7 +321,13 @@ fn is_extremum(d0: &Plane, d1: &Plane, d2: &Plane, x: usize, y: usize, v: f32) -
 }
 
 /// Quadratic refinement; returns (x, y, fractional scale index, |response|) in octave pixels.
-fn refine(oct: &Octave, s: usize, x: usize, y: usize, cfg: &FeatureConfig) -> Option<(f32, f32, f32, f32)> {
+fn refine(
+    oct: &Octave,
+    s: usize,
+    x: usize,
+    y: usize,
+    cfg: &FeatureConfig,
+) -> Option<(f32, f32, f32, f32)> {
     let (d0, d1, d2) = (&oct.dog[s - 1], &oct.dog[s], &oct.dog[s + 1]);
     let dx = (d1.at(x + 1, y) - d1.at(x - 1, y)) / 2.0;
     let dy = (d1.at(x, y + 1) - d1.at(x, y - 1)) / 2.0;
@@ -287,7 +336,9 @@ fn refine(oct: &Octave, s: usize, x: usize, y: usize, cfg: &FeatureConfig) -> Op
     let dxx = d1.at(x + 1, y) + d1.at(x - 1, y) - v2;
     let dyy = d1.at(x, y + 1) + d1.at(x, y - 1) - v2;
     let dss = d2.at(x, y) + d0.at(x, y) - v2;
-    let dxy = (d1.at(x + 1, y + 1) - d1.at(x - 1, y + 1) - d1.at(x + 1, y - 1) + d1.at(x - 1, y - 1)) / 4.0;
+    let dxy = (d1.at(x + 1, y + 1) - d1.at(x - 1, y + 1) - d1.at(x + 1, y - 1)
+        + d1.at(x - 1, y - 1))
+        / 4.0;
     let dxs = (d2.at(x + 1, y) - d2.at(x - 1, y) - d0.at(x + 1, y) + d0.at(x - 1, y)) / 4.0;
     let dys = (d2.at(x, y + 1) - d2.at(x, y - 1) - d0.at(x, y + 1) + d0.at(x, y - 1)) / 4.0;
     let hm = nalgebra::Matrix3::new(dxx, dxy, dxs, dxy, dyy, dys, dxs, dys, dss);
@@ -306,12 +357,20 @@ fn refine(oct: &Octave, s: usize, x: usize, y: usize, cfg: &FeatureConfig) -> Op
     if det <= 0.0 || tr * tr * r >= (r + 1.0) * (r + 1.0) * det {
         return None;
     }
-    Some((x as f32 + off[0], y as f32 + off[1], s as f32 + off[2], resp.abs()))
+    Some((
+        x as f32 + off[0],
+        y as f32 + off[1],
+        s as f32 + off[2],
+        resp.abs(),
+    ))
 }
 
 #[inline]
 fn grad(g: &Plane, x: usize, y: usize) -> (f32, f32) {
-    (g.at(x + 1, y) - g.at(x - 1, y), g.at(x, y + 1) - g.at(x, y - 1))
+    (
+        g.at(x + 1, y) - g.at(x - 1, y),
+        g.at(x, y + 1) - g.at(x, y - 1),
+    )
 }
 
 /// Dominant orientations: peaks of a 36-bin histogram ≥ 0.8 × max (at most two).
@@ -415,7 +474,10 @@ mod tests {
     fn blobs(shift: u32) -> RgbImage {
         RgbImage::from_fn(300, 240, |x, y| {
             let mut v = 40.0f32;
-            for (i, (cx, cy)) in [(60u32, 50u32), (150, 120), (230, 80), (90, 180), (200, 200)].iter().enumerate() {
+            for (i, (cx, cy)) in [(60u32, 50u32), (150, 120), (230, 80), (90, 180), (200, 200)]
+                .iter()
+                .enumerate()
+            {
                 let (dx, dy) = (x as f32 - (cx + shift) as f32, y as f32 - *cy as f32);
                 v += 180.0 * (-(dx * dx + dy * dy) / (2.0 * (4.0 + i as f32 * 2.0).powi(2))).exp();
             }
@@ -432,7 +494,10 @@ mod tests {
         assert!(a.keypoints.len() >= 5, "{} keypoints", a.keypoints.len());
         // The strongest keypoints of b sit 10 px right of a's.
         let k = &a.keypoints[0];
-        let moved = b.keypoints.iter().any(|q| (q.x - k.x - 10.0).abs() < 1.5 && (q.y - k.y).abs() < 1.5);
+        let moved = b
+            .keypoints
+            .iter()
+            .any(|q| (q.x - k.x - 10.0).abs() < 1.5 && (q.y - k.y).abs() < 1.5);
         assert!(moved, "{k:?} not found shifted in b");
         for d in a.descriptors.chunks(DESC_DIM) {
             let n: f32 = d.iter().map(|v| v * v).sum();
@@ -443,8 +508,12 @@ mod tests {
     #[test]
     fn flat_image_has_no_features() {
         let img = RgbImage::from_pixel(100, 100, image::Rgb([128, 128, 128]));
-        assert!(extract(&img, &FeatureConfig::default()).keypoints.is_empty());
+        assert!(extract(&img, &FeatureConfig::default())
+            .keypoints
+            .is_empty());
         let tiny = RgbImage::from_pixel(1, 1, image::Rgb([0, 0, 0]));
-        assert!(extract(&tiny, &FeatureConfig::default()).keypoints.is_empty());
+        assert!(extract(&tiny, &FeatureConfig::default())
+            .keypoints
+            .is_empty());
     }
 }

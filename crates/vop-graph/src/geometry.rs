@@ -11,12 +11,26 @@ fn normaliser(pts: &[[f64; 2]]) -> Option<Matrix3<f64>> {
     let n = pts.len() as f64;
     let (mx, my) = pts.iter().fold((0.0, 0.0), |a, p| (a.0 + p[0], a.1 + p[1]));
     let (mx, my) = (mx / n, my / n);
-    let md = pts.iter().map(|p| ((p[0] - mx).powi(2) + (p[1] - my).powi(2)).sqrt()).sum::<f64>() / n;
+    let md = pts
+        .iter()
+        .map(|p| ((p[0] - mx).powi(2) + (p[1] - my).powi(2)).sqrt())
+        .sum::<f64>()
+        / n;
     if md < 1e-9 {
         return None; // all points coincide
     }
     let s = std::f64::consts::SQRT_2 / md;
-    Some(Matrix3::new(s, 0.0, -s * mx, 0.0, s, -s * my, 0.0, 0.0, 1.0))
+    Some(Matrix3::new(
+        s,
+        0.0,
+        -s * mx,
+        0.0,
+        s,
+        -s * my,
+        0.0,
+        0.0,
+        1.0,
+    ))
 }
 
 /// Least-squares F from ≥ 8 correspondences (normalised 8-point, rank 2 enforced).
@@ -31,9 +45,15 @@ pub fn eight_point(a: &[[f64; 2]], b: &[[f64; 2]]) -> Option<Fundamental> {
         let pa = ta * Vector3::new(p[0], p[1], 1.0);
         let pb = tb * Vector3::new(q[0], q[1], 1.0);
         let row = [
-            pb[0] * pa[0], pb[0] * pa[1], pb[0],
-            pb[1] * pa[0], pb[1] * pa[1], pb[1],
-            pa[0], pa[1], 1.0,
+            pb[0] * pa[0],
+            pb[0] * pa[1],
+            pb[0],
+            pb[1] * pa[0],
+            pb[1] * pa[1],
+            pb[1],
+            pa[0],
+            pa[1],
+            1.0,
         ];
         for i in 0..9 {
             for j in i..9 {
@@ -87,7 +107,11 @@ pub fn sampson_sq(f: &Fundamental, a: [f64; 2], b: [f64; 2]) -> f64 {
 }
 
 /// Essential matrix from F and the calibration matrices: E = K_bᵀ F K_a.
-pub fn essential_from_fundamental(f: &Fundamental, ka: &Matrix3<f64>, kb: &Matrix3<f64>) -> Matrix3<f64> {
+pub fn essential_from_fundamental(
+    f: &Fundamental,
+    ka: &Matrix3<f64>,
+    kb: &Matrix3<f64>,
+) -> Matrix3<f64> {
     let e = kb.transpose() * f * ka;
     let svd = e.svd(true, true);
     match (svd.u, svd.v_t) {
@@ -101,5 +125,15 @@ pub fn essential_from_fundamental(f: &Fundamental, ka: &Matrix3<f64>, kb: &Matri
 
 /// Simple pinhole calibration with the principal point at the image centre.
 pub fn calibration(focal_px: f64, width: u32, height: u32) -> Matrix3<f64> {
-    Matrix3::new(focal_px, 0.0, f64::from(width) / 2.0, 0.0, focal_px, f64::from(height) / 2.0, 0.0, 0.0, 1.0)
+    Matrix3::new(
+        focal_px,
+        0.0,
+        f64::from(width) / 2.0,
+        0.0,
+        focal_px,
+        f64::from(height) / 2.0,
+        0.0,
+        0.0,
+        1.0,
+    )
 }

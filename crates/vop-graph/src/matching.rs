@@ -27,22 +27,45 @@ pub fn match_descriptors(a: &[f32], b: &[f32], cfg: &MatchConfig) -> Vec<(u32, u
     if na == 0 || nb < 2 {
         return Vec::new();
     }
-    // Best two similarities per row of a; best per column of b (for the mutual check).
+    // Best two similarities per row of a; best per column of b (for the mutual check). Four rows
+    // of a share each load of a row of b (the same blocking as the patch search kernel).
     let mut row_best = vec![(f32::MIN, f32::MIN, 0u32); na];
     let mut col_best = vec![(f32::MIN, 0u32); nb];
-    for j in 0..nb {
-        let d = &b[j * DESC_DIM..(j + 1) * DESC_DIM];
-        for (i, rb) in row_best.iter_mut().enumerate() {
-            let s = vop_score::search::dot(&a[i * DESC_DIM..(i + 1) * DESC_DIM], d);
-            if s > rb.0 {
-                *rb = (s, rb.0, j as u32);
-            } else if s > rb.1 {
-                rb.1 = s;
+    let mut update = |i: usize, j: usize, s: f32, row_best: &mut [(f32, f32, u32)]| {
+        let rb = &mut row_best[i];
+        if s > rb.0 {
+            *rb = (s, rb.0, j as u32);
+        } else if s > rb.1 {
+            rb.1 = s;
+        }
+        if s > col_best[j].0 {
+            col_best[j] = (s, i as u32);
+        }
+    };
+    let mut i = 0;
+    while i < na {
+        let rows = (na - i).min(4);
+        let q: Vec<&[f32]> = (0..4)
+            .map(|r| &a[(i + r.min(rows - 1)) * DESC_DIM..(i + r.min(rows - 1) + 1) * DESC_DIM])
+            .collect();
+        for j in 0..nb {
+            let d = &b[j * DESC_DIM..(j + 1) * DESC_DIM];
+            let mut acc = [[0f32; 8]; 4];
+            for c in 0..DESC_DIM / 8 {
+                let o = c * 8;
+                for k in 0..8 {
+                    let v = d[o + k];
+                    acc[0][k] += q[0][o + k] * v;
+                    acc[1][k] += q[1][o + k] * v;
+                    acc[2][k] += q[2][o + k] * v;
+                    acc[3][k] += q[3][o + k] * v;
+                }
             }
-            if s > col_best[j].0 {
-                col_best[j] = (s, i as u32);
+            for (r, ac) in acc.iter().enumerate().take(rows) {
+                update(i + r, j, ac.iter().sum(), &mut row_best);
             }
         }
+        i += rows;
     }
     let r2 = cfg.ratio * cfg.ratio;
     let mut out = Vec::new();
@@ -65,7 +88,9 @@ mod tests {
     use super::*;
 
     fn unit(seed: usize) -> Vec<f32> {
-        let mut v: Vec<f32> = (0..DESC_DIM).map(|k| (((k + 1) * (seed + 3) * 7919) % 101) as f32).collect();
+        let mut v: Vec<f32> = (0..DESC_DIM)
+            .map(|k| (((k + 1) * (seed + 3) * 7919) % 101) as f32)
+            .collect();
         let n = v.iter().map(|x| x * x).sum::<f32>().sqrt();
         v.iter_mut().for_each(|x| *x /= n);
         v

@@ -62,7 +62,9 @@ pub struct Consensus<M> {
 }
 
 fn inliers_of<E: Estimator>(est: &E, m: &E::Model, thr2: f64) -> Vec<usize> {
-    (0..est.len()).filter(|&i| est.residual_sq(m, i) < thr2).collect()
+    (0..est.len())
+        .filter(|&i| est.residual_sq(m, i) < thr2)
+        .collect()
 }
 
 fn needed_iterations(inlier_ratio: f64, sample: usize, confidence: f64, cap: usize) -> usize {
@@ -96,7 +98,9 @@ pub fn ransac<E: Estimator>(est: &E, cfg: &RansacConfig, seed: u64) -> Option<Co
             let j = rng.random_range(s..n);
             pool.swap(s, j);
         }
-        let Some(m) = est.fit(&pool[..k]) else { continue };
+        let Some(m) = est.fit(&pool[..k]) else {
+            continue;
+        };
         let inl = inliers_of(est, &m, thr2);
         if inl.len() < k || best.as_ref().is_some_and(|b| inl.len() <= b.1.len()) {
             continue;
@@ -112,7 +116,12 @@ pub fn ransac<E: Estimator>(est: &E, cfg: &RansacConfig, seed: u64) -> Option<Co
             bm = m2;
             bi = i2;
         }
-        needed = needed_iterations(bi.len() as f64 / n as f64, k, cfg.confidence, cfg.max_iterations);
+        needed = needed_iterations(
+            bi.len() as f64 / n as f64,
+            k,
+            cfg.confidence,
+            cfg.max_iterations,
+        );
         best = Some((bm, bi));
     }
     best.map(|(model, inliers)| Consensus {
@@ -152,7 +161,13 @@ mod tests {
     use nalgebra::{Matrix3, Rotation3, Vector3};
 
     /// Random 3D points seen by two cameras; returns pixels and the true inlier flags.
-    fn scene(seed: u64, n: usize, outlier_frac: f64, noise_px: f64, planar: bool) -> (Vec<[f64; 2]>, Vec<[f64; 2]>, Vec<bool>) {
+    fn scene(
+        seed: u64,
+        n: usize,
+        outlier_frac: f64,
+        noise_px: f64,
+        planar: bool,
+    ) -> (Vec<[f64; 2]>, Vec<[f64; 2]>, Vec<bool>) {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
         let k = Matrix3::new(800.0, 0.0, 320.0, 0.0, 800.0, 240.0, 0.0, 0.0, 1.0);
         let r = Rotation3::from_euler_angles(0.05, -0.2, 0.03);
@@ -163,7 +178,11 @@ mod tests {
             (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()
         };
         while a.len() < n {
-            let z = if planar { 6.0 } else { rng.random_range(4.0..10.0) };
+            let z = if planar {
+                6.0
+            } else {
+                rng.random_range(4.0..10.0)
+            };
             let p = Vector3::new(rng.random_range(-3.0..3.0), rng.random_range(-2.0..2.0), z);
             let pa = k * p;
             let pb = k * (r * p + t);
@@ -171,9 +190,15 @@ mod tests {
                 continue;
             }
             let inlier = rng.random_range(0.0..1.0) >= outlier_frac;
-            let xa = [pa[0] / pa[2] + noise_px * gauss(&mut rng), pa[1] / pa[2] + noise_px * gauss(&mut rng)];
+            let xa = [
+                pa[0] / pa[2] + noise_px * gauss(&mut rng),
+                pa[1] / pa[2] + noise_px * gauss(&mut rng),
+            ];
             let xb = if inlier {
-                [pb[0] / pb[2] + noise_px * gauss(&mut rng), pb[1] / pb[2] + noise_px * gauss(&mut rng)]
+                [
+                    pb[0] / pb[2] + noise_px * gauss(&mut rng),
+                    pb[1] / pb[2] + noise_px * gauss(&mut rng),
+                ]
             } else {
                 [rng.random_range(0.0..640.0), rng.random_range(0.0..480.0)]
             };
@@ -192,13 +217,24 @@ mod tests {
             let c = ransac(&est, &RansacConfig::default(), seed).unwrap();
             // Sub-pixel Sampson error on the true inliers.
             let true_in: Vec<usize> = (0..a.len()).filter(|&i| truth[i]).collect();
-            let mean: f64 = true_in.iter().map(|&i| sampson_sq(&c.model, a[i], b[i]).sqrt()).sum::<f64>() / true_in.len() as f64;
+            let mean: f64 = true_in
+                .iter()
+                .map(|&i| sampson_sq(&c.model, a[i], b[i]).sqrt())
+                .sum::<f64>()
+                / true_in.len() as f64;
             assert!(mean < 1.0, "seed {seed}: mean Sampson {mean}");
             // The inlier set is the true one, up to outliers that fall near their epipolar line.
             let found_true = c.inliers.iter().filter(|&&i| truth[i]).count();
-            assert!(found_true as f64 >= 0.95 * true_in.len() as f64, "seed {seed}: {found_true}/{}", true_in.len());
+            assert!(
+                found_true as f64 >= 0.95 * true_in.len() as f64,
+                "seed {seed}: {found_true}/{}",
+                true_in.len()
+            );
             let false_pos = c.inliers.len() - found_true;
-            assert!(false_pos as f64 <= 0.05 * (a.len() - true_in.len()) as f64 + 3.0, "seed {seed}: {false_pos} false inliers");
+            assert!(
+                false_pos as f64 <= 0.05 * (a.len() - true_in.len()) as f64 + 3.0,
+                "seed {seed}: {false_pos} false inliers"
+            );
         }
     }
 
@@ -215,12 +251,27 @@ mod tests {
     #[test]
     fn degenerate_inputs_are_handled() {
         let (a, b, _) = scene(1, 7, 0.0, 0.0, false);
-        assert!(ransac(&FundamentalEstimator { a: &a, b: &b }, &RansacConfig::default(), 1).is_none());
+        assert!(ransac(
+            &FundamentalEstimator { a: &a, b: &b },
+            &RansacConfig::default(),
+            1
+        )
+        .is_none());
         let same = vec![[10.0, 10.0]; 50];
-        assert!(ransac(&FundamentalEstimator { a: &same, b: &same }, &RansacConfig::default(), 1).is_none());
+        assert!(ransac(
+            &FundamentalEstimator { a: &same, b: &same },
+            &RansacConfig::default(),
+            1
+        )
+        .is_none());
         // Coplanar points: F is not unique, but RANSAC must still terminate with a consistent model.
         let (a, b, _) = scene(2, 200, 0.0, 0.2, true);
-        let c = ransac(&FundamentalEstimator { a: &a, b: &b }, &RansacConfig::default(), 1).unwrap();
+        let c = ransac(
+            &FundamentalEstimator { a: &a, b: &b },
+            &RansacConfig::default(),
+            1,
+        )
+        .unwrap();
         assert!(c.inliers.len() > 150);
     }
 }

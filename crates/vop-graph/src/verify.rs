@@ -162,9 +162,17 @@ impl BuiltinVerifier {
             .get(i)
             .ok_or_else(|| GraphError::Invalid(format!("image position {i} out of range")))?;
         slot.get_or_init(|| {
-            vop_score::image_io::load_image(&self.paths[i], vop_score::image_io::DEFAULT_MAX_ALLOC_BYTES)
-                .map(|img| (Arc::new(extract(&img.rgb, &self.cfg.features)), self.focal_override.or(img.focal_px)))
-                .map_err(|e| e.to_string())
+            vop_score::image_io::load_image(
+                &self.paths[i],
+                vop_score::image_io::DEFAULT_MAX_ALLOC_BYTES,
+            )
+            .map(|img| {
+                (
+                    Arc::new(extract(&img.rgb, &self.cfg.features)),
+                    self.focal_override.or(img.focal_px),
+                )
+            })
+            .map_err(|e| e.to_string())
         })
         .clone()
         .map_err(GraphError::Invalid)
@@ -188,7 +196,13 @@ impl BuiltinVerifier {
 impl Verifier for BuiltinVerifier {
     fn verify(&self, a: usize, b: usize, seed: u64) -> Result<Verification> {
         let ((fa, focal_a), (fb, focal_b)) = (self.cached(a)?, self.cached(b)?);
-        Ok(verify_features(&fa, &fb, (focal_a, focal_b), &self.cfg, seed))
+        Ok(verify_features(
+            &fa,
+            &fb,
+            (focal_a, focal_b),
+            &self.cfg,
+            seed,
+        ))
     }
     fn keypoints(&self, i: usize) -> Option<Arc<Features>> {
         self.features(i).ok()
@@ -208,8 +222,9 @@ impl ColmapVerifier {
             path: db.display().to_string(),
             reason: r,
         };
-        let conn = rusqlite::Connection::open_with_flags(db, rusqlite::OpenFlags::SQLITE_OPEN_READ_ONLY)
-            .map_err(|e| err(e.to_string()))?;
+        let conn =
+            rusqlite::Connection::open_with_flags(db, rusqlite::OpenFlags::SQLITE_OPEN_READ_ONLY)
+                .map_err(|e| err(e.to_string()))?;
         let mut ids = HashMap::new();
         {
             let mut st = conn
@@ -225,16 +240,34 @@ impl ColmapVerifier {
         }
         let mut features = Vec::with_capacity(names.len());
         for name in names {
-            let id = *ids.get(name).ok_or_else(|| err(format!("image {name} is not in the database")))?;
+            let id = *ids
+                .get(name)
+                .ok_or_else(|| err(format!("image {name} is not in the database")))?;
             let (rows, cols, kp): (i64, i64, Vec<u8>) = conn
-                .query_row("SELECT rows, cols, data FROM keypoints WHERE image_id = ?1", [id], |r| {
-                    Ok((r.get(0)?, r.get(1)?, r.get::<_, Option<Vec<u8>>>(2)?.unwrap_or_default()))
-                })
+                .query_row(
+                    "SELECT rows, cols, data FROM keypoints WHERE image_id = ?1",
+                    [id],
+                    |r| {
+                        Ok((
+                            r.get(0)?,
+                            r.get(1)?,
+                            r.get::<_, Option<Vec<u8>>>(2)?.unwrap_or_default(),
+                        ))
+                    },
+                )
                 .map_err(|e| err(format!("keypoints of {name}: {e}")))?;
             let (drows, dcols, desc): (i64, i64, Vec<u8>) = conn
-                .query_row("SELECT rows, cols, data FROM descriptors WHERE image_id = ?1", [id], |r| {
-                    Ok((r.get(0)?, r.get(1)?, r.get::<_, Option<Vec<u8>>>(2)?.unwrap_or_default()))
-                })
+                .query_row(
+                    "SELECT rows, cols, data FROM descriptors WHERE image_id = ?1",
+                    [id],
+                    |r| {
+                        Ok((
+                            r.get(0)?,
+                            r.get(1)?,
+                            r.get::<_, Option<Vec<u8>>>(2)?.unwrap_or_default(),
+                        ))
+                    },
+                )
                 .map_err(|e| err(format!("descriptors of {name}: {e}")))?;
             let f = decode_colmap_features(rows, cols, &kp, drows, dcols, &desc)
                 .map_err(|r| err(format!("{name}: {r}")))?;
@@ -257,11 +290,22 @@ pub fn decode_colmap_features(
         return Err(format!("keypoints blob has shape {rows}×{cols}"));
     }
     let (rows, cols) = (rows as usize, cols as usize);
-    if kp.len() != rows.checked_mul(cols * 4).ok_or("keypoint size overflows")? {
-        return Err(format!("keypoints blob has {} bytes, expected {}", kp.len(), rows * cols * 4));
+    if kp.len()
+        != rows
+            .checked_mul(cols * 4)
+            .ok_or("keypoint size overflows")?
+    {
+        return Err(format!(
+            "keypoints blob has {} bytes, expected {}",
+            kp.len(),
+            rows * cols * 4
+        ));
     }
     if drows as usize != rows || dcols as usize != DESC_DIM || desc.len() != rows * DESC_DIM {
-        return Err(format!("descriptors blob has shape {drows}×{dcols}, {} bytes", desc.len()));
+        return Err(format!(
+            "descriptors blob has shape {drows}×{dcols}, {} bytes",
+            desc.len()
+        ));
     }
     let mut f = Features::default();
     for r in 0..rows {
@@ -277,7 +321,12 @@ pub fn decode_colmap_features(
             response: 0.0,
         });
         let d = &desc[r * DESC_DIM..(r + 1) * DESC_DIM];
-        let n = d.iter().map(|&v| f32::from(v).powi(2)).sum::<f32>().sqrt().max(1e-6);
+        let n = d
+            .iter()
+            .map(|&v| f32::from(v).powi(2))
+            .sum::<f32>()
+            .sqrt()
+            .max(1e-6);
         f.descriptors.extend(d.iter().map(|&v| f32::from(v) / n));
     }
     Ok(f)
@@ -286,8 +335,12 @@ pub fn decode_colmap_features(
 impl Verifier for ColmapVerifier {
     fn verify(&self, a: usize, b: usize, seed: u64) -> Result<Verification> {
         let (fa, fb) = (
-            self.features.get(a).ok_or_else(|| GraphError::Invalid(format!("no image {a}")))?,
-            self.features.get(b).ok_or_else(|| GraphError::Invalid(format!("no image {b}")))?,
+            self.features
+                .get(a)
+                .ok_or_else(|| GraphError::Invalid(format!("no image {a}")))?,
+            self.features
+                .get(b)
+                .ok_or_else(|| GraphError::Invalid(format!("no image {b}")))?,
         );
         Ok(verify_features(fa, fb, (None, None), &self.cfg, seed))
     }
@@ -305,7 +358,11 @@ pub struct ReplayVerifier {
 impl ReplayVerifier {
     /// Parses `text`; names are resolved against `names` (builder order).
     pub fn parse(text: &str, origin: &str, names: &[String]) -> Result<Self> {
-        let pos: HashMap<&str, usize> = names.iter().enumerate().map(|(i, n)| (n.as_str(), i)).collect();
+        let pos: HashMap<&str, usize> = names
+            .iter()
+            .enumerate()
+            .map(|(i, n)| (n.as_str(), i))
+            .collect();
         let mut counts = HashMap::new();
         for (i, line) in text.lines().enumerate() {
             let line = line.trim();
@@ -321,9 +378,15 @@ impl ReplayVerifier {
             if f.len() != 3 {
                 return Err(bad("expected `nameA nameB inliers`".into()));
             }
-            let a = *pos.get(f[0]).ok_or_else(|| bad(format!("unknown image {}", f[0])))?;
-            let b = *pos.get(f[1]).ok_or_else(|| bad(format!("unknown image {}", f[1])))?;
-            let n: usize = f[2].parse().map_err(|_| bad(format!("bad inlier count {:?}", f[2])))?;
+            let a = *pos
+                .get(f[0])
+                .ok_or_else(|| bad(format!("unknown image {}", f[0])))?;
+            let b = *pos
+                .get(f[1])
+                .ok_or_else(|| bad(format!("unknown image {}", f[1])))?;
+            let n: usize = f[2]
+                .parse()
+                .map_err(|_| bad(format!("bad inlier count {:?}", f[2])))?;
             counts.insert((a.min(b), a.max(b)), n);
         }
         Ok(ReplayVerifier { counts })
@@ -341,7 +404,11 @@ impl Verifier for ReplayVerifier {
         Ok(Verification {
             tentative: n,
             inliers: n,
-            config: if n > 0 { config_type::UNCALIBRATED } else { config_type::DEGENERATE },
+            config: if n > 0 {
+                config_type::UNCALIBRATED
+            } else {
+                config_type::DEGENERATE
+            },
             ..Default::default()
         })
     }

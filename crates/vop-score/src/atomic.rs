@@ -23,8 +23,11 @@ where
         fill(&mut w).map_err(|e| ScoreError::io(path, e))?;
         w.flush().map_err(|e| ScoreError::io(path, e))?;
     }
-    tmp.as_file().sync_all().map_err(|e| ScoreError::io(path, e))?;
-    tmp.persist(path).map_err(|e| ScoreError::io(path, e.error))?;
+    tmp.as_file()
+        .sync_all()
+        .map_err(|e| ScoreError::io(path, e))?;
+    tmp.persist(path)
+        .map_err(|e| ScoreError::io(path, e.error))?;
     Ok(())
 }
 

@@ -104,7 +104,10 @@ fn sum_cells<const N: usize>(cells: &[[f32; N]], r0: i32, r1: i32, c0: i32, c1: 
     let mut acc = [0f32; N];
     for r in r0.max(0)..r1.min(CELLS as i32) {
         for c in c0.max(0)..c1.min(CELLS as i32) {
-            for (a, v) in acc.iter_mut().zip(cells[r as usize * CELLS + c as usize].iter()) {
+            for (a, v) in acc
+                .iter_mut()
+                .zip(cells[r as usize * CELLS + c as usize].iter())
+            {
                 *a += v;
             }
         }
@@ -149,7 +152,8 @@ fn embed_one(input: &Preprocessed) -> Embedding {
         }
         let mut ch = sum_cells(&maps.chroma, 2 * pr - 2, 2 * pr + 4, 2 * pc - 2, 2 * pc + 4);
         let s: f32 = ch.iter().sum::<f32>() + 1e-6;
-        ch.iter_mut().for_each(|x| *x = (*x / s).sqrt() * WEIGHTS[3]);
+        ch.iter_mut()
+            .for_each(|x| *x = (*x / s).sqrt() * WEIGHTS[3]);
         out[3 * 4 * BINS..].copy_from_slice(&ch);
         l2_normalise(out);
     }
@@ -204,7 +208,9 @@ mod tests {
         });
         let e = BuiltinEmbedder;
         let a = &e.embed_batch(&[preprocess(&img, Layout::Paper)]).unwrap()[0];
-        let b = &e.embed_batch(&[preprocess(&darker, Layout::Paper)]).unwrap()[0];
+        let b = &e
+            .embed_batch(&[preprocess(&darker, Layout::Paper)])
+            .unwrap()[0];
         let mean_cos: f32 = (0..PATCHES)
             .map(|p| {
                 a.patch(p, DIM)

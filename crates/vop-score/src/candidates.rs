@@ -54,7 +54,8 @@ impl CandidateList {
     /// Keeps, for each unordered pair, only its best-ranked direction.
     pub fn dedup_unordered(&mut self) {
         let mut seen = std::collections::HashSet::new();
-        self.pairs.retain(|c| seen.insert((c.query.min(c.db), c.query.max(c.db))));
+        self.pairs
+            .retain(|c| seen.insert((c.query.min(c.db), c.query.max(c.db))));
     }
 
     /// Writes the list atomically.
@@ -127,14 +128,20 @@ impl CandidateList {
                     intern(&mut list, &mut pos, n.trim());
                 } else if let Some(v) = rest.strip_prefix("vop-candidates ") {
                     if v.trim() != CANDIDATES_VERSION.to_string() {
-                        return Err(err(line_no, format!("unsupported vop-candidates version {v}")));
+                        return Err(err(
+                            line_no,
+                            format!("unsupported vop-candidates version {v}"),
+                        ));
                     }
                 }
                 continue;
             }
             let f: Vec<&str> = line.split_whitespace().collect();
             if f.len() < 2 {
-                return Err(err(line_no, "expected at least two names: `query db [score rank]`".into()));
+                return Err(err(
+                    line_no,
+                    "expected at least two names: `query db [score rank]`".into(),
+                ));
             }
             if f[0] == f[1] {
                 return Err(err(line_no, format!("self-pair {}", f[0])));
@@ -179,8 +186,18 @@ mod tests {
         let list = CandidateList {
             names: vec!["a.jpg".into(), "sub/b.jpg".into(), "c.jpg".into()],
             pairs: vec![
-                Candidate { query: 0, db: 1, score: 2.5, rank: 1 },
-                Candidate { query: 1, db: 0, score: 2.5, rank: 1 },
+                Candidate {
+                    query: 0,
+                    db: 1,
+                    score: 2.5,
+                    rank: 1,
+                },
+                Candidate {
+                    query: 1,
+                    db: 0,
+                    score: 2.5,
+                    rank: 1,
+                },
             ],
             settings: serde_json::json!({"mode": "paper-soft"}),
         };
@@ -189,16 +206,21 @@ mod tests {
         list.write(&p).unwrap();
         assert_eq!(CandidateList::read(&p).unwrap(), list);
         // hloc style: no header, CRLF, trailing spaces, comment, no final newline.
-        let hloc = CandidateList::parse("# from hloc\r\na.jpg b.jpg  \r\na.jpg c.jpg", "x").unwrap();
+        let hloc =
+            CandidateList::parse("# from hloc\r\na.jpg b.jpg  \r\na.jpg c.jpg", "x").unwrap();
         assert_eq!(hloc.names, ["a.jpg", "b.jpg", "c.jpg"]);
         assert_eq!(hloc.pairs[1].rank, 2);
     }
 
     #[test]
     fn malformed_lines_name_file_and_line() {
-        let e = CandidateList::parse("a.jpg b.jpg\nlonely\n", "p.txt").unwrap_err().to_string();
+        let e = CandidateList::parse("a.jpg b.jpg\nlonely\n", "p.txt")
+            .unwrap_err()
+            .to_string();
         assert!(e.starts_with("p.txt:2:"), "{e}");
-        let e = CandidateList::parse("a b nan 1", "p.txt").unwrap_err().to_string();
+        let e = CandidateList::parse("a b nan 1", "p.txt")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("bad score"), "{e}");
         assert!(CandidateList::parse("a a", "p").is_err());
         let long = format!("a {}", "b".repeat(70_000));

@@ -61,8 +61,10 @@ pub fn discover_images(root: &Path, opts: DiscoverOptions) -> Result<Discovery> 
     while let Some(dir) = stack.pop() {
         let canon = std::fs::canonicalize(&dir).unwrap_or_else(|_| dir.clone());
         if !seen_dirs.insert(canon) {
-            out.skipped
-                .push((dir.clone(), "directory already visited (symlink loop)".into()));
+            out.skipped.push((
+                dir.clone(),
+                "directory already visited (symlink loop)".into(),
+            ));
             continue;
         }
         let entries = match std::fs::read_dir(&dir) {
@@ -153,6 +155,13 @@ pub fn decode_image(path: &Path, bytes: &[u8], max_alloc_bytes: u64) -> Result<L
     if bytes.is_empty() {
         return Err(ScoreError::image(path, "file is empty"));
     }
+    if bytes.starts_with(&[0xFF, 0xD8]) && !has_jpeg_end(bytes) {
+        // Decoders fill a truncated JPEG with grey; embedding that would silently poison retrieval.
+        return Err(ScoreError::image(
+            path,
+            "truncated JPEG (no end-of-image marker)",
+        ));
+    }
     let mut reader = ImageReader::new(std::io::Cursor::new(bytes))
         .with_guessed_format()
         .map_err(|e| ScoreError::image(path, e.to_string()))?;
@@ -181,6 +190,13 @@ pub fn decode_image(path: &Path, bytes: &[u8], max_alloc_bytes: u64) -> Result<L
     let rgb = img.into_rgb8();
     let focal_px = exif_focal_px(bytes, rgb.width().max(rgb.height()));
     Ok(LoadedImage { rgb, focal_px })
+}
+
+/// True when a JPEG's end-of-image marker (FF D9) lies in its last kilobyte (trailing padding is
+/// common; an EXIF thumbnail's own marker sits near the start and does not count).
+fn has_jpeg_end(bytes: &[u8]) -> bool {
+    let tail = &bytes[bytes.len().saturating_sub(1024)..];
+    tail.windows(2).any(|w| w == [0xFF, 0xD9])
 }
 
 /// Focal length in pixels from the 35 mm-equivalent EXIF tag: f_px = f35 / 36 mm × long side.
@@ -223,7 +239,13 @@ mod tests {
         let d = tempfile::tempdir().unwrap();
         std::fs::create_dir_all(d.path().join("sub/deeper")).unwrap();
         std::fs::create_dir_all(d.path().join("fake.jpg")).unwrap();
-        for f in ["b.JPG", "a.png", "sub/c.jpeg", "sub/deeper/d.Jpg", "notes.txt"] {
+        for f in [
+            "b.JPG",
+            "a.png",
+            "sub/c.jpeg",
+            "sub/deeper/d.Jpg",
+            "notes.txt",
+        ] {
             std::fs::write(d.path().join(f), b"x").unwrap();
         }
         let found = discover_images(d.path(), DiscoverOptions::default()).unwrap();

@@ -224,8 +224,6 @@ impl Index {
     /// Memory-maps and validates the index at `path` (magic, version, checksum, sizes).
     pub fn open(path: &Path) -> Result<Self> {
         let file = std::fs::File::open(path).map_err(|e| ScoreError::io(path, e))?;
-        // SAFETY-free: memmap2's `Mmap::map` is unsafe only because another process may modify the
-        // file; vop writes indexes by rename, so a mapped file is never modified in place.
         let map = map_readonly(&file).map_err(|e| ScoreError::io(path, e))?;
         let bad = |r: &str| ScoreError::index(path, r.to_string());
         if map.len() < 24 + CHECKSUM_LEN {
@@ -243,7 +241,9 @@ impl Index {
         let body_len = map.len() - CHECKSUM_LEN;
         let hash = blake3::hash(&map[..body_len]);
         if hash.as_bytes() != &map[body_len..] {
-            return Err(bad("checksum mismatch (file truncated or corrupted); re-run `vop index`"));
+            return Err(bad(
+                "checksum mismatch (file truncated or corrupted); re-run `vop index`",
+            ));
         }
         let hlen = u64::from_le_bytes(map[16..24].try_into().map_err(|_| bad("header"))?) as usize;
         if hlen > body_len - 24 {
@@ -329,7 +329,7 @@ pub fn embed_images(
         let decoded: Vec<_> = group
             .par_iter()
             .map(|e| {
-                let r = load_image(&e.path, DEFAULT_MAX_ALLOC_BYTES).map(|img| {
+                load_image(&e.path, DEFAULT_MAX_ALLOC_BYTES).map(|img| {
                     let meta = IndexedImage {
                         name: e.name.clone(),
                         width: img.rgb.width(),
@@ -337,8 +337,7 @@ pub fn embed_images(
                         focal_px: img.focal_px,
                     };
                     (meta, preprocess(&img.rgb, layout))
-                });
-                r
+                })
             })
             .collect();
         let mut ok = Vec::new();
@@ -439,7 +438,10 @@ mod tests {
         std::fs::write(&p, &flipped).unwrap();
         assert!(Index::open(&p).is_err());
         std::fs::write(&p, b"").unwrap();
-        assert!(Index::open(&p).unwrap_err().to_string().contains("too short"));
+        assert!(Index::open(&p)
+            .unwrap_err()
+            .to_string()
+            .contains("too short"));
     }
 
     #[test]

@@ -34,7 +34,9 @@ impl std::str::FromStr for Layout {
         match s {
             "reference" => Ok(Layout::Reference),
             "paper" => Ok(Layout::Paper),
-            _ => Err(format!("unknown layout {s:?} (expected reference or paper)")),
+            _ => Err(format!(
+                "unknown layout {s:?} (expected reference or paper)"
+            )),
         }
     }
 }
@@ -177,7 +179,14 @@ mod tests {
 
     #[test]
     fn area_weights_sum_to_one() {
-        for (a, b) in [(1024, 224), (300, 224), (224, 224), (100, 224), (1, 224), (5000, 224)] {
+        for (a, b) in [
+            (1024, 224),
+            (300, 224),
+            (224, 224),
+            (100, 224),
+            (1, 224),
+            (5000, 224),
+        ] {
             for taps in area_weights(a, b) {
                 let s: f32 = taps.iter().map(|t| t.1).sum();
                 assert!((s - 1.0).abs() < 1e-5, "{a}->{b}: {s}");

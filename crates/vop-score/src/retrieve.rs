@@ -141,7 +141,10 @@ pub fn estimate_epsilon(index: &Index, mode: VoteMode, q: f32, seed: u64) -> f32
                 if a == b && p == r {
                     continue;
                 }
-                sims.push(dot(&pa[p * dim..(p + 1) * dim], &pb[r * dim..(r + 1) * dim]));
+                sims.push(dot(
+                    &pa[p * dim..(p + 1) * dim],
+                    &pb[r * dim..(r + 1) * dim],
+                ));
             }
         }
     }
@@ -164,7 +167,12 @@ pub struct Retrieval {
 
 /// The `prefilter` database images most similar to `q` by global descriptor (cosine; descriptors
 /// are unit length), excluding `q`; all of them when `prefilter == 0`. Ties break by position.
-pub fn shortlist(index: &Index, q: usize, prefilter: usize, allowed: &dyn Fn(usize) -> bool) -> Vec<(usize, f32)> {
+pub fn shortlist(
+    index: &Index,
+    q: usize,
+    prefilter: usize,
+    allowed: &dyn Fn(usize) -> bool,
+) -> Vec<(usize, f32)> {
     let gq = index.global(q);
     let mut all: Vec<(usize, f32)> = (0..index.len())
         .filter(|&j| j != q && allowed(j))
@@ -216,7 +224,9 @@ pub fn retrieve(
     progress: &(dyn Fn() + Sync),
 ) -> Result<Retrieval> {
     if !(0.0..=1.0).contains(&cfg.epsilon_quantile) {
-        return Err(ScoreError::Invalid("epsilon quantile must be in [0, 1]".into()));
+        return Err(ScoreError::Invalid(
+            "epsilon quantile must be in [0, 1]".into(),
+        ));
     }
     if cfg.top_k == 0 {
         return Err(ScoreError::Invalid("top-k must be at least 1".into()));

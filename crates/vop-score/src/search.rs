@@ -147,10 +147,10 @@ pub struct KdTree {
 }
 
 enum KdInner {
-    D64(kiddo::ImmutableKdTree<f32, 64>),
-    D112(kiddo::ImmutableKdTree<f32, 112>),
-    D128(kiddo::ImmutableKdTree<f32, 128>),
-    D256(kiddo::ImmutableKdTree<f32, 256>),
+    D64(Box<kiddo::ImmutableKdTree<f32, 64>>),
+    D112(Box<kiddo::ImmutableKdTree<f32, 112>>),
+    D128(Box<kiddo::ImmutableKdTree<f32, 128>>),
+    D256(Box<kiddo::ImmutableKdTree<f32, 256>>),
 }
 
 fn build_tree<const K: usize>(index: &Index) -> kiddo::ImmutableKdTree<f32, K> {
@@ -196,10 +196,10 @@ impl KdTree {
     /// Builds the tree over every patch of `index`.
     pub fn build(index: &Index) -> Result<Self> {
         let inner = match index.dim() {
-            64 => KdInner::D64(build_tree(index)),
-            112 => KdInner::D112(build_tree(index)),
-            128 => KdInner::D128(build_tree(index)),
-            256 => KdInner::D256(build_tree(index)),
+            64 => KdInner::D64(Box::new(build_tree(index))),
+            112 => KdInner::D112(Box::new(build_tree(index))),
+            128 => KdInner::D128(Box::new(build_tree(index))),
+            256 => KdInner::D256(Box::new(build_tree(index))),
             d => {
                 return Err(ScoreError::Invalid(format!(
                     "kd-tree search supports D in {:?}, the index has D = {d}; use --search brute",
@@ -233,8 +233,12 @@ mod tests {
     #[test]
     fn fold_block_matches_naive() {
         let dim = 13;
-        let q: Vec<f32> = (0..7 * dim).map(|k| ((k * 37) % 11) as f32 / 11.0 - 0.4).collect();
-        let d: Vec<f32> = (0..5 * dim).map(|k| ((k * 17) % 7) as f32 / 7.0 - 0.3).collect();
+        let q: Vec<f32> = (0..7 * dim)
+            .map(|k| ((k * 37) % 11) as f32 / 11.0 - 0.4)
+            .collect();
+        let d: Vec<f32> = (0..5 * dim)
+            .map(|k| ((k * 17) % 7) as f32 / 7.0 - 0.3)
+            .collect();
         let mut out = vec![NeighbourStats::default(); 7];
         fold_block(&q, &d, dim, 0.1, &mut out);
         for p in 0..7 {

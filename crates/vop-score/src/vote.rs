@@ -30,7 +30,11 @@ pub enum VoteMode {
 
 impl VoteMode {
     /// All modes, for `--help` and evaluation.
-    pub const ALL: [VoteMode; 3] = [VoteMode::PaperCount, VoteMode::PaperSoft, VoteMode::Reference];
+    pub const ALL: [VoteMode; 3] = [
+        VoteMode::PaperCount,
+        VoteMode::PaperSoft,
+        VoteMode::Reference,
+    ];
 
     /// Name used on the command line and in files.
     pub fn name(self) -> &'static str {
@@ -126,7 +130,10 @@ mod tests {
     use crate::search::fold_block;
     use proptest::prelude::*;
 
-    fn stats_with(entries: &[(usize, usize, &[f32])], images: usize) -> Vec<[NeighbourStats; PATCHES]> {
+    fn stats_with(
+        entries: &[(usize, usize, &[f32])],
+        images: usize,
+    ) -> Vec<[NeighbourStats; PATCHES]> {
         let mut s = vec![[NeighbourStats::default(); PATCHES]; images];
         for &(j, p, sims) in entries {
             for &v in sims {
@@ -156,7 +163,13 @@ mod tests {
         // N = 4 images. Patch 0: neighbours in all 4 images (1 each) → idf ln(4/4) = 0.
         // Patch 1: 3 neighbours, all in image 2 → tf = 3/(256·4), idf = ln 4.
         let s = stats_with(
-            &[(0, 0, &[0.9]), (1, 0, &[0.9]), (2, 0, &[0.9]), (3, 0, &[0.9]), (2, 1, &[0.8, 0.7, 0.6])],
+            &[
+                (0, 0, &[0.9]),
+                (1, 0, &[0.9]),
+                (2, 0, &[0.9]),
+                (3, 0, &[0.9]),
+                (2, 1, &[0.8, 0.7, 0.6]),
+            ],
             4,
         );
         let w = tfidf_weights(&s, VoteMode::PaperCount);
@@ -174,7 +187,13 @@ mod tests {
     }
 
     /// Obviously-correct reference: materialise every similarity, apply the definitions literally.
-    fn slow_scores(query: &[f32], dbs: &[Vec<f32>], dim: usize, tau: f32, mode: VoteMode) -> Vec<f32> {
+    fn slow_scores(
+        query: &[f32],
+        dbs: &[Vec<f32>],
+        dim: usize,
+        tau: f32,
+        mode: VoteMode,
+    ) -> Vec<f32> {
         let n = dbs.len() as f64;
         let sims: Vec<Vec<Vec<f32>>> = dbs
             .iter()
@@ -190,8 +209,14 @@ mod tests {
             .collect();
         let mut w = vec![0f64; PATCHES];
         for p in 0..PATCHES {
-            let n_pd: usize = sims.iter().map(|s| s[p].iter().filter(|&&v| v > tau).count()).sum();
-            let n_p = sims.iter().filter(|s| s[p].iter().any(|&v| v > tau)).count();
+            let n_pd: usize = sims
+                .iter()
+                .map(|s| s[p].iter().filter(|&&v| v > tau).count())
+                .sum();
+            let n_p = sims
+                .iter()
+                .filter(|s| s[p].iter().any(|&v| v > tau))
+                .count();
             w[p] = if mode.is_reference() {
                 (n_pd as f64 / 256.0 * (n / (n_p as f64 + 1e-5)).ln()).max(0.0)
             } else if n_p == 0 {
@@ -208,7 +233,11 @@ mod tests {
                         let v = match mode {
                             VoteMode::PaperCount => f64::from(u8::from(best > tau)),
                             VoteMode::PaperSoft => f64::from((best - tau).max(0.0)),
-                            VoteMode::Reference => s[p].iter().filter(|&&v| v > tau).map(|&v| f64::from(v)).sum(),
+                            VoteMode::Reference => s[p]
+                                .iter()
+                                .filter(|&&v| v > tau)
+                                .map(|&v| f64::from(v))
+                                .sum(),
                         };
                         w[p] * v
                     })

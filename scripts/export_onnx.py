@@ -1,0 +1,202 @@
+#!/usr/bin/env python3
+"""Exports an embedder model with vop's ONNX contract (docs/formats.md):
+
+    input  image   f32 [B, 3, 224, 224]   values in [0, 1], layout per metadata `vop_layout`
+    output patches f32 [B, 256, D]        VOP patch embeddings (row-major 16x16 grid)
+    output global  f32 [B, G]             [CLS] token, for the prefilter
+
+Two modes:
+
+  --tiny-random   a small ViT of the same contract (patch 14, 224 input, 2 layers, seeded random
+                  weights) plus a VOP-style head, built directly with onnx.helper: no torch, no
+                  download. This is what the tests use (fixtures/tiny_vit.onnx).
+
+  --dinov2 --head CKPT
+                  DINOv2 ViT-L/14 from torch hub (needs network and torch) with the trained VOP head
+                  of the authors' checkpoint: Linear(1024->256) on the patch token plus the patch-centre
+                  encoder Linear(2->512) -> LayerNorm -> GELU -> Dropout -> Linear(512->256), exported with
+                  torch.onnx and the same metadata.
+"""
+import argparse
+import sys
+
+import numpy as np
+
+PATCH = 14
+SIDE = 224
+GRID = SIDE // PATCH
+N = GRID * GRID
+
+
+def patch_centres():
+    """Normalised patch centres as the reference code computes them: centre of patch j at
+    j*14 + 7.5 px, shifted by size/2 and scaled by max(w, h)/2 (224 here)."""
+    c = np.arange(GRID) * PATCH + 7.5
+    xs, ys = np.meshgrid(c, c)  # row-major: y outer, x inner
+    pts = np.stack([xs.ravel(), ys.ravel()], 1)
+    return ((pts - SIDE / 2) / (SIDE / 2)).astype(np.float32)
+
+
+def tiny_random(out, seed=0, embed=48, depth=2, heads=4, mlp=96, dim=32, hidden=64):
+    import onnx
+    from onnx import TensorProto, helper, numpy_helper
+
+    rng = np.random.default_rng(seed)
+    inits, nodes = [], []
+
+    def param(name, shape, scale=None):
+        scale = scale if scale is not None else 1.0 / np.sqrt(shape[0] if len(shape) > 1 else 1)
+        inits.append(numpy_helper.from_array((rng.standard_normal(shape) * scale).astype(np.float32), name))
+        return name
+
+    def const(name, arr):
+        inits.append(numpy_helper.from_array(np.asarray(arr), name))
+        return name
+
+    def node(op, ins, outs, **kw):
+        nodes.append(helper.make_node(op, ins, outs, **kw))
+        return outs[0]
+
+    def gelu(x, name):
+        s = node("Div", [x, const(name + "_sqrt2", np.array(np.sqrt(2), np.float32))], [name + "_d"])
+        e = node("Erf", [s], [name + "_e"])
+        p = node("Add", [e, const(name + "_one", np.array(1, np.float32))], [name + "_p"])
+        m = node("Mul", [x, p], [name + "_m"])
+        return node("Mul", [m, const(name + "_half", np.array(0.5, np.float32))], [name])
+
+    def layernorm(x, name, width):
+        g = const(name + "_g", np.ones(width, np.float32))
+        b = const(name + "_b", np.zeros(width, np.float32))
+        return node("LayerNormalization", [x, g, b], [name], axis=-1, epsilon=1e-6)
+
+    def linear(x, name, i, o):
+        w = param(name + "_w", (i, o))
+        b = const(name + "_bias", (rng.standard_normal(o) * 0.02).astype(np.float32))
+        return node("Add", [node("MatMul", [x, w], [name + "_mm"]), b], [name])
+
+    # Patch embedding: conv 14x14 stride 14 → [B, E, 16, 16] → [B, 256, E].
+    x = node("Conv", ["image", param("patch_w", (embed, 3, PATCH, PATCH), 0.05), param("patch_b", (embed,), 0.02)],
+             ["pe"], strides=[PATCH, PATCH])
+    x = node("Reshape", [x, const("pe_shape", np.array([0, embed, N], np.int64))], ["pe_flat"])
+    x = node("Transpose", [x], ["tokens"], perm=[0, 2, 1])
+    # [CLS] token expanded to the batch, concatenated in front, plus position embeddings.
+    bshape = node("Shape", ["image"], ["img_shape"])
+    b = node("Slice", [bshape, const("s0", np.array([0], np.int64)), const("s1", np.array([1], np.int64))], ["batch"])
+    cls_shape = node("Concat", [b, const("cls_tail", np.array([1, embed], np.int64))], ["cls_shape"], axis=0)
+    cls = node("Expand", [param("cls", (1, 1, embed), 0.02), cls_shape], ["cls_b"])
+    x = node("Concat", [cls, x], ["seq"], axis=1)
+    x = node("Add", [x, param("pos", (1, N + 1, embed), 0.02)], ["x0"])
+    dh = embed // heads
+    for layer in range(depth):
+        p = f"l{layer}"
+        h = layernorm(x, p + "_ln1", embed)
+        qkv = []
+        for t in "qkv":
+            y = linear(h, f"{p}_{t}", embed, embed)
+            y = node("Reshape", [y, const(f"{p}_{t}_shape", np.array([0, N + 1, heads, dh], np.int64))], [f"{p}_{t}_r"])
+            qkv.append(node("Transpose", [y], [f"{p}_{t}_t"], perm=[0, 2, 1, 3]))
+        kt = node("Transpose", [qkv[1]], [p + "_kt"], perm=[0, 1, 3, 2])
+        att = node("MatMul", [qkv[0], kt], [p + "_qk"])
+        att = node("Mul", [att, const(p + "_scale", np.array(1 / np.sqrt(dh), np.float32))], [p + "_qks"])
+        att = node("Softmax", [att], [p + "_att"], axis=-1)
+        o = node("MatMul", [att, qkv[2]], [p + "_av"])
+        o = node("Transpose", [o], [p + "_avt"], perm=[0, 2, 1, 3])
+        o = node("Reshape", [o, const(p + "_o_shape", np.array([0, N + 1, embed], np.int64))], [p + "_avr"])
+        x = node("Add", [x, linear(o, p + "_proj", embed, embed)], [p + "_res1"])
+        h = layernorm(x, p + "_ln2", embed)
+        h = gelu(linear(h, p + "_fc1", embed, mlp), p + "_gelu")
+        x = node("Add", [x, linear(h, p + "_fc2", mlp, embed)], [p + "_res2"])
+    x = layernorm(x, "final_ln", embed)
+    node("Gather", [x, const("cls_idx", np.array(0, np.int64))], ["global"], axis=1)
+    tok = node("Slice", [x, const("t0", np.array([1], np.int64)), const("t1", np.array([N + 1], np.int64)),
+                         const("t_ax", np.array([1], np.int64))], ["patch_tokens"])
+    # VOP head (reference structure): Linear on the token + patch-centre encoder, then L2.
+    feat = linear(tok, "head_proj", embed, dim)
+    pc = const("centres", patch_centres())
+    pe = linear(pc, "pos_fc1", 2, hidden)
+    pe = gelu(layernorm(pe, "pos_ln", hidden), "pos_gelu")
+    pe = linear(pe, "pos_fc2", hidden, dim)
+    y = node("Add", [feat, pe], ["head_sum"])
+    norm = node("ReduceL2", [y, const("red_ax", np.array([-1], np.int64))], ["head_norm"], keepdims=1)
+    norm = node("Max", [norm, const("eps", np.array(1e-12, np.float32))], ["head_norm_c"])
+    node("Div", [y, norm], ["patches"])
+
+    graph = helper.make_graph(
+        nodes, "vop_tiny_vit",
+        [helper.make_tensor_value_info("image", TensorProto.FLOAT, ["B", 3, SIDE, SIDE])],
+        [helper.make_tensor_value_info("patches", TensorProto.FLOAT, ["B", N, dim]),
+         helper.make_tensor_value_info("global", TensorProto.FLOAT, ["B", embed])],
+        inits)
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 18)], producer_name="vop export_onnx.py")
+    model.ir_version = 9
+    write_metadata(model, layout="reference", dim=dim, source=f"tiny-random seed={seed} embed={embed} depth={depth}")
+    onnx.checker.check_model(model)
+    onnx.save(model, out)
+
+
+def write_metadata(model, layout, dim, source):
+    import onnx
+    for k, v in {"vop_layout": layout, "vop_embedding_dim": str(dim), "vop_source": source,
+                 "vop_contract": "image[B,3,224,224] -> patches[B,256,D], global[B,G]"}.items():
+        e = onnx.StringStringEntryProto()
+        e.key, e.value = k, v
+        model.metadata_props.append(e)
+
+
+def dinov2(out, head_ckpt, layout):  # pragma: no cover - needs network, torch and the checkpoint
+    import onnx
+    import torch
+
+    backbone = torch.hub.load("facebookresearch/dinov2", "dinov2_vitl14").eval()
+    state = torch.load(head_ckpt, map_location="cpu")
+    state = state.get("model", state)
+
+    class Head(torch.nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.proj = torch.nn.Linear(1024, 256)
+            self.pos = torch.nn.Sequential(torch.nn.Linear(2, 512), torch.nn.LayerNorm(512), torch.nn.GELU(),
+                                           torch.nn.Dropout(0.5), torch.nn.Linear(512, 256))
+
+        def forward(self, tokens, centres):
+            return torch.nn.functional.normalize(self.proj(tokens) + self.pos(centres), dim=-1)
+
+    head = Head().eval()
+    missing = head.load_state_dict({k.split("head.", 1)[-1]: v for k, v in state.items()}, strict=False)
+    print("head checkpoint:", missing, file=sys.stderr)
+    centres = torch.from_numpy(patch_centres())
+
+    class Model(torch.nn.Module):
+        def forward(self, image):
+            f = backbone.forward_features(image)
+            return head(f["x_norm_patchtokens"], centres), f["x_norm_clstoken"]
+
+    torch.onnx.export(Model(), torch.zeros(1, 3, SIDE, SIDE), out, input_names=["image"],
+                      output_names=["patches", "global"], opset_version=18,
+                      dynamic_axes={"image": {0: "B"}, "patches": {0: "B"}, "global": {0: "B"}})
+    model = onnx.load(out)
+    write_metadata(model, layout=layout, dim=256, source=f"dinov2_vitl14 + VOP head {head_ckpt}")
+    onnx.save(model, out)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", required=True, help="model file to write")
+    ap.add_argument("--tiny-random", action="store_true", help="small seeded random ViT, no download")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--dinov2", action="store_true", help="DINOv2 ViT-L/14 via torch hub + --head")
+    ap.add_argument("--head", help="VOP head checkpoint (.pth/.tar) from the authors")
+    ap.add_argument("--layout", default="reference", choices=["reference", "paper"])
+    a = ap.parse_args()
+    if a.tiny_random:
+        tiny_random(a.out, seed=a.seed)
+    elif a.dinov2:
+        if not a.head:
+            ap.error("--dinov2 needs --head CHECKPOINT")
+        dinov2(a.out, a.head, a.layout)
+    else:
+        ap.error("choose --tiny-random or --dinov2")
+
+
+if __name__ == "__main__":
+    main()

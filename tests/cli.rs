@@ -1,0 +1,365 @@
+//! Integration tests of the `vop` binary on the real fixture photos.
+
+use std::collections::{BTreeSet, HashMap};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+fn vop(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_vop"))
+        .args(args)
+        .output()
+        .expect("run vop")
+}
+
+fn ok(args: &[&str]) -> Output {
+    let o = vop(args);
+    assert!(
+        o.status.success(),
+        "vop {args:?} failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    o
+}
+
+fn fixture(name: &str) -> String {
+    root().join("fixtures").join(name).display().to_string()
+}
+
+fn images_in(dir: &str) -> BTreeSet<String> {
+    std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().into_string().unwrap())
+        .filter(|n| n.ends_with(".jpg"))
+        .collect()
+}
+
+fn read_pairs(p: &Path) -> Vec<(String, String)> {
+    std::fs::read_to_string(p)
+        .unwrap()
+        .lines()
+        .map(|l| {
+            let f: Vec<&str> = l.split(' ').collect();
+            assert_eq!(f.len(), 2, "line {l:?}");
+            (f[0].to_string(), f[1].to_string())
+        })
+        .collect()
+}
+
+fn components(names: &BTreeSet<String>, pairs: &[(String, String)]) -> usize {
+    let idx: HashMap<&String, usize> = names.iter().enumerate().map(|(i, n)| (n, i)).collect();
+    let mut parent: Vec<usize> = (0..names.len()).collect();
+    fn find(p: &mut [usize], mut i: usize) -> usize {
+        while p[i] != i {
+            p[i] = p[p[i]];
+            i = p[i];
+        }
+        i
+    }
+    for (a, b) in pairs {
+        let (x, y) = (find(&mut parent, idx[a]), find(&mut parent, idx[b]));
+        parent[x] = y;
+    }
+    (0..names.len())
+        .filter(|&i| find(&mut parent, i) == i)
+        .count()
+}
+
+#[test]
+fn pairs_on_fixture_photos_cover_every_image_and_connect_them() {
+    let d = tempfile::tempdir().unwrap();
+    let out = d.path().join("pairs.txt");
+    let report = d.path().join("report.json");
+    let set = fixture("sacre_coeur");
+    ok(&[
+        "pairs",
+        &set,
+        "--out",
+        out.to_str().unwrap(),
+        "--report",
+        report.to_str().unwrap(),
+        "-q",
+    ]);
+    let names = images_in(&set);
+    let pairs = read_pairs(&out);
+    let mut seen = BTreeSet::new();
+    for (a, b) in &pairs {
+        assert_ne!(a, b, "self pair");
+        assert!(
+            names.contains(a) && names.contains(b),
+            "unknown name in {a} {b}"
+        );
+        assert!(
+            seen.insert((a.min(b).clone(), a.max(b).clone())),
+            "repeated pair {a} {b}"
+        );
+    }
+    let covered: BTreeSet<String> = pairs
+        .iter()
+        .flat_map(|(a, b)| [a.clone(), b.clone()])
+        .collect();
+    assert_eq!(covered, names, "every image appears");
+    assert_eq!(components(&names, &pairs), 1, "selected graph is connected");
+    assert!(
+        pairs.len() < names.len() * (names.len() - 1) / 2,
+        "fewer pairs than exhaustive"
+    );
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+    assert_eq!(r["format"], "vop-report");
+    assert_eq!(r["version"], 1);
+    assert_eq!(r["stats"]["components"], 1);
+    let skipped = r["stats"]["skipped"].as_u64().unwrap();
+    let runs = r["stats"]["ransac_runs"].as_u64().unwrap();
+    let naive = r["stats"]["naive_ransacs"].as_u64().unwrap();
+    assert!(
+        runs < naive,
+        "builder ran {runs} RANSACs, verify-all would run {naive}"
+    );
+    assert!(skipped > 0);
+}
+
+#[test]
+fn same_seed_gives_byte_identical_outputs_for_any_thread_count() {
+    let d = tempfile::tempdir().unwrap();
+    let set = fixture("sacre_coeur");
+    let mut outs = Vec::new();
+    for threads in ["1", "2"] {
+        let p = d.path().join(format!("p{threads}.txt"));
+        let r = d.path().join(format!("r{threads}.json"));
+        let c = d.path().join(format!("c{threads}.txt"));
+        ok(&[
+            "pairs",
+            &set,
+            "--out",
+            p.to_str().unwrap(),
+            "--report",
+            r.to_str().unwrap(),
+            "--save-candidates",
+            c.to_str().unwrap(),
+            "--threads",
+            threads,
+            "--seed",
+            "7",
+            "-q",
+        ]);
+        outs.push([
+            std::fs::read(&p).unwrap(),
+            std::fs::read(&r).unwrap(),
+            std::fs::read(&c).unwrap(),
+        ]);
+    }
+    assert!(
+        outs[0] == outs[1],
+        "outputs differ between --threads 1 and 2"
+    );
+}
+
+#[test]
+fn corrupt_and_empty_files_are_named_and_skipped() {
+    let d = tempfile::tempdir().unwrap();
+    let src = fixture("sacre_coeur");
+    let good: Vec<String> = images_in(&src).into_iter().take(4).collect();
+    for n in &good {
+        std::fs::copy(Path::new(&src).join(n), d.path().join(n)).unwrap();
+    }
+    std::fs::write(d.path().join("empty.jpg"), b"").unwrap();
+    let bytes = std::fs::read(Path::new(&src).join(&good[0])).unwrap();
+    std::fs::write(d.path().join("truncated.jpg"), &bytes[..bytes.len() / 3]).unwrap();
+    std::fs::write(
+        d.path().join("corrupt.png"),
+        b"\x89PNG\r\n\x1a\nthis is not a png",
+    )
+    .unwrap();
+    let out = d.path().join("out");
+    std::fs::create_dir(&out).unwrap();
+    let pairs = out.join("pairs.txt");
+    let idx = out.join("x.vopi");
+    let o = ok(&[
+        "index",
+        d.path().to_str().unwrap(),
+        "--out",
+        idx.to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    for bad in ["empty.jpg", "truncated.jpg", "corrupt.png"] {
+        assert_eq!(
+            err.lines().filter(|l| l.contains(bad)).count(),
+            1,
+            "{bad} named once in:\n{err}"
+        );
+    }
+    assert!(err.contains("3 skipped"), "{err}");
+    let o = ok(&[
+        "pairs",
+        d.path().to_str().unwrap(),
+        "--out",
+        pairs.to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("empty.jpg") && err.contains("corrupt.png"),
+        "{err}"
+    );
+    let listed: BTreeSet<String> = read_pairs(&pairs)
+        .into_iter()
+        .flat_map(|(a, b)| [a, b])
+        .collect();
+    assert!(
+        listed.iter().all(|n| good.contains(n)),
+        "only good images in {listed:?}"
+    );
+}
+
+#[test]
+fn usage_and_input_errors_exit_1() {
+    let o = vop(&["pairs", "/nonexistent/dir", "--out", "/tmp/x.txt"]);
+    assert_eq!(o.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("/nonexistent/dir") && err.lines().count() == 1,
+        "{err}"
+    );
+    assert_eq!(vop(&["pairs"]).status.code(), Some(1));
+    assert_eq!(vop(&["--help"]).status.code(), Some(0));
+}
+
+#[test]
+fn index_retrieve_graph_steps_and_embedder_mismatch() {
+    let d = tempfile::tempdir().unwrap();
+    let set = fixture("sacre_coeur");
+    let p = |n: &str| d.path().join(n).display().to_string();
+    ok(&["index", &set, "--out", &p("a.vopi")]);
+    ok(&[
+        "retrieve",
+        &p("a.vopi"),
+        "--out",
+        &p("c.txt"),
+        "--top-k",
+        "5",
+    ]);
+    let text = std::fs::read_to_string(p("c.txt")).unwrap();
+    assert!(text.starts_with("# vop-candidates 1\n"));
+    let lines: Vec<&str> = text.lines().filter(|l| !l.starts_with('#')).collect();
+    assert_eq!(lines.len(), 10 * 5);
+    ok(&[
+        "graph",
+        &p("c.txt"),
+        "--images",
+        &set,
+        "--out",
+        &p("pairs.txt"),
+        "--paper",
+        "--save-geometry",
+        &p("g.txt"),
+    ]);
+    // Re-running the builder on the recorded geometry gives the same pairs without any image work.
+    ok(&[
+        "graph",
+        &p("c.txt"),
+        "--images",
+        "/nonexistent",
+        "--out",
+        &p("pairs2.txt"),
+        "--paper",
+        "--verifier",
+        "replay",
+        "--replay",
+        &p("g.txt"),
+    ]);
+    assert_eq!(
+        std::fs::read(p("pairs.txt")).unwrap(),
+        std::fs::read(p("pairs2.txt")).unwrap()
+    );
+    // An index of another embedder is refused when mixed.
+    ok(&[
+        "index",
+        &set,
+        "--out",
+        &p("h.vopi"),
+        "--embedder",
+        "histogram",
+    ]);
+    let o = vop(&[
+        "retrieve",
+        &p("a.vopi"),
+        "--out",
+        &p("x.txt"),
+        "--new-only",
+        &p("h.vopi"),
+    ]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("embedder mismatch"));
+    let o = vop(&["index", &set, "--out", &p("h.vopi"), "--append"]);
+    assert_eq!(
+        o.status.code(),
+        Some(1),
+        "append with another embedder is refused"
+    );
+}
+
+#[test]
+fn append_then_retrieve_equals_indexing_everything() {
+    let d = tempfile::tempdir().unwrap();
+    let set = fixture("sacre_coeur");
+    let part = d.path().join("part");
+    std::fs::create_dir(&part).unwrap();
+    for n in images_in(&set).into_iter().take(6) {
+        std::fs::copy(Path::new(&set).join(&n), part.join(&n)).unwrap();
+    }
+    let p = |n: &str| d.path().join(n).display().to_string();
+    ok(&["index", part.to_str().unwrap(), "--out", &p("inc.vopi")]);
+    ok(&["index", &set, "--out", &p("inc.vopi"), "--append"]);
+    ok(&["index", &set, "--out", &p("full.vopi")]);
+    ok(&["retrieve", &p("inc.vopi"), "--out", &p("a.txt")]);
+    ok(&["retrieve", &p("full.vopi"), "--out", &p("b.txt")]);
+    assert_eq!(
+        std::fs::read(p("a.txt")).unwrap(),
+        std::fs::read(p("b.txt")).unwrap()
+    );
+}
+
+#[test]
+fn mixed_folder_of_two_scenes_gives_two_components_and_no_cross_pair() {
+    let d = tempfile::tempdir().unwrap();
+    for (scene, prefix) in [("sacre_coeur", "sc_"), ("fountain", "fo_")] {
+        let src = fixture(scene);
+        for n in images_in(&src) {
+            std::fs::copy(
+                Path::new(&src).join(&n),
+                d.path().join(format!("{prefix}{n}")),
+            )
+            .unwrap();
+        }
+    }
+    let out = tempfile::tempdir().unwrap();
+    let pairs = out.path().join("pairs.txt");
+    let report = out.path().join("r.json");
+    ok(&[
+        "pairs",
+        d.path().to_str().unwrap(),
+        "--out",
+        pairs.to_str().unwrap(),
+        "--report",
+        report.to_str().unwrap(),
+        "-q",
+    ]);
+    for (a, b) in read_pairs(&pairs) {
+        assert_eq!(a[..3], b[..3], "cross-scene pair {a} {b}");
+    }
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+    let scenes = r["scenes"].as_array().unwrap();
+    assert_eq!(scenes.len(), 2, "{:#}", r["scenes"]);
+    for s in scenes {
+        let imgs = s["images"].as_array().unwrap();
+        let p0 = &imgs[0].as_str().unwrap()[..3];
+        assert!(
+            imgs.iter().all(|n| n.as_str().unwrap().starts_with(p0)),
+            "mixed scene {s}"
+        );
+    }
+}

@@ -1,0 +1,204 @@
+//! The ONNX backend against onnxruntime-python, and its error paths. Needs the onnxruntime library
+//! (ORT_DYLIB_PATH) and the project's Python (VOP_PYTHON or .venv/bin/python): `scripts/test`
+//! provides both. Missing either is a test failure, never a silent skip.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use vop_score::embed::Embedder;
+use vop_score::image_io::{discover_images, load_image, DiscoverOptions, DEFAULT_MAX_ALLOC_BYTES};
+use vop_score::onnx::OnnxEmbedder;
+use vop_score::preprocess::preprocess;
+
+fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+fn python() -> PathBuf {
+    let p = std::env::var_os("VOP_PYTHON")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| root().join(".venv/bin/python"));
+    assert!(
+        p.exists(),
+        "Python with onnxruntime not found at {} (run scripts/test)",
+        p.display()
+    );
+    p
+}
+
+fn model() -> PathBuf {
+    root().join("fixtures/tiny_vit.onnx")
+}
+
+fn f32s(bytes: &[u8]) -> Vec<f32> {
+    bytes
+        .chunks_exact(4)
+        .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+        .collect()
+}
+
+#[test]
+fn rust_ort_equals_onnxruntime_python_on_fixture_photos() {
+    assert!(
+        std::env::var_os("ORT_DYLIB_PATH").is_some(),
+        "ORT_DYLIB_PATH unset (run scripts/test)"
+    );
+    let emb = OnnxEmbedder::load(&model(), None, 4).unwrap();
+    let id = emb.id();
+    assert_eq!((id.dim, id.global_dim), (32, 48));
+    assert_eq!(
+        id.layout,
+        vop_score::preprocess::Layout::Reference,
+        "layout read from model metadata"
+    );
+    let found = discover_images(
+        &root().join("fixtures/sacre_coeur"),
+        DiscoverOptions::default(),
+    )
+    .unwrap();
+    let entries = &found.images[..4];
+    // Production path: files → decode → preprocess → ONNX → normalised embeddings.
+    let (_, embs, skipped) = vop_score::index::embed_images(&emb, entries, &|_| {}).unwrap();
+    assert!(skipped.is_empty());
+    // The same preprocessed tensors, run by onnxruntime-python.
+    let inputs: Vec<_> = entries
+        .iter()
+        .map(|e| {
+            preprocess(
+                &load_image(&e.path, DEFAULT_MAX_ALLOC_BYTES).unwrap().rgb,
+                id.layout,
+            )
+        })
+        .collect();
+    let d = tempfile::tempdir().unwrap();
+    let (inp, out) = (d.path().join("in.bin"), d.path().join("out.bin"));
+    let bytes: Vec<u8> = inputs
+        .iter()
+        .flat_map(|p| p.chw.iter().flat_map(|v| v.to_le_bytes()))
+        .collect();
+    std::fs::write(&inp, bytes).unwrap();
+    let st = Command::new(python())
+        .arg(root().join("scripts/ort_reference.py"))
+        .args([model().as_os_str(), inp.as_os_str(), out.as_os_str()])
+        .arg(inputs.len().to_string())
+        .status()
+        .unwrap();
+    assert!(st.success());
+    let reference = f32s(&std::fs::read(&out).unwrap());
+    let np = inputs.len() * 256 * id.dim;
+    let (raw_p, raw_g) = emb.run_raw(&inputs).unwrap();
+    let max_diff = raw_p
+        .iter()
+        .chain(&raw_g)
+        .zip(&reference)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0f32, f32::max);
+    assert!(max_diff <= 1e-4, "raw outputs differ by {max_diff}");
+    for (b, e) in embs.iter().enumerate() {
+        let want = &reference[b * 256 * id.dim..(b + 1) * 256 * id.dim];
+        let d = e
+            .patches
+            .iter()
+            .zip(want)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0f32, f32::max);
+        assert!(d <= 1e-4, "image {b}: patch embeddings differ by {d}");
+        let g = &reference[np + b * id.global_dim..np + (b + 1) * id.global_dim];
+        let n = g.iter().map(|v| v * v).sum::<f32>().sqrt();
+        let dg = e
+            .global
+            .iter()
+            .zip(g)
+            .map(|(a, b)| (a - b / n).abs())
+            .fold(0f32, f32::max);
+        assert!(dg <= 1e-4, "image {b}: global differs by {dg}");
+    }
+}
+
+#[test]
+fn contract_violations_are_one_line_errors() {
+    let d = tempfile::tempdir().unwrap();
+    let st = Command::new(python())
+        .arg(root().join("tests/make_bad_models.py"))
+        .arg(d.path())
+        .status()
+        .unwrap();
+    assert!(st.success());
+    let corrupt = d.path().join("corrupt.onnx");
+    std::fs::write(&corrupt, b"definitely not protobuf").unwrap();
+    for (file, needle) in [
+        ("wrong_shape.onnx", "input `image` has shape"),
+        ("no_global.onnx", "no output named `global`"),
+        ("corrupt.onnx", "not a loadable ONNX model"),
+    ] {
+        let e = OnnxEmbedder::load(&d.path().join(file), None, 1)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains(needle) && e.contains(file), "{file}: {e}");
+        assert_eq!(e.lines().count(), 1, "{e}");
+    }
+}
+
+#[test]
+fn cli_index_with_onnx_model_end_to_end_and_missing_library() {
+    let d = tempfile::tempdir().unwrap();
+    let set = root().join("fixtures/sacre_coeur");
+    let idx = d.path().join("o.vopi");
+    let vop = env!("CARGO_BIN_EXE_vop");
+    let o = Command::new(vop)
+        .args([
+            "index",
+            set.to_str().unwrap(),
+            "--out",
+            idx.to_str().unwrap(),
+            "--embedder",
+            "onnx",
+            "--model",
+        ])
+        .arg(model())
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let index = vop_score::index::Index::open(&idx).unwrap();
+    let hash = blake3::hash(&std::fs::read(model()).unwrap())
+        .to_hex()
+        .to_string();
+    assert_eq!(
+        index.embedder().model_hash.as_deref(),
+        Some(hash.as_str()),
+        "index records the model"
+    );
+    let cands = d.path().join("c.txt");
+    let o = Command::new(vop)
+        .args([
+            "retrieve",
+            idx.to_str().unwrap(),
+            "--out",
+            cands.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    // No library: one line that says how to install it.
+    let o = Command::new(vop)
+        .env_remove("ORT_DYLIB_PATH")
+        .args([
+            "index",
+            set.to_str().unwrap(),
+            "--out",
+            d.path().join("x.vopi").to_str().unwrap(),
+            "--embedder",
+            "onnx",
+            "--ort-lib",
+            "/nonexistent/libonnxruntime.so",
+            "--model",
+        ])
+        .arg(model())
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("pip install onnxruntime") && err.trim().lines().count() == 1,
+        "{err}"
+    );
+}
