@@ -1,8 +1,226 @@
-//! `vop bench`: timings of the hot paths (placeholder filled in below).
+//! `vop bench`: timings of the hot paths, each next to a baseline measured in the same run, written
+//! as a markdown table (docs/benchmarks.md). Synthetic embeddings are unit vectors drawn around a
+//! few hundred cluster centres (real patch embeddings are clustered; uniform noise would flatter
+//! neither backend), seeded.
+
 use crate::cli::{BenchCmd, GlobalArgs};
-use anyhow::Result;
+use anyhow::{Context, Result};
+use rand::{Rng, SeedableRng};
+use std::collections::HashMap;
+use std::fmt::Write as _;
+use std::time::Instant;
+use vop_graph::builder::{build, BuilderConfig};
+use vop_graph::geometry::sampson_sq;
+use vop_graph::ransac::{ransac, FundamentalEstimator, RansacConfig};
+use vop_graph::verify::ReplayVerifier;
+use vop_score::candidates::{Candidate, CandidateList};
+use vop_score::embed::{l2_normalise, Embedder, EmbedderId, Embedding};
+use vop_score::index::{Index, IndexedImage};
+use vop_score::preprocess::Layout;
+use vop_score::retrieve::{rank_query, RetrieveConfig, SearchKind};
+use vop_score::search::{BruteForce, KdTree};
+use vop_score::PATCHES;
+
+fn synthetic_index(n: usize, dim: usize, seed: u64) -> Result<Index> {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let centres: Vec<Vec<f32>> = (0..512)
+        .map(|_| {
+            let mut c: Vec<f32> = (0..dim).map(|_| rng.random_range(-1.0..1.0)).collect();
+            l2_normalise(&mut c);
+            c
+        })
+        .collect();
+    let mut embs = Vec::with_capacity(n);
+    for _ in 0..n {
+        let mut patches = Vec::with_capacity(PATCHES * dim);
+        for _ in 0..PATCHES {
+            let c = &centres[rng.random_range(0..centres.len())];
+            let mut v: Vec<f32> = c.iter().map(|x| x + 0.35 * rng.random_range(-1.0f32..1.0) / (dim as f32).sqrt() * 2.0).collect();
+            l2_normalise(&mut v);
+            patches.extend(v);
+        }
+        let mut global: Vec<f32> = (0..64).map(|_| rng.random_range(-1.0..1.0)).collect();
+        l2_normalise(&mut global);
+        embs.push(Embedding { patches, global });
+    }
+    let id = EmbedderId { name: "synthetic".into(), version: 1, model_hash: None, dim, global_dim: 64, layout: Layout::Paper };
+    let images = (0..n).map(|i| IndexedImage { name: format!("s{i}.jpg"), width: 640, height: 480, focal_px: None }).collect();
+    Ok(Index::from_embeddings(id, images, &embs)?)
+}
+
+fn ms(t: Instant) -> f64 {
+    t.elapsed().as_secs_f64() * 1e3
+}
 
 /// Runs the benchmarks.
-pub fn run(_c: &BenchCmd, _g: &GlobalArgs) -> Result<()> {
-    anyhow::bail!("bench: not yet implemented")
+pub fn run(c: &BenchCmd, _g: &GlobalArgs) -> Result<()> {
+    let mut md = String::new();
+    let threads = rayon::current_num_threads();
+    writeln!(md, "Measured by `vop bench` ({threads} threads), D = {}, ε = 0.5 on clustered synthetic unit embeddings unless noted.\n", c.dim)?;
+
+    // 1. Rerank one query: brute force vs kd-tree, per DB size and prefilter.
+    writeln!(md, "### Rerank one query (prefilter → radius search → voting)\n")?;
+    writeln!(md, "| database | prefilter | brute ms/query | kdtree ms/query | kdtree build s | brute / kdtree |")?;
+    writeln!(md, "|---|---|---|---|---|---|")?;
+    for &(n, prefilter) in &[(500usize, 20usize), (5000, 100)] {
+        let index = synthetic_index(n, c.dim, 1)?;
+        let cfg = RetrieveConfig { prefilter, top_k: 10, epsilon: Some(0.5), ..Default::default() };
+        let brute = BruteForce::new(&index);
+        let q = c.queries.min(n);
+        let t = Instant::now();
+        for i in 0..q {
+            std::hint::black_box(rank_query(&index, &brute, i, &cfg, 0.5, &|_| true));
+        }
+        let b_ms = ms(t) / q as f64;
+        let (k_ms, build_s) = if n <= 500 && KdTree::SUPPORTED_DIMS.contains(&c.dim) {
+            let t = Instant::now();
+            let tree = KdTree::build(&index)?;
+            let build_s = t.elapsed().as_secs_f64();
+            let t = Instant::now();
+            for i in 0..q {
+                std::hint::black_box(rank_query(&index, &tree, i, &cfg, 0.5, &|_| true));
+            }
+            (Some(ms(t) / q as f64), Some(build_s))
+        } else {
+            (None, None)
+        };
+        let f = |v: Option<f64>, d: usize| v.map_or("not run (tree over all patches too large)".to_string(), |x| format!("{x:.d$}"));
+        writeln!(
+            md,
+            "| {n} | {prefilter} | {b_ms:.1} | {} | {} | {} |",
+            f(k_ms, 1),
+            f(build_s, 2),
+            k_ms.map_or("–".into(), |k| format!("{:.2}", b_ms / k))
+        )?;
+    }
+
+    // 2. f16 storage conversion vs the dot products it feeds.
+    let index = synthetic_index(64, c.dim, 2)?;
+    let mut buf = vec![0f32; PATCHES * c.dim];
+    let t = Instant::now();
+    for r in 0..200 {
+        index.patches_into(r % 64, &mut buf);
+    }
+    let conv_us = ms(t) * 1e3 / 200.0;
+    let q = index.patches_f32(0);
+    let t = Instant::now();
+    for r in 0..200 {
+        let mut s = [vop_score::search::NeighbourStats::default(); PATCHES];
+        index.patches_into(r % 64, &mut buf);
+        vop_score::search::fold_block(&q, &buf, c.dim, 0.5, &mut s);
+        std::hint::black_box(s);
+    }
+    let block_us = ms(t) * 1e3 / 200.0;
+    writeln!(md, "\nf16 → f32 conversion of one image's patches: {conv_us:.0} µs; conversion + 256×256 similarity block: {block_us:.0} µs ({:.0} % of it is conversion).\n", 100.0 * conv_us / block_us)?;
+
+    // 3. All-vs-all retrieval.
+    writeln!(md, "### All-vs-all retrieval (brute force)\n")?;
+    writeln!(md, "| images | prefilter | queries timed | s per query | all-vs-all s (measured or ×N) |")?;
+    writeln!(md, "|---|---|---|---|---|")?;
+    for &n in &c.sizes {
+        let index = synthetic_index(n, c.dim, 3)?;
+        let prefilter = if n >= 5000 { 100 } else { 20 };
+        let cfg = RetrieveConfig { prefilter, epsilon: Some(0.5), search: SearchKind::Brute, ..Default::default() };
+        let timed = n.min(200);
+        let qs: Vec<usize> = (0..timed).collect();
+        let t = Instant::now();
+        vop_score::retrieve::retrieve(&index, &cfg, Some(&qs), &|| {})?;
+        let s = t.elapsed().as_secs_f64();
+        let per = s / timed as f64;
+        let all = if timed == n { format!("{s:.1} (measured)") } else { format!("{:.0} (extrapolated)", per * n as f64) };
+        writeln!(md, "| {n} | {prefilter} | {timed} | {per:.4} | {all} |")?;
+    }
+
+    // 4. RANSAC: 2000 tentative matches, 30 % inliers.
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+    let (mut a, mut b) = (Vec::new(), Vec::new());
+    let f_true = nalgebra::Matrix3::new(0.0, -0.001, 0.2, 0.001, 0.0, -0.5, -0.2, 0.5, 1.0);
+    while a.len() < 2000 {
+        let pa = [rng.random_range(0.0..1000.0), rng.random_range(0.0..750.0)];
+        let inlier = a.len() % 10 < 3;
+        let l = f_true * nalgebra::Vector3::new(pa[0], pa[1], 1.0);
+        let pb = if inlier {
+            let x: f64 = rng.random_range(0.0..1000.0);
+            [x, -(l[0] * x + l[2]) / l[1] + rng.random_range(-0.5..0.5)]
+        } else {
+            [rng.random_range(0.0..1000.0), rng.random_range(0.0..750.0)]
+        };
+        a.push(pa);
+        b.push(pb);
+    }
+    let est = FundamentalEstimator { a: &a, b: &b };
+    let cfg = RansacConfig::default();
+    let t = Instant::now();
+    let runs: u64 = 5;
+    let mut iters = 0;
+    let mut found = 0;
+    for s in 0..runs {
+        if let Some(c) = ransac(&est, &cfg, s) {
+            iters += c.iterations;
+            found = c.inliers.len();
+        }
+    }
+    let ransac_ms = ms(t) / runs as f64;
+    let t = Instant::now();
+    let mut acc = 0.0;
+    for _ in 0..1000 {
+        for (x, y) in a.iter().zip(&b) {
+            acc += sampson_sq(&f_true, *x, *y);
+        }
+    }
+    std::hint::black_box(acc);
+    let score_us = ms(t) / 1000.0 * 1e3;
+    writeln!(md, "\n### Verification\n")?;
+    writeln!(md, "RANSAC (F, 8-point + LO, cap 10 000) on 2000 matches with 30 % inliers: {ransac_ms:.1} ms per pair, {} iterations on average, {found} inliers (true 600); scoring all 2000 matches once: {score_us:.0} µs.\n", iters / runs as usize)?;
+
+    if let Some(dir) = &c.images {
+        let found = vop_score::image_io::discover_images(dir, Default::default())?;
+        let imgs: Vec<_> = found.images.iter().take(8).map(|e| vop_score::image_io::load_image(&e.path, vop_score::image_io::DEFAULT_MAX_ALLOC_BYTES)).collect::<Result<_, _>>()?;
+        let t = Instant::now();
+        let inputs: Vec<_> = imgs.iter().map(|i| vop_score::preprocess::preprocess(&i.rgb, Layout::Paper)).collect();
+        let pre_ms = ms(t) / imgs.len() as f64;
+        let t = Instant::now();
+        for inp in &inputs {
+            std::hint::black_box(vop_score::builtin::BuiltinEmbedder.embed_batch(std::slice::from_ref(inp))?);
+        }
+        let emb_ms = ms(t) / imgs.len() as f64;
+        let t = Instant::now();
+        let cfgf = vop_graph::features::FeatureConfig::default();
+        let mut nkp = 0;
+        for i in &imgs {
+            nkp += vop_graph::features::extract(&i.rgb, &cfgf).keypoints.len();
+        }
+        let feat_ms = ms(t) / imgs.len() as f64;
+        writeln!(md, "Real photos ({}, first {} images, {}×{} px): preprocessing {pre_ms:.1} ms, built-in embedding {emb_ms:.2} ms per image ({:.0} images/s on {threads} threads excluding decode); feature extraction {feat_ms:.0} ms per image, {} keypoints on average (pycolmap SIFT: ≈ 1200 ms per 1024-px image on this machine, from ../shared/docs/dependencies.md).\n",
+            dir.display(), imgs.len(), imgs[0].rgb.width(), imgs[0].rgb.height(), 1e3 / (pre_ms + emb_ms), nkp / imgs.len())?;
+    }
+
+    // 5. Builder on 20 000 images with a replay verifier.
+    let n = 20_000;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+    let mut pairs = Vec::new();
+    let mut counts = HashMap::new();
+    for q in 0..n {
+        for r in 1..=10 {
+            let d = (q + rng.random_range(1..50)) % n;
+            if d == q {
+                continue;
+            }
+            pairs.push(Candidate { query: q, db: d, score: 1.0 / r as f32, rank: r });
+            counts.insert((q.min(d), q.max(d)), if rng.random_range(0..10) < 7 { 50 } else { 3 });
+        }
+    }
+    let cands = CandidateList { names: (0..n).map(|i| format!("i{i}")).collect(), pairs, settings: serde_json::Value::Null };
+    let verifier = ReplayVerifier::from_counts(counts);
+    let t = Instant::now();
+    let res = build(&cands, &verifier, &BuilderConfig { extra: 2, ..BuilderConfig::paper(0) });
+    let bs = t.elapsed().as_secs_f64();
+    writeln!(md, "Pose-graph builder, 20 000 images × 10 synthetic candidates, replayed inlier counts: {bs:.2} s ({} edges processed, {} verifications replayed, {} components).\n", res.stats.processed, res.stats.ransac_runs + res.stats.densify_ransacs, res.stats.components)?;
+
+    print!("{md}");
+    if let Some(p) = &c.out {
+        vop_score::atomic::write_string_atomic(p, &md).with_context(|| format!("writing {}", p.display()))?;
+    }
+    Ok(())
 }
+

@@ -51,7 +51,9 @@ pub enum Command {
 
 #[derive(Debug, Args, Clone)]
 pub struct EmbedArgs {
-    /// Embedder backend: `builtin` (default, no download), `histogram` (colour baseline), `onnx` (DINOv2 + VOP head, needs --model).
+    /// Embedder backend: `builtin` (default: gradient histograms, no download, fast), `bow` (visual words of local features,
+    /// vocabulary learned from the collection; slower, better on wide baselines), `histogram` (colour baseline),
+    /// `onnx` (DINOv2 + VOP head, needs --model).
     #[arg(long, default_value = "builtin")]
     pub embedder: String,
     /// ONNX model for `--embedder onnx` (see scripts/export_onnx.py and docs/formats.md for the contract).

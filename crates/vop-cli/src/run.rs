@@ -52,8 +52,41 @@ pub fn run(cli: &Cli) -> Result<()> {
 fn default_quantile(embedder: &str) -> f32 {
     match embedder {
         "builtin-grad" | "histogram" => 0.9,
+        // Bag-of-words patches are sparse: most pairs share no word (cosine 0).
+        "builtin-bow" => 0.99,
         _ => 0.5,
     }
+}
+
+/// Images sampled to learn the bag-of-words vocabulary.
+const VOCAB_SAMPLE_IMAGES: usize = 100;
+
+/// The bag-of-words embedder: the vocabulary of `existing` (append), else one learned from a seeded
+/// sample of `todo`.
+fn bow_embedder(todo: &[vop_score::image_io::ImageEntry], existing: Option<&Index>, g: &GlobalArgs) -> Result<vop_score::bow::BowEmbedder> {
+    use rand::seq::SliceRandom;
+    use rand::SeedableRng;
+    use rayon::prelude::*;
+    if let Some(v) = existing.and_then(|i| i.header().vocabulary.clone()) {
+        return Ok(vop_score::bow::BowEmbedder::new(v));
+    }
+    let mut sample: Vec<_> = todo.iter().collect();
+    sample.shuffle(&mut rand_chacha::ChaCha8Rng::seed_from_u64(g.seed));
+    sample.truncate(VOCAB_SAMPLE_IMAGES);
+    sample.sort_by(|x, y| x.name.cmp(&y.name));
+    let pb = bar(sample.len(), "vocabulary", g.quiet);
+    let cfg = vop_score::bow::BowEmbedder::feature_config();
+    let feats: Vec<_> = sample
+        .par_iter()
+        .filter_map(|e| {
+            let r = vop_score::image_io::load_image(&e.path, vop_score::image_io::DEFAULT_MAX_ALLOC_BYTES).ok();
+            pb.inc(1);
+            r.map(|img| vop_score::features::extract(&img.rgb, &cfg))
+        })
+        .collect();
+    pb.finish_and_clear();
+    let vocab = vop_score::bow::Vocabulary::learn(&feats, vop_score::bow::DEFAULT_WORDS, g.seed).map_err(input)?;
+    Ok(vop_score::bow::BowEmbedder::new(vocab))
 }
 
 fn make_embedder(a: &EmbedArgs) -> Result<Box<dyn Embedder>> {
@@ -85,7 +118,6 @@ fn index_folder(
     g: &GlobalArgs,
     existing: Option<&Index>,
 ) -> Result<(Index, Vec<SkippedEntry>)> {
-    let embedder = make_embedder(a)?;
     let found = discover_images(
         dir,
         DiscoverOptions {
@@ -93,6 +125,14 @@ fn index_folder(
         },
     )
     .map_err(input)?;
+    let mut vocabulary = None;
+    let embedder: Box<dyn Embedder> = if a.embedder == "bow" {
+        let e = bow_embedder(&found.images, existing, g)?;
+        vocabulary = Some(e.vocabulary().clone());
+        Box::new(e)
+    } else {
+        make_embedder(a)?
+    };
     let mut skipped: Vec<SkippedEntry> = found
         .skipped
         .iter()
@@ -143,7 +183,7 @@ fn index_folder(
             skipped.len()
         )));
     }
-    let index = Index::from_embeddings(embedder.id(), images, &embeddings)?;
+    let index = Index::from_embeddings(embedder.id(), images, &embeddings)?.with_vocabulary(vocabulary);
     Ok((index, skipped))
 }
 

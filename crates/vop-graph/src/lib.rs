@@ -8,7 +8,7 @@
 
 pub mod builder;
 pub mod error;
-pub mod features;
+pub use vop_score::features;
 pub mod geometry;
 pub mod matching;
 pub mod ransac;

@@ -64,6 +64,13 @@ pub trait Embedder: Send + Sync {
     fn batch_size(&self) -> usize {
         1
     }
+    /// Embeds one image; backends that need more than the 224² input (local features) override
+    /// this. Called instead of `embed_batch` when `batch_size()` is 1.
+    fn embed_image(&self, _rgb: &image::RgbImage, input: &Preprocessed) -> Result<Embedding> {
+        let mut v = self.embed_batch(std::slice::from_ref(input))?;
+        v.pop()
+            .ok_or_else(|| crate::ScoreError::Invalid("embedder returned no embedding".into()))
+    }
 }
 
 /// L2-normalises `v` in place; a zero vector stays zero.

@@ -12,7 +12,7 @@ use crate::atomic::write_atomic;
 use crate::embed::{Embedder, EmbedderId, Embedding};
 use crate::error::{Result, ScoreError};
 use crate::image_io::{load_image, ImageEntry, DEFAULT_MAX_ALLOC_BYTES};
-use crate::preprocess::preprocess;
+use crate::preprocess::{preprocess, Preprocessed};
 use crate::PATCHES;
 use half::f16;
 use half::slice::HalfFloatSliceExt;
@@ -53,6 +53,9 @@ pub struct IndexHeader {
     pub images: Vec<IndexedImage>,
     /// Tool that wrote the file.
     pub created_by: String,
+    /// Visual vocabulary of the bag-of-words embedder (so appended images use the same words).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub vocabulary: Option<crate::bow::Vocabulary>,
 }
 
 enum Store {
@@ -122,9 +125,16 @@ impl Index {
                 embedder,
                 images,
                 created_by: format!("vop {}", env!("CARGO_PKG_VERSION")),
+                vocabulary: None,
             },
             store: Store::Owned { patches, globals },
         })
+    }
+
+    /// Attaches the vocabulary of a bag-of-words embedder.
+    pub fn with_vocabulary(mut self, v: Option<crate::bow::Vocabulary>) -> Self {
+        self.header.vocabulary = v;
+        self
     }
 
     /// The header (embedder, images).
@@ -326,49 +336,54 @@ pub fn embed_images(
     // Chunks bound memory: decoded pixels live only for one chunk.
     let chunk = (batch * rayon::current_num_threads()).max(16);
     for group in entries.chunks(chunk) {
-        let decoded: Vec<_> = group
+        // Decode + preprocess in parallel; per-image backends embed right there (full image at hand).
+        let decoded: Vec<Result<(IndexedImage, Preprocessed, Option<Embedding>)>> = group
             .par_iter()
             .map(|e| {
-                load_image(&e.path, DEFAULT_MAX_ALLOC_BYTES).map(|img| {
-                    let meta = IndexedImage {
-                        name: e.name.clone(),
-                        width: img.rgb.width(),
-                        height: img.rgb.height(),
-                        focal_px: img.focal_px,
-                    };
-                    (meta, preprocess(&img.rgb, layout))
-                })
+                let img = load_image(&e.path, DEFAULT_MAX_ALLOC_BYTES)?;
+                let meta = IndexedImage {
+                    name: e.name.clone(),
+                    width: img.rgb.width(),
+                    height: img.rgb.height(),
+                    focal_px: img.focal_px,
+                };
+                let input = preprocess(&img.rgb, layout);
+                let emb = if batch == 1 {
+                    let r = embedder.embed_image(&img.rgb, &input)?;
+                    progress(1);
+                    Some(r)
+                } else {
+                    None
+                };
+                Ok((meta, input, emb))
             })
             .collect();
-        let mut ok = Vec::new();
+        let mut pending = Vec::new();
         for (e, r) in group.iter().zip(decoded) {
             match r {
-                Ok(v) => ok.push(v),
-                Err(err) => {
+                Ok((meta, _, Some(emb))) => {
+                    images.push(meta);
+                    embeddings.push(emb);
+                }
+                Ok((meta, input, None)) => pending.push((meta, input)),
+                Err(err @ ScoreError::Image { .. }) | Err(err @ ScoreError::Io { .. }) => {
                     skipped.push(SkippedImage {
                         name: e.name.clone(),
                         reason: err.to_string(),
                     });
                     progress(1);
                 }
+                Err(err) => return Err(err),
             }
         }
-        let results: Vec<Result<Vec<Embedding>>> = ok
-            .par_chunks(batch)
-            .map(|c| {
-                let inputs: Vec<_> = c.iter().map(|(_, p)| p.clone()).collect();
-                let r = embedder.embed_batch(&inputs);
-                progress(c.len());
-                r
-            })
-            .collect();
-        let mut metas = ok.into_iter().map(|(m, _)| m);
-        for r in results {
-            for e in r? {
-                if let Some(m) = metas.next() {
-                    images.push(m);
-                    embeddings.push(e);
-                }
+        // Batched backends (ONNX): the runtime has its own threads; batches run one after another.
+        for c in pending.chunks(batch) {
+            let inputs: Vec<Preprocessed> = c.iter().map(|(_, p)| p.clone()).collect();
+            let out = embedder.embed_batch(&inputs)?;
+            progress(c.len());
+            for ((meta, _), e) in c.iter().zip(out) {
+                images.push(meta.clone());
+                embeddings.push(e);
             }
         }
     }

@@ -11,10 +11,12 @@
 //! candidate pairs. Nothing here knows about geometry; verification lives in `vop-graph`.
 
 pub mod atomic;
+pub mod bow;
 pub mod builtin;
 pub mod candidates;
 pub mod embed;
 pub mod error;
+pub mod features;
 pub mod histogram;
 pub mod image_io;
 pub mod index;
