@@ -131,8 +131,9 @@ def evaluate_set(label, src_dirs, seeds, gt_file=None, extra_schemes=True):
     quality = {}
     vop("index", images, "--out", os.path.join(work, "b.vopi"))
     vop("index", images, "--out", os.path.join(work, "h.vopi"), "--embedder", "histogram")
+    vop("index", images, "--out", os.path.join(work, "w.vopi"), "--embedder", "bow")
     cands = {}
-    for tag, idx, extra in [("builtin paper-soft", "b.vopi", []), ("builtin reference", "b.vopi", ["--mode", "reference", "--epsilon-quantile", "0.5"]),
+    for tag, idx, extra in [("bow paper-soft", "w.vopi", []), ("builtin paper-soft", "b.vopi", []), ("builtin reference", "b.vopi", ["--mode", "reference", "--epsilon-quantile", "0.5"]),
                             ("builtin global", "b.vopi", ["--method", "global"]), ("histogram", "h.vopi", ["--method", "global"])]:
         c = os.path.join(work, f"cands_{tag.replace(' ', '_')}.txt")
         vop("retrieve", os.path.join(work, idx), "--out", c, "--top-k", 10, "--prefilter", 0, *extra)
@@ -156,6 +157,12 @@ def evaluate_set(label, src_dirs, seeds, gt_file=None, extra_schemes=True):
         r["scheme"] = "vop pairs (builder + extra 2)"
         vop_rows.append(r)
     rows.extend(vop_rows)
+    for s in range(seeds):
+        p = os.path.join(work, f"vop_bow_pairs_s{s}.txt")
+        vop("pairs", images, "--out", p, "--seed", s, "--embedder", "bow")
+        r = run_scheme(base, images, work, f"vop_bow_s{s}", p, covis, gt, seed=s)
+        r["scheme"] = "vop pairs --embedder bow"
+        rows.append(r)
     # Equal pair budget: k candidates per image give ≤ k·n unordered pairs ≈ vop's count.
     budget = max(1, round(sum(r["pairs"] for r in vop_rows) / len(vop_rows) / n))
 

@@ -22,10 +22,24 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let found = discover_images(&dir, DiscoverOptions::default())?;
     let (images, embeddings, _) = embed_images(&BuiltinEmbedder, &found.images, &|_| {})?;
     let index = Index::from_embeddings(BuiltinEmbedder.id(), images, &embeddings)?;
-    let cfg = RetrieveConfig { epsilon_quantile: 0.9, ..Default::default() };
+    let cfg = RetrieveConfig {
+        epsilon_quantile: 0.9,
+        ..Default::default()
+    };
     let cands = retrieve(&index, &cfg, None, &|| {})?.candidates;
-    let verifier = BuiltinVerifier::new(cands.names.iter().map(|n| dir.join(n)).collect(), None, VerifyConfig::default());
-    let graph = build(&cands, &verifier, &BuilderConfig { extra: 2, ..BuilderConfig::paper(0) });
+    let verifier = BuiltinVerifier::new(
+        cands.names.iter().map(|n| dir.join(n)).collect(),
+        None,
+        VerifyConfig::default(),
+    );
+    let graph = build(
+        &cands,
+        &verifier,
+        &BuilderConfig {
+            extra: 2,
+            ..BuilderConfig::paper(0)
+        },
+    );
 
     let pairs_file = out.join("pairs.txt");
     let pairs: Vec<_> = graph.edges().map(|e| (e.a, e.b)).collect();
@@ -34,10 +48,21 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let imgs: Vec<DbImage> = index
         .images()
         .iter()
-        .map(|i| DbImage { name: i.name.clone(), width: i.width, height: i.height, focal_px: i.focal_px })
+        .map(|i| DbImage {
+            name: i.name.clone(),
+            width: i.width,
+            height: i.height,
+            focal_px: i.focal_px,
+        })
         .collect();
     let summary = create_database(&db, &imgs, &|i| verifier.keypoints(i), &graph)?;
-    println!("wrote {} and {} ({} images, {} geometries)", pairs_file.display(), db.display(), summary.images, summary.geometries);
+    println!(
+        "wrote {} and {} ({} images, {} geometries)",
+        pairs_file.display(),
+        db.display(),
+        summary.images,
+        summary.geometries
+    );
     println!("with your own features:  colmap matches_importer --database_path YOUR.db --match_list_path {} --match_type pairs", pairs_file.display());
     println!("with vop's features:     colmap mapper --database_path {} --image_path {} --output_path sparse", db.display(), dir.display());
     Ok(())

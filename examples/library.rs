@@ -26,17 +26,32 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let index = Index::from_embeddings(embedder.id(), images, &embeddings)?;
 
     // 2. Index → ranked candidates (prefilter, radius voting, TF-IDF).
-    let cfg = RetrieveConfig { epsilon_quantile: 0.9, ..Default::default() };
+    let cfg = RetrieveConfig {
+        epsilon_quantile: 0.9,
+        ..Default::default()
+    };
     let candidates = retrieve(&index, &cfg, None, &|| {})?.candidates;
 
     // 3. Candidates → verified pose graph: RANSAC only where an edge joins two components.
     let paths = candidates.names.iter().map(|n| dir.join(n)).collect();
     let verifier = BuiltinVerifier::new(paths, None, VerifyConfig::default());
-    let graph = build(&candidates, &verifier, &BuilderConfig { extra: 2, ..BuilderConfig::paper(0) });
+    let graph = build(
+        &candidates,
+        &verifier,
+        &BuilderConfig {
+            extra: 2,
+            ..BuilderConfig::paper(0)
+        },
+    );
 
     // 4. Graph → COLMAP pairs file.
     let pairs: Vec<_> = graph.edges().map(|e| (e.a, e.b)).collect();
-    let n = vop_export::pairs::write_pairs(&out, &candidates.names, &pairs, vop_export::pairs::PairFormat::Colmap)?;
+    let n = vop_export::pairs::write_pairs(
+        &out,
+        &candidates.names,
+        &pairs,
+        vop_export::pairs::PairFormat::Colmap,
+    )?;
     let s = &graph.stats;
     println!(
         "{} images → {} components; {} RANSACs instead of {}; {n} pairs → {}",

@@ -35,7 +35,10 @@ fn synthetic_index(n: usize, dim: usize, seed: u64) -> Result<Index> {
         let mut patches = Vec::with_capacity(PATCHES * dim);
         for _ in 0..PATCHES {
             let c = &centres[rng.random_range(0..centres.len())];
-            let mut v: Vec<f32> = c.iter().map(|x| x + 0.35 * rng.random_range(-1.0f32..1.0) / (dim as f32).sqrt() * 2.0).collect();
+            let mut v: Vec<f32> = c
+                .iter()
+                .map(|x| x + 0.35 * rng.random_range(-1.0f32..1.0) / (dim as f32).sqrt() * 2.0)
+                .collect();
             l2_normalise(&mut v);
             patches.extend(v);
         }
@@ -43,8 +46,22 @@ fn synthetic_index(n: usize, dim: usize, seed: u64) -> Result<Index> {
         l2_normalise(&mut global);
         embs.push(Embedding { patches, global });
     }
-    let id = EmbedderId { name: "synthetic".into(), version: 1, model_hash: None, dim, global_dim: 64, layout: Layout::Paper };
-    let images = (0..n).map(|i| IndexedImage { name: format!("s{i}.jpg"), width: 640, height: 480, focal_px: None }).collect();
+    let id = EmbedderId {
+        name: "synthetic".into(),
+        version: 1,
+        model_hash: None,
+        dim,
+        global_dim: 64,
+        layout: Layout::Paper,
+    };
+    let images = (0..n)
+        .map(|i| IndexedImage {
+            name: format!("s{i}.jpg"),
+            width: 640,
+            height: 480,
+            focal_px: None,
+        })
+        .collect();
     Ok(Index::from_embeddings(id, images, &embs)?)
 }
 
@@ -59,12 +76,20 @@ pub fn run(c: &BenchCmd, _g: &GlobalArgs) -> Result<()> {
     writeln!(md, "Measured by `vop bench` ({threads} threads), D = {}, ε = 0.5 on clustered synthetic unit embeddings unless noted.\n", c.dim)?;
 
     // 1. Rerank one query: brute force vs kd-tree, per DB size and prefilter.
-    writeln!(md, "### Rerank one query (prefilter → radius search → voting)\n")?;
+    writeln!(
+        md,
+        "### Rerank one query (prefilter → radius search → voting)\n"
+    )?;
     writeln!(md, "| database | prefilter | brute ms/query | kdtree ms/query | kdtree build s | brute / kdtree |")?;
     writeln!(md, "|---|---|---|---|---|---|")?;
     for &(n, prefilter) in &[(500usize, 20usize), (5000, 100)] {
         let index = synthetic_index(n, c.dim, 1)?;
-        let cfg = RetrieveConfig { prefilter, top_k: 10, epsilon: Some(0.5), ..Default::default() };
+        let cfg = RetrieveConfig {
+            prefilter,
+            top_k: 10,
+            epsilon: Some(0.5),
+            ..Default::default()
+        };
         let brute = BruteForce::new(&index);
         let q = c.queries.min(n);
         let t = Instant::now();
@@ -84,7 +109,12 @@ pub fn run(c: &BenchCmd, _g: &GlobalArgs) -> Result<()> {
         } else {
             (None, None)
         };
-        let f = |v: Option<f64>, d: usize| v.map_or("not run (tree over all patches too large)".to_string(), |x| format!("{x:.d$}"));
+        let f = |v: Option<f64>, d: usize| {
+            v.map_or(
+                "not run (tree over all patches too large)".to_string(),
+                |x| format!("{x:.d$}"),
+            )
+        };
         writeln!(
             md,
             "| {n} | {prefilter} | {b_ms:.1} | {} | {} | {} |",
@@ -115,19 +145,31 @@ pub fn run(c: &BenchCmd, _g: &GlobalArgs) -> Result<()> {
 
     // 3. All-vs-all retrieval.
     writeln!(md, "### All-vs-all retrieval (brute force)\n")?;
-    writeln!(md, "| images | prefilter | queries timed | s per query | all-vs-all s (measured or ×N) |")?;
+    writeln!(
+        md,
+        "| images | prefilter | queries timed | s per query | all-vs-all s (measured or ×N) |"
+    )?;
     writeln!(md, "|---|---|---|---|---|")?;
     for &n in &c.sizes {
         let index = synthetic_index(n, c.dim, 3)?;
         let prefilter = if n >= 5000 { 100 } else { 20 };
-        let cfg = RetrieveConfig { prefilter, epsilon: Some(0.5), search: SearchKind::Brute, ..Default::default() };
+        let cfg = RetrieveConfig {
+            prefilter,
+            epsilon: Some(0.5),
+            search: SearchKind::Brute,
+            ..Default::default()
+        };
         let timed = n.min(200);
         let qs: Vec<usize> = (0..timed).collect();
         let t = Instant::now();
         vop_score::retrieve::retrieve(&index, &cfg, Some(&qs), &|| {})?;
         let s = t.elapsed().as_secs_f64();
         let per = s / timed as f64;
-        let all = if timed == n { format!("{s:.1} (measured)") } else { format!("{:.0} (extrapolated)", per * n as f64) };
+        let all = if timed == n {
+            format!("{s:.1} (measured)")
+        } else {
+            format!("{:.0} (extrapolated)", per * n as f64)
+        };
         writeln!(md, "| {n} | {prefilter} | {timed} | {per:.4} | {all} |")?;
     }
 
@@ -175,13 +217,28 @@ pub fn run(c: &BenchCmd, _g: &GlobalArgs) -> Result<()> {
 
     if let Some(dir) = &c.images {
         let found = vop_score::image_io::discover_images(dir, Default::default())?;
-        let imgs: Vec<_> = found.images.iter().take(8).map(|e| vop_score::image_io::load_image(&e.path, vop_score::image_io::DEFAULT_MAX_ALLOC_BYTES)).collect::<Result<_, _>>()?;
+        let imgs: Vec<_> = found
+            .images
+            .iter()
+            .take(8)
+            .map(|e| {
+                vop_score::image_io::load_image(
+                    &e.path,
+                    vop_score::image_io::DEFAULT_MAX_ALLOC_BYTES,
+                )
+            })
+            .collect::<Result<_, _>>()?;
         let t = Instant::now();
-        let inputs: Vec<_> = imgs.iter().map(|i| vop_score::preprocess::preprocess(&i.rgb, Layout::Paper)).collect();
+        let inputs: Vec<_> = imgs
+            .iter()
+            .map(|i| vop_score::preprocess::preprocess(&i.rgb, Layout::Paper))
+            .collect();
         let pre_ms = ms(t) / imgs.len() as f64;
         let t = Instant::now();
         for inp in &inputs {
-            std::hint::black_box(vop_score::builtin::BuiltinEmbedder.embed_batch(std::slice::from_ref(inp))?);
+            std::hint::black_box(
+                vop_score::builtin::BuiltinEmbedder.embed_batch(std::slice::from_ref(inp))?,
+            );
         }
         let emb_ms = ms(t) / imgs.len() as f64;
         let t = Instant::now();
@@ -206,21 +263,40 @@ pub fn run(c: &BenchCmd, _g: &GlobalArgs) -> Result<()> {
             if d == q {
                 continue;
             }
-            pairs.push(Candidate { query: q, db: d, score: 1.0 / r as f32, rank: r });
-            counts.insert((q.min(d), q.max(d)), if rng.random_range(0..10) < 7 { 50 } else { 3 });
+            pairs.push(Candidate {
+                query: q,
+                db: d,
+                score: 1.0 / r as f32,
+                rank: r,
+            });
+            counts.insert(
+                (q.min(d), q.max(d)),
+                if rng.random_range(0..10) < 7 { 50 } else { 3 },
+            );
         }
     }
-    let cands = CandidateList { names: (0..n).map(|i| format!("i{i}")).collect(), pairs, settings: serde_json::Value::Null };
+    let cands = CandidateList {
+        names: (0..n).map(|i| format!("i{i}")).collect(),
+        pairs,
+        settings: serde_json::Value::Null,
+    };
     let verifier = ReplayVerifier::from_counts(counts);
     let t = Instant::now();
-    let res = build(&cands, &verifier, &BuilderConfig { extra: 2, ..BuilderConfig::paper(0) });
+    let res = build(
+        &cands,
+        &verifier,
+        &BuilderConfig {
+            extra: 2,
+            ..BuilderConfig::paper(0)
+        },
+    );
     let bs = t.elapsed().as_secs_f64();
     writeln!(md, "Pose-graph builder, 20 000 images × 10 synthetic candidates, replayed inlier counts: {bs:.2} s ({} edges processed, {} verifications replayed, {} components).\n", res.stats.processed, res.stats.ransac_runs + res.stats.densify_ransacs, res.stats.components)?;
 
     print!("{md}");
     if let Some(p) = &c.out {
-        vop_score::atomic::write_string_atomic(p, &md).with_context(|| format!("writing {}", p.display()))?;
+        vop_score::atomic::write_string_atomic(p, &md)
+            .with_context(|| format!("writing {}", p.display()))?;
     }
     Ok(())
 }
-

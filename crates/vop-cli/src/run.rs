@@ -63,7 +63,11 @@ const VOCAB_SAMPLE_IMAGES: usize = 100;
 
 /// The bag-of-words embedder: the vocabulary of `existing` (append), else one learned from a seeded
 /// sample of `todo`.
-fn bow_embedder(todo: &[vop_score::image_io::ImageEntry], existing: Option<&Index>, g: &GlobalArgs) -> Result<vop_score::bow::BowEmbedder> {
+fn bow_embedder(
+    todo: &[vop_score::image_io::ImageEntry],
+    existing: Option<&Index>,
+    g: &GlobalArgs,
+) -> Result<vop_score::bow::BowEmbedder> {
     use rand::seq::SliceRandom;
     use rand::SeedableRng;
     use rayon::prelude::*;
@@ -79,13 +83,18 @@ fn bow_embedder(todo: &[vop_score::image_io::ImageEntry], existing: Option<&Inde
     let feats: Vec<_> = sample
         .par_iter()
         .filter_map(|e| {
-            let r = vop_score::image_io::load_image(&e.path, vop_score::image_io::DEFAULT_MAX_ALLOC_BYTES).ok();
+            let r = vop_score::image_io::load_image(
+                &e.path,
+                vop_score::image_io::DEFAULT_MAX_ALLOC_BYTES,
+            )
+            .ok();
             pb.inc(1);
             r.map(|img| vop_score::features::extract(&img.rgb, &cfg))
         })
         .collect();
     pb.finish_and_clear();
-    let vocab = vop_score::bow::Vocabulary::learn(&feats, vop_score::bow::DEFAULT_WORDS, g.seed).map_err(input)?;
+    let vocab = vop_score::bow::Vocabulary::learn(&feats, vop_score::bow::DEFAULT_WORDS, g.seed)
+        .map_err(input)?;
     Ok(vop_score::bow::BowEmbedder::new(vocab))
 }
 
@@ -117,6 +126,7 @@ fn index_folder(
     a: &EmbedArgs,
     g: &GlobalArgs,
     existing: Option<&Index>,
+    checkpoint: Option<&Path>,
 ) -> Result<(Index, Vec<SkippedEntry>)> {
     let found = discover_images(
         dir,
@@ -155,8 +165,25 @@ fn index_folder(
         }
     }
     let pb = bar(todo.len(), "embed", g.quiet);
-    let (new_images, new_embeddings, bad) =
-        embed_images(embedder.as_ref(), &todo, &|n| pb.inc(n as u64))?;
+    // Embed in chunks; after each, a checkpoint index (atomic) lets a killed run resume.
+    let every = (todo.len() / 20).max(32);
+    let (mut new_images, mut new_embeddings, mut bad) = (Vec::new(), Vec::new(), Vec::new());
+    for chunk in todo.chunks(every) {
+        let (i, e, b) = embed_images(embedder.as_ref(), chunk, &|n| pb.inc(n as u64))?;
+        new_images.extend(i);
+        new_embeddings.extend(e);
+        bad.extend(b);
+        if let Some(cp) = checkpoint {
+            if new_images.len() < todo.len() {
+                let imgs: Vec<_> = images.iter().chain(&new_images).cloned().collect();
+                let embs: Vec<_> = embeddings.iter().chain(&new_embeddings).cloned().collect();
+                Index::from_embeddings(embedder.id(), imgs, &embs)?
+                    .with_vocabulary(vocabulary.clone())
+                    .write(cp)
+                    .with_context(|| format!("writing checkpoint {}", cp.display()))?;
+            }
+        }
+    }
     pb.finish_and_clear();
     for s in bad {
         let path = dir.join(&s.name);
@@ -183,7 +210,8 @@ fn index_folder(
             skipped.len()
         )));
     }
-    let index = Index::from_embeddings(embedder.id(), images, &embeddings)?.with_vocabulary(vocabulary);
+    let index =
+        Index::from_embeddings(embedder.id(), images, &embeddings)?.with_vocabulary(vocabulary);
     Ok((index, skipped))
 }
 
@@ -197,16 +225,32 @@ fn one_line(reason: &str, name: &str) -> String {
 }
 
 fn cmd_index(c: &IndexCmd, g: &GlobalArgs) -> Result<()> {
-    let existing = if c.append && c.out.exists() {
+    let mut partial = c.out.clone().into_os_string();
+    partial.push(".partial");
+    let partial = PathBuf::from(partial);
+    let existing = if partial.exists() {
+        // A previous run was interrupted: keep what it finished.
+        let cp = Index::open(&partial).map_err(input)?;
+        if !g.quiet {
+            eprintln!(
+                "vop: resuming from {} ({} images done)",
+                partial.display(),
+                cp.len()
+            );
+        }
+        Some(cp)
+    } else if c.append && c.out.exists() {
         Some(Index::open(&c.out).map_err(input)?)
     } else {
         None
     };
     let before = existing.as_ref().map_or(0, Index::len);
-    let (index, skipped) = index_folder(&c.image_dir, &c.embed, g, existing.as_ref())?;
+    let (index, skipped) =
+        index_folder(&c.image_dir, &c.embed, g, existing.as_ref(), Some(&partial))?;
     index
         .write(&c.out)
         .with_context(|| format!("writing {}", c.out.display()))?;
+    let _ = std::fs::remove_file(&partial);
     if !g.quiet {
         eprintln!(
             "vop: indexed {} images ({} new, {} skipped) with {} → {}",
@@ -539,7 +583,7 @@ fn cmd_graph(c: &GraphCmd, g: &GlobalArgs) -> Result<()> {
 }
 
 fn cmd_pairs(c: &PairsCmd, g: &GlobalArgs) -> Result<()> {
-    let (index, skipped) = index_folder(&c.image_dir, &c.embed, g, None)?;
+    let (index, skipped) = index_folder(&c.image_dir, &c.embed, g, None, None)?;
     if let Some(p) = &c.save_index {
         index.write(p)?;
     }

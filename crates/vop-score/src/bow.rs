@@ -56,7 +56,10 @@ impl Vocabulary {
 
     /// Seeded spherical k-means (8 Lloyd iterations) on the descriptors of `images`.
     pub fn learn(images: &[Features], k: usize, seed: u64) -> Result<Self> {
-        let all: Vec<&[f32]> = images.iter().flat_map(|f| f.descriptors.chunks_exact(DESC_DIM)).collect();
+        let all: Vec<&[f32]> = images
+            .iter()
+            .flat_map(|f| f.descriptors.chunks_exact(DESC_DIM))
+            .collect();
         if all.len() < k {
             return Err(ScoreError::Invalid(format!(
                 "only {} local features in the collection, need at least {k} to learn a vocabulary",
@@ -74,7 +77,10 @@ impl Vocabulary {
             let mut counts = vec![0usize; k];
             for (d, &w) in sample.iter().zip(&assign) {
                 counts[w] += 1;
-                for (s, v) in sums[w * DESC_DIM..(w + 1) * DESC_DIM].iter_mut().zip(d.iter()) {
+                for (s, v) in sums[w * DESC_DIM..(w + 1) * DESC_DIM]
+                    .iter_mut()
+                    .zip(d.iter())
+                {
                     *s += v;
                 }
             }
@@ -97,7 +103,10 @@ impl Vocabulary {
             }
         }
         let n = images.len() as f32;
-        let idf = df.iter().map(|&c| (n / (1.0 + c as f32)).ln().max(0.1)).collect();
+        let idf = df
+            .iter()
+            .map(|&c| (n / (1.0 + c as f32)).ln().max(0.1))
+            .collect();
         Ok(Vocabulary { words, idf })
     }
 
@@ -187,7 +196,9 @@ impl Embedder for BowEmbedder {
     }
 
     fn embed_batch(&self, _inputs: &[Preprocessed]) -> Result<Vec<Embedding>> {
-        Err(ScoreError::Invalid("the bag-of-words embedder needs the full image (embed_image)".into()))
+        Err(ScoreError::Invalid(
+            "the bag-of-words embedder needs the full image (embed_image)".into(),
+        ))
     }
 
     fn embed_image(&self, rgb: &RgbImage, _input: &Preprocessed) -> Result<Embedding> {
