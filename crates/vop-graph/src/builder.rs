@@ -238,8 +238,8 @@ fn key(a: usize, b: usize) -> (usize, usize) {
     (a.min(b), a.max(b))
 }
 
-/// The fixed visiting sequence: rank 1 of every query, then rank 2, …
-fn sequence(cands: &CandidateList, cfg: &BuilderConfig) -> Vec<Step> {
+/// Each query's candidates `(rank, db, score)`, ranks ascending; self-pairs and unknown images dropped.
+fn by_query(cands: &CandidateList) -> Vec<Vec<(usize, usize, f32)>> {
     let n = cands.names.len();
     let mut by_query: Vec<Vec<(usize, usize, f32)>> = vec![Vec::new(); n];
     for c in &cands.pairs {
@@ -248,8 +248,15 @@ fn sequence(cands: &CandidateList, cfg: &BuilderConfig) -> Vec<Step> {
         }
     }
     for v in &mut by_query {
-        v.sort_by_key(|x| x.0);
+        v.sort_by(|x, y| x.0.cmp(&y.0).then(x.1.cmp(&y.1)));
     }
+    by_query
+}
+
+/// The fixed visiting sequence: rank 1 of every query, then rank 2, …
+fn sequence(cands: &CandidateList, cfg: &BuilderConfig) -> Vec<Step> {
+    let n = cands.names.len();
+    let by_query = by_query(cands);
     let max_rank = by_query.iter().map(|v| v.len()).max().unwrap_or(0);
     let max_rank = cfg.max_rank.map_or(max_rank, |m| m.min(max_rank));
     let mut queries: Vec<usize> = (0..n).collect();
@@ -433,22 +440,14 @@ fn densify(
     res: &mut BuildResult,
 ) {
     let n = cands.names.len();
-    let mut by_query: Vec<Vec<(usize, usize)>> = vec![Vec::new(); n];
-    for c in &cands.pairs {
-        if c.query != c.db && c.query < n && c.db < n {
-            by_query[c.query].push((c.rank, c.db));
-        }
-    }
-    for v in &mut by_query {
-        v.sort();
-    }
+    let by_query = by_query(cands);
     let mut have: HashSet<(usize, usize)> = res.tree_edges.iter().map(|e| (e.a, e.b)).collect();
     let mut added = vec![0usize; n];
     let max_rank = by_query.iter().map(|v| v.len()).max().unwrap_or(0);
     for r in 0..max_rank {
         let wave: Vec<(usize, usize)> = (0..n)
             .filter(|&q| added[q] < cfg.extra)
-            .filter_map(|q| by_query[q].get(r).map(|&(_, d)| (q, d)))
+            .filter_map(|q| by_query[q].get(r).map(|&(_, d, _)| (q, d)))
             .filter(|&(q, d)| uf.find(q) == uf.find(d) && !have.contains(&key(q, d)))
             .filter(|&(q, d)| match cache.get(&key(q, d)) {
                 Some(Ok(v)) => v.inliers > cfg.min_inliers,

@@ -243,31 +243,9 @@ impl ColmapVerifier {
             let id = *ids
                 .get(name)
                 .ok_or_else(|| err(format!("image {name} is not in the database")))?;
-            let (rows, cols, kp): (i64, i64, Vec<u8>) = conn
-                .query_row(
-                    "SELECT rows, cols, data FROM keypoints WHERE image_id = ?1",
-                    [id],
-                    |r| {
-                        Ok((
-                            r.get(0)?,
-                            r.get(1)?,
-                            r.get::<_, Option<Vec<u8>>>(2)?.unwrap_or_default(),
-                        ))
-                    },
-                )
+            let (rows, cols, kp) = read_blob(&conn, "keypoints", id)
                 .map_err(|e| err(format!("keypoints of {name}: {e}")))?;
-            let (drows, dcols, desc): (i64, i64, Vec<u8>) = conn
-                .query_row(
-                    "SELECT rows, cols, data FROM descriptors WHERE image_id = ?1",
-                    [id],
-                    |r| {
-                        Ok((
-                            r.get(0)?,
-                            r.get(1)?,
-                            r.get::<_, Option<Vec<u8>>>(2)?.unwrap_or_default(),
-                        ))
-                    },
-                )
+            let (drows, dcols, desc) = read_blob(&conn, "descriptors", id)
                 .map_err(|e| err(format!("descriptors of {name}: {e}")))?;
             let f = decode_colmap_features(rows, cols, &kp, drows, dcols, &desc)
                 .map_err(|r| err(format!("{name}: {r}")))?;
@@ -275,6 +253,25 @@ impl ColmapVerifier {
         }
         Ok(ColmapVerifier { features, cfg })
     }
+}
+
+/// `(rows, cols, data)` of image `id` in a COLMAP blob table (`keypoints`, `descriptors`).
+fn read_blob(
+    conn: &rusqlite::Connection,
+    table: &str,
+    id: i64,
+) -> rusqlite::Result<(i64, i64, Vec<u8>)> {
+    conn.query_row(
+        &format!("SELECT rows, cols, data FROM {table} WHERE image_id = ?1"),
+        [id],
+        |r| {
+            Ok((
+                r.get(0)?,
+                r.get(1)?,
+                r.get::<_, Option<Vec<u8>>>(2)?.unwrap_or_default(),
+            ))
+        },
+    )
 }
 
 /// Decodes COLMAP keypoint (float32, 2/4/6 columns) and descriptor (uint8, 128 columns) blobs.
