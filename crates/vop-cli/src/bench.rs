@@ -252,6 +252,21 @@ pub fn run(c: &BenchCmd, _g: &GlobalArgs) -> Result<()> {
             dir.display(), imgs.len(), imgs[0].rgb.width(), imgs[0].rgb.height(), 1e3 / (pre_ms + emb_ms), nkp / imgs.len())?;
     }
 
+    #[cfg(feature = "onnx")]
+    if let Some(m) = &c.model {
+        let e = vop_score::onnx::OnnxEmbedder::load(m, None, 8)?;
+        let input = vop_score::preprocess::preprocess(&image::RgbImage::from_pixel(640, 480, image::Rgb([90, 120, 200])), e.id().layout);
+        let batch: Vec<_> = (0..8).map(|_| input.clone()).collect();
+        e.embed_batch(&batch)?;
+        let t = Instant::now();
+        let rounds = 4;
+        for _ in 0..rounds {
+            std::hint::black_box(e.embed_batch(&batch)?);
+        }
+        let per = ms(t) / (rounds * batch.len()) as f64;
+        writeln!(md, "### ONNX\n\n{}: {per:.1} ms per image (batch 8, {threads} threads), D = {}, G = {}.\n", m.display(), e.id().dim, e.id().global_dim)?;
+    }
+
     // 5. Builder on 20 000 images with a replay verifier.
     let n = 20_000;
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);

@@ -260,4 +260,7 @@ pub struct BenchCmd {
     /// Queries timed per configuration.
     #[arg(long, default_value_t = 20)]
     pub queries: usize,
+    /// ONNX model to time (e.g. fixtures/tiny_vit.onnx; needs ORT_DYLIB_PATH).
+    #[arg(long)]
+    pub model: Option<PathBuf>,
 }
