@@ -255,7 +255,10 @@ pub fn run(c: &BenchCmd, _g: &GlobalArgs) -> Result<()> {
     #[cfg(feature = "onnx")]
     if let Some(m) = &c.model {
         let e = vop_score::onnx::OnnxEmbedder::load(m, None, 8)?;
-        let input = vop_score::preprocess::preprocess(&image::RgbImage::from_pixel(640, 480, image::Rgb([90, 120, 200])), e.id().layout);
+        let input = vop_score::preprocess::preprocess(
+            &image::RgbImage::from_pixel(640, 480, image::Rgb([90, 120, 200])),
+            e.id().layout,
+        );
         let batch: Vec<_> = (0..8).map(|_| input.clone()).collect();
         e.embed_batch(&batch)?;
         let t = Instant::now();
@@ -264,7 +267,13 @@ pub fn run(c: &BenchCmd, _g: &GlobalArgs) -> Result<()> {
             std::hint::black_box(e.embed_batch(&batch)?);
         }
         let per = ms(t) / (rounds * batch.len()) as f64;
-        writeln!(md, "### ONNX\n\n{}: {per:.1} ms per image (batch 8, {threads} threads), D = {}, G = {}.\n", m.display(), e.id().dim, e.id().global_dim)?;
+        writeln!(
+            md,
+            "### ONNX\n\n{}: {per:.1} ms per image (batch 8, {threads} threads), D = {}, G = {}.\n",
+            m.display(),
+            e.id().dim,
+            e.id().global_dim
+        )?;
     }
 
     // 5. Builder on 20 000 images with a replay verifier.
