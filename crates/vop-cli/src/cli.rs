@@ -134,9 +134,11 @@ pub struct GraphArgs {
     /// Paper-faithful builder: no densification, no failure bound, no bridge rule.
     #[arg(long)]
     pub paper: bool,
-    /// An edge is kept iff it has more than this many RANSAC inliers.
-    #[arg(long, default_value_t = 10)]
-    pub min_inliers: usize,
+    /// An edge is kept iff it has more than this many RANSAC inliers. Default 15 (COLMAP's own minimum);
+    /// 10 with --paper. Unrelated photos reach 11–13 spurious F inliers with the built-in features
+    /// (measured on the mixed evaluation folder), which merged scenes at 10.
+    #[arg(long)]
+    pub min_inliers: Option<usize>,
     /// Query order within a round: `shuffle` (seeded) or `score` (highest predicted overlap first).
     #[arg(long, default_value = "shuffle")]
     pub order: String,

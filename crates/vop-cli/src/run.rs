@@ -334,12 +334,12 @@ fn builder_config(a: &GraphArgs, seed: u64) -> Result<BuilderConfig> {
             ..Default::default()
         }
     };
-    cfg.min_inliers = a.min_inliers;
     cfg.order = a.order.parse().map_err(input)?;
     cfg.early_stop = !a.no_early_stop;
     cfg.max_rank = a.max_rank;
     cfg.window = a.window.max(1);
     let dflt = |v: Option<usize>, normal: usize| v.unwrap_or(if a.paper { 0 } else { normal });
+    cfg.min_inliers = a.min_inliers.unwrap_or(if a.paper { 10 } else { 15 });
     cfg.extra = dflt(a.extra, 2);
     cfg.max_failures = dflt(a.max_failures, 4);
     cfg.bridge_min_size = dflt(a.bridge_min_size, 5);
