@@ -80,7 +80,7 @@ pub fn run(c: &BenchCmd, _g: &GlobalArgs) -> Result<()> {
         md,
         "### Rerank one query (prefilter → radius search → voting)\n"
     )?;
-    writeln!(md, "| database | prefilter | brute ms/query | kdtree ms/query | kdtree build s | brute / kdtree |")?;
+    writeln!(md, "| database | prefilter | brute ms/query | kdtree ms/query | kdtree build s | kdtree / brute |")?;
     writeln!(md, "|---|---|---|---|---|---|")?;
     for &(n, prefilter) in &[(500usize, 20usize), (5000, 100)] {
         let index = synthetic_index(n, c.dim, 1)?;
@@ -101,11 +101,13 @@ pub fn run(c: &BenchCmd, _g: &GlobalArgs) -> Result<()> {
             let t = Instant::now();
             let tree = KdTree::build(&index)?;
             let build_s = t.elapsed().as_secs_f64();
+            // The tree is far slower at these dimensions: a few queries suffice.
+            let kq = q.min(3);
             let t = Instant::now();
-            for i in 0..q {
+            for i in 0..kq {
                 std::hint::black_box(rank_query(&index, &tree, i, &cfg, 0.5, &|_| true));
             }
-            (Some(ms(t) / q as f64), Some(build_s))
+            (Some(ms(t) / kq as f64), Some(build_s))
         } else {
             (None, None)
         };
@@ -120,7 +122,7 @@ pub fn run(c: &BenchCmd, _g: &GlobalArgs) -> Result<()> {
             "| {n} | {prefilter} | {b_ms:.1} | {} | {} | {} |",
             f(k_ms, 1),
             f(build_s, 2),
-            k_ms.map_or("–".into(), |k| format!("{:.2}", b_ms / k))
+            k_ms.map_or("–".into(), |k| format!("{:.1}×", k / b_ms))
         )?;
     }
 
@@ -141,7 +143,7 @@ pub fn run(c: &BenchCmd, _g: &GlobalArgs) -> Result<()> {
         std::hint::black_box(s);
     }
     let block_us = ms(t) * 1e3 / 200.0;
-    writeln!(md, "\nf16 → f32 conversion of one image's patches: {conv_us:.0} µs; conversion + 256×256 similarity block: {block_us:.0} µs ({:.0} % of it is conversion).\n", 100.0 * conv_us / block_us)?;
+    writeln!(md, "\nf16 → f32 conversion of one image's patches: {conv_us:.0} µs; conversion + 256×256 similarity block: {block_us:.0} µs ({:.1} % of it is conversion).\n", 100.0 * conv_us / block_us)?;
 
     // 3. All-vs-all retrieval.
     writeln!(md, "### All-vs-all retrieval (brute force)\n")?;
@@ -176,7 +178,11 @@ pub fn run(c: &BenchCmd, _g: &GlobalArgs) -> Result<()> {
     // 4. RANSAC: 2000 tentative matches, 30 % inliers.
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
     let (mut a, mut b) = (Vec::new(), Vec::new());
-    let f_true = nalgebra::Matrix3::new(0.0, -0.001, 0.2, 0.001, 0.0, -0.5, -0.2, 0.5, 1.0);
+    // A valid (rank-2) fundamental matrix: F = [e']× H for an epipole e' and a homography H.
+    let e = nalgebra::Vector3::new(300.0, 200.0, 1.0);
+    let ex = nalgebra::Matrix3::new(0.0, -e[2], e[1], e[2], 0.0, -e[0], -e[1], e[0], 0.0);
+    let hom = nalgebra::Matrix3::new(1.0, 0.02, 5.0, -0.01, 1.0, -3.0, 1e-5, 2e-5, 1.0);
+    let f_true = ex * hom;
     while a.len() < 2000 {
         let pa = [rng.random_range(0.0..1000.0), rng.random_range(0.0..750.0)];
         let inlier = a.len() % 10 < 3;

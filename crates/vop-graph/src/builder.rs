@@ -51,7 +51,9 @@ impl std::str::FromStr for VisitOrder {
 /// Builder settings.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct BuilderConfig {
-    /// An edge is kept iff it has more than this many inliers. Default 10 (paper).
+    /// An edge is kept iff it has more than this many inliers. Default 10 (paper); the `vop` command
+    /// uses 15 unless `--paper`, because the built-in F-only verification gives unrelated photos
+    /// 11–13 spurious inliers.
     pub min_inliers: usize,
     /// Query order within a round. Default shuffle.
     pub order: VisitOrder,
