@@ -362,6 +362,9 @@ impl Verifier for Ticking<'_> {
     fn keypoints(&self, i: usize) -> Option<std::sync::Arc<vop_graph::features::Features>> {
         self.inner.keypoints(i)
     }
+    fn exif_focal_px(&self, i: usize) -> Option<f64> {
+        self.inner.exif_focal_px(i)
+    }
 }
 
 fn run_graph(
@@ -482,10 +485,8 @@ fn write_database(
             Some(f) if f.width > 0 => (f.width, f.height),
             _ => image::image_dimensions(p).map_err(|e| input(format!("{}: {e}", p.display())))?,
         };
-        let focal =
-            vop_score::image_io::load_image(p, vop_score::image_io::DEFAULT_MAX_ALLOC_BYTES)
-                .ok()
-                .and_then(|i| i.focal_px);
+        // The verifier decoded every image already; reuse its EXIF reading.
+        let focal = v.exif_focal_px(imgs.len());
         imgs.push(vop_export::colmap_db::DbImage {
             name: n.clone(),
             width: w,

@@ -237,6 +237,7 @@ pub fn create_database(
         .suffix(".db")
         .tempfile_in(dir)
         .map_err(|e| db_err(path, e))?;
+    let geometries;
     {
         let mut conn = Connection::open(tmp.path()).map_err(|e| db_err(path, e))?;
         conn.execute_batch(SCHEMA).map_err(|e| db_err(path, e))?;
@@ -303,6 +304,7 @@ pub fn create_database(
         for &(a, b, v) in &vs {
             write_geometry(&tx, (a + 1) as i64, (b + 1) as i64, v).map_err(|e| db_err(path, e))?;
         }
+        geometries = vs.len();
         tx.commit().map_err(|e| db_err(path, e))?;
     }
     let file = std::fs::File::open(tmp.path()).map_err(|e| db_err(path, e))?;
@@ -310,7 +312,7 @@ pub fn create_database(
     tmp.persist(path).map_err(|e| db_err(path, e.error))?;
     Ok(DbSummary {
         images: images.len(),
-        geometries: graph_verifications(build).len(),
+        geometries,
     })
 }
 

@@ -72,7 +72,7 @@ pub fn log_growth(
             .map_err(err)?;
         }
     }
-    let mut uf = singleton_labels(names.len());
+    let mut uf: Vec<usize> = (0..names.len()).collect();
     let mut accepted: Vec<(String, String)> = Vec::new();
     let mut failed: Vec<(String, String)> = Vec::new();
     let (mut skipped, mut n_failed) = (0i64, 0i64);
@@ -142,11 +142,7 @@ pub fn log_growth(
     Ok(())
 }
 
-/// A tiny union-find for replaying the growth (labels = smallest member, stable colours).
-fn singleton_labels(n: usize) -> Vec<usize> {
-    (0..n).collect()
-}
-
+/// Root of `i` in the replay union-find (labels = smallest member, stable colours).
 fn find(uf: &mut [usize], mut i: usize) -> usize {
     while uf[i] != i {
         uf[i] = uf[uf[i]];

@@ -53,6 +53,10 @@ pub trait Verifier: Send + Sync {
     fn keypoints(&self, _i: usize) -> Option<Arc<Features>> {
         None
     }
+    /// EXIF focal length of image `i` in pixels, when the verifier read the image.
+    fn exif_focal_px(&self, _i: usize) -> Option<f64> {
+        None
+    }
 }
 
 /// Settings of the feature-based verifiers.
@@ -133,6 +137,7 @@ fn row_major(m: &nalgebra::Matrix3<f64>) -> [f64; 9] {
     o
 }
 
+/// Features of one image and its EXIF focal length (pixels), or why the image could not be read.
 type Cached = std::result::Result<(Arc<Features>, Option<f64>), String>;
 
 /// The built-in verifier: features extracted once per image (lazily, thread-safe) and cached.
@@ -169,7 +174,7 @@ impl BuiltinVerifier {
             .map(|img| {
                 (
                     Arc::new(extract(&img.rgb, &self.cfg.features)),
-                    self.focal_override.or(img.focal_px),
+                    img.focal_px,
                 )
             })
             .map_err(|e| e.to_string())
@@ -195,17 +200,18 @@ impl BuiltinVerifier {
 
 impl Verifier for BuiltinVerifier {
     fn verify(&self, a: usize, b: usize, seed: u64) -> Result<Verification> {
-        let ((fa, focal_a), (fb, focal_b)) = (self.cached(a)?, self.cached(b)?);
-        Ok(verify_features(
-            &fa,
-            &fb,
-            (focal_a, focal_b),
-            &self.cfg,
-            seed,
-        ))
+        let ((fa, exif_a), (fb, exif_b)) = (self.cached(a)?, self.cached(b)?);
+        let focal = (
+            self.focal_override.or(exif_a),
+            self.focal_override.or(exif_b),
+        );
+        Ok(verify_features(&fa, &fb, focal, &self.cfg, seed))
     }
     fn keypoints(&self, i: usize) -> Option<Arc<Features>> {
         self.features(i).ok()
+    }
+    fn exif_focal_px(&self, i: usize) -> Option<f64> {
+        self.cached(i).ok().and_then(|c| c.1)
     }
 }
 
