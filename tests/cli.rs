@@ -363,3 +363,65 @@ fn mixed_folder_of_two_scenes_gives_two_components_and_no_cross_pair() {
         );
     }
 }
+
+#[test]
+fn odd_but_valid_images_are_indexed_and_paired_without_skips() {
+    let d = tempfile::tempdir().unwrap();
+    let src = fixture("sacre_coeur");
+    let good: Vec<String> = images_in(&src).into_iter().take(5).collect();
+    for n in &good[..4] {
+        std::fs::copy(Path::new(&src).join(n), d.path().join(n)).unwrap();
+    }
+    // A directory whose name looks like an image is searched, not decoded.
+    std::fs::create_dir(d.path().join("album.jpg")).unwrap();
+    std::fs::copy(
+        Path::new(&src).join(&good[4]),
+        d.path().join("album.jpg").join(&good[4]),
+    )
+    .unwrap();
+    for f in ["cmyk.jpg", "exif_rot6.jpg"] {
+        std::fs::copy(root().join("fixtures/odd").join(f), d.path().join(f)).unwrap();
+    }
+    let base = image::open(Path::new(&src).join(&good[0])).unwrap();
+    base.resize(300, 300, image::imageops::FilterType::Triangle)
+        .into_rgb16()
+        .save(d.path().join("deep16.png"))
+        .unwrap();
+    base.into_luma8().save(d.path().join("gray.png")).unwrap();
+    image::RgbImage::from_pixel(1, 1, image::Rgb([200, 10, 10]))
+        .save(d.path().join("dot.png"))
+        .unwrap();
+    let out = tempfile::tempdir().unwrap();
+    let pairs = out.path().join("pairs.txt");
+    let report = out.path().join("r.json");
+    let o = ok(&[
+        "pairs",
+        d.path().to_str().unwrap(),
+        "--out",
+        pairs.to_str().unwrap(),
+        "--report",
+        report.to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+    assert_eq!(r["images"], 10, "{err}");
+    assert_eq!(r["skipped_images"].as_array().unwrap().len(), 0, "{err}");
+    let mut seen: BTreeSet<String> = r["singletons"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_str().unwrap().to_string())
+        .collect();
+    for s in r["scenes"].as_array().unwrap() {
+        for n in s["images"].as_array().unwrap() {
+            seen.insert(n.as_str().unwrap().to_string());
+        }
+    }
+    assert!(seen.contains(&format!("album.jpg/{}", good[4])), "{seen:?}");
+    assert!(
+        seen.contains("dot.png") && seen.contains("deep16.png"),
+        "{seen:?}"
+    );
+    assert_eq!(seen.len(), 10, "{seen:?}");
+}

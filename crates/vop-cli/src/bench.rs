@@ -18,7 +18,7 @@ use vop_score::embed::{l2_normalise, Embedder, EmbedderId, Embedding};
 use vop_score::index::{Index, IndexedImage};
 use vop_score::preprocess::Layout;
 use vop_score::retrieve::{rank_query, RetrieveConfig, SearchKind};
-use vop_score::search::{BruteForce, KdTree};
+use vop_score::search::{BruteForce, BruteKernel, KdTree};
 use vop_score::PATCHES;
 
 fn synthetic_index(n: usize, dim: usize, seed: u64) -> Result<Index> {
@@ -80,8 +80,8 @@ pub fn run(c: &BenchCmd, _g: &GlobalArgs) -> Result<()> {
         md,
         "### Rerank one query (prefilter → radius search → voting)\n"
     )?;
-    writeln!(md, "| database | prefilter | brute ms/query | kdtree ms/query | kdtree build s | kdtree / brute |")?;
-    writeln!(md, "|---|---|---|---|---|---|")?;
+    writeln!(md, "| database | prefilter | blocked kernel ms/query (baseline) | GEMM ms/query (default) | blocked / GEMM | kdtree ms/query | kdtree build s | kdtree / GEMM |")?;
+    writeln!(md, "|---|---|---|---|---|---|---|---|")?;
     for &(n, prefilter) in &[(500usize, 20usize), (5000, 100)] {
         let index = synthetic_index(n, c.dim, 1)?;
         let cfg = RetrieveConfig {
@@ -90,13 +90,17 @@ pub fn run(c: &BenchCmd, _g: &GlobalArgs) -> Result<()> {
             epsilon: Some(0.5),
             ..Default::default()
         };
-        let brute = BruteForce::new(&index);
         let q = c.queries.min(n);
-        let t = Instant::now();
-        for i in 0..q {
-            std::hint::black_box(rank_query(&index, &brute, i, &cfg, 0.5, &|_| true));
-        }
-        let b_ms = ms(t) / q as f64;
+        let time_brute = |kernel| {
+            let brute = BruteForce::with_kernel(&index, kernel);
+            let t = Instant::now();
+            for i in 0..q {
+                std::hint::black_box(rank_query(&index, &brute, i, &cfg, 0.5, &|_| true));
+            }
+            ms(t) / q as f64
+        };
+        let blocked_ms = time_brute(BruteKernel::Blocked);
+        let b_ms = time_brute(BruteKernel::Gemm);
         let (k_ms, build_s) = if n <= 500 && KdTree::SUPPORTED_DIMS.contains(&c.dim) {
             let t = Instant::now();
             let tree = KdTree::build(&index)?;
@@ -119,7 +123,8 @@ pub fn run(c: &BenchCmd, _g: &GlobalArgs) -> Result<()> {
         };
         writeln!(
             md,
-            "| {n} | {prefilter} | {b_ms:.1} | {} | {} | {} |",
+            "| {n} | {prefilter} | {blocked_ms:.1} | {b_ms:.1} | {:.1}× | {} | {} | {} |",
+            blocked_ms / b_ms,
             f(k_ms, 1),
             f(build_s, 2),
             k_ms.map_or("–".into(), |k| format!("{:.1}×", k / b_ms))

@@ -252,4 +252,107 @@ mod tests {
         let names: Vec<_> = found.images.iter().map(|i| i.name.as_str()).collect();
         assert_eq!(names, ["a.png", "b.JPG", "sub/c.jpeg", "sub/deeper/d.Jpg"]);
     }
+
+    fn png_bytes(img: image::DynamicImage) -> Vec<u8> {
+        let mut buf = Vec::new();
+        img.write_to(&mut std::io::Cursor::new(&mut buf), image::ImageFormat::Png)
+            .unwrap();
+        buf
+    }
+
+    fn fixture(name: &str) -> PathBuf {
+        Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../../fixtures/odd")
+            .join(name)
+    }
+
+    #[test]
+    fn sixteen_bit_and_one_pixel_pngs_decode() {
+        let g = image::ImageBuffer::<image::Rgb<u16>, _>::from_fn(4, 2, |x, _| {
+            image::Rgb([x as u16 * 16384, 65535, 0])
+        });
+        let img = decode_image(
+            Path::new("deep.png"),
+            &png_bytes(image::DynamicImage::ImageRgb16(g)),
+            DEFAULT_MAX_ALLOC_BYTES,
+        )
+        .unwrap();
+        assert_eq!(img.rgb.get_pixel(2, 0).0, [128, 255, 0]);
+        let one = image::RgbImage::from_pixel(1, 1, image::Rgb([9, 8, 7]));
+        let img = decode_image(
+            Path::new("dot.png"),
+            &png_bytes(image::DynamicImage::ImageRgb8(one)),
+            DEFAULT_MAX_ALLOC_BYTES,
+        )
+        .unwrap();
+        assert_eq!(img.rgb.dimensions(), (1, 1));
+    }
+
+    #[test]
+    fn cmyk_jpeg_decodes_to_rgb_and_exif_rotation_is_applied() {
+        let img = load_image(&fixture("cmyk.jpg"), DEFAULT_MAX_ALLOC_BYTES).unwrap();
+        assert_eq!(img.rgb.dimensions(), (320, 214));
+        // Not inverted: the fountain photo is mostly mid-grey stone, not its CMYK complement.
+        let mean: f64 = img.rgb.as_raw().iter().map(|&v| f64::from(v)).sum::<f64>()
+            / img.rgb.as_raw().len() as f64;
+        let plain = load_image(&fixture("exif_rot6.jpg"), DEFAULT_MAX_ALLOC_BYTES).unwrap();
+        let plain_mean: f64 = plain
+            .rgb
+            .as_raw()
+            .iter()
+            .map(|&v| f64::from(v))
+            .sum::<f64>()
+            / plain.rgb.as_raw().len() as f64;
+        assert!(
+            (mean - plain_mean).abs() < 20.0,
+            "CMYK mean {mean} vs RGB {plain_mean}"
+        );
+        // Stored 320 × 214 with Orientation = 6 (rotate 90° clockwise to display).
+        assert_eq!(plain.rgb.dimensions(), (214, 320));
+    }
+
+    #[test]
+    fn bad_crc_png_and_huge_header_are_refused_with_the_file_name() {
+        let good = png_bytes(image::DynamicImage::ImageRgb8(image::RgbImage::from_fn(
+            64,
+            64,
+            |x, y| image::Rgb([x as u8, y as u8, 3]),
+        )));
+        // Flip one byte inside the IDAT payload: the chunk CRC no longer matches.
+        let idat = good.windows(4).position(|w| w == b"IDAT").unwrap();
+        let mut bad = good.clone();
+        bad[idat + 8] ^= 0x55;
+        let e = decode_image(Path::new("crc.png"), &bad, DEFAULT_MAX_ALLOC_BYTES).unwrap_err();
+        assert!(e.to_string().contains("crc.png"), "{e}");
+        // A 20 000 × 20 000 header: refused before any pixel buffer is allocated.
+        let mut huge = good[..idat - 4].to_vec();
+        let ihdr = huge.windows(4).position(|w| w == b"IHDR").unwrap();
+        huge[ihdr + 4..ihdr + 8].copy_from_slice(&20_000u32.to_be_bytes());
+        huge[ihdr + 8..ihdr + 12].copy_from_slice(&20_000u32.to_be_bytes());
+        let crc = crc32(&huge[ihdr..ihdr + 17]);
+        huge[ihdr + 17..ihdr + 21].copy_from_slice(&crc.to_be_bytes());
+        huge.extend_from_slice(&good[idat - 4..]);
+        let e = decode_image(Path::new("huge.png"), &huge, DEFAULT_MAX_ALLOC_BYTES).unwrap_err();
+        let msg = e.to_string();
+        assert!(
+            msg.contains("huge.png") && msg.contains("20000x20000"),
+            "{msg}"
+        );
+    }
+
+    /// CRC-32 (PNG chunk checksum), bitwise: only the test needs it.
+    fn crc32(bytes: &[u8]) -> u32 {
+        let mut c = 0xFFFF_FFFFu32;
+        for &b in bytes {
+            c ^= u32::from(b);
+            for _ in 0..8 {
+                c = if c & 1 != 0 {
+                    0xEDB8_8320 ^ (c >> 1)
+                } else {
+                    c >> 1
+                };
+            }
+        }
+        !c
+    }
 }

@@ -391,7 +391,7 @@ pub fn embed_images(
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::preprocess::Layout;
 

@@ -111,31 +111,95 @@ pub fn fold_block(query: &[f32], db: &[f32], dim: usize, tau: f32, out: &mut [Ne
     }
 }
 
-/// Exhaustive scan of the shortlisted images, f16 storage converted per image.
+/// Exhaustive scan of the shortlisted images: f16 storage is converted a chunk of images at a time
+/// and the similarities come from one matrix product per chunk (nalgebra's GEMM, which dispatches
+/// to AVX2/FMA kernels at run time), chunks in parallel with rayon. Chunking is fixed, so results
+/// do not depend on the thread count.
 pub struct BruteForce<'a> {
     index: &'a Index,
+    kernel: BruteKernel,
 }
 
+/// How [`BruteForce`] computes the similarity block.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum BruteKernel {
+    /// Matrix product per chunk of images (the default).
+    #[default]
+    Gemm,
+    /// The portable 4-row dot-product kernel [`fold_block`], one image at a time, sequential
+    /// (kept as the benchmark baseline and as a reference for tests).
+    Blocked,
+}
+
+/// Images per matrix product (4 × 256 database rows): small enough to spread a 20-image
+/// shortlist over the cores, large enough for the GEMM kernel to run at full speed.
+const GEMM_CHUNK: usize = 4;
+
 impl<'a> BruteForce<'a> {
-    /// A brute-force searcher over `index`.
+    /// A brute-force searcher over `index` with the default kernel.
     pub fn new(index: &'a Index) -> Self {
-        BruteForce { index }
+        Self::with_kernel(index, BruteKernel::Gemm)
+    }
+
+    /// A brute-force searcher with an explicit kernel.
+    pub fn with_kernel(index: &'a Index, kernel: BruteKernel) -> Self {
+        BruteForce { index, kernel }
+    }
+
+    fn search_gemm(&self, query: &[f32], chunk: &[usize], tau: f32) -> QueryStats {
+        let dim = self.index.dim();
+        let rows = chunk.len() * PATCHES;
+        let mut buf = vec![0f32; rows * dim];
+        for (k, &j) in chunk.iter().enumerate() {
+            self.index
+                .patches_into(j, &mut buf[k * PATCHES * dim..(k + 1) * PATCHES * dim]);
+        }
+        // Row-major database block (rows × D) and the query as D × 256 (column p = patch p).
+        let db = nalgebra::DMatrixView::from_slice_with_strides(&buf, rows, dim, dim, 1);
+        let q = nalgebra::DMatrixView::from_slice(query, dim, PATCHES);
+        let sims = db * q; // rows × 256, column-major: column p is contiguous
+        let mut out = vec![[NeighbourStats::default(); PATCHES]; chunk.len()];
+        for p in 0..PATCHES {
+            let col = sims.column(p);
+            let col = col.as_slice();
+            for (k, stats) in out.iter_mut().enumerate() {
+                let st = &mut stats[p];
+                for &s in &col[k * PATCHES..(k + 1) * PATCHES] {
+                    if s > tau {
+                        st.add(s);
+                    }
+                }
+            }
+        }
+        out
     }
 }
 
 impl RadiusSearch for BruteForce<'_> {
     fn search(&self, query: &[f32], shortlist: &[usize], tau: f32) -> QueryStats {
         let dim = self.index.dim();
-        let mut buf = vec![0f32; PATCHES * dim];
-        shortlist
-            .iter()
-            .map(|&j| {
-                self.index.patches_into(j, &mut buf);
-                let mut stats = [NeighbourStats::default(); PATCHES];
-                fold_block(query, &buf, dim, tau, &mut stats);
-                stats
-            })
-            .collect()
+        match self.kernel {
+            BruteKernel::Gemm => {
+                use rayon::prelude::*;
+                let parts: Vec<QueryStats> = shortlist
+                    .par_chunks(GEMM_CHUNK)
+                    .map(|c| self.search_gemm(query, c, tau))
+                    .collect();
+                parts.into_iter().flatten().collect()
+            }
+            BruteKernel::Blocked => {
+                let mut buf = vec![0f32; PATCHES * dim];
+                shortlist
+                    .iter()
+                    .map(|&j| {
+                        self.index.patches_into(j, &mut buf);
+                        let mut stats = [NeighbourStats::default(); PATCHES];
+                        fold_block(query, &buf, dim, tau, &mut stats);
+                        stats
+                    })
+                    .collect()
+            }
+        }
     }
 }
 
@@ -251,6 +315,33 @@ mod tests {
             }
             assert_eq!(out[p].count, want.count);
             assert!((out[p].sum - want.sum).abs() < 1e-4);
+        }
+    }
+
+    #[test]
+    fn gemm_kernel_matches_blocked_kernel() {
+        // 19 images: two full chunks and a partial one.
+        let index = crate::index::tests::toy_index(19, 32);
+        let query = index.patches_f32(3);
+        let shortlist: Vec<usize> = (0..19).rev().collect();
+        for tau in [0.2f32, 0.6, 0.95] {
+            let a =
+                BruteForce::with_kernel(&index, BruteKernel::Gemm).search(&query, &shortlist, tau);
+            let b = BruteForce::with_kernel(&index, BruteKernel::Blocked)
+                .search(&query, &shortlist, tau);
+            assert_eq!(a.len(), shortlist.len());
+            let mut total = 0;
+            for (x, y) in a.iter().zip(&b) {
+                for (s, t) in x.iter().zip(y) {
+                    assert!(s.count.abs_diff(t.count) <= 1, "{s:?} vs {t:?}");
+                    assert!((s.max - t.max).abs() < 1e-4);
+                    total += s.count;
+                }
+            }
+            assert!(
+                total > 0,
+                "tau {tau}: no neighbours at all, the test proves nothing"
+            );
         }
     }
 }
