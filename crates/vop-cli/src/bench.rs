@@ -10,6 +10,7 @@ use std::collections::HashMap;
 use std::fmt::Write as _;
 use std::time::Instant;
 use vop_graph::builder::{build, BuilderConfig};
+use vop_graph::essential::EssentialEstimator;
 use vop_graph::geometry::sampson_sq;
 use vop_graph::ransac::{ransac, FundamentalEstimator, RansacConfig};
 use vop_graph::verify::ReplayVerifier;
@@ -63,6 +64,40 @@ fn synthetic_index(n: usize, dim: usize, seed: u64) -> Result<Index> {
         })
         .collect();
     Ok(Index::from_embeddings(id, images, &embs)?)
+}
+
+/// `n` pixel matches between two calibrated views of random 3D points, a fraction `inliers` of
+/// them true (±0.5 px noise), the rest uniform; returns (points a, points b, K).
+fn calibrated_matches(
+    n: usize,
+    inliers: f64,
+    seed: u64,
+) -> (Vec<[f64; 2]>, Vec<[f64; 2]>, nalgebra::Matrix3<f64>) {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let k = nalgebra::Matrix3::new(900.0, 0.0, 500.0, 0.0, 900.0, 375.0, 0.0, 0.0, 1.0);
+    let r = nalgebra::Rotation3::from_euler_angles(0.04, -0.18, 0.02);
+    let t = nalgebra::Vector3::new(-1.0, 0.05, 0.15);
+    let (mut a, mut b) = (Vec::new(), Vec::new());
+    while a.len() < n {
+        let p = nalgebra::Vector3::new(
+            rng.random_range(-3.0..3.0),
+            rng.random_range(-2.0..2.0),
+            rng.random_range(4.0..12.0),
+        );
+        let (pa, pb) = (k * p, k * (r * p + t));
+        if pb[2] <= 0.0 {
+            continue;
+        }
+        let mut noise = || rng.random_range(-0.5..0.5);
+        a.push([pa[0] / pa[2] + noise(), pa[1] / pa[2] + noise()]);
+        let is_in = (a.len() as f64 - 1.0) % 10.0 < inliers * 10.0;
+        b.push(if is_in {
+            [pb[0] / pb[2] + noise(), pb[1] / pb[2] + noise()]
+        } else {
+            [rng.random_range(0.0..1000.0), rng.random_range(0.0..750.0)]
+        });
+    }
+    (a, b, k)
 }
 
 fn ms(t: Instant) -> f64 {
@@ -180,51 +215,63 @@ pub fn run(c: &BenchCmd, _g: &GlobalArgs) -> Result<()> {
         writeln!(md, "| {n} | {prefilter} | {timed} | {per:.4} | {all} |")?;
     }
 
-    // 4. RANSAC: 2000 tentative matches, 30 % inliers.
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
-    let (mut a, mut b) = (Vec::new(), Vec::new());
-    // A valid (rank-2) fundamental matrix: F = [e']× H for an epipole e' and a homography H.
-    let e = nalgebra::Vector3::new(300.0, 200.0, 1.0);
-    let ex = nalgebra::Matrix3::new(0.0, -e[2], e[1], e[2], 0.0, -e[0], -e[1], e[0], 0.0);
-    let hom = nalgebra::Matrix3::new(1.0, 0.02, 5.0, -0.01, 1.0, -3.0, 1e-5, 2e-5, 1.0);
-    let f_true = ex * hom;
-    while a.len() < 2000 {
-        let pa = [rng.random_range(0.0..1000.0), rng.random_range(0.0..750.0)];
-        let inlier = a.len() % 10 < 3;
-        let l = f_true * nalgebra::Vector3::new(pa[0], pa[1], 1.0);
-        let pb = if inlier {
-            let x: f64 = rng.random_range(0.0..1000.0);
-            [x, -(l[0] * x + l[2]) / l[1] + rng.random_range(-0.5..0.5)]
-        } else {
-            [rng.random_range(0.0..1000.0), rng.random_range(0.0..750.0)]
-        };
-        a.push(pa);
-        b.push(pb);
-    }
-    let est = FundamentalEstimator { a: &a, b: &b };
-    let cfg = RansacConfig::default();
-    let t = Instant::now();
-    let runs: u64 = 5;
-    let mut iters = 0;
-    let mut found = 0;
-    for s in 0..runs {
-        if let Some(c) = ransac(&est, &cfg, s) {
-            iters += c.iterations;
-            found = c.inliers.len();
+    // 4. RANSAC: 2000 tentative matches, 30 % inliers, from a calibrated two-camera scene.
+    let (a, b, k) = calibrated_matches(2000, 0.3, 5);
+    let f_est = FundamentalEstimator { a: &a, b: &b };
+    let e_est = EssentialEstimator::new(&a, &b, &k, &k).context("calibration not invertible")?;
+    writeln!(md, "\n### Verification\n")?;
+    writeln!(md, "RANSAC on 2000 matches with 30 % inliers (600 true), calibrated synthetic scene, 1.5 px Sampson threshold, cap 10 000, 5 seeds:\n")?;
+    writeln!(md, "| estimator | ms per pair | iterations | residuals evaluated | inliers found | vs 8-point without SPRT |")?;
+    writeln!(md, "|---|---|---|---|---|---|")?;
+    let plain = RansacConfig {
+        sprt: false,
+        ..Default::default()
+    };
+    let sprt = RansacConfig::default();
+    let mut base_ms = None;
+    for (label, cfg, calibrated) in [
+        ("F, 8-point, no SPRT (baseline)", plain, false),
+        ("F, 8-point, SPRT (default without focal)", sprt, false),
+        ("E, 5-point, SPRT (default with focal)", sprt, true),
+    ] {
+        let runs: u64 = 5;
+        let (mut iters, mut evals, mut found) = (0, 0, 0);
+        let t = Instant::now();
+        for s in 0..runs {
+            let c = if calibrated {
+                ransac(&e_est, &cfg, s)
+            } else {
+                ransac(&f_est, &cfg, s)
+            };
+            if let Some(c) = c {
+                iters += c.iterations;
+                evals += c.residuals_evaluated;
+                found += c.inliers.len();
+            }
         }
+        let per = ms(t) / runs as f64;
+        let base = *base_ms.get_or_insert(per);
+        let n = runs as usize;
+        writeln!(
+            md,
+            "| {label} | {per:.1} | {} | {} | {} | {:.1}× faster |",
+            iters / n,
+            evals / n,
+            found / n,
+            base / per
+        )?;
     }
-    let ransac_ms = ms(t) / runs as f64;
     let t = Instant::now();
     let mut acc = 0.0;
+    let f_any = nalgebra::Matrix3::new(0.0, -1.0, 0.3, 1.0, 0.0, -0.2, -0.3, 0.2, 0.0);
     for _ in 0..1000 {
         for (x, y) in a.iter().zip(&b) {
-            acc += sampson_sq(&f_true, *x, *y);
+            acc += sampson_sq(&f_any, *x, *y);
         }
     }
     std::hint::black_box(acc);
     let score_us = ms(t) / 1000.0 * 1e3;
-    writeln!(md, "\n### Verification\n")?;
-    writeln!(md, "RANSAC (F, 8-point + LO, cap 10 000) on 2000 matches with 30 % inliers: {ransac_ms:.1} ms per pair, {} iterations on average, {found} inliers (true 600); scoring all 2000 matches once: {score_us:.0} µs.\n", iters / runs as usize)?;
+    writeln!(md, "\nScoring all 2000 matches once: {score_us:.0} µs. At 30 % inliers an 8-point sample is all-inlier with probability 0.3⁸ ≈ 6.6·10⁻⁵, so uniform sampling hits the 10 000 cap whatever the per-hypothesis cost; the 5-point sample (0.3⁵ ≈ 2.4·10⁻³) needs ~2 800 draws for 99.9 %.\n")?;
 
     if let Some(dir) = &c.images {
         let found = vop_score::image_io::discover_images(dir, Default::default())?;

@@ -184,6 +184,13 @@ pub struct GraphArgs {
     /// RANSAC Sampson threshold in pixels.
     #[arg(long, default_value_t = 1.5)]
     pub ransac_threshold: f64,
+    /// Always fit a fundamental matrix (8-point), even where focal lengths are known; by default
+    /// pairs with known focal lengths (EXIF or --focal) get an essential matrix (5-point).
+    #[arg(long)]
+    pub uncalibrated: bool,
+    /// Turn off SPRT early rejection of RANSAC hypotheses (slower; the plain RANSAC of the paper).
+    #[arg(long)]
+    pub no_sprt: bool,
     /// Most keypoints per image for the built-in verifier.
     #[arg(long, default_value_t = 2048)]
     pub max_keypoints: usize,

@@ -378,6 +378,8 @@ fn run_graph(
     let cfg = builder_config(a, g.seed)?;
     let mut vcfg = VerifyConfig::default();
     vcfg.ransac.threshold_px = a.ransac_threshold;
+    vcfg.ransac.sprt = !a.no_sprt;
+    vcfg.essential = !a.uncalibrated;
     vcfg.features.max_keypoints = a.max_keypoints;
     vcfg.features.upsample = a.upsample;
     let format = a.format.parse().map_err(input)?;

@@ -74,6 +74,69 @@ pub fn eight_point(a: &[[f64; 2]], b: &[[f64; 2]]) -> Option<Fundamental> {
         .min_by(|x, y| x.1.total_cmp(y.1))?;
     let v = eig.eigenvectors.column(k);
     let f = Matrix3::new(v[0], v[1], v[2], v[3], v[4], v[5], v[6], v[7], v[8]);
+    denormalise_rank2(f, &ta, &tb)
+}
+
+/// F from exactly 8 correspondences, fast path for RANSAC hypotheses: the null vector of the
+/// normalised 8 × 9 system by Gaussian elimination with partial pivoting (no eigen-decomposition),
+/// then rank 2 enforced. `None` when the sample is degenerate.
+pub fn eight_point_minimal(a: &[[f64; 2]; 8], b: &[[f64; 2]; 8]) -> Option<Fundamental> {
+    let (ta, tb) = (normaliser(a)?, normaliser(b)?);
+    let mut m = [[0.0f64; 9]; 8];
+    for (row, (p, q)) in m.iter_mut().zip(a.iter().zip(b)) {
+        let pa = ta * Vector3::new(p[0], p[1], 1.0);
+        let pb = tb * Vector3::new(q[0], q[1], 1.0);
+        *row = [
+            pb[0] * pa[0],
+            pb[0] * pa[1],
+            pb[0],
+            pb[1] * pa[0],
+            pb[1] * pa[1],
+            pb[1],
+            pa[0],
+            pa[1],
+            1.0,
+        ];
+    }
+    // Rank < 8 (or f9 = 0) gives `None`: let the next sample try.
+    let v = null_vector::<8, 9>(m)?;
+    let f = Matrix3::new(v[0], v[1], v[2], v[3], v[4], v[5], v[6], v[7], v[8]);
+    denormalise_rank2(f, &ta, &tb)
+}
+
+/// Null vector of an n × (n+1) system by Gaussian elimination with partial pivoting, the last
+/// unknown fixed to 1. `None` when the leading n × n block is (numerically) singular.
+pub(crate) fn null_vector<const N: usize, const M: usize>(
+    mut m: [[f64; M]; N],
+) -> Option<[f64; M]> {
+    debug_assert_eq!(M, N + 1);
+    for c in 0..N {
+        let piv = (c..N).max_by(|&i, &j| m[i][c].abs().total_cmp(&m[j][c].abs()))?;
+        if m[piv][c].abs() < 1e-12 {
+            return None;
+        }
+        m.swap(c, piv);
+        let pivot = m[c];
+        for row in m.iter_mut().skip(c + 1) {
+            let f = row[c] / pivot[c];
+            if f != 0.0 {
+                for (x, p) in row[c..].iter_mut().zip(&pivot[c..]) {
+                    *x -= f * p;
+                }
+            }
+        }
+    }
+    let mut v = [0.0; M];
+    v[N] = 1.0;
+    for c in (0..N).rev() {
+        let s: f64 = (c + 1..M).map(|k| m[c][k] * v[k]).sum();
+        v[c] = -s / m[c][c];
+    }
+    Some(v)
+}
+
+/// Enforces rank 2 on a normalised F and undoes the normalisations; unit Frobenius norm.
+fn denormalise_rank2(f: Matrix3<f64>, ta: &Matrix3<f64>, tb: &Matrix3<f64>) -> Option<Fundamental> {
     let svd = f.svd(true, true);
     let (u, vt) = (svd.u?, svd.v_t?);
     let mut s = svd.singular_values;

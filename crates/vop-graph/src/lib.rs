@@ -9,6 +9,7 @@
 pub mod builder;
 pub mod error;
 pub use vop_score::features;
+pub mod essential;
 pub mod geometry;
 pub mod matching;
 pub mod ransac;

@@ -8,6 +8,7 @@
 //! order of calls, which is what lets the builder verify speculatively in parallel.
 
 use crate::error::{GraphError, Result};
+use crate::essential::EssentialEstimator;
 use crate::features::{extract, FeatureConfig, Features, DESC_DIM};
 use crate::geometry::{calibration, essential_from_fundamental};
 use crate::matching::{match_descriptors, MatchConfig};
@@ -60,7 +61,7 @@ pub trait Verifier: Send + Sync {
 }
 
 /// Settings of the feature-based verifiers.
-#[derive(Debug, Clone, Copy, Default, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, Copy, serde::Serialize, serde::Deserialize)]
 pub struct VerifyConfig {
     /// Detector/descriptor.
     pub features: FeatureConfig,
@@ -68,6 +69,25 @@ pub struct VerifyConfig {
     pub matching: MatchConfig,
     /// RANSAC.
     pub ransac: RansacConfig,
+    /// Fit an essential matrix (5-point) instead of F when both focal lengths are known.
+    /// Default on; off reproduces the uncalibrated path for every pair.
+    #[serde(default = "yes")]
+    pub essential: bool,
+}
+
+fn yes() -> bool {
+    true
+}
+
+impl Default for VerifyConfig {
+    fn default() -> Self {
+        VerifyConfig {
+            features: FeatureConfig::default(),
+            matching: MatchConfig::default(),
+            ransac: RansacConfig::default(),
+            essential: true,
+        }
+    }
 }
 
 /// Per-pair seed: independent of visiting order.
@@ -79,7 +99,8 @@ pub fn pair_seed(seed: u64, a: usize, b: usize) -> u64 {
     z ^ (z >> 31)
 }
 
-/// Matches and verifies two feature sets; focal lengths (pixels) upgrade F to E.
+/// Matches and verifies two feature sets. With both focal lengths (pixels) known, RANSAC fits an
+/// essential matrix with the 5-point solver; otherwise a fundamental matrix with 8 points.
 pub fn verify_features(
     fa: &Features,
     fb: &Features,
@@ -106,8 +127,21 @@ pub fn verify_features(
         tentative: m.len(),
         ..Default::default()
     };
-    let est = FundamentalEstimator { a: &pa, b: &pb };
-    let Some(c) = ransac(&est, &cfg.ransac, seed) else {
+    let calibrated = match focal {
+        (Some(f1), Some(f2)) if cfg.essential && f1 > 0.0 && f2 > 0.0 => Some((
+            calibration(f1, fa.width, fa.height),
+            calibration(f2, fb.width, fb.height),
+        )),
+        _ => None,
+    };
+    let essential = calibrated
+        .as_ref()
+        .and_then(|(ka, kb)| EssentialEstimator::new(&pa, &pb, ka, kb));
+    let found = match &essential {
+        Some(est) => ransac(est, &cfg.ransac, seed),
+        None => ransac(&FundamentalEstimator { a: &pa, b: &pb }, &cfg.ransac, seed),
+    };
+    let Some(c) = found else {
         v.config = config_type::DEGENERATE;
         return v;
     };
@@ -115,13 +149,10 @@ pub fn verify_features(
     v.inliers = v.inlier_matches.len();
     v.f = Some(row_major(&c.model));
     v.config = config_type::UNCALIBRATED;
-    if let (Some(f1), Some(f2)) = focal {
-        let e = essential_from_fundamental(
-            &c.model,
-            &calibration(f1, fa.width, fa.height),
-            &calibration(f2, fb.width, fb.height),
-        );
-        v.e = Some(row_major(&e));
+    if let (Some((ka, kb)), true) = (calibrated, essential.is_some()) {
+        // The model is K_b⁻ᵀ E K_a⁻¹ (5-point fit): E = K_bᵀ F K_a, normalised to σ = 1.
+        let e = essential_from_fundamental(&c.model, &ka, &kb);
+        v.e = Some(row_major(&(e / e.norm().max(1e-300))));
         v.config = config_type::CALIBRATED;
     }
     v
@@ -304,7 +335,10 @@ pub fn decode_colmap_features(
             rows * cols * 4
         ));
     }
-    if drows as usize != rows || dcols as usize != DESC_DIM || desc.len() != rows * DESC_DIM {
+    if usize::try_from(drows) != Ok(rows)
+        || usize::try_from(dcols) != Ok(DESC_DIM)
+        || rows.checked_mul(DESC_DIM) != Some(desc.len())
+    {
         return Err(format!(
             "descriptors blob has shape {drows}×{dcols}, {} bytes",
             desc.len()

@@ -235,59 +235,13 @@ impl Index {
     pub fn open(path: &Path) -> Result<Self> {
         let file = std::fs::File::open(path).map_err(|e| ScoreError::io(path, e))?;
         let map = map_readonly(&file).map_err(|e| ScoreError::io(path, e))?;
-        let bad = |r: &str| ScoreError::index(path, r.to_string());
-        if map.len() < 24 + CHECKSUM_LEN {
-            return Err(bad("file is too short (truncated?)"));
-        }
-        if &map[..8] != MAGIC {
-            return Err(bad("not a vop index (bad magic)"));
-        }
-        let version = u32::from_le_bytes(map[8..12].try_into().map_err(|_| bad("header"))?);
-        if version != FORMAT_VERSION {
-            return Err(bad(&format!(
-                "format version {version}, this vop reads {FORMAT_VERSION}; re-run `vop index`"
-            )));
-        }
-        let body_len = map.len() - CHECKSUM_LEN;
-        let hash = blake3::hash(&map[..body_len]);
-        if hash.as_bytes() != &map[body_len..] {
-            return Err(bad(
-                "checksum mismatch (file truncated or corrupted); re-run `vop index`",
-            ));
-        }
-        let hlen = u64::from_le_bytes(map[16..24].try_into().map_err(|_| bad("header"))?) as usize;
-        if hlen > body_len - 24 {
-            return Err(bad("header length exceeds file"));
-        }
-        let header: IndexHeader = serde_json::from_slice(&map[24..24 + hlen])
-            .map_err(|e| bad(&format!("header: {e}")))?;
-        if header.format != "vop-index" || header.version != FORMAT_VERSION {
-            return Err(bad("header format/version mismatch"));
-        }
-        let n = header.images.len();
-        let pstart = (24 + hlen).div_ceil(ALIGN) * ALIGN;
-        let plen = n
-            .checked_mul(PATCHES * header.embedder.dim * 2)
-            .ok_or_else(|| bad("sizes overflow"))?;
-        let glen = n
-            .checked_mul(header.embedder.global_dim * 4)
-            .ok_or_else(|| bad("sizes overflow"))?;
-        if pstart + plen + glen != body_len {
-            return Err(bad("data size does not match the header"));
-        }
-        let patches = pstart..pstart + plen;
-        let globals = pstart + plen..body_len;
-        if bytemuck::try_cast_slice::<u8, f16>(&map[patches.clone()]).is_err()
-            || bytemuck::try_cast_slice::<u8, f32>(&map[globals.clone()]).is_err()
-        {
-            return Err(bad("misaligned data section"));
-        }
+        let layout = validate(path, &map)?;
         Ok(Index {
-            header,
+            header: layout.header,
             store: Store::Mapped {
                 map,
-                patches,
-                globals,
+                patches: layout.patches,
+                globals: layout.globals,
             },
         })
     }
@@ -310,6 +264,80 @@ fn map_readonly(file: &std::fs::File) -> std::io::Result<memmap2::Mmap> {
     // mapped bytes do not change while mapped (a foreign writer is outside vop's contract; the
     // checksum verified at open catches files changed before).
     unsafe { memmap2::Mmap::map(file) }
+}
+
+/// Where the sections of a validated index file lie.
+#[derive(Debug)]
+pub struct Layout {
+    /// The parsed JSON header.
+    pub header: IndexHeader,
+    /// Byte range of the f16 patch embeddings.
+    pub patches: std::ops::Range<usize>,
+    /// Byte range of the f32 global descriptors.
+    pub globals: std::ops::Range<usize>,
+}
+
+/// Validates the bytes of an index file (magic, version, checksum, header, section sizes and
+/// alignment) without trusting any of them; `path` only names the file in errors. Every
+/// malformed input is an error, never a panic (fuzzed: `fuzz/fuzz_targets/index_reader.rs`).
+pub fn validate(path: &Path, map: &[u8]) -> Result<Layout> {
+    let bad = |r: &str| ScoreError::index(path, r.to_string());
+    if map.len() < 24 + CHECKSUM_LEN {
+        return Err(bad("file is too short (truncated?)"));
+    }
+    if &map[..8] != MAGIC {
+        return Err(bad("not a vop index (bad magic)"));
+    }
+    let version = u32::from_le_bytes(map[8..12].try_into().map_err(|_| bad("header"))?);
+    if version != FORMAT_VERSION {
+        return Err(bad(&format!(
+            "format version {version}, this vop reads {FORMAT_VERSION}; re-run `vop index`"
+        )));
+    }
+    let body_len = map.len() - CHECKSUM_LEN;
+    let hash = blake3::hash(&map[..body_len]);
+    if hash.as_bytes() != &map[body_len..] {
+        return Err(bad(
+            "checksum mismatch (file truncated or corrupted); re-run `vop index`",
+        ));
+    }
+    let hlen = u64::from_le_bytes(map[16..24].try_into().map_err(|_| bad("header"))?) as usize;
+    if hlen > body_len - 24 {
+        return Err(bad("header length exceeds file"));
+    }
+    let header: IndexHeader =
+        serde_json::from_slice(&map[24..24 + hlen]).map_err(|e| bad(&format!("header: {e}")))?;
+    if header.format != "vop-index" || header.version != FORMAT_VERSION {
+        return Err(bad("header format/version mismatch"));
+    }
+    let n = header.images.len();
+    let pstart = (24 + hlen).div_ceil(ALIGN) * ALIGN;
+    let overflow = || bad("sizes overflow");
+    let plen = (PATCHES * 2)
+        .checked_mul(header.embedder.dim)
+        .and_then(|x| x.checked_mul(n))
+        .ok_or_else(overflow)?;
+    let glen = header
+        .embedder
+        .global_dim
+        .checked_mul(4)
+        .and_then(|x| x.checked_mul(n))
+        .ok_or_else(overflow)?;
+    if pstart.checked_add(plen).and_then(|x| x.checked_add(glen)) != Some(body_len) {
+        return Err(bad("data size does not match the header"));
+    }
+    let patches = pstart..pstart + plen;
+    let globals = pstart + plen..body_len;
+    if bytemuck::try_cast_slice::<u8, f16>(&map[patches.clone()]).is_err()
+        || bytemuck::try_cast_slice::<u8, f32>(&map[globals.clone()]).is_err()
+    {
+        return Err(bad("misaligned data section"));
+    }
+    Ok(Layout {
+        header,
+        patches,
+        globals,
+    })
 }
 
 /// One image that could not be embedded, with the reason.

@@ -1,0 +1,17 @@
+//! The candidates / pairs reader and the replay (`nameA nameB inliers`) reader on arbitrary text.
+#![no_main]
+use libfuzzer_sys::fuzz_target;
+
+fuzz_target!(|data: &[u8]| {
+    let Ok(text) = std::str::from_utf8(data) else {
+        return;
+    };
+    if let Ok(list) = vop_score::candidates::CandidateList::parse(text, "fuzz.txt") {
+        for c in &list.pairs {
+            assert!(c.query < list.names.len() && c.db < list.names.len());
+        }
+        let _ = vop_graph::verify::ReplayVerifier::parse(text, "fuzz.txt", &list.names);
+    }
+    let names: Vec<String> = ["a.jpg", "b.jpg", "c.jpg"].map(String::from).to_vec();
+    let _ = vop_graph::verify::ReplayVerifier::parse(text, "fuzz.txt", &names);
+});
