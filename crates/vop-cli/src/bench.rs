@@ -104,8 +104,162 @@ fn ms(t: Instant) -> f64 {
     t.elapsed().as_secs_f64() * 1e3
 }
 
+/// Current and peak resident set size of this process in MiB (Linux `/proc/self/status`).
+fn rss_mib() -> (f64, f64) {
+    let s = std::fs::read_to_string("/proc/self/status").unwrap_or_default();
+    let field = |k: &str| {
+        s.lines()
+            .find(|l| l.starts_with(k))
+            .and_then(|l| l.split_whitespace().nth(1))
+            .and_then(|v| v.parse::<f64>().ok())
+            .map_or(f64::NAN, |kb| kb / 1024.0)
+    };
+    (field("VmRSS:"), field("VmHWM:"))
+}
+
+/// Resets the peak-RSS counter (Linux ≥ 4.0: writing 5 to clear_refs), so each size reports its
+/// own peak.
+fn reset_peak_rss() {
+    let _ = std::fs::write("/proc/self/clear_refs", "5");
+}
+
+/// Writes an `n`-image synthetic index one image at a time (never all in memory).
+fn write_synthetic_index(path: &std::path::Path, n: usize, dim: usize, seed: u64) -> Result<()> {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let centres: Vec<Vec<f32>> = (0..512)
+        .map(|_| {
+            let mut c: Vec<f32> = (0..dim).map(|_| rng.random_range(-1.0..1.0)).collect();
+            l2_normalise(&mut c);
+            c
+        })
+        .collect();
+    let header = vop_score::index::IndexHeader {
+        format: "vop-index".into(),
+        version: vop_score::index::FORMAT_VERSION,
+        embedder: EmbedderId {
+            name: "synthetic".into(),
+            version: 1,
+            model_hash: None,
+            dim,
+            global_dim: 64,
+            layout: Layout::Paper,
+        },
+        images: (0..n)
+            .map(|i| IndexedImage {
+                name: format!("s{i:05}.jpg"),
+                width: 640,
+                height: 480,
+                focal_px: None,
+            })
+            .collect(),
+        created_by: "vop bench".into(),
+        vocabulary: None,
+    };
+    let mut grng = rand_chacha::ChaCha8Rng::seed_from_u64(seed + 1);
+    let globals = (0..n).map(move |_| {
+        let mut g: Vec<f32> = (0..64).map(|_| grng.random_range(-1.0..1.0)).collect();
+        l2_normalise(&mut g);
+        g
+    });
+    let patches = (0..n).map(move |_| {
+        let mut out = Vec::with_capacity(PATCHES * dim);
+        let mut v = vec![0f32; dim];
+        for _ in 0..PATCHES {
+            let c = &centres[rng.random_range(0..centres.len())];
+            for (x, y) in v.iter_mut().zip(c) {
+                *x = y + 0.7 * rng.random_range(-1.0f32..1.0) / (dim as f32).sqrt();
+            }
+            l2_normalise(&mut v);
+            out.extend(v.iter().map(|&x| half::f16::from_f32(x)));
+        }
+        Ok(out)
+    });
+    vop_score::index::write_streaming(path, &header, patches, globals)?;
+    Ok(())
+}
+
+/// The scale run: time and peak memory of all-vs-all retrieval against on-disk indexes.
+fn run_scale(c: &BenchCmd) -> Result<String> {
+    let mut md = String::new();
+    std::fs::create_dir_all(&c.scale_dir)
+        .with_context(|| format!("cannot create {}", c.scale_dir.display()))?;
+    let threads = rayon::current_num_threads();
+    writeln!(md, "Measured by `vop bench --scale` ({threads} threads), D = {}, prefilter 100, ε = 0.5, synthetic clustered embeddings written to disk and memory-mapped; {} queries timed per size, all-vs-all extrapolated ×N. Peak RSS is the process's VmHWM, reset before opening each index.\n", c.dim, c.queries)?;
+    writeln!(md, "| images | index file | write s | open + checksum s | prefilter brute ms/query | prefilter kiddo ms/query (build s) | rerank ms/query | all-vs-all s (×N) | peak RSS MiB | RSS after MiB |")?;
+    writeln!(md, "|---|---|---|---|---|---|---|---|---|---|")?;
+    for &n in &c.scale {
+        let path = c.scale_dir.join(format!("synthetic_{n}_d{}.vopi", c.dim));
+        let t = Instant::now();
+        let wrote = if path.exists() && Index::open(&path).is_ok() {
+            None
+        } else {
+            write_synthetic_index(&path, n, c.dim, 11)?;
+            Some(t.elapsed().as_secs_f64())
+        };
+        let size_mb = std::fs::metadata(&path)?.len() as f64 / 1e6;
+        reset_peak_rss();
+        let t = Instant::now();
+        let index = Index::open(&path)?;
+        let open_s = t.elapsed().as_secs_f64();
+        let q = c.queries.min(n);
+        // Queries spread over the whole index.
+        let qs: Vec<usize> = (0..q).map(|i| i * n / q).collect();
+        let t = Instant::now();
+        for &i in &qs {
+            std::hint::black_box(vop_score::retrieve::shortlist(&index, i, 100, &|_| true));
+        }
+        let pre_brute = ms(t) / q as f64;
+        let t = Instant::now();
+        let pts: Vec<[f32; 64]> = (0..n)
+            .map(|i| {
+                let mut a = [0f32; 64];
+                a.copy_from_slice(index.global(i));
+                a
+            })
+            .collect();
+        let tree = kiddo::ImmutableKdTree::<f32, 64>::new_from_slice(&pts);
+        let build_s = t.elapsed().as_secs_f64();
+        let kq = q.min(50);
+        let t = Instant::now();
+        for &i in qs.iter().take(kq) {
+            std::hint::black_box(tree.nearest_n::<kiddo::SquaredEuclidean>(
+                &pts[i],
+                std::num::NonZero::new(101).expect("non-zero"),
+            ));
+        }
+        let pre_kiddo = ms(t) / kq as f64;
+        drop((tree, pts));
+        let cfg = RetrieveConfig {
+            prefilter: 100,
+            epsilon: Some(0.5),
+            search: SearchKind::Brute,
+            ..Default::default()
+        };
+        let t = Instant::now();
+        vop_score::retrieve::retrieve(&index, &cfg, Some(&qs), &|| {})?;
+        let per = ms(t) / q as f64;
+        let (now, peak) = rss_mib();
+        writeln!(
+            md,
+            "| {n} | {size_mb:.0} MB | {} | {open_s:.2} | {pre_brute:.2} | {pre_kiddo:.2} ({build_s:.2}) | {per:.1} | {:.0} | {peak:.0} | {now:.0} |",
+            wrote.map_or("(reused)".into(), |w| format!("{w:.1}")),
+            per * n as f64 / 1e3
+        )?;
+        eprintln!("scale {n}: done");
+    }
+    Ok(md)
+}
+
 /// Runs the benchmarks.
 pub fn run(c: &BenchCmd, _g: &GlobalArgs) -> Result<()> {
+    if !c.scale.is_empty() {
+        let md = run_scale(c)?;
+        print!("{md}");
+        if let Some(p) = &c.out {
+            vop_score::atomic::write_string_atomic(p, &md)?;
+        }
+        return Ok(());
+    }
     let mut md = String::new();
     let threads = rayon::current_num_threads();
     writeln!(md, "Measured by `vop bench` ({threads} threads), D = {}, ε = 0.5 on clustered synthetic unit embeddings unless noted.\n", c.dim)?;

@@ -272,4 +272,12 @@ pub struct BenchCmd {
     /// ONNX model to time (e.g. fixtures/tiny_vit.onnx; needs ORT_DYLIB_PATH).
     #[arg(long)]
     pub model: Option<PathBuf>,
+    /// Scale run instead of the standard benchmarks: index sizes to write to disk (streaming,
+    /// synthetic embeddings of dimension --dim), memory-map and retrieve against with prefilter
+    /// 100, reporting time and peak resident memory per size (e.g. 1000,5000,20000).
+    #[arg(long, value_delimiter = ',')]
+    pub scale: Vec<usize>,
+    /// Folder for the scale run's index files (kept, so a re-run skips writing them).
+    #[arg(long, default_value = "target/vop-bench-scale")]
+    pub scale_dir: PathBuf,
 }

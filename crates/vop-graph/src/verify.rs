@@ -450,3 +450,20 @@ impl Verifier for ReplayVerifier {
         })
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn colmap_blob_shapes_that_overflow_are_errors() {
+        // 2-column keypoints whose descriptor size (rows × 128) overflows usize.
+        let rows = (usize::MAX / 128 + 1) as i64;
+        assert!(decode_colmap_features(0, 2, &[], rows, 128, &[]).is_err());
+        assert!(decode_colmap_features(1, 2, &[0; 8], -1, 128, &[]).is_err());
+        assert!(decode_colmap_features(1, 2, &[0; 8], 1, 128, &[0; 127]).is_err());
+        assert!(decode_colmap_features(-3, 2, &[], 0, 128, &[]).is_err());
+        let f = decode_colmap_features(1, 4, &[0; 16], 1, 128, &[1; 128]).unwrap();
+        assert_eq!((f.keypoints.len(), f.descriptors.len()), (1, 128));
+    }
+}

@@ -25,6 +25,13 @@ pub const MAGIC: &[u8; 8] = b"VOPINDEX";
 /// Current binary format version.
 pub const FORMAT_VERSION: u32 = 1;
 const CHECKSUM_LEN: usize = 32;
+/// Indexes whose patch section exceeds this many bytes do not keep read pages resident: after an
+/// image's patches are converted, its pages are released (they are re-read from the page cache
+/// when needed again), so the resident set of an all-vs-all retrieval stays far below the file
+/// size. Measured in docs/benchmarks.md (20 000 images at D = 256: a 2.6 GB file).
+pub const RELEASE_ABOVE: usize = 512 * 1024 * 1024;
+/// The checksum pass at open reads the file in windows of this size, releasing each.
+const HASH_WINDOW: usize = 64 * 1024 * 1024;
 const ALIGN: usize = 16;
 
 /// One indexed image.
@@ -63,6 +70,8 @@ enum Store {
         map: memmap2::Mmap,
         patches: std::ops::Range<usize>,
         globals: std::ops::Range<usize>,
+        /// Hand read pages back to the kernel after use (large indexes, see [`RELEASE_ABOVE`]).
+        release: bool,
     },
     Owned {
         patches: Vec<f16>,
@@ -185,6 +194,16 @@ impl Index {
     /// Image `i`'s patches converted to f32 into `out` (length 256 × D).
     pub fn patches_into(&self, i: usize, out: &mut [f32]) {
         self.patches_f16(i).convert_to_f32_slice(out);
+        if let Store::Mapped {
+            map,
+            patches,
+            release: true,
+            ..
+        } = &self.store
+        {
+            let n = PATCHES * self.dim() * 2;
+            release_pages(map, patches.start + i * n, n);
+        }
     }
 
     /// Image `i`'s patches as a new f32 vector.
@@ -207,41 +226,30 @@ impl Index {
 
     /// Writes the index to `path` atomically (temp file, fsync, rename).
     pub fn write(&self, path: &Path) -> Result<()> {
-        let header = serde_json::to_vec(&self.header)
-            .map_err(|e| ScoreError::Invalid(format!("cannot serialise index header: {e}")))?;
-        let mut bytes = Vec::new();
-        bytes.extend_from_slice(MAGIC);
-        bytes.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
-        bytes.extend_from_slice(&0u32.to_le_bytes());
-        bytes.extend_from_slice(&(header.len() as u64).to_le_bytes());
-        bytes.extend_from_slice(&header);
-        while bytes.len() % ALIGN != 0 {
-            bytes.push(0);
-        }
-        for v in self.all_patches() {
-            bytes.extend_from_slice(&v.to_le_bytes());
-        }
-        for v in self.all_globals() {
-            bytes.extend_from_slice(&v.to_le_bytes());
-        }
-        let hash = blake3::hash(&bytes);
-        write_atomic(path, |w| {
-            w.write_all(&bytes)?;
-            w.write_all(hash.as_bytes())
-        })
+        let g = self.header.embedder.global_dim;
+        let patches = self.all_patches();
+        let per = PATCHES * self.dim();
+        write_streaming(
+            path,
+            &self.header,
+            (0..self.len()).map(|i| Ok(patches[i * per..(i + 1) * per].to_vec())),
+            self.all_globals().chunks(g.max(1)).map(<[f32]>::to_vec),
+        )
     }
 
     /// Memory-maps and validates the index at `path` (magic, version, checksum, sizes).
     pub fn open(path: &Path) -> Result<Self> {
         let file = std::fs::File::open(path).map_err(|e| ScoreError::io(path, e))?;
         let map = map_readonly(&file).map_err(|e| ScoreError::io(path, e))?;
-        let layout = validate(path, &map)?;
+        let layout = validate_with(path, &map, &|off, len| release_pages(&map, off, len))?;
+        let release = layout.patches.len() > RELEASE_ABOVE;
         Ok(Index {
             header: layout.header,
             store: Store::Mapped {
                 map,
                 patches: layout.patches,
                 globals: layout.globals,
+                release,
             },
         })
     }
@@ -266,6 +274,95 @@ fn map_readonly(file: &std::fs::File) -> std::io::Result<memmap2::Mmap> {
     unsafe { memmap2::Mmap::map(file) }
 }
 
+/// Writes an index file from a header and one image's f16 patches at a time, so an index larger
+/// than memory can be written (the BLAKE3 checksum is computed on the fly). Atomic like every
+/// vop output. `patches` must yield `header.images.len()` items of 256 × D values, `globals` as
+/// many global descriptors.
+pub fn write_streaming(
+    path: &Path,
+    header: &IndexHeader,
+    patches: impl Iterator<Item = Result<Vec<f16>>>,
+    globals: impl Iterator<Item = Vec<f32>>,
+) -> Result<()> {
+    let json = serde_json::to_vec(header)
+        .map_err(|e| ScoreError::Invalid(format!("cannot serialise index header: {e}")))?;
+    let (n, per, g) = (
+        header.images.len(),
+        PATCHES * header.embedder.dim,
+        header.embedder.global_dim,
+    );
+    let mut failure = None;
+    let r = write_atomic(path, |w| {
+        let mut hasher = blake3::Hasher::new();
+        let mut put = |w: &mut dyn std::io::Write, bytes: &[u8]| -> std::io::Result<()> {
+            hasher.update(bytes);
+            w.write_all(bytes)
+        };
+        let mut prefix = Vec::with_capacity(24 + json.len() + ALIGN);
+        prefix.extend_from_slice(MAGIC);
+        prefix.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
+        prefix.extend_from_slice(&0u32.to_le_bytes());
+        prefix.extend_from_slice(&(json.len() as u64).to_le_bytes());
+        prefix.extend_from_slice(&json);
+        while prefix.len() % ALIGN != 0 {
+            prefix.push(0);
+        }
+        put(w, &prefix)?;
+        let mut count = 0;
+        for p in patches {
+            let p = match p {
+                Ok(p) if p.len() == per => p,
+                Ok(p) => {
+                    failure = Some(ScoreError::Invalid(format!(
+                        "image {count}: {} patch values, expected {per}",
+                        p.len()
+                    )));
+                    return Err(std::io::Error::other("bad embedding"));
+                }
+                Err(e) => {
+                    failure = Some(e);
+                    return Err(std::io::Error::other("embedding failed"));
+                }
+            };
+            put(w, bytemuck::cast_slice(&p))?;
+            count += 1;
+        }
+        let mut gcount = 0;
+        for v in globals {
+            if v.len() != g {
+                failure = Some(ScoreError::Invalid(format!(
+                    "image {gcount}: global descriptor of {} values, expected {g}",
+                    v.len()
+                )));
+                return Err(std::io::Error::other("bad global"));
+            }
+            let bytes: Vec<u8> = v.iter().flat_map(|x| x.to_le_bytes()).collect();
+            put(w, &bytes)?;
+            gcount += 1;
+        }
+        if count != n || gcount != n {
+            failure = Some(ScoreError::Invalid(format!(
+                "header lists {n} images, got {count} patch sets and {gcount} globals"
+            )));
+            return Err(std::io::Error::other("count mismatch"));
+        }
+        w.write_all(hasher.finalize().as_bytes())
+    });
+    match (r, failure) {
+        (_, Some(e)) => Err(e),
+        (r, None) => r,
+    }
+}
+
+#[allow(unsafe_code)]
+fn release_pages(map: &memmap2::Mmap, offset: usize, len: usize) {
+    // SAFETY: `map` is a read-only, file-backed mapping of a file vop never modifies in place
+    // (see `map_readonly`). MADV_DONTNEED on such a mapping only drops the page-table entries; the
+    // next access faults the identical bytes back in from the page cache, so slices borrowed from
+    // the map stay valid and unchanged. Failure (e.g. an unsupported platform) only costs memory.
+    let _ = unsafe { map.unchecked_advise_range(memmap2::UncheckedAdvice::DontNeed, offset, len) };
+}
+
 /// Where the sections of a validated index file lie.
 #[derive(Debug)]
 pub struct Layout {
@@ -281,6 +378,11 @@ pub struct Layout {
 /// alignment) without trusting any of them; `path` only names the file in errors. Every
 /// malformed input is an error, never a panic (fuzzed: `fuzz/fuzz_targets/index_reader.rs`).
 pub fn validate(path: &Path, map: &[u8]) -> Result<Layout> {
+    validate_with(path, map, &|_, _| {})
+}
+
+/// [`validate`], calling `done(offset, len)` after each checksummed window.
+fn validate_with(path: &Path, map: &[u8], done: &dyn Fn(usize, usize)) -> Result<Layout> {
     let bad = |r: &str| ScoreError::index(path, r.to_string());
     if map.len() < 24 + CHECKSUM_LEN {
         return Err(bad("file is too short (truncated?)"));
@@ -295,8 +397,15 @@ pub fn validate(path: &Path, map: &[u8]) -> Result<Layout> {
         )));
     }
     let body_len = map.len() - CHECKSUM_LEN;
-    let hash = blake3::hash(&map[..body_len]);
-    if hash.as_bytes() != &map[body_len..] {
+    let mut hasher = blake3::Hasher::new();
+    for off in (0..body_len).step_by(HASH_WINDOW) {
+        let len = HASH_WINDOW.min(body_len - off);
+        hasher.update(&map[off..off + len]);
+        if body_len > RELEASE_ABOVE {
+            done(off, len);
+        }
+    }
+    if hasher.finalize().as_bytes() != &map[body_len..] {
         return Err(bad(
             "checksum mismatch (file truncated or corrupted); re-run `vop index`",
         ));
@@ -491,5 +600,74 @@ pub(crate) mod tests {
     fn f16_storage_fits_the_budget() {
         // 256 patches × 256 dims × 2 bytes = 128 kB per image at the paper's D.
         assert_eq!(PATCHES * 256 * std::mem::size_of::<f16>(), 128 * 1024);
+    }
+
+    /// A header whose sizes overflow `usize` behind a *valid* checksum (what the fuzz target
+    /// builds): an error, not a panic.
+    #[test]
+    fn header_with_overflowing_sizes_is_refused() {
+        let mut header = toy_index(1, 4).header().clone();
+        header.embedder.dim = usize::MAX / 3;
+        let json = serde_json::to_vec(&header).unwrap();
+        let mut body = Vec::new();
+        body.extend_from_slice(MAGIC);
+        body.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
+        body.extend_from_slice(&0u32.to_le_bytes());
+        body.extend_from_slice(&(json.len() as u64).to_le_bytes());
+        body.extend_from_slice(&json);
+        body.extend_from_slice(&[0u8; 64]);
+        let hash = blake3::hash(&body);
+        body.extend_from_slice(hash.as_bytes());
+        let e = validate(Path::new("o.vopi"), &body)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("o.vopi") && e.contains("overflow"), "{e}");
+    }
+
+    #[test]
+    fn streaming_writer_equals_in_memory_writer_and_checks_counts() {
+        let idx = toy_index(3, 8);
+        let d = tempfile::tempdir().unwrap();
+        let (a, b) = (d.path().join("a.vopi"), d.path().join("b.vopi"));
+        idx.write(&a).unwrap();
+        let per = PATCHES * 8;
+        write_streaming(
+            &b,
+            idx.header(),
+            (0..3).map(|i| Ok(idx.all_patches()[i * per..(i + 1) * per].to_vec())),
+            (0..3).map(|i| idx.global(i).to_vec()),
+        )
+        .unwrap();
+        assert_eq!(std::fs::read(&a).unwrap(), std::fs::read(&b).unwrap());
+        // One image short: refused, and nothing is left behind.
+        let c = d.path().join("c.vopi");
+        let e = write_streaming(
+            &c,
+            idx.header(),
+            (0..2).map(|i| Ok(idx.all_patches()[i * per..(i + 1) * per].to_vec())),
+            (0..3).map(|i| idx.global(i).to_vec()),
+        )
+        .unwrap_err();
+        assert!(e.to_string().contains("3 images"), "{e}");
+        assert!(!c.exists());
+        assert_eq!(std::fs::read_dir(d.path()).unwrap().count(), 2);
+    }
+
+    #[test]
+    fn released_pages_read_back_identically() {
+        let idx = toy_index(4, 64);
+        let d = tempfile::tempdir().unwrap();
+        let p = d.path().join("r.vopi");
+        idx.write(&p).unwrap();
+        let mut back = Index::open(&p).unwrap();
+        // Force the large-index path on a small file.
+        if let Store::Mapped { release, .. } = &mut back.store {
+            *release = true;
+        }
+        for _ in 0..2 {
+            for i in 0..4 {
+                assert_eq!(back.patches_f32(i), idx.patches_f32(i));
+            }
+        }
     }
 }

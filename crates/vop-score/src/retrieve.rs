@@ -178,15 +178,21 @@ pub fn shortlist(
         .filter(|&j| j != q && allowed(j))
         .map(|j| (j, dot(gq, index.global(j))))
         .collect();
-    sort_desc(&mut all);
-    if prefilter > 0 {
+    if prefilter > 0 && prefilter < all.len() {
+        // Partial selection first: O(N) instead of sorting every database image.
+        all.select_nth_unstable_by(prefilter - 1, by_score_desc);
         all.truncate(prefilter);
     }
+    sort_desc(&mut all);
     all
 }
 
+fn by_score_desc(a: &(usize, f32), b: &(usize, f32)) -> std::cmp::Ordering {
+    b.1.total_cmp(&a.1).then(a.0.cmp(&b.0))
+}
+
 fn sort_desc(v: &mut [(usize, f32)]) {
-    v.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));
+    v.sort_by(by_score_desc);
 }
 
 /// Ranks the database for one query; returns (database position, score), best first, at most
