@@ -191,6 +191,10 @@ pub struct GraphArgs {
     /// Turn off SPRT early rejection of RANSAC hypotheses (slower; the plain RANSAC of the paper).
     #[arg(long)]
     pub no_sprt: bool,
+    /// Keep the built-in verifier's features in this folder and reuse them on later runs (keyed by
+    /// image content and feature settings; results are identical with and without it).
+    #[arg(long)]
+    pub feature_cache: Option<PathBuf>,
     /// Most keypoints per image for the built-in verifier.
     #[arg(long, default_value_t = 2048)]
     pub max_keypoints: usize,

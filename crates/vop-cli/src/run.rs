@@ -396,10 +396,22 @@ fn run_graph(
                     p.display()
                 )));
             }
-            let v = BuiltinVerifier::new(paths.clone(), a.focal, vcfg);
+            let mut v = BuiltinVerifier::new(paths.clone(), a.focal, vcfg);
+            if let Some(dir) = &a.feature_cache {
+                let cache = vop_graph::feature_cache::FeatureCache::new(dir, &vcfg.features)
+                    .map_err(input)?;
+                v = v.with_disk_cache(cache);
+            }
             let pb = bar(paths.len(), "features", g.quiet);
             v.warm_up(&|| pb.inc(1));
             pb.finish_and_clear();
+            if a.feature_cache.is_some() {
+                tracing::info!(
+                    "features: {} of {} from the disk cache",
+                    v.disk_hits(),
+                    paths.len()
+                );
+            }
             Box::new(v)
         }
         "colmap" => {

@@ -9,12 +9,14 @@
 
 use crate::error::{GraphError, Result};
 use crate::essential::EssentialEstimator;
+use crate::feature_cache::FeatureCache;
 use crate::features::{extract, FeatureConfig, Features, DESC_DIM};
 use crate::geometry::{calibration, essential_from_fundamental};
 use crate::matching::{match_descriptors, MatchConfig};
 use crate::ransac::{ransac, FundamentalEstimator, RansacConfig};
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Arc, OnceLock};
 
 /// COLMAP `TwoViewGeometry::ConfigurationType` codes that vop writes.
@@ -177,6 +179,8 @@ pub struct BuiltinVerifier {
     focal_override: Option<f64>,
     cfg: VerifyConfig,
     cache: Vec<OnceLock<Cached>>,
+    disk: Option<FeatureCache>,
+    disk_hits: AtomicUsize,
 }
 
 impl BuiltinVerifier {
@@ -189,7 +193,45 @@ impl BuiltinVerifier {
             focal_override,
             cfg,
             cache,
+            disk: None,
+            disk_hits: AtomicUsize::new(0),
         }
+    }
+
+    /// Also keeps features in `cache` on disk: read from there when present, written after
+    /// extraction otherwise.
+    pub fn with_disk_cache(mut self, cache: FeatureCache) -> Self {
+        self.disk = Some(cache);
+        self
+    }
+
+    /// Images whose features came from the disk cache so far.
+    pub fn disk_hits(&self) -> usize {
+        self.disk_hits.load(Ordering::Relaxed)
+    }
+
+    fn load(&self, i: usize) -> std::result::Result<(Arc<Features>, Option<f64>), String> {
+        let path = &self.paths[i];
+        let limit = vop_score::image_io::DEFAULT_MAX_ALLOC_BYTES;
+        let Some(disk) = &self.disk else {
+            let img = vop_score::image_io::load_image(path, limit).map_err(|e| e.to_string())?;
+            return Ok((
+                Arc::new(extract(&img.rgb, &self.cfg.features)),
+                img.focal_px,
+            ));
+        };
+        let bytes = std::fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
+        if let Some((f, focal)) = disk.load(&bytes) {
+            self.disk_hits.fetch_add(1, Ordering::Relaxed);
+            return Ok((Arc::new(f), focal));
+        }
+        let img =
+            vop_score::image_io::decode_image(path, &bytes, limit).map_err(|e| e.to_string())?;
+        let f = extract(&img.rgb, &self.cfg.features);
+        if let Err(e) = disk.store(&bytes, &f, img.focal_px) {
+            tracing::warn!("{}: features not cached: {e}", path.display());
+        }
+        Ok((Arc::new(f), img.focal_px))
     }
 
     fn cached(&self, i: usize) -> Result<(Arc<Features>, Option<f64>)> {
@@ -197,21 +239,9 @@ impl BuiltinVerifier {
             .cache
             .get(i)
             .ok_or_else(|| GraphError::Invalid(format!("image position {i} out of range")))?;
-        slot.get_or_init(|| {
-            vop_score::image_io::load_image(
-                &self.paths[i],
-                vop_score::image_io::DEFAULT_MAX_ALLOC_BYTES,
-            )
-            .map(|img| {
-                (
-                    Arc::new(extract(&img.rgb, &self.cfg.features)),
-                    img.focal_px,
-                )
-            })
-            .map_err(|e| e.to_string())
-        })
-        .clone()
-        .map_err(GraphError::Invalid)
+        slot.get_or_init(|| self.load(i))
+            .clone()
+            .map_err(GraphError::Invalid)
     }
 
     /// Features of image `i`, extracted on first use.

@@ -34,3 +34,30 @@ fn overlapping_pair_verifies_and_unrelated_pair_fails() {
     // Deterministic per (pair, seed).
     assert_eq!(v.verify(0, 1, 1).unwrap(), good);
 }
+
+#[test]
+fn disk_feature_cache_gives_identical_results_and_is_used() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../fixtures");
+    let paths = vec![
+        root.join("fountain/0003.jpg"),
+        root.join("fountain/0004.jpg"),
+    ];
+    let d = tempfile::tempdir().unwrap();
+    let cfg = VerifyConfig::default();
+    let cache = || vop_graph::feature_cache::FeatureCache::new(d.path(), &cfg.features).unwrap();
+    let plain = BuiltinVerifier::new(paths.clone(), None, cfg)
+        .verify(0, 1, 3)
+        .unwrap();
+    let first = BuiltinVerifier::new(paths.clone(), None, cfg).with_disk_cache(cache());
+    assert_eq!(first.verify(0, 1, 3).unwrap(), plain);
+    assert_eq!(first.disk_hits(), 0);
+    assert_eq!(std::fs::read_dir(d.path()).unwrap().count(), 2);
+    let second = BuiltinVerifier::new(paths, None, cfg).with_disk_cache(cache());
+    assert_eq!(second.verify(0, 1, 3).unwrap(), plain);
+    assert_eq!(
+        second.disk_hits(),
+        2,
+        "both images must come from the cache"
+    );
+    assert!(plain.inliers > 15, "{} inliers", plain.inliers);
+}
