@@ -425,3 +425,101 @@ fn odd_but_valid_images_are_indexed_and_paired_without_skips() {
     );
     assert_eq!(seen.len(), 10, "{seen:?}");
 }
+
+#[test]
+fn killed_index_run_keeps_the_old_index_and_resumes_where_it_stopped() {
+    let d = tempfile::tempdir().unwrap();
+    let mut names = Vec::new();
+    for scene in ["sacre_coeur", "fountain"] {
+        let src = fixture(scene);
+        for n in images_in(&src) {
+            let name = format!("{scene}_{n}");
+            std::fs::copy(Path::new(&src).join(&n), d.path().join(&name)).unwrap();
+            names.push(name);
+        }
+    }
+    let out = tempfile::tempdir().unwrap();
+    let idx = out.path().join("i.vopi");
+    // An older index at --out (3 images) that a crash must not touch.
+    let old_dir = tempfile::tempdir().unwrap();
+    for n in &names[..3] {
+        std::fs::copy(d.path().join(n), old_dir.path().join(n)).unwrap();
+    }
+    ok(&[
+        "index",
+        old_dir.path().to_str().unwrap(),
+        "--out",
+        idx.to_str().unwrap(),
+        "-q",
+    ]);
+    let old_bytes = std::fs::read(&idx).unwrap();
+    let partial = out.path().join("i.vopi.partial");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_vop"))
+        .args([
+            "index",
+            d.path().to_str().unwrap(),
+            "--out",
+            idx.to_str().unwrap(),
+            "--checkpoint-every",
+            "4",
+            "--threads",
+            "1",
+            "-q",
+        ])
+        .spawn()
+        .unwrap();
+    let start = std::time::Instant::now();
+    while !partial.exists() {
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "finished before the first checkpoint"
+        );
+        assert!(start.elapsed().as_secs() < 120, "no checkpoint written");
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    child.kill().unwrap(); // SIGKILL: no cleanup code runs
+    child.wait().unwrap();
+    assert_eq!(
+        std::fs::read(&idx).unwrap(),
+        old_bytes,
+        "old index changed by a killed run"
+    );
+    // Resume: the checkpoint's images are not embedded again.
+    let o = ok(&[
+        "index",
+        d.path().to_str().unwrap(),
+        "--out",
+        idx.to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    let done: usize = err
+        .split("resuming from ")
+        .nth(1)
+        .and_then(|r| r.split(" (").nth(1))
+        .and_then(|r| r.split(' ').next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no resume message in:\n{err}"));
+    assert!(
+        done >= 4 && done < names.len(),
+        "{done} images done at the kill"
+    );
+    assert!(
+        err.contains(&format!(
+            "indexed {} images ({} new",
+            names.len(),
+            names.len() - done
+        )),
+        "{err}"
+    );
+    assert!(!partial.exists());
+    // Same file as indexing everything in one go.
+    let fresh = out.path().join("fresh.vopi");
+    ok(&[
+        "index",
+        d.path().to_str().unwrap(),
+        "--out",
+        fresh.to_str().unwrap(),
+        "-q",
+    ]);
+    assert_eq!(std::fs::read(&idx).unwrap(), std::fs::read(&fresh).unwrap());
+}

@@ -80,6 +80,10 @@ pub struct IndexCmd {
     /// Add only images not yet in the existing index at --out (old embeddings are kept as they are).
     #[arg(long)]
     pub append: bool,
+    /// Write a resumable checkpoint (OUT.partial) after every N embedded images; an interrupted
+    /// run restarts from it. Default: every 5 % of the images, at least 32.
+    #[arg(long)]
+    pub checkpoint_every: Option<usize>,
     #[command(flatten)]
     pub embed: EmbedArgs,
 }

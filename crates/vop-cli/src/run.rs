@@ -126,7 +126,7 @@ fn index_folder(
     a: &EmbedArgs,
     g: &GlobalArgs,
     existing: Option<&Index>,
-    checkpoint: Option<&Path>,
+    checkpoint: Option<(&Path, Option<usize>)>,
 ) -> Result<(Index, Vec<SkippedEntry>)> {
     let found = discover_images(
         dir,
@@ -166,14 +166,17 @@ fn index_folder(
     }
     let pb = bar(todo.len(), "embed", g.quiet);
     // Embed in chunks; after each, a checkpoint index (atomic) lets a killed run resume.
-    let every = (todo.len() / 20).max(32);
+    let every = checkpoint
+        .and_then(|c| c.1)
+        .unwrap_or((todo.len() / 20).max(32))
+        .max(1);
     let (mut new_images, mut new_embeddings, mut bad) = (Vec::new(), Vec::new(), Vec::new());
     for chunk in todo.chunks(every) {
         let (i, e, b) = embed_images(embedder.as_ref(), chunk, &|n| pb.inc(n as u64))?;
         new_images.extend(i);
         new_embeddings.extend(e);
         bad.extend(b);
-        if let Some(cp) = checkpoint {
+        if let Some((cp, _)) = checkpoint {
             if new_images.len() < todo.len() {
                 let imgs: Vec<_> = images.iter().chain(&new_images).cloned().collect();
                 let embs: Vec<_> = embeddings.iter().chain(&new_embeddings).cloned().collect();
@@ -245,8 +248,13 @@ fn cmd_index(c: &IndexCmd, g: &GlobalArgs) -> Result<()> {
         None
     };
     let before = existing.as_ref().map_or(0, Index::len);
-    let (index, skipped) =
-        index_folder(&c.image_dir, &c.embed, g, existing.as_ref(), Some(&partial))?;
+    let (index, skipped) = index_folder(
+        &c.image_dir,
+        &c.embed,
+        g,
+        existing.as_ref(),
+        Some((&partial, c.checkpoint_every)),
+    )?;
     index
         .write(&c.out)
         .with_context(|| format!("writing {}", c.out.display()))?;
