@@ -104,8 +104,9 @@ fn ms(t: Instant) -> f64 {
     t.elapsed().as_secs_f64() * 1e3
 }
 
-/// Current and peak resident set size of this process in MiB (Linux `/proc/self/status`).
-fn rss_mib() -> (f64, f64) {
+/// Current and peak resident set size of this process in MiB (Linux `/proc/self/status`), and
+/// the current split into anonymous memory and file-backed (mapped index) pages.
+fn rss_mib() -> (f64, f64, f64, f64) {
     let s = std::fs::read_to_string("/proc/self/status").unwrap_or_default();
     let field = |k: &str| {
         s.lines()
@@ -114,7 +115,12 @@ fn rss_mib() -> (f64, f64) {
             .and_then(|v| v.parse::<f64>().ok())
             .map_or(f64::NAN, |kb| kb / 1024.0)
     };
-    (field("VmRSS:"), field("VmHWM:"))
+    (
+        field("VmRSS:"),
+        field("VmHWM:"),
+        field("RssAnon:"),
+        field("RssFile:"),
+    )
 }
 
 /// Resets the peak-RSS counter (Linux ≥ 4.0: writing 5 to clear_refs), so each size reports its
@@ -185,7 +191,7 @@ fn run_scale(c: &BenchCmd) -> Result<String> {
         .with_context(|| format!("cannot create {}", c.scale_dir.display()))?;
     let threads = rayon::current_num_threads();
     writeln!(md, "Measured by `vop bench --scale` ({threads} threads), D = {}, prefilter 100, ε = 0.5, synthetic clustered embeddings written to disk and memory-mapped; {} queries timed per size, all-vs-all extrapolated ×N. Peak RSS is the process's VmHWM, reset before opening each index.\n", c.dim, c.queries)?;
-    writeln!(md, "| images | index file | write s | open + checksum s | prefilter brute ms/query | prefilter kiddo ms/query (build s) | rerank ms/query | all-vs-all s (×N) | peak RSS MiB | RSS after MiB |")?;
+    writeln!(md, "| images | index file | write s | open + checksum s | prefilter brute ms/query | prefilter kiddo ms/query (build s) | rerank ms/query | all-vs-all s (×N) | peak RSS MiB | RSS after MiB (anonymous + file pages) |")?;
     writeln!(md, "|---|---|---|---|---|---|---|---|---|---|")?;
     for &n in &c.scale {
         let path = c.scale_dir.join(format!("synthetic_{n}_d{}.vopi", c.dim));
@@ -238,10 +244,10 @@ fn run_scale(c: &BenchCmd) -> Result<String> {
         let t = Instant::now();
         vop_score::retrieve::retrieve(&index, &cfg, Some(&qs), &|| {})?;
         let per = ms(t) / q as f64;
-        let (now, peak) = rss_mib();
+        let (now, peak, anon, file) = rss_mib();
         writeln!(
             md,
-            "| {n} | {size_mb:.0} MB | {} | {open_s:.2} | {pre_brute:.2} | {pre_kiddo:.2} ({build_s:.2}) | {per:.1} | {:.0} | {peak:.0} | {now:.0} |",
+            "| {n} | {size_mb:.0} MB | {} | {open_s:.2} | {pre_brute:.2} | {pre_kiddo:.2} ({build_s:.2}) | {per:.1} | {:.0} | {peak:.0} | {now:.0} ({anon:.0} + {file:.0}) |",
             wrote.map_or("(reused)".into(), |w| format!("{w:.1}")),
             per * n as f64 / 1e3
         )?;

@@ -30,6 +30,8 @@ const CHECKSUM_LEN: usize = 32;
 /// when needed again), so the resident set of an all-vs-all retrieval stays far below the file
 /// size. Measured in docs/benchmarks.md (20 000 images at D = 256: a 2.6 GB file).
 pub const RELEASE_ABOVE: usize = 512 * 1024 * 1024;
+/// Linux's default `fault_around_bytes`.
+const FAULT_AROUND: usize = 64 * 1024;
 /// The checksum pass at open reads the file in windows of this size, releasing each.
 const HASH_WINDOW: usize = 64 * 1024 * 1024;
 const ALIGN: usize = 16;
@@ -201,8 +203,12 @@ impl Index {
             ..
         } = &self.store
         {
+            // The kernel maps up to 64 KiB around each faulting page ("fault-around"), so the
+            // neighbours' pages are released too, or they would pile up as the run goes on.
             let n = PATCHES * self.dim() * 2;
-            release_pages(map, patches.start + i * n, n);
+            let start = (patches.start + i * n).saturating_sub(FAULT_AROUND);
+            let end = (patches.start + (i + 1) * n + FAULT_AROUND).min(patches.end);
+            release_pages(map, start, end - start);
         }
     }
 
