@@ -523,3 +523,46 @@ fn killed_index_run_keeps_the_old_index_and_resumes_where_it_stopped() {
     ]);
     assert_eq!(std::fs::read(&idx).unwrap(), std::fs::read(&fresh).unwrap());
 }
+
+#[test]
+fn bad_pairs_files_are_one_line_errors_naming_file_and_line() {
+    let d = tempfile::tempdir().unwrap();
+    let src = fixture("fountain");
+    let cases: [(&str, String, &str); 3] = [
+        (
+            "unknown.txt",
+            "0000.jpg nothere.jpg\n".to_string(),
+            "nothere.jpg",
+        ),
+        (
+            "single.txt",
+            "0000.jpg 0001.jpg\n0002.jpg\n".to_string(),
+            "single.txt:2",
+        ),
+        (
+            "huge.txt",
+            format!("0000.jpg {}\n", "x".repeat(100_000)),
+            "huge.txt:1",
+        ),
+    ];
+    for (name, text, needle) in cases {
+        let p = d.path().join(name);
+        std::fs::write(&p, text).unwrap();
+        let out = d.path().join(format!("{name}.pairs"));
+        let o = vop(&[
+            "graph",
+            p.to_str().unwrap(),
+            "--images",
+            &src,
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        assert_eq!(o.status.code(), Some(1), "{name}");
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(
+            err.contains(needle) && err.trim().lines().count() == 1,
+            "{name}: {err}"
+        );
+        assert!(!out.exists(), "{name}: output written despite the error");
+    }
+}

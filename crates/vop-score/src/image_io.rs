@@ -355,4 +355,42 @@ mod tests {
         }
         !c
     }
+
+    #[test]
+    fn non_utf8_names_symlink_loops_and_case_duplicates_are_reported() {
+        use std::os::unix::ffi::OsStrExt;
+        let d = tempfile::tempdir().unwrap();
+        std::fs::create_dir_all(d.path().join("sub")).unwrap();
+        std::fs::write(d.path().join("A.jpg"), b"x").unwrap();
+        std::fs::write(d.path().join("a.JPG"), b"x").unwrap();
+        std::fs::write(d.path().join("sub/ok.png"), b"x").unwrap();
+        let bad = std::ffi::OsStr::from_bytes(b"caf\xe9.jpg");
+        std::fs::write(d.path().join(bad), b"x").unwrap();
+        // sub/loop -> .. : following it once more would recurse forever.
+        std::os::unix::fs::symlink("..", d.path().join("sub/loop")).unwrap();
+        let found = discover_images(
+            d.path(),
+            DiscoverOptions {
+                reject_case_duplicates: true,
+            },
+        )
+        .unwrap();
+        let names: Vec<_> = found.images.iter().map(|i| i.name.as_str()).collect();
+        assert_eq!(names, ["A.jpg", "sub/ok.png"]);
+        let reasons: Vec<String> = found
+            .skipped
+            .iter()
+            .map(|(p, r)| format!("{}: {r}", p.display()))
+            .collect();
+        let has = |needle: &str| reasons.iter().any(|r| r.contains(needle));
+        assert!(has("not valid UTF-8"), "{reasons:?}");
+        assert!(
+            has("a.JPG: name differs from A.jpg only in case"),
+            "{reasons:?}"
+        );
+        assert!(has("symlink loop"), "{reasons:?}");
+        // Without the option both spellings are kept.
+        let all = discover_images(d.path(), DiscoverOptions::default()).unwrap();
+        assert_eq!(all.images.len(), 3);
+    }
 }
