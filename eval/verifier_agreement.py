@@ -1,7 +1,10 @@
 #!/usr/bin/env python3
-"""Agreement of the built-in verifier's accept/reject decision (> 10 inliers) with COLMAP's
-two-view verification (>= 15 inliers, valid geometry, exhaustive matching) on the candidate pairs
-of each set. Needs eval/run.py to have run (it reuses eval/work/<set>/).
+"""Agreement of the built-in verifier's accept/reject decision with COLMAP's two-view verification
+(>= 15 inliers, valid geometry, exhaustive matching) on the top-5 candidate pairs of each set, at
+vop's default rule (> 15 inliers) and the paper's (> 10). Needs eval/run.py to have run (it reuses
+eval/work/<set>/).
+
+    .venv/bin/python eval/verifier_agreement.py [set ...]     (default: every set in eval/work)
 
 Trick: `vop graph --min-inliers 1000000 --no-early-stop` never joins components, so every candidate
 pair is verified once; `--save-geometry` records the inlier counts.
@@ -19,7 +22,10 @@ VOP = os.environ.get("VOP_BIN", os.path.join(ROOT, "target", "debug", "vop"))
 WORK = os.path.join(ROOT, "eval", "work")
 
 rows = []
+only = sys.argv[1:]
 for s in sorted(os.listdir(WORK)):
+    if only and s not in only:
+        continue
     w = os.path.join(WORK, s)
     cands = os.path.join(w, "cands_builtin_paper-soft.txt")
     if not os.path.exists(cands) or not os.path.exists(os.path.join(w, "exhaustive.db")):
@@ -28,24 +34,24 @@ for s in sorted(os.listdir(WORK)):
     subprocess.run([VOP, "graph", cands, "--images", os.path.join(w, "images"), "--out", os.path.join(w, "unused.txt"),
                     "--paper", "--min-inliers", "1000000", "--no-early-stop", "--max-rank", "5", "--save-geometry", geo, "-q"], check=True)
     truth = ce.verified_pairs(os.path.join(w, "exhaustive.db"))
-    tp = fp = fn = tn = 0
+    recorded = []
     for line in open(geo):
         if line.startswith("#"):
             continue
         a, b, n = line.split()
-        ours = int(n) > 10
-        theirs = tuple(sorted((a, b))) in truth
-        tp += ours and theirs
-        fp += ours and not theirs
-        fn += (not ours) and theirs
-        tn += (not ours) and not theirs
-    total = tp + fp + fn + tn
-    rows.append({"set": s, "pairs": total, "both_accept": tp, "vop_only": fp, "colmap_only": fn, "both_reject": tn,
-                 "agreement": (tp + tn) / max(total, 1)})
-    print(rows[-1], flush=True)
+        recorded.append((int(n), tuple(sorted((a, b))) in truth))
+    for rule in (15, 10):
+        c = {"tp": 0, "fp": 0, "fn": 0, "tn": 0}
+        for n, theirs in recorded:
+            ours = n > rule
+            c[("t" if ours == theirs else "f") + ("p" if ours else "n")] += 1
+        total = len(recorded)
+        rows.append({"set": s, "rule": f"> {rule}", "pairs": total, "both_accept": c["tp"], "vop_only": c["fp"],
+                     "colmap_only": c["fn"], "both_reject": c["tn"], "agreement": (c["tp"] + c["tn"]) / max(total, 1)})
+        print(rows[-1], flush=True)
 out = os.path.join(ROOT, "docs", "evaluation", "verifier_agreement.json")
 json.dump(rows, open(out, "w"), indent=1)
 with open(os.path.join(ROOT, "docs", "evaluation", "verifier_agreement.md"), "w") as f:
-    f.write("| set | pairs | both accept | vop only | COLMAP only | both reject | agreement |\n|---|---|---|---|---|---|---|\n")
+    f.write("| set | vop rule (inliers) | pairs | both accept | vop only | COLMAP only | both reject | agreement |\n|---|---|---|---|---|---|---|---|\n")
     for r in rows:
-        f.write(f"| {r['set']} | {r['pairs']} | {r['both_accept']} | {r['vop_only']} | {r['colmap_only']} | {r['both_reject']} | {100 * r['agreement']:.0f} % |\n")
+        f.write(f"| {r['set']} | {r['rule']} | {r['pairs']} | {r['both_accept']} | {r['vop_only']} | {r['colmap_only']} | {r['both_reject']} | {100 * r['agreement']:.0f} % |\n")

@@ -421,6 +421,31 @@ pub fn run(c: &BenchCmd, _g: &GlobalArgs) -> Result<()> {
             base / per
         )?;
     }
+    // Descriptor matching: 2 048 × 2 048 unit descriptors (a real pair's size), GEMM vs the
+    // reference double loop, same matches.
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(6);
+    let mut desc = |n: usize| -> Vec<f32> {
+        (0..n)
+            .flat_map(|_| {
+                let mut v: Vec<f32> = (0..128).map(|_| rng.random_range(0.0..1.0)).collect();
+                l2_normalise(&mut v);
+                v
+            })
+            .collect()
+    };
+    let (da, db) = (desc(2048), desc(2048));
+    let mcfg = vop_graph::matching::MatchConfig::default();
+    let t = Instant::now();
+    let slow = vop_graph::matching::match_descriptors_reference(&da, &db, &mcfg);
+    let slow_ms = ms(t);
+    let t = Instant::now();
+    let reps = 5;
+    let mut fast = Vec::new();
+    for _ in 0..reps {
+        fast = vop_graph::matching::match_descriptors(&da, &db, &mcfg);
+    }
+    let fast_ms = ms(t) / reps as f64;
+    writeln!(md, "\nMutual + ratio matching of 2 048 × 2 048 descriptors (one thread): reference double loop {slow_ms:.0} ms, GEMM {fast_ms:.1} ms ({:.1}× faster), {} vs {} matches.\n", slow_ms / fast_ms, slow.len(), fast.len())?;
     let t = Instant::now();
     let mut acc = 0.0;
     let f_any = nalgebra::Matrix3::new(0.0, -1.0, 0.3, 1.0, 0.0, -0.2, -0.3, 0.2, 0.0);

@@ -20,6 +20,9 @@ impl Default for MatchConfig {
     }
 }
 
+/// Rows of `a` per matrix product (256 × 2 048 similarities = 2 MB).
+const MATCH_BLOCK: usize = 256;
+
 /// Tentative matches `(index in a, index in b)` between two sets of unit descriptors, with their
 /// ratio (lower = more distinctive), sorted by index in a.
 pub fn match_descriptors(a: &[f32], b: &[f32], cfg: &MatchConfig) -> Vec<(u32, u32, f32)> {
@@ -27,45 +30,31 @@ pub fn match_descriptors(a: &[f32], b: &[f32], cfg: &MatchConfig) -> Vec<(u32, u
     if na == 0 || nb < 2 {
         return Vec::new();
     }
-    // Best two similarities per row of a; best per column of b (for the mutual check). Four rows
-    // of a share each load of a row of b (the same blocking as the patch search kernel).
+    // Best two similarities per row of a; best per column of b (for the mutual check). The
+    // similarities come from one matrix product per block of rows of a (nalgebra's GEMM, AVX2/FMA
+    // at run time): 2 048 × 2 048 descriptors are 0.5 G multiply-adds per pair.
     let mut row_best = vec![(f32::MIN, f32::MIN, 0u32); na];
     let mut col_best = vec![(f32::MIN, 0u32); nb];
-    let mut update = |i: usize, j: usize, s: f32, row_best: &mut [(f32, f32, u32)]| {
-        let rb = &mut row_best[i];
-        if s > rb.0 {
-            *rb = (s, rb.0, j as u32);
-        } else if s > rb.1 {
-            rb.1 = s;
-        }
-        if s > col_best[j].0 {
-            col_best[j] = (s, i as u32);
-        }
-    };
-    let mut i = 0;
-    while i < na {
-        let rows = (na - i).min(4);
-        let q: Vec<&[f32]> = (0..4)
-            .map(|r| &a[(i + r.min(rows - 1)) * DESC_DIM..(i + r.min(rows - 1) + 1) * DESC_DIM])
-            .collect();
-        for j in 0..nb {
-            let d = &b[j * DESC_DIM..(j + 1) * DESC_DIM];
-            let mut acc = [[0f32; 8]; 4];
-            for c in 0..DESC_DIM / 8 {
-                let o = c * 8;
-                for k in 0..8 {
-                    let v = d[o + k];
-                    acc[0][k] += q[0][o + k] * v;
-                    acc[1][k] += q[1][o + k] * v;
-                    acc[2][k] += q[2][o + k] * v;
-                    acc[3][k] += q[3][o + k] * v;
+    let bt = nalgebra::DMatrixView::from_slice(b, DESC_DIM, nb); // column j = descriptor j of b
+    for start in (0..na).step_by(MATCH_BLOCK) {
+        let rows = MATCH_BLOCK.min(na - start);
+        let blk = &a[start * DESC_DIM..(start + rows) * DESC_DIM];
+        let av = nalgebra::DMatrixView::from_slice_with_strides(blk, rows, DESC_DIM, DESC_DIM, 1);
+        let sims = av * bt; // rows × nb, column-major
+        for (j, col) in sims.column_iter().enumerate() {
+            let cb = &mut col_best[j];
+            for (r, &s) in col.iter().enumerate() {
+                let rb = &mut row_best[start + r];
+                if s > rb.0 {
+                    *rb = (s, rb.0, j as u32);
+                } else if s > rb.1 {
+                    rb.1 = s;
+                }
+                if s > cb.0 {
+                    *cb = (s, (start + r) as u32);
                 }
             }
-            for (r, ac) in acc.iter().enumerate().take(rows) {
-                update(i + r, j, ac.iter().sum(), &mut row_best);
-            }
         }
-        i += rows;
     }
     let r2 = cfg.ratio * cfg.ratio;
     let mut out = Vec::new();
@@ -83,9 +72,84 @@ pub fn match_descriptors(a: &[f32], b: &[f32], cfg: &MatchConfig) -> Vec<(u32, u
     out
 }
 
+/// The same matching by plain double loop over dot products: the obviously-correct reference for
+/// tests and the baseline that `vop bench` times the GEMM path against.
+pub fn match_descriptors_reference(
+    a: &[f32],
+    b: &[f32],
+    cfg: &MatchConfig,
+) -> Vec<(u32, u32, f32)> {
+    let (na, nb) = (a.len() / DESC_DIM, b.len() / DESC_DIM);
+    if na == 0 || nb < 2 {
+        return Vec::new();
+    }
+    let sim = |i: usize, j: usize| {
+        vop_score::search::dot(
+            &a[i * DESC_DIM..(i + 1) * DESC_DIM],
+            &b[j * DESC_DIM..(j + 1) * DESC_DIM],
+        )
+    };
+    let best_in_b = |i: usize| {
+        let mut s: Vec<(f32, usize)> = (0..nb).map(|j| (sim(i, j), j)).collect();
+        s.sort_by(|x, y| y.0.total_cmp(&x.0).then(x.1.cmp(&y.1)));
+        (s[0], s[1].0)
+    };
+    let best_in_a = |j: usize| {
+        (0..na)
+            .map(|i| (sim(i, j), i))
+            .fold((f32::MIN, 0), |acc, x| if x.0 > acc.0 { x } else { acc })
+            .1
+    };
+    let r2 = cfg.ratio * cfg.ratio;
+    (0..na)
+        .filter_map(|i| {
+            let ((s1, j), s2) = best_in_b(i);
+            let (d1, d2) = ((2.0 - 2.0 * s1).max(0.0), (2.0 - 2.0 * s2).max(1e-12));
+            let ok = d1 <= r2 * d2 && (!cfg.mutual || best_in_a(j) == i);
+            ok.then(|| (i as u32, j as u32, (d1 / d2).sqrt()))
+        })
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn gemm_matching_equals_the_reference_on_random_descriptors() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
+        let mut desc = |n: usize| -> Vec<f32> {
+            (0..n)
+                .flat_map(|_| {
+                    let mut v: Vec<f32> =
+                        (0..DESC_DIM).map(|_| rng.random_range(0.0..1.0)).collect();
+                    let s = v.iter().map(|x| x * x).sum::<f32>().sqrt();
+                    v.iter_mut().for_each(|x| *x /= s);
+                    v
+                })
+                .collect()
+        };
+        // 300 rows: one full block of 256 and a partial one.
+        let a = desc(300);
+        let mut b = desc(200);
+        // Plant 50 near-copies so that some matches pass the ratio test.
+        for k in 0..50 {
+            for d in 0..DESC_DIM {
+                b[k * DESC_DIM + d] =
+                    a[(k * 5) * DESC_DIM + d] * 0.999 + 0.001 / (DESC_DIM as f32).sqrt();
+            }
+        }
+        let cfg = MatchConfig::default();
+        let fast = match_descriptors(&a, &b, &cfg);
+        let slow = match_descriptors_reference(&a, &b, &cfg);
+        assert!(fast.len() >= 50, "{} matches", fast.len());
+        assert_eq!(fast.len(), slow.len());
+        for (x, y) in fast.iter().zip(&slow) {
+            assert_eq!((x.0, x.1), (y.0, y.1));
+            assert!((x.2 - y.2).abs() < 1e-3);
+        }
+    }
 
     fn unit(seed: usize) -> Vec<f32> {
         let mut v: Vec<f32> = (0..DESC_DIM)
