@@ -22,6 +22,8 @@ VOP = os.environ.get("VOP_BIN", os.path.join(ROOT, "target", "debug", "vop"))
 WORK = os.path.join(ROOT, "eval", "work")
 
 rows = []
+# Extra `vop graph` flags to try (e.g. VOP_GRAPH_ARGS="--max-keypoints 4096").
+extra = os.environ.get("VOP_GRAPH_ARGS", "").split()
 only = sys.argv[1:]
 for s in sorted(os.listdir(WORK)):
     if only and s not in only:
@@ -32,7 +34,7 @@ for s in sorted(os.listdir(WORK)):
         continue
     geo = os.path.join(w, "all_geometry.txt")
     subprocess.run([VOP, "graph", cands, "--images", os.path.join(w, "images"), "--out", os.path.join(w, "unused.txt"),
-                    "--paper", "--min-inliers", "1000000", "--no-early-stop", "--max-rank", "5", "--save-geometry", geo, "-q"], check=True)
+                    "--paper", "--min-inliers", "1000000", "--no-early-stop", "--max-rank", "5", "--save-geometry", geo, "-q", *extra], check=True)
     truth = ce.verified_pairs(os.path.join(w, "exhaustive.db"))
     recorded = []
     for line in open(geo):

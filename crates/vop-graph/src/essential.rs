@@ -38,12 +38,22 @@ const MONOMIALS: [[u8; 3]; 20] = [
     [0, 0, 0],
 ];
 
-/// Position of a monomial in [`MONOMIALS`].
+/// Position of each monomial in [`MONOMIALS`], by exponents (a lookup table: the polynomial
+/// products below run it about 1 500 times per 5-point solve).
+const MONOMIAL_INDEX: [[[u8; 4]; 4]; 4] = {
+    let mut t = [[[u8::MAX; 4]; 4]; 4];
+    let mut k = 0;
+    while k < MONOMIALS.len() {
+        let e = MONOMIALS[k];
+        t[e[0] as usize][e[1] as usize][e[2] as usize] = k as u8;
+        k += 1;
+    }
+    t
+};
+
+/// Position of a monomial in [`MONOMIALS`] (degree ≤ 3 by construction).
 fn monomial(e: [u8; 3]) -> usize {
-    MONOMIALS
-        .iter()
-        .position(|m| *m == e)
-        .expect("degree ≤ 3 by construction")
+    usize::from(MONOMIAL_INDEX[usize::from(e[0])][usize::from(e[1])][usize::from(e[2])])
 }
 
 /// A polynomial of degree ≤ 3 in (x, y, z), coefficients in [`MONOMIALS`] order.
