@@ -39,8 +39,10 @@ pub fn match_descriptors(a: &[f32], b: &[f32], cfg: &MatchConfig) -> Vec<(u32, u
     for start in (0..na).step_by(MATCH_BLOCK) {
         let rows = MATCH_BLOCK.min(na - start);
         let blk = &a[start * DESC_DIM..(start + rows) * DESC_DIM];
-        let av = nalgebra::DMatrixView::from_slice_with_strides(blk, rows, DESC_DIM, DESC_DIM, 1);
-        let sims = av * bt; // rows × nb, column-major
+        // Both operands contiguous column-major: nalgebra's small-matrix fallback (used when a
+        // dimension is ≤ 5) mis-indexes strided views, so no row-major view is ever multiplied.
+        let am = nalgebra::DMatrix::from_row_slice(rows, DESC_DIM, blk);
+        let sims = am * bt; // rows × nb, column-major
         for (j, col) in sims.column_iter().enumerate() {
             let cb = &mut col_best[j];
             for (r, &s) in col.iter().enumerate() {
@@ -114,6 +116,40 @@ pub fn match_descriptors_reference(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn tiny_sets_take_the_small_matrix_path_and_still_agree() {
+        // ≤ 5 rows in a block is nalgebra's non-BLAS path (a stride bug there once corrupted the
+        // heap with row-major views).
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+        let mut random_unit = || -> Vec<f32> {
+            let mut v: Vec<f32> = (0..DESC_DIM).map(|_| rng.random_range(0.0..1.0)).collect();
+            let s = v.iter().map(|x| x * x).sum::<f32>().sqrt();
+            v.iter_mut().for_each(|x| *x /= s);
+            v
+        };
+        for (na, nb) in [(1, 2), (3, 7), (5, 5), (6, 3), (257, 4)] {
+            let a: Vec<Vec<f32>> = (0..na).map(|_| random_unit()).collect();
+            // A permutation of a's descriptors where they exist, unrelated ones after.
+            let b: Vec<f32> = (0..nb)
+                .flat_map(|j| {
+                    if j < na {
+                        a[(j * 7 + 1) % na].clone()
+                    } else {
+                        random_unit()
+                    }
+                })
+                .collect();
+            let a: Vec<f32> = a.concat();
+            let cfg = MatchConfig::default();
+            let fast = match_descriptors(&a, &b, &cfg);
+            let slow = match_descriptors_reference(&a, &b, &cfg);
+            let key = |m: &[(u32, u32, f32)]| m.iter().map(|x| (x.0, x.1)).collect::<Vec<_>>();
+            assert_eq!(key(&fast), key(&slow), "{na} × {nb}: {fast:?} vs {slow:?}");
+            assert_eq!(fast.len(), na.min(nb), "{na} × {nb}: every copy matches back");
+        }
+    }
 
     #[test]
     fn gemm_matching_equals_the_reference_on_random_descriptors() {

@@ -146,7 +146,8 @@ impl<'a> BruteForce<'a> {
         BruteForce { index, kernel }
     }
 
-    fn search_gemm(&self, query: &[f32], chunk: &[usize], tau: f32) -> QueryStats {
+    /// `q`: the query as an owned 256 × D matrix (contiguous, column-major).
+    fn search_gemm(&self, q: &nalgebra::DMatrix<f32>, chunk: &[usize], tau: f32) -> QueryStats {
         let dim = self.index.dim();
         let rows = chunk.len() * PATCHES;
         let mut buf = vec![0f32; rows * dim];
@@ -154,20 +155,17 @@ impl<'a> BruteForce<'a> {
             self.index
                 .patches_into(j, &mut buf[k * PATCHES * dim..(k + 1) * PATCHES * dim]);
         }
-        // Row-major database block (rows × D) and the query as D × 256 (column p = patch p).
-        let db = nalgebra::DMatrixView::from_slice_with_strides(&buf, rows, dim, dim, 1);
-        let q = nalgebra::DMatrixView::from_slice(query, dim, PATCHES);
-        let sims = db * q; // rows × 256, column-major: column p is contiguous
+        // Row-major database patches are a D × rows column-major matrix (column r = patch r).
+        // Only contiguous operands are multiplied: nalgebra's small-matrix fallback (taken when a
+        // dimension is ≤ 5) mis-indexes strided views.
+        let db = nalgebra::DMatrixView::from_slice(&buf, dim, rows);
+        let sims = q * db; // 256 × rows: column r holds patch r's similarity to every query patch
         let mut out = vec![[NeighbourStats::default(); PATCHES]; chunk.len()];
-        for p in 0..PATCHES {
-            let col = sims.column(p);
-            let col = col.as_slice();
-            for (k, stats) in out.iter_mut().enumerate() {
-                let st = &mut stats[p];
-                for &s in &col[k * PATCHES..(k + 1) * PATCHES] {
-                    if s > tau {
-                        st.add(s);
-                    }
+        for (r, col) in sims.column_iter().enumerate() {
+            let stats = &mut out[r / PATCHES];
+            for (st, &s) in stats.iter_mut().zip(col.iter()) {
+                if s > tau {
+                    st.add(s);
                 }
             }
         }
@@ -181,9 +179,10 @@ impl RadiusSearch for BruteForce<'_> {
         match self.kernel {
             BruteKernel::Gemm => {
                 use rayon::prelude::*;
+                let q = nalgebra::DMatrix::from_row_slice(PATCHES, dim, query);
                 let parts: Vec<QueryStats> = shortlist
                     .par_chunks(GEMM_CHUNK)
-                    .map(|c| self.search_gemm(query, c, tau))
+                    .map(|c| self.search_gemm(&q, c, tau))
                     .collect();
                 parts.into_iter().flatten().collect()
             }
@@ -320,8 +319,15 @@ mod tests {
 
     #[test]
     fn gemm_kernel_matches_blocked_kernel() {
-        // 19 images: two full chunks and a partial one.
-        let index = crate::index::tests::toy_index(19, 32);
+        for dim in [32, 3] {
+            gemm_vs_blocked(dim);
+        }
+    }
+
+    /// D = 3 takes nalgebra's small-matrix path.
+    fn gemm_vs_blocked(dim: usize) {
+        // 19 images: several full chunks and a partial one.
+        let index = crate::index::tests::toy_index(19, dim);
         let query = index.patches_f32(3);
         let shortlist: Vec<usize> = (0..19).rev().collect();
         for tau in [0.2f32, 0.6, 0.95] {
