@@ -22,15 +22,20 @@ use vop_score::retrieve::{rank_query, RetrieveConfig, SearchKind};
 use vop_score::search::{BruteForce, BruteKernel, KdTree};
 use vop_score::PATCHES;
 
-fn synthetic_index(n: usize, dim: usize, seed: u64) -> Result<Index> {
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-    let centres: Vec<Vec<f32>> = (0..512)
+/// 512 random unit vectors: the cluster centres of the synthetic patch embeddings.
+fn cluster_centres(rng: &mut rand_chacha::ChaCha8Rng, dim: usize) -> Vec<Vec<f32>> {
+    (0..512)
         .map(|_| {
             let mut c: Vec<f32> = (0..dim).map(|_| rng.random_range(-1.0..1.0)).collect();
             l2_normalise(&mut c);
             c
         })
-        .collect();
+        .collect()
+}
+
+fn synthetic_index(n: usize, dim: usize, seed: u64) -> Result<Index> {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let centres = cluster_centres(&mut rng, dim);
     let mut embs = Vec::with_capacity(n);
     for _ in 0..n {
         let mut patches = Vec::with_capacity(PATCHES * dim);
@@ -132,13 +137,7 @@ fn reset_peak_rss() {
 /// Writes an `n`-image synthetic index one image at a time (never all in memory).
 fn write_synthetic_index(path: &std::path::Path, n: usize, dim: usize, seed: u64) -> Result<()> {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-    let centres: Vec<Vec<f32>> = (0..512)
-        .map(|_| {
-            let mut c: Vec<f32> = (0..dim).map(|_| rng.random_range(-1.0..1.0)).collect();
-            l2_normalise(&mut c);
-            c
-        })
-        .collect();
+    let centres = cluster_centres(&mut rng, dim);
     let header = vop_score::index::IndexHeader {
         format: "vop-index".into(),
         version: vop_score::index::FORMAT_VERSION,

@@ -9,7 +9,7 @@
 //! 0.3⁵ vs 0.3⁸ all-inlier probability: ~1 900 instead of ~70 000 for 99.9 % confidence), and an E
 //! with 5 degrees of freedom fits unrelated photos much worse than an F with 7.
 
-use crate::geometry::{null_vector, sampson_sq, Fundamental};
+use crate::geometry::{epipolar_row, least_squares_null, null_vector, sampson_sq, Fundamental};
 use crate::ransac::Estimator;
 use nalgebra::{Matrix3, SMatrix, Vector3};
 
@@ -110,20 +110,7 @@ impl Poly {
 /// (x_bᵀ E x_a = 0), up to 10. Empty for degenerate samples.
 pub fn five_point(a: &[[f64; 2]; 5], b: &[[f64; 2]; 5]) -> Vec<Matrix3<f64>> {
     // 5 × 9 epipolar constraints; null space by row reduction: Q = [I₅ | B] → basis [−B; I₄].
-    let mut q = [[0.0f64; 9]; 5];
-    for (row, (p, r)) in q.iter_mut().zip(a.iter().zip(b)) {
-        *row = [
-            r[0] * p[0],
-            r[0] * p[1],
-            r[0],
-            r[1] * p[0],
-            r[1] * p[1],
-            r[1],
-            p[0],
-            p[1],
-            1.0,
-        ];
-    }
+    let mut q: [[f64; 9]; 5] = std::array::from_fn(|k| epipolar_row(a[k], b[k]));
     let mut perm: [usize; 9] = std::array::from_fn(|i| i);
     for c in 0..5 {
         // Full pivoting over the remaining columns keeps this stable for any 5 points.
@@ -330,34 +317,7 @@ impl Estimator for EssentialEstimator<'_> {
         if idx.len() < 8 {
             return None;
         }
-        let mut ata = SMatrix::<f64, 9, 9>::zeros();
-        for &i in idx {
-            let (p, r) = (self.na[i], self.nb[i]);
-            let row = [
-                r[0] * p[0],
-                r[0] * p[1],
-                r[0],
-                r[1] * p[0],
-                r[1] * p[1],
-                r[1],
-                p[0],
-                p[1],
-                1.0,
-            ];
-            for u in 0..9 {
-                for v in 0..9 {
-                    ata[(u, v)] += row[u] * row[v];
-                }
-            }
-        }
-        let eig = ata.symmetric_eigen();
-        let (k, _) = eig
-            .eigenvalues
-            .iter()
-            .enumerate()
-            .min_by(|x, y| x.1.total_cmp(y.1))?;
-        let v = eig.eigenvectors.column(k);
-        let e = Matrix3::new(v[0], v[1], v[2], v[3], v[4], v[5], v[6], v[7], v[8]);
+        let e = least_squares_null(idx.iter().map(|&i| epipolar_row(self.na[i], self.nb[i])))?;
         self.to_pixel_f(&project_essential(&e)?)
     }
     fn fit_minimal(&self, idx: &[usize], out: &mut Vec<Fundamental>) {

@@ -33,28 +33,27 @@ fn normaliser(pts: &[[f64; 2]]) -> Option<Matrix3<f64>> {
     ))
 }
 
-/// Least-squares F from ≥ 8 correspondences (normalised 8-point, rank 2 enforced).
-/// Returns `None` for degenerate input (too few points, all points identical).
-pub fn eight_point(a: &[[f64; 2]], b: &[[f64; 2]]) -> Option<Fundamental> {
-    if a.len() < 8 || a.len() != b.len() {
-        return None;
-    }
-    let (ta, tb) = (normaliser(a)?, normaliser(b)?);
+/// One epipolar constraint x_bᵀ M x_a = 0 as a row over M's entries (row-major).
+#[inline]
+pub(crate) fn epipolar_row(pa: [f64; 2], pb: [f64; 2]) -> [f64; 9] {
+    [
+        pb[0] * pa[0],
+        pb[0] * pa[1],
+        pb[0],
+        pb[1] * pa[0],
+        pb[1] * pa[1],
+        pb[1],
+        pa[0],
+        pa[1],
+        1.0,
+    ]
+}
+
+/// The 3 × 3 matrix M minimising Σ (rowᵀ m)² with ‖m‖ = 1: the eigenvector of the smallest
+/// eigenvalue of AᵀA (A stacks the rows).
+pub(crate) fn least_squares_null(rows: impl Iterator<Item = [f64; 9]>) -> Option<Matrix3<f64>> {
     let mut ata = SMatrix::<f64, 9, 9>::zeros();
-    for (p, q) in a.iter().zip(b) {
-        let pa = ta * Vector3::new(p[0], p[1], 1.0);
-        let pb = tb * Vector3::new(q[0], q[1], 1.0);
-        let row = [
-            pb[0] * pa[0],
-            pb[0] * pa[1],
-            pb[0],
-            pb[1] * pa[0],
-            pb[1] * pa[1],
-            pb[1],
-            pa[0],
-            pa[1],
-            1.0,
-        ];
+    for row in rows {
         for i in 0..9 {
             for j in i..9 {
                 ata[(i, j)] += row[i] * row[j];
@@ -73,7 +72,28 @@ pub fn eight_point(a: &[[f64; 2]], b: &[[f64; 2]]) -> Option<Fundamental> {
         .enumerate()
         .min_by(|x, y| x.1.total_cmp(y.1))?;
     let v = eig.eigenvectors.column(k);
-    let f = Matrix3::new(v[0], v[1], v[2], v[3], v[4], v[5], v[6], v[7], v[8]);
+    Some(Matrix3::new(
+        v[0], v[1], v[2], v[3], v[4], v[5], v[6], v[7], v[8],
+    ))
+}
+
+fn normalised(t: &Matrix3<f64>, p: [f64; 2]) -> [f64; 2] {
+    let v = t * Vector3::new(p[0], p[1], 1.0);
+    [v[0], v[1]]
+}
+
+/// Least-squares F from ≥ 8 correspondences (normalised 8-point, rank 2 enforced).
+/// Returns `None` for degenerate input (too few points, all points identical).
+pub fn eight_point(a: &[[f64; 2]], b: &[[f64; 2]]) -> Option<Fundamental> {
+    if a.len() < 8 || a.len() != b.len() {
+        return None;
+    }
+    let (ta, tb) = (normaliser(a)?, normaliser(b)?);
+    let f = least_squares_null(
+        a.iter()
+            .zip(b)
+            .map(|(p, q)| epipolar_row(normalised(&ta, *p), normalised(&tb, *q))),
+    )?;
     denormalise_rank2(f, &ta, &tb)
 }
 
@@ -82,22 +102,8 @@ pub fn eight_point(a: &[[f64; 2]], b: &[[f64; 2]]) -> Option<Fundamental> {
 /// then rank 2 enforced. `None` when the sample is degenerate.
 pub fn eight_point_minimal(a: &[[f64; 2]; 8], b: &[[f64; 2]; 8]) -> Option<Fundamental> {
     let (ta, tb) = (normaliser(a)?, normaliser(b)?);
-    let mut m = [[0.0f64; 9]; 8];
-    for (row, (p, q)) in m.iter_mut().zip(a.iter().zip(b)) {
-        let pa = ta * Vector3::new(p[0], p[1], 1.0);
-        let pb = tb * Vector3::new(q[0], q[1], 1.0);
-        *row = [
-            pb[0] * pa[0],
-            pb[0] * pa[1],
-            pb[0],
-            pb[1] * pa[0],
-            pb[1] * pa[1],
-            pb[1],
-            pa[0],
-            pa[1],
-            1.0,
-        ];
-    }
+    let m: [[f64; 9]; 8] =
+        std::array::from_fn(|k| epipolar_row(normalised(&ta, a[k]), normalised(&tb, b[k])));
     // Rank < 8 (or f9 = 0) gives `None`: let the next sample try.
     let v = null_vector::<8, 9>(m)?;
     let f = Matrix3::new(v[0], v[1], v[2], v[3], v[4], v[5], v[6], v[7], v[8]);

@@ -147,7 +147,11 @@ mod tests {
             let slow = match_descriptors_reference(&a, &b, &cfg);
             let key = |m: &[(u32, u32, f32)]| m.iter().map(|x| (x.0, x.1)).collect::<Vec<_>>();
             assert_eq!(key(&fast), key(&slow), "{na} × {nb}: {fast:?} vs {slow:?}");
-            assert_eq!(fast.len(), na.min(nb), "{na} × {nb}: every copy matches back");
+            assert_eq!(
+                fast.len(),
+                na.min(nb),
+                "{na} × {nb}: every copy matches back"
+            );
         }
     }
 
