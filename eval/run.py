@@ -291,26 +291,38 @@ def main():
     ap.add_argument("--sets", default="")
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--mixed", action="store_true", help="also run the mixed folder of all sets")
+    ap.add_argument("--keep", action="store_true",
+                    help="keep the results of sets not run now from the existing results.json (re-run a subset)")
     a = ap.parse_args()
     os.makedirs(OUT, exist_ok=True)
-    sets = sorted(d for d in os.listdir(a.data) if os.path.isdir(os.path.join(a.data, d, "images")))
-    if a.sets:
-        sets = [s for s in sets if s in a.sets.split(",")]
+    all_sets = sorted(d for d in os.listdir(a.data) if os.path.isdir(os.path.join(a.data, d, "images")))
+    sets = [s for s in all_sets if s in a.sets.split(",")] if a.sets else all_sets
+    run_now = set(sets) | ({"mixed"} if a.mixed else set())
+    old = json.load(open(os.path.join(OUT, "results.json"))) if a.keep else []
+    kept = [r for r in old if r["set"] not in run_now]
     results = []
+
+    def save():
+        order = {s: i for i, s in enumerate(all_sets + ["mixed"])}
+        done = sorted(kept + results, key=lambda r: order.get(r["set"], len(order)))
+        json.dump(done, open(os.path.join(OUT, "results.json"), "w"), indent=1)
+        return done
+
     for s in sets:
         t = time.time()
         results.append(evaluate_set(s, [(s, os.path.join(a.data, s, "images"))], a.seeds, os.path.join(a.data, s, "gt_cameras.txt")))
         print(f"{s}: {time.time() - t:.0f} s", flush=True)
-        json.dump(results, open(os.path.join(OUT, "results.json"), "w"), indent=1)
+        save()
     if a.mixed:
         t = time.time()
-        r = evaluate_set("mixed", [(s, os.path.join(a.data, s, "images")) for s in sets], a.seeds)
+        # The mixed folder always holds every set, whichever sets were re-run alone.
+        r = evaluate_set("mixed", [(s, os.path.join(a.data, s, "images")) for s in all_sets], a.seeds)
         r["mixed"] = True
         results.append(r)
         print(f"mixed: {time.time() - t:.0f} s", flush=True)
-    json.dump(results, open(os.path.join(OUT, "results.json"), "w"), indent=1)
-    open(os.path.join(OUT, "results.md"), "w").write(markdown(results))
-    plots(results)
+    done = save()
+    open(os.path.join(OUT, "results.md"), "w").write(markdown(done))
+    plots(done)
 
 
 if __name__ == "__main__":

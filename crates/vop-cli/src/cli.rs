@@ -93,9 +93,12 @@ pub struct RetrieveArgs {
     /// Candidates kept per query image.
     #[arg(long, short = 'k', default_value_t = 10)]
     pub top_k: usize,
-    /// Global-descriptor shortlist per query before patch voting (paper: 20 small DB, 100 for 5k images; 0 = off).
-    #[arg(long, default_value_t = 20)]
-    pub prefilter: usize,
+    /// Global-descriptor shortlist per query before patch voting: a number (paper: 20 for small
+    /// databases, 100 for 5k images; 0 = off), or `auto` = vote over every image up to 200 images,
+    /// shortlist 100 above. Measured: on a 75-photo folder of four scenes a shortlist of 20 lost a
+    /// whole scene whose global descriptors resemble the others' (docs/evaluation.md).
+    #[arg(long, default_value = "auto")]
+    pub prefilter: String,
     /// Voting: `paper-soft` (Σ max(δ−ε,0) over best patches), `paper-count`, or `reference` (every neighbour votes with its cosine).
     #[arg(long, default_value = "paper-soft")]
     pub mode: String,

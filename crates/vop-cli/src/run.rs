@@ -272,9 +272,33 @@ fn cmd_index(c: &IndexCmd, g: &GlobalArgs) -> Result<()> {
     Ok(())
 }
 
-fn retrieve_config(a: &RetrieveArgs, seed: u64, embedder: &str) -> Result<RetrieveConfig> {
+/// Collections up to this size are voted exhaustively by `--prefilter auto`.
+const AUTO_PREFILTER_ALL_UP_TO: usize = 200;
+
+/// `--prefilter`: a shortlist size, or `auto` (see the flag's help).
+fn prefilter_size(arg: &str, images: usize) -> Result<usize> {
+    if arg == "auto" {
+        return Ok(if images <= AUTO_PREFILTER_ALL_UP_TO {
+            0
+        } else {
+            100
+        });
+    }
+    arg.parse().map_err(|_| {
+        input(format!(
+            "--prefilter: expected a number or `auto`, got {arg:?}"
+        ))
+    })
+}
+
+fn retrieve_config(
+    a: &RetrieveArgs,
+    seed: u64,
+    embedder: &str,
+    images: usize,
+) -> Result<RetrieveConfig> {
     Ok(RetrieveConfig {
-        prefilter: a.prefilter,
+        prefilter: prefilter_size(&a.prefilter, images)?,
         top_k: a.top_k,
         mode: a.mode.parse().map_err(input)?,
         tfidf: !a.no_tfidf,
@@ -294,7 +318,7 @@ fn run_retrieval(
     g: &GlobalArgs,
     queries: Option<&[usize]>,
 ) -> Result<CandidateList> {
-    let cfg = retrieve_config(a, g.seed, &index.embedder().name)?;
+    let cfg = retrieve_config(a, g.seed, &index.embedder().name, index.len())?;
     let n = queries.map_or(index.len(), <[usize]>::len);
     let pb = bar(n, "retrieve", g.quiet);
     let r = retrieve(index, &cfg, queries, &|| pb.inc(1)).map_err(input)?;
