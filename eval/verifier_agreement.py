@@ -48,12 +48,19 @@ for s in sorted(os.listdir(WORK)):
             ours = n > rule
             c[("t" if ours == theirs else "f") + ("p" if ours else "n")] += 1
         total = len(recorded)
-        rows.append({"set": s, "rule": f"> {rule}", "pairs": total, "both_accept": c["tp"], "vop_only": c["fp"],
+        rows.append({"set": s, "config": " ".join(extra) or "default", "rule": f"> {rule}", "pairs": total, "both_accept": c["tp"], "vop_only": c["fp"],
                      "colmap_only": c["fn"], "both_reject": c["tn"], "agreement": (c["tp"] + c["tn"]) / max(total, 1)})
         print(rows[-1], flush=True)
 out = os.path.join(ROOT, "docs", "evaluation", "verifier_agreement.json")
+# Merge with earlier runs (other sets or flags): a row is replaced only by one of the same set, flags, rule.
+old = json.load(open(out)) if os.path.exists(out) else []
+ident = lambda r: (r["set"], r.get("config", "default"), r["rule"])  # noqa: E731
+new_ids = {ident(r) for r in rows}
+rows = sorted([r for r in old if "config" in r and ident(r) not in new_ids] + rows, key=ident)
 json.dump(rows, open(out, "w"), indent=1)
 with open(os.path.join(ROOT, "docs", "evaluation", "verifier_agreement.md"), "w") as f:
-    f.write("| set | vop rule (inliers) | pairs | both accept | vop only | COLMAP only | both reject | agreement |\n|---|---|---|---|---|---|---|---|\n")
+    f.write("| set | vop flags | vop rule (inliers) | pairs | both accept | vop only | COLMAP only | both reject | agreement |\n"
+            "|---|---|---|---|---|---|---|---|---|\n")
     for r in rows:
-        f.write(f"| {r['set']} | {r['rule']} | {r['pairs']} | {r['both_accept']} | {r['vop_only']} | {r['colmap_only']} | {r['both_reject']} | {100 * r['agreement']:.0f} % |\n")
+        f.write(f"| {r['set']} | {r['config']} | {r['rule']} | {r['pairs']} | {r['both_accept']} | {r['vop_only']} | "
+                f"{r['colmap_only']} | {r['both_reject']} | {100 * r['agreement']:.0f} % |\n")
