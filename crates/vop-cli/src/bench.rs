@@ -380,7 +380,7 @@ pub fn run(c: &BenchCmd, _g: &GlobalArgs) -> Result<()> {
     let e_est = EssentialEstimator::new(&a, &b, &k, &k).context("calibration not invertible")?;
     writeln!(md, "\n### Verification\n")?;
     writeln!(md, "RANSAC on 2000 matches with 30 % inliers (600 true), calibrated synthetic scene, 1.5 px Sampson threshold, cap 10 000, 5 seeds:\n")?;
-    writeln!(md, "| estimator | ms per pair | iterations | residuals evaluated | inliers found | vs 8-point without SPRT |")?;
+    writeln!(md, "| estimator | ms per pair | iterations | residuals evaluated | inliers found | vs 7-point without SPRT |")?;
     writeln!(md, "|---|---|---|---|---|---|")?;
     let plain = RansacConfig {
         sprt: false,
@@ -389,8 +389,8 @@ pub fn run(c: &BenchCmd, _g: &GlobalArgs) -> Result<()> {
     let sprt = RansacConfig::default();
     let mut base_ms = None;
     for (label, cfg, calibrated) in [
-        ("F, 8-point, no SPRT (baseline)", plain, false),
-        ("F, 8-point, SPRT (default without focal)", sprt, false),
+        ("F, 7-point, no SPRT (baseline)", plain, false),
+        ("F, 7-point, SPRT (default without focal)", sprt, false),
         ("E, 5-point, SPRT (default with focal)", sprt, true),
     ] {
         let runs: u64 = 5;
@@ -455,7 +455,7 @@ pub fn run(c: &BenchCmd, _g: &GlobalArgs) -> Result<()> {
     }
     std::hint::black_box(acc);
     let score_us = ms(t) / 1000.0 * 1e3;
-    writeln!(md, "\nScoring all 2000 matches once: {score_us:.0} µs. At 30 % inliers an 8-point sample is all-inlier with probability 0.3⁸ ≈ 6.6·10⁻⁵, so uniform sampling hits the 10 000 cap whatever the per-hypothesis cost; the 5-point sample (0.3⁵ ≈ 2.4·10⁻³) needs ~2 800 draws for 99.9 %.\n")?;
+    writeln!(md, "\nScoring all 2000 matches once: {score_us:.0} µs. At 30 % inliers a 7-point sample is all-inlier with probability 0.3⁷ ≈ 2.2·10⁻⁴ (8-point: 6.6·10⁻⁵), so uniform sampling hits the 10 000 cap whatever the per-hypothesis cost; the 5-point sample (0.3⁵ ≈ 2.4·10⁻³) needs ~2 800 draws for 99.9 %.\n")?;
 
     if let Some(dir) = &c.images {
         let found = vop_score::image_io::discover_images(dir, Default::default())?;

@@ -191,7 +191,7 @@ pub struct GraphArgs {
     /// RANSAC Sampson threshold in pixels.
     #[arg(long, default_value_t = 1.5)]
     pub ransac_threshold: f64,
-    /// Always fit a fundamental matrix (8-point), even where focal lengths are known; by default
+    /// Always fit a fundamental matrix (7-point), even where focal lengths are known; by default
     /// pairs with known focal lengths (EXIF or --focal) get an essential matrix (5-point).
     #[arg(long)]
     pub uncalibrated: bool,

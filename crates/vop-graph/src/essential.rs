@@ -9,7 +9,9 @@
 //! 0.3⁵ vs 0.3⁸ all-inlier probability: ~1 900 instead of ~70 000 for 99.9 % confidence), and an E
 //! with 5 degrees of freedom fits unrelated photos much worse than an F with 7.
 
-use crate::geometry::{epipolar_row, least_squares_null, null_vector, sampson_sq, Fundamental};
+use crate::geometry::{
+    epipolar_row, least_squares_null, null_space_9, null_vector, sampson_sq, Fundamental,
+};
 use crate::ransac::Estimator;
 use nalgebra::{Matrix3, SMatrix, Vector3};
 
@@ -109,50 +111,11 @@ impl Poly {
 /// Every essential matrix consistent with 5 correspondences in normalised camera coordinates
 /// (x_bᵀ E x_a = 0), up to 10. Empty for degenerate samples.
 pub fn five_point(a: &[[f64; 2]; 5], b: &[[f64; 2]; 5]) -> Vec<Matrix3<f64>> {
-    // 5 × 9 epipolar constraints; null space by row reduction: Q = [I₅ | B] → basis [−B; I₄].
-    let mut q: [[f64; 9]; 5] = std::array::from_fn(|k| epipolar_row(a[k], b[k]));
-    let mut perm: [usize; 9] = std::array::from_fn(|i| i);
-    for c in 0..5 {
-        // Full pivoting over the remaining columns keeps this stable for any 5 points.
-        let (mut pr, mut pc, mut best) = (c, c, 0.0);
-        for (r, row) in q.iter().enumerate().skip(c) {
-            for (k, v) in row.iter().enumerate().skip(c) {
-                if v.abs() > best {
-                    (pr, pc, best) = (r, k, v.abs());
-                }
-            }
-        }
-        if best < 1e-12 {
-            return Vec::new();
-        }
-        q.swap(c, pr);
-        for row in q.iter_mut() {
-            row.swap(c, pc);
-        }
-        perm.swap(c, pc);
-        let d = q[c][c];
-        for x in q[c].iter_mut() {
-            *x /= d;
-        }
-        let pivot = q[c];
-        for (r, row) in q.iter_mut().enumerate() {
-            if r != c && row[c] != 0.0 {
-                let f = row[c];
-                for (x, p) in row.iter_mut().zip(&pivot) {
-                    *x -= f * p;
-                }
-            }
-        }
-    }
-    // Basis vector j (free column 5 + j): entry perm[5 + j] = 1, entries perm[i] = −q[i][5 + j].
-    let basis: [[f64; 9]; 4] = std::array::from_fn(|j| {
-        let mut v = [0.0; 9];
-        v[perm[5 + j]] = 1.0;
-        for i in 0..5 {
-            v[perm[i]] = -q[i][5 + j];
-        }
-        v
-    });
+    // 5 × 9 epipolar constraints → a 4-dimensional null space X, Y, Z, W.
+    let q: [[f64; 9]; 5] = std::array::from_fn(|k| epipolar_row(a[k], b[k]));
+    let Some(basis) = null_space_9::<5, 4>(q) else {
+        return Vec::new();
+    };
     // E entries as linear polynomials x·X + y·Y + z·Z + W.
     let e: [[Poly; 3]; 3] = std::array::from_fn(|r| {
         std::array::from_fn(|c| {

@@ -1,4 +1,4 @@
-//! Two-view geometry: the normalised 8-point fundamental matrix (Hartley), rank-2 enforcement,
+//! Two-view geometry: the normalised 7- and 8-point fundamental matrix (Hartley), rank-2 enforcement,
 //! Sampson distance, and the essential matrix from F and known focal lengths.
 
 use nalgebra::{Matrix3, SMatrix, Vector3};
@@ -97,17 +97,115 @@ pub fn eight_point(a: &[[f64; 2]], b: &[[f64; 2]]) -> Option<Fundamental> {
     denormalise_rank2(f, &ta, &tb)
 }
 
-/// F from exactly 8 correspondences, fast path for RANSAC hypotheses: the null vector of the
-/// normalised 8 × 9 system by Gaussian elimination with partial pivoting (no eigen-decomposition),
-/// then rank 2 enforced. `None` when the sample is degenerate.
-pub fn eight_point_minimal(a: &[[f64; 2]; 8], b: &[[f64; 2]; 8]) -> Option<Fundamental> {
-    let (ta, tb) = (normaliser(a)?, normaliser(b)?);
-    let m: [[f64; 9]; 8] =
+/// Basis of the null space of an R × 9 system (F = 9 − R vectors), by Gauss–Jordan elimination
+/// with full pivoting: Q = [I | B] (columns permuted) → basis [−B; I]. `None` when the rows are
+/// (numerically) dependent.
+pub(crate) fn null_space_9<const R: usize, const F: usize>(
+    mut q: [[f64; 9]; R],
+) -> Option<[[f64; 9]; F]> {
+    debug_assert_eq!(R + F, 9);
+    let mut perm: [usize; 9] = std::array::from_fn(|i| i);
+    for c in 0..R {
+        let (mut pr, mut pc, mut best) = (c, c, 0.0);
+        for (r, row) in q.iter().enumerate().skip(c) {
+            for (k, v) in row.iter().enumerate().skip(c) {
+                if v.abs() > best {
+                    (pr, pc, best) = (r, k, v.abs());
+                }
+            }
+        }
+        if best < 1e-12 {
+            return None;
+        }
+        q.swap(c, pr);
+        for row in q.iter_mut() {
+            row.swap(c, pc);
+        }
+        perm.swap(c, pc);
+        let d = q[c][c];
+        for x in q[c].iter_mut() {
+            *x /= d;
+        }
+        let pivot = q[c];
+        for (r, row) in q.iter_mut().enumerate() {
+            if r != c && row[c] != 0.0 {
+                let f = row[c];
+                for (x, p) in row.iter_mut().zip(&pivot) {
+                    *x -= f * p;
+                }
+            }
+        }
+    }
+    // Basis vector j (free column R + j): entry perm[R + j] = 1, entries perm[i] = −q[i][R + j].
+    Some(std::array::from_fn(|j| {
+        let mut v = [0.0; 9];
+        v[perm[R + j]] = 1.0;
+        for i in 0..R {
+            v[perm[i]] = -q[i][R + j];
+        }
+        v
+    }))
+}
+
+/// F from exactly 7 correspondences (Hartley & Zisserman 11.1.2): the 2-dimensional null space
+/// F₁, F₂ of the normalised 7 × 9 system, then det(F₂ + α(F₁ − F₂)) = 0, a cubic in α: up to three
+/// fundamental matrices. Seven points instead of eight make an all-inlier sample 1/w times likelier.
+pub fn seven_point(a: &[[f64; 2]; 7], b: &[[f64; 2]; 7]) -> Vec<Fundamental> {
+    let (Some(ta), Some(tb)) = (normaliser(a), normaliser(b)) else {
+        return Vec::new();
+    };
+    let rows: [[f64; 9]; 7] =
         std::array::from_fn(|k| epipolar_row(normalised(&ta, a[k]), normalised(&tb, b[k])));
-    // Rank < 8 (or f9 = 0) gives `None`: let the next sample try.
-    let v = null_vector::<8, 9>(m)?;
-    let f = Matrix3::new(v[0], v[1], v[2], v[3], v[4], v[5], v[6], v[7], v[8]);
-    denormalise_rank2(f, &ta, &tb)
+    let Some([v1, v2]) = null_space_9::<7, 2>(rows) else {
+        return Vec::new();
+    };
+    let f1 = Matrix3::from_row_slice(&v1);
+    let f2 = Matrix3::from_row_slice(&v2);
+    let d = f1 - f2;
+    // det(F₂ + αD) = c₃α³ + c₂α² + c₁α + c₀, from its values at α = 0, 1, −1, 2.
+    let p = |x: f64| (f2 + d * x).determinant();
+    let (p0, p1, pm1, p2) = (p(0.0), p(1.0), p(-1.0), p(2.0));
+    let c0 = p0;
+    let c2 = (p1 + pm1) / 2.0 - c0;
+    let odd = (p1 - pm1) / 2.0; // c₁ + c₃
+    let c3 = (p2 - c0 - 4.0 * c2 - 2.0 * odd) / 6.0;
+    let c1 = odd - c3;
+    real_cubic_roots(c3, c2, c1, c0)
+        .into_iter()
+        .filter_map(|x| denormalise_rank2(f2 + d * x, &ta, &tb))
+        .collect()
+}
+
+/// Real roots of c₃x³ + c₂x² + c₁x + c₀ (eigenvalues of the companion matrix; lower degrees when
+/// the leading coefficients vanish).
+fn real_cubic_roots(c3: f64, c2: f64, c1: f64, c0: f64) -> Vec<f64> {
+    let scale = c3.abs().max(c2.abs()).max(c1.abs()).max(c0.abs());
+    if !(scale.is_finite() && scale > 0.0) {
+        return Vec::new();
+    }
+    if c3.abs() > 1e-12 * scale {
+        let m = Matrix3::new(-c2 / c3, -c1 / c3, -c0 / c3, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0);
+        let Some(schur) = nalgebra::Schur::try_new(m, 1e-14, 200) else {
+            return Vec::new();
+        };
+        schur
+            .complex_eigenvalues()
+            .iter()
+            .filter(|z| z.im.abs() <= 1e-8 * (1.0 + z.re.abs()))
+            .map(|z| z.re)
+            .collect()
+    } else if c2.abs() > 1e-12 * scale {
+        let disc = c1 * c1 - 4.0 * c2 * c0;
+        if disc < 0.0 {
+            return Vec::new();
+        }
+        let r = disc.sqrt();
+        vec![(-c1 + r) / (2.0 * c2), (-c1 - r) / (2.0 * c2)]
+    } else if c1.abs() > 1e-12 * scale {
+        vec![-c0 / c1]
+    } else {
+        Vec::new()
+    }
 }
 
 /// Null vector of an n × (n+1) system by Gaussian elimination with partial pivoting, the last

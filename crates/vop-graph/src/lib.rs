@@ -4,7 +4,7 @@
 //! running as few RANSACs as possible ([`builder`]). Verification is a small trait ([`verify`])
 //! with a pure-Rust feature pipeline behind it: DoG keypoints and SIFT-like descriptors
 //! ([`features`]), mutual ratio-test matching ([`matching`]), and seeded RANSAC with local
-//! optimisation and SPRT ([`ransac`]) on the normalised 8-point fundamental matrix ([`geometry`])
+//! optimisation and SPRT ([`ransac`]) on the 7-point fundamental matrix ([`geometry`])
 //! or, with known focal lengths, the 5-point essential matrix ([`essential`]). Features can be
 //! cached on disk ([`feature_cache`]).
 

@@ -13,7 +13,7 @@
 //! matches instead of thousands. A good model is wrongly dropped with probability ≈ 1/A, which the
 //! stopping rule accounts for.
 
-use crate::geometry::{eight_point, eight_point_minimal, sampson_sq, Fundamental};
+use crate::geometry::{eight_point, sampson_sq, seven_point, Fundamental};
 use rand::{Rng, SeedableRng};
 
 /// Something RANSAC can fit.
@@ -294,7 +294,8 @@ pub struct FundamentalEstimator<'a> {
 
 impl Estimator for FundamentalEstimator<'_> {
     type Model = Fundamental;
-    const MIN_SAMPLES: usize = 8;
+    const MIN_SAMPLES: usize = 7;
+    const FIT_COST: f64 = 300.0;
     fn len(&self) -> usize {
         self.a.len()
     }
@@ -304,13 +305,9 @@ impl Estimator for FundamentalEstimator<'_> {
         eight_point(&pa, &pb)
     }
     fn fit_minimal(&self, idx: &[usize], out: &mut Vec<Fundamental>) {
-        let mut pa = [[0.0; 2]; 8];
-        let mut pb = [[0.0; 2]; 8];
-        for (k, &i) in idx.iter().take(8).enumerate() {
-            pa[k] = self.a[i];
-            pb[k] = self.b[i];
-        }
-        out.extend(eight_point_minimal(&pa, &pb));
+        let pa: [[f64; 2]; 7] = std::array::from_fn(|k| self.a[idx[k]]);
+        let pb: [[f64; 2]; 7] = std::array::from_fn(|k| self.b[idx[k]]);
+        out.extend(seven_point(&pa, &pb));
     }
     fn residual_sq(&self, f: &Fundamental, i: usize) -> f64 {
         sampson_sq(f, self.a[i], self.b[i])
@@ -420,8 +417,8 @@ mod tests {
                 "seed {seed}: {found_true}/{}",
                 true_in.len()
             );
-            // 5-point samples: far fewer iterations than the 8-point F needs at this ratio
-            // (0.999 confidence at 50 %: ~220 vs ~1 800).
+            // 5-point samples: far fewer iterations than the 7-point F needs at this ratio
+            // (0.999 confidence at 50 %: ~220 vs ~880).
             let f = ransac(
                 &FundamentalEstimator { a: &a, b: &b },
                 &RansacConfig::default(),
@@ -429,7 +426,7 @@ mod tests {
             )
             .unwrap();
             assert!(
-                c.iterations * 4 < f.iterations,
+                c.iterations * 3 < f.iterations,
                 "seed {seed}: {} vs {} iterations",
                 c.iterations,
                 f.iterations
@@ -455,18 +452,44 @@ mod tests {
             ..Default::default()
         };
         let c = ransac(&est, &cfg, 1).unwrap();
+        let plain = ransac(&est, &RansacConfig { sprt: false, ..cfg }, 1).unwrap();
+        // 500 samples of 7 points give up to 1 500 hypotheses; most are dropped early.
         assert!(
-            c.rejected_early > 300,
-            "{} of 500 rejected early",
+            c.rejected_early > 500,
+            "{} rejected early",
             c.rejected_early
         );
-        // Under half of 500 hypotheses × 1000 points (measured: 200 067). With no good model in
-        // sight SPRT must tell a 1 % support from the 2 % it assumes for a good one, which takes
-        // a few hundred points; once a good model sets ε, rejection takes a few dozen.
+        // Under half the residuals of plain scoring. With no good model in sight SPRT must tell
+        // a 1 % support from the 2 % it assumes for a good one, which takes a few hundred points;
+        // once a good model sets ε, rejection takes a few dozen.
         assert!(
-            c.residuals_evaluated < 500 * 1000 / 2,
-            "{}",
-            c.residuals_evaluated
+            c.residuals_evaluated * 2 < plain.residuals_evaluated,
+            "{} vs {}",
+            c.residuals_evaluated,
+            plain.residuals_evaluated
+        );
+    }
+
+    #[test]
+    fn seven_exact_points_give_the_true_f() {
+        let (a, b, _) = scene(12, 50, 0.0, 0.0, false);
+        let pa: [[f64; 2]; 7] = std::array::from_fn(|k| a[k]);
+        let pb: [[f64; 2]; 7] = std::array::from_fn(|k| b[k]);
+        let sols = crate::geometry::seven_point(&pa, &pb);
+        assert!((1..=3).contains(&sols.len()), "{} solutions", sols.len());
+        // The true F explains all 50 noise-free points, not only the 7 it was fitted to.
+        let best = sols
+            .iter()
+            .map(|f| {
+                a.iter()
+                    .zip(&b)
+                    .map(|(x, y)| sampson_sq(f, *x, *y).sqrt())
+                    .fold(0.0, f64::max)
+            })
+            .fold(f64::INFINITY, f64::min);
+        assert!(
+            best < 1e-6,
+            "worst Sampson error of the best solution: {best}"
         );
     }
 
@@ -482,7 +505,7 @@ mod tests {
 
     #[test]
     fn degenerate_inputs_are_handled() {
-        let (a, b, _) = scene(1, 7, 0.0, 0.0, false);
+        let (a, b, _) = scene(1, 6, 0.0, 0.0, false);
         assert!(ransac(
             &FundamentalEstimator { a: &a, b: &b },
             &RansacConfig::default(),

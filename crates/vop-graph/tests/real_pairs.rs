@@ -22,7 +22,7 @@ fn overlapping_pair_verifies_and_unrelated_pair_fails() {
     );
     assert!(good.f.is_some());
     let bad = v.verify(0, 2, 1).unwrap();
-    // vop's default rule is > 15 inliers: with only ~30 tentative matches, an 8-point F fitted to
+    // vop's default rule is > 15 inliers: with only ~30 tentative matches, a fundamental matrix fitted to
     // unrelated photos reaches 10–11 inliers by chance (measured on this very pair), so the
     // paper's > 10 would accept it.
     assert!(
