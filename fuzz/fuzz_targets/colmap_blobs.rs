@@ -18,9 +18,16 @@ fn i64_at(d: &[u8], k: usize) -> i64 {
 }
 
 fuzz_target!(|data: &[u8]| {
-    let (rows, cols, drows, dcols) = (i64_at(data, 0), i64_at(data, 1), i64_at(data, 2), i64_at(data, 3));
+    let (rows, cols, drows, dcols) = (
+        i64_at(data, 0),
+        i64_at(data, 1),
+        i64_at(data, 2),
+        i64_at(data, 3),
+    );
     let rest = data.get(32..).unwrap_or(&[]);
-    let split = rest.first().map_or(0, |&b| usize::from(b) * rest.len() / 256);
+    let split = rest
+        .first()
+        .map_or(0, |&b| usize::from(b) * rest.len() / 256);
     let (kp, desc) = rest.split_at(split);
     if let Ok(f) = vop_graph::verify::decode_colmap_features(rows, cols, kp, drows, dcols, desc) {
         assert_eq!(f.descriptors.len(), f.keypoints.len() * 128);
