@@ -52,23 +52,35 @@ fn synthetic_index(n: usize, dim: usize, seed: u64) -> Result<Index> {
         l2_normalise(&mut global);
         embs.push(Embedding { patches, global });
     }
-    let id = EmbedderId {
+    Ok(Index::from_embeddings(
+        synthetic_id(dim),
+        synthetic_images(n),
+        &embs,
+    )?)
+}
+
+/// Identity of the synthetic embeddings (64-d global descriptors).
+fn synthetic_id(dim: usize) -> EmbedderId {
+    EmbedderId {
         name: "synthetic".into(),
         version: 1,
         model_hash: None,
         dim,
         global_dim: 64,
         layout: Layout::Paper,
-    };
-    let images = (0..n)
+    }
+}
+
+/// `n` made-up 640 × 480 images named s00000.jpg, s00001.jpg, …
+fn synthetic_images(n: usize) -> Vec<IndexedImage> {
+    (0..n)
         .map(|i| IndexedImage {
-            name: format!("s{i}.jpg"),
+            name: format!("s{i:05}.jpg"),
             width: 640,
             height: 480,
             focal_px: None,
         })
-        .collect();
-    Ok(Index::from_embeddings(id, images, &embs)?)
+        .collect()
 }
 
 /// `n` pixel matches between two calibrated views of random 3D points, a fraction `inliers` of
@@ -141,22 +153,8 @@ fn write_synthetic_index(path: &std::path::Path, n: usize, dim: usize, seed: u64
     let header = vop_score::index::IndexHeader {
         format: "vop-index".into(),
         version: vop_score::index::FORMAT_VERSION,
-        embedder: EmbedderId {
-            name: "synthetic".into(),
-            version: 1,
-            model_hash: None,
-            dim,
-            global_dim: 64,
-            layout: Layout::Paper,
-        },
-        images: (0..n)
-            .map(|i| IndexedImage {
-                name: format!("s{i:05}.jpg"),
-                width: 640,
-                height: 480,
-                focal_px: None,
-            })
-            .collect(),
+        embedder: synthetic_id(dim),
+        images: synthetic_images(n),
         created_by: "vop bench".into(),
         vocabulary: None,
     };

@@ -102,7 +102,7 @@ pub fn pair_seed(seed: u64, a: usize, b: usize) -> u64 {
 }
 
 /// Matches and verifies two feature sets. With both focal lengths (pixels) known, RANSAC fits an
-/// essential matrix with the 5-point solver; otherwise a fundamental matrix with 8 points.
+/// essential matrix with the 5-point solver; otherwise a fundamental matrix with 7 points.
 pub fn verify_features(
     fa: &Features,
     fb: &Features,
@@ -212,23 +212,24 @@ impl BuiltinVerifier {
 
     fn load(&self, i: usize) -> std::result::Result<(Arc<Features>, Option<f64>), String> {
         let path = &self.paths[i];
-        let limit = vop_score::image_io::DEFAULT_MAX_ALLOC_BYTES;
-        let Some(disk) = &self.disk else {
-            let img = vop_score::image_io::load_image(path, limit).map_err(|e| e.to_string())?;
-            return Ok((
-                Arc::new(extract(&img.rgb, &self.cfg.features)),
-                img.focal_px,
-            ));
-        };
-        let bytes = std::fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
-        if let Some((f, focal)) = disk.load(&bytes) {
+        let bytes =
+            std::fs::read(path).map_err(|e| vop_score::ScoreError::io(path, e).to_string())?;
+        if let Some((f, focal)) = self.disk.as_ref().and_then(|d| d.load(&bytes)) {
             self.disk_hits.fetch_add(1, Ordering::Relaxed);
             return Ok((Arc::new(f), focal));
         }
-        let img =
-            vop_score::image_io::decode_image(path, &bytes, limit).map_err(|e| e.to_string())?;
+        let img = vop_score::image_io::decode_image(
+            path,
+            &bytes,
+            vop_score::image_io::DEFAULT_MAX_ALLOC_BYTES,
+        )
+        .map_err(|e| e.to_string())?;
         let f = extract(&img.rgb, &self.cfg.features);
-        if let Err(e) = disk.store(&bytes, &f, img.focal_px) {
+        if let Some(Err(e)) = self
+            .disk
+            .as_ref()
+            .map(|d| d.store(&bytes, &f, img.focal_px))
+        {
             tracing::warn!("{}: features not cached: {e}", path.display());
         }
         Ok((Arc::new(f), img.focal_px))

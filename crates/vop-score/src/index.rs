@@ -25,7 +25,7 @@ pub const MAGIC: &[u8; 8] = b"VOPINDEX";
 /// Current binary format version.
 pub const FORMAT_VERSION: u32 = 1;
 const CHECKSUM_LEN: usize = 32;
-/// Indexes whose patch section exceeds this many bytes do not keep read pages resident: after an
+/// Index files larger than this many bytes do not keep read pages resident: after an
 /// image's patches are converted, its pages are released (they are re-read from the page cache
 /// when needed again), so the resident set of an all-vs-all retrieval stays far below the file
 /// size. Measured in docs/benchmarks.md (20 000 images at D = 256: a 2.6 GB file).
@@ -247,8 +247,12 @@ impl Index {
     pub fn open(path: &Path) -> Result<Self> {
         let file = std::fs::File::open(path).map_err(|e| ScoreError::io(path, e))?;
         let map = map_readonly(&file).map_err(|e| ScoreError::io(path, e))?;
-        let layout = validate_with(path, &map, &|off, len| release_pages(&map, off, len))?;
-        let release = layout.patches.len() > RELEASE_ABOVE;
+        let release = map.len() > RELEASE_ABOVE;
+        let layout = if release {
+            validate_with(path, &map, &|off, len| release_pages(&map, off, len))?
+        } else {
+            validate(path, &map)?
+        };
         Ok(Index {
             header: layout.header,
             store: Store::Mapped {
@@ -280,6 +284,20 @@ fn map_readonly(file: &std::fs::File) -> std::io::Result<memmap2::Mmap> {
     unsafe { memmap2::Mmap::map(file) }
 }
 
+/// Magic, version, header length and header JSON, zero-padded to the data alignment.
+fn file_prefix(json: &[u8]) -> Vec<u8> {
+    let mut prefix = Vec::with_capacity(24 + json.len() + ALIGN);
+    prefix.extend_from_slice(MAGIC);
+    prefix.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
+    prefix.extend_from_slice(&0u32.to_le_bytes());
+    prefix.extend_from_slice(&(json.len() as u64).to_le_bytes());
+    prefix.extend_from_slice(json);
+    while prefix.len() % ALIGN != 0 {
+        prefix.push(0);
+    }
+    prefix
+}
+
 /// Writes an index file from a header and one image's f16 patches at a time, so an index larger
 /// than memory can be written (the BLAKE3 checksum is computed on the fly). Atomic like every
 /// vop output. `patches` must yield `header.images.len()` items of 256 × D values, `globals` as
@@ -304,16 +322,7 @@ pub fn write_streaming(
             hasher.update(bytes);
             w.write_all(bytes)
         };
-        let mut prefix = Vec::with_capacity(24 + json.len() + ALIGN);
-        prefix.extend_from_slice(MAGIC);
-        prefix.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
-        prefix.extend_from_slice(&0u32.to_le_bytes());
-        prefix.extend_from_slice(&(json.len() as u64).to_le_bytes());
-        prefix.extend_from_slice(&json);
-        while prefix.len() % ALIGN != 0 {
-            prefix.push(0);
-        }
-        put(w, &prefix)?;
+        put(w, &file_prefix(&json))?;
         let mut count = 0;
         for p in patches {
             let p = match p {
@@ -342,8 +351,7 @@ pub fn write_streaming(
                 )));
                 return Err(std::io::Error::other("bad global"));
             }
-            let bytes: Vec<u8> = v.iter().flat_map(|x| x.to_le_bytes()).collect();
-            put(w, &bytes)?;
+            put(w, bytemuck::cast_slice(&v))?;
             gcount += 1;
         }
         if count != n || gcount != n {
@@ -407,9 +415,7 @@ fn validate_with(path: &Path, map: &[u8], done: &dyn Fn(usize, usize)) -> Result
     for off in (0..body_len).step_by(HASH_WINDOW) {
         let len = HASH_WINDOW.min(body_len - off);
         hasher.update(&map[off..off + len]);
-        if body_len > RELEASE_ABOVE {
-            done(off, len);
-        }
+        done(off, len);
     }
     if hasher.finalize().as_bytes() != &map[body_len..] {
         return Err(bad(
@@ -614,13 +620,7 @@ pub(crate) mod tests {
     fn header_with_overflowing_sizes_is_refused() {
         let mut header = toy_index(1, 4).header().clone();
         header.embedder.dim = usize::MAX / 3;
-        let json = serde_json::to_vec(&header).unwrap();
-        let mut body = Vec::new();
-        body.extend_from_slice(MAGIC);
-        body.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
-        body.extend_from_slice(&0u32.to_le_bytes());
-        body.extend_from_slice(&(json.len() as u64).to_le_bytes());
-        body.extend_from_slice(&json);
+        let mut body = file_prefix(&serde_json::to_vec(&header).unwrap());
         body.extend_from_slice(&[0u8; 64]);
         let hash = blake3::hash(&body);
         body.extend_from_slice(hash.as_bytes());
