@@ -311,14 +311,38 @@ fn append_then_retrieve_equals_indexing_everything() {
         std::fs::copy(Path::new(&set).join(&n), part.join(&n)).unwrap();
     }
     let p = |n: &str| d.path().join(n).display().to_string();
-    ok(&["index", part.to_str().unwrap(), "--out", &p("inc.vopi")]);
-    ok(&["index", &set, "--out", &p("inc.vopi"), "--append"]);
-    ok(&["index", &set, "--out", &p("full.vopi")]);
+    // The gradient embedder has no collection-dependent state: appending equals indexing at once.
+    let grad = ["--embedder", "grad"];
+    ok(&[
+        &["index", part.to_str().unwrap(), "--out", &p("inc.vopi")][..],
+        &grad,
+    ]
+    .concat());
+    ok(&[
+        &["index", &set, "--out", &p("inc.vopi"), "--append"][..],
+        &grad,
+    ]
+    .concat());
+    ok(&[&["index", &set, "--out", &p("full.vopi")][..], &grad].concat());
     ok(&["retrieve", &p("inc.vopi"), "--out", &p("a.txt")]);
     ok(&["retrieve", &p("full.vopi"), "--out", &p("b.txt")]);
+    assert!(
+        std::fs::read(p("a.txt")).unwrap() == std::fs::read(p("b.txt")).unwrap(),
+        "appended index retrieves differently"
+    );
+    // The bag-of-words vocabulary is learned at the first indexing and kept by --append, so the
+    // appended images use the same words (and the same embedder identity) as the first ones.
+    ok(&["index", part.to_str().unwrap(), "--out", &p("bow.vopi")]);
+    let before = vop_score::index::Index::open(Path::new(&p("bow.vopi"))).unwrap();
+    ok(&["index", &set, "--out", &p("bow.vopi"), "--append"]);
+    let after = vop_score::index::Index::open(Path::new(&p("bow.vopi"))).unwrap();
+    assert_eq!(after.len(), images_in(&set).len());
+    assert_eq!(before.embedder(), after.embedder());
+    assert_eq!(before.header().vocabulary, after.header().vocabulary);
     assert_eq!(
-        std::fs::read(p("a.txt")).unwrap(),
-        std::fs::read(p("b.txt")).unwrap()
+        before.patches_f32(0),
+        after.patches_f32(0),
+        "kept as they were"
     );
 }
 

@@ -51,10 +51,11 @@ pub enum Command {
 
 #[derive(Debug, Args, Clone)]
 pub struct EmbedArgs {
-    /// Embedder backend: `builtin` (default: gradient histograms, no download, fast), `bow` (visual words of local features,
-    /// vocabulary learned from the collection; slower, better on wide baselines), `histogram` (colour baseline),
-    /// `onnx` (DINOv2 + VOP head, needs --model).
-    #[arg(long, default_value = "builtin")]
+    /// Embedder backend: `bow` (default: visual words of the local features that verification uses, vocabulary
+    /// learned from the collection, no download), `grad` (gradient histograms at 224 px: about 60× faster to index,
+    /// less accurate; `builtin` is an older name for it), `histogram` (colour baseline), `onnx` (DINOv2 + VOP head,
+    /// needs --model).
+    #[arg(long, default_value = "bow")]
     pub embedder: String,
     /// ONNX model for `--embedder onnx` (see scripts/export_onnx.py and docs/formats.md for the contract).
     #[arg(long)]
@@ -102,8 +103,13 @@ pub struct RetrieveArgs {
     /// Voting: `paper-soft` (Σ max(δ−ε,0) over best patches), `paper-count`, or `reference` (every neighbour votes with its cosine).
     #[arg(long, default_value = "paper-soft")]
     pub mode: String,
-    /// Disable TF-IDF patch weights.
-    #[arg(long)]
+    /// TF-IDF patch weights t_i = (n_id/n_d)·log(N/n_i) (the paper's): `on`, `off`, or `auto` = on for
+    /// ONNX models, off for the built-in embedders — bag-of-words patches already carry IDF word
+    /// weights, and on the real sets TF-IDF lowered the inlier gain@5 of both built-ins (docs/evaluation.md).
+    #[arg(long, default_value = "auto", value_parser = ["auto", "on", "off"])]
+    pub tfidf: String,
+    /// Same as `--tfidf off`.
+    #[arg(long, conflicts_with = "tfidf")]
     pub no_tfidf: bool,
     /// Similarity threshold ε (cosine); default: estimated from 100 seeded random samples, rounded to 0.1.
     #[arg(long)]

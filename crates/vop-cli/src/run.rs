@@ -7,6 +7,7 @@ use crate::cli::{
 use crate::progress::bar;
 use anyhow::{Context, Result};
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 use vop_export::report::{Report, SkippedEntry};
 use vop_graph::builder::{BuildResult, BuilderConfig};
 use vop_graph::verify::{
@@ -14,6 +15,7 @@ use vop_graph::verify::{
 };
 use vop_score::candidates::CandidateList;
 use vop_score::embed::Embedder;
+use vop_score::features::FeatureMemo;
 use vop_score::image_io::{discover_images, DiscoverOptions};
 use vop_score::index::{embed_images, Index};
 use vop_score::retrieve::{retrieve, RetrieveConfig};
@@ -67,12 +69,15 @@ fn bow_embedder(
     todo: &[vop_score::image_io::ImageEntry],
     existing: Option<&Index>,
     g: &GlobalArgs,
+    memo: Arc<FeatureMemo>,
 ) -> Result<vop_score::bow::BowEmbedder> {
     use rand::seq::SliceRandom;
     use rand::SeedableRng;
     use rayon::prelude::*;
     if let Some(v) = existing.and_then(|i| i.header().vocabulary.clone()) {
-        return Ok(vop_score::bow::BowEmbedder::new(v));
+        return Ok(vop_score::bow::BowEmbedder::new(v)
+            .map_err(input)?
+            .with_memo(memo));
     }
     let mut sample: Vec<_> = todo.iter().collect();
     sample.shuffle(&mut rand_chacha::ChaCha8Rng::seed_from_u64(g.seed));
@@ -89,18 +94,24 @@ fn bow_embedder(
             )
             .ok();
             pb.inc(1);
-            r.map(|img| vop_score::features::extract(&img.rgb, &cfg))
+            r.map(|img| {
+                // The embedding pass takes these instead of extracting them again.
+                let f = Arc::new(vop_score::features::extract(&img.rgb, &cfg));
+                memo.put(&e.name, f.clone());
+                f
+            })
         })
         .collect();
     pb.finish_and_clear();
-    let vocab = vop_score::bow::Vocabulary::learn(&feats, vop_score::bow::DEFAULT_WORDS, g.seed)
-        .map_err(input)?;
-    Ok(vop_score::bow::BowEmbedder::new(vocab))
+    let vocab = vop_score::bow::Vocabulary::learn(&feats, vop_score::bow::DEFAULT_WORDS, g.seed);
+    Ok(vop_score::bow::BowEmbedder::new(vocab)
+        .map_err(input)?
+        .with_memo(memo))
 }
 
 fn make_embedder(a: &EmbedArgs) -> Result<Box<dyn Embedder>> {
     match a.embedder.as_str() {
-        "builtin" => Ok(Box::new(vop_score::builtin::BuiltinEmbedder)),
+        "grad" | "builtin" => Ok(Box::new(vop_score::builtin::BuiltinEmbedder)),
         "histogram" => Ok(Box::new(vop_score::histogram::HistogramEmbedder)),
         #[cfg(feature = "onnx")]
         "onnx" => {
@@ -115,7 +126,7 @@ fn make_embedder(a: &EmbedArgs) -> Result<Box<dyn Embedder>> {
         #[cfg(not(feature = "onnx"))]
         "onnx" => Err(input("this vop was built without the `onnx` feature")),
         other => Err(input(format!(
-            "unknown embedder {other:?} (builtin, histogram, onnx)"
+            "unknown embedder {other:?} (bow, grad, histogram, onnx)"
         ))),
     }
 }
@@ -127,6 +138,7 @@ fn index_folder(
     g: &GlobalArgs,
     existing: Option<&Index>,
     checkpoint: Option<(&Path, Option<usize>)>,
+    memo: Arc<FeatureMemo>,
 ) -> Result<(Index, Vec<SkippedEntry>)> {
     let found = discover_images(
         dir,
@@ -137,7 +149,7 @@ fn index_folder(
     .map_err(input)?;
     let mut vocabulary = None;
     let embedder: Box<dyn Embedder> = if a.embedder == "bow" {
-        let e = bow_embedder(&found.images, existing, g)?;
+        let e = bow_embedder(&found.images, existing, g, memo)?;
         vocabulary = Some(e.vocabulary().clone());
         Box::new(e)
     } else {
@@ -254,6 +266,7 @@ fn cmd_index(c: &IndexCmd, g: &GlobalArgs) -> Result<()> {
         g,
         existing.as_ref(),
         Some((&partial, c.checkpoint_every)),
+        Arc::new(FeatureMemo::new(false)),
     )?;
     index
         .write(&c.out)
@@ -301,7 +314,11 @@ fn retrieve_config(
         prefilter: prefilter_size(&a.prefilter, images)?,
         top_k: a.top_k,
         mode: a.mode.parse().map_err(input)?,
-        tfidf: !a.no_tfidf,
+        tfidf: match (a.no_tfidf, a.tfidf.as_str()) {
+            (true, _) | (_, "off") => false,
+            (_, "on") => true,
+            _ => !embedder.starts_with("builtin-"),
+        },
         epsilon: a.epsilon,
         epsilon_quantile: a
             .epsilon_quantile
@@ -406,6 +423,7 @@ fn run_graph(
     a: &GraphArgs,
     g: &GlobalArgs,
     skipped: Vec<SkippedEntry>,
+    preloaded: Option<Preloaded>,
 ) -> Result<()> {
     let cfg = builder_config(a, g.seed)?;
     let mut vcfg = VerifyConfig::default();
@@ -433,6 +451,16 @@ fn run_graph(
                 let cache = vop_graph::feature_cache::FeatureCache::new(dir, &vcfg.features)
                     .map_err(input)?;
                 v = v.with_disk_cache(cache);
+            }
+            // Only features extracted with exactly the verifier's settings are handed over.
+            if let Some(p) = preloaded.filter(|p| p.config == vcfg.features) {
+                let mut handed = 0;
+                for (i, n) in cands.names.iter().enumerate() {
+                    if let (Some(f), Some(&focal)) = (p.memo.fetch(n), p.focal.get(n.as_str())) {
+                        handed += usize::from(v.preload(i, f, focal));
+                    }
+                }
+                tracing::info!("features: {handed} images handed over from the index stage");
             }
             let pb = bar(paths.len(), "features", g.quiet);
             v.warm_up(&|| pb.inc(1));
@@ -626,11 +654,13 @@ fn cmd_graph(c: &GraphCmd, g: &GlobalArgs) -> Result<()> {
             c.candidates.display()
         )));
     }
-    run_graph(&cands, &c.images, &c.out, &c.graph, g, Vec::new())
+    run_graph(&cands, &c.images, &c.out, &c.graph, g, Vec::new(), None)
 }
 
 fn cmd_pairs(c: &PairsCmd, g: &GlobalArgs) -> Result<()> {
-    let (index, skipped) = index_folder(&c.image_dir, &c.embed, g, None, None)?;
+    // The bag-of-words index extracts the verifier's features: keep them for verification.
+    let memo = Arc::new(FeatureMemo::new(true));
+    let (index, skipped) = index_folder(&c.image_dir, &c.embed, g, None, None, memo.clone())?;
     if let Some(p) = &c.save_index {
         index.write(p)?;
     }
@@ -645,5 +675,31 @@ fn cmd_pairs(c: &PairsCmd, g: &GlobalArgs) -> Result<()> {
             index.len()
         );
     }
-    run_graph(&cands, &c.image_dir, &c.out, &c.graph, g, skipped)
+    let focal: std::collections::HashMap<&str, Option<f64>> = index
+        .images()
+        .iter()
+        .map(|i| (i.name.as_str(), i.focal_px))
+        .collect();
+    let preloaded = Preloaded {
+        memo: &memo,
+        focal: &focal,
+        config: vop_score::bow::BowEmbedder::feature_config(),
+    };
+    run_graph(
+        &cands,
+        &c.image_dir,
+        &c.out,
+        &c.graph,
+        g,
+        skipped,
+        Some(preloaded),
+    )
+}
+
+/// Features that an earlier stage of the same run extracted, with the settings they were
+/// extracted with and each image's EXIF focal length.
+struct Preloaded<'a> {
+    memo: &'a FeatureMemo,
+    focal: &'a std::collections::HashMap<&'a str, Option<f64>>,
+    config: vop_score::features::FeatureConfig,
 }

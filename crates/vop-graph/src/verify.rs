@@ -205,6 +205,30 @@ impl BuiltinVerifier {
         self
     }
 
+    /// Hands over features of image `i` that were extracted earlier in the same run with this
+    /// verifier's settings (and writes them to the disk cache, if one is set). Returns false, and
+    /// changes nothing, when image `i` already has features or is out of range.
+    pub fn preload(&self, i: usize, f: Arc<Features>, focal_px: Option<f64>) -> bool {
+        let Some(slot) = self.cache.get(i) else {
+            return false;
+        };
+        if slot.get().is_some() {
+            return false;
+        }
+        if let Some(d) = &self.disk {
+            let path = &self.paths[i];
+            match std::fs::read(path) {
+                Ok(bytes) if !d.path_for(&bytes).exists() => {
+                    if let Err(e) = d.store(&bytes, &f, focal_px) {
+                        tracing::warn!("{}: features not cached: {e}", path.display());
+                    }
+                }
+                _ => {}
+            }
+        }
+        slot.set(Ok((f, focal_px))).is_ok()
+    }
+
     /// Images whose features came from the disk cache so far.
     pub fn disk_hits(&self) -> usize {
         self.disk_hits.load(Ordering::Relaxed)

@@ -1,17 +1,21 @@
 //! The bag-of-visual-words embedder: patch embeddings from the local features that verification
-//! extracts anyway. A vocabulary of SIFT-like words is learned from the collection itself (seeded
+//! extracts anyway (same detector, same settings, so `vop pairs` extracts them once for both). A
+//! vocabulary of 1 024 SIFT-like words is learned from the collection itself (seeded spherical
 //! k-means); each of the 256 patches is described by the IDF-weighted histogram of the words of the
-//! keypoints around it (Gaussian weights over a 3×3-patch neighbourhood), square-rooted and
-//! L2-normalised (D = number of words). Two patches are similar when they share distinctive local
-//! features — which is what makes a pair verify — so the voting ranks by predicted inliers.
-//! Patches without keypoints embed to zero and never vote.
+//! keypoints around it (Gaussian weights over a 3×3-patch neighbourhood), square-rooted, folded into
+//! D = 256 dimensions by a fixed hash of the word id, and L2-normalised. Two patches are similar when
+//! they share distinctive local features — which is what makes a pair verify — so the voting ranks by
+//! predicted inliers. Patches without keypoints embed to zero and never vote.
 //!
-//! Slower than the gradient-histogram embedder (it runs the feature detector at index time),
-//! better on wide-baseline photos: see docs/evaluation.md.
+//! Why 1 024 words folded to 256 rather than 256 words: a fine vocabulary separates descriptors
+//! that a coarse one lumps together, and folding four unrelated words into one dimension keeps
+//! that separation far better than merging four neighbouring words (inlier gain@5 on the real sets
+//! 0.77–0.94 with 256 learned words, 0.89–0.99 folded; docs/evaluation.md), at the index size and
+//! search cost of D = 256.
 
 use crate::embed::{l2_normalise, Embedder, EmbedderId, Embedding};
 use crate::error::{Result, ScoreError};
-use crate::features::{extract, FeatureConfig, Features, DESC_DIM};
+use crate::features::{extract, FeatureConfig, FeatureMemo, Features, DESC_DIM};
 use crate::preprocess::{Layout, Preprocessed};
 use crate::{GRID, PATCHES};
 use image::RgbImage;
@@ -20,8 +24,16 @@ use rand::SeedableRng;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-/// Default number of visual words (= patch dimension D, the paper's 256).
-pub const DEFAULT_WORDS: usize = 256;
+/// Default number of visual words.
+pub const DEFAULT_WORDS: usize = 1024;
+/// Patch and global descriptor dimension D after folding the words (the paper's 256).
+pub const DIM: usize = 256;
+/// Descriptors sampled for k-means (≈ 30 per word).
+const KMEANS_SAMPLE: usize = 30_000;
+/// Lloyd iterations of the k-means.
+const KMEANS_ITERS: usize = 8;
+/// Rows per matrix product when assigning descriptors to words.
+const ASSIGN_BLOCK: usize = 256;
 
 /// Visual words and their inverse document frequencies.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -32,15 +44,43 @@ pub struct Vocabulary {
     pub idf: Vec<f32>,
 }
 
-fn nearest(words: &[f32], d: &[f32]) -> usize {
-    let mut best = (f32::MIN, 0);
-    for (w, c) in words.chunks_exact(DESC_DIM).enumerate() {
-        let s = crate::search::dot(c, d);
-        if s > best.0 {
-            best = (s, w);
+/// Dimension that word `w` folds into: a fixed multiplicative hash, so that the words sharing a
+/// dimension are unrelated (k-means numbers its words in no meaningful order, the hash makes sure).
+pub fn fold(w: usize) -> usize {
+    ((w as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 48) as usize % DIM
+}
+
+/// Index of the most similar word for every descriptor of `descs` (one matrix product per block of
+/// descriptors: nalgebra's GEMM). Empty when there are no words.
+pub fn assign(words: &[f32], descs: &[f32]) -> Vec<usize> {
+    let (k, n) = (words.len() / DESC_DIM, descs.len() / DESC_DIM);
+    if k == 0 {
+        return Vec::new();
+    }
+    let wm = nalgebra::DMatrixView::from_slice(words, DESC_DIM, k); // column w = word w
+    let mut out = Vec::with_capacity(n);
+    for start in (0..n).step_by(ASSIGN_BLOCK) {
+        let rows = ASSIGN_BLOCK.min(n - start);
+        // Contiguous column-major operands only: nalgebra's small-matrix fallback (a dimension
+        // ≤ 5) mis-indexes strided views.
+        let dm = nalgebra::DMatrix::from_column_slice(
+            DESC_DIM,
+            rows,
+            &descs[start * DESC_DIM..(start + rows) * DESC_DIM],
+        );
+        let sims = dm.transpose() * wm; // rows × k
+        for r in 0..rows {
+            let row = sims.row(r);
+            let mut best = (f32::MIN, 0);
+            for (w, &s) in row.iter().enumerate() {
+                if s > best.0 {
+                    best = (s, w);
+                }
+            }
+            out.push(best.1);
         }
     }
-    best.1
+    out
 }
 
 impl Vocabulary {
@@ -54,28 +94,50 @@ impl Vocabulary {
         self.idf.is_empty()
     }
 
-    /// Seeded spherical k-means (8 Lloyd iterations) on the descriptors of `images`.
-    pub fn learn(images: &[Features], k: usize, seed: u64) -> Result<Self> {
-        let all: Vec<&[f32]> = images
-            .iter()
-            .flat_map(|f| f.descriptors.chunks_exact(DESC_DIM))
-            .collect();
-        if all.len() < k {
+    /// Checks that words and weights fit together (an index file could say anything).
+    pub fn check(&self) -> Result<()> {
+        if self.words.len() != self.idf.len() * DESC_DIM
+            || !self.words.iter().chain(&self.idf).all(|v| v.is_finite())
+        {
             return Err(ScoreError::Invalid(format!(
-                "only {} local features in the collection, need at least {k} to learn a vocabulary",
-                all.len()
+                "bag-of-words vocabulary: {} word values for {} weights, or non-finite values",
+                self.words.len(),
+                self.idf.len()
             )));
         }
+        Ok(())
+    }
+
+    /// Seeded spherical k-means on the descriptors of `images`: at most `k` words, fewer when the
+    /// collection has fewer than 8 descriptors per word (tiny or blank images), none when it has no
+    /// local feature at all (then every patch embeds to zero and retrieval scores every pair 0).
+    pub fn learn<F: std::borrow::Borrow<Features> + Sync>(
+        images: &[F],
+        k: usize,
+        seed: u64,
+    ) -> Self {
+        let all: Vec<&[f32]> = images
+            .iter()
+            .flat_map(|f| f.borrow().descriptors.chunks_exact(DESC_DIM))
+            .collect();
+        let k = k.min(all.len() / 8);
+        if k == 0 {
+            return Vocabulary {
+                words: Vec::new(),
+                idf: Vec::new(),
+            };
+        }
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-        let mut sample: Vec<&[f32]> = all.clone();
+        let mut sample: Vec<&[f32]> = all;
         sample.shuffle(&mut rng);
-        sample.truncate(60_000);
-        let mut words: Vec<f32> = sample[..k].iter().flat_map(|d| d.iter().copied()).collect();
-        for _ in 0..8 {
-            let assign: Vec<usize> = sample.par_iter().map(|d| nearest(&words, d)).collect();
+        sample.truncate(KMEANS_SAMPLE.max(k));
+        let flat: Vec<f32> = sample.iter().flat_map(|d| d.iter().copied()).collect();
+        let mut words: Vec<f32> = flat[..k * DESC_DIM].to_vec();
+        for _ in 0..KMEANS_ITERS {
+            let assigned = assign(&words, &flat);
             let mut sums = vec![0f32; k * DESC_DIM];
             let mut counts = vec![0usize; k];
-            for (d, &w) in sample.iter().zip(&assign) {
+            for (d, &w) in sample.iter().zip(&assigned) {
                 counts[w] += 1;
                 for (s, v) in sums[w * DESC_DIM..(w + 1) * DESC_DIM]
                     .iter_mut()
@@ -84,6 +146,7 @@ impl Vocabulary {
                     *s += v;
                 }
             }
+            // Empty clusters keep their centre.
             for w in 0..k {
                 if counts[w] > 0 {
                     let c = &mut sums[w * DESC_DIM..(w + 1) * DESC_DIM];
@@ -93,11 +156,17 @@ impl Vocabulary {
             }
         }
         let mut df = vec![0usize; k];
-        for f in images {
-            let mut seen = vec![false; k];
-            for d in f.descriptors.chunks_exact(DESC_DIM) {
-                seen[nearest(&words, d)] = true;
-            }
+        let seen: Vec<Vec<bool>> = images
+            .par_iter()
+            .map(|f| {
+                let mut seen = vec![false; k];
+                for w in assign(&words, &f.borrow().descriptors) {
+                    seen[w] = true;
+                }
+                seen
+            })
+            .collect();
+        for seen in seen {
             for (c, s) in df.iter_mut().zip(seen) {
                 *c += usize::from(s);
             }
@@ -107,7 +176,7 @@ impl Vocabulary {
             .iter()
             .map(|&c| (n / (1.0 + c as f32)).ln().max(0.1))
             .collect();
-        Ok(Vocabulary { words, idf })
+        Vocabulary { words, idf }
     }
 
     /// BLAKE3 of the words and weights: the embedder identity.
@@ -125,24 +194,30 @@ impl Vocabulary {
 pub struct BowEmbedder {
     vocab: Vocabulary,
     features: FeatureConfig,
+    memo: Option<std::sync::Arc<FeatureMemo>>,
 }
 
 impl BowEmbedder {
-    /// Feature settings used at index time: fewer, larger-scale keypoints than verification.
+    /// Feature settings: the verifier's defaults, so that `vop pairs` extracts features once.
     pub fn feature_config() -> FeatureConfig {
-        FeatureConfig {
-            max_side: 640,
-            max_keypoints: 1500,
-            ..FeatureConfig::default()
-        }
+        FeatureConfig::default()
     }
 
-    /// An embedder with a learned vocabulary.
-    pub fn new(vocab: Vocabulary) -> Self {
-        BowEmbedder {
+    /// An embedder with a learned vocabulary; refuses one whose words and weights disagree.
+    pub fn new(vocab: Vocabulary) -> Result<Self> {
+        vocab.check()?;
+        Ok(BowEmbedder {
             vocab,
             features: Self::feature_config(),
-        }
+            memo: None,
+        })
+    }
+
+    /// Takes features from `memo` instead of extracting them where it has them, and puts the
+    /// extracted ones there when it keeps them (see [`FeatureMemo`]).
+    pub fn with_memo(mut self, memo: std::sync::Arc<FeatureMemo>) -> Self {
+        self.memo = Some(memo);
+        self
     }
 
     /// The vocabulary (stored in the index so that appended images use the same words).
@@ -150,17 +225,25 @@ impl BowEmbedder {
         &self.vocab
     }
 
-    /// Embedding of already extracted features of an image of size `w × h`.
+    /// Embedding of already extracted features (`f.width × f.height` pixels, keypoints in those
+    /// pixels).
     pub fn embed_features(&self, f: &Features) -> Embedding {
         let k = self.vocab.len();
-        let (pw, ph) = (f.width as f32 / GRID as f32, f.height as f32 / GRID as f32);
-        let mut patches = vec![0f32; PATCHES * k];
+        let (pw, ph) = (
+            f.width.max(1) as f32 / GRID as f32,
+            f.height.max(1) as f32 / GRID as f32,
+        );
+        // Word histograms first (square roots are taken per word, before folding).
+        let mut hist = vec![0f32; PATCHES * k];
         let mut global = vec![0f32; k];
-        for (kp, d) in f.keypoints.iter().zip(f.descriptors.chunks_exact(DESC_DIM)) {
-            let w = nearest(&self.vocab.words, d);
+        let words = assign(&self.vocab.words, &f.descriptors);
+        for (kp, &w) in f.keypoints.iter().zip(&words) {
             let idf = self.vocab.idf[w];
             global[w] += idf;
             let (gx, gy) = (kp.x / pw - 0.5, kp.y / ph - 0.5);
+            if !(gx.is_finite() && gy.is_finite()) {
+                continue;
+            }
             let (cx, cy) = (gx.round() as i32, gy.round() as i32);
             for r in cy - 1..=cy + 1 {
                 for c in cx - 1..=cx + 1 {
@@ -168,18 +251,31 @@ impl BowEmbedder {
                         continue;
                     }
                     let d2 = (gx - c as f32).powi(2) + (gy - r as f32).powi(2);
-                    let wt = (-d2 / 1.5).exp() * idf;
-                    patches[(r as usize * GRID + c as usize) * k + w] += wt;
+                    hist[(r as usize * GRID + c as usize) * k + w] += (-d2 / 1.5).exp() * idf;
                 }
             }
         }
-        for p in patches.chunks_mut(k) {
-            p.iter_mut().for_each(|v| *v = v.sqrt());
-            l2_normalise(p);
+        let mut patches = vec![0f32; PATCHES * DIM];
+        if k > 0 {
+            for (h, p) in hist.chunks_mut(k).zip(patches.chunks_mut(DIM)) {
+                h.iter_mut().for_each(|v| *v = v.sqrt());
+                l2_normalise(h);
+                fold_into(h, p);
+                l2_normalise(p);
+            }
         }
+        let mut g = vec![0f32; DIM];
         global.iter_mut().for_each(|v| *v = v.sqrt());
-        l2_normalise(&mut global);
-        Embedding { patches, global }
+        fold_into(&global, &mut g);
+        l2_normalise(&mut g);
+        Embedding { patches, global: g }
+    }
+}
+
+/// Adds word histogram `h` into the D folded dimensions `out`.
+fn fold_into(h: &[f32], out: &mut [f32]) {
+    for (w, &v) in h.iter().enumerate() {
+        out[fold(w)] += v;
     }
 }
 
@@ -187,10 +283,11 @@ impl Embedder for BowEmbedder {
     fn id(&self) -> EmbedderId {
         EmbedderId {
             name: "builtin-bow".into(),
-            version: 1,
+            // 2: 1 024 words folded into 256 dimensions, verifier feature settings.
+            version: 2,
             model_hash: Some(self.vocab.hash()),
-            dim: self.vocab.len(),
-            global_dim: self.vocab.len(),
+            dim: DIM,
+            global_dim: DIM,
             layout: Layout::Paper,
         }
     }
@@ -203,5 +300,133 @@ impl Embedder for BowEmbedder {
 
     fn embed_image(&self, rgb: &RgbImage, _input: &Preprocessed) -> Result<Embedding> {
         Ok(self.embed_features(&extract(rgb, &self.features)))
+    }
+
+    fn embed_named(&self, name: &str, rgb: &RgbImage, _input: &Preprocessed) -> Result<Embedding> {
+        let Some(memo) = &self.memo else {
+            return Ok(self.embed_features(&extract(rgb, &self.features)));
+        };
+        let f = memo
+            .fetch(name)
+            .unwrap_or_else(|| std::sync::Arc::new(extract(rgb, &self.features)));
+        if memo.keeps() {
+            memo.put(name, f.clone());
+        }
+        Ok(self.embed_features(&f))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::features::Keypoint;
+    use rand::Rng;
+
+    fn unit_rows(n: usize, rng: &mut impl Rng) -> Vec<f32> {
+        let mut v: Vec<f32> = (0..n * DESC_DIM)
+            .map(|_| rng.random::<f32>() - 0.5)
+            .collect();
+        v.chunks_mut(DESC_DIM).for_each(l2_normalise);
+        v
+    }
+
+    fn features(descs: Vec<f32>, at: &[(f32, f32)]) -> Features {
+        Features {
+            keypoints: at
+                .iter()
+                .map(|&(x, y)| Keypoint {
+                    x,
+                    y,
+                    scale: 2.0,
+                    orientation: 0.0,
+                    response: 1.0,
+                })
+                .collect(),
+            descriptors: descs,
+            width: 1600,
+            height: 1600,
+        }
+    }
+
+    #[test]
+    fn assignment_by_matrix_product_equals_brute_force() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        // 3 words: below nalgebra's small-matrix threshold; 600 rows: a partial last block.
+        for k in [3, 40] {
+            let words = unit_rows(k, &mut rng);
+            let descs = unit_rows(600, &mut rng);
+            let got = assign(&words, &descs);
+            for (d, &g) in descs.chunks(DESC_DIM).zip(&got) {
+                let sims: Vec<f32> = words
+                    .chunks(DESC_DIM)
+                    .map(|w| crate::search::dot(w, d))
+                    .collect();
+                let best = (0..k).max_by(|&a, &b| sims[a].total_cmp(&sims[b])).unwrap();
+                assert!((sims[g] - sims[best]).abs() < 1e-5, "k {k}: {g} vs {best}");
+            }
+        }
+        assert!(assign(&[], &unit_rows(4, &mut rng)).is_empty());
+    }
+
+    #[test]
+    fn folding_spreads_the_words_over_every_dimension() {
+        let mut count = vec![0usize; DIM];
+        for w in 0..DEFAULT_WORDS {
+            count[fold(w)] += 1;
+        }
+        assert!(count.iter().all(|&c| (2..=8).contains(&c)), "{count:?}");
+    }
+
+    #[test]
+    fn vocabulary_shrinks_with_few_features_and_is_empty_without_any() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+        let f = features(unit_rows(80, &mut rng), &[(10.0, 10.0); 80]);
+        let v = Vocabulary::learn(std::slice::from_ref(&f), DEFAULT_WORDS, 0);
+        assert_eq!(v.len(), 10, "80 descriptors → 10 words");
+        assert!(v.check().is_ok());
+        assert_eq!(v, Vocabulary::learn(&[f], DEFAULT_WORDS, 0), "seeded");
+        let blank = features(Vec::new(), &[]);
+        let empty = Vocabulary::learn(std::slice::from_ref(&blank), DEFAULT_WORDS, 0);
+        assert!(empty.is_empty());
+        let e = BowEmbedder::new(empty).unwrap().embed_features(&blank);
+        assert_eq!(e.patches.len(), PATCHES * DIM);
+        assert!(e.patches.iter().chain(&e.global).all(|&x| x == 0.0));
+    }
+
+    #[test]
+    fn inconsistent_vocabulary_is_refused() {
+        let v = Vocabulary {
+            words: vec![0.0; DESC_DIM * 2],
+            idf: vec![1.0; 3],
+        };
+        assert!(BowEmbedder::new(v).is_err());
+        let v = Vocabulary {
+            words: vec![f32::NAN; DESC_DIM],
+            idf: vec![1.0],
+        };
+        assert!(BowEmbedder::new(v).is_err());
+    }
+
+    #[test]
+    fn a_keypoint_describes_its_own_patch_and_its_neighbours_only() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(2);
+        let train = features(unit_rows(400, &mut rng), &[(10.0, 10.0); 400]);
+        let e = BowEmbedder::new(Vocabulary::learn(std::slice::from_ref(&train), 64, 0)).unwrap();
+        // 1600 px / 16 = 100 px per patch: (550, 250) is the centre of patch row 2, column 5.
+        let one = features(train.descriptors[..DESC_DIM].to_vec(), &[(550.0, 250.0)]);
+        let emb = e.embed_features(&one);
+        let norm = |p: usize| crate::search::dot(emb.patch(p, DIM), emb.patch(p, DIM));
+        assert!((norm(2 * GRID + 5) - 1.0).abs() < 1e-5);
+        assert!((norm(GRID + 4) - 1.0).abs() < 1e-5, "3×3 neighbourhood");
+        assert_eq!(norm(4 * GRID + 5), 0.0, "two patches away");
+        // The same word in another image's patch: cosine 1; the global descriptor too.
+        let moved = features(train.descriptors[..DESC_DIM].to_vec(), &[(1250.0, 850.0)]);
+        let other = e.embed_features(&moved);
+        let cos = crate::search::dot(
+            emb.patch(2 * GRID + 5, DIM),
+            other.patch(8 * GRID + 12, DIM),
+        );
+        assert!((cos - 1.0).abs() < 1e-5);
+        assert!((crate::search::dot(&emb.global, &other.global) - 1.0).abs() < 1e-5);
     }
 }

@@ -71,6 +71,16 @@ pub trait Embedder: Send + Sync {
         v.pop()
             .ok_or_else(|| crate::ScoreError::Invalid("embedder returned no embedding".into()))
     }
+    /// [`Embedder::embed_image`] for the image called `name` in the collection; backends that keep
+    /// per-image state between stages (extracted local features) override this.
+    fn embed_named(
+        &self,
+        _name: &str,
+        rgb: &image::RgbImage,
+        input: &Preprocessed,
+    ) -> Result<Embedding> {
+        self.embed_image(rgb, input)
+    }
 }
 
 /// L2-normalises `v` in place; a zero vector stays zero.

@@ -9,7 +9,7 @@ use image::RgbImage;
 use rayon::prelude::*;
 
 /// Detector/descriptor settings.
-#[derive(Debug, Clone, Copy, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct FeatureConfig {
     /// Images are downscaled so that the long side is at most this many pixels. Default 1024.
     pub max_side: u32,
@@ -66,6 +66,64 @@ pub struct Features {
 
 /// Descriptor length.
 pub const DESC_DIM: usize = 128;
+
+/// Features of named images held in memory between two stages, so that an image is not run through
+/// the detector twice: the bag-of-words vocabulary sample → the embedding pass (taken out once
+/// used), and in `vop pairs` the embedding pass → verification (`keep`: every image stays).
+#[derive(Debug, Default)]
+pub struct FeatureMemo {
+    map: std::sync::Mutex<std::collections::HashMap<String, std::sync::Arc<Features>>>,
+    keep: bool,
+}
+
+impl FeatureMemo {
+    /// An empty memo; with `keep`, [`FeatureMemo::fetch`] leaves entries in place and the embedding
+    /// pass adds every image it extracts.
+    pub fn new(keep: bool) -> Self {
+        FeatureMemo {
+            map: Default::default(),
+            keep,
+        }
+    }
+
+    /// Whether entries are kept after use.
+    pub fn keeps(&self) -> bool {
+        self.keep
+    }
+
+    /// Stores the features of `name`.
+    pub fn put(&self, name: &str, f: std::sync::Arc<Features>) {
+        self.lock().insert(name.to_string(), f);
+    }
+
+    /// The features of `name`, removed from the memo unless it keeps them.
+    pub fn fetch(&self, name: &str) -> Option<std::sync::Arc<Features>> {
+        let mut m = self.lock();
+        if self.keep {
+            m.get(name).cloned()
+        } else {
+            m.remove(name)
+        }
+    }
+
+    /// Number of images held.
+    pub fn len(&self) -> usize {
+        self.lock().len()
+    }
+
+    /// True when no image is held.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    fn lock(
+        &self,
+    ) -> std::sync::MutexGuard<'_, std::collections::HashMap<String, std::sync::Arc<Features>>>
+    {
+        // A panic elsewhere cannot leave a half-inserted entry: recover the map.
+        self.map.lock().unwrap_or_else(|e| e.into_inner())
+    }
+}
 const SCALES: usize = 3;
 const SIGMA0: f32 = 1.6;
 

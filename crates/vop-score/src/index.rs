@@ -498,7 +498,7 @@ pub fn embed_images(
                 };
                 let input = preprocess(&img.rgb, layout);
                 let emb = if batch == 1 {
-                    let r = embedder.embed_image(&img.rgb, &input)?;
+                    let r = embedder.embed_named(&e.name, &img.rgb, &input)?;
                     progress(1);
                     Some(r)
                 } else {
