@@ -129,12 +129,14 @@ def evaluate_set(label, src_dirs, seeds, gt_file=None, extra_schemes=True):
     rows.append(ex)
 
     quality = {}
-    vop("index", images, "--out", os.path.join(work, "b.vopi"))
+    # w = bag-of-words (the default embedder), b = gradient histograms, h = colour histogram.
+    vop("index", images, "--out", os.path.join(work, "w.vopi"))
+    vop("index", images, "--out", os.path.join(work, "b.vopi"), "--embedder", "grad")
     vop("index", images, "--out", os.path.join(work, "h.vopi"), "--embedder", "histogram")
-    vop("index", images, "--out", os.path.join(work, "w.vopi"), "--embedder", "bow")
     cands = {}
-    for tag, idx, extra in [("bow paper-soft", "w.vopi", []), ("builtin paper-soft", "b.vopi", []), ("builtin reference", "b.vopi", ["--mode", "reference", "--epsilon-quantile", "0.5"]),
-                            ("builtin global", "b.vopi", ["--method", "global"]), ("histogram", "h.vopi", ["--method", "global"])]:
+    for tag, idx, extra in [("bow paper-soft", "w.vopi", []), ("bow reference", "w.vopi", ["--mode", "reference"]),
+                            ("grad paper-soft", "b.vopi", []), ("bow global", "w.vopi", ["--method", "global"]),
+                            ("histogram", "h.vopi", ["--method", "global"])]:
         c = os.path.join(work, f"cands_{tag.replace(' ', '_')}.txt")
         vop("retrieve", os.path.join(work, idx), "--out", c, "--top-k", 10, "--prefilter", 0, *extra)
         cands[tag] = c
@@ -154,14 +156,14 @@ def evaluate_set(label, src_dirs, seeds, gt_file=None, extra_schemes=True):
         vop("pairs", images, "--out", p, "--report", rep, "--seed", s)
         reports.append(json.load(open(rep)))
         r = run_scheme(base, images, work, f"vop_s{s}", p, covis, gt, seed=s)
-        r["scheme"] = "vop pairs (builder + extra 2)"
+        r["scheme"] = "vop pairs (bow, builder + extra 2)"
         vop_rows.append(r)
     rows.extend(vop_rows)
     for s in range(seeds):
-        p = os.path.join(work, f"vop_bow_pairs_s{s}.txt")
-        vop("pairs", images, "--out", p, "--seed", s, "--embedder", "bow")
-        r = run_scheme(base, images, work, f"vop_bow_s{s}", p, covis, gt, seed=s)
-        r["scheme"] = "vop pairs --embedder bow"
+        p = os.path.join(work, f"vop_grad_pairs_s{s}.txt")
+        vop("pairs", images, "--out", p, "--seed", s, "--embedder", "grad")
+        r = run_scheme(base, images, work, f"vop_grad_s{s}", p, covis, gt, seed=s)
+        r["scheme"] = "vop pairs --embedder grad"
         rows.append(r)
     # Equal pair budget: k candidates per image give ≤ k·n unordered pairs ≈ vop's count.
     budget = max(1, round(sum(r["pairs"] for r in vop_rows) / len(vop_rows) / n))
@@ -171,11 +173,11 @@ def evaluate_set(label, src_dirs, seeds, gt_file=None, extra_schemes=True):
         return [(q, d) for q, ds in ranked.items() for d in ds[:k]]
 
     if extra_schemes:
-        for tag, k in [("builtin paper-soft", 5), ("builtin paper-soft", 10), ("builtin reference", 5), ("builtin global", budget), ("histogram", budget)]:
+        for tag, k in [("bow paper-soft", 5), ("bow paper-soft", 10), ("bow reference", 5), ("bow global", budget), ("histogram", budget)]:
             p = os.path.join(work, f"pairs_{tag.replace(' ', '_')}_{k}.txt")
             write_pairs(p, retrieve_pairs(tag, k))
             r = run_scheme(base, images, work, f"{tag}_{k}".replace(" ", "_"), p, covis, gt)
-            r["scheme"] = f"vop retrieve {tag.replace('builtin ', '')} top-{k}" if "builtin" in tag and "global" not in tag else f"{tag} top-{k}"
+            r["scheme"] = f"vop retrieve {tag} top-{k}" if "global" not in tag and tag != "histogram" else f"{tag} top-{k}"
             rows.append(r)
         for s in range(seeds):
             rng = random.Random(100 + s)

@@ -13,7 +13,7 @@ use vop_graph::builder::{build, BuilderConfig};
 use vop_graph::essential::EssentialEstimator;
 use vop_graph::geometry::sampson_sq;
 use vop_graph::ransac::{ransac, FundamentalEstimator, RansacConfig};
-use vop_graph::verify::ReplayVerifier;
+use vop_graph::verify::{pair_seed, ReplayVerifier};
 use vop_score::candidates::{Candidate, CandidateList};
 use vop_score::embed::{l2_normalise, Embedder, EmbedderId, Embedding};
 use vop_score::index::{Index, IndexedImage};
@@ -85,16 +85,20 @@ fn synthetic_images(n: usize) -> Vec<IndexedImage> {
 
 /// `n` pixel matches between two calibrated views of random 3D points, a fraction `inliers` of
 /// them true (±0.5 px noise), the rest uniform; returns (points a, points b, K).
-fn calibrated_matches(
-    n: usize,
-    inliers: f64,
-    seed: u64,
-) -> (Vec<[f64; 2]>, Vec<[f64; 2]>, nalgebra::Matrix3<f64>) {
+/// Points in image a, in image b, the shared calibration, and which matches are true.
+type SyntheticMatches = (
+    Vec<[f64; 2]>,
+    Vec<[f64; 2]>,
+    nalgebra::Matrix3<f64>,
+    Vec<bool>,
+);
+
+fn calibrated_matches(n: usize, inliers: f64, seed: u64) -> SyntheticMatches {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
     let k = nalgebra::Matrix3::new(900.0, 0.0, 500.0, 0.0, 900.0, 375.0, 0.0, 0.0, 1.0);
     let r = nalgebra::Rotation3::from_euler_angles(0.04, -0.18, 0.02);
     let t = nalgebra::Vector3::new(-1.0, 0.05, 0.15);
-    let (mut a, mut b) = (Vec::new(), Vec::new());
+    let (mut a, mut b, mut truth) = (Vec::new(), Vec::new(), Vec::new());
     while a.len() < n {
         let p = nalgebra::Vector3::new(
             rng.random_range(-3.0..3.0),
@@ -108,13 +112,119 @@ fn calibrated_matches(
         let mut noise = || rng.random_range(-0.5..0.5);
         a.push([pa[0] / pa[2] + noise(), pa[1] / pa[2] + noise()]);
         let is_in = (a.len() as f64 - 1.0) % 10.0 < inliers * 10.0;
+        truth.push(is_in);
         b.push(if is_in {
             [pb[0] / pb[2] + noise(), pb[1] / pb[2] + noise()]
         } else {
             [rng.random_range(0.0..1000.0), rng.random_range(0.0..750.0)]
         });
     }
-    (a, b, k)
+    (a, b, k, truth)
+}
+
+/// The same matches sorted best first by a modelled ratio-test value: uniform in [0, 1) for
+/// inliers, in [0.07, 1.07) for outliers, so that the best tenth of the matches holds 1.5× the
+/// overall inlier share — what the real pairs below show (84 % against 55 %).
+fn modelled_order(
+    a: &[[f64; 2]],
+    b: &[[f64; 2]],
+    truth: &[bool],
+    seed: u64,
+) -> (Vec<[f64; 2]>, Vec<[f64; 2]>) {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let mut keyed: Vec<(f64, usize)> = (0..a.len())
+        .map(|i| {
+            (
+                rng.random_range(0.0..1.0) + if truth[i] { 0.0 } else { 0.07 },
+                i,
+            )
+        })
+        .collect();
+    keyed.sort_by(|x, y| x.0.total_cmp(&y.0));
+    (
+        keyed.iter().map(|&(_, i)| a[i]).collect(),
+        keyed.iter().map(|&(_, i)| b[i]).collect(),
+    )
+}
+
+/// RANSAC on the tentative matches of every pair of real photos, uniform vs PROSAC sampling
+/// (F, 7-point, SPRT, matches sorted by ratio as the verifier does).
+fn real_pair_ransac(md: &mut String, feats: &[vop_graph::features::Features]) -> Result<()> {
+    let mcfg = vop_graph::matching::MatchConfig::default();
+    let uniform = RansacConfig {
+        prosac: false,
+        ..Default::default()
+    };
+    let prosac = RansacConfig::default();
+    let (mut pairs, mut tentative, mut ms_u, mut ms_p, mut agree) = (0, 0, 0.0, 0.0, 0);
+    let (mut in_u, mut in_p, mut it_u, mut it_p) = (0, 0, 0, 0);
+    let (mut top_share, mut all_share, mut shares) = (0.0, 0.0, 0);
+    for i in 0..feats.len() {
+        for j in i + 1..feats.len() {
+            let mut m = vop_graph::matching::match_descriptors(
+                &feats[i].descriptors,
+                &feats[j].descriptors,
+                &mcfg,
+            );
+            m.sort_by(|x, y| x.2.total_cmp(&y.2).then(x.0.cmp(&y.0)));
+            let pt = |f: &vop_graph::features::Features, k: u32| {
+                let kp = f.keypoints[k as usize];
+                [f64::from(kp.x), f64::from(kp.y)]
+            };
+            let a: Vec<_> = m.iter().map(|&(x, _, _)| pt(&feats[i], x)).collect();
+            let b: Vec<_> = m.iter().map(|&(_, y, _)| pt(&feats[j], y)).collect();
+            let est = FundamentalEstimator { a: &a, b: &b };
+            let t = Instant::now();
+            let cu = ransac(&est, &uniform, pair_seed(0, i, j));
+            ms_u += ms(t);
+            let t = Instant::now();
+            let cp = ransac(&est, &prosac, pair_seed(0, i, j));
+            ms_p += ms(t);
+            let (nu, np) = (
+                cu.as_ref().map_or(0, |c| c.inliers.len()),
+                cp.as_ref().map_or(0, |c| c.inliers.len()),
+            );
+            pairs += 1;
+            tentative += m.len();
+            in_u += nu;
+            in_p += np;
+            it_u += cu.as_ref().map_or(0, |c| c.iterations);
+            it_p += cp.as_ref().map_or(0, |c| c.iterations);
+            agree += usize::from((nu > 15) == (np > 15));
+            if let Some(c) = cu.filter(|_| nu > 15) {
+                let top = m.len().div_ceil(10);
+                top_share += c.inliers.iter().filter(|&&x| x < top).count() as f64 / top as f64;
+                all_share += nu as f64 / m.len() as f64;
+                shares += 1;
+            }
+        }
+    }
+    if pairs == 0 {
+        return Ok(());
+    }
+    let p = pairs as f64;
+    writeln!(md, "RANSAC on the real tentative matches of all {pairs} pairs of these photos (F, 7-point, SPRT; matches sorted by ratio): {:.0} tentative matches per pair; on the {shares} pairs with more than 15 inliers the best tenth of the matches by ratio holds {:.0} % inliers against {:.0} % over all matches.\n", tentative as f64 / p, 100.0 * top_share / shares.max(1) as f64, 100.0 * all_share / shares.max(1) as f64)?;
+    writeln!(md, "| sampling | ms per pair | iterations | inliers per pair | accept (> 15) decisions equal to uniform |\n|---|---|---|---|---|")?;
+    writeln!(
+        md,
+        "| uniform | {:.2} | {:.0} | {:.1} | – |",
+        ms_u / p,
+        it_u as f64 / p,
+        in_u as f64 / p
+    )?;
+    writeln!(
+        md,
+        "| PROSAC (default) | {:.2} | {:.0} | {:.1} | {agree} of {pairs} |\n",
+        ms_p / p,
+        it_p as f64 / p,
+        in_p as f64 / p
+    )?;
+    writeln!(
+        md,
+        "PROSAC is {:.1}× faster per pair on these real matches.\n",
+        ms_u / ms_p.max(1e-9)
+    )?;
+    Ok(())
 }
 
 fn ms(t: Instant) -> f64 {
@@ -373,24 +483,40 @@ pub fn run(c: &BenchCmd, _g: &GlobalArgs) -> Result<()> {
     }
 
     // 4. RANSAC: 2000 tentative matches, 30 % inliers, from a calibrated two-camera scene.
-    let (a, b, k) = calibrated_matches(2000, 0.3, 5);
-    let f_est = FundamentalEstimator { a: &a, b: &b };
-    let e_est = EssentialEstimator::new(&a, &b, &k, &k).context("calibration not invertible")?;
+    let (a, b, k, truth) = calibrated_matches(2000, 0.3, 5);
+    let (sa, sb) = modelled_order(&a, &b, &truth, 5);
     writeln!(md, "\n### Verification\n")?;
-    writeln!(md, "RANSAC on 2000 matches with 30 % inliers (600 true), calibrated synthetic scene, 1.5 px Sampson threshold, cap 10 000, 5 seeds:\n")?;
-    writeln!(md, "| estimator | ms per pair | iterations | residuals evaluated | inliers found | vs 7-point without SPRT |")?;
-    writeln!(md, "|---|---|---|---|---|---|")?;
+    writeln!(md, "RANSAC on 2000 matches with 30 % inliers (600 true), calibrated synthetic scene, 1.5 px Sampson threshold, cap 10 000, confidence 0.999, 5 seeds. *Order*: the order of the matches that PROSAC samples from — `none` = generation order (inliers evenly spread: no quality information, PROSAC's worst case), `modelled` = sorted by a modelled ratio-test value (see `modelled_order` in bench.rs; real pairs are measured below):\n")?;
+    writeln!(md, "| estimator | sampling | order | ms per pair | iterations | residuals evaluated | inliers found | vs baseline |")?;
+    writeln!(md, "|---|---|---|---|---|---|---|---|")?;
     let plain = RansacConfig {
         sprt: false,
+        prosac: false,
         ..Default::default()
     };
-    let sprt = RansacConfig::default();
+    let sprt = RansacConfig {
+        prosac: false,
+        ..Default::default()
+    };
+    let prosac = RansacConfig::default();
     let mut base_ms = None;
-    for (label, cfg, calibrated) in [
-        ("F, 7-point, no SPRT (baseline)", plain, false),
-        ("F, 7-point, SPRT (default without focal)", sprt, false),
-        ("E, 5-point, SPRT (default with focal)", sprt, true),
+    for (label, cfg, calibrated, modelled) in [
+        ("F, 7-point, no SPRT (baseline)", plain, false, false),
+        ("F, 7-point, SPRT", sprt, false, false),
+        ("F, 7-point, SPRT", prosac, false, false),
+        (
+            "F, 7-point, SPRT (default without focal)",
+            prosac,
+            false,
+            true,
+        ),
+        ("E, 5-point, SPRT", sprt, true, false),
+        ("E, 5-point, SPRT (default with focal)", prosac, true, true),
     ] {
+        let (pa, pb) = if modelled { (&sa, &sb) } else { (&a, &b) };
+        let f_est = FundamentalEstimator { a: pa, b: pb };
+        let e_est =
+            EssentialEstimator::new(pa, pb, &k, &k).context("calibration not invertible")?;
         let runs: u64 = 5;
         let (mut iters, mut evals, mut found) = (0, 0, 0);
         let t = Instant::now();
@@ -409,9 +535,17 @@ pub fn run(c: &BenchCmd, _g: &GlobalArgs) -> Result<()> {
         let per = ms(t) / runs as f64;
         let base = *base_ms.get_or_insert(per);
         let n = runs as usize;
+        let sampling = if cfg.prosac { "PROSAC" } else { "uniform" };
+        let order = if !cfg.prosac {
+            "–"
+        } else if modelled {
+            "modelled"
+        } else {
+            "none"
+        };
         writeln!(
             md,
-            "| {label} | {per:.1} | {} | {} | {} | {:.1}× faster |",
+            "| {label} | {sampling} | {order} | {per:.2} | {} | {} | {} | {:.1}× faster |",
             iters / n,
             evals / n,
             found / n,
@@ -483,13 +617,15 @@ pub fn run(c: &BenchCmd, _g: &GlobalArgs) -> Result<()> {
         let emb_ms = ms(t) / imgs.len() as f64;
         let t = Instant::now();
         let cfgf = vop_graph::features::FeatureConfig::default();
-        let mut nkp = 0;
-        for i in &imgs {
-            nkp += vop_graph::features::extract(&i.rgb, &cfgf).keypoints.len();
-        }
+        let feats: Vec<_> = imgs
+            .iter()
+            .map(|i| vop_graph::features::extract(&i.rgb, &cfgf))
+            .collect();
+        let nkp: usize = feats.iter().map(|f| f.keypoints.len()).sum();
         let feat_ms = ms(t) / imgs.len() as f64;
         writeln!(md, "Real photos ({}, first {} images, {}×{} px): preprocessing {pre_ms:.1} ms, built-in embedding {emb_ms:.2} ms per image ({:.0} images/s on {threads} threads excluding decode); feature extraction {feat_ms:.0} ms per image, {} keypoints on average (pycolmap SIFT: ≈ 1200 ms per 1024-px image on this machine, from ../shared/docs/dependencies.md).\n",
             dir.display(), imgs.len(), imgs[0].rgb.width(), imgs[0].rgb.height(), 1e3 / (pre_ms + emb_ms), nkp / imgs.len())?;
+        real_pair_ransac(&mut md, &feats)?;
     }
 
     #[cfg(feature = "onnx")]

@@ -204,6 +204,10 @@ pub struct GraphArgs {
     /// Turn off SPRT early rejection of RANSAC hypotheses (slower; the plain RANSAC of the paper).
     #[arg(long)]
     pub no_sprt: bool,
+    /// Sample RANSAC hypotheses uniformly instead of PROSAC's best-ratio-first schedule (slower:
+    /// 2.5× on real pairs, docs/benchmarks.md).
+    #[arg(long)]
+    pub no_prosac: bool,
     /// Keep the built-in verifier's features in this folder and reuse them on later runs (keyed by
     /// image content and feature settings; results are identical with and without it).
     #[arg(long)]

@@ -429,6 +429,7 @@ fn run_graph(
     let mut vcfg = VerifyConfig::default();
     vcfg.ransac.threshold_px = a.ransac_threshold;
     vcfg.ransac.sprt = !a.no_sprt;
+    vcfg.ransac.prosac = !a.no_prosac;
     vcfg.essential = !a.uncalibrated;
     vcfg.features.max_keypoints = a.max_keypoints;
     vcfg.features.upsample = a.upsample;

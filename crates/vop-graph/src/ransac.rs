@@ -59,6 +59,11 @@ pub struct RansacConfig {
     /// purpose: a pair with 15 inliers among 1 000 matches must not be rejected. Default 0.02.
     #[serde(default = "default_eps")]
     pub sprt_initial_inlier_ratio: f64,
+    /// PROSAC sampling (Chum & Matas, CVPR 2005): the data points are given best first (the
+    /// verifier sorts matches by their ratio-test value) and samples are drawn from a growing
+    /// top subset instead of from all points. Default on. Off: uniform sampling.
+    #[serde(default = "default_true")]
+    pub prosac: bool,
 }
 
 fn default_true() -> bool {
@@ -77,6 +82,7 @@ impl Default for RansacConfig {
             lo_steps: 3,
             sprt: true,
             sprt_initial_inlier_ratio: default_eps(),
+            prosac: true,
         }
     }
 }
@@ -145,6 +151,84 @@ impl Sprt {
     }
 }
 
+/// PROSAC's sampling schedule: after `t` samples the hypothesis set is the top `size` points,
+/// grown so that sample `t` is distributed as the `t`-th of `T_N` uniform samples would be if the
+/// points were drawn best first (PROSAC paper, eqs. 3–4). Each sample of the phase with set size
+/// `n` holds point `n − 1` and `m − 1` points of the top `n − 1`; once `size` is every point,
+/// sampling is uniform.
+struct Prosac {
+    m: usize,
+    n_all: usize,
+    size: usize,
+    t_n: f64,
+    t_n_prime: usize,
+    /// `grew_at[n]`: the iteration at which the set first exceeded `n` points (`usize::MAX` while
+    /// it has not), so the samples drawn entirely from the top `n` can be counted.
+    grew_at: Vec<usize>,
+}
+
+/// Least-squares re-fits of the final model (each stops when the support stops growing).
+const FINAL_LO_STEPS: usize = 10;
+
+/// PROSAC stops no earlier than this: on real pairs the best-ranked matches can cluster on one
+/// textured region, whose model is maximal among them yet poor elsewhere (measured on the fixture
+/// pairs: with no minimum, 2 of 28 accept decisions differed from uniform sampling's; with 100, 1).
+const PROSAC_MIN_SAMPLES: usize = 50;
+
+/// Samples after which PROSAC's schedule equals uniform sampling (the paper's T_N).
+const PROSAC_T_N: f64 = 200_000.0;
+
+impl Prosac {
+    fn new(m: usize, n_all: usize) -> Self {
+        // T_m = T_N · Π_{i<m} (m − i) / (N − i).
+        let t_n = (0..m).fold(PROSAC_T_N, |t, i| t * (m - i) as f64 / (n_all - i) as f64);
+        Prosac {
+            m,
+            n_all,
+            size: m,
+            t_n,
+            t_n_prime: 1,
+            grew_at: vec![usize::MAX; n_all + 1],
+        }
+    }
+
+    /// Draws sample number `t` (1-based) into `out` (`m` distinct point indices).
+    fn sample(&mut self, t: usize, out: &mut [usize], rng: &mut impl Rng) {
+        while t > self.t_n_prime && self.size < self.n_all {
+            self.grew_at[self.size] = t;
+            self.size += 1;
+            let next = self.t_n * self.size as f64 / (self.size - self.m) as f64;
+            self.t_n_prime += ((next - self.t_n).ceil() as usize).max(1);
+            self.t_n = next;
+        }
+        // Within the phase of set size n: point n − 1 plus m − 1 of the top n − 1; after the last
+        // phase: m of all points.
+        let (top, draw) = if t <= self.t_n_prime {
+            out[self.m - 1] = self.size - 1;
+            (self.size - 1, self.m - 1)
+        } else {
+            (self.size, self.m)
+        };
+        // Rejection sampling of distinct indices: m ≤ 8 and top ≥ draw.
+        let mut s = 0;
+        while s < draw {
+            let j = rng.random_range(0..top);
+            if !out[..s].contains(&j) {
+                out[s] = j;
+                s += 1;
+            }
+        }
+    }
+
+    /// Samples drawn so far whose points all lie in the top `n`.
+    fn samples_within(&self, n: usize, t: usize) -> usize {
+        match self.grew_at.get(n) {
+            Some(&g) if g != usize::MAX => g - 1,
+            _ => t,
+        }
+    }
+}
+
 /// Result of scoring one hypothesis.
 enum Score {
     /// Evaluated on every point: the inlier count.
@@ -190,7 +274,44 @@ fn score<E: Estimator>(
     Score::Full(inl)
 }
 
+/// PROSAC's stopping rule for a model with `inliers` (ascending indices, points best first): for
+/// each top-`m` subset where the support is non-random (more inliers than a bad model that fits
+/// each point with probability `delta` would get with probability 1 %, normal approximation of the
+/// binomial), the number of samples from that subset after which a better model would have been
+/// found with the configured confidence (maximality). RANSAC may stop when any is reached.
+fn prosac_stops(
+    inliers: &[usize],
+    n: usize,
+    k: usize,
+    delta: f64,
+    survive: f64,
+    cfg: &RansacConfig,
+) -> Vec<(usize, usize)> {
+    let beta = delta.clamp(1e-3, 0.5);
+    let step = (n / 200).max(1);
+    let mut out = Vec::new();
+    let mut count = 0;
+    let mut next = inliers.iter().peekable();
+    for m in 1..=n {
+        while next.next_if(|&&i| i < m).is_some() {
+            count += 1;
+        }
+        if m <= k || (m % step != 0 && m != n) {
+            continue;
+        }
+        let extra = (m - k) as f64;
+        let random_max = k as f64 + beta * extra + 2.33 * (beta * (1.0 - beta) * extra).sqrt();
+        if (count as f64) <= random_max {
+            continue;
+        }
+        let p = (count as f64 / m as f64).powi(k as i32) * survive;
+        out.push((m, needed_iterations(p, cfg.confidence, cfg.max_iterations)));
+    }
+    out
+}
+
 /// Runs RANSAC with `seed`; `None` when no model with at least `MIN_SAMPLES` inliers exists.
+/// With PROSAC (the default) the points must be ordered best first.
 pub fn ransac<E: Estimator>(est: &E, cfg: &RansacConfig, seed: u64) -> Option<Consensus<E::Model>> {
     let n = est.len();
     let k = E::MIN_SAMPLES;
@@ -212,14 +333,33 @@ pub fn ransac<E: Estimator>(est: &E, cfg: &RansacConfig, seed: u64) -> Option<Co
     let mut needed = cfg.max_iterations;
     let (mut it, mut rejected, mut evaluated) = (0, 0, 0);
     let mut models = Vec::new();
+    let mut prosac = cfg.prosac.then(|| Prosac::new(k, n));
+    // PROSAC stopping points of the best model: (n, samples from the top n that suffice).
+    let mut stops: Vec<(usize, usize)> = Vec::new();
+    let mut sample = vec![0usize; k];
     while it < needed {
+        if let Some(p) = &prosac {
+            if it >= PROSAC_MIN_SAMPLES
+                && stops
+                    .iter()
+                    .any(|&(m, need)| p.samples_within(m, it) >= need)
+            {
+                break;
+            }
+        }
         it += 1;
-        for s in 0..k {
-            let j = rng.random_range(s..n);
-            pool.swap(s, j);
+        match prosac.as_mut() {
+            Some(p) => p.sample(it, &mut sample, &mut rng),
+            None => {
+                for s in 0..k {
+                    let j = rng.random_range(s..n);
+                    pool.swap(s, j);
+                }
+                sample.copy_from_slice(&pool[..k]);
+            }
         }
         models.clear();
-        est.fit_minimal(&pool[..k], &mut models);
+        est.fit_minimal(&sample, &mut models);
         for m in models.drain(..) {
             let best_n = best.as_ref().map_or(k - 1, |b| b.1.len());
             let inl = match score(
@@ -272,7 +412,34 @@ pub fn ransac<E: Estimator>(est: &E, cfg: &RansacConfig, seed: u64) -> Option<Co
                 cfg.confidence,
                 cfg.max_iterations,
             );
+            if prosac.is_some() {
+                stops = prosac_stops(&bi, n, k, sprt.delta, survive, cfg);
+            }
             best = Some((bm, bi));
+        }
+    }
+    // Final polish: PROSAC may stop as soon as its best model is maximal on a top subset; re-fit
+    // on the whole support while that grows it.
+    if let Some((bm, bi)) = best.as_mut() {
+        for step in 0..FINAL_LO_STEPS {
+            // First re-fit on the support at twice the threshold: pulls a slightly wrong model
+            // out of the local optimum that its own inliers define.
+            let wide;
+            let fit_on: &[usize] = if step == 0 {
+                wide = inliers_of(est, bm, 4.0 * thr2);
+                evaluated += n;
+                &wide
+            } else {
+                bi
+            };
+            let Some(m2) = est.fit(fit_on) else { break };
+            let i2 = inliers_of(est, &m2, thr2);
+            evaluated += n;
+            if i2.len() <= bi.len() {
+                break;
+            }
+            *bm = m2;
+            *bi = i2;
         }
     }
     best.map(|(model, inliers)| Consensus {
@@ -368,6 +535,108 @@ mod tests {
         (a, b, truth)
     }
 
+    /// The benchmark's case: 2 000 matches, 30 % inliers, ordered by a quality score that favours
+    /// inliers (as the ratio test does on real photos) — or not at all.
+    fn ordered_scene(seed: u64, informative: bool) -> (Vec<[f64; 2]>, Vec<[f64; 2]>, Vec<bool>) {
+        let (a, b, truth) = scene(seed, 2000, 0.7, 0.3, false);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed + 99);
+        let mut keyed: Vec<(f64, usize)> = (0..a.len())
+            .map(|i| {
+                let q: f64 = rng.random_range(0.0..1.0);
+                (if informative && !truth[i] { q + 0.5 } else { q }, i)
+            })
+            .collect();
+        keyed.sort_by(|x, y| x.0.total_cmp(&y.0));
+        let pick = |v: &[[f64; 2]]| keyed.iter().map(|&(_, i)| v[i]).collect::<Vec<_>>();
+        (
+            pick(&a),
+            pick(&b),
+            keyed.iter().map(|&(_, i)| truth[i]).collect(),
+        )
+    }
+
+    #[test]
+    fn prosac_schedule_starts_with_the_best_points_and_grows_to_all() {
+        let (m, n) = (7, 300);
+        let mut p = Prosac::new(m, n);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+        let mut out = vec![0; m];
+        p.sample(1, &mut out, &mut rng);
+        let mut first = out.clone();
+        first.sort();
+        assert_eq!(
+            first,
+            (0..m).collect::<Vec<_>>(),
+            "first sample = the top m"
+        );
+        let mut last_size = p.size;
+        for t in 2..300_000 {
+            p.sample(t, &mut out, &mut rng);
+            assert!(p.size >= last_size && p.size <= n);
+            last_size = p.size;
+            let mut d = out.clone();
+            d.sort();
+            d.dedup();
+            assert_eq!(d.len(), m, "distinct points");
+            assert!(out.iter().all(|&i| i < p.size), "within the hypothesis set");
+            if t <= p.t_n_prime {
+                assert!(
+                    out.contains(&(p.size - 1)),
+                    "the phase's new point is in its samples"
+                );
+            }
+        }
+        assert_eq!(p.size, n, "uniform once T_N samples are drawn");
+        // Samples entirely within the top 20 points: those drawn before the set grew past 20.
+        assert_eq!(p.samples_within(20, 300_000), p.grew_at[20] - 1);
+        assert_eq!(p.samples_within(n, 300_000), 300_000);
+    }
+
+    #[test]
+    fn prosac_needs_far_fewer_samples_when_the_order_is_informative() {
+        for seed in 0..3 {
+            let (a, b, truth) = ordered_scene(seed, true);
+            let est = FundamentalEstimator { a: &a, b: &b };
+            let uniform = RansacConfig {
+                prosac: false,
+                ..RansacConfig::default()
+            };
+            let cu = ransac(&est, &uniform, seed).unwrap();
+            let cp = ransac(&est, &RansacConfig::default(), seed).unwrap();
+            let true_in = truth.iter().filter(|&&t| t).count();
+            // At 30 % inliers a 7-point sample is clean with probability 2·10⁻⁴: uniform sampling
+            // sees about two clean samples in its 10 000, PROSAC many among the top matches.
+            let found =
+                |c: &Consensus<Fundamental>| c.inliers.iter().filter(|&&i| truth[i]).count();
+            assert!(
+                found(&cp) as f64 >= 0.95 * true_in as f64,
+                "seed {seed}: PROSAC {}/{true_in} after {} samples",
+                found(&cp),
+                cp.iterations
+            );
+            assert!(
+                found(&cp) + 5 >= found(&cu),
+                "seed {seed}: uniform found more"
+            );
+            assert!(
+                cp.iterations * 10 < cu.iterations,
+                "seed {seed}: PROSAC {} vs uniform {} samples",
+                cp.iterations,
+                cu.iterations
+            );
+        }
+        // Uninformative order: PROSAC is no worse at finding the model.
+        let (a, b, truth) = ordered_scene(7, false);
+        let c = ransac(
+            &FundamentalEstimator { a: &a, b: &b },
+            &RansacConfig::default(),
+            7,
+        )
+        .unwrap();
+        let found = c.inliers.iter().filter(|&&i| truth[i]).count();
+        assert!(found as f64 >= 0.95 * truth.iter().filter(|&&t| t).count() as f64);
+    }
+
     #[test]
     fn recovers_f_with_half_outliers() {
         for seed in 0..5 {
@@ -419,16 +688,17 @@ mod tests {
             );
             // 5-point samples: far fewer iterations than the 7-point F needs at this ratio
             // (0.999 confidence at 50 %: ~220 vs ~880).
-            let f = ransac(
-                &FundamentalEstimator { a: &a, b: &b },
-                &RansacConfig::default(),
-                seed,
-            )
-            .unwrap();
+            // Uniform sampling for the iteration counts (PROSAC's depend on the order).
+            let uniform = RansacConfig {
+                prosac: false,
+                ..Default::default()
+            };
+            let cu = ransac(&est, &uniform, seed).unwrap();
+            let f = ransac(&FundamentalEstimator { a: &a, b: &b }, &uniform, seed).unwrap();
             assert!(
-                c.iterations * 3 < f.iterations,
+                cu.iterations * 3 < f.iterations,
                 "seed {seed}: {} vs {} iterations",
-                c.iterations,
+                cu.iterations,
                 f.iterations
             );
             // SPRT drops bad hypotheses early; without it every hypothesis sees every point.
@@ -449,6 +719,8 @@ mod tests {
         let est = FundamentalEstimator { a: &a, b: &b };
         let cfg = RansacConfig {
             max_iterations: 500,
+            // Uniform sampling: on pure outliers PROSAC keeps re-using its top points.
+            prosac: false,
             ..Default::default()
         };
         let c = ransac(&est, &cfg, 1).unwrap();

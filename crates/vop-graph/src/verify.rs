@@ -110,7 +110,11 @@ pub fn verify_features(
     cfg: &VerifyConfig,
     seed: u64,
 ) -> Verification {
-    let m = match_descriptors(&fa.descriptors, &fb.descriptors, &cfg.matching);
+    let mut m = match_descriptors(&fa.descriptors, &fb.descriptors, &cfg.matching);
+    if cfg.ransac.prosac {
+        // PROSAC samples best first: most distinctive (lowest ratio) matches first.
+        m.sort_by(|x, y| x.2.total_cmp(&y.2).then(x.0.cmp(&y.0)));
+    }
     let pa: Vec<[f64; 2]> = m
         .iter()
         .map(|&(i, _, _)| {
@@ -148,6 +152,7 @@ pub fn verify_features(
         return v;
     };
     v.inlier_matches = c.inliers.iter().map(|&k| [m[k].0, m[k].1]).collect();
+    v.inlier_matches.sort_unstable();
     v.inliers = v.inlier_matches.len();
     v.f = Some(row_major(&c.model));
     v.config = config_type::UNCALIBRATED;
