@@ -1,10 +1,13 @@
 //! Ranking on real fixture photos: a photo's own horizontally shifted crop ranks first, a photo of
-//! another scene ranks last, for the default embedder and both voting conventions.
+//! another scene ranks last, for both built-in embedders and every voting mode.
 
 use image::imageops;
 use std::path::Path;
+use std::sync::Arc;
+use vop_score::bow::{BowEmbedder, Vocabulary, DEFAULT_WORDS};
 use vop_score::builtin::BuiltinEmbedder;
 use vop_score::embed::Embedder;
+use vop_score::features::{extract, FeatureMemo};
 use vop_score::index::{Index, IndexedImage};
 use vop_score::preprocess::preprocess;
 use vop_score::retrieve::{rank_query, RetrieveConfig};
@@ -17,14 +20,13 @@ fn load(p: &Path) -> image::RgbImage {
         .rgb
 }
 
-#[test]
-fn shifted_crop_ranks_first_and_other_scene_last() {
+/// Query, its 15 % shifted crop, three photos COLMAP verifies with it (≥ 200 inliers), and a photo
+/// of another scene (last).
+fn photos() -> Vec<image::RgbImage> {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../fixtures");
     let sc = root.join("sacre_coeur");
-    // Query and three photos that COLMAP's exhaustive matching verifies with it (≥ 200 inliers).
     let query = load(&sc.join("93341989_396310999.jpg"));
     let (w, h) = query.dimensions();
-    // 15 % horizontal shift: the crop keeps 85 % of the view.
     let crop = imageops::crop_imm(&query, w * 15 / 100, 0, w * 85 / 100, h).to_image();
     let mut imgs = vec![query, crop];
     imgs.extend(
@@ -37,14 +39,17 @@ fn shifted_crop_ranks_first_and_other_scene_last() {
         .map(|n| load(&sc.join(n))),
     );
     imgs.push(load(&root.join("fountain/0005.jpg")));
-    let e = BuiltinEmbedder;
+    imgs
+}
+
+fn check_ranking(e: &dyn Embedder, imgs: &[image::RgbImage], quantile: f32, tfidf: bool) {
     let id = e.id();
     let embs: Vec<_> = imgs
         .iter()
-        .map(|i| {
-            e.embed_batch(&[preprocess(i, id.layout)])
+        .enumerate()
+        .map(|(i, img)| {
+            e.embed_named(&format!("i{i}"), img, &preprocess(img, id.layout))
                 .unwrap()
-                .remove(0)
         })
         .collect();
     let meta = (0..imgs.len())
@@ -55,29 +60,56 @@ fn shifted_crop_ranks_first_and_other_scene_last() {
             focal_px: None,
         })
         .collect();
-    let index = Index::from_embeddings(id, meta, &embs).unwrap();
+    let index = Index::from_embeddings(id.clone(), meta, &embs).unwrap();
     for mode in VoteMode::ALL {
         let cfg = RetrieveConfig {
             mode,
             prefilter: 0,
+            tfidf,
             ..Default::default()
         };
-        let tau = vop_score::retrieve::estimate_epsilon(
-            &index,
-            mode,
-            if mode.is_reference() { 0.5 } else { 0.9 },
-            1,
-        );
+        let q = if mode.is_reference() && id.name == "builtin-grad" {
+            0.5
+        } else {
+            quantile
+        };
+        let tau = vop_score::retrieve::estimate_epsilon(&index, mode, q, 1);
         let ranked = rank_query(&index, &BruteForce::new(&index), 0, &cfg, tau, &|_| true);
         let order: Vec<usize> = ranked.iter().map(|r| r.0).collect();
         assert_eq!(
             order[0], 1,
-            "{mode:?}: the shifted crop ranks first: {ranked:?}"
+            "{} {mode:?}: the shifted crop ranks first: {ranked:?}",
+            id.name
         );
         assert_eq!(
             *order.last().unwrap(),
             5,
-            "{mode:?}: the other scene ranks last: {ranked:?}"
+            "{} {mode:?}: the other scene ranks last: {ranked:?}",
+            id.name
         );
     }
+}
+
+#[test]
+fn shifted_crop_ranks_first_and_other_scene_last() {
+    check_ranking(&BuiltinEmbedder, &photos(), 0.9, true);
+}
+
+#[test]
+fn bag_of_words_ranks_the_shifted_crop_first_and_the_other_scene_last() {
+    let imgs = photos();
+    // The vocabulary is learned from these photos' own features, as `vop index` does.
+    let cfg = BowEmbedder::feature_config();
+    let feats: Vec<_> = imgs.iter().map(|i| Arc::new(extract(i, &cfg))).collect();
+    // Handed to the embedding pass by name, as `vop index` does, instead of extracting twice.
+    let memo = Arc::new(FeatureMemo::new(false));
+    for (i, f) in feats.iter().enumerate() {
+        memo.put(&format!("i{i}"), f.clone());
+    }
+    let e = BowEmbedder::new(Vocabulary::learn(&feats, DEFAULT_WORDS, 0))
+        .unwrap()
+        .with_memo(memo.clone());
+    // The CLI's defaults for this embedder: ε at the 0.99 quantile, TF-IDF off.
+    check_ranking(&e, &imgs, 0.99, false);
+    assert!(memo.is_empty(), "every memoised extraction was used");
 }
