@@ -29,7 +29,7 @@ for s in sorted(os.listdir(WORK)):
     if only and s not in only:
         continue
     w = os.path.join(WORK, s)
-    cands = os.path.join(w, "cands_builtin_paper-soft.txt")
+    cands = os.path.join(w, "cands_bow_paper-soft.txt")
     if not os.path.exists(cands) or not os.path.exists(os.path.join(w, "exhaustive.db")):
         continue
     geo = os.path.join(w, "all_geometry.txt")

@@ -590,3 +590,69 @@ fn bad_pairs_files_are_one_line_errors_naming_file_and_line() {
         assert!(!out.exists(), "{name}: output written despite the error");
     }
 }
+
+#[test]
+fn map_weights_are_stored_by_index_and_used_or_refused_by_retrieve() {
+    let d = tempfile::tempdir().unwrap();
+    let set = fixture("sacre_coeur");
+    let p = |n: &str| d.path().join(n).display().to_string();
+    // 10 images, sample 100: every other image, so the stored weights equal query-time TF-IDF.
+    ok(&[
+        "index",
+        &set,
+        "--out",
+        &p("m.vopi"),
+        "--embedder",
+        "grad",
+        "--map-weights",
+    ]);
+    let idx = vop_score::index::Index::open(Path::new(&p("m.vopi"))).unwrap();
+    let w = idx
+        .header()
+        .map_weights
+        .as_ref()
+        .expect("map weights stored");
+    assert_eq!(w.bits.len(), idx.len() * 256);
+    ok(&[
+        "retrieve",
+        &p("m.vopi"),
+        "--out",
+        &p("map.txt"),
+        "--tfidf",
+        "map",
+    ]);
+    ok(&[
+        "retrieve",
+        &p("m.vopi"),
+        "--out",
+        &p("on.txt"),
+        "--tfidf",
+        "on",
+    ]);
+    let ranks = |f: &str| -> Vec<String> {
+        std::fs::read_to_string(p(f))
+            .unwrap()
+            .lines()
+            .filter(|l| !l.starts_with('#'))
+            .map(|l| {
+                let v: Vec<&str> = l.split_whitespace().collect();
+                format!("{} {} {}", v[0], v[1], v[3])
+            })
+            .collect()
+    };
+    assert_eq!(ranks("map.txt"), ranks("on.txt"));
+    // Another ε than the one the weights were counted at: refused, naming the fix.
+    let o = vop(&[
+        "retrieve",
+        &p("m.vopi"),
+        "--out",
+        &p("x.txt"),
+        "--tfidf",
+        "map",
+        "--epsilon",
+        "0.3",
+    ]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--map-weights"));
+    assert!(!Path::new(&p("x.txt")).exists());
+}

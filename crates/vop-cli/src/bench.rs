@@ -267,6 +267,7 @@ fn write_synthetic_index(path: &std::path::Path, n: usize, dim: usize, seed: u64
         images: synthetic_images(n),
         created_by: "vop bench".into(),
         vocabulary: None,
+        map_weights: None,
     };
     let mut grng = rand_chacha::ChaCha8Rng::seed_from_u64(seed + 1);
     let globals = (0..n).map(move |_| {

@@ -85,6 +85,15 @@ pub struct IndexCmd {
     /// run restarts from it. Default: every 5 % of the images, at least 32.
     #[arg(long)]
     pub checkpoint_every: Option<usize>,
+    /// Also precompute map-side TF-IDF weights (each image's patches against a seeded sample of
+    /// --map-sample other images, at the ε and TF-IDF flavour that `vop retrieve` uses by default
+    /// with the same --seed); `vop retrieve --tfidf map` then uses them instead of weights from the
+    /// shortlist. Costs about one retrieval with a prefilter of --map-sample.
+    #[arg(long)]
+    pub map_weights: bool,
+    /// Database images sampled per image for --map-weights.
+    #[arg(long, default_value_t = 100)]
+    pub map_sample: usize,
     #[command(flatten)]
     pub embed: EmbedArgs,
 }
@@ -106,7 +115,8 @@ pub struct RetrieveArgs {
     /// TF-IDF patch weights t_i = (n_id/n_d)·log(N/n_i) (the paper's): `on`, `off`, or `auto` = on for
     /// ONNX models, off for the built-in embedders — bag-of-words patches already carry IDF word
     /// weights, and on the real sets TF-IDF lowered the inlier gain@5 of both built-ins (docs/evaluation.md).
-    #[arg(long, default_value = "auto", value_parser = ["auto", "on", "off"])]
+    /// `map` = the paper's weights precomputed at index time (`vop index --map-weights`).
+    #[arg(long, default_value = "auto", value_parser = ["auto", "on", "off", "map"])]
     pub tfidf: String,
     /// Same as `--tfidf off`.
     #[arg(long, conflicts_with = "tfidf")]

@@ -268,6 +268,24 @@ fn cmd_index(c: &IndexCmd, g: &GlobalArgs) -> Result<()> {
         Some((&partial, c.checkpoint_every)),
         Arc::new(FeatureMemo::new(false)),
     )?;
+    let index = if c.map_weights {
+        let mode = vop_score::vote::VoteMode::default();
+        let q = default_quantile(&index.embedder().name);
+        let tau = vop_score::retrieve::estimate_epsilon(&index, mode, q, g.seed);
+        let pb = bar(index.len(), "map weights", g.quiet);
+        let w = vop_score::retrieve::compute_map_weights(
+            &index,
+            mode,
+            tau,
+            c.map_sample,
+            g.seed,
+            &|| pb.inc(1),
+        );
+        pb.finish_and_clear();
+        index.with_map_weights(Some(w))?
+    } else {
+        index
+    };
     index
         .write(&c.out)
         .with_context(|| format!("writing {}", c.out.display()))?;
@@ -316,9 +334,10 @@ fn retrieve_config(
         mode: a.mode.parse().map_err(input)?,
         tfidf: match (a.no_tfidf, a.tfidf.as_str()) {
             (true, _) | (_, "off") => false,
-            (_, "on") => true,
+            (_, "on" | "map") => true,
             _ => !embedder.starts_with("builtin-"),
         },
+        map_weights: !a.no_tfidf && a.tfidf == "map",
         epsilon: a.epsilon,
         epsilon_quantile: a
             .epsilon_quantile

@@ -65,6 +65,40 @@ pub struct IndexHeader {
     /// Visual vocabulary of the bag-of-words embedder (so appended images use the same words).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub vocabulary: Option<crate::bow::Vocabulary>,
+    /// Precomputed map-side TF-IDF weights (`vop index --map-weights`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub map_weights: Option<MapWeights>,
+}
+
+/// TF-IDF weights of every patch of every indexed image, computed once at index time against a
+/// seeded sample of the database instead of at query time against the shortlist: with a global
+/// prefilter, query-time weights only see images that already look alike, so a patch common to
+/// the whole collection can look rare. Valid for one ε and one TF-IDF flavour.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MapWeights {
+    /// Voting mode whose TF-IDF flavour was used (paper or reference).
+    pub mode: crate::vote::VoteMode,
+    /// The similarity threshold τ the neighbours were counted at.
+    pub epsilon: f32,
+    /// Database images sampled per image (all others when the index is smaller).
+    pub sample: usize,
+    /// Seed of the sampling.
+    pub seed: u64,
+    /// `N × 256` weights as f16 bit patterns, image by image.
+    pub bits: Vec<u16>,
+}
+
+impl MapWeights {
+    /// The 256 weights of image `i` (zeros when out of range).
+    pub fn of(&self, i: usize) -> [f32; PATCHES] {
+        let mut w = [0f32; PATCHES];
+        if let Some(b) = self.bits.get(i * PATCHES..(i + 1) * PATCHES) {
+            for (o, &v) in w.iter_mut().zip(b) {
+                *o = f16::from_bits(v).to_f32();
+            }
+        }
+        w
+    }
 }
 
 enum Store {
@@ -137,6 +171,7 @@ impl Index {
                 images,
                 created_by: format!("vop {}", env!("CARGO_PKG_VERSION")),
                 vocabulary: None,
+                map_weights: None,
             },
             store: Store::Owned { patches, globals },
         })
@@ -146,6 +181,21 @@ impl Index {
     pub fn with_vocabulary(mut self, v: Option<crate::bow::Vocabulary>) -> Self {
         self.header.vocabulary = v;
         self
+    }
+
+    /// Attaches precomputed map-side TF-IDF weights (`None` drops them, e.g. after an append).
+    pub fn with_map_weights(mut self, w: Option<MapWeights>) -> Result<Self> {
+        if let Some(m) = &w {
+            if m.bits.len() != self.len() * PATCHES {
+                return Err(ScoreError::Invalid(format!(
+                    "map weights for {} patches, index has {} images",
+                    m.bits.len(),
+                    self.len()
+                )));
+            }
+        }
+        self.header.map_weights = w;
+        Ok(self)
     }
 
     /// The header (embedder, images).
@@ -432,6 +482,13 @@ fn validate_with(path: &Path, map: &[u8], done: &dyn Fn(usize, usize)) -> Result
         return Err(bad("header format/version mismatch"));
     }
     let n = header.images.len();
+    if let Some(m) = &header.map_weights {
+        if Some(m.bits.len()) != n.checked_mul(PATCHES)
+            || !m.bits.iter().all(|&b| f16::from_bits(b).is_finite())
+        {
+            return Err(bad("map weights do not match the images"));
+        }
+    }
     let pstart = (24 + hlen).div_ceil(ALIGN) * ALIGN;
     let overflow = || bad("sizes overflow");
     let plen = (PATCHES * 2)

@@ -5,9 +5,9 @@
 
 use crate::candidates::{Candidate, CandidateList};
 use crate::error::{Result, ScoreError};
-use crate::index::Index;
+use crate::index::{Index, MapWeights};
 use crate::search::{dot, fold_block, BruteForce, KdTree, NeighbourStats, RadiusSearch};
-use crate::vote::{scores, VoteMode};
+use crate::vote::{scores, tfidf_weights, weighted_scores, VoteMode};
 use crate::PATCHES;
 use rand::{Rng, SeedableRng};
 use rayon::prelude::*;
@@ -79,6 +79,10 @@ pub struct RetrieveConfig {
     pub search: SearchKind,
     /// Ranking method.
     pub method: Method,
+    /// With `tfidf`: use the index's precomputed map weights for queries in the index instead of
+    /// weights from the searched images. Default off.
+    #[serde(default)]
+    pub map_weights: bool,
 }
 
 impl Default for RetrieveConfig {
@@ -93,6 +97,7 @@ impl Default for RetrieveConfig {
             seed: 42,
             search: SearchKind::Brute,
             method: Method::Vop,
+            map_weights: false,
         }
     }
 }
@@ -212,7 +217,12 @@ pub fn rank_query(
             let ids: Vec<usize> = short.iter().map(|s| s.0).collect();
             let query = index.patches_f32(q);
             let stats = search.search(&query, &ids, tau);
-            let sc = scores(&stats, cfg.mode, cfg.tfidf, tau);
+            let sc = match index.header().map_weights.as_ref() {
+                Some(m) if cfg.tfidf && cfg.map_weights => {
+                    weighted_scores(&stats, cfg.mode, &m.of(q), tau)
+                }
+                _ => scores(&stats, cfg.mode, cfg.tfidf, tau),
+            };
             ids.into_iter().zip(sc).collect()
         }
     };
@@ -240,6 +250,9 @@ pub fn retrieve(
     let tau = cfg
         .epsilon
         .unwrap_or_else(|| estimate_epsilon(index, cfg.mode, cfg.epsilon_quantile, cfg.seed));
+    if cfg.tfidf && cfg.map_weights {
+        check_map_weights(index, cfg.mode, tau)?;
+    }
     let tree;
     let brute = BruteForce::new(index);
     let search: &dyn RadiusSearch = match (cfg.method, cfg.search) {
@@ -288,9 +301,217 @@ pub fn retrieve(
     })
 }
 
+/// Refuses map weights that are missing or were computed for another ε or TF-IDF flavour.
+pub fn check_map_weights(index: &Index, mode: VoteMode, tau: f32) -> Result<()> {
+    let m = index.header().map_weights.as_ref().ok_or_else(|| {
+        ScoreError::Invalid("the index has no map weights: run `vop index --map-weights`".into())
+    })?;
+    if m.mode.is_reference() != mode.is_reference() || (m.epsilon - tau).abs() > 1e-6 {
+        return Err(ScoreError::Invalid(format!(
+            "the index's map weights were computed for {} at ε = {}, this retrieval uses {} at ε = {tau}; \
+             re-run `vop index --map-weights` with the same settings",
+            m.mode.name(),
+            m.epsilon,
+            mode.name()
+        )));
+    }
+    Ok(())
+}
+
+/// Computes map-side TF-IDF weights of every indexed image: its radius-search neighbours (at τ)
+/// among a seeded sample of `sample` other images (all of them when fewer), weighted as
+/// [`tfidf_weights`] does for `mode`. With a sample of every other image the weights equal those
+/// that query-time TF-IDF computes without a prefilter.
+pub fn compute_map_weights(
+    index: &Index,
+    mode: VoteMode,
+    tau: f32,
+    sample: usize,
+    seed: u64,
+    progress: &(dyn Fn() + Sync),
+) -> MapWeights {
+    let n = index.len();
+    let brute = BruteForce::new(index);
+    let per: Vec<[f32; PATCHES]> = (0..n)
+        .into_par_iter()
+        .map(|i| {
+            let others: Vec<usize> = if sample >= n.saturating_sub(1) {
+                (0..n).filter(|&j| j != i).collect()
+            } else {
+                let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(
+                    seed ^ (i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15),
+                );
+                // Partial Fisher–Yates over the other images.
+                let mut v: Vec<usize> = (0..n).filter(|&j| j != i).collect();
+                for s in 0..sample {
+                    let j = rng.random_range(s..v.len());
+                    v.swap(s, j);
+                }
+                v.truncate(sample);
+                v.sort_unstable();
+                v
+            };
+            let stats = brute.search(&index.patches_f32(i), &others, tau);
+            progress();
+            tfidf_weights(&stats, mode)
+        })
+        .collect();
+    MapWeights {
+        mode,
+        epsilon: tau,
+        sample,
+        seed,
+        bits: per
+            .iter()
+            .flat_map(|w| w.iter().map(|&v| half::f16::from_f32(v).to_bits()))
+            .collect(),
+    }
+}
+
 /// Neighbour stats of `query` against one database image's f32 patches (for tests and tools).
 pub fn pair_stats(query: &[f32], db: &[f32], dim: usize, tau: f32) -> [NeighbourStats; PATCHES] {
     let mut s = [NeighbourStats::default(); PATCHES];
     fold_block(query, db, dim, tau, &mut s);
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::embed::{l2_normalise, EmbedderId, Embedding};
+    use crate::index::IndexedImage;
+
+    /// Random unit patches at D = 16 in 12 "scenes": images share patches within a scene, so
+    /// neighbours are sparse and the TF-IDF weights differ from patch to patch.
+    fn toy_index(n: usize, dim: usize) -> Index {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+        let protos: Vec<Vec<f32>> = (0..4 * PATCHES)
+            .map(|_| {
+                let mut v: Vec<f32> = (0..dim).map(|_| rng.random_range(-1.0..1.0)).collect();
+                l2_normalise(&mut v);
+                v
+            })
+            .collect();
+        let embs: Vec<Embedding> = (0..n)
+            .map(|i| {
+                let mut patches = Vec::new();
+                for p in 0..PATCHES {
+                    let base = &protos[(i % 4) * PATCHES / 2 + p];
+                    let mut v: Vec<f32> = base
+                        .iter()
+                        .map(|x| x + 0.3 * rng.random_range(-1.0..1.0))
+                        .collect();
+                    l2_normalise(&mut v);
+                    patches.extend(v);
+                }
+                Embedding {
+                    patches,
+                    global: vec![1.0, 0.0, 0.0],
+                }
+            })
+            .collect();
+        let id = EmbedderId {
+            name: "toy".into(),
+            version: 1,
+            model_hash: None,
+            dim,
+            global_dim: 3,
+            layout: crate::preprocess::Layout::Paper,
+        };
+        let images = (0..n)
+            .map(|i| IndexedImage {
+                name: format!("img{i}.jpg"),
+                width: 100,
+                height: 80,
+                focal_px: None,
+            })
+            .collect();
+        Index::from_embeddings(id, images, &embs).unwrap()
+    }
+
+    fn ranking(r: &Retrieval) -> Vec<(usize, usize, usize)> {
+        r.candidates
+            .pairs
+            .iter()
+            .map(|c| (c.query, c.db, c.rank))
+            .collect()
+    }
+
+    #[test]
+    fn map_weights_over_every_image_rank_like_query_time_tfidf() {
+        let index = toy_index(12, 16);
+        let cfg = RetrieveConfig {
+            prefilter: 0,
+            epsilon: Some(0.8),
+            ..Default::default()
+        };
+        let live = retrieve(&index, &cfg, None, &|| {}).unwrap();
+        // A sample of at least N − 1 images is every other image: the paper's weights exactly.
+        let w = compute_map_weights(&index, cfg.mode, 0.8, 100, 5, &|| {});
+        let bits = w.bits.clone();
+        let index = index.with_map_weights(Some(w)).unwrap();
+        let mapped = RetrieveConfig {
+            map_weights: true,
+            ..cfg.clone()
+        };
+        let pre = retrieve(&index, &mapped, None, &|| {}).unwrap();
+        assert_eq!(ranking(&live), ranking(&pre));
+        for (a, b) in live.candidates.pairs.iter().zip(&pre.candidates.pairs) {
+            assert!(
+                (a.score - b.score).abs() <= 2e-3 * a.score.abs() + 1e-6,
+                "f16 weights"
+            );
+        }
+        // A smaller sample gives other, still seeded, weights.
+        let small = compute_map_weights(&index, cfg.mode, 0.8, 3, 5, &|| {});
+        assert!(bits.iter().any(|&b| b != 0), "weights are not all zero");
+        assert!(small.bits != bits, "a sample of 3 gives other weights");
+        // ... and retrieval really uses the stored weights.
+        let with_small = toy_index(12, 16)
+            .with_map_weights(Some(small.clone()))
+            .unwrap();
+        let r = retrieve(&with_small, &mapped, None, &|| {}).unwrap();
+        assert!(r
+            .candidates
+            .pairs
+            .iter()
+            .zip(&live.candidates.pairs)
+            .any(|(a, b)| (a.score - b.score).abs() > 1e-3 * b.score.abs()));
+        assert_eq!(
+            small,
+            compute_map_weights(&index, cfg.mode, 0.8, 3, 5, &|| {})
+        );
+        // Another ε or TF-IDF flavour is refused; so is an index without weights.
+        let other = RetrieveConfig {
+            epsilon: Some(0.85),
+            ..mapped.clone()
+        };
+        assert!(retrieve(&index, &other, None, &|| {}).is_err());
+        let reference = RetrieveConfig {
+            mode: VoteMode::Reference,
+            ..mapped.clone()
+        };
+        assert!(retrieve(&index, &reference, None, &|| {}).is_err());
+        let bare = toy_index(12, 16);
+        assert!(retrieve(&bare, &mapped, None, &|| {}).is_err());
+        assert!(bare.with_map_weights(Some(small.clone())).is_ok());
+        let mut wrong = small;
+        wrong.bits.pop();
+        assert!(toy_index(12, 16).with_map_weights(Some(wrong)).is_err());
+    }
+
+    #[test]
+    fn map_weights_survive_the_file_round_trip() {
+        let d = tempfile::tempdir().unwrap();
+        let p = d.path().join("w.vopi");
+        let index = toy_index(6, 8);
+        let w = compute_map_weights(&index, VoteMode::PaperSoft, 0.8, 100, 1, &|| {});
+        index
+            .with_map_weights(Some(w.clone()))
+            .unwrap()
+            .write(&p)
+            .unwrap();
+        let back = Index::open(&p).unwrap();
+        assert_eq!(back.header().map_weights.as_ref(), Some(&w));
+    }
 }

@@ -113,6 +113,16 @@ pub fn scores(
     } else {
         [1.0; PATCHES]
     };
+    weighted_scores(stats, mode, &w, tau)
+}
+
+/// Overlap score of each searched image with given per-patch weights (precomputed map weights).
+pub fn weighted_scores(
+    stats: &[[NeighbourStats; PATCHES]],
+    mode: VoteMode,
+    w: &[f32; PATCHES],
+    tau: f32,
+) -> Vec<f32> {
     stats
         .iter()
         .map(|s| {
