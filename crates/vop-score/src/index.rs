@@ -602,22 +602,6 @@ pub(crate) mod tests {
     use crate::preprocess::Layout;
 
     pub(crate) fn toy_index(n: usize, dim: usize) -> Index {
-        let id = EmbedderId {
-            name: "toy".into(),
-            version: 1,
-            model_hash: None,
-            dim,
-            global_dim: 3,
-            layout: Layout::Paper,
-        };
-        let images = (0..n)
-            .map(|i| IndexedImage {
-                name: format!("img{i}.jpg"),
-                width: 100,
-                height: 80,
-                focal_px: None,
-            })
-            .collect();
         let embs: Vec<_> = (0..n)
             .map(|i| Embedding {
                 patches: (0..PATCHES * dim)
@@ -626,7 +610,28 @@ pub(crate) mod tests {
                 global: vec![i as f32, 1.0, 0.5],
             })
             .collect();
-        Index::from_embeddings(id, images, &embs).unwrap()
+        index_of(&embs, dim)
+    }
+
+    /// An index of a "toy" embedder (D = `dim`, G = 3) over `embs`, images `img{i}.jpg`.
+    pub(crate) fn index_of(embs: &[Embedding], dim: usize) -> Index {
+        let id = EmbedderId {
+            name: "toy".into(),
+            version: 1,
+            model_hash: None,
+            dim,
+            global_dim: 3,
+            layout: Layout::Paper,
+        };
+        let images = (0..embs.len())
+            .map(|i| IndexedImage {
+                name: format!("img{i}.jpg"),
+                width: 100,
+                height: 80,
+                focal_px: None,
+            })
+            .collect();
+        Index::from_embeddings(id, images, embs).unwrap()
     }
 
     #[test]

@@ -378,8 +378,7 @@ pub fn pair_stats(query: &[f32], db: &[f32], dim: usize, tau: f32) -> [Neighbour
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::embed::{l2_normalise, EmbedderId, Embedding};
-    use crate::index::IndexedImage;
+    use crate::embed::{l2_normalise, Embedding};
 
     /// Random unit patches at D = 16 in 12 "scenes": images share patches within a scene, so
     /// neighbours are sparse and the TF-IDF weights differ from patch to patch.
@@ -410,23 +409,7 @@ mod tests {
                 }
             })
             .collect();
-        let id = EmbedderId {
-            name: "toy".into(),
-            version: 1,
-            model_hash: None,
-            dim,
-            global_dim: 3,
-            layout: crate::preprocess::Layout::Paper,
-        };
-        let images = (0..n)
-            .map(|i| IndexedImage {
-                name: format!("img{i}.jpg"),
-                width: 100,
-                height: 80,
-                focal_px: None,
-            })
-            .collect();
-        Index::from_embeddings(id, images, &embs).unwrap()
+        crate::index::tests::index_of(&embs, dim)
     }
 
     fn ranking(r: &Retrieval) -> Vec<(usize, usize, usize)> {
