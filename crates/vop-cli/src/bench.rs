@@ -624,8 +624,20 @@ pub fn run(c: &BenchCmd, _g: &GlobalArgs) -> Result<()> {
             .collect();
         let nkp: usize = feats.iter().map(|f| f.keypoints.len()).sum();
         let feat_ms = ms(t) / imgs.len() as f64;
+        // The default embedder on top of those features: vocabulary once, then per image.
+        let t = Instant::now();
+        let vocab = vop_score::bow::Vocabulary::learn(&feats, vop_score::bow::DEFAULT_WORDS, 0);
+        let vocab_ms = ms(t);
+        let words = vocab.len();
+        let bow = vop_score::bow::BowEmbedder::new(vocab)?;
+        let t = Instant::now();
+        for f in &feats {
+            std::hint::black_box(bow.embed_features(f));
+        }
+        let bow_ms = ms(t) / imgs.len() as f64;
         writeln!(md, "Real photos ({}, first {} images, {}×{} px): preprocessing {pre_ms:.1} ms, built-in embedding {emb_ms:.2} ms per image ({:.0} images/s on {threads} threads excluding decode); feature extraction {feat_ms:.0} ms per image, {} keypoints on average (pycolmap SIFT: ≈ 1200 ms per 1024-px image on this machine, from ../shared/docs/dependencies.md).\n",
             dir.display(), imgs.len(), imgs[0].rgb.width(), imgs[0].rgb.height(), 1e3 / (pre_ms + emb_ms), nkp / imgs.len())?;
+        writeln!(md, "Bag-of-words embedding (the default) of those features: vocabulary of {words} words from these {} images {vocab_ms:.0} ms, then {bow_ms:.1} ms per image ({:.0} images/s on one thread); a standalone `vop index` adds the feature extraction above, `vop pairs` hands those features on to verification.\n", imgs.len(), 1e3 / bow_ms)?;
         real_pair_ransac(&mut md, &feats)?;
     }
 
