@@ -12,6 +12,12 @@
 //! hypothesis as soon as the likelihood ratio says it is bad — typically after a few dozen
 //! matches instead of thousands. A good model is wrongly dropped with probability ≈ 1/A, which the
 //! stopping rule accounts for.
+//!
+//! Sampling is the other cost: at 30 % inliers a uniform 7-point sample is clean with probability
+//! 2·10⁻⁴, so uniform RANSAC runs to its cap. PROSAC (Chum & Matas, CVPR 2005) draws from a growing
+//! set of the best-ranked points (the verifier ranks matches by their ratio test) and may stop once
+//! the best model is non-random and maximal on some top subset; it falls back to uniform sampling
+//! when the ranking carries no information. Measured in docs/benchmarks.md.
 
 use crate::geometry::{eight_point, sampson_sq, seven_point, Fundamental};
 use rand::{Rng, SeedableRng};
