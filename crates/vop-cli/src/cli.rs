@@ -52,7 +52,7 @@ pub enum Command {
 #[derive(Debug, Args, Clone)]
 pub struct EmbedArgs {
     /// Embedder backend: `bow` (default: visual words of the local features that verification uses, vocabulary
-    /// learned from the collection, no download), `grad` (gradient histograms at 224 px: about 60× faster to index,
+    /// learned from the collection, no download), `grad` (gradient histograms at 224 px: about 50× faster to index,
     /// less accurate; `builtin` is an older name for it), `histogram` (colour baseline), `onnx` (DINOv2 + VOP head,
     /// needs --model).
     #[arg(long, default_value = "bow")]
