@@ -13,7 +13,7 @@ use vop_graph::builder::{build, BuilderConfig};
 use vop_graph::essential::EssentialEstimator;
 use vop_graph::geometry::sampson_sq;
 use vop_graph::ransac::{ransac, FundamentalEstimator, RansacConfig};
-use vop_graph::verify::{pair_seed, ReplayVerifier};
+use vop_graph::verify::{pair_seed, tentative_matches, ReplayVerifier};
 use vop_score::candidates::{Candidate, CandidateList};
 use vop_score::embed::{l2_normalise, Embedder, EmbedderId, Embedding};
 use vop_score::index::{Index, IndexedImage};
@@ -150,7 +150,8 @@ fn modelled_order(
 /// RANSAC on the tentative matches of every pair of real photos, uniform vs PROSAC sampling
 /// (F, 7-point, SPRT, matches sorted by ratio as the verifier does).
 fn real_pair_ransac(md: &mut String, feats: &[vop_graph::features::Features]) -> Result<()> {
-    let mcfg = vop_graph::matching::MatchConfig::default();
+    // The verifier's matching and order (PROSAC's: best ratio first) for both samplers.
+    let sorted = vop_graph::verify::VerifyConfig::default();
     let uniform = RansacConfig {
         prosac: false,
         ..Default::default()
@@ -161,18 +162,7 @@ fn real_pair_ransac(md: &mut String, feats: &[vop_graph::features::Features]) ->
     let (mut top_share, mut all_share, mut shares) = (0.0, 0.0, 0);
     for i in 0..feats.len() {
         for j in i + 1..feats.len() {
-            let mut m = vop_graph::matching::match_descriptors(
-                &feats[i].descriptors,
-                &feats[j].descriptors,
-                &mcfg,
-            );
-            m.sort_by(|x, y| x.2.total_cmp(&y.2).then(x.0.cmp(&y.0)));
-            let pt = |f: &vop_graph::features::Features, k: u32| {
-                let kp = f.keypoints[k as usize];
-                [f64::from(kp.x), f64::from(kp.y)]
-            };
-            let a: Vec<_> = m.iter().map(|&(x, _, _)| pt(&feats[i], x)).collect();
-            let b: Vec<_> = m.iter().map(|&(_, y, _)| pt(&feats[j], y)).collect();
+            let (m, a, b) = tentative_matches(&feats[i], &feats[j], &sorted);
             let est = FundamentalEstimator { a: &a, b: &b };
             let t = Instant::now();
             let cu = ransac(&est, &uniform, pair_seed(0, i, j));

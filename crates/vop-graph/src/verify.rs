@@ -101,6 +101,26 @@ pub fn pair_seed(seed: u64, a: usize, b: usize) -> u64 {
     z ^ (z >> 31)
 }
 
+/// Matches `(index in a, index in b, ratio)` with their positions in image a and in image b.
+pub type TentativeMatches = (Vec<(u32, u32, f32)>, Vec<[f64; 2]>, Vec<[f64; 2]>);
+
+/// Tentative matches `(index in a, index in b, ratio)` of two feature sets and their keypoint
+/// positions in pixels; best (lowest ratio) first when PROSAC samples from them, by index in a
+/// otherwise.
+pub fn tentative_matches(fa: &Features, fb: &Features, cfg: &VerifyConfig) -> TentativeMatches {
+    let mut m = match_descriptors(&fa.descriptors, &fb.descriptors, &cfg.matching);
+    if cfg.ransac.prosac {
+        m.sort_by(|x, y| x.2.total_cmp(&y.2).then(x.0.cmp(&y.0)));
+    }
+    let at = |f: &Features, k: u32| {
+        let kp = f.keypoints[k as usize];
+        [f64::from(kp.x), f64::from(kp.y)]
+    };
+    let pa = m.iter().map(|&(i, _, _)| at(fa, i)).collect();
+    let pb = m.iter().map(|&(_, j, _)| at(fb, j)).collect();
+    (m, pa, pb)
+}
+
 /// Matches and verifies two feature sets. With both focal lengths (pixels) known, RANSAC fits an
 /// essential matrix with the 5-point solver; otherwise a fundamental matrix with 7 points.
 pub fn verify_features(
@@ -110,25 +130,7 @@ pub fn verify_features(
     cfg: &VerifyConfig,
     seed: u64,
 ) -> Verification {
-    let mut m = match_descriptors(&fa.descriptors, &fb.descriptors, &cfg.matching);
-    if cfg.ransac.prosac {
-        // PROSAC samples best first: most distinctive (lowest ratio) matches first.
-        m.sort_by(|x, y| x.2.total_cmp(&y.2).then(x.0.cmp(&y.0)));
-    }
-    let pa: Vec<[f64; 2]> = m
-        .iter()
-        .map(|&(i, _, _)| {
-            let k = fa.keypoints[i as usize];
-            [f64::from(k.x), f64::from(k.y)]
-        })
-        .collect();
-    let pb: Vec<[f64; 2]> = m
-        .iter()
-        .map(|&(_, j, _)| {
-            let k = fb.keypoints[j as usize];
-            [f64::from(k.x), f64::from(k.y)]
-        })
-        .collect();
+    let (m, pa, pb) = tentative_matches(fa, fb, cfg);
     let mut v = Verification {
         tentative: m.len(),
         ..Default::default()
