@@ -89,6 +89,12 @@ pub struct MapWeights {
 }
 
 impl MapWeights {
+    /// Whether the weights fit an index of `n` images: 256 finite values per image.
+    fn fits(&self, n: usize) -> bool {
+        Some(self.bits.len()) == n.checked_mul(PATCHES)
+            && self.bits.iter().all(|&b| f16::from_bits(b).is_finite())
+    }
+
     /// The 256 weights of image `i` (zeros when out of range).
     pub fn of(&self, i: usize) -> [f32; PATCHES] {
         let mut w = [0f32; PATCHES];
@@ -185,14 +191,12 @@ impl Index {
 
     /// Attaches precomputed map-side TF-IDF weights (`None` drops them, e.g. after an append).
     pub fn with_map_weights(mut self, w: Option<MapWeights>) -> Result<Self> {
-        if let Some(m) = &w {
-            if m.bits.len() != self.len() * PATCHES {
-                return Err(ScoreError::Invalid(format!(
-                    "map weights for {} patches, index has {} images",
-                    m.bits.len(),
-                    self.len()
-                )));
-            }
+        if let Some(m) = w.as_ref().filter(|m| !m.fits(self.len())) {
+            return Err(ScoreError::Invalid(format!(
+                "map weights: {} values (or non-finite ones) for an index of {} images",
+                m.bits.len(),
+                self.len()
+            )));
         }
         self.header.map_weights = w;
         Ok(self)
@@ -482,12 +486,8 @@ fn validate_with(path: &Path, map: &[u8], done: &dyn Fn(usize, usize)) -> Result
         return Err(bad("header format/version mismatch"));
     }
     let n = header.images.len();
-    if let Some(m) = &header.map_weights {
-        if Some(m.bits.len()) != n.checked_mul(PATCHES)
-            || !m.bits.iter().all(|&b| f16::from_bits(b).is_finite())
-        {
-            return Err(bad("map weights do not match the images"));
-        }
+    if header.map_weights.as_ref().is_some_and(|m| !m.fits(n)) {
+        return Err(bad("map weights do not match the images"));
     }
     let pstart = (24 + hlen).div_ceil(ALIGN) * ALIGN;
     let overflow = || bad("sizes overflow");
