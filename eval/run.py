@@ -100,6 +100,7 @@ def run_scheme(base_db, images, work, name, pairs_file, covis, gt, seed=0):
     row = {"scheme": name, "pairs": n_pairs, "match_s": round(t_match, 2), "map_s": round(stats["mapping_s"], 2),
            "registered": stats["registered"], "points3D": stats["points3D"], "reproj": stats["reproj_error"],
            "models": [m["registered"] for m in stats["models"]],
+           "registered_all": sum(m["registered"] for m in stats["models"]),
            "model_images": [m["images"] for m in stats["models"]],
            "recall": len(sel & set(covis)) / max(len(covis), 1),
            "precision": len(sel & set(covis)) / max(len(sel), 1)}
@@ -156,7 +157,7 @@ def evaluate_set(label, src_dirs, seeds, gt_file=None, extra_schemes=True):
         vop("pairs", images, "--out", p, "--report", rep, "--seed", s)
         reports.append(json.load(open(rep)))
         r = run_scheme(base, images, work, f"vop_s{s}", p, covis, gt, seed=s)
-        r["scheme"] = "vop pairs (bow, builder + extra 2)"
+        r["scheme"] = "vop pairs (bow, builder + growth extra 1)"
         vop_rows.append(r)
     rows.extend(vop_rows)
     for s in range(seeds):
@@ -164,6 +165,12 @@ def evaluate_set(label, src_dirs, seeds, gt_file=None, extra_schemes=True):
         vop("pairs", images, "--out", p, "--seed", s, "--embedder", "grad")
         r = run_scheme(base, images, work, f"vop_grad_s{s}", p, covis, gt, seed=s)
         r["scheme"] = "vop pairs --embedder grad"
+        rows.append(r)
+    for s in range(seeds):
+        p = os.path.join(work, f"vop_rank_pairs_s{s}.txt")
+        vop("pairs", images, "--out", p, "--seed", s, "--densify", "rank", "--extra", 2)
+        r = run_scheme(base, images, work, f"vop_rank_s{s}", p, covis, gt, seed=s)
+        r["scheme"] = "vop pairs --densify rank --extra 2"
         rows.append(r)
     # Equal pair budget: k candidates per image give ≤ k·n unordered pairs ≈ vop's count.
     budget = max(1, round(sum(r["pairs"] for r in vop_rows) / len(vop_rows) / n))
@@ -216,10 +223,11 @@ def average(rows):
     merged = []
     for scheme, rs in out.items():
         m = {"scheme": scheme, "runs": len(rs)}
-        for k in ["pairs", "match_s", "map_s", "registered", "points3D", "reproj", "recall", "precision", "rot_err_deg", "pos_err"]:
+        for k in ["pairs", "match_s", "map_s", "registered", "registered_all", "points3D", "reproj", "recall", "precision", "rot_err_deg", "pos_err"]:
             vals = [r.get(k) for r in rs if r.get(k) is not None]
             m[k] = sum(vals) / len(vals) if vals else None
         m["registered_min"] = min(r["registered"] for r in rs)
+        m["registered_all_min"] = min(r.get("registered_all", r["registered"]) for r in rs)
         m["models"] = rs[0]["models"]
         merged.append(m)
     return merged
@@ -234,11 +242,11 @@ def markdown(results):
     for s in results:
         ex_pairs = s["images"] * (s["images"] - 1) // 2
         lines += [f"## {s['set']} ({s['images']} images, {s['covisible_pairs']} co-visible pairs, SIFT extraction {s['extract_s']} s)", "",
-                  "| scheme | runs | #pairs | % of exh. | match s | map s | registered (min) | models | #3D pts | reproj px | rot err ° | pos err | recall | precision |",
-                  "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+                  "| scheme | runs | #pairs | % of exh. | match s | map s | registered (min) | in all models (min) | models | #3D pts | reproj px | rot err ° | pos err | recall | precision |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
         for m in average(s["rows"]):
             lines.append(f"| {m['scheme']} | {m['runs']} | {fmt(m['pairs'], 0)} | {fmt(100 * m['pairs'] / ex_pairs, 0)} | {fmt(m['match_s'])} | {fmt(m['map_s'])} | "
-                         f"{fmt(m['registered'])} ({m['registered_min']}) | {m['models']} | {fmt(m['points3D'], 0)} | {fmt(m['reproj'], 2)} | "
+                         f"{fmt(m['registered'])} ({m['registered_min']}) | {fmt(m['registered_all'])} ({m['registered_all_min']}) | {m['models']} | {fmt(m['points3D'], 0)} | {fmt(m['reproj'], 2)} | "
                          f"{fmt(m['rot_err_deg'], 2)} | {fmt(m['pos_err'], 3)} | {fmt(m['recall'], 2)} | {fmt(m['precision'], 2)} |")
         lines += ["", "Retrieval quality (top-k lists vs. exhaustive COLMAP verification, no prefilter):", "",
                   "| ranking | recall@1 | recall@5 | recall@10 | gain@1 | gain@5 | gain@10 |", "|---|---|---|---|---|---|---|"]

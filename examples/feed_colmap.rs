@@ -36,7 +36,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         &cands,
         &verifier,
         &BuilderConfig {
-            extra: 2,
+            extra: 1,
             ..BuilderConfig::paper(0)
         },
     );

@@ -39,7 +39,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         &candidates,
         &verifier,
         &BuilderConfig {
-            extra: 2,
+            extra: 1,
             ..BuilderConfig::paper(0)
         },
     );

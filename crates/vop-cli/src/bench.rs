@@ -614,6 +614,15 @@ pub fn run(c: &BenchCmd, _g: &GlobalArgs) -> Result<()> {
             .collect();
         let nkp: usize = feats.iter().map(|f| f.keypoints.len()).sum();
         let feat_ms = ms(t) / imgs.len() as f64;
+        // The verifier's own default: upsampled pyramid.
+        let t = Instant::now();
+        let vcfgf = vop_graph::verify::VerifyConfig::default().features;
+        let vfeats: Vec<_> = imgs
+            .iter()
+            .map(|i| vop_graph::features::extract(&i.rgb, &vcfgf))
+            .collect();
+        let vnkp: usize = vfeats.iter().map(|f| f.keypoints.len()).sum();
+        let vfeat_ms = ms(t) / imgs.len() as f64;
         // The default embedder on top of those features: vocabulary once, then per image.
         let t = Instant::now();
         let vocab = vop_score::bow::Vocabulary::learn(&feats, vop_score::bow::DEFAULT_WORDS, 0);
@@ -625,10 +634,10 @@ pub fn run(c: &BenchCmd, _g: &GlobalArgs) -> Result<()> {
             std::hint::black_box(bow.embed_features(f));
         }
         let bow_ms = ms(t) / imgs.len() as f64;
-        writeln!(md, "Real photos ({}, first {} images, {}×{} px): preprocessing {pre_ms:.1} ms, built-in embedding {emb_ms:.2} ms per image ({:.0} images/s on {threads} threads excluding decode); feature extraction {feat_ms:.0} ms per image, {} keypoints on average (pycolmap SIFT: ≈ 1200 ms per 1024-px image on this machine, from ../shared/docs/dependencies.md).\n",
-            dir.display(), imgs.len(), imgs[0].rgb.width(), imgs[0].rgb.height(), 1e3 / (pre_ms + emb_ms), nkp / imgs.len())?;
+        writeln!(md, "Real photos ({}, first {} images, {}×{} px): preprocessing {pre_ms:.1} ms, built-in embedding {emb_ms:.2} ms per image ({:.0} images/s on {threads} threads excluding decode); feature extraction for the embedder (not upsampled) {feat_ms:.0} ms per image, {} keypoints on average; for the verifier (default: upsampled) {vfeat_ms:.0} ms per image, {} keypoints on average (pycolmap SIFT: ≈ 1200 ms per 1024-px image on this machine, from ../shared/docs/dependencies.md).\n",
+            dir.display(), imgs.len(), imgs[0].rgb.width(), imgs[0].rgb.height(), 1e3 / (pre_ms + emb_ms), nkp / imgs.len(), vnkp / imgs.len())?;
         writeln!(md, "Bag-of-words embedding (the default) of those features: vocabulary of {words} words from these {} images {vocab_ms:.0} ms, then {bow_ms:.1} ms per image ({:.0} images/s on one thread); a standalone `vop index` adds the feature extraction above, `vop pairs` hands those features on to verification.\n", imgs.len(), 1e3 / bow_ms)?;
-        real_pair_ransac(&mut md, &feats)?;
+        real_pair_ransac(&mut md, &vfeats)?;
     }
 
     #[cfg(feature = "onnx")]
@@ -689,7 +698,7 @@ pub fn run(c: &BenchCmd, _g: &GlobalArgs) -> Result<()> {
         &cands,
         &verifier,
         &BuilderConfig {
-            extra: 2,
+            extra: 1,
             ..BuilderConfig::paper(0)
         },
     );

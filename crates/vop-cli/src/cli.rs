@@ -171,9 +171,19 @@ pub struct GraphArgs {
     /// Use candidates up to this rank only.
     #[arg(long)]
     pub max_rank: Option<usize>,
-    /// Densification: extra verified edges per image after connectivity (loops for the mapper). Default 2; 0 with --paper.
+    /// Densification: extra verified edges per image after connectivity (loops for the mapper). Default 1; 0 with --paper.
     #[arg(long)]
     pub extra: Option<usize>,
+    /// Which edges densification adds: `growth` (each image gets --extra edges to images registered
+    /// before it in a mapper-like growth order: triangles, not chains) or `rank` (each query's next
+    /// --extra candidates by rank).
+    #[arg(long, default_value = "growth")]
+    pub densify: String,
+    /// Growth densification: keep adding edges to an image (up to 3 more tries) while its edges to
+    /// images before it hold fewer inliers than this in total, so a weakly attached image or
+    /// cluster gets several links. Default 200 (measured: docs/evaluation.md); 0 with --paper.
+    #[arg(long)]
+    pub densify_min_inliers: Option<usize>,
     /// Give up on a query after this many consecutive failed RANSACs (0 = never). Default 4; 0 with --paper.
     #[arg(long)]
     pub max_failures: Option<usize>,
@@ -225,9 +235,18 @@ pub struct GraphArgs {
     /// Most keypoints per image for the built-in verifier.
     #[arg(long, default_value_t = 2048)]
     pub max_keypoints: usize,
-    /// Built-in verifier: start the DoG pyramid at 2× resolution (more keypoints, ~4× slower extraction).
+    /// Built-in verifier: start the DoG pyramid at the image's own resolution instead of 2× (about a third
+    /// of the keypoints and of the extraction time; agreement with COLMAP's decision drops on
+    /// forward-motion scenes, docs/evaluation.md).
     #[arg(long)]
-    pub upsample: bool,
+    pub no_upsample: bool,
+    /// Built-in verifier: DoG contrast threshold (lower finds more, weaker keypoints; Lowe 0.04, COLMAP 0.02 at
+    /// its 3 levels per octave).
+    #[arg(long, default_value_t = 0.02)]
+    pub contrast_threshold: f32,
+    /// Built-in verifier: images are downscaled so that the long side is at most this many pixels.
+    #[arg(long, default_value_t = 1024)]
+    pub max_side: u32,
     /// Pairs file layout: `colmap` (one line per unordered pair) or `hloc` (query db per direction).
     #[arg(long, default_value = "colmap")]
     pub format: String,

@@ -408,7 +408,9 @@ fn builder_config(a: &GraphArgs, seed: u64) -> Result<BuilderConfig> {
     cfg.window = a.window.max(1);
     let dflt = |v: Option<usize>, normal: usize| v.unwrap_or(if a.paper { 0 } else { normal });
     cfg.min_inliers = a.min_inliers.unwrap_or(if a.paper { 10 } else { 15 });
-    cfg.extra = dflt(a.extra, 2);
+    cfg.extra = dflt(a.extra, 1);
+    cfg.densify = a.densify.parse().map_err(input)?;
+    cfg.densify_min_inliers = dflt(a.densify_min_inliers, 200);
     cfg.max_failures = dflt(a.max_failures, 4);
     cfg.bridge_min_size = dflt(a.bridge_min_size, 5);
     cfg.bridge_min_inliers = a.bridge_min_inliers;
@@ -451,7 +453,15 @@ fn run_graph(
     vcfg.ransac.prosac = !a.no_prosac;
     vcfg.essential = !a.uncalibrated;
     vcfg.features.max_keypoints = a.max_keypoints;
-    vcfg.features.upsample = a.upsample;
+    vcfg.features.upsample = !a.no_upsample;
+    if !(a.contrast_threshold.is_finite() && a.contrast_threshold > 0.0) {
+        return Err(input("--contrast-threshold must be a positive number"));
+    }
+    if a.max_side < 64 {
+        return Err(input("--max-side must be at least 64 pixels"));
+    }
+    vcfg.features.contrast_threshold = a.contrast_threshold;
+    vcfg.features.max_side = a.max_side;
     let format = a.format.parse().map_err(input)?;
     let select = a.select.parse().map_err(input)?;
     for n in &cands.names {

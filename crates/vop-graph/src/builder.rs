@@ -14,8 +14,14 @@
 //!   (cross-scene candidates are the main waste in mixed folders).
 //! - bridge rule: an edge joining two components that both hold ≥ `bridge_min_size` images
 //!   needs ≥ `bridge_min_inliers` inliers (a false bridge merges two scenes for the mapper).
-//! - densification: after connectivity, up to `extra` more verified edges per image among its
-//!   candidates, never across components and never a pair that failed, so the mapper has loops.
+//! - densification: after connectivity, more verified edges, never across components and never a
+//!   pair that failed, so the mapper has loops. Default ([`Densify::Growth`]): the images are put in
+//!   the order an incremental mapper is likely to register them (Prim over the spanning forest,
+//!   strongest edge first) and each gets `extra` more edges to images *before* it, so every new image
+//!   is registered against a triangle rather than a single chain link, and more while those edges
+//!   hold fewer than `densify_min_inliers` inliers in total. [`Densify::Rank`] instead adds
+//!   up to `extra` edges per query in rank waves. Measured in docs/evaluation.md: growth order needs
+//!   fewer pairs for the same registration.
 
 use crate::verify::{pair_seed, Verification, Verifier};
 use petgraph::unionfind::UnionFind;
@@ -48,6 +54,32 @@ impl std::str::FromStr for VisitOrder {
     }
 }
 
+/// How densification picks its extra edges.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum Densify {
+    /// Each image gets `extra` edges to images earlier in the mapper-like growth order.
+    #[default]
+    Growth,
+    /// Each query gets up to `extra` edges among its candidates, in waves by rank.
+    Rank,
+}
+
+impl std::str::FromStr for Densify {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "growth" => Ok(Densify::Growth),
+            "rank" => Ok(Densify::Rank),
+            _ => Err(format!("unknown densification {s:?} (growth, rank)")),
+        }
+    }
+}
+
+/// Growth densification tries at most this many candidates per wanted edge of an image, so an
+/// image whose earlier candidates all fail costs a bounded number of RANSACs.
+pub const DENSIFY_TRIES_PER_EDGE: usize = 3;
+
 /// Builder settings.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct BuilderConfig {
@@ -67,6 +99,14 @@ pub struct BuilderConfig {
     pub window: usize,
     /// Densification: extra verified edges per image after connectivity. Default 0.
     pub extra: usize,
+    /// Which edges densification adds. Default growth order.
+    #[serde(default)]
+    pub densify: Densify,
+    /// Growth densification goes on adding edges to an image (within its tries) while its edges to
+    /// earlier images hold fewer inliers than this in total: a cluster that hangs on weak edges
+    /// needs several of them for the mapper to cross. 0 = off. Default 0 (`vop`: 200).
+    #[serde(default)]
+    pub densify_min_inliers: usize,
     /// Give up on a query after this many consecutive failures; 0 = never. Default 0.
     pub max_failures: usize,
     /// Bridge rule applies when both components have at least this many images; 0 = off.
@@ -85,6 +125,8 @@ impl Default for BuilderConfig {
             max_rank: None,
             window: 8,
             extra: 0,
+            densify: Densify::Growth,
+            densify_min_inliers: 0,
             max_failures: 0,
             bridge_min_size: 0,
             bridge_min_inliers: 0,
@@ -417,7 +459,10 @@ pub fn build(cands: &CandidateList, verifier: &dyn Verifier, cfg: &BuilderConfig
     st.processed = res.processed.len();
     st.components = components;
     if cfg.extra > 0 {
-        densify(cands, verifier, cfg, &mut uf, &mut cache, &mut res);
+        match cfg.densify {
+            Densify::Growth => densify_growth(cands, verifier, cfg, &mut uf, &mut cache, &mut res),
+            Densify::Rank => densify(cands, verifier, cfg, &mut uf, &mut cache, &mut res),
+        }
     }
     let mut groups: HashMap<usize, Vec<usize>> = HashMap::new();
     for v in 0..n {
@@ -431,8 +476,133 @@ pub fn build(cands: &CandidateList, verifier: &dyn Verifier, cfg: &BuilderConfig
     res
 }
 
-/// Adds up to `cfg.extra` verified edges per image among its candidates, in waves by rank,
-/// never across components and never a pair that failed.
+/// Each image's position in the growth order of its component, `None` for singletons: Prim over
+/// the spanning-forest edges, most inliers first, starting at the lower end of the component's
+/// strongest edge (an incremental mapper starts from a well-matched pair and adds the image that
+/// sees most of what it has).
+fn growth_order(n: usize, tree: &[GraphEdge]) -> Vec<Option<usize>> {
+    use std::cmp::Reverse;
+    let mut adj: Vec<Vec<(usize, usize)>> = vec![Vec::new(); n];
+    for e in tree {
+        adj[e.a].push((e.inliers, e.b));
+        adj[e.b].push((e.inliers, e.a));
+    }
+    let mut starts: Vec<&GraphEdge> = tree.iter().collect();
+    starts.sort_by_key(|e| (Reverse(e.inliers), e.a, e.b));
+    let mut pos = vec![None; n];
+    let mut next = 0;
+    for s in starts {
+        if pos[s.a].is_some() {
+            continue;
+        }
+        let mut heap = std::collections::BinaryHeap::new();
+        heap.push((usize::MAX, Reverse(s.a)));
+        while let Some((_, Reverse(v))) = heap.pop() {
+            if pos[v].is_some() {
+                continue;
+            }
+            pos[v] = Some(next);
+            next += 1;
+            for &(w, u) in &adj[v] {
+                if pos[u].is_none() {
+                    heap.push((w, Reverse(u)));
+                }
+            }
+        }
+    }
+    pos
+}
+
+/// Growth densification ([`Densify::Growth`]): in waves, every image that still has fewer than
+/// `1 + extra` verified edges to images earlier in the growth order, or whose edges to them hold
+/// fewer than `densify_min_inliers` inliers, tries its next such candidate (either direction of the
+/// candidate list, best rank first), at most [`DENSIFY_TRIES_PER_EDGE`] per wanted edge. An
+/// image's partners all lie before it, so the images of a wave are independent and the result
+/// does not depend on the thread count.
+fn densify_growth(
+    cands: &CandidateList,
+    verifier: &dyn Verifier,
+    cfg: &BuilderConfig,
+    uf: &mut UnionFind<usize>,
+    cache: &mut Cache,
+    res: &mut BuildResult,
+) {
+    let n = cands.names.len();
+    let pos = growth_order(n, &res.tree_edges);
+    let earlier = |x: usize, d: usize| matches!((pos[x], pos[d]), (Some(px), Some(pd)) if pd < px);
+    let mut have: HashSet<(usize, usize)> = res.tree_edges.iter().map(|e| (e.a, e.b)).collect();
+    // Partners before each image, best rank over both directions first.
+    let mut partners: Vec<Vec<(usize, usize)>> = vec![Vec::new(); n];
+    for c in &cands.pairs {
+        let (q, d) = (c.query, c.db);
+        if q >= n || d >= n || q == d || uf.find(q) != uf.find(d) {
+            continue;
+        }
+        let (x, y) = if earlier(q, d) { (q, d) } else { (d, q) };
+        if earlier(x, y) && !have.contains(&key(x, y)) {
+            partners[x].push((c.rank, y));
+        }
+    }
+    for p in &mut partners {
+        p.sort_by_key(|&(rank, y)| (y, rank));
+        p.dedup_by_key(|e| e.1);
+        p.sort();
+    }
+    let mut back = vec![0usize; n];
+    let mut back_inl = vec![0usize; n];
+    for e in &res.tree_edges {
+        let later = if earlier(e.a, e.b) { e.a } else { e.b };
+        back[later] += 1;
+        back_inl[later] += e.inliers;
+    }
+    let max_tries = (cfg.extra + usize::from(cfg.densify_min_inliers > 0)) * DENSIFY_TRIES_PER_EDGE;
+    let wants = |x: usize, back: &[usize], inl: &[usize]| {
+        back[x] > 0 && (back[x] < 1 + cfg.extra || inl[x] < cfg.densify_min_inliers)
+    };
+    // A pair the builder already verified (possibly speculatively) counts as a try like any
+    // other, so the decisions do not depend on the builder's window.
+    let mut next = vec![0usize; n];
+    loop {
+        let mut wave = Vec::new();
+        for x in 0..n {
+            if wants(x, &back, &back_inl) && next[x] < max_tries.min(partners[x].len()) {
+                wave.push(key(x, partners[x][next[x]].1));
+                next[x] += 1;
+            }
+        }
+        if wave.is_empty() {
+            break;
+        }
+        let todo: Vec<(usize, usize)> = wave
+            .iter()
+            .copied()
+            .filter(|k| !cache.contains_key(k))
+            .collect();
+        let results = verify_all(verifier, &todo, cfg.seed);
+        res.stats.densify_ransacs += todo.len();
+        for (k, r) in todo.into_iter().zip(results) {
+            cache.insert(k, r);
+        }
+        for k in wave {
+            if let Some(Ok(v)) = cache.get(&k) {
+                if v.inliers > cfg.min_inliers && have.insert(k) {
+                    let later = if earlier(k.0, k.1) { k.0 } else { k.1 };
+                    back[later] += 1;
+                    back_inl[later] += v.inliers;
+                    res.extra_edges.push(GraphEdge {
+                        a: k.0,
+                        b: k.1,
+                        inliers: v.inliers,
+                    });
+                }
+            }
+        }
+    }
+    res.stats.densify_added = res.extra_edges.len();
+}
+
+/// Rank densification ([`Densify::Rank`]): adds up to `cfg.extra` verified edges per image among
+/// its candidates, in waves by rank, never across components and never a pair that failed.
 fn densify(
     cands: &CandidateList,
     verifier: &dyn Verifier,
@@ -582,20 +752,92 @@ mod tests {
         let v = replay(&[((0, 1), 40), ((1, 2), 40), ((3, 4), 40), ((0, 2), 25)]);
         let mut cfg = BuilderConfig::paper(3);
         cfg.extra = 2;
+        for mode in [Densify::Rank, Densify::Growth] {
+            cfg.densify = mode;
+            let r = build(&cands, &v, &cfg);
+            assert_eq!(r.components, vec![vec![0, 1, 2], vec![3, 4]]);
+            assert_eq!(
+                r.extra_edges,
+                vec![GraphEdge {
+                    a: 0,
+                    b: 2,
+                    inliers: 25
+                }],
+                "{mode:?}"
+            );
+            assert!(
+                r.edges().all(|e| (e.a < 3) == (e.b < 3)),
+                "no edge across scenes"
+            );
+        }
+    }
+
+    #[test]
+    fn growth_order_follows_the_strongest_tree_edges() {
+        // Tree 0-1 (100), 1-2 (30), 1-3 (80), 3-4 (60): Prim from 0 takes 1, then 3 (80) before
+        // 2 (30), then 4 (60) before 2.
+        let e = |a, b, inliers| GraphEdge { a, b, inliers };
+        let tree = [e(1, 2, 30), e(3, 4, 60), e(0, 1, 100), e(1, 3, 80)];
+        let pos = growth_order(6, &tree);
+        assert_eq!(pos, vec![Some(0), Some(1), Some(4), Some(2), Some(3), None]);
+    }
+
+    #[test]
+    fn growth_densification_links_each_image_to_two_earlier_ones() {
+        // Chain 0-1-2-3-4 from rank 1 (inliers falling along it, so growth order = 0,1,2,3,4).
+        // Earlier partners: 2: {0}; 3: {1 (fails), 0}; 4: {2, 0}. Image 5 hangs on 4 and has
+        // five earlier candidates that all fail: it may try only DENSIFY_TRIES_PER_EDGE of them.
+        let mut pairs = vec![(0, 1, 1), (1, 2, 1), (2, 3, 1), (3, 4, 1), (5, 4, 1)];
+        pairs.extend([(2, 0, 2), (3, 1, 2), (4, 2, 2), (3, 0, 3), (4, 0, 3)]);
+        pairs.extend((0..4).map(|d| (5, d, 2 + d)));
+        let cands = list(6, &pairs);
+        let v = replay(&[
+            ((0, 1), 100),
+            ((1, 2), 80),
+            ((2, 3), 60),
+            ((3, 4), 40),
+            ((4, 5), 35),
+            ((0, 2), 30),
+            ((1, 3), 5),
+            ((2, 4), 25),
+            ((0, 3), 20),
+            ((0, 4), 50),
+        ]);
+        let mut cfg = BuilderConfig::paper(0);
+        cfg.order = VisitOrder::Score;
+        cfg.extra = 1;
+        for window in [1, 8] {
+            cfg.window = window;
+            let r = build(&cands, &v, &cfg);
+            let got: Vec<_> = r.extra_edges.iter().map(|e| (e.a, e.b)).collect();
+            // Wave 1: 2→0 ok, 3→1 fails, 4→2 ok (rank 2 before 0's rank 3), 5→0 fails;
+            // wave 2: 3→0 ok, 5→1 fails; wave 3: 5→2 fails, and 5 has used its tries.
+            assert_eq!(got, vec![(0, 2), (2, 4), (0, 3)], "window {window}");
+            // Window 1 runs exactly these 7 RANSACs; a wider builder window may already have
+            // verified some of them speculatively, which saves RANSACs but changes no decision.
+            let tried = [(0, 2), (1, 3), (2, 4), (0, 5), (0, 3), (1, 5), (2, 5)];
+            assert!(tried.iter().all(|k| r.verifications.contains_key(k)));
+            assert!(
+                !r.verifications.contains_key(&(3, 5)),
+                "5 stopped after 3 tries"
+            );
+            if window == 1 {
+                assert_eq!(r.stats.densify_ransacs, 7);
+            } else {
+                assert!(r.stats.densify_ransacs <= 7);
+            }
+            assert!(
+                !r.edges().any(|e| (e.a, e.b) == (1, 3)),
+                "a failed pair is never added"
+            );
+        }
+        // With an inlier floor of 100 on the edges to earlier images: 4 (40 + 25) also takes 0-4;
+        // 3 (60 + 20) has no partner left; 5 gets twice the tries and reaches 3-5.
+        cfg.densify_min_inliers = 100;
         let r = build(&cands, &v, &cfg);
-        assert_eq!(r.components, vec![vec![0, 1, 2], vec![3, 4]]);
-        assert_eq!(
-            r.extra_edges,
-            vec![GraphEdge {
-                a: 0,
-                b: 2,
-                inliers: 25
-            }]
-        );
-        assert!(
-            r.edges().all(|e| (e.a < 3) == (e.b < 3)),
-            "no edge across scenes"
-        );
+        let got: Vec<_> = r.extra_edges.iter().map(|e| (e.a, e.b)).collect();
+        assert_eq!(got, vec![(0, 2), (2, 4), (0, 3), (0, 4)]);
+        assert!(r.verifications.contains_key(&(3, 5)));
     }
 
     #[test]

@@ -84,7 +84,13 @@ fn yes() -> bool {
 impl Default for VerifyConfig {
     fn default() -> Self {
         VerifyConfig {
-            features: FeatureConfig::default(),
+            // Upsampled (first octave −1, as COLMAP's SIFT): about three times more keypoints, which
+            // lifted agreement with COLMAP's decision on the forward-motion set from 83 % to 91 %
+            // (docs/evaluation.md) for about three times the extraction cost.
+            features: FeatureConfig {
+                upsample: true,
+                ..FeatureConfig::default()
+            },
             matching: MatchConfig::default(),
             ransac: RansacConfig::default(),
             essential: true,

@@ -198,7 +198,8 @@ pub struct BowEmbedder {
 }
 
 impl BowEmbedder {
-    /// Feature settings: the verifier's defaults, so that `vop pairs` extracts features once.
+    /// Feature settings: [`FeatureConfig::default`] (not upsampled: the vocabulary and every
+    /// retrieval figure were measured with these, and they cost a third of the verifier's).
     pub fn feature_config() -> FeatureConfig {
         FeatureConfig::default()
     }
