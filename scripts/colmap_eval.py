@@ -35,14 +35,19 @@ def match(db, pairs_file=None, threads=2):
     """Matches (and verifies) the pairs of `pairs_file`, or all pairs when None. Returns seconds."""
     mopts = pycolmap.FeatureMatchingOptions()
     mopts.num_threads = threads
+    # COLMAP seeds its two-view RANSAC randomly by default (-1), so the same pairs gave different
+    # inlier counts — and on sparse graphs different reconstructions — from run to run.
+    vopts = pycolmap.TwoViewGeometryOptions()
+    vopts.ransac.random_seed = 0
     t = time.time()
     if pairs_file is None:
-        pycolmap.match_exhaustive(db, matching_options=mopts, device=pycolmap.Device.cpu)
+        pycolmap.match_exhaustive(db, matching_options=mopts, verification_options=vopts,
+                                  device=pycolmap.Device.cpu)
     else:
         popts = pycolmap.ImportedPairingOptions()
         popts.match_list_path = pairs_file
         pycolmap.match_image_pairs(db, matching_options=mopts, pairing_options=popts,
-                                   device=pycolmap.Device.cpu)
+                                   verification_options=vopts, device=pycolmap.Device.cpu)
     return time.time() - t
 
 
