@@ -606,23 +606,20 @@ pub fn run(c: &BenchCmd, _g: &GlobalArgs) -> Result<()> {
             );
         }
         let emb_ms = ms(t) / imgs.len() as f64;
-        let t = Instant::now();
-        let cfgf = vop_graph::features::FeatureConfig::default();
-        let feats: Vec<_> = imgs
-            .iter()
-            .map(|i| vop_graph::features::extract(&i.rgb, &cfgf))
-            .collect();
-        let nkp: usize = feats.iter().map(|f| f.keypoints.len()).sum();
-        let feat_ms = ms(t) / imgs.len() as f64;
-        // The verifier's own default: upsampled pyramid.
-        let t = Instant::now();
-        let vcfgf = vop_graph::verify::VerifyConfig::default().features;
-        let vfeats: Vec<_> = imgs
-            .iter()
-            .map(|i| vop_graph::features::extract(&i.rgb, &vcfgf))
-            .collect();
-        let vnkp: usize = vfeats.iter().map(|f| f.keypoints.len()).sum();
-        let vfeat_ms = ms(t) / imgs.len() as f64;
+        // Features of every image with one setting: (features, total keypoints, ms per image).
+        let extract_all = |cfg: &vop_graph::features::FeatureConfig| {
+            let t = Instant::now();
+            let f: Vec<_> = imgs
+                .iter()
+                .map(|i| vop_graph::features::extract(&i.rgb, cfg))
+                .collect();
+            let kp: usize = f.iter().map(|x| x.keypoints.len()).sum();
+            (f, kp, ms(t) / imgs.len() as f64)
+        };
+        // The embedder's settings, then the verifier's own default (upsampled pyramid).
+        let (feats, nkp, feat_ms) = extract_all(&vop_score::bow::BowEmbedder::feature_config());
+        let (vfeats, vnkp, vfeat_ms) =
+            extract_all(&vop_graph::verify::VerifyConfig::default().features);
         // The default embedder on top of those features: vocabulary once, then per image.
         let t = Instant::now();
         let vocab = vop_score::bow::Vocabulary::learn(&feats, vop_score::bow::DEFAULT_WORDS, 0);
@@ -636,7 +633,7 @@ pub fn run(c: &BenchCmd, _g: &GlobalArgs) -> Result<()> {
         let bow_ms = ms(t) / imgs.len() as f64;
         writeln!(md, "Real photos ({}, first {} images, {}×{} px): preprocessing {pre_ms:.1} ms, built-in embedding {emb_ms:.2} ms per image ({:.0} images/s on {threads} threads excluding decode); feature extraction for the embedder (not upsampled) {feat_ms:.0} ms per image, {} keypoints on average; for the verifier (default: upsampled) {vfeat_ms:.0} ms per image, {} keypoints on average (pycolmap SIFT: ≈ 1200 ms per 1024-px image on this machine, from ../shared/docs/dependencies.md).\n",
             dir.display(), imgs.len(), imgs[0].rgb.width(), imgs[0].rgb.height(), 1e3 / (pre_ms + emb_ms), nkp / imgs.len(), vnkp / imgs.len())?;
-        writeln!(md, "Bag-of-words embedding (the default) of those features: vocabulary of {words} words from these {} images {vocab_ms:.0} ms, then {bow_ms:.1} ms per image ({:.0} images/s on one thread); a standalone `vop index` adds the feature extraction above, `vop pairs` hands those features on to verification.\n", imgs.len(), 1e3 / bow_ms)?;
+        writeln!(md, "Bag-of-words embedding (the default) of those features: vocabulary of {words} words from these {} images {vocab_ms:.0} ms, then {bow_ms:.1} ms per image ({:.0} images/s on one thread); a standalone `vop index` adds the embedder's feature extraction above; `vop pairs` hands those features on to verification only with `--no-upsample` (equal settings).\n", imgs.len(), 1e3 / bow_ms)?;
         real_pair_ransac(&mut md, &vfeats)?;
     }
 

@@ -20,8 +20,7 @@
 //!   strongest edge first) and each gets `extra` more edges to images *before* it, so every new image
 //!   is registered against a triangle rather than a single chain link, and more while those edges
 //!   hold fewer than `densify_min_inliers` inliers in total. [`Densify::Rank`] instead adds
-//!   up to `extra` edges per query in rank waves. Measured in docs/evaluation.md: growth order needs
-//!   fewer pairs for the same registration.
+//!   up to `extra` edges per query in rank waves. Measured in docs/evaluation.md (densification sweep).
 
 use crate::verify::{pair_seed, Verification, Verifier};
 use petgraph::unionfind::UnionFind;
