@@ -327,19 +327,32 @@ fn sequence(cands: &CandidateList, cfg: &BuilderConfig) -> Vec<Step> {
 
 type Cache = BTreeMap<(usize, usize), Result<Verification, String>>;
 
-fn verify_all(
+/// Verifies, in parallel, every pair of `pairs` that `cache` does not hold yet (each once) and
+/// records the results; returns the pairs verified now, in first-occurrence order. Results depend
+/// only on the pair and the seed, so the order of verification does not matter.
+fn verify_uncached(
     verifier: &dyn Verifier,
-    pairs: &[(usize, usize)],
+    cache: &mut Cache,
+    pairs: impl IntoIterator<Item = (usize, usize)>,
     seed: u64,
-) -> Vec<Result<Verification, String>> {
-    pairs
+) -> Vec<(usize, usize)> {
+    let mut seen = HashSet::new();
+    let todo: Vec<(usize, usize)> = pairs
+        .into_iter()
+        .filter(|k| !cache.contains_key(k) && seen.insert(*k))
+        .collect();
+    let results: Vec<_> = todo
         .par_iter()
         .map(|&(a, b)| {
             verifier
                 .verify(a, b, pair_seed(seed, a, b))
                 .map_err(|e| e.to_string())
         })
-        .collect()
+        .collect();
+    for (&k, r) in todo.iter().zip(results) {
+        cache.insert(k, r);
+    }
+    todo
 }
 
 /// Builds the verified pose graph from ranked candidates.
@@ -370,23 +383,16 @@ pub fn build(cands: &CandidateList, verifier: &dyn Verifier, cfg: &BuilderConfig
         }
         let end = (i + window).min(seq.len());
         // Edges of the window that may still need a RANSAC given the current state.
-        let mut todo = Vec::new();
-        for s in &seq[i..end] {
-            let k = key(s.a, s.b);
-            if uf.find(s.a) != uf.find(s.b)
-                && !cache.contains_key(&k)
-                && !gave_up(&fails_in_row, s.a)
-                && !todo.contains(&k)
-            {
-                todo.push(k);
-            }
-        }
-        let results = verify_all(verifier, &todo, cfg.seed);
-        st.ransac_runs += todo.len();
-        let fresh: HashSet<(usize, usize)> = todo.iter().copied().collect();
-        for (k, r) in todo.into_iter().zip(results) {
-            cache.insert(k, r);
-        }
+        let wanted: Vec<(usize, usize)> = seq[i..end]
+            .iter()
+            .filter(|s| uf.find(s.a) != uf.find(s.b) && !gave_up(&fails_in_row, s.a))
+            .map(|s| key(s.a, s.b))
+            .collect();
+        let fresh: HashSet<(usize, usize)> =
+            verify_uncached(verifier, &mut cache, wanted, cfg.seed)
+                .into_iter()
+                .collect();
+        st.ransac_runs += fresh.len();
         for s in &seq[i..end] {
             if cfg.early_stop && components <= 1 {
                 break 'outer;
@@ -529,6 +535,7 @@ fn densify_growth(
     let n = cands.names.len();
     let pos = growth_order(n, &res.tree_edges);
     let earlier = |x: usize, d: usize| matches!((pos[x], pos[d]), (Some(px), Some(pd)) if pd < px);
+    let later_of = |(a, b): (usize, usize)| if earlier(a, b) { a } else { b };
     let mut have: HashSet<(usize, usize)> = res.tree_edges.iter().map(|e| (e.a, e.b)).collect();
     // Partners before each image, best rank over both directions first.
     let mut partners: Vec<Vec<(usize, usize)>> = vec![Vec::new(); n];
@@ -550,7 +557,7 @@ fn densify_growth(
     let mut back = vec![0usize; n];
     let mut back_inl = vec![0usize; n];
     for e in &res.tree_edges {
-        let later = if earlier(e.a, e.b) { e.a } else { e.b };
+        let later = later_of((e.a, e.b));
         back[later] += 1;
         back_inl[later] += e.inliers;
     }
@@ -572,20 +579,11 @@ fn densify_growth(
         if wave.is_empty() {
             break;
         }
-        let todo: Vec<(usize, usize)> = wave
-            .iter()
-            .copied()
-            .filter(|k| !cache.contains_key(k))
-            .collect();
-        let results = verify_all(verifier, &todo, cfg.seed);
-        res.stats.densify_ransacs += todo.len();
-        for (k, r) in todo.into_iter().zip(results) {
-            cache.insert(k, r);
-        }
+        res.stats.densify_ransacs += verify_uncached(verifier, cache, wave.clone(), cfg.seed).len();
         for k in wave {
             if let Some(Ok(v)) = cache.get(&k) {
                 if v.inliers > cfg.min_inliers && have.insert(k) {
-                    let later = if earlier(k.0, k.1) { k.0 } else { k.1 };
+                    let later = later_of(k);
                     back[later] += 1;
                     back_inl[later] += v.inliers;
                     res.extra_edges.push(GraphEdge {
@@ -626,18 +624,8 @@ fn densify(
                 None => true,
             })
             .collect();
-        let mut todo: Vec<(usize, usize)> = wave
-            .iter()
-            .map(|&(q, d)| key(q, d))
-            .filter(|k| !cache.contains_key(k))
-            .collect();
-        todo.sort();
-        todo.dedup();
-        let results = verify_all(verifier, &todo, cfg.seed);
-        res.stats.densify_ransacs += todo.len();
-        for (k, r) in todo.into_iter().zip(results) {
-            cache.insert(k, r);
-        }
+        let keys = wave.iter().map(|&(q, d)| key(q, d));
+        res.stats.densify_ransacs += verify_uncached(verifier, cache, keys, cfg.seed).len();
         for (q, d) in wave {
             let k = key(q, d);
             if have.contains(&k) {
