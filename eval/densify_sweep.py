@@ -19,6 +19,18 @@ sys.path.insert(0, os.path.dirname(__file__))
 import run as ev  # noqa: E402
 
 
+def write(rows, out):
+    """Writes the rows to `out` (JSON) and densify_sweep.md beside it."""
+    rows.sort(key=lambda x: (x["set"], x["config"], x["seed"]))
+    json.dump(rows, open(out, "w"), indent=1)
+    with open(os.path.join(ev.OUT, "densify_sweep.md"), "w") as f:
+        f.write("| set | config | `vop pairs` flags | seed | pairs | pairs/image | % of exhaustive | vop RANSACs | models (registered) |\n"
+                "|---|---|---|---|---|---|---|---|---|\n")
+        for x in rows:
+            f.write(f"| {x['set']} | {x['config']} | {x['flags'] or '(defaults)'} | {x['seed']} | {x['pairs']} | {x['pairs_per_image']} | "
+                    f"{x['percent_of_exhaustive']} | {x['ransacs']} | {x['models']} |\n")
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("sets", nargs="+")
@@ -44,15 +56,7 @@ def main():
                        "ransacs": st["ransac_runs"] + st["densify_ransacs"], "models": r["models"], "registered_all": r["registered_all"]}
                 print(row, flush=True)
                 rows = [x for x in rows if (x["set"], x["config"], x["seed"]) != (label, name, s)] + [row]
-    rows.sort(key=lambda x: (x["set"], x["config"], x["seed"]))
-    json.dump(rows, open(out, "w"), indent=1)
-    with open(os.path.join(ev.OUT, "densify_sweep.md"), "w") as f:
-        f.write("| set | config | `vop pairs` flags | seed | pairs | pairs/image | % of exhaustive | vop RANSACs | models (registered) |\n"
-                "|---|---|---|---|---|---|---|---|---|\n")
-        for x in rows:
-            f.write(f"| {x['set']} | {x['config']} | {x['flags'] or '(defaults)'} | {x['seed']} | {x['pairs']} | {x['pairs_per_image']} | "
-                    f"{x['percent_of_exhaustive']} | {x['ransacs']} | {x['models']} |\n")
-
+    write(rows, out)
 
 if __name__ == "__main__":
     main()
