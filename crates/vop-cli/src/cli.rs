@@ -181,7 +181,7 @@ pub struct GraphArgs {
     pub densify: String,
     /// Growth densification: keep adding edges to an image (up to 3 more tries) while its edges to
     /// images before it hold fewer inliers than this in total, so a weakly attached image or
-    /// cluster gets several links. Default 100 (measured: docs/evaluation.md); 0 with --paper.
+    /// cluster gets several links. Default 200 (measured: docs/evaluation.md); 0 with --paper.
     #[arg(long)]
     pub densify_min_inliers: Option<usize>,
     /// Give up on a query after this many consecutive failed RANSACs (0 = never). Default 4; 0 with --paper.

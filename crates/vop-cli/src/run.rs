@@ -410,7 +410,7 @@ fn builder_config(a: &GraphArgs, seed: u64) -> Result<BuilderConfig> {
     cfg.min_inliers = a.min_inliers.unwrap_or(if a.paper { 10 } else { 15 });
     cfg.extra = dflt(a.extra, 1);
     cfg.densify = a.densify.parse().map_err(input)?;
-    cfg.densify_min_inliers = dflt(a.densify_min_inliers, 100);
+    cfg.densify_min_inliers = dflt(a.densify_min_inliers, 200);
     cfg.max_failures = dflt(a.max_failures, 4);
     cfg.bridge_min_size = dflt(a.bridge_min_size, 5);
     cfg.bridge_min_inliers = a.bridge_min_inliers;
