@@ -6,12 +6,14 @@ to have run once (it reuses eval/work/<set>/: shuffled images, base.db with SIFT
     VOP_BIN=target/release/vop .venv/bin/python eval/densify_sweep.py SET [SET ...] \\
         --config "growth 200=" --config "growth 100=--densify-min-inliers 100" [--seeds 3]
 
-A config is `label=flags` (flags split on spaces, added to `vop pairs`). Appends its rows to
+A config is `label=flags` (flags split on spaces, added to `vop pairs`; `BASE_DB_COPY` stands for a fresh
+copy of the set's SIFT database, for `--verifier colmap --colmap-db BASE_DB_COPY`). Appends its rows to
 docs/evaluation/densify_sweep.json and rewrites docs/evaluation/densify_sweep.md.
 """
 import argparse
 import json
 import os
+import shutil
 import subprocess
 import sys
 
@@ -48,7 +50,12 @@ def main():
             for s in range(a.seeds):
                 p = os.path.join(work, f"sweep_pairs_s{s}.txt")
                 rep = os.path.join(work, f"sweep_report_s{s}.json")
-                subprocess.run([ev.VOP, "pairs", images, "--out", p, "--report", rep, "--seed", str(s), "-q", *flags.split()], check=True)
+                args = flags.split()
+                if "BASE_DB_COPY" in args:  # `--verifier colmap --colmap-db BASE_DB_COPY`: vop adds matches to it
+                    feat = os.path.join(work, "sweep_features.db")
+                    shutil.copy(base, feat)
+                    args = [feat if x == "BASE_DB_COPY" else x for x in args]
+                subprocess.run([ev.VOP, "pairs", images, "--out", p, "--report", rep, "--seed", str(s), "-q", *args], check=True)
                 r = ev.run_scheme(base, images, work, f"sweep_s{s}", p, [], None, seed=s)
                 st = json.load(open(rep))["stats"]
                 row = {"set": label, "config": name, "flags": flags, "seed": s, "images": n, "pairs": r["pairs"],
