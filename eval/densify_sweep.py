@@ -65,5 +65,6 @@ def main():
                 rows = [x for x in rows if (x["set"], x["config"], x["seed"]) != (label, name, s)] + [row]
     write(rows, out)
 
+
 if __name__ == "__main__":
     main()

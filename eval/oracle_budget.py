@@ -68,7 +68,7 @@ def main():
 
     mst = set()
     for pid, _, _ in sorted(rows, key=lambda r: (-r[1], r[0])):
-        ra, rb = root(pid // 2147483647), root(pid % 2147483647)
+        ra, rb = map(root, ce.image_ids(pid))
         if ra != rb:
             parent[ra] = rb
             mst.add(pid)
@@ -78,13 +78,13 @@ def main():
     for pid, inl, _ in sorted(rows, key=lambda r: (r[1], r[0])):
         trial = keep - {pid}
         got = registered(trial)
-        i, j = divmod(pid, 2147483647)
+        i, j = ce.image_ids(pid)
         ok = min(got) >= target
         log.append({"pair": [names[i], names[j]], "inliers": inl, "registered": got, "dropped": ok})
         print(log[-1], flush=True)
         if ok:
             keep = trial
-    kept = sorted([names[p // 2147483647], names[p % 2147483647]] for p in keep)
+    kept = sorted([names[i] for i in ce.image_ids(p)] for p in keep)
     out = {"set": a.set, "images": n_img, "all_pairs": n_img * (n_img - 1) // 2, "verified_pairs": len(rows),
            "target_registered": target, "seeds": a.seeds,
            "max_spanning_tree": {"pairs": len(mst), "registered": mst_registered}, "kept_pairs": len(keep),

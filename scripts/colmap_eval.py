@@ -18,6 +18,11 @@ BAD_CONFIGS = {0, 1, 7}  # UNDEFINED, DEGENERATE, WATERMARK
 MIN_COVISIBLE_INLIERS = 15
 
 
+def image_ids(pair_id):
+    """COLMAP's pair id → (image_id1, image_id2), id1 < id2 (pair_id = id1 * 2147483647 + id2)."""
+    return divmod(pair_id, 2147483647)
+
+
 def extract(db, images, max_features=4096, threads=2):
     """SIFT features of every image in `images` into a new database `db`."""
     if os.path.exists(db):
@@ -59,7 +64,7 @@ def verified_pairs(db, min_inliers=MIN_COVISIBLE_INLIERS):
     for pid, rows, config in con.execute("SELECT pair_id, rows, config FROM two_view_geometries"):
         if config in BAD_CONFIGS or rows < min_inliers:
             continue
-        a, b = divmod(pid, 2147483647)
+        a, b = image_ids(pid)
         na, nb = sorted((names[a], names[b]))
         out[(na, nb)] = rows
     con.close()
