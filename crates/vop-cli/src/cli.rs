@@ -175,7 +175,8 @@ pub struct GraphArgs {
     #[arg(long)]
     pub extra: Option<usize>,
     /// Which edges densification adds: `growth` (each image gets --extra edges to images registered
-    /// before it in a mapper-like growth order: triangles, not chains) or `rank` (each query's next
+    /// before it in a mapper-like growth order: triangles, not chains), `angle` (the same, widest
+    /// predicted baseline first instead of most overlap first) or `rank` (each query's next
     /// --extra candidates by rank).
     #[arg(long, default_value = "growth")]
     pub densify: String,
@@ -184,6 +185,11 @@ pub struct GraphArgs {
     /// cluster gets several links. Default 200 (measured: docs/evaluation.md); 0 with --paper.
     #[arg(long)]
     pub densify_min_inliers: Option<usize>,
+    /// Relative floor: an image's --densify-min-inliers floor is capped at this many times the
+    /// inliers of its strongest verified edge, so photos with few features are not densified as if
+    /// they had many (0 = absolute floor only).
+    #[arg(long)]
+    pub densify_relative_floor: Option<f64>,
     /// Give up on a query after this many consecutive failed RANSACs (0 = never). Default 4; 0 with --paper.
     #[arg(long)]
     pub max_failures: Option<usize>,
@@ -193,6 +199,21 @@ pub struct GraphArgs {
     /// Inliers an edge needs to bridge two large components.
     #[arg(long, default_value_t = 40)]
     pub bridge_min_inliers: usize,
+    /// Do not search for a pair the mapper can start from in each component. By default every
+    /// component gets one verified pair with COLMAP's start criteria (≥ --init-min-inliers
+    /// inliers, median triangulation angle ≥ --init-min-angle, not pure forward motion), looked for
+    /// among transitive and lower-ranked candidates when the spanning forest has none. Off with --paper.
+    #[arg(long)]
+    pub no_init_pair: bool,
+    /// Initial-pair search: inliers the pair needs (COLMAP's init_min_num_inliers).
+    #[arg(long, default_value_t = 100)]
+    pub init_min_inliers: usize,
+    /// Initial-pair search: median triangulation angle the pair needs, degrees (COLMAP's init_min_tri_angle).
+    #[arg(long, default_value_t = 16.0)]
+    pub init_min_angle: f64,
+    /// Initial-pair search: RANSACs allowed per component.
+    #[arg(long, default_value_t = 24)]
+    pub init_max_ransacs: usize,
     /// Candidate edges verified in parallel per window (results are identical for any value).
     #[arg(long, default_value_t = 8)]
     pub window: usize,

@@ -411,9 +411,19 @@ fn builder_config(a: &GraphArgs, seed: u64) -> Result<BuilderConfig> {
     cfg.extra = dflt(a.extra, 1);
     cfg.densify = a.densify.parse().map_err(input)?;
     cfg.densify_min_inliers = dflt(a.densify_min_inliers, 200);
+    cfg.densify_relative_floor = a.densify_relative_floor.unwrap_or(0.0);
     cfg.max_failures = dflt(a.max_failures, 4);
     cfg.bridge_min_size = dflt(a.bridge_min_size, 5);
     cfg.bridge_min_inliers = a.bridge_min_inliers;
+    if !a.paper && !a.no_init_pair {
+        let mut ic = vop_graph::init_pair::InitPairConfig {
+            max_ransacs: a.init_max_ransacs,
+            ..Default::default()
+        };
+        ic.criteria.min_inliers = a.init_min_inliers;
+        ic.criteria.min_tri_angle_deg = a.init_min_angle;
+        cfg.init_pair = Some(ic);
+    }
     Ok(cfg)
 }
 
@@ -665,15 +675,25 @@ fn summary(b: &BuildResult, written: usize, out: &Path) {
     );
     let singles = b.components.iter().filter(|c| c.len() == 1).count();
     eprintln!(
-        "vop: {} components (largest {}, {} singletons); {} tree + {} extra edges; wrote {} pairs → {}",
+        "vop: {} components (largest {}, {} singletons); {} tree + {} extra + {} initial-pair edges; wrote {} pairs → {}",
         s.components,
         s.max_component,
         singles,
         b.tree_edges.len(),
         b.extra_edges.len(),
+        b.init_edges.len(),
         written,
         out.display()
     );
+    if b.inits.iter().any(|i| i.pair.is_some()) || s.init_missing > 0 {
+        eprintln!(
+            "vop: initial pairs: {} of {} scenes have one ({} added, {} RANSACs searched)",
+            b.inits.iter().filter(|i| i.pair.is_some()).count(),
+            b.inits.len(),
+            s.init_added,
+            s.init_ransacs
+        );
+    }
 }
 
 fn cmd_graph(c: &GraphCmd, g: &GlobalArgs) -> Result<()> {

@@ -54,8 +54,43 @@ pub struct OutputEdge {
     pub b: String,
     /// Inliers.
     pub inliers: usize,
-    /// `tree` (joined two components) or `extra` (densification).
+    /// Median triangulation angle of the inliers, degrees, when known.
+    pub tri_angle_deg: Option<f64>,
+    /// |t_z| of the unit relative translation (1 = pure forward motion), when known.
+    pub forward_motion: Option<f64>,
+    /// COLMAP configuration type of the verified geometry (2 calibrated, 3 uncalibrated).
+    pub config: Option<u32>,
+    /// `tree` (joined two components), `extra` (densification) or `init` (added so the
+    /// component has an initial pair for the mapper).
     pub kind: &'static str,
+}
+
+/// The initial pair of one scene, by name.
+#[derive(Debug, Clone, Serialize)]
+pub struct InitRecord {
+    /// Images in the scene.
+    pub size: usize,
+    /// The scene's first image in builder order.
+    pub first_image: String,
+    /// The pair, when one meets the mapper's start criteria.
+    pub pair: Option<[String; 2]>,
+    /// Its inliers.
+    pub inliers: Option<usize>,
+    /// Its median triangulation angle, degrees.
+    pub tri_angle_deg: Option<f64>,
+    /// Its |t_z|.
+    pub forward_motion: Option<f64>,
+    /// COLMAP's relaxation step at which its mapper starts from this pair (0 = default criteria:
+    /// 100 inliers, 16°; 1: 50/16°; 2: 50/8°; 3: 25/8°; 4: 25/4°).
+    pub relaxation: Option<usize>,
+    /// `selected`, `verified`, `transitive` or `ranking`.
+    pub source: Option<vop_graph::init_pair::InitSource>,
+    /// RANSACs the search ran for this scene.
+    pub ransacs: usize,
+    /// Selected edges per triangulation-angle bin; bins start at `angle_bins_deg`.
+    pub angle_histogram: Vec<usize>,
+    /// Lower bin edges of `angle_histogram`, degrees.
+    pub angle_bins_deg: Vec<f64>,
 }
 
 /// The whole report.
@@ -87,6 +122,9 @@ pub struct Report {
     pub singletons: Vec<String>,
     /// Selected output edges.
     pub edges: Vec<OutputEdge>,
+    /// Per scene: the initial pair for the mapper and the angle histogram of its edges (empty
+    /// when the search is off).
+    pub initial_pairs: Vec<InitRecord>,
     /// Every processed candidate edge, in order.
     pub processed: Vec<EdgeRecord>,
 }
@@ -117,16 +155,44 @@ impl Report {
             }
         }
         singletons.sort();
+        let verified = |a: usize, b: usize| match build.verifications.get(&(a.min(b), a.max(b))) {
+            Some(Ok(v)) => Some(v),
+            _ => None,
+        };
         let edges = build
             .tree_edges
             .iter()
             .map(|e| (e, "tree"))
             .chain(build.extra_edges.iter().map(|e| (e, "extra")))
-            .map(|(e, kind)| OutputEdge {
-                a: names[e.a].clone(),
-                b: names[e.b].clone(),
-                inliers: e.inliers,
-                kind,
+            .chain(build.init_edges.iter().map(|e| (e, "init")))
+            .map(|(e, kind)| {
+                let v = verified(e.a, e.b);
+                OutputEdge {
+                    a: names[e.a].clone(),
+                    b: names[e.b].clone(),
+                    inliers: e.inliers,
+                    tri_angle_deg: v.and_then(|v| v.tri_angle_deg()),
+                    forward_motion: v.and_then(|v| v.pose.as_ref().map(|p| p.forward_motion)),
+                    config: v.map(|v| v.config),
+                    kind,
+                }
+            })
+            .collect();
+        let initial_pairs = build
+            .inits
+            .iter()
+            .map(|i| InitRecord {
+                size: i.size,
+                first_image: names[i.first_image].clone(),
+                pair: i.pair.map(|(a, b)| [names[a].clone(), names[b].clone()]),
+                inliers: i.inliers,
+                tri_angle_deg: i.tri_angle_deg,
+                forward_motion: i.forward_motion,
+                relaxation: i.relaxation,
+                source: i.source,
+                ransacs: i.ransacs,
+                angle_histogram: i.angle_histogram.clone(),
+                angle_bins_deg: vop_graph::init_pair::ANGLE_BINS_DEG.to_vec(),
             })
             .collect();
         let processed = build
@@ -155,6 +221,7 @@ impl Report {
             scenes,
             singletons,
             edges,
+            initial_pairs,
             processed,
         }
     }
@@ -168,14 +235,30 @@ impl Report {
     }
 }
 
-/// Writes every verification of `build` as `nameA nameB inliers` lines (the replay format read by
-/// `vop graph --verifier replay`), atomically.
+/// Writes every verification of `build` as `nameA nameB inliers tri_angle_deg forward_motion
+/// rotation_deg config` lines (`-` where unknown; the replay format read by `vop graph --verifier replay`,
+/// which also reads version 1's `nameA nameB inliers`), atomically.
 pub fn write_replay(path: &Path, names: &[String], build: &BuildResult) -> Result<()> {
     write_atomic(path, |w| {
-        writeln!(w, "# vop-geometry 1: nameA nameB inliers")?;
+        writeln!(
+            w,
+            "# vop-geometry 2: nameA nameB inliers tri_angle_deg forward_motion rotation_deg config"
+        )?;
         for ((a, b), v) in &build.verifications {
             if let Ok(v) = v {
-                writeln!(w, "{} {} {}", names[*a], names[*b], v.inliers)?;
+                let (angle, fwd, rot) = match &v.pose {
+                    Some(p) => (
+                        format!("{:.3}", p.tri_angle_deg),
+                        format!("{:.4}", p.forward_motion),
+                        format!("{:.3}", p.rotation_deg()),
+                    ),
+                    None => ("-".into(), "-".into(), "-".into()),
+                };
+                writeln!(
+                    w,
+                    "{} {} {} {angle} {fwd} {rot} {}",
+                    names[*a], names[*b], v.inliers, v.config
+                )?;
             }
         }
         Ok(())

@@ -22,6 +22,10 @@
 //!   hold fewer than `densify_min_inliers` inliers in total. [`Densify::Rank`] instead adds
 //!   up to `extra` edges per query in rank waves. Measured in docs/evaluation.md (densification sweep).
 
+use crate::init_pair::{
+    angle_histogram, best_qualifying, component_edges, search_candidates, transitive_estimates,
+    ComponentInit, InitPairConfig, InitSource,
+};
 use crate::verify::{pair_seed, Verification, Verifier};
 use petgraph::unionfind::UnionFind;
 use rand::seq::SliceRandom;
@@ -62,7 +66,16 @@ pub enum Densify {
     Growth,
     /// Each query gets up to `extra` edges among its candidates, in waves by rank.
     Rank,
+    /// As `Growth`, but each image tries its earlier partners widest predicted baseline first
+    /// (summed triangulation angles along the verified path between them, capped at
+    /// [`ANGLE_TARGET_DEG`]) instead of most overlap first: the extra edges widen the spread of
+    /// viewing directions.
+    Angle,
 }
+
+/// The angle densification prefers partners up to this predicted baseline (degrees); beyond it
+/// they rank by overlap, since a wider angle buys little accuracy and costs matches.
+pub const ANGLE_TARGET_DEG: f64 = 16.0;
 
 impl std::str::FromStr for Densify {
     type Err = String;
@@ -70,7 +83,8 @@ impl std::str::FromStr for Densify {
         match s {
             "growth" => Ok(Densify::Growth),
             "rank" => Ok(Densify::Rank),
-            _ => Err(format!("unknown densification {s:?} (growth, rank)")),
+            "angle" => Ok(Densify::Angle),
+            _ => Err(format!("unknown densification {s:?} (growth, rank, angle)")),
         }
     }
 }
@@ -106,12 +120,21 @@ pub struct BuilderConfig {
     /// needs several of them for the mapper to cross. 0 = off. Default 0 (`vop`: 200).
     #[serde(default)]
     pub densify_min_inliers: usize,
+    /// Relative floor: an image's floor is at most this many times the inliers of its strongest
+    /// verified edge, so photos with few features are not densified as if they had many. 0 = off
+    /// (absolute floor only). Default 0.
+    #[serde(default)]
+    pub densify_relative_floor: f64,
     /// Give up on a query after this many consecutive failures; 0 = never. Default 0.
     pub max_failures: usize,
     /// Bridge rule applies when both components have at least this many images; 0 = off.
     pub bridge_min_size: usize,
     /// Inliers an edge needs to bridge two large components.
     pub bridge_min_inliers: usize,
+    /// Make sure every component holds a pair an incremental mapper can start from
+    /// ([`crate::init_pair`]). `None` = off (default and `--paper`).
+    #[serde(default)]
+    pub init_pair: Option<InitPairConfig>,
 }
 
 impl Default for BuilderConfig {
@@ -126,9 +149,11 @@ impl Default for BuilderConfig {
             extra: 0,
             densify: Densify::Growth,
             densify_min_inliers: 0,
+            densify_relative_floor: 0.0,
             max_failures: 0,
             bridge_min_size: 0,
             bridge_min_inliers: 0,
+            init_pair: None,
         }
     }
 }
@@ -232,6 +257,15 @@ pub struct BuildStats {
     pub densify_ransacs: usize,
     /// Densification: edges added.
     pub densify_added: usize,
+    /// Initial-pair search: RANSACs run.
+    #[serde(default)]
+    pub init_ransacs: usize,
+    /// Initial-pair search: edges added (verified earlier or by the search).
+    #[serde(default)]
+    pub init_added: usize,
+    /// Components of ≥ 2 images left without a pair that meets the mapper's start criteria.
+    #[serde(default)]
+    pub init_missing: usize,
 }
 
 impl BuildStats {
@@ -255,6 +289,10 @@ pub struct BuildResult {
     pub tree_edges: Vec<GraphEdge>,
     /// Densification edges.
     pub extra_edges: Vec<GraphEdge>,
+    /// Edges added so that a component has an initial pair for the mapper.
+    pub init_edges: Vec<GraphEdge>,
+    /// The initial pair of every component of ≥ 2 images, when the search is on.
+    pub inits: Vec<ComponentInit>,
     /// Every verification run, by unordered pair (lo, hi); errors as strings.
     pub verifications: BTreeMap<(usize, usize), Result<Verification, String>>,
     /// Final components (image positions), largest first, members ascending.
@@ -264,9 +302,20 @@ pub struct BuildResult {
 }
 
 impl BuildResult {
-    /// All output edges, tree first then densification.
+    /// All output edges: tree, densification, then initial-pair edges.
     pub fn edges(&self) -> impl Iterator<Item = &GraphEdge> {
-        self.tree_edges.iter().chain(&self.extra_edges)
+        self.tree_edges
+            .iter()
+            .chain(&self.extra_edges)
+            .chain(&self.init_edges)
+    }
+
+    /// Median triangulation angle of the verified pair (a, b), degrees, when known.
+    pub fn tri_angle_deg(&self, a: usize, b: usize) -> Option<f64> {
+        match self.verifications.get(&key(a, b)) {
+            Some(Ok(v)) => v.tri_angle_deg(),
+            _ => None,
+        }
     }
 }
 
@@ -325,7 +374,8 @@ fn sequence(cands: &CandidateList, cfg: &BuilderConfig) -> Vec<Step> {
     seq
 }
 
-type Cache = BTreeMap<(usize, usize), Result<Verification, String>>;
+/// Every verification of a build, by unordered pair (lo, hi); errors as strings.
+pub(crate) type Cache = BTreeMap<(usize, usize), Result<Verification, String>>;
 
 /// Verifies, in parallel, every pair of `pairs` that `cache` does not hold yet (each once) and
 /// records the results; returns the pairs verified now, in first-occurrence order. Results depend
@@ -465,7 +515,9 @@ pub fn build(cands: &CandidateList, verifier: &dyn Verifier, cfg: &BuilderConfig
     st.components = components;
     if cfg.extra > 0 {
         match cfg.densify {
-            Densify::Growth => densify_growth(cands, verifier, cfg, &mut uf, &mut cache, &mut res),
+            Densify::Growth | Densify::Angle => {
+                densify_growth(cands, verifier, cfg, &mut uf, &mut cache, &mut res)
+            }
             Densify::Rank => densify(cands, verifier, cfg, &mut uf, &mut cache, &mut res),
         }
     }
@@ -476,9 +528,137 @@ pub fn build(cands: &CandidateList, verifier: &dyn Verifier, cfg: &BuilderConfig
     let mut comps: Vec<Vec<usize>> = groups.into_values().collect();
     comps.sort_by(|x, y| y.len().cmp(&x.len()).then(x[0].cmp(&y[0])));
     res.stats.max_component = comps.first().map_or(0, |c| c.len());
+    if let Some(ic) = &cfg.init_pair {
+        ensure_initial_pairs(cands, verifier, cfg, ic, &comps, &mut cache, &mut res);
+    }
     res.components = comps;
     res.verifications = cache;
     res
+}
+
+/// The initial-pair search ([`crate::init_pair`]) over every component of ≥ 2 images. A
+/// component's search reads only its own edges and candidates, so components are independent.
+/// The search stops at the first pair that meets the default criteria; otherwise, after its
+/// budget, the best pair at the lowest relaxation step COLMAP would reach is used.
+fn ensure_initial_pairs(
+    cands: &CandidateList,
+    verifier: &dyn Verifier,
+    cfg: &BuilderConfig,
+    ic: &InitPairConfig,
+    comps: &[Vec<usize>],
+    cache: &mut Cache,
+    res: &mut BuildResult,
+) {
+    let crit = &ic.criteria;
+    let by_query = by_query(cands);
+    let by_query = &by_query;
+    for comp in comps.iter().filter(|c| c.len() >= 2) {
+        let members: HashSet<usize> = comp.iter().copied().collect();
+        let all: Vec<GraphEdge> = res.edges().copied().collect();
+        let edges = component_edges(&all, &members);
+        let strict = |found: Option<((usize, usize), usize)>| found.is_some_and(|f| f.1 == 0);
+        // Pairs the search examined, and where each came from. A pair verified earlier in the
+        // run costs no RANSAC but counts against the budget like any other, so the outcome does
+        // not depend on what the builder's window verified speculatively.
+        let mut examined: Vec<((usize, usize), InitSource)> = Vec::new();
+        let mut ransacs = 0;
+        if !strict(best_qualifying(crit, cache, edges.iter().copied())) {
+            // Ranking candidates inside the component, rank waves over its queries.
+            let depth = comp.iter().map(|&q| by_query[q].len()).max().unwrap_or(0);
+            let ranking: Vec<(usize, usize)> = (0..depth)
+                .flat_map(|r| {
+                    comp.iter()
+                        .filter_map(move |&q| by_query[q].get(r).map(|&(_, d, _)| (q, d)))
+                })
+                .filter(|(_, d)| members.contains(d))
+                .map(|(q, d)| key(q, d))
+                .collect();
+            let estimates = transitive_estimates(&edges, cache, ic.max_track_len);
+            let todo = search_candidates(ic, &estimates, &ranking, &edges);
+            for wave in todo.chunks(ic.wave.max(1)) {
+                if examined.len() >= ic.max_ransacs {
+                    break;
+                }
+                let wave = &wave[..wave.len().min(ic.max_ransacs - examined.len())];
+                for &(k, src) in wave {
+                    let src = if cache.contains_key(&k) { InitSource::Verified } else { src };
+                    examined.push((k, src));
+                }
+                ransacs +=
+                    verify_uncached(verifier, cache, wave.iter().map(|w| w.0), cfg.seed).len();
+                if strict(best_qualifying(crit, cache, wave.iter().map(|w| w.0))) {
+                    break;
+                }
+            }
+        }
+        res.stats.init_ransacs += ransacs;
+        // The best start among the selected edges, unless an examined pair is at a lower step.
+        let in_selected = best_qualifying(crit, cache, edges.iter().copied());
+        let in_search = best_qualifying(crit, cache, examined.iter().map(|e| e.0));
+        let found = match (in_selected, in_search) {
+            (Some(s), Some(a)) if a.1 < s.1 => Some((a, false)),
+            (Some(s), _) => Some((s, true)),
+            (None, Some(a)) => Some((a, false)),
+            (None, None) => None,
+        };
+        let searched: HashMap<(usize, usize), InitSource> = examined.into_iter().collect();
+        let verified = |k: (usize, usize)| match cache.get(&k) {
+            Some(Ok(v)) => Some(v.clone()),
+            _ => None,
+        };
+        let mut record = ComponentInit {
+            first_image: comp[0],
+            size: comp.len(),
+            pair: None,
+            inliers: None,
+            tri_angle_deg: None,
+            forward_motion: None,
+            relaxation: None,
+            source: None,
+            ransacs,
+            angle_histogram: Vec::new(),
+        };
+        let mut selected = edges.clone();
+        match found {
+            Some(((k, level), is_selected)) => {
+                let v = verified(k);
+                let source = if is_selected {
+                    InitSource::Selected
+                } else {
+                    searched.get(&k).copied().unwrap_or(InitSource::Verified)
+                };
+                if !is_selected {
+                    if let Some(v) = &v {
+                        res.init_edges.push(GraphEdge {
+                            a: k.0,
+                            b: k.1,
+                            inliers: v.inliers,
+                        });
+                        res.stats.init_added += 1;
+                        selected.push(k);
+                    }
+                }
+                record.pair = Some(k);
+                record.inliers = v.as_ref().map(|v| v.inliers);
+                record.tri_angle_deg = v.as_ref().and_then(Verification::tri_angle_deg);
+                record.forward_motion = v
+                    .as_ref()
+                    .and_then(|v| v.pose.as_ref().map(|p| p.forward_motion));
+                record.relaxation = Some(level);
+                record.source = Some(source);
+            }
+            None => res.stats.init_missing += 1,
+        }
+        let angles: Vec<f64> = selected
+            .iter()
+            .filter_map(|k| match cache.get(k) {
+                Some(Ok(v)) => v.tri_angle_deg(),
+                _ => None,
+            })
+            .collect();
+        record.angle_histogram = angle_histogram(angles);
+        res.inits.push(record);
+    }
 }
 
 /// Each image's position in the growth order of its component, `None` for singletons: Prim over
@@ -554,16 +734,42 @@ fn densify_growth(
         p.dedup_by_key(|e| e.1);
         p.sort();
     }
+    if cfg.densify == Densify::Angle {
+        let baseline = tree_path_angles(n, &res.tree_edges, cache);
+        for (x, p) in partners.iter_mut().enumerate() {
+            // Widest predicted baseline (capped) first, then rank; unknown angles count as 0.
+            let score = |y: usize| {
+                let a = baseline[x].get(&y).copied().unwrap_or(0.0);
+                (a.min(ANGLE_TARGET_DEG) * 1000.0).round() as i64
+            };
+            p.sort_by_key(|&(rank, y)| (std::cmp::Reverse(score(y)), rank, y));
+        }
+    }
     let mut back = vec![0usize; n];
     let mut back_inl = vec![0usize; n];
+    // Strongest verified edge of each image (either direction): what the image can give.
+    let mut best = vec![0usize; n];
     for e in &res.tree_edges {
         let later = later_of((e.a, e.b));
         back[later] += 1;
         back_inl[later] += e.inliers;
+        best[e.a] = best[e.a].max(e.inliers);
+        best[e.b] = best[e.b].max(e.inliers);
     }
+    let floor: Vec<usize> = best
+        .iter()
+        .map(|&b| {
+            if cfg.densify_relative_floor > 0.0 {
+                let rel = (cfg.densify_relative_floor * b as f64).round() as usize;
+                cfg.densify_min_inliers.min(rel)
+            } else {
+                cfg.densify_min_inliers
+            }
+        })
+        .collect();
     let max_tries = (cfg.extra + usize::from(cfg.densify_min_inliers > 0)) * DENSIFY_TRIES_PER_EDGE;
     let wants = |x: usize, back: &[usize], inl: &[usize]| {
-        back[x] > 0 && (back[x] < 1 + cfg.extra || inl[x] < cfg.densify_min_inliers)
+        back[x] > 0 && (back[x] < 1 + cfg.extra || inl[x] < floor[x])
     };
     // A pair the builder already verified (possibly speculatively) counts as a try like any
     // other, so the decisions do not depend on the builder's window.
@@ -597,6 +803,44 @@ fn densify_growth(
     }
     res.stats.densify_added = res.extra_edges.len();
 }
+
+/// Predicted baseline between images of one tree: for every image, the sum of the median
+/// triangulation angles of the verified edges along the tree path to each other image of its
+/// component (an upper bound of the pair's angle by the triangle inequality on the viewing rays,
+/// equal for collinear motion). Paths longer than [`ANGLE_PATH_HOPS`] are not followed.
+fn tree_path_angles(n: usize, tree: &[GraphEdge], cache: &Cache) -> Vec<HashMap<usize, f64>> {
+    let mut adj: Vec<Vec<(usize, f64)>> = vec![Vec::new(); n];
+    for e in tree {
+        let a = match cache.get(&(e.a, e.b)) {
+            Some(Ok(v)) => v.tri_angle_deg().unwrap_or(0.0),
+            _ => 0.0,
+        };
+        adj[e.a].push((e.b, a));
+        adj[e.b].push((e.a, a));
+    }
+    (0..n)
+        .map(|src| {
+            let mut seen: HashMap<usize, (f64, usize)> = HashMap::from([(src, (0.0, 0))]);
+            let mut queue = std::collections::VecDeque::from([src]);
+            while let Some(u) = queue.pop_front() {
+                let (sum, hops) = seen[&u];
+                if hops >= ANGLE_PATH_HOPS {
+                    continue;
+                }
+                for &(w, a) in &adj[u] {
+                    if let std::collections::hash_map::Entry::Vacant(e) = seen.entry(w) {
+                        e.insert((sum + a, hops + 1));
+                        queue.push_back(w);
+                    }
+                }
+            }
+            seen.into_iter().map(|(k, v)| (k, v.0)).collect()
+        })
+        .collect()
+}
+
+/// Tree paths followed by [`tree_path_angles`].
+const ANGLE_PATH_HOPS: usize = 4;
 
 /// Rank densification ([`Densify::Rank`]): adds up to `cfg.extra` verified edges per image among
 /// its candidates, in waves by rank, never across components and never a pair that failed.
@@ -825,6 +1069,83 @@ mod tests {
         let got: Vec<_> = r.extra_edges.iter().map(|e| (e.a, e.b)).collect();
         assert_eq!(got, vec![(0, 2), (2, 4), (0, 3), (0, 4)]);
         assert!(r.verifications.contains_key(&(3, 5)));
+    }
+
+    #[test]
+    fn each_component_gets_an_initial_pair_from_further_down_the_ranking() {
+        // Scene A = {0,1,2,3}: a forward-motion chain (rank 1, 300 inliers, 2°). Its rank-3
+        // candidates 0–2 (pure rotation: 400 inliers, 0.3°) and 0–3 (150 inliers, 20°).
+        // Scene B = {4,5}: one pair at 120 inliers and 25°, already a start.
+        let cands = list(
+            6,
+            &[
+                (0, 1, 1),
+                (1, 2, 1),
+                (2, 3, 1),
+                (4, 5, 1),
+                (0, 2, 2),
+                (0, 3, 3),
+                (3, 4, 4),
+            ],
+        );
+        let v = replay(&[
+            ((0, 1), 300),
+            ((1, 2), 300),
+            ((2, 3), 300),
+            ((4, 5), 120),
+            ((0, 2), 400),
+            ((0, 3), 150),
+        ])
+        .with_geometry((0, 1), 2.0, 0.99)
+        .with_geometry((1, 2), 2.0, 0.99)
+        .with_geometry((2, 3), 2.0, 0.99)
+        .with_geometry((4, 5), 25.0, 0.3)
+        .with_geometry((0, 2), 0.3, 0.5)
+        .with_geometry((0, 3), 20.0, 0.6);
+        let mut cfg = BuilderConfig::paper(0);
+        cfg.order = VisitOrder::Score;
+        let off = build(&cands, &v, &cfg);
+        assert!(off.init_edges.is_empty() && off.inits.is_empty(), "off by default");
+        cfg.init_pair = Some(InitPairConfig::default());
+        for window in [1, 8] {
+            cfg.window = window;
+            let r = build(&cands, &v, &cfg);
+            assert_eq!(r.components, vec![vec![0, 1, 2, 3], vec![4, 5]]);
+            assert_eq!(
+                r.init_edges,
+                vec![GraphEdge {
+                    a: 0,
+                    b: 3,
+                    inliers: 150
+                }],
+                "window {window}"
+            );
+            let a = &r.inits[0];
+            assert_eq!((a.pair, a.relaxation), (Some((0, 3)), Some(0)));
+            // The tree rounds' window may have verified 0–2 and 0–3 speculatively already.
+            let src = if window == 1 { InitSource::Ranking } else { InitSource::Verified };
+            assert_eq!(a.source, Some(src));
+            assert_eq!(a.ransacs, if window == 1 { 2 } else { 0 });
+            let b = &r.inits[1];
+            assert_eq!(
+                (b.pair, b.source, b.ransacs),
+                (Some((4, 5)), Some(InitSource::Selected), 0)
+            );
+            assert!(
+                !r.edges().any(|e| (e.a < 4) != (e.b < 4)),
+                "never across components"
+            );
+            assert!(!r.edges().any(|e| (e.a, e.b) == (0, 2)), "rotation-only pair");
+            assert_eq!(r.stats.init_added, 1);
+        }
+        // A budget of one RANSAC reaches only the rotation-only pair: no start is found.
+        cfg.init_pair = Some(InitPairConfig {
+            max_ransacs: 1,
+            ..Default::default()
+        });
+        let r = build(&cands, &v, &cfg);
+        assert_eq!(r.inits[0].pair, None);
+        assert_eq!(r.stats.init_missing, 1);
     }
 
     #[test]

@@ -14,7 +14,9 @@ pub use vop_score::features;
 pub mod essential;
 pub mod feature_cache;
 pub mod geometry;
+pub mod init_pair;
 pub mod matching;
+pub mod pose;
 pub mod ransac;
 pub mod verify;
 

@@ -12,6 +12,7 @@ use crate::essential::EssentialEstimator;
 use crate::feature_cache::FeatureCache;
 use crate::features::{extract, FeatureConfig, Features, DESC_DIM};
 use crate::geometry::{calibration, essential_from_fundamental};
+use crate::pose::{normalise, pose_from_essential, TwoViewPose, PRIOR_FOCAL_FACTOR};
 use crate::matching::{match_descriptors, MatchConfig};
 use crate::ransac::{ransac, FundamentalEstimator, RansacConfig};
 use std::collections::HashMap;
@@ -46,6 +47,17 @@ pub struct Verification {
     pub e: Option<[f64; 9]>,
     /// COLMAP configuration type (see [`config_type`]).
     pub config: u32,
+    /// Relative pose and triangulation angles of the inliers (from E; for an F-only pair from
+    /// E = K_bᵀ F K_a with COLMAP's prior focal length). `None` when no geometry was found or the
+    /// result was replayed without one.
+    pub pose: Option<TwoViewPose>,
+}
+
+impl Verification {
+    /// Median triangulation angle of the inliers, degrees, when known.
+    pub fn tri_angle_deg(&self) -> Option<f64> {
+        self.pose.as_ref().map(|p| p.tri_angle_deg)
+    }
 }
 
 /// A pair verifier. Implementations must be deterministic per (pair, seed).
@@ -159,18 +171,50 @@ pub fn verify_features(
         v.config = config_type::DEGENERATE;
         return v;
     };
-    v.inlier_matches = c.inliers.iter().map(|&k| [m[k].0, m[k].1]).collect();
-    v.inlier_matches.sort_unstable();
-    v.inliers = v.inlier_matches.len();
     v.f = Some(row_major(&c.model));
     v.config = config_type::UNCALIBRATED;
-    if let (Some((ka, kb)), true) = (calibrated, essential.is_some()) {
-        // The model is K_b⁻ᵀ E K_a⁻¹ (5-point fit): E = K_bᵀ F K_a, normalised to σ = 1.
-        let e = essential_from_fundamental(&c.model, &ka, &kb);
-        v.e = Some(row_major(&(e / e.norm().max(1e-300))));
-        v.config = config_type::CALIBRATED;
+    let (ka, kb) = match calibrated {
+        Some((ka, kb)) if essential.is_some() => {
+            v.config = config_type::CALIBRATED;
+            (ka, kb)
+        }
+        // COLMAP's prior for an unknown camera, so that an F-only pair still has a baseline.
+        _ => (prior_calibration(fa), prior_calibration(fb)),
+    };
+    // The model is K_b⁻ᵀ E K_a⁻¹ (or F): E = K_bᵀ F K_a, normalised to σ = 1.
+    let e = essential_from_fundamental(&c.model, &ka, &kb);
+    let e = e / e.norm().max(1e-300);
+    if v.config == config_type::CALIBRATED {
+        v.e = Some(row_major(&e));
     }
+    if let (Some(ka_inv), Some(kb_inv)) = (ka.try_inverse(), kb.try_inverse()) {
+        let na = normalise(&ka_inv, &c.inliers.iter().map(|&k| pa[k]).collect::<Vec<_>>());
+        let nb = normalise(&kb_inv, &c.inliers.iter().map(|&k| pb[k]).collect::<Vec<_>>());
+        v.pose = pose_from_essential(&e, &na, &nb);
+    }
+    // Inliers sorted by keypoint index, the per-point angles kept aligned with them.
+    let mut inl: Vec<([u32; 2], f32)> = c
+        .inliers
+        .iter()
+        .enumerate()
+        .map(|(j, &k)| {
+            let angle = v.pose.as_ref().map_or(0.0, |p| p.point_angles_deg[j]);
+            ([m[k].0, m[k].1], angle)
+        })
+        .collect();
+    inl.sort_unstable_by(|x, y| x.0.cmp(&y.0));
+    v.inlier_matches = inl.iter().map(|x| x.0).collect();
+    if let Some(p) = v.pose.as_mut() {
+        p.point_angles_deg = inl.iter().map(|x| x.1).collect();
+    }
+    v.inliers = v.inlier_matches.len();
     v
+}
+
+/// Pinhole calibration with COLMAP's prior focal length (1.2 × the longer side).
+fn prior_calibration(f: &Features) -> nalgebra::Matrix3<f64> {
+    let side = f64::from(f.width.max(f.height)).max(1.0);
+    calibration(PRIOR_FOCAL_FACTOR * side, f.width, f.height)
 }
 
 fn row_major(m: &nalgebra::Matrix3<f64>) -> [f64; 9] {
@@ -332,28 +376,42 @@ impl ColmapVerifier {
                 .map_err(|e| err(e.to_string()))?;
         let mut ids = HashMap::new();
         {
+            // Image sizes from the cameras table: the relative pose of an F-only pair uses
+            // COLMAP's prior focal length, which needs them.
             let mut st = conn
-                .prepare("SELECT image_id, name FROM images")
+                .prepare(
+                    "SELECT images.image_id, images.name, cameras.width, cameras.height \
+                     FROM images LEFT JOIN cameras ON images.camera_id = cameras.camera_id",
+                )
                 .map_err(|e| err(format!("not a COLMAP database ({e})")))?;
             let rows = st
-                .query_map([], |r| Ok((r.get::<_, i64>(0)?, r.get::<_, String>(1)?)))
+                .query_map([], |r| {
+                    Ok((
+                        r.get::<_, i64>(0)?,
+                        r.get::<_, String>(1)?,
+                        r.get::<_, Option<i64>>(2)?.unwrap_or(0),
+                        r.get::<_, Option<i64>>(3)?.unwrap_or(0),
+                    ))
+                })
                 .map_err(|e| err(e.to_string()))?;
             for row in rows {
-                let (id, name) = row.map_err(|e| err(e.to_string()))?;
-                ids.insert(name, id);
+                let (id, name, w, h) = row.map_err(|e| err(e.to_string()))?;
+                let size = |v: i64| u32::try_from(v).unwrap_or(0);
+                ids.insert(name, (id, size(w), size(h)));
             }
         }
         let mut features = Vec::with_capacity(names.len());
         for name in names {
-            let id = *ids
+            let (id, width, height) = *ids
                 .get(name)
                 .ok_or_else(|| err(format!("image {name} is not in the database")))?;
             let (rows, cols, kp) = read_blob(&conn, "keypoints", id)
                 .map_err(|e| err(format!("keypoints of {name}: {e}")))?;
             let (drows, dcols, desc) = read_blob(&conn, "descriptors", id)
                 .map_err(|e| err(format!("descriptors of {name}: {e}")))?;
-            let f = decode_colmap_features(rows, cols, &kp, drows, dcols, &desc)
+            let mut f = decode_colmap_features(rows, cols, &kp, drows, dcols, &desc)
                 .map_err(|r| err(format!("{name}: {r}")))?;
+            (f.width, f.height) = (width, height);
             features.push(Arc::new(f));
         }
         Ok(ColmapVerifier { features, cfg })
@@ -454,10 +512,12 @@ impl Verifier for ColmapVerifier {
     }
 }
 
-/// Replays recorded inlier counts (`nameA nameB inliers` per line, `#` comments); pairs missing
-/// from the file have 0 inliers.
+/// Replays recorded verifications (`nameA nameB inliers [tri_angle_deg forward_motion rotation_deg config]`
+/// per line, `-` for an unknown value, `#` comments); pairs missing from the file have 0 inliers.
 pub struct ReplayVerifier {
     counts: HashMap<(usize, usize), usize>,
+    /// Recorded (median triangulation angle, forward motion, config) by pair.
+    geometry: HashMap<(usize, usize), (Option<f64>, Option<f64>, Option<u32>)>,
 }
 
 impl ReplayVerifier {
@@ -469,6 +529,7 @@ impl ReplayVerifier {
             .map(|(i, n)| (n.as_str(), i))
             .collect();
         let mut counts = HashMap::new();
+        let mut geometry = HashMap::new();
         for (i, line) in text.lines().enumerate() {
             let line = line.trim();
             if line.is_empty() || line.starts_with('#') {
@@ -480,8 +541,11 @@ impl ReplayVerifier {
                 reason: r,
             };
             let f: Vec<&str> = line.split_whitespace().collect();
-            if f.len() != 3 {
-                return Err(bad("expected `nameA nameB inliers`".into()));
+            if f.len() != 3 && f.len() != 7 {
+                return Err(bad(
+                    "expected `nameA nameB inliers [tri_angle_deg forward_motion rotation_deg config]`"
+                        .into(),
+                ));
             }
             let a = *pos
                 .get(f[0])
@@ -493,27 +557,63 @@ impl ReplayVerifier {
                 .parse()
                 .map_err(|_| bad(format!("bad inlier count {:?}", f[2])))?;
             counts.insert((a.min(b), a.max(b)), n);
+            if f.len() == 7 {
+                let num = |s: &str, what: &str| -> Result<Option<f64>> {
+                    if s == "-" {
+                        return Ok(None);
+                    }
+                    match s.parse::<f64>() {
+                        Ok(x) if x.is_finite() => Ok(Some(x)),
+                        _ => Err(bad(format!("bad {what} {s:?}"))),
+                    }
+                };
+                let angle = num(f[3], "triangulation angle")?;
+                let fwd = num(f[4], "forward motion")?;
+                num(f[5], "rotation")?;
+                let config = match f[6] {
+                    "-" => None,
+                    c => Some(c.parse().map_err(|_| bad(format!("bad config {c:?}")))?),
+                };
+                geometry.insert((a.min(b), a.max(b)), (angle, fwd, config));
+            }
         }
-        Ok(ReplayVerifier { counts })
+        Ok(ReplayVerifier { counts, geometry })
     }
 
     /// From a map of unordered pairs (lo, hi) to inlier counts.
     pub fn from_counts(counts: HashMap<(usize, usize), usize>) -> Self {
-        ReplayVerifier { counts }
+        ReplayVerifier {
+            counts,
+            geometry: HashMap::new(),
+        }
+    }
+
+    /// Also replays a median triangulation angle and forward motion for the pair (lo, hi).
+    pub fn with_geometry(mut self, pair: (usize, usize), angle_deg: f64, forward: f64) -> Self {
+        self.geometry
+            .insert(pair, (Some(angle_deg), Some(forward), None));
+        self
     }
 }
 
 impl Verifier for ReplayVerifier {
     fn verify(&self, a: usize, b: usize, _seed: u64) -> Result<Verification> {
-        let n = self.counts.get(&(a.min(b), a.max(b))).copied().unwrap_or(0);
+        let k = (a.min(b), a.max(b));
+        let n = self.counts.get(&k).copied().unwrap_or(0);
+        let (angle, fwd, config) = self.geometry.get(&k).copied().unwrap_or_default();
         Ok(Verification {
             tentative: n,
             inliers: n,
-            config: if n > 0 {
+            config: config.unwrap_or(if n > 0 {
                 config_type::UNCALIBRATED
             } else {
                 config_type::DEGENERATE
-            },
+            }),
+            pose: angle.map(|tri_angle_deg| TwoViewPose {
+                tri_angle_deg,
+                forward_motion: fwd.unwrap_or(0.0),
+                ..Default::default()
+            }),
             ..Default::default()
         })
     }
