@@ -50,8 +50,17 @@ def vop(*args):
         raise RuntimeError(f"vop {args}: {r.stderr}")
 
 
-def mapped(db, images, out, seed, scene_of, gt):
-    stats, recs = ce.mapping(db, images, out, seed=seed)
+def hinted_mapping(db, images, out, seed, hint):
+    """ce.mapping with the mapper options of a vop report's `mapper_hint`."""
+    opts = ce.pycolmap.IncrementalPipelineOptions()
+    opts.mapper.init_min_num_inliers = hint["init_min_num_inliers"]
+    opts.mapper.init_min_tri_angle = hint["init_min_tri_angle"]
+    opts.mapper.init_max_forward_motion = hint["init_max_forward_motion"]
+    return ce.mapping(db, images, out, seed=seed, options=opts)
+
+
+def mapped(db, images, out, seed, scene_of, gt, hint=None):
+    stats, recs = hinted_mapping(db, images, out, seed, hint) if hint else ce.mapping(db, images, out, seed=seed)
     row = {"mapper_seed": seed, "registered": stats["registered"],
            "registered_all": sum(m["registered"] for m in stats["models"]),
            "models": [m["registered"] for m in stats["models"]]}
@@ -92,17 +101,18 @@ def evaluate(label, src_dirs, variants, gt_file=None):
     cache = json.load(open(cache_file)) if os.path.exists(cache_file) else {}
     base = os.path.join(work, "base.db")
 
-    def match_and_map(pairs_file, seeds):
+    def match_and_map(pairs_file, seeds, hint=None):
         key = hashlib.sha1(open(pairs_file, "rb").read()).hexdigest() if pairs_file else "exhaustive"
         out = []
         for s in seeds:
-            ck = f"{key}:{s}"
+            opts = {k: v for k, v in (hint or {}).items() if k.startswith("init_")}
+            ck = f"{key}:{s}" + (f":{json.dumps(opts, sort_keys=True)}" if hint else "")
             if ck not in cache:
                 db = os.path.join(work, f"m_{key[:12]}.db")
                 if not os.path.exists(db):
                     shutil.copy(base, db)
                     ce.match(db, pairs_file)
-                cache[ck] = mapped(db, images, os.path.join(work, "map_tmp"), s, scene_of, gt)
+                cache[ck] = mapped(db, images, os.path.join(work, "map_tmp"), s, scene_of, gt, hint)
                 json.dump(cache, open(cache_file, "w"))
             out.append(dict(cache[ck]))
         return out
@@ -127,6 +137,15 @@ def evaluate(label, src_dirs, variants, gt_file=None):
             seeds = MAPPER_SEEDS if vs == 0 else [0]
             for m in match_and_map(p, seeds):
                 rows.append({**common, **m})
+            # A scene that COLMAP's default rule cannot start: the mapper options vop recommends,
+            # on vop's pairs and (for comparison) on exhaustive matching.
+            hints = [i["mapper_hint"] for i in r.get("initial_pairs", []) if i.get("mapper_hint")]
+            if hints and vs == 0:
+                for m in match_and_map(p, MAPPER_SEEDS, hints[0]):
+                    rows.append({**common, **m, "variant": f"{v} + hint"})
+                for m in match_and_map(None, MAPPER_SEEDS, hints[0]):
+                    rows.append({"variant": f"exhaustive + {v}'s hint", "vop_seed": None, "pairs": n * (n - 1) // 2,
+                                 "ransacs": n * (n - 1) // 2, **m})
     print(f"{label}: {time.time() - t:.0f} s", flush=True)
     return {"set": label, "images": n, "rows": rows}
 

@@ -78,11 +78,12 @@ def matched_pair_count(db):
     return n
 
 
-def mapping(db, images, out_dir, seed=0, threads=2):
-    """Incremental mapping; returns (stats dict, reconstructions)."""
+def mapping(db, images, out_dir, seed=0, threads=2, options=None):
+    """Incremental mapping (default options unless `options` is given, seed and threads set
+    here); returns (stats dict, reconstructions)."""
     shutil.rmtree(out_dir, ignore_errors=True)
     os.makedirs(out_dir)
-    opts = pycolmap.IncrementalPipelineOptions()
+    opts = options or pycolmap.IncrementalPipelineOptions()
     opts.num_threads = threads
     opts.random_seed = seed
     t = time.time()

@@ -9,6 +9,8 @@
 3. The complete database that vop creates from its built-in features (--database) opens in
    pycolmap and its mapper builds a model from it without further matching. (It registers fewer
    images than COLMAP's SIFT does: see docs/evaluation.md.)
+4. Forward motion (fixtures/lund_forward): vop's relative pose per edge against COLMAP's own, and the
+   report's missing start pair with its mapper hint.
 """
 import os
 import subprocess
@@ -71,7 +73,78 @@ def main():
         print(f"vop built-in features database, no further matching: {direct['registered']} registered, "
               f"{direct['points3D']} points")
         assert direct["registered"] >= 3, direct
+    forward_motion_geometry()
     print("e2e_colmap: ok")
+
+
+def colmap_pose(db, a, b):
+    """COLMAP's own relative pose of the verified pair (a, b) from its matches: (inliers,
+    triangulation angle °, |t_z|, rotation °), as its mapper estimates an initial pair."""
+    import numpy as np
+    import pycolmap
+    imgs = {i.name: i for i in db.read_all_images()}
+    cams = {c.camera_id: c for c in db.read_all_cameras()}
+    i1, i2 = imgs[a], imgs[b]
+    m = db.read_two_view_geometry(i1.image_id, i2.image_id).inlier_matches
+    c1, c2 = cams[i1.camera_id], cams[i2.camera_id]
+    k1 = db.read_keypoints(i1.image_id)[:, :2]
+    k2 = db.read_keypoints(i2.image_id)[:, :2]
+    opts = pycolmap.TwoViewGeometryOptions()
+    opts.ransac.random_seed = 0
+    g = pycolmap.estimate_calibrated_two_view_geometry(c1, k1, c2, k2, m, opts)
+    pycolmap.estimate_two_view_geometry_pose(c1, k1, c2, k2, g)
+    r = g.cam2_from_cam1.rotation.matrix()
+    t = np.asarray(g.cam2_from_cam1.translation)
+    t = t / np.linalg.norm(t)
+    rot = np.degrees(np.arccos(np.clip((np.trace(r) - 1) / 2, -1, 1)))
+    return len(m), float(np.degrees(g.tri_angle)), float(abs(t[2])), float(rot)
+
+
+def forward_motion_geometry():
+    """4. Forward motion (12 consecutive photos down a street, shuffled names): vop's relative pose
+    of every strong verified edge agrees with COLMAP's own estimate from its SIFT matches (forward
+    motion, rotation, triangulation angle), no pair meets COLMAP's start criteria (its baseline is
+    along the optical axis), and the report says so with mapper settings that admit a start."""
+    import json
+    import pycolmap
+    images = "fixtures/lund_forward"
+    with tempfile.TemporaryDirectory() as d:
+        pairs, rep, geo = (os.path.join(d, f) for f in ("pairs.txt", "report.json", "geometry.txt"))
+        run(["pairs", images, "--out", pairs, "--report", rep, "--save-geometry", geo, "--quiet"])
+        ours = {}
+        for line in open(geo):
+            if not line.startswith("#"):
+                a, b, n, angle, fwd, rot, _ = line.split()
+                if angle != "-":
+                    ours[(a, b)] = (int(n), float(angle), float(fwd), float(rot))
+        db_path = os.path.join(d, "db.db")
+        ce.extract(db_path, images, max_features=8192)
+        ce.match(db_path, pairs)
+        db = pycolmap.Database.open(db_path)
+        selected = {tuple(sorted(line.split())) for line in open(pairs) if line.strip()}
+        compared = 0
+        for (a, b), (n, angle, fwd, rot) in sorted(ours.items()):
+            if (a, b) not in selected:
+                continue
+            cn, cangle, cfwd, crot = colmap_pose(db, a, b)
+            if cn < 200:
+                continue  # weak pairs: either estimate may wander
+            compared += 1
+            print(f"  {a} {b}: vop {n} inliers, {angle:.2f}°, |t_z| {fwd:.3f}, R {rot:.2f}° | "
+                  f"COLMAP {cn}, {cangle:.2f}°, {cfwd:.3f}, {crot:.2f}°")
+            assert abs(fwd - cfwd) < 0.01, (a, b, fwd, cfwd)
+            assert abs(rot - crot) < 1.0, (a, b, rot, crot)
+            assert abs(angle - cangle) < 1.0, (a, b, angle, cangle)
+            assert fwd > 0.95 and cfwd > 0.95, "the fixture is forward motion"
+        assert compared >= 5, compared
+        report = json.load(open(rep))
+        assert report["stats"]["init_missing"] == 1, report["stats"]
+        scene = report["initial_pairs"][0]
+        assert scene["size"] == 12 and scene["pair"] is None, scene
+        hint = scene["mapper_hint"]
+        assert hint["init_max_forward_motion"] == 1.0, hint
+        assert 0 < hint["init_min_tri_angle"] < 16, hint
+        print(f"forward motion: {compared} strong pairs agree with COLMAP's pose; no start pair, hint {hint}")
 
 
 if __name__ == "__main__":

@@ -87,10 +87,27 @@ pub struct InitRecord {
     pub source: Option<vop_graph::init_pair::InitSource>,
     /// RANSACs the search ran for this scene.
     pub ransacs: usize,
+    /// When no pair meets COLMAP's start criteria even relaxed: mapper options that let it start
+    /// from the best pair vop verified (pass them to `colmap mapper` / pycolmap).
+    pub mapper_hint: Option<HintRecord>,
     /// Selected edges per triangulation-angle bin; bins start at `angle_bins_deg`.
     pub angle_histogram: Vec<usize>,
     /// Lower bin edges of `angle_histogram`, degrees.
     pub angle_bins_deg: Vec<f64>,
+}
+
+/// Mapper options for a scene the default initial-pair rule cannot start, by name.
+#[derive(Debug, Clone, Serialize)]
+pub struct HintRecord {
+    /// The best start pair vop verified (for inspection; leave COLMAP's `init_image_id1/2` unset,
+    /// naming the pair makes every model of a multi-model run start there).
+    pub start_pair: [String; 2],
+    /// `--Mapper.init_min_num_inliers`.
+    pub init_min_num_inliers: usize,
+    /// `--Mapper.init_min_tri_angle`.
+    pub init_min_tri_angle: f64,
+    /// `--Mapper.init_max_forward_motion`.
+    pub init_max_forward_motion: f64,
 }
 
 /// The whole report.
@@ -191,6 +208,12 @@ impl Report {
                 relaxation: i.relaxation,
                 source: i.source,
                 ransacs: i.ransacs,
+                mapper_hint: i.mapper_hint.map(|h| HintRecord {
+                    start_pair: [names[h.pair.0].clone(), names[h.pair.1].clone()],
+                    init_min_num_inliers: h.init_min_num_inliers,
+                    init_min_tri_angle: h.init_min_tri_angle,
+                    init_max_forward_motion: h.init_max_forward_motion,
+                }),
                 angle_histogram: i.angle_histogram.clone(),
                 angle_bins_deg: vop_graph::init_pair::ANGLE_BINS_DEG.to_vec(),
             })

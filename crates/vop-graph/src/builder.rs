@@ -23,8 +23,8 @@
 //!   up to `extra` edges per query in rank waves. Measured in docs/evaluation.md (densification sweep).
 
 use crate::init_pair::{
-    angle_histogram, best_qualifying, component_edges, search_candidates, transitive_estimates,
-    ComponentInit, InitPairConfig, InitSource,
+    angle_histogram, best_qualifying, component_edges, mapper_hint, search_candidates,
+    transitive_estimates, ComponentInit, InitPairConfig, InitSource,
 };
 use crate::verify::{pair_seed, Verification, Verifier};
 use petgraph::unionfind::UnionFind;
@@ -616,6 +616,7 @@ fn ensure_initial_pairs(
             relaxation: None,
             source: None,
             ransacs,
+            mapper_hint: None,
             angle_histogram: Vec::new(),
         };
         let mut selected = edges.clone();
@@ -647,7 +648,11 @@ fn ensure_initial_pairs(
                 record.relaxation = Some(level);
                 record.source = Some(source);
             }
-            None => res.stats.init_missing += 1,
+            None => {
+                res.stats.init_missing += 1;
+                let pool = edges.iter().copied().chain(searched.keys().copied());
+                record.mapper_hint = mapper_hint(crit, cache, pool, cfg.min_inliers);
+            }
         }
         let angles: Vec<f64> = selected
             .iter()
@@ -1146,6 +1151,12 @@ mod tests {
         let r = build(&cands, &v, &cfg);
         assert_eq!(r.inits[0].pair, None);
         assert_eq!(r.stats.init_missing, 1);
+        // The hint names the best verified pair and settings that admit its forward motion.
+        let hint = r.inits[0].mapper_hint.expect("a hint");
+        assert_eq!(hint.pair, (0, 1), "the chain's 300-inlier pairs; 0–2 is rotation only");
+        assert_eq!(hint.init_max_forward_motion, 1.0);
+        assert!((hint.init_min_tri_angle - 1.8).abs() < 1e-9, "{hint:?}");
+        assert_eq!(hint.init_min_num_inliers, 100);
     }
 
     #[test]

@@ -83,9 +83,68 @@ pub struct ComponentInit {
     pub source: Option<InitSource>,
     /// RANSACs the search ran for this component.
     pub ransacs: usize,
+    /// When no pair meets COLMAP's criteria even relaxed: the mapper settings that let it start
+    /// from the best pair vop verified (a forward-motion sequence has no pair whose baseline
+    /// leaves the optical axis, so COLMAP's default mapper cannot start there from the true
+    /// geometry).
+    pub mapper_hint: Option<MapperHint>,
     /// Selected edges of the component by median triangulation angle, in the bins
     /// [`ANGLE_BINS_DEG`] (edges without a known angle are not counted).
     pub angle_histogram: Vec<usize>,
+}
+
+/// Mapper settings for a scene that COLMAP's default initial-pair rule cannot start.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct MapperHint {
+    /// The best start vop verified. Informational: naming it as COLMAP's `init_image_id1/2`
+    /// makes every model of a multi-model run start there (measured: 50 copies of one model).
+    pub pair: (usize, usize),
+    /// `init_min_num_inliers` that admits it.
+    pub init_min_num_inliers: usize,
+    /// `init_min_tri_angle` that admits it, degrees (90 % of its angle, at most the default).
+    pub init_min_tri_angle: f64,
+    /// `init_max_forward_motion` that admits it (1.0 for forward motion, else the default).
+    pub init_max_forward_motion: f64,
+}
+
+/// The hint for the best verified pair of `pairs` (most inliers-and-angle margin ignoring the
+/// forward-motion rule), when the pair has a pose and more than `min_inliers` inliers.
+pub fn mapper_hint(
+    c: &InitCriteria,
+    cache: &Cache,
+    pairs: impl IntoIterator<Item = (usize, usize)>,
+    min_inliers: usize,
+) -> Option<MapperHint> {
+    let mut best: Option<((usize, usize), f64)> = None;
+    for k in pairs {
+        let Some(Ok(v)) = cache.get(&k) else { continue };
+        let Some(angle) = v.tri_angle_deg() else {
+            continue;
+        };
+        if v.inliers <= min_inliers || angle <= 0.0 {
+            continue;
+        }
+        let q = init_quality(c, v.inliers, angle);
+        if best.is_none_or(|(bk, bq)| q > bq || (q == bq && k < bk)) {
+            best = Some((k, q));
+        }
+    }
+    let (k, _) = best?;
+    let Some(Ok(v)) = cache.get(&k) else {
+        return None;
+    };
+    let p = v.pose.as_ref()?;
+    let tenth = |x: f64| (x * 10.0).floor() / 10.0;
+    Some(MapperHint {
+        pair: k,
+        init_min_num_inliers: c.min_inliers.min(v.inliers),
+        init_min_tri_angle: tenth(c.min_tri_angle_deg.min(0.9 * p.tri_angle_deg)).max(0.1),
+        init_max_forward_motion: if p.forward_motion < c.max_forward_motion {
+            c.max_forward_motion
+        } else {
+            1.0
+        },
+    })
 }
 
 /// Lower edges of the angle histogram bins, degrees (the last bin is open).
