@@ -159,6 +159,101 @@ fn same_seed_gives_byte_identical_outputs_for_any_thread_count() {
 }
 
 #[test]
+fn initial_pair_search_is_bounded_reported_and_thread_independent() {
+    // Forward motion: no pair meets COLMAP's start criteria, so every scene's search runs to its
+    // budget, and must give the same outputs whatever the thread count.
+    let d = tempfile::tempdir().unwrap();
+    let set = fixture("lund_forward");
+    let mut outs = Vec::new();
+    for threads in ["1", "2"] {
+        let p = d.path().join(format!("p{threads}.txt"));
+        let r = d.path().join(format!("r{threads}.json"));
+        let g = d.path().join(format!("g{threads}.txt"));
+        ok(&[
+            "pairs",
+            &set,
+            "--out",
+            p.to_str().unwrap(),
+            "--report",
+            r.to_str().unwrap(),
+            "--save-geometry",
+            g.to_str().unwrap(),
+            "--no-upsample",
+            "--init-max-ransacs",
+            "6",
+            "--threads",
+            threads,
+            "-q",
+        ]);
+        outs.push([
+            std::fs::read(&p).unwrap(),
+            std::fs::read(&r).unwrap(),
+            std::fs::read(&g).unwrap(),
+        ]);
+    }
+    assert!(
+        outs[0] == outs[1],
+        "outputs differ between --threads 1 and 2"
+    );
+    let report: serde_json::Value = serde_json::from_slice(&outs[0][1]).unwrap();
+    let stats = &report["stats"];
+    assert!(stats["init_ransacs"].as_u64().unwrap() <= 6, "{stats}");
+    let scene = &report["initial_pairs"][0];
+    assert_eq!(scene["size"], 12);
+    // No pair meets COLMAP's default start criteria here: either one does after relaxing them
+    // (a weak pair whose pose estimate wanders), or the scene has a hint for the mapper.
+    if scene["pair"].is_null() {
+        assert_eq!(stats["init_missing"], 1, "{stats}");
+        assert_eq!(scene["mapper_hint"]["init_max_forward_motion"], 1.0);
+    } else {
+        assert!(scene["relaxation"].as_u64().unwrap() >= 1, "{scene}");
+    }
+    // Every selected edge carries its geometry; the strong ones are forward motion.
+    for e in report["edges"].as_array().unwrap() {
+        let fwd = e["forward_motion"]
+            .as_f64()
+            .expect("pose of a selected edge");
+        if e["inliers"].as_u64().unwrap() >= 100 {
+            assert!(fwd > 0.95, "{e}");
+            assert!(e["tri_angle_deg"].as_f64().unwrap() < 16.0, "{e}");
+        }
+    }
+    // The geometry file is read back by the replay verifier.
+    let cands = d.path().join("c.txt");
+    ok(&[
+        "pairs",
+        &set,
+        "--out",
+        d.path().join("p3.txt").to_str().unwrap(),
+        "--save-candidates",
+        cands.to_str().unwrap(),
+        "--no-upsample",
+        "-q",
+    ]);
+    let replay_report = d.path().join("rr.json");
+    ok(&[
+        "graph",
+        cands.to_str().unwrap(),
+        "--images",
+        &set,
+        "--out",
+        d.path().join("p4.txt").to_str().unwrap(),
+        "--verifier",
+        "replay",
+        "--replay",
+        d.path().join("g1.txt").to_str().unwrap(),
+        "--report",
+        replay_report.to_str().unwrap(),
+        "--init-max-ransacs",
+        "6",
+        "-q",
+    ]);
+    let rr: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&replay_report).unwrap()).unwrap();
+    assert!(rr["edges"].as_array().unwrap()[0]["tri_angle_deg"].is_f64());
+}
+
+#[test]
 fn corrupt_and_empty_files_are_named_and_skipped() {
     let d = tempfile::tempdir().unwrap();
     let src = fixture("sacre_coeur");

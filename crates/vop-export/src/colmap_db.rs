@@ -232,10 +232,7 @@ pub fn create_database(
         .parent()
         .filter(|p| !p.as_os_str().is_empty())
         .unwrap_or(Path::new("."));
-    let tmp = tempfile::Builder::new()
-        .prefix(".vop-db-")
-        .suffix(".db")
-        .tempfile_in(dir)
+    let tmp = vop_score::atomic::temp_file_for(path, dir, ".vop-db-", ".db")
         .map_err(|e| db_err(path, e))?;
     let geometries;
     {

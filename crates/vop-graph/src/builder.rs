@@ -581,7 +581,11 @@ fn ensure_initial_pairs(
                 }
                 let wave = &wave[..wave.len().min(ic.max_ransacs - examined.len())];
                 for &(k, src) in wave {
-                    let src = if cache.contains_key(&k) { InitSource::Verified } else { src };
+                    let src = if cache.contains_key(&k) {
+                        InitSource::Verified
+                    } else {
+                        src
+                    };
                     examined.push((k, src));
                 }
                 ransacs +=
@@ -1110,7 +1114,10 @@ mod tests {
         let mut cfg = BuilderConfig::paper(0);
         cfg.order = VisitOrder::Score;
         let off = build(&cands, &v, &cfg);
-        assert!(off.init_edges.is_empty() && off.inits.is_empty(), "off by default");
+        assert!(
+            off.init_edges.is_empty() && off.inits.is_empty(),
+            "off by default"
+        );
         cfg.init_pair = Some(InitPairConfig::default());
         for window in [1, 8] {
             cfg.window = window;
@@ -1128,7 +1135,11 @@ mod tests {
             let a = &r.inits[0];
             assert_eq!((a.pair, a.relaxation), (Some((0, 3)), Some(0)));
             // The tree rounds' window may have verified 0–2 and 0–3 speculatively already.
-            let src = if window == 1 { InitSource::Ranking } else { InitSource::Verified };
+            let src = if window == 1 {
+                InitSource::Ranking
+            } else {
+                InitSource::Verified
+            };
             assert_eq!(a.source, Some(src));
             assert_eq!(a.ransacs, if window == 1 { 2 } else { 0 });
             let b = &r.inits[1];
@@ -1140,7 +1151,10 @@ mod tests {
                 !r.edges().any(|e| (e.a < 4) != (e.b < 4)),
                 "never across components"
             );
-            assert!(!r.edges().any(|e| (e.a, e.b) == (0, 2)), "rotation-only pair");
+            assert!(
+                !r.edges().any(|e| (e.a, e.b) == (0, 2)),
+                "rotation-only pair"
+            );
             assert_eq!(r.stats.init_added, 1);
         }
         // A budget of one RANSAC reaches only the rotation-only pair: no start is found.
@@ -1153,7 +1167,11 @@ mod tests {
         assert_eq!(r.stats.init_missing, 1);
         // The hint names the best verified pair and settings that admit its forward motion.
         let hint = r.inits[0].mapper_hint.expect("a hint");
-        assert_eq!(hint.pair, (0, 1), "the chain's 300-inlier pairs; 0–2 is rotation only");
+        assert_eq!(
+            hint.pair,
+            (0, 1),
+            "the chain's 300-inlier pairs; 0–2 is rotation only"
+        );
         assert_eq!(hint.init_max_forward_motion, 1.0);
         assert!((hint.init_min_tri_angle - 1.8).abs() < 1e-9, "{hint:?}");
         assert_eq!(hint.init_min_num_inliers, 100);

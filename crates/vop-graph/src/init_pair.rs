@@ -317,7 +317,10 @@ pub fn search_candidates(
         .map(|(&k, e)| {
             // Direct matching finds about twice the matches that survive as tracks through a
             // third image; the angle sum is an upper bound, so count it at three quarters.
-            (k, init_quality(crit, 2 * e.shared_tracks, 0.75 * e.angle_deg))
+            (
+                k,
+                init_quality(crit, 2 * e.shared_tracks, 0.75 * e.angle_deg),
+            )
         })
         .collect();
     trans.sort_by(|x, y| y.1.total_cmp(&x.1).then(x.0.cmp(&y.0)));
@@ -382,13 +385,19 @@ mod tests {
         assert_eq!(e03.shared_tracks, 60);
         assert!((e03.angle_deg - 18.0).abs() < 1e-6);
         assert_eq!(est[&(1, 3)].shared_tracks, 60);
-        assert!(!est.contains_key(&(0, 1)), "direct edges are not candidates");
+        assert!(
+            !est.contains_key(&(0, 1)),
+            "direct edges are not candidates"
+        );
         // Searching: (0, 3) has the angle but half the tracks (60·2 ≥ 100), (0, 2) too little angle.
         let cfg = InitPairConfig::default();
         let cands = search_candidates(&cfg, &est, &[(0, 1), (0, 2), (1, 3)], &[(0, 1)]);
         assert_eq!(cands[0], ((0, 3), InitSource::Transitive));
         assert!(cands.contains(&((0, 2), InitSource::Ranking)));
-        assert!(!cands.iter().any(|c| c.0 == (0, 1)), "a selected edge is no candidate");
+        assert!(
+            !cands.iter().any(|c| c.0 == (0, 1)),
+            "a selected edge is no candidate"
+        );
         // Tracks longer than the bound are ignored.
         assert!(transitive_estimates(&[(0, 1), (1, 2), (2, 3)], &cache, 2).is_empty());
     }

@@ -252,13 +252,16 @@ mod tests {
         Matrix3::new(0.0, -t[2], t[1], t[2], 0.0, -t[0], -t[1], t[0], 0.0)
     }
 
+    /// 3-D points (camera a's frame) and their normalised projections in a and in b.
+    type Scene = (Vec<Vector3<f64>>, Vec<[f64; 2]>, Vec<[f64; 2]>);
+
     /// Random points in front of camera a (depth 4–8), projected into both cameras.
     fn scene(
         r: &Matrix3<f64>,
         t: &Vector3<f64>,
         n: usize,
         seed: u64,
-    ) -> (Vec<Vector3<f64>>, Vec<[f64; 2]>, Vec<[f64; 2]>) {
+    ) -> Scene {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
         let (mut pts, mut a, mut b) = (Vec::new(), Vec::new(), Vec::new());
         while pts.len() < n {
@@ -296,7 +299,10 @@ mod tests {
         assert!((got_r - r).norm() < 1e-9, "rotation");
         let tu = t_true.normalize();
         let got_t = Vector3::from(pose.translation);
-        assert!((got_t - tu).norm() < 1e-9, "translation {got_t:?} vs {tu:?}");
+        assert!(
+            (got_t - tu).norm() < 1e-9,
+            "translation {got_t:?} vs {tu:?}"
+        );
         assert!((pose.forward_motion - tu[2].abs()).abs() < 1e-9);
         // Direct computation of the median angle with the true geometry (scale-free).
         let cb = -(r.transpose() * t_true);
@@ -323,7 +329,11 @@ mod tests {
         let p2 = pose_from_essential(&(-(skew(&t) * r)), &a, &b).unwrap();
         assert_eq!(p1.in_front, 100);
         assert!((p1.tri_angle_deg - p2.tri_angle_deg).abs() < 1e-9);
-        assert!(p1.forward_motion > 0.9, "forward motion: {}", p1.forward_motion);
+        assert!(
+            p1.forward_motion > 0.9,
+            "forward motion: {}",
+            p1.forward_motion
+        );
         assert!(!InitCriteria::default().accepts(100, Some(&p1)));
     }
 

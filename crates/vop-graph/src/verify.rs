@@ -12,8 +12,8 @@ use crate::essential::EssentialEstimator;
 use crate::feature_cache::FeatureCache;
 use crate::features::{extract, FeatureConfig, Features, DESC_DIM};
 use crate::geometry::{calibration, essential_from_fundamental};
-use crate::pose::{normalise, pose_from_essential, TwoViewPose, PRIOR_FOCAL_FACTOR};
 use crate::matching::{match_descriptors, MatchConfig};
+use crate::pose::{normalise, pose_from_essential, TwoViewPose, PRIOR_FOCAL_FACTOR};
 use crate::ransac::{ransac, FundamentalEstimator, RansacConfig};
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -188,8 +188,14 @@ pub fn verify_features(
         v.e = Some(row_major(&e));
     }
     if let (Some(ka_inv), Some(kb_inv)) = (ka.try_inverse(), kb.try_inverse()) {
-        let na = normalise(&ka_inv, &c.inliers.iter().map(|&k| pa[k]).collect::<Vec<_>>());
-        let nb = normalise(&kb_inv, &c.inliers.iter().map(|&k| pb[k]).collect::<Vec<_>>());
+        let na = normalise(
+            &ka_inv,
+            &c.inliers.iter().map(|&k| pa[k]).collect::<Vec<_>>(),
+        );
+        let nb = normalise(
+            &kb_inv,
+            &c.inliers.iter().map(|&k| pb[k]).collect::<Vec<_>>(),
+        );
         v.pose = pose_from_essential(&e, &na, &nb);
     }
     // Inliers sorted by keypoint index, the per-point angles kept aligned with them.
@@ -202,7 +208,7 @@ pub fn verify_features(
             ([m[k].0, m[k].1], angle)
         })
         .collect();
-    inl.sort_unstable_by(|x, y| x.0.cmp(&y.0));
+    inl.sort_unstable_by_key(|x| x.0);
     v.inlier_matches = inl.iter().map(|x| x.0).collect();
     if let Some(p) = v.pose.as_mut() {
         p.point_angles_deg = inl.iter().map(|x| x.1).collect();
@@ -512,12 +518,15 @@ impl Verifier for ColmapVerifier {
     }
 }
 
+/// Median triangulation angle, forward motion and configuration of a recorded verification.
+type ReplayedGeometry = (Option<f64>, Option<f64>, Option<u32>);
+
 /// Replays recorded verifications (`nameA nameB inliers [tri_angle_deg forward_motion rotation_deg config]`
 /// per line, `-` for an unknown value, `#` comments); pairs missing from the file have 0 inliers.
 pub struct ReplayVerifier {
     counts: HashMap<(usize, usize), usize>,
-    /// Recorded (median triangulation angle, forward motion, config) by pair.
-    geometry: HashMap<(usize, usize), (Option<f64>, Option<f64>, Option<u32>)>,
+    /// Recorded geometry by pair.
+    geometry: HashMap<(usize, usize), ReplayedGeometry>,
 }
 
 impl ReplayVerifier {

@@ -106,10 +106,14 @@ pub fn discover_images(root: &Path, opts: DiscoverOptions) -> Result<Discovery> 
                     .push((path, "file name is not valid UTF-8; rename it".into()));
                 continue;
             }
-            out.images.push(ImageEntry {
-                name: parts.join("/"),
-                path,
-            });
+            let name = parts.join("/");
+            // A name that pairs files cannot express is a bad file like any other: skipped
+            // with its reason, not the end of the run.
+            if let Err(e) = crate::candidates::check_name(&name) {
+                out.skipped.push((path, e.to_string()));
+                continue;
+            }
+            out.images.push(ImageEntry { name, path });
         }
     }
     out.images.sort_by(|a, b| a.name.cmp(&b.name));
@@ -251,6 +255,19 @@ mod tests {
         let found = discover_images(d.path(), DiscoverOptions::default()).unwrap();
         let names: Vec<_> = found.images.iter().map(|i| i.name.as_str()).collect();
         assert_eq!(names, ["a.png", "b.JPG", "sub/c.jpeg", "sub/deeper/d.Jpg"]);
+    }
+
+    #[test]
+    fn a_name_pairs_files_cannot_express_is_skipped_not_fatal() {
+        let d = tempfile::tempdir().unwrap();
+        for f in ["ok.jpg", "with space.jpg", "#hash.jpg"] {
+            std::fs::write(d.path().join(f), b"x").unwrap();
+        }
+        let found = discover_images(d.path(), DiscoverOptions::default()).unwrap();
+        let names: Vec<_> = found.images.iter().map(|i| i.name.as_str()).collect();
+        assert_eq!(names, ["ok.jpg"]);
+        assert_eq!(found.skipped.len(), 2);
+        assert!(found.skipped.iter().all(|(_, why)| why.contains("rename")));
     }
 
     fn png_bytes(img: image::DynamicImage) -> Vec<u8> {
