@@ -86,7 +86,9 @@ def evaluate(label, src_dirs, variants, gt_file=None):
     if not os.path.exists(os.path.join(work, "base.db")) or not os.path.isdir(images):
         mapping = shuffled_copy(src_dirs, images, seed=1234)
         json.dump(mapping, open(os.path.join(work, "mapping.json"), "w"))
-        ce.extract(os.path.join(work, "base.db"), images, max_features=8192)
+        # Extract into a temporary name: an interrupted run must not leave a partial base.db.
+        ce.extract(os.path.join(work, "base.db.tmp"), images, max_features=8192)
+        os.replace(os.path.join(work, "base.db.tmp"), os.path.join(work, "base.db"))
     mapping_file = os.path.join(work, "mapping.json")
     if not os.path.exists(mapping_file):  # made by eval/run.py: rebuild the mapping, same seed
         tmp = os.path.join(work, "images_check")
@@ -194,19 +196,24 @@ def main():
     sets = [s for s in all_sets if s in a.sets.split(",")] if a.sets else all_sets
     variants = a.variants.split(",")
     out_json = os.path.join(OUT, "builder.json")
-    old = json.load(open(out_json)) if a.keep and os.path.exists(out_json) else []
-    now = set(sets) | ({"mixed"} if a.mixed else set())
-    results = [r for r in old if r["set"] not in now]
-    for s in sets:
-        results.append(evaluate(s, [(s, os.path.join(a.data, s, "images"))], variants,
-                                os.path.join(a.data, s, "gt_cameras.txt")))
-        json.dump(results, open(out_json, "w"), indent=1)
-    if a.mixed:
-        results.append(evaluate("mixed", [(s, os.path.join(a.data, s, "images")) for s in all_sets], variants))
     order = {s: i for i, s in enumerate(all_sets + ["mixed"])}
-    results.sort(key=lambda r: order.get(r["set"], 99))
-    json.dump(results, open(out_json, "w"), indent=1)
-    open(os.path.join(OUT, "builder.md"), "w").write(markdown(results))
+    done = []
+
+    def save():
+        # Re-read at every save, so that runs of other sets in parallel (--keep) are not lost.
+        old = json.load(open(out_json)) if a.keep and os.path.exists(out_json) else []
+        names = {r["set"] for r in done}
+        results = sorted([r for r in old if r["set"] not in names] + done, key=lambda r: order.get(r["set"], 99))
+        json.dump(results, open(out_json, "w"), indent=1)
+        open(os.path.join(OUT, "builder.md"), "w").write(markdown(results))
+
+    for s in sets:
+        done.append(evaluate(s, [(s, os.path.join(a.data, s, "images"))], variants,
+                             os.path.join(a.data, s, "gt_cameras.txt")))
+        save()
+    if a.mixed:
+        done.append(evaluate("mixed", [(s, os.path.join(a.data, s, "images")) for s in all_sets], variants))
+        save()
 
 
 if __name__ == "__main__":

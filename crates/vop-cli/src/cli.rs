@@ -223,10 +223,12 @@ pub struct GraphArgs {
     /// COLMAP database with extracted features, for `--verifier colmap`; verified matches are added to it.
     #[arg(long)]
     pub colmap_db: Option<PathBuf>,
-    /// Recorded inlier counts (`nameA nameB inliers`), for `--verifier replay`.
+    /// Recorded verifications (a `--save-geometry` file: inliers, triangulation angle, forward
+    /// motion, rotation, configuration per pair; or version 1's `nameA nameB inliers`), for `--verifier replay`.
     #[arg(long)]
     pub replay: Option<PathBuf>,
-    /// Save every verification's inlier count here (replay format) to re-run the builder cheaply.
+    /// Save every verification here (inliers, median triangulation angle, forward motion, rotation,
+    /// configuration; the replay format) to inspect the geometry or re-run the builder cheaply.
     #[arg(long)]
     pub save_geometry: Option<PathBuf>,
     /// Write a complete new COLMAP database (cameras, images, keypoints, verified matches) from vop's features.

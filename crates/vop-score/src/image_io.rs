@@ -205,12 +205,27 @@ fn has_jpeg_end(bytes: &[u8]) -> bool {
 
 /// Focal length in pixels from the 35 mm-equivalent EXIF tag: f_px = f35 / 36 mm × long side.
 fn exif_focal_px(bytes: &[u8], long_side: u32) -> Option<f64> {
-    let exif = exif::Reader::new()
-        .read_from_container(&mut std::io::Cursor::new(bytes))
-        .ok()?;
+    let exif = read_exif(bytes)?;
     let field = exif.get_field(exif::Tag::FocalLengthIn35mmFilm, exif::In::PRIMARY)?;
     let f35 = field.value.get_uint(0)?;
     (f35 > 0).then(|| f64::from(f35) / 36.0 * f64::from(long_side))
+}
+
+/// The EXIF block of a JPEG. Rewritten blocks can be laid out in ways the strict container reader
+/// rejects (seen here: one re-serialised with its `Exif\0\0` header twice); the focal length decides
+/// between the 5-point E and the 7-point F for every pair of the photo, so a photo must not lose
+/// it because of how its bytes are laid out. Falls back to the first TIFF header that parses after
+/// an `Exif\0\0` marker in the first 64 KiB.
+fn read_exif(bytes: &[u8]) -> Option<exif::Exif> {
+    let reader = exif::Reader::new();
+    if let Ok(e) = reader.read_from_container(&mut std::io::Cursor::new(bytes)) {
+        return Some(e);
+    }
+    let head = &bytes[..bytes.len().min(64 * 1024)];
+    let marker = b"Exif\0\0";
+    (0..head.len().saturating_sub(marker.len()))
+        .filter(|&i| &head[i..i + marker.len()] == marker)
+        .find_map(|i| reader.read_raw(bytes[i + marker.len()..].to_vec()).ok())
 }
 
 #[cfg(test)]
@@ -224,6 +239,29 @@ mod tests {
         assert!(e.to_string().contains("dir/bad.jpg"), "{e}");
         let e = decode_image(p, b"\xff\xd8\xff\xe0garbage", DEFAULT_MAX_ALLOC_BYTES).unwrap_err();
         assert!(e.to_string().contains("bad.jpg"), "{e}");
+    }
+
+    #[test]
+    fn focal_survives_an_exif_block_rewritten_with_a_doubled_header() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../fixtures/lund_forward/s00.jpg");
+        let bytes = std::fs::read(&path).unwrap();
+        let want = exif_focal_px(&bytes, 1024).expect("fixture has a 35 mm focal length");
+        // APP1 segment: FF E1, length, "Exif\0\0", TIFF. Insert a second "Exif\0\0".
+        let at = bytes.windows(6).position(|w| w == b"Exif\0\0").unwrap();
+        let mut odd = bytes[..at + 6].to_vec();
+        odd.extend_from_slice(b"Exif\0\0");
+        odd.extend_from_slice(&bytes[at + 6..]);
+        let len = u16::from_be_bytes([odd[at - 2], odd[at - 1]]) + 6;
+        odd[at - 2..at].copy_from_slice(&len.to_be_bytes());
+        assert!(exif::Reader::new()
+            .read_from_container(&mut std::io::Cursor::new(&odd))
+            .is_err());
+        assert_eq!(exif_focal_px(&odd, 1024), Some(want));
+        // Same pixels.
+        let a = decode_image(&path, &bytes, DEFAULT_MAX_ALLOC_BYTES).unwrap();
+        let b = decode_image(&path, &odd, DEFAULT_MAX_ALLOC_BYTES).unwrap();
+        assert_eq!(a.rgb, b.rgb);
+        assert_eq!(a.focal_px, b.focal_px);
     }
 
     #[test]
