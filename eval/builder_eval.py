@@ -33,12 +33,13 @@ OUT = os.path.join(ROOT, "docs", "evaluation")
 
 # Builder variants: the flags passed to `vop pairs` on top of the defaults.
 VARIANTS = {
-    "old": ["--no-init-pair"],  # the builder before this change (growth densification, floor 200)
+    "old": ["--no-init-pair", "--gps", "off"],  # the builder before this change (growth, floor 200)
     "new": [],  # the defaults
     "angle": ["--densify", "angle"],
     "angle2": ["--densify", "angle", "--extra", "2"],
     "relfloor": ["--densify-relative-floor", "2"],
     "paper": ["--paper"],
+    "nogps": ["--gps", "off"],
 }
 VOP_SEEDS = [0, 1, 2]
 MAPPER_SEEDS = [0, 1, 2]

@@ -199,6 +199,23 @@ pub struct GraphArgs {
     /// Inliers an edge needs to bridge two large components.
     #[arg(long, default_value_t = 40)]
     pub bridge_min_inliers: usize,
+    /// Photo positions as candidates: `auto` (EXIF GPS, or --pose-prior, when at least two photos
+    /// have one) or `off`. Each photo's spatial neighbours are interleaved with its overlap ranking
+    /// (overlap 1, nearest, overlap 2, next nearest, …); photos without a position keep the
+    /// overlap ranking alone, and every pair is still verified.
+    #[arg(long, default_value = "auto")]
+    pub gps: String,
+    /// Positions from a CSV file instead of EXIF (`name,x,y,z` in metres, optional yaw,pitch
+    /// columns; `#` comments; a header line starting with `name`).
+    #[arg(long)]
+    pub pose_prior: Option<PathBuf>,
+    /// Spatial neighbours per photo.
+    #[arg(long, default_value_t = 6)]
+    pub gps_k: usize,
+    /// Spatial neighbours farther than this many times the median nearest-neighbour distance are
+    /// not candidates.
+    #[arg(long, default_value_t = 4.0)]
+    pub gps_radius_factor: f64,
     /// Do not search for a pair the mapper can start from in each component. By default every
     /// component gets one verified pair with COLMAP's start criteria (≥ --init-min-inliers
     /// inliers, median triangulation angle ≥ --init-min-angle, not pure forward motion), looked for

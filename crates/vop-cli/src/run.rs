@@ -478,6 +478,8 @@ fn run_graph(
         vop_score::candidates::check_name(n).map_err(input)?;
     }
     let paths: Vec<PathBuf> = cands.names.iter().map(|n| images.join(n)).collect();
+    let (fused, spatial) = spatial_candidates(cands, images, a)?;
+    let cands = fused.as_ref().unwrap_or(cands);
     let verifier: Box<dyn Verifier> = match a.verifier.as_str() {
         "builtin" => {
             if let Some(p) = paths.iter().find(|p| !p.is_file()) {
@@ -557,7 +559,7 @@ fn run_graph(
     let pairs = vop_export::pairs::select(cands, Some(&build), select);
     let written = vop_export::pairs::write_pairs(out, &cands.names, &pairs, format)?;
     if let Some(p) = &a.report {
-        let report = Report::new(
+        let mut report = Report::new(
             &cands.names,
             &build,
             &cfg,
@@ -565,6 +567,7 @@ fn run_graph(
             serde_json::json!({"kind": a.verifier, "config": vcfg}),
             skipped,
         );
+        report.spatial = spatial;
         report.write(p)?;
     }
     if let Some(p) = &a.save_geometry {
@@ -583,6 +586,62 @@ fn run_graph(
         summary(&build, written, out);
     }
     Ok(())
+}
+
+/// Spatial candidates (`--gps`, `--pose-prior`): the fused candidate list, when positions were
+/// found, and what the fusion did (with each photo's position, for the report).
+fn spatial_candidates(
+    cands: &CandidateList,
+    images: &Path,
+    a: &GraphArgs,
+) -> Result<(Option<CandidateList>, Option<serde_json::Value>)> {
+    match a.gps.as_str() {
+        "off" => return Ok((None, None)),
+        "auto" => {}
+        other => return Err(input(format!("unknown --gps {other:?} (auto, off)"))),
+    }
+    let prior = match &a.pose_prior {
+        Some(p) => {
+            let text =
+                std::fs::read_to_string(p).map_err(|e| input(format!("{}: {e}", p.display())))?;
+            Some(vop_score::gps::read_pose_prior(&text, &p.display().to_string()).map_err(input)?)
+        }
+        None => None,
+    };
+    let pos = vop_score::gps::positions(images, &cands.names, prior.as_ref());
+    let points = &pos.local;
+    if points.iter().filter(|p| p.is_some()).count() < 2 {
+        return Ok((None, None));
+    }
+    let cfg = vop_score::gps::SpatialConfig {
+        k: a.gps_k,
+        radius_factor: a.gps_radius_factor,
+    };
+    let mut fused = cands.clone();
+    let stats = vop_score::gps::fuse_candidates(&mut fused, points, &cfg);
+    tracing::info!(
+        "positions: {} photos, {} without; candidates from overlap {}, space {}, both {}",
+        stats.with_position,
+        stats.without_position,
+        stats.from_overlap,
+        stats.from_space,
+        stats.from_both
+    );
+    let per_image: Vec<serde_json::Value> = (0..cands.names.len())
+        .map(|i| {
+            let g = pos.geo[i];
+            serde_json::json!({
+                "name": cands.names[i],
+                "enu": pos.local[i],
+                "source": pos.source[i],
+                "lat_deg": g.map(|g| g.lat_deg),
+                "lon_deg": g.map(|g| g.lon_deg),
+                "alt_m": g.map(|g| g.alt_m),
+            })
+        })
+        .collect();
+    let value = serde_json::json!({"config": cfg, "stats": stats, "positions": per_image});
+    Ok((Some(fused), Some(value)))
 }
 
 fn write_database(

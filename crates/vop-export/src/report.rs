@@ -137,6 +137,10 @@ pub struct Report {
     pub scenes: Vec<Scene>,
     /// Images that no verified edge attaches.
     pub singletons: Vec<String>,
+    /// Spatial candidates (`--gps`): settings, counts of candidates from overlap / space / both,
+    /// and each photo's local position (ENU metres) and its source; absent when no positions.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub spatial: Option<serde_json::Value>,
     /// Selected output edges.
     pub edges: Vec<OutputEdge>,
     /// Per scene: the initial pair for the mapper and the angle histogram of its edges (empty
@@ -243,6 +247,7 @@ impl Report {
             percent: [s, ok, f],
             scenes,
             singletons,
+            spatial: None,
             edges,
             initial_pairs,
             processed,

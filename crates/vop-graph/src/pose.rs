@@ -256,12 +256,7 @@ mod tests {
     type Scene = (Vec<Vector3<f64>>, Vec<[f64; 2]>, Vec<[f64; 2]>);
 
     /// Random points in front of camera a (depth 4–8), projected into both cameras.
-    fn scene(
-        r: &Matrix3<f64>,
-        t: &Vector3<f64>,
-        n: usize,
-        seed: u64,
-    ) -> Scene {
+    fn scene(r: &Matrix3<f64>, t: &Vector3<f64>, n: usize, seed: u64) -> Scene {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
         let (mut pts, mut a, mut b) = (Vec::new(), Vec::new(), Vec::new());
         while pts.len() < n {

@@ -216,7 +216,7 @@ fn exif_focal_px(bytes: &[u8], long_side: u32) -> Option<f64> {
 /// between the 5-point E and the 7-point F for every pair of the photo, so a photo must not lose
 /// it because of how its bytes are laid out. Falls back to the first TIFF header that parses after
 /// an `Exif\0\0` marker in the first 64 KiB.
-fn read_exif(bytes: &[u8]) -> Option<exif::Exif> {
+pub(crate) fn read_exif(bytes: &[u8]) -> Option<exif::Exif> {
     let reader = exif::Reader::new();
     if let Ok(e) = reader.read_from_container(&mut std::io::Cursor::new(bytes)) {
         return Some(e);
@@ -243,7 +243,8 @@ mod tests {
 
     #[test]
     fn focal_survives_an_exif_block_rewritten_with_a_doubled_header() {
-        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../fixtures/lund_forward/s00.jpg");
+        let path =
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("../../fixtures/lund_forward/s00.jpg");
         let bytes = std::fs::read(&path).unwrap();
         let want = exif_focal_px(&bytes, 1024).expect("fixture has a 35 mm focal length");
         // APP1 segment: FF E1, length, "Exif\0\0", TIFF. Insert a second "Exif\0\0".

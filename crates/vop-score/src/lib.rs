@@ -17,6 +17,7 @@ pub mod candidates;
 pub mod embed;
 pub mod error;
 pub mod features;
+pub mod gps;
 pub mod histogram;
 pub mod image_io;
 pub mod index;

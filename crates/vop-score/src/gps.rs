@@ -1,0 +1,553 @@
+//! Where photos were taken: EXIF GPS or a pose-prior file, in a local metric frame, and the
+//! spatial neighbours of each photo (kiddo k-d tree in 3-D).
+//!
+//! Drone surveys and phone photos carry GPS; two photos a few metres apart very likely overlap,
+//! whatever their content says (repetitive ground, where patch voting is weakest). Positions are
+//! converted with the closed-form WGS84 → ECEF → ENU transform around the collection's centroid
+//! (no geodesy crate: the transform is a few lines and tested against published reference
+//! points). Photos without a position simply have none: they fall back to overlap alone.
+
+use crate::error::{Result, ScoreError};
+use std::collections::HashMap;
+
+/// A geodetic position from EXIF (degrees, metres above the ellipsoid or sea level as the
+/// camera wrote it).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GeoPosition {
+    /// Latitude, degrees north.
+    pub lat_deg: f64,
+    /// Longitude, degrees east.
+    pub lon_deg: f64,
+    /// Altitude, metres (0 when the photo has none).
+    pub alt_m: f64,
+}
+
+/// WGS84 semi-major axis, metres.
+const WGS84_A: f64 = 6_378_137.0;
+/// WGS84 flattening.
+const WGS84_F: f64 = 1.0 / 298.257_223_563;
+
+/// Earth-centred, earth-fixed coordinates (metres) of a WGS84 position.
+pub fn wgs84_to_ecef(p: &GeoPosition) -> [f64; 3] {
+    let e2 = WGS84_F * (2.0 - WGS84_F);
+    let (lat, lon) = (p.lat_deg.to_radians(), p.lon_deg.to_radians());
+    let n = WGS84_A / (1.0 - e2 * lat.sin().powi(2)).sqrt();
+    [
+        (n + p.alt_m) * lat.cos() * lon.cos(),
+        (n + p.alt_m) * lat.cos() * lon.sin(),
+        (n * (1.0 - e2) + p.alt_m) * lat.sin(),
+    ]
+}
+
+/// East-north-up coordinates (metres) of `ecef` in the tangent frame at `origin`.
+pub fn ecef_to_enu(ecef: [f64; 3], origin: &GeoPosition) -> [f64; 3] {
+    let o = wgs84_to_ecef(origin);
+    let d = [ecef[0] - o[0], ecef[1] - o[1], ecef[2] - o[2]];
+    let (lat, lon) = (origin.lat_deg.to_radians(), origin.lon_deg.to_radians());
+    let (sl, cl, so, co) = (lat.sin(), lat.cos(), lon.sin(), lon.cos());
+    [
+        -so * d[0] + co * d[1],
+        -sl * co * d[0] - sl * so * d[1] + cl * d[2],
+        cl * co * d[0] + cl * so * d[1] + sl * d[2],
+    ]
+}
+
+/// EXIF GPS of a JPEG's bytes, when it has latitude and longitude (altitude optional).
+pub fn exif_gps(bytes: &[u8]) -> Option<GeoPosition> {
+    let exif = crate::image_io::read_exif(bytes)?;
+    let get = |t| exif.get_field(t, exif::In::PRIMARY);
+    let dms = |t| -> Option<f64> {
+        match &get(t)?.value {
+            exif::Value::Rational(v) if v.len() >= 3 => {
+                let f = |r: &exif::Rational| r.to_f64();
+                Some(f(&v[0]) + f(&v[1]) / 60.0 + f(&v[2]) / 3600.0)
+            }
+            _ => None,
+        }
+    };
+    let reference = |t| -> Option<u8> {
+        match &get(t)?.value {
+            exif::Value::Ascii(v) => v.first().and_then(|s| s.first()).copied(),
+            _ => None,
+        }
+    };
+    let mut lat = dms(exif::Tag::GPSLatitude)?;
+    let mut lon = dms(exif::Tag::GPSLongitude)?;
+    if reference(exif::Tag::GPSLatitudeRef) == Some(b'S') {
+        lat = -lat;
+    }
+    if reference(exif::Tag::GPSLongitudeRef) == Some(b'W') {
+        lon = -lon;
+    }
+    let mut alt = match get(exif::Tag::GPSAltitude).map(|f| &f.value) {
+        Some(exif::Value::Rational(v)) if !v.is_empty() => v[0].to_f64(),
+        _ => 0.0,
+    };
+    if let Some(exif::Value::Byte(v)) = get(exif::Tag::GPSAltitudeRef).map(|f| &f.value) {
+        if v.first() == Some(&1) {
+            alt = -alt; // below sea level
+        }
+    }
+    let ok = lat.is_finite() && lon.is_finite() && lat.abs() <= 90.0 && lon.abs() <= 180.0;
+    (ok && alt.is_finite()).then_some(GeoPosition {
+        lat_deg: lat,
+        lon_deg: lon,
+        alt_m: alt,
+    })
+}
+
+/// ENU positions (metres) around the centroid of the photos that have a position; `None` stays
+/// `None`.
+pub fn local_frame(positions: &[Option<GeoPosition>]) -> Vec<Option<[f64; 3]>> {
+    let have: Vec<&GeoPosition> = positions.iter().flatten().collect();
+    if have.is_empty() {
+        return vec![None; positions.len()];
+    }
+    let n = have.len() as f64;
+    let origin = GeoPosition {
+        lat_deg: have.iter().map(|p| p.lat_deg).sum::<f64>() / n,
+        lon_deg: have.iter().map(|p| p.lon_deg).sum::<f64>() / n,
+        alt_m: have.iter().map(|p| p.alt_m).sum::<f64>() / n,
+    };
+    positions
+        .iter()
+        .map(|p| p.map(|p| ecef_to_enu(wgs84_to_ecef(&p), &origin)))
+        .collect()
+}
+
+/// Reads a pose-prior CSV (`name,x,y,z` in metres, optional further columns such as yaw and
+/// pitch, `#` comments, an optional header line starting with `name`): positions by name.
+/// Malformed lines are errors naming `origin:line`.
+pub fn read_pose_prior(text: &str, origin: &str) -> Result<HashMap<String, [f64; 3]>> {
+    let mut out = HashMap::new();
+    for (i, line) in text.lines().enumerate() {
+        let line = line.trim();
+        if line.is_empty() || line.starts_with('#') || (i == 0 && line.starts_with("name")) {
+            continue;
+        }
+        let bad = |r: String| ScoreError::Invalid(format!("{origin}:{}: {r}", i + 1));
+        let f: Vec<&str> = line.split(',').map(str::trim).collect();
+        if f.len() < 4 {
+            return Err(bad("expected `name,x,y,z[,yaw,pitch]`".into()));
+        }
+        let mut xyz = [0.0; 3];
+        for (k, v) in xyz.iter_mut().enumerate() {
+            *v = f[k + 1]
+                .parse::<f64>()
+                .ok()
+                .filter(|x| x.is_finite())
+                .ok_or_else(|| bad(format!("bad coordinate {:?}", f[k + 1])))?;
+        }
+        if out.insert(f[0].to_string(), xyz).is_some() {
+            return Err(bad(format!("{} listed twice", f[0])));
+        }
+    }
+    Ok(out)
+}
+
+/// For every photo with a position, its `k` nearest other photos within `max_dist` metres
+/// (nearest first, ties by index), found with a kiddo k-d tree. Photos without a position get
+/// no neighbours.
+pub fn spatial_neighbours(
+    points: &[Option<[f64; 3]>],
+    k: usize,
+    max_dist: f64,
+) -> Vec<Vec<(usize, f64)>> {
+    let idx: Vec<usize> = (0..points.len()).filter(|&i| points[i].is_some()).collect();
+    let mut out = vec![Vec::new(); points.len()];
+    if idx.len() < 2 || k == 0 {
+        return out;
+    }
+    let pts: Vec<[f64; 3]> = idx.iter().filter_map(|&i| points[i]).collect();
+    let tree: kiddo::ImmutableKdTree<f64, 3> = kiddo::ImmutableKdTree::new_from_slice(&pts);
+    let want =
+        std::num::NonZero::new((k + 1).min(pts.len())).unwrap_or(std::num::NonZero::<usize>::MIN);
+    for (j, p) in pts.iter().enumerate() {
+        let mut nn: Vec<(usize, f64)> = tree
+            .nearest_n::<kiddo::SquaredEuclidean>(p, want)
+            .into_iter()
+            .map(|n| (idx[n.item as usize], n.distance.sqrt()))
+            .filter(|&(i, d)| i != idx[j] && d <= max_dist)
+            .collect();
+        nn.sort_by(|a, b| a.1.total_cmp(&b.1).then(a.0.cmp(&b.0)));
+        nn.truncate(k);
+        out[idx[j]] = nn;
+    }
+    out
+}
+
+/// Brute-force [`spatial_neighbours`], the baseline of the benchmark and of the tests.
+pub fn spatial_neighbours_brute(
+    points: &[Option<[f64; 3]>],
+    k: usize,
+    max_dist: f64,
+) -> Vec<Vec<(usize, f64)>> {
+    points
+        .iter()
+        .enumerate()
+        .map(|(i, p)| {
+            let Some(p) = p else { return Vec::new() };
+            let mut nn: Vec<(usize, f64)> = points
+                .iter()
+                .enumerate()
+                .filter(|&(j, _)| j != i)
+                .filter_map(|(j, q)| {
+                    let q = (*q)?;
+                    let d = ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2))
+                        .sqrt();
+                    (d <= max_dist).then_some((j, d))
+                })
+                .collect();
+            nn.sort_by(|a, b| a.1.total_cmp(&b.1).then(a.0.cmp(&b.0)));
+            nn.truncate(k);
+            nn
+        })
+        .collect()
+}
+
+/// Where each photo's position came from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum PositionSource {
+    /// EXIF GPS tags.
+    Exif,
+    /// The pose-prior file.
+    PosePrior,
+}
+
+/// Spatial-candidate settings.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct SpatialConfig {
+    /// Spatial neighbours per photo. Default 6.
+    pub k: usize,
+    /// Neighbours farther than this many times the collection's median nearest-neighbour
+    /// distance are not candidates (scale-free: drone and phone collections differ by orders of
+    /// magnitude in spacing). Default 4.
+    pub radius_factor: f64,
+}
+
+impl Default for SpatialConfig {
+    fn default() -> Self {
+        SpatialConfig {
+            k: 6,
+            radius_factor: 4.0,
+        }
+    }
+}
+
+/// What the fusion did, for the report.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
+pub struct FusionStats {
+    /// Photos with a position.
+    pub with_position: usize,
+    /// Photos without one (overlap ranking only).
+    pub without_position: usize,
+    /// Radius used, metres (ENU) or pose-prior units.
+    pub radius: f64,
+    /// Candidate pairs (query, db) found by overlap only.
+    pub from_overlap: usize,
+    /// Found by position only (added to the ranking).
+    pub from_space: usize,
+    /// Found by both.
+    pub from_both: usize,
+}
+
+/// Median distance of each positioned photo to its nearest other one.
+fn median_nn(points: &[Option<[f64; 3]>]) -> Option<f64> {
+    let nn = spatial_neighbours(points, 1, f64::INFINITY);
+    let mut d: Vec<f64> = nn.iter().filter_map(|v| v.first().map(|x| x.1)).collect();
+    if d.is_empty() {
+        return None;
+    }
+    d.sort_by(f64::total_cmp);
+    Some(d[d.len() / 2])
+}
+
+/// Fuses spatial neighbours into the overlap ranking: each query's list becomes overlap rank 1,
+/// nearest spatial neighbour not already listed, overlap rank 2, next spatial neighbour, … so the
+/// builder's first rounds try both kinds. Pairs of a photo without a position, and every pair the
+/// ranking already had, are untouched; spatial additions get the score of the overlap candidate
+/// they follow (0 when there is none). Ranks are renumbered from 1.
+pub fn fuse_candidates(
+    cands: &mut crate::candidates::CandidateList,
+    points: &[Option<[f64; 3]>],
+    cfg: &SpatialConfig,
+) -> FusionStats {
+    let n = cands.names.len();
+    let mut st = FusionStats {
+        with_position: points.iter().filter(|p| p.is_some()).count(),
+        without_position: points.iter().filter(|p| p.is_none()).count(),
+        ..Default::default()
+    };
+    let Some(scale) = median_nn(points) else {
+        st.from_overlap = cands.pairs.len();
+        return st;
+    };
+    st.radius = cfg.radius_factor * scale;
+    let near = spatial_neighbours(points, cfg.k, st.radius);
+    let mut by_query: Vec<Vec<crate::candidates::Candidate>> = vec![Vec::new(); n];
+    for c in cands.pairs.drain(..) {
+        if c.query < n {
+            by_query[c.query].push(c);
+        }
+    }
+    for (q, list) in by_query.iter_mut().enumerate() {
+        list.sort_by_key(|c| c.rank);
+        let listed: std::collections::HashSet<usize> = list.iter().map(|c| c.db).collect();
+        let spatial: std::collections::HashSet<usize> = near[q].iter().map(|e| e.0).collect();
+        st.from_both += listed.intersection(&spatial).count();
+        st.from_overlap += listed.difference(&spatial).count();
+        let extra: Vec<usize> = near[q]
+            .iter()
+            .map(|e| e.0)
+            .filter(|d| !listed.contains(d))
+            .collect();
+        st.from_space += extra.len();
+        let mut merged = Vec::with_capacity(list.len() + extra.len());
+        let (mut a, mut b) = (list.iter(), extra.iter());
+        loop {
+            let x = a.next();
+            if let Some(c) = x {
+                merged.push(*c);
+            }
+            let y = b.next();
+            if let Some(&d) = y {
+                let score = merged
+                    .last()
+                    .map_or(0.0, |c: &crate::candidates::Candidate| c.score);
+                merged.push(crate::candidates::Candidate {
+                    query: q,
+                    db: d,
+                    score,
+                    rank: 0,
+                });
+            }
+            if x.is_none() && y.is_none() {
+                break;
+            }
+        }
+        for (r, c) in merged.iter_mut().enumerate() {
+            c.rank = r + 1;
+        }
+        *list = merged;
+    }
+    cands.pairs = by_query.into_iter().flatten().collect();
+    st
+}
+
+/// Positions of `names` under `root`: from `prior` where it lists the photo, else from EXIF GPS
+/// (converted to ENU around the centroid of the EXIF positions). A prior's coordinates are used
+/// as given (metres in the user's frame), so a collection mixes the two sources only as a prior
+/// that lists some photos and EXIF for the rest, which would put them in different frames: EXIF
+/// is then ignored for the photos the prior does not list.
+pub fn positions(
+    root: &std::path::Path,
+    names: &[String],
+    prior: Option<&HashMap<String, [f64; 3]>>,
+) -> Positions {
+    if let Some(prior) = prior {
+        let local: Vec<Option<[f64; 3]>> = names.iter().map(|n| prior.get(n).copied()).collect();
+        let source = local
+            .iter()
+            .map(|p| p.map(|_| PositionSource::PosePrior))
+            .collect();
+        return Positions {
+            geo: vec![None; names.len()],
+            local,
+            source,
+        };
+    }
+    use rayon::prelude::*;
+    let geo: Vec<Option<GeoPosition>> = names
+        .par_iter()
+        .map(|n| std::fs::read(root.join(n)).ok().and_then(|b| exif_gps(&b)))
+        .collect();
+    Positions {
+        source: geo
+            .iter()
+            .map(|g| g.map(|_| PositionSource::Exif))
+            .collect(),
+        local: local_frame(&geo),
+        geo,
+    }
+}
+
+/// Each photo's position: local metric coordinates, the EXIF position they came from (if any)
+/// and the source.
+#[derive(Debug, Clone, Default)]
+pub struct Positions {
+    /// ENU metres (EXIF) or the pose prior's coordinates.
+    pub local: Vec<Option<[f64; 3]>>,
+    /// The EXIF GPS position.
+    pub geo: Vec<Option<GeoPosition>>,
+    /// Where the position came from.
+    pub source: Vec<Option<PositionSource>>,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn ecef_matches_published_reference_points() {
+        // Equator / prime meridian: (a, 0, 0).
+        let e = wgs84_to_ecef(&GeoPosition {
+            lat_deg: 0.0,
+            lon_deg: 0.0,
+            alt_m: 0.0,
+        });
+        assert!((e[0] - 6_378_137.0).abs() < 1e-6 && e[1].abs() < 1e-6 && e[2].abs() < 1e-6);
+        // North pole: z = b = a (1 − f) = 6 356 752.314 245 m.
+        let p = wgs84_to_ecef(&GeoPosition {
+            lat_deg: 90.0,
+            lon_deg: 0.0,
+            alt_m: 0.0,
+        });
+        assert!((p[2] - 6_356_752.314_245).abs() < 1e-3, "{p:?}");
+        // Latitude 30°, longitude 60°, 1 000 m: the radius of the parallel is (N + h) cos φ with
+        // N = a / √(1 − e² sin² φ) = 6 383 480.918 m (published WGS84 e² = 6.694 379 990 14e-3).
+        let n = 6_383_480.918;
+        let q = wgs84_to_ecef(&GeoPosition {
+            lat_deg: 30.0,
+            lon_deg: 60.0,
+            alt_m: 1000.0,
+        });
+        let r = (n + 1000.0) * 30f64.to_radians().cos();
+        assert!(
+            (q[0] - r * 0.5).abs() < 0.01 && (q[1] - r * 3f64.sqrt() / 2.0).abs() < 0.01,
+            "{q:?}"
+        );
+        let z = (n * (1.0 - 6.694_379_990_14e-3) + 1000.0) * 0.5;
+        assert!((q[2] - z).abs() < 0.01, "{q:?}");
+    }
+
+    #[test]
+    fn enu_axes_point_east_north_up() {
+        let o = GeoPosition {
+            lat_deg: 50.0,
+            lon_deg: -1.0,
+            alt_m: 10.0,
+        };
+        let up = ecef_to_enu(wgs84_to_ecef(&GeoPosition { alt_m: 110.0, ..o }), &o);
+        assert!((up[2] - 100.0).abs() < 1e-6 && up[0].abs() < 1e-6 && up[1].abs() < 1e-6);
+        // 0.001° of latitude ≈ 111.2 m north at 50°; 0.001° of longitude ≈ 71.7 m east.
+        let n = ecef_to_enu(
+            wgs84_to_ecef(&GeoPosition {
+                lat_deg: 50.001,
+                ..o
+            }),
+            &o,
+        );
+        assert!((n[1] - 111.25).abs() < 0.1 && n[0].abs() < 1e-6, "{n:?}");
+        let e = ecef_to_enu(
+            wgs84_to_ecef(&GeoPosition {
+                lon_deg: -0.999,
+                ..o
+            }),
+            &o,
+        );
+        assert!((e[0] - 71.70).abs() < 0.1 && e[1].abs() < 0.01, "{e:?}");
+    }
+
+    #[test]
+    fn fusion_interleaves_spatial_neighbours_and_leaves_photos_without_position_alone() {
+        use crate::candidates::{Candidate, CandidateList};
+        // Photos 0..5 on a line 10 m apart; photo 5 has no position. Overlap ranks 0 → 4, 3.
+        let pts: Vec<Option<[f64; 3]>> = (0..5)
+            .map(|i| Some([10.0 * i as f64, 0.0, 0.0]))
+            .chain([None])
+            .collect();
+        let c = |q, d, rank| Candidate {
+            query: q,
+            db: d,
+            score: 1.0 / rank as f32,
+            rank,
+        };
+        let mut cands = CandidateList {
+            names: (0..6).map(|i| format!("i{i}")).collect(),
+            pairs: vec![c(0, 4, 1), c(0, 3, 2), c(5, 0, 1)],
+            settings: serde_json::Value::Null,
+        };
+        let st = fuse_candidates(
+            &mut cands,
+            &pts,
+            &SpatialConfig {
+                k: 2,
+                radius_factor: 4.0,
+            },
+        );
+        let q0: Vec<(usize, usize)> = cands
+            .pairs
+            .iter()
+            .filter(|c| c.query == 0)
+            .map(|c| (c.db, c.rank))
+            .collect();
+        // Overlap 4, nearest 1, overlap 3, next nearest 2.
+        assert_eq!(q0, vec![(4, 1), (1, 2), (3, 3), (2, 4)]);
+        let q5: Vec<usize> = cands
+            .pairs
+            .iter()
+            .filter(|c| c.query == 5)
+            .map(|c| c.db)
+            .collect();
+        assert_eq!(q5, vec![0], "no position: overlap only");
+        assert_eq!((st.with_position, st.without_position), (5, 1));
+        assert!((st.radius - 40.0).abs() < 1e-9);
+        assert_eq!(st.from_both, 0);
+        assert_eq!(st.from_overlap, 3);
+        // Queries 1..4 get 2 spatial neighbours each, query 0 two: 10 additions.
+        assert_eq!(st.from_space, 10);
+    }
+
+    #[test]
+    fn pose_prior_errors_name_the_line() {
+        let ok = read_pose_prior(
+            "name,x,y,z\na.jpg, 1, 2, 3, 90, -10\n# c\nb.jpg,4,5,6\n",
+            "p.csv",
+        )
+        .unwrap();
+        assert_eq!(ok["a.jpg"], [1.0, 2.0, 3.0]);
+        assert_eq!(ok.len(), 2);
+        let e = read_pose_prior("a.jpg,1,2,3\nb.jpg,1,x,3\n", "p.csv").unwrap_err();
+        assert!(e.to_string().contains("p.csv:2"), "{e}");
+        assert!(read_pose_prior("a.jpg,1,2\n", "p.csv")
+            .unwrap_err()
+            .to_string()
+            .contains("p.csv:1"));
+        assert!(
+            read_pose_prior("a.jpg,1,2,3\na.jpg,1,2,3\n", "p").is_err(),
+            "duplicate"
+        );
+        assert!(read_pose_prior("a.jpg,1,NaN,3\n", "p").is_err());
+    }
+
+    #[test]
+    fn kd_tree_neighbours_equal_brute_force_and_skip_photos_without_position() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let pts: Vec<Option<[f64; 3]>> = (0..500)
+            .map(|i| {
+                (i % 7 != 0).then(|| {
+                    [
+                        rng.random_range(0.0..300.0),
+                        rng.random_range(0.0..300.0),
+                        rng.random_range(0.0..5.0),
+                    ]
+                })
+            })
+            .collect();
+        let a = spatial_neighbours(&pts, 6, 40.0);
+        let b = spatial_neighbours_brute(&pts, 6, 40.0);
+        assert_eq!(a.len(), b.len());
+        for (x, y) in a.iter().zip(&b) {
+            let xi: Vec<usize> = x.iter().map(|e| e.0).collect();
+            let yi: Vec<usize> = y.iter().map(|e| e.0).collect();
+            assert_eq!(xi, yi);
+        }
+        assert!(
+            a[0].is_empty() && a[7].is_empty(),
+            "no position, no neighbours"
+        );
+        assert!(a.iter().flatten().all(|&(j, d)| j % 7 != 0 && d <= 40.0));
+    }
+}
