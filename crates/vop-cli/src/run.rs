@@ -567,7 +567,7 @@ fn run_graph(
             serde_json::json!({"kind": a.verifier, "config": vcfg}),
             skipped,
         );
-        report.spatial = spatial;
+        report.spatial = spatial.clone();
         report.write(p)?;
     }
     if let Some(p) = &a.save_geometry {
@@ -581,7 +581,15 @@ fn run_graph(
             vop_export::colmap_db::add_verified(db, &cands.names, &build)?;
         }
     }
-    log_rerun(a, &cands.names, &paths, &build)?;
+    let positions: Option<Vec<Option<[f64; 3]>>> = spatial.as_ref().map(|v| {
+        v["positions"]
+            .as_array()
+            .into_iter()
+            .flatten()
+            .map(|p| serde_json::from_value(p["enu"].clone()).ok())
+            .collect()
+    });
+    log_rerun(a, &cands.names, &paths, &build, positions.as_deref())?;
     if !g.quiet {
         summary(&build, written, out);
     }
@@ -683,8 +691,9 @@ fn log_rerun(
     names: &[String],
     paths: &[PathBuf],
     build: &BuildResult,
+    positions: Option<&[Option<[f64; 3]>]>,
 ) -> Result<()> {
-    use vop_export::rerun_log::{log_growth, Sink};
+    use vop_export::rerun_log::{log_growth_at, Sink};
     let mut sinks = Vec::new();
     if let Some(p) = &a.rerun {
         sinks.push(Sink::File(p.clone()));
@@ -696,13 +705,19 @@ fn log_rerun(
         sinks.push(Sink::Connect(u.clone()));
     }
     for s in sinks {
-        log_growth(&s, names, build, &|i| thumbnail(&paths[i]))?;
+        log_growth_at(&s, names, build, &|i| thumbnail(&paths[i]), positions)?;
     }
     Ok(())
 }
 
 #[cfg(not(feature = "rerun"))]
-fn log_rerun(a: &GraphArgs, _: &[String], _: &[PathBuf], _: &BuildResult) -> Result<()> {
+fn log_rerun(
+    a: &GraphArgs,
+    _: &[String],
+    _: &[PathBuf],
+    _: &BuildResult,
+    _: Option<&[Option<[f64; 3]>]>,
+) -> Result<()> {
     if a.rerun.is_some() || a.rerun_spawn || a.rerun_connect.is_some() {
         return Err(input("this vop was built without the `rerun` feature"));
     }

@@ -57,6 +57,54 @@ pub fn log_growth(
     build: &BuildResult,
     thumbnail: &dyn Fn(usize) -> Option<Vec<u8>>,
 ) -> Result<()> {
+    log_growth_at(sink, names, build, thumbnail, None)
+}
+
+/// Graph-view positions from photo positions (east, −north: a map seen from above, north up),
+/// scaled to ~1 000 view units; photos without one on a row below the map. `None` when fewer than
+/// two photos have a position.
+pub fn map_layout(positions: &[Option<[f64; 3]>]) -> Option<Vec<[f32; 2]>> {
+    let have: Vec<[f64; 3]> = positions.iter().flatten().copied().collect();
+    if have.len() < 2 {
+        return None;
+    }
+    let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
+    for p in &have {
+        for k in 0..2 {
+            lo[k] = lo[k].min(p[k]);
+            hi[k] = hi[k].max(p[k]);
+        }
+    }
+    let span = (hi[0] - lo[0]).max(hi[1] - lo[1]).max(1e-9);
+    let scale = 1000.0 / span;
+    let mut spare = 0.0f32;
+    Some(
+        positions
+            .iter()
+            .map(|p| match p {
+                Some(p) => [
+                    ((p[0] - lo[0]) * scale) as f32,
+                    ((hi[1] - p[1]) * scale) as f32,
+                ],
+                None => {
+                    spare += 60.0;
+                    [spare - 60.0, ((hi[1] - lo[1]) * scale) as f32 + 150.0]
+                }
+            })
+            .collect(),
+    )
+}
+
+/// [`log_growth`] with photo positions: graph nodes are placed on a map of them
+/// ([`map_layout`]) instead of the viewer's force layout.
+pub fn log_growth_at(
+    sink: &Sink,
+    names: &[String],
+    build: &BuildResult,
+    thumbnail: &dyn Fn(usize) -> Option<Vec<u8>>,
+    positions: Option<&[Option<[f64; 3]>]>,
+) -> Result<()> {
+    let layout = positions.and_then(map_layout);
     let builder = rerun::RecordingStreamBuilder::new("vop");
     let rec = match sink {
         Sink::File(p) => builder.save(p).map_err(err)?,
@@ -82,13 +130,13 @@ pub fn log_growth(
         for &l in &labels {
             *sizes.entry(l).or_insert(0usize) += 1;
         }
-        rec.log(
-            "graph/nodes",
-            &rerun::GraphNodes::new(names.iter().map(String::as_str))
-                .with_labels(names.iter().map(String::as_str))
-                .with_colors(labels.iter().map(|&l| colour(l))),
-        )
-        .map_err(err)?;
+        let mut nodes = rerun::GraphNodes::new(names.iter().map(String::as_str))
+            .with_labels(names.iter().map(String::as_str))
+            .with_colors(labels.iter().map(|&l| colour(l)));
+        if let Some(l) = &layout {
+            nodes = nodes.with_positions(l.iter().copied());
+        }
+        rec.log("graph/nodes", &nodes).map_err(err)?;
         rec.log(
             "stats/components",
             &rerun::Scalars::single(sizes.len() as f64),
@@ -159,4 +207,18 @@ pub fn save_growth(
     thumbnail: &dyn Fn(usize) -> Option<Vec<u8>>,
 ) -> Result<()> {
     log_growth(&Sink::File(path.to_path_buf()), names, build, thumbnail)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn map_layout_is_north_up_and_puts_photos_without_position_below() {
+        let l = map_layout(&[Some([0.0, 0.0, 5.0]), Some([10.0, 20.0, 5.0]), None]).unwrap();
+        assert_eq!(l[0], [0.0, 1000.0], "south-west corner at the bottom left");
+        assert_eq!(l[1], [500.0, 0.0], "20 m north = top");
+        assert!(l[2][1] > 1000.0, "no position: below the map");
+        assert!(map_layout(&[Some([0.0; 3]), None]).is_none());
+    }
 }
