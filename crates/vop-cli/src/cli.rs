@@ -187,7 +187,7 @@ pub struct GraphArgs {
     pub densify_min_inliers: Option<usize>,
     /// Relative floor: an image's --densify-min-inliers floor is capped at this many times the
     /// inliers of its strongest verified edge, so photos with few features are not densified as if
-    /// they had many (0 = absolute floor only).
+    /// they had many (0 = absolute floor only). Default 2; 0 with --paper.
     #[arg(long)]
     pub densify_relative_floor: Option<f64>,
     /// Give up on a query after this many consecutive failed RANSACs (0 = never). Default 4; 0 with --paper.

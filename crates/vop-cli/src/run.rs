@@ -411,7 +411,11 @@ fn builder_config(a: &GraphArgs, seed: u64) -> Result<BuilderConfig> {
     cfg.extra = dflt(a.extra, 1);
     cfg.densify = a.densify.parse().map_err(input)?;
     cfg.densify_min_inliers = dflt(a.densify_min_inliers, 200);
-    cfg.densify_relative_floor = a.densify_relative_floor.unwrap_or(0.0);
+    // Relative floor 2: on sacre_coeur and drone_brighton 2–5 fewer pairs with the same models on
+    // every seed, identical elsewhere (docs/evaluation.md, builder evaluation); off with --paper.
+    cfg.densify_relative_floor =
+        a.densify_relative_floor
+            .unwrap_or(if a.paper { 0.0 } else { 2.0 });
     cfg.max_failures = dflt(a.max_failures, 4);
     cfg.bridge_min_size = dflt(a.bridge_min_size, 5);
     cfg.bridge_min_inliers = a.bridge_min_inliers;

@@ -263,16 +263,19 @@ fn median_nn(points: &[Option<[f64; 3]>]) -> Option<f64> {
     Some(d[d.len() / 2])
 }
 
-/// Fuses spatial neighbours into the overlap ranking: each query's list becomes overlap rank 1,
-/// nearest spatial neighbour not already listed, overlap rank 2, next spatial neighbour, … so the
-/// builder's first rounds try both kinds. Pairs of a photo without a position, and every pair the
-/// ranking already had, are untouched; spatial additions get the score of the overlap candidate
-/// they follow (0 when there is none). Ranks are renumbered from 1.
+/// Fuses spatial neighbours into the overlap ranking by reciprocal-rank fusion: a candidate
+/// scores 1/(overlap rank) + 1/(spatial rank) (a missing rank adds nothing), highest first, ties by
+/// overlap rank then index. A pair both rankings agree on rises to the top; a photo's overlap
+/// candidates keep their order among themselves, so a wrong position only adds candidates.
+/// Photos without a position keep the overlap ranking. Spatial-only candidates get score 0 (no
+/// predicted overlap). Ranks are renumbered from 1. Measured against interleaving and
+/// position-first orders in docs/evaluation.md (spatial candidates).
 pub fn fuse_candidates(
     cands: &mut crate::candidates::CandidateList,
     points: &[Option<[f64; 3]>],
     cfg: &SpatialConfig,
 ) -> FusionStats {
+    use crate::candidates::Candidate;
     let n = cands.names.len();
     let mut st = FusionStats {
         with_position: points.iter().filter(|p| p.is_some()).count(),
@@ -285,7 +288,7 @@ pub fn fuse_candidates(
     };
     st.radius = cfg.radius_factor * scale;
     let near = spatial_neighbours(points, cfg.k, st.radius);
-    let mut by_query: Vec<Vec<crate::candidates::Candidate>> = vec![Vec::new(); n];
+    let mut by_query: Vec<Vec<Candidate>> = vec![Vec::new(); n];
     for c in cands.pairs.drain(..) {
         if c.query < n {
             by_query[c.query].push(c);
@@ -293,43 +296,46 @@ pub fn fuse_candidates(
     }
     for (q, list) in by_query.iter_mut().enumerate() {
         list.sort_by_key(|c| c.rank);
-        let listed: std::collections::HashSet<usize> = list.iter().map(|c| c.db).collect();
-        let spatial: std::collections::HashSet<usize> = near[q].iter().map(|e| e.0).collect();
-        st.from_both += listed.intersection(&spatial).count();
-        st.from_overlap += listed.difference(&spatial).count();
-        let extra: Vec<usize> = near[q]
+        // (db, overlap position, spatial position, score)
+        let mut all: Vec<(usize, Option<usize>, Option<usize>, f32)> = list
             .iter()
-            .map(|e| e.0)
-            .filter(|d| !listed.contains(d))
+            .enumerate()
+            .map(|(i, c)| (c.db, Some(i), None, c.score))
             .collect();
-        st.from_space += extra.len();
-        let mut merged = Vec::with_capacity(list.len() + extra.len());
-        let (mut a, mut b) = (list.iter(), extra.iter());
-        loop {
-            let x = a.next();
-            if let Some(c) = x {
-                merged.push(*c);
-            }
-            let y = b.next();
-            if let Some(&d) = y {
-                let score = merged
-                    .last()
-                    .map_or(0.0, |c: &crate::candidates::Candidate| c.score);
-                merged.push(crate::candidates::Candidate {
-                    query: q,
-                    db: d,
-                    score,
-                    rank: 0,
-                });
-            }
-            if x.is_none() && y.is_none() {
-                break;
+        for (j, &(d, _)) in near[q].iter().enumerate() {
+            match all.iter_mut().find(|e| e.0 == d) {
+                Some(e) => e.2 = Some(j),
+                None => all.push((d, None, Some(j), 0.0)),
             }
         }
-        for (r, c) in merged.iter_mut().enumerate() {
-            c.rank = r + 1;
-        }
-        *list = merged;
+        st.from_both += all
+            .iter()
+            .filter(|e| e.1.is_some() && e.2.is_some())
+            .count();
+        st.from_overlap += all
+            .iter()
+            .filter(|e| e.1.is_some() && e.2.is_none())
+            .count();
+        st.from_space += all.iter().filter(|e| e.1.is_none()).count();
+        let rrf = |e: &(usize, Option<usize>, Option<usize>, f32)| {
+            e.1.map_or(0.0, |i| 1.0 / (i + 1) as f64) + e.2.map_or(0.0, |j| 1.0 / (j + 1) as f64)
+        };
+        all.sort_by(|x, y| {
+            rrf(y)
+                .total_cmp(&rrf(x))
+                .then(x.1.unwrap_or(usize::MAX).cmp(&y.1.unwrap_or(usize::MAX)))
+                .then(x.0.cmp(&y.0))
+        });
+        *list = all
+            .iter()
+            .enumerate()
+            .map(|(r, e)| Candidate {
+                query: q,
+                db: e.0,
+                score: e.3,
+                rank: r + 1,
+            })
+            .collect();
     }
     cands.pairs = by_query.into_iter().flatten().collect();
     st
@@ -450,9 +456,9 @@ mod tests {
     }
 
     #[test]
-    fn fusion_interleaves_spatial_neighbours_and_leaves_photos_without_position_alone() {
+    fn fusion_ranks_by_reciprocal_rank_and_leaves_photos_without_position_alone() {
         use crate::candidates::{Candidate, CandidateList};
-        // Photos 0..5 on a line 10 m apart; photo 5 has no position. Overlap ranks 0 → 4, 3.
+        // Photos 0..5 on a line 10 m apart; photo 5 has no position. Overlap ranks 0 → 4, 3, 1.
         let pts: Vec<Option<[f64; 3]>> = (0..5)
             .map(|i| Some([10.0 * i as f64, 0.0, 0.0]))
             .chain([None])
@@ -465,25 +471,29 @@ mod tests {
         };
         let mut cands = CandidateList {
             names: (0..6).map(|i| format!("i{i}")).collect(),
-            pairs: vec![c(0, 4, 1), c(0, 3, 2), c(5, 0, 1)],
+            pairs: vec![c(0, 4, 1), c(0, 3, 2), c(0, 1, 3), c(5, 0, 1)],
             settings: serde_json::Value::Null,
         };
-        let st = fuse_candidates(
-            &mut cands,
-            &pts,
-            &SpatialConfig {
-                k: 2,
-                radius_factor: 4.0,
-            },
-        );
+        let cfg = SpatialConfig {
+            k: 2,
+            radius_factor: 4.0,
+        };
+        let st = fuse_candidates(&mut cands, &pts, &cfg);
         let q0: Vec<(usize, usize)> = cands
             .pairs
             .iter()
             .filter(|c| c.query == 0)
             .map(|c| (c.db, c.rank))
             .collect();
-        // Overlap 4, nearest 1, overlap 3, next nearest 2.
-        assert_eq!(q0, vec![(4, 1), (1, 2), (3, 3), (2, 4)]);
+        // 1: overlap 3rd + nearest = 1/3 + 1 = 1.33; 4: 1; 2: spatial 2nd = 0.5; 3: overlap 2nd = 0.5
+        // (tie: the overlap candidate first).
+        assert_eq!(q0, vec![(1, 1), (4, 2), (3, 3), (2, 4)]);
+        let spatial_only = cands
+            .pairs
+            .iter()
+            .find(|c| c.query == 0 && c.db == 2)
+            .unwrap();
+        assert_eq!(spatial_only.score, 0.0);
         let q5: Vec<usize> = cands
             .pairs
             .iter()
@@ -493,10 +503,9 @@ mod tests {
         assert_eq!(q5, vec![0], "no position: overlap only");
         assert_eq!((st.with_position, st.without_position), (5, 1));
         assert!((st.radius - 40.0).abs() < 1e-9);
-        assert_eq!(st.from_both, 0);
-        assert_eq!(st.from_overlap, 3);
-        // Queries 1..4 get 2 spatial neighbours each, query 0 two: 10 additions.
-        assert_eq!(st.from_space, 10);
+        assert_eq!((st.from_both, st.from_overlap), (1, 3));
+        // Query 0 adds 2; queries 1..4 add their 2 neighbours each.
+        assert_eq!(st.from_space, 9);
     }
 
     #[test]
