@@ -21,6 +21,9 @@ import sys
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "scripts"))
 import colmap_eval as ce  # noqa: E402
 
+sys.path.insert(0, os.path.dirname(__file__))
+from run import read_cands  # noqa: E402
+
 ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), ".."))
 VOP = os.environ.get("VOP_BIN", os.path.join(ROOT, "target", "debug", "vop"))
 WORK = os.path.join(ROOT, "eval", "work")
@@ -72,13 +75,7 @@ def main():
                         "--prefilter", "0", "-q"], check=True)
         subprocess.run([VOP, "graph", cands, "--images", images, "--out", os.path.join(w, "gps_pairs.txt"),
                         "--report", rep, "-q"], check=True)
-        overlap = {}
-        for line in open(cands):
-            if line.startswith("#") or not line.strip():
-                continue
-            q, d, _, r = line.split()
-            overlap.setdefault(q, []).append((int(r), d))
-        overlap = {q: [d for _, d in sorted(v)] for q, v in overlap.items()}
+        overlap = read_cands(cands)
         pos = {p["name"]: p["enu"] for p in json.load(open(rep))["spatial"]["positions"] if p["enu"]}
         # vop's default k = 6 spatial neighbours.
         spatial = {q: sorted((d for d in pos if d != q), key=lambda d: (math.dist(pos[q], pos[d]), d))[:6]

@@ -122,40 +122,53 @@ fn pairs_on_fixture_photos_cover_every_image_and_connect_them() {
     assert!(skipped > 0);
 }
 
-#[test]
-fn same_seed_gives_byte_identical_outputs_for_any_thread_count() {
-    let d = tempfile::tempdir().unwrap();
-    let set = fixture("sacre_coeur");
+/// Runs `vop pairs SET` with `--threads 1` and `--threads 2` (plus `extra`), writing the pairs,
+/// the report and the file of `third` (`--save-candidates` or `--save-geometry`) into `dir`;
+/// asserts the three outputs are byte-identical and returns them.
+fn pairs_with_one_and_two_threads(
+    dir: &Path,
+    set: &str,
+    third: &str,
+    extra: &[&str],
+) -> [Vec<u8>; 3] {
     let mut outs = Vec::new();
     for threads in ["1", "2"] {
-        let p = d.path().join(format!("p{threads}.txt"));
-        let r = d.path().join(format!("r{threads}.json"));
-        let c = d.path().join(format!("c{threads}.txt"));
-        ok(&[
+        let p = dir.join(format!("p{threads}.txt"));
+        let r = dir.join(format!("r{threads}.json"));
+        let t = dir.join(format!("t{threads}.txt"));
+        let mut args = vec![
             "pairs",
-            &set,
+            set,
             "--out",
             p.to_str().unwrap(),
             "--report",
             r.to_str().unwrap(),
-            "--save-candidates",
-            c.to_str().unwrap(),
+            third,
+            t.to_str().unwrap(),
             "--threads",
             threads,
-            "--seed",
-            "7",
             "-q",
-        ]);
+        ];
+        args.extend_from_slice(extra);
+        ok(&args);
         outs.push([
             std::fs::read(&p).unwrap(),
             std::fs::read(&r).unwrap(),
-            std::fs::read(&c).unwrap(),
+            std::fs::read(&t).unwrap(),
         ]);
     }
     assert!(
         outs[0] == outs[1],
         "outputs differ between --threads 1 and 2"
     );
+    outs.swap_remove(0)
+}
+
+#[test]
+fn same_seed_gives_byte_identical_outputs_for_any_thread_count() {
+    let d = tempfile::tempdir().unwrap();
+    let set = fixture("sacre_coeur");
+    pairs_with_one_and_two_threads(d.path(), &set, "--save-candidates", &["--seed", "7"]);
 }
 
 #[test]
@@ -164,38 +177,13 @@ fn initial_pair_search_is_bounded_reported_and_thread_independent() {
     // budget, and must give the same outputs whatever the thread count.
     let d = tempfile::tempdir().unwrap();
     let set = fixture("lund_forward");
-    let mut outs = Vec::new();
-    for threads in ["1", "2"] {
-        let p = d.path().join(format!("p{threads}.txt"));
-        let r = d.path().join(format!("r{threads}.json"));
-        let g = d.path().join(format!("g{threads}.txt"));
-        ok(&[
-            "pairs",
-            &set,
-            "--out",
-            p.to_str().unwrap(),
-            "--report",
-            r.to_str().unwrap(),
-            "--save-geometry",
-            g.to_str().unwrap(),
-            "--no-upsample",
-            "--init-max-ransacs",
-            "6",
-            "--threads",
-            threads,
-            "-q",
-        ]);
-        outs.push([
-            std::fs::read(&p).unwrap(),
-            std::fs::read(&r).unwrap(),
-            std::fs::read(&g).unwrap(),
-        ]);
-    }
-    assert!(
-        outs[0] == outs[1],
-        "outputs differ between --threads 1 and 2"
+    let outs = pairs_with_one_and_two_threads(
+        d.path(),
+        &set,
+        "--save-geometry",
+        &["--no-upsample", "--init-max-ransacs", "6"],
     );
-    let report: serde_json::Value = serde_json::from_slice(&outs[0][1]).unwrap();
+    let report: serde_json::Value = serde_json::from_slice(&outs[1]).unwrap();
     let stats = &report["stats"];
     assert!(stats["init_ransacs"].as_u64().unwrap() <= 6, "{stats}");
     let scene = &report["initial_pairs"][0];
@@ -241,7 +229,7 @@ fn initial_pair_search_is_bounded_reported_and_thread_independent() {
         "--verifier",
         "replay",
         "--replay",
-        d.path().join("g1.txt").to_str().unwrap(),
+        d.path().join("t1.txt").to_str().unwrap(),
         "--report",
         replay_report.to_str().unwrap(),
         "--init-max-ransacs",
