@@ -482,8 +482,10 @@ fn run_graph(
         vop_score::candidates::check_name(n).map_err(input)?;
     }
     let paths: Vec<PathBuf> = cands.names.iter().map(|n| images.join(n)).collect();
-    let (fused, spatial) = spatial_candidates(cands, images, a)?;
+    let (fused, spatial, near) = spatial_candidates(cands, images, a)?;
     let cands = fused.as_ref().unwrap_or(cands);
+    let mut cfg = cfg;
+    cfg.bridge_exempt = std::sync::Arc::new(near.into_iter().collect());
     let verifier: Box<dyn Verifier> = match a.verifier.as_str() {
         "builtin" => {
             if let Some(p) = paths.iter().find(|p| !p.is_file()) {
@@ -606,9 +608,13 @@ fn spatial_candidates(
     cands: &CandidateList,
     images: &Path,
     a: &GraphArgs,
-) -> Result<(Option<CandidateList>, Option<serde_json::Value>)> {
+) -> Result<(
+    Option<CandidateList>,
+    Option<serde_json::Value>,
+    Vec<(usize, usize)>,
+)> {
     match a.gps.as_str() {
-        "off" => return Ok((None, None)),
+        "off" => return Ok((None, None, Vec::new())),
         "auto" => {}
         other => return Err(input(format!("unknown --gps {other:?} (auto, off)"))),
     }
@@ -623,7 +629,7 @@ fn spatial_candidates(
     let pos = vop_score::gps::positions(images, &cands.names, prior.as_ref());
     let points = &pos.local;
     if points.iter().filter(|p| p.is_some()).count() < 2 {
-        return Ok((None, None));
+        return Ok((None, None, Vec::new()));
     }
     let cfg = vop_score::gps::SpatialConfig {
         k: a.gps_k,
@@ -653,7 +659,8 @@ fn spatial_candidates(
         })
         .collect();
     let value = serde_json::json!({"config": cfg, "stats": stats, "positions": per_image});
-    Ok((Some(fused), Some(value)))
+    let near = stats.neighbour_pairs.clone();
+    Ok((Some(fused), Some(value), near))
 }
 
 fn write_database(

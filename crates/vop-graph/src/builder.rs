@@ -131,6 +131,11 @@ pub struct BuilderConfig {
     pub bridge_min_size: usize,
     /// Inliers an edge needs to bridge two large components.
     pub bridge_min_inliers: usize,
+    /// Pairs (lo, hi) that photo positions say overlap: exempt from the bridge rule, which guards
+    /// against a false merge of two scenes that independent evidence rules out here. Not
+    /// serialised (derived from the positions in each run).
+    #[serde(skip)]
+    pub bridge_exempt: std::sync::Arc<HashSet<(usize, usize)>>,
     /// Make sure every component holds a pair an incremental mapper can start from
     /// ([`crate::init_pair`]). `None` = off (default and `--paper`).
     #[serde(default)]
@@ -153,6 +158,7 @@ impl Default for BuilderConfig {
             max_failures: 0,
             bridge_min_size: 0,
             bridge_min_inliers: 0,
+            bridge_exempt: Default::default(),
             init_pair: None,
         }
     }
@@ -465,6 +471,7 @@ pub fn build(cands: &CandidateList, verifier: &dyn Verifier, cfg: &BuilderConfig
                             fails_in_row[s.a] += 1;
                             Outcome::Failed
                         } else if cfg.bridge_min_size > 0
+                            && !cfg.bridge_exempt.contains(&k)
                             && size[ra] >= cfg.bridge_min_size
                             && size[rb] >= cfg.bridge_min_size
                             && v.inliers < cfg.bridge_min_inliers
@@ -1214,6 +1221,11 @@ mod tests {
             1,
             "without the rule it merges"
         );
+        // Positions that say 3 and 4 overlap exempt their edge from the rule.
+        cfg.bridge_min_size = 3;
+        cfg.bridge_exempt = std::sync::Arc::new([(3, 4)].into_iter().collect());
+        let r = build(&cands, &v, &cfg);
+        assert_eq!((r.components.len(), r.stats.bridge_rejected), (1, 0));
     }
 
     #[test]

@@ -250,6 +250,9 @@ pub struct FusionStats {
     pub from_space: usize,
     /// Found by both.
     pub from_both: usize,
+    /// Every spatial-neighbour pair (lo, hi): photos whose positions say they overlap.
+    #[serde(skip)]
+    pub neighbour_pairs: Vec<(usize, usize)>,
 }
 
 /// Median distance of each positioned photo to its nearest other one.
@@ -288,6 +291,14 @@ pub fn fuse_candidates(
     };
     st.radius = cfg.radius_factor * scale;
     let near = spatial_neighbours(points, cfg.k, st.radius);
+    let mut pairs: Vec<(usize, usize)> = near
+        .iter()
+        .enumerate()
+        .flat_map(|(q, v)| v.iter().map(move |&(d, _)| (q.min(d), q.max(d))))
+        .collect();
+    pairs.sort_unstable();
+    pairs.dedup();
+    st.neighbour_pairs = pairs;
     let mut by_query: Vec<Vec<Candidate>> = vec![Vec::new(); n];
     for c in cands.pairs.drain(..) {
         if c.query < n {
