@@ -482,10 +482,14 @@ fn run_graph(
         vop_score::candidates::check_name(n).map_err(input)?;
     }
     let paths: Vec<PathBuf> = cands.names.iter().map(|n| images.join(n)).collect();
-    let (fused, spatial, near) = spatial_candidates(cands, images, a)?;
+    let Spatial {
+        fused,
+        report: spatial,
+        neighbours,
+    } = spatial_candidates(cands, images, a)?;
     let cands = fused.as_ref().unwrap_or(cands);
     let mut cfg = cfg;
-    cfg.bridge_exempt = std::sync::Arc::new(near.into_iter().collect());
+    cfg.bridge_exempt = std::sync::Arc::new(neighbours.into_iter().collect());
     let verifier: Box<dyn Verifier> = match a.verifier.as_str() {
         "builtin" => {
             if let Some(p) = paths.iter().find(|p| !p.is_file()) {
@@ -602,19 +606,21 @@ fn run_graph(
     Ok(())
 }
 
-/// Spatial candidates (`--gps`, `--pose-prior`): the fused candidate list, when positions were
-/// found, and what the fusion did (with each photo's position, for the report).
-fn spatial_candidates(
-    cands: &CandidateList,
-    images: &Path,
-    a: &GraphArgs,
-) -> Result<(
-    Option<CandidateList>,
-    Option<serde_json::Value>,
-    Vec<(usize, usize)>,
-)> {
+/// What photo positions gave a run.
+#[derive(Default)]
+struct Spatial {
+    /// The fused candidate list, when positions were found.
+    fused: Option<CandidateList>,
+    /// What the fusion did, with each photo's position (the report's `spatial`).
+    report: Option<serde_json::Value>,
+    /// Spatial-neighbour pairs (lo, hi).
+    neighbours: Vec<(usize, usize)>,
+}
+
+/// Spatial candidates (`--gps`, `--pose-prior`).
+fn spatial_candidates(cands: &CandidateList, images: &Path, a: &GraphArgs) -> Result<Spatial> {
     match a.gps.as_str() {
-        "off" => return Ok((None, None, Vec::new())),
+        "off" => return Ok(Spatial::default()),
         "auto" => {}
         other => return Err(input(format!("unknown --gps {other:?} (auto, off)"))),
     }
@@ -629,7 +635,7 @@ fn spatial_candidates(
     let pos = vop_score::gps::positions(images, &cands.names, prior.as_ref());
     let points = &pos.local;
     if points.iter().filter(|p| p.is_some()).count() < 2 {
-        return Ok((None, None, Vec::new()));
+        return Ok(Spatial::default());
     }
     let cfg = vop_score::gps::SpatialConfig {
         k: a.gps_k,
@@ -659,8 +665,11 @@ fn spatial_candidates(
         })
         .collect();
     let value = serde_json::json!({"config": cfg, "stats": stats, "positions": per_image});
-    let near = stats.neighbour_pairs.clone();
-    Ok((Some(fused), Some(value), near))
+    Ok(Spatial {
+        fused: Some(fused),
+        report: Some(value),
+        neighbours: stats.neighbour_pairs,
+    })
 }
 
 fn write_database(
