@@ -40,7 +40,7 @@ for s in sorted(os.listdir(WORK)):
     for line in open(geo):
         if line.startswith("#"):
             continue
-        a, b, n = line.split()
+        a, b, n = line.split()[:3]  # vop-geometry 2 adds angle, forward motion, rotation, config
         recorded.append((int(n), tuple(sorted((a, b))) in truth))
     for rule in (15, 10):
         c = {"tp": 0, "fp": 0, "fn": 0, "tn": 0}
