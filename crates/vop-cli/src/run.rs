@@ -486,6 +486,7 @@ fn run_graph(
         fused,
         report: spatial,
         neighbours,
+        positions,
     } = spatial_candidates(cands, images, a)?;
     let cands = fused.as_ref().unwrap_or(cands);
     let mut cfg = cfg;
@@ -577,7 +578,7 @@ fn run_graph(
             serde_json::json!({"kind": a.verifier, "config": vcfg}),
             skipped,
         );
-        report.spatial = spatial.clone();
+        report.spatial = spatial;
         report.write(p)?;
     }
     if let Some(p) = &a.save_geometry {
@@ -591,14 +592,6 @@ fn run_graph(
             vop_export::colmap_db::add_verified(db, &cands.names, &build)?;
         }
     }
-    let positions: Option<Vec<Option<[f64; 3]>>> = spatial.as_ref().map(|v| {
-        v["positions"]
-            .as_array()
-            .into_iter()
-            .flatten()
-            .map(|p| serde_json::from_value(p["enu"].clone()).ok())
-            .collect()
-    });
     log_rerun(a, &cands.names, &paths, &build, positions.as_deref())?;
     if !g.quiet {
         summary(&build, written, out);
@@ -615,6 +608,8 @@ struct Spatial {
     report: Option<serde_json::Value>,
     /// Spatial-neighbour pairs (lo, hi).
     neighbours: Vec<(usize, usize)>,
+    /// Each photo's local position, when positions were found (for the viewer's map layout).
+    positions: Option<Vec<Option<[f64; 3]>>>,
 }
 
 /// Spatial candidates (`--gps`, `--pose-prior`).
@@ -669,6 +664,7 @@ fn spatial_candidates(cands: &CandidateList, images: &Path, a: &GraphArgs) -> Re
         fused: Some(fused),
         report: Some(value),
         neighbours: stats.neighbour_pairs,
+        positions: Some(pos.local),
     })
 }
 

@@ -315,14 +315,6 @@ impl BuildResult {
             .chain(&self.extra_edges)
             .chain(&self.init_edges)
     }
-
-    /// Median triangulation angle of the verified pair (a, b), degrees, when known.
-    pub fn tri_angle_deg(&self, a: usize, b: usize) -> Option<f64> {
-        match self.verifications.get(&key(a, b)) {
-            Some(Ok(v)) => v.tri_angle_deg(),
-            _ => None,
-        }
-    }
 }
 
 struct Step {
@@ -382,6 +374,14 @@ fn sequence(cands: &CandidateList, cfg: &BuilderConfig) -> Vec<Step> {
 
 /// Every verification of a build, by unordered pair (lo, hi); errors as strings.
 pub(crate) type Cache = BTreeMap<(usize, usize), Result<Verification, String>>;
+
+/// The successful verification of pair `k` (lo, hi) in `cache`, if any.
+pub(crate) fn verified(cache: &Cache, k: (usize, usize)) -> Option<&Verification> {
+    match cache.get(&k) {
+        Some(Ok(v)) => Some(v),
+        _ => None,
+    }
+}
 
 /// Verifies, in parallel, every pair of `pairs` that `cache` does not hold yet (each once) and
 /// records the results; returns the pairs verified now, in first-occurrence order. Results depend
@@ -569,7 +569,9 @@ fn ensure_initial_pairs(
         // not depend on what the builder's window verified speculatively.
         let mut examined: Vec<((usize, usize), InitSource)> = Vec::new();
         let mut ransacs = 0;
-        if !strict(best_qualifying(crit, cache, edges.iter().copied())) {
+        // Verifications of the selected edges do not change during the search.
+        let in_selected = best_qualifying(crit, cache, edges.iter().copied());
+        if !strict(in_selected) {
             // Ranking candidates inside the component, rank waves over its queries.
             let depth = comp.iter().map(|&q| by_query[q].len()).max().unwrap_or(0);
             let ranking: Vec<(usize, usize)> = (0..depth)
@@ -604,7 +606,6 @@ fn ensure_initial_pairs(
         }
         res.stats.init_ransacs += ransacs;
         // The best start among the selected edges, unless an examined pair is at a lower step.
-        let in_selected = best_qualifying(crit, cache, edges.iter().copied());
         let in_search = best_qualifying(crit, cache, examined.iter().map(|e| e.0));
         let found = match (in_selected, in_search) {
             (Some(s), Some(a)) if a.1 < s.1 => Some((a, false)),
@@ -613,10 +614,6 @@ fn ensure_initial_pairs(
             (None, None) => None,
         };
         let searched: HashMap<(usize, usize), InitSource> = examined.into_iter().collect();
-        let verified = |k: (usize, usize)| match cache.get(&k) {
-            Some(Ok(v)) => Some(v.clone()),
-            _ => None,
-        };
         let mut record = ComponentInit {
             first_image: comp[0],
             size: comp.len(),
@@ -633,14 +630,14 @@ fn ensure_initial_pairs(
         let mut selected = edges.clone();
         match found {
             Some(((k, level), is_selected)) => {
-                let v = verified(k);
+                let v = verified(cache, k);
                 let source = if is_selected {
                     InitSource::Selected
                 } else {
                     searched.get(&k).copied().unwrap_or(InitSource::Verified)
                 };
                 if !is_selected {
-                    if let Some(v) = &v {
+                    if let Some(v) = v {
                         res.init_edges.push(GraphEdge {
                             a: k.0,
                             b: k.1,
@@ -651,11 +648,9 @@ fn ensure_initial_pairs(
                     }
                 }
                 record.pair = Some(k);
-                record.inliers = v.as_ref().map(|v| v.inliers);
-                record.tri_angle_deg = v.as_ref().and_then(Verification::tri_angle_deg);
-                record.forward_motion = v
-                    .as_ref()
-                    .and_then(|v| v.pose.as_ref().map(|p| p.forward_motion));
+                record.inliers = v.map(|v| v.inliers);
+                record.tri_angle_deg = v.and_then(Verification::tri_angle_deg);
+                record.forward_motion = v.and_then(|v| v.pose.as_ref().map(|p| p.forward_motion));
                 record.relaxation = Some(level);
                 record.source = Some(source);
             }
@@ -667,10 +662,7 @@ fn ensure_initial_pairs(
         }
         let angles: Vec<f64> = selected
             .iter()
-            .filter_map(|k| match cache.get(k) {
-                Some(Ok(v)) => v.tri_angle_deg(),
-                _ => None,
-            })
+            .filter_map(|&k| verified(cache, k).and_then(Verification::tri_angle_deg))
             .collect();
         record.angle_histogram = angle_histogram(angles);
         res.inits.push(record);
@@ -827,10 +819,9 @@ fn densify_growth(
 fn tree_path_angles(n: usize, tree: &[GraphEdge], cache: &Cache) -> Vec<HashMap<usize, f64>> {
     let mut adj: Vec<Vec<(usize, f64)>> = vec![Vec::new(); n];
     for e in tree {
-        let a = match cache.get(&(e.a, e.b)) {
-            Some(Ok(v)) => v.tri_angle_deg().unwrap_or(0.0),
-            _ => 0.0,
-        };
+        let a = verified(cache, (e.a, e.b))
+            .and_then(Verification::tri_angle_deg)
+            .unwrap_or(0.0);
         adj[e.a].push((e.b, a));
         adj[e.b].push((e.a, a));
     }

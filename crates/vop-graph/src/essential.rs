@@ -242,17 +242,9 @@ impl<'a> EssentialEstimator<'a> {
         kb: &Matrix3<f64>,
     ) -> Option<Self> {
         let (ka_inv, kb_inv) = (ka.try_inverse()?, kb.try_inverse()?);
-        let norm = |k: &Matrix3<f64>, p: &[[f64; 2]]| -> Vec<[f64; 2]> {
-            p.iter()
-                .map(|q| {
-                    let v = k * Vector3::new(q[0], q[1], 1.0);
-                    [v[0] / v[2], v[1] / v[2]]
-                })
-                .collect()
-        };
         Some(EssentialEstimator {
-            na: norm(&ka_inv, a),
-            nb: norm(&kb_inv, b),
+            na: crate::pose::normalise(&ka_inv, a),
+            nb: crate::pose::normalise(&kb_inv, b),
             a,
             b,
             ka_inv,

@@ -17,7 +17,7 @@
 //! Candidates are verified in small parallel waves, at most `max_ransacs` per component; the best
 //! qualifying pair of the first wave that has one is added. Everything is deterministic.
 
-use crate::builder::{Cache, GraphEdge};
+use crate::builder::{verified, Cache, GraphEdge};
 use crate::pose::{median, InitCriteria};
 use petgraph::unionfind::UnionFind;
 use serde::{Deserialize, Serialize};
@@ -117,7 +117,9 @@ pub fn mapper_hint(
 ) -> Option<MapperHint> {
     let mut best: Option<((usize, usize), f64)> = None;
     for k in pairs {
-        let Some(Ok(v)) = cache.get(&k) else { continue };
+        let Some(v) = verified(cache, k) else {
+            continue;
+        };
         let Some(angle) = v.tri_angle_deg() else {
             continue;
         };
@@ -130,9 +132,7 @@ pub fn mapper_hint(
         }
     }
     let (k, _) = best?;
-    let Some(Ok(v)) = cache.get(&k) else {
-        return None;
-    };
+    let v = verified(cache, k)?;
     let p = v.pose.as_ref()?;
     let tenth = |x: f64| (x * 10.0).floor() / 10.0;
     Some(MapperHint {
@@ -186,7 +186,7 @@ pub fn transitive_estimates(
     let mut links: Vec<(usize, usize, f32)> = Vec::new();
     let direct: HashSet<(usize, usize)> = edges.iter().copied().collect();
     for &(a, b) in edges {
-        let Some(Ok(v)) = cache.get(&(a, b)) else {
+        let Some(v) = verified(cache, (a, b)) else {
             continue;
         };
         let angles = v.pose.as_ref().map(|p| &p.point_angles_deg);
@@ -284,7 +284,9 @@ pub fn best_qualifying(
 ) -> Option<((usize, usize), usize)> {
     let mut best: Option<((usize, usize), usize, f64)> = None;
     for k in pairs {
-        let Some(Ok(v)) = cache.get(&k) else { continue };
+        let Some(v) = verified(cache, k) else {
+            continue;
+        };
         let Some(level) = c.level(v.inliers, v.pose.as_ref()) else {
             continue;
         };
