@@ -52,6 +52,22 @@ def mixed_folder(work):
     return d
 
 
+def bad_folder(work):
+    """Four fixture photos plus a truncated JPEG, an empty PNG and a name a pairs file cannot hold."""
+    import shutil
+    d = os.path.join(work, "bad")
+    os.makedirs(d, exist_ok=True)
+    src = os.path.join(ROOT, "fixtures", "fountain")
+    names = sorted(os.listdir(src))[:4]
+    for n in names:
+        shutil.copy(os.path.join(src, n), os.path.join(d, n))
+    data = open(os.path.join(src, names[0]), "rb").read()
+    open(os.path.join(d, "broken.jpg"), "wb").write(data[: len(data) // 3])
+    open(os.path.join(d, "empty.png"), "wb").close()
+    shutil.copy(os.path.join(src, names[1]), os.path.join(d, "with space.jpg"))
+    return d
+
+
 def scenarios(work, mixed, ort):
     f = lambda *p: os.path.join(ROOT, "fixtures", *p)  # noqa: E731
     w = lambda *p: os.path.join(work, *p)  # noqa: E731
@@ -88,6 +104,8 @@ def scenarios(work, mixed, ort):
         ("drone-pairs", ["pairs", f("drone_gps"), "--out", w("d.pairs"), "--report", w("d.json")],
          ["d.pairs", "d.json"]),
         ("odd-pairs", ["pairs", f("odd"), "--out", w("o.pairs"), "--report", w("o.json")], ["o.pairs", "o.json"]),
+        ("bad-files", ["pairs", bad_folder(work), "--out", w("b.pairs"), "--report", w("b.json")],
+         ["b.pairs", "b.json"]),
         ("missing-dir", ["pairs", w("does-not-exist"), "--out", w("m.pairs")], []),
         ("mixed-pairs", ["pairs", mixed, "--out", w("x.pairs"), "--report", w("x.json"), "--database", w("x.db"),
                          "--save-index", w("x.vopi"), "--save-candidates", w("x.cand")],
