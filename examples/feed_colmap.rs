@@ -4,58 +4,48 @@
 //! `cargo run --release -p vop-cli --example feed_colmap -- fixtures/sacre_coeur out/`
 
 use std::path::PathBuf;
-use vop_export::colmap_db::{create_database, DbImage};
-use vop_export::pairs::{write_pairs, PairFormat};
+use std::sync::Arc;
+use vop_export::colmap_db::write_run;
+use vop_export::pairs::{export, PairSelection};
+use vop_features::FeatureMemo;
 use vop_graph::builder::{build, BuilderConfig};
-use vop_graph::verify::{BuiltinVerifier, Verifier, VerifyConfig};
-use vop_score::builtin::BuiltinEmbedder;
-use vop_score::embed::Embedder;
-use vop_score::image_io::{discover_images, DiscoverOptions};
-use vop_score::index::{embed_images, Index};
-use vop_score::retrieve::{retrieve, RetrieveConfig};
+use vop_graph::verify::{BuiltinVerifier, VerifyConfig};
+use vop_io::NoProgress;
+use vop_score::indexer::{index_folder, IndexOptions};
+use vop_score::pairs_file::PairFormat;
+use vop_score::retrieve::{retrieve, RetrieveOptions};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().collect();
     let dir = PathBuf::from(args.get(1).map_or("fixtures/sacre_coeur", String::as_str));
     let out = PathBuf::from(args.get(2).map_or("out", String::as_str));
     std::fs::create_dir_all(&out)?;
-    let found = discover_images(&dir, DiscoverOptions::default())?;
-    let (images, embeddings, _) = embed_images(&BuiltinEmbedder, &found.images, &|_| {})?;
-    let index = Index::from_embeddings(BuiltinEmbedder.id(), images, &embeddings)?;
-    let cfg = RetrieveConfig {
-        epsilon_quantile: 0.9,
-        ..Default::default()
-    };
-    let cands = retrieve(&index, &cfg, None, &|| {})?.candidates;
-    let verifier = BuiltinVerifier::new(
-        cands.names.iter().map(|n| dir.join(n)).collect(),
+    let memo = Arc::new(FeatureMemo::new(false));
+    let index = index_folder(
+        &dir,
+        &IndexOptions::default(),
         None,
-        VerifyConfig::default(),
-    );
-    let graph = build(
-        &cands,
-        &verifier,
-        &BuilderConfig {
-            extra: 1,
-            ..BuilderConfig::paper(0)
-        },
-    );
+        None,
+        memo,
+        &NoProgress,
+    )?
+    .index;
+    let cfg = RetrieveOptions::default().resolve(&index)?;
+    let cands = retrieve(&index, &cfg, None, &|| {})?.candidates;
+    let paths: Vec<PathBuf> = cands.names.iter().map(|n| dir.join(n)).collect();
+    let verifier = BuiltinVerifier::open(paths.clone(), None, VerifyConfig::default())?;
+    let graph = build(&cands, &verifier, &BuilderConfig::recommended(0));
 
     let pairs_file = out.join("pairs.txt");
-    let pairs: Vec<_> = graph.edges().map(|e| (e.a, e.b)).collect();
-    write_pairs(&pairs_file, &cands.names, &pairs, PairFormat::Colmap)?;
+    export(
+        &pairs_file,
+        &cands,
+        Some(&graph),
+        PairSelection::VerifiedDensified,
+        PairFormat::Colmap,
+    )?;
     let db = out.join("database.db");
-    let imgs: Vec<DbImage> = index
-        .images()
-        .iter()
-        .map(|i| DbImage {
-            name: i.name.clone(),
-            width: i.width,
-            height: i.height,
-            focal_px: i.focal_px,
-        })
-        .collect();
-    let summary = create_database(&db, &imgs, &|i| verifier.keypoints(i), &graph)?;
+    let summary = write_run(&db, &cands.names, &paths, &graph, &verifier)?;
     println!(
         "wrote {} and {} ({} images, {} geometries)",
         pairs_file.display(),

@@ -1,63 +1,67 @@
-//! The three crates as a library: images → index → candidates → verified graph → pairs file.
+//! The crates as a library, with the same defaults as the `vop` command and no policy copied:
+//! images → index → candidates → verified graph → pairs file.
 //!
 //! `cargo run --release -p vop-cli --example library -- fixtures/sacre_coeur pairs.txt`
 
 use std::path::PathBuf;
+use std::sync::Arc;
+use vop_export::pairs::{export, PairSelection};
+use vop_features::FeatureMemo;
 use vop_graph::builder::{build, BuilderConfig};
 use vop_graph::verify::{BuiltinVerifier, VerifyConfig};
-use vop_score::builtin::BuiltinEmbedder;
-use vop_score::embed::Embedder;
-use vop_score::image_io::{discover_images, DiscoverOptions};
-use vop_score::index::{embed_images, Index};
-use vop_score::retrieve::{retrieve, RetrieveConfig};
+use vop_io::NoProgress;
+use vop_score::indexer::{index_folder, IndexOptions};
+use vop_score::pairs_file::PairFormat;
+use vop_score::retrieve::{retrieve, RetrieveOptions};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().collect();
     let dir = PathBuf::from(args.get(1).map_or("fixtures/sacre_coeur", String::as_str));
     let out = PathBuf::from(args.get(2).map_or("pairs.txt", String::as_str));
+    let seed = 0;
 
-    // 1. Images → 256 patch embeddings + a global descriptor each, in an index.
-    let found = discover_images(&dir, DiscoverOptions::default())?;
-    let embedder = BuiltinEmbedder;
-    let (images, embeddings, skipped) = embed_images(&embedder, &found.images, &|_| {})?;
-    for s in &skipped {
-        eprintln!("skipped {}: {}", s.name, s.reason);
-    }
-    let index = Index::from_embeddings(embedder.id(), images, &embeddings)?;
-
-    // 2. Index → ranked candidates (prefilter, radius voting, TF-IDF).
-    let cfg = RetrieveConfig {
-        epsilon_quantile: 0.9,
+    // 1. Images → 256 patch embeddings + a global descriptor each (the default bag-of-words
+    //    embedder, its vocabulary learned from the folder), keeping the features for step 3.
+    let memo = Arc::new(FeatureMemo::new(true));
+    let opts = IndexOptions {
+        seed,
         ..Default::default()
     };
+    let indexed = index_folder(&dir, &opts, None, None, memo.clone(), &NoProgress)?;
+    for s in &indexed.skipped {
+        eprintln!("skipped {}", s.line());
+    }
+    let index = indexed.index;
+
+    // 2. Index → ranked candidates; ε, TF-IDF and the prefilter chosen for this embedder.
+    let cfg = RetrieveOptions {
+        seed,
+        ..Default::default()
+    }
+    .resolve(&index)?;
     let candidates = retrieve(&index, &cfg, None, &|| {})?.candidates;
 
     // 3. Candidates → verified pose graph: RANSAC only where an edge joins two components.
     let paths = candidates.names.iter().map(|n| dir.join(n)).collect();
-    let verifier = BuiltinVerifier::new(paths, None, VerifyConfig::default());
-    let graph = build(
-        &candidates,
-        &verifier,
-        &BuilderConfig {
-            extra: 1,
-            ..BuilderConfig::paper(0)
-        },
-    );
+    let verifier = BuiltinVerifier::open(paths, None, VerifyConfig::default())?;
+    let focal = |n: &str| index.position(n).map(|i| index.images()[i].focal_px);
+    verifier.preload_memo(&candidates.names, &memo, &focal);
+    let graph = build(&candidates, &verifier, &BuilderConfig::recommended(seed));
 
-    // 4. Graph → COLMAP pairs file.
-    let pairs: Vec<_> = graph.edges().map(|e| (e.a, e.b)).collect();
-    let n = vop_export::pairs::write_pairs(
+    // 4. Graph → COLMAP pairs file (forest + densification edges).
+    let n = export(
         &out,
-        &candidates.names,
-        &pairs,
-        vop_export::pairs::PairFormat::Colmap,
+        &candidates,
+        Some(&graph),
+        PairSelection::VerifiedDensified,
+        PairFormat::Colmap,
     )?;
     let s = &graph.stats;
     println!(
         "{} images → {} components; {} RANSACs instead of {}; {n} pairs → {}",
         index.len(),
         s.components,
-        s.ransac_runs + s.densify_ransacs,
+        s.ransac_runs + s.densify_ransacs + s.init_ransacs,
         s.naive_ransacs,
         out.display()
     );

@@ -25,9 +25,14 @@ ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), ".."))
 DATA = os.path.abspath(os.path.join(ROOT, "..", "shared", "data"))
 
 
-def sha(path):
+def sha(path, work):
+    """SHA-256 of the file; in text outputs (reports name skipped files by path) the work folder
+    is replaced by `WORK` first, so runs into different folders compare."""
     with open(path, "rb") as f:
-        return hashlib.sha256(f.read()).hexdigest()
+        data = f.read()
+    if path.endswith(".json"):
+        data = data.replace(work.encode(), b"WORK")
+    return hashlib.sha256(data).hexdigest()
 
 
 def db_rows(path):
@@ -137,7 +142,7 @@ def run(a):
             elif o.endswith(".db"):
                 entry[o] = db_rows(p)
             else:
-                entry[o] = sha(p)
+                entry[o] = sha(p, work)
         manifest[name] = entry
         print(f"{name}: exit {r.returncode} ({time.time() - t:.1f} s)", file=sys.stderr)
     with open(os.path.join(work, "manifest.json"), "w") as f:

@@ -4,8 +4,8 @@
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
+use vop_io::image_io::{discover_images, load_image, DiscoverOptions, DEFAULT_MAX_ALLOC_BYTES};
 use vop_score::embed::Embedder;
-use vop_score::image_io::{discover_images, load_image, DiscoverOptions, DEFAULT_MAX_ALLOC_BYTES};
 use vop_score::onnx::OnnxEmbedder;
 use vop_score::preprocess::preprocess;
 

@@ -1,7 +1,14 @@
 //! Command-line definition (clap). Every flag documents its default and why one would change it.
 
-use clap::{Args, Parser, Subcommand};
+use clap::{Args, Parser, Subcommand, ValueEnum};
 use std::path::PathBuf;
+use vop_export::pairs::PairSelection;
+use vop_graph::builder::{Densify, VisitOrder};
+use vop_graph::verify::VerifierKind;
+use vop_score::gps::GpsMode;
+use vop_score::pairs_file::PairFormat;
+use vop_score::retrieve::{Method, Prefilter, SearchKind, Tfidf};
+use vop_score::vote::VoteMode;
 
 /// vop — choose which image pairs an SfM pipeline should match.
 ///
@@ -45,18 +52,28 @@ pub enum Command {
     Graph(GraphCmd),
     /// Run index, retrieve and graph in one go: IMAGE_DIR → pairs file.
     Pairs(PairsCmd),
-    /// Measure speed of the hot paths on synthetic data and write a markdown table.
-    Bench(BenchCmd),
+}
+
+/// The embedders, by name.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum EmbedderKind {
+    /// Visual words of the local features that verification uses, vocabulary learned from the
+    /// collection (no download).
+    Bow,
+    /// Gradient histograms at 224 px: about 50× faster to index, less accurate.
+    #[value(alias = "builtin")]
+    Grad,
+    /// Colour histograms (a baseline).
+    Histogram,
+    /// DINOv2 + VOP head (or any model with its contract) through ONNX Runtime; needs --model.
+    Onnx,
 }
 
 #[derive(Debug, Args, Clone)]
 pub struct EmbedArgs {
-    /// Embedder backend: `bow` (default: visual words of the local features that verification uses, vocabulary
-    /// learned from the collection, no download), `grad` (gradient histograms at 224 px: about 50× faster to index,
-    /// less accurate; `builtin` is an older name for it), `histogram` (colour baseline), `onnx` (DINOv2 + VOP head,
-    /// needs --model).
-    #[arg(long, default_value = "bow")]
-    pub embedder: String,
+    /// Embedder backend.
+    #[arg(long, value_enum, default_value_t = EmbedderKind::Bow)]
+    pub embedder: EmbedderKind,
     /// ONNX model for `--embedder onnx` (see scripts/export_onnx.py and docs/formats.md for the contract).
     #[arg(long)]
     pub model: Option<PathBuf>,
@@ -108,16 +125,15 @@ pub struct RetrieveArgs {
     /// shortlist 100 above. Measured: on a 75-photo folder of four scenes a shortlist of 20 lost a
     /// whole scene whose global descriptors resemble the others' (docs/evaluation.md).
     #[arg(long, default_value = "auto")]
-    pub prefilter: String,
-    /// Voting: `paper-soft` (Σ max(δ−ε,0) over best patches), `paper-count`, or `reference` (every neighbour votes with its cosine).
-    #[arg(long, default_value = "paper-soft")]
-    pub mode: String,
-    /// TF-IDF patch weights t_i = (n_id/n_d)·log(N/n_i) (the paper's): `on`, `off`, or `auto` = on for
-    /// ONNX models, off for the built-in embedders — bag-of-words patches already carry IDF word
-    /// weights, and on the real sets TF-IDF lowered the inlier gain@5 of both built-ins (docs/evaluation.md).
-    /// `map` = the paper's weights precomputed at index time (`vop index --map-weights`).
-    #[arg(long, default_value = "auto", value_parser = ["auto", "on", "off", "map"])]
-    pub tfidf: String,
+    pub prefilter: Prefilter,
+    /// Patch voting.
+    #[arg(long, value_enum, default_value_t = VoteMode::PaperSoft)]
+    pub mode: VoteMode,
+    /// TF-IDF patch weights t_i = (n_id/n_d)·log(N/n_i) (the paper's). `auto` = on for ONNX models,
+    /// off for the built-in embedders — bag-of-words patches already carry IDF word weights, and on
+    /// the real sets TF-IDF lowered the inlier gain@5 of both built-ins (docs/evaluation.md).
+    #[arg(long, value_enum, default_value_t = Tfidf::Auto)]
+    pub tfidf: Tfidf,
     /// Same as `--tfidf off`.
     #[arg(long, conflicts_with = "tfidf")]
     pub no_tfidf: bool,
@@ -127,12 +143,12 @@ pub struct RetrieveArgs {
     /// Quantile of sampled similarities that sets ε (paper: median = 0.5); default depends on the embedder.
     #[arg(long)]
     pub epsilon_quantile: Option<f32>,
-    /// Radius-search backend: `brute` (blocked dot products) or `kdtree` (kiddo). Same results.
-    #[arg(long, default_value = "brute")]
-    pub search: String,
-    /// Ranking: `vop` (patch voting) or `global` (global descriptor only, a baseline).
-    #[arg(long, default_value = "vop")]
-    pub method: String,
+    /// Radius-search backend (same results).
+    #[arg(long, value_enum, default_value_t = SearchKind::Brute)]
+    pub search: SearchKind,
+    /// What ranks the database images.
+    #[arg(long, value_enum, default_value_t = Method::Vop)]
+    pub method: Method,
 }
 
 #[derive(Debug, Args)]
@@ -162,9 +178,9 @@ pub struct GraphArgs {
     /// (measured on the mixed evaluation folder), which merged scenes at 10.
     #[arg(long)]
     pub min_inliers: Option<usize>,
-    /// Query order within a round: `shuffle` (seeded) or `score` (highest predicted overlap first).
-    #[arg(long, default_value = "shuffle")]
-    pub order: String,
+    /// Query order within a round.
+    #[arg(long, value_enum, default_value_t = VisitOrder::Shuffle)]
+    pub order: VisitOrder,
     /// Keep visiting candidates after everything is connected.
     #[arg(long)]
     pub no_early_stop: bool,
@@ -174,12 +190,10 @@ pub struct GraphArgs {
     /// Densification: extra verified edges per image after connectivity (loops for the mapper). Default 1; 0 with --paper.
     #[arg(long)]
     pub extra: Option<usize>,
-    /// Which edges densification adds: `growth` (each image gets --extra edges to images registered
-    /// before it in a mapper-like growth order: triangles, not chains), `angle` (the same, widest
-    /// predicted baseline first instead of most overlap first) or `rank` (each query's next
-    /// --extra candidates by rank).
-    #[arg(long, default_value = "growth")]
-    pub densify: String,
+    /// Which edges densification adds (`growth`: each image gets --extra edges to images registered
+    /// before it in a mapper-like growth order, so triangles, not chains).
+    #[arg(long, value_enum, default_value_t = Densify::Growth)]
+    pub densify: Densify,
     /// Growth densification: keep adding edges to an image (up to 3 more tries) while its edges to
     /// images before it hold fewer inliers than this in total, so a weakly attached image or
     /// cluster gets several links. Default 200 (measured: docs/evaluation.md); 0 with --paper.
@@ -196,47 +210,48 @@ pub struct GraphArgs {
     /// Bridge rule: joining two components of at least this many images needs --bridge-min-inliers. Default 5; off with --paper.
     #[arg(long)]
     pub bridge_min_size: Option<usize>,
-    /// Inliers an edge needs to bridge two large components.
-    #[arg(long, default_value_t = 40)]
-    pub bridge_min_inliers: usize,
-    /// Photo positions as candidates: `auto` (EXIF GPS, or --pose-prior, when at least two photos
-    /// have one) or `off`. Each photo's spatial neighbours are interleaved with its overlap ranking
+    /// Inliers an edge needs to bridge two large components. Default 40.
+    #[arg(long)]
+    pub bridge_min_inliers: Option<usize>,
+    /// Photo positions as candidates (`auto`: EXIF GPS, or --pose-prior, when at least two photos
+    /// have one). Each photo's spatial neighbours are interleaved with its overlap ranking
     /// (overlap 1, nearest, overlap 2, next nearest, …); photos without a position keep the
     /// overlap ranking alone, and every pair is still verified.
-    #[arg(long, default_value = "auto")]
-    pub gps: String,
+    #[arg(long, value_enum, default_value_t = GpsMode::Auto)]
+    pub gps: GpsMode,
     /// Positions from a CSV file instead of EXIF (`name,x,y,z` in metres, optional yaw,pitch
     /// columns; `#` comments; a header line starting with `name`).
     #[arg(long)]
     pub pose_prior: Option<PathBuf>,
-    /// Spatial neighbours per photo.
-    #[arg(long, default_value_t = 6)]
-    pub gps_k: usize,
+    /// Spatial neighbours per photo. Default 6.
+    #[arg(long)]
+    pub gps_k: Option<usize>,
     /// Spatial neighbours farther than this many times the median nearest-neighbour distance are
-    /// not candidates.
-    #[arg(long, default_value_t = 4.0)]
-    pub gps_radius_factor: f64,
+    /// not candidates. Default 4.
+    #[arg(long)]
+    pub gps_radius_factor: Option<f64>,
     /// Do not search for a pair the mapper can start from in each component. By default every
     /// component gets one verified pair with COLMAP's start criteria (≥ --init-min-inliers
     /// inliers, median triangulation angle ≥ --init-min-angle, not pure forward motion), looked for
     /// among transitive and lower-ranked candidates when the spanning forest has none. Off with --paper.
     #[arg(long)]
     pub no_init_pair: bool,
-    /// Initial-pair search: inliers the pair needs (COLMAP's init_min_num_inliers).
-    #[arg(long, default_value_t = 100)]
-    pub init_min_inliers: usize,
-    /// Initial-pair search: median triangulation angle the pair needs, degrees (COLMAP's init_min_tri_angle).
-    #[arg(long, default_value_t = 16.0)]
-    pub init_min_angle: f64,
-    /// Initial-pair search: RANSACs allowed per component.
-    #[arg(long, default_value_t = 24)]
-    pub init_max_ransacs: usize,
+    /// Initial-pair search: inliers the pair needs (COLMAP's init_min_num_inliers). Default 100.
+    #[arg(long)]
+    pub init_min_inliers: Option<usize>,
+    /// Initial-pair search: median triangulation angle the pair needs, degrees (COLMAP's
+    /// init_min_tri_angle). Default 16.
+    #[arg(long)]
+    pub init_min_angle: Option<f64>,
+    /// Initial-pair search: RANSACs allowed per component. Default 24.
+    #[arg(long)]
+    pub init_max_ransacs: Option<usize>,
     /// Candidate edges verified in parallel per window (results are identical for any value).
     #[arg(long, default_value_t = 8)]
     pub window: usize,
-    /// Verifier: `builtin` (pure-Rust features + RANSAC), `colmap` (COLMAP's SIFT from --colmap-db), `replay` (inlier counts from --replay).
-    #[arg(long, default_value = "builtin")]
-    pub verifier: String,
+    /// Verifier.
+    #[arg(long, value_enum, default_value_t = VerifierKind::Builtin)]
+    pub verifier: VerifierKind,
     /// COLMAP database with extracted features, for `--verifier colmap`; verified matches are added to it.
     #[arg(long)]
     pub colmap_db: Option<PathBuf>,
@@ -254,9 +269,9 @@ pub struct GraphArgs {
     /// Focal length in pixels for all images (default: EXIF when present, else uncalibrated).
     #[arg(long)]
     pub focal: Option<f64>,
-    /// RANSAC Sampson threshold in pixels.
-    #[arg(long, default_value_t = 1.5)]
-    pub ransac_threshold: f64,
+    /// RANSAC Sampson threshold in pixels. Default 1.5.
+    #[arg(long)]
+    pub ransac_threshold: Option<f64>,
     /// Always fit a fundamental matrix (7-point), even where focal lengths are known; by default
     /// pairs with known focal lengths (EXIF or --focal) get an essential matrix (5-point).
     #[arg(long)]
@@ -272,27 +287,28 @@ pub struct GraphArgs {
     /// image content and feature settings; results are identical with and without it).
     #[arg(long)]
     pub feature_cache: Option<PathBuf>,
-    /// Most keypoints per image for the built-in verifier.
-    #[arg(long, default_value_t = 2048)]
-    pub max_keypoints: usize,
+    /// Most keypoints per image for the built-in verifier. Default 2048.
+    #[arg(long)]
+    pub max_keypoints: Option<usize>,
     /// Built-in verifier: start the DoG pyramid at the image's own resolution instead of 2× (about a third
     /// of the keypoints and of the extraction time; agreement with COLMAP's decision drops on
     /// forward-motion scenes, docs/evaluation.md).
     #[arg(long)]
     pub no_upsample: bool,
-    /// Built-in verifier: DoG contrast threshold (lower finds more, weaker keypoints; Lowe 0.04, COLMAP 0.02 at
-    /// its 3 levels per octave).
-    #[arg(long, default_value_t = 0.02)]
-    pub contrast_threshold: f32,
-    /// Built-in verifier: images are downscaled so that the long side is at most this many pixels.
-    #[arg(long, default_value_t = 1024)]
-    pub max_side: u32,
-    /// Pairs file layout: `colmap` (one line per unordered pair) or `hloc` (query db per direction).
-    #[arg(long, default_value = "colmap")]
-    pub format: String,
-    /// Which pairs to write: `verified-densified`, `verified` (spanning forest only) or `candidates` (all top-k).
-    #[arg(long, default_value = "verified-densified")]
-    pub select: String,
+    /// Built-in verifier: DoG contrast threshold (lower finds more, weaker keypoints; Lowe 0.04,
+    /// COLMAP 0.02 at its 3 levels per octave). Default 0.02.
+    #[arg(long)]
+    pub contrast_threshold: Option<f32>,
+    /// Built-in verifier: images are downscaled so that the long side is at most this many
+    /// pixels. Default 1024.
+    #[arg(long)]
+    pub max_side: Option<u32>,
+    /// Pairs file layout.
+    #[arg(long, value_enum, default_value_t = PairFormat::Colmap)]
+    pub format: PairFormat,
+    /// Which pairs to write.
+    #[arg(long, value_enum, default_value_t = PairSelection::VerifiedDensified)]
+    pub select: PairSelection,
     /// JSON report with every statistic and setting (docs/formats.md).
     #[arg(long)]
     pub report: Option<PathBuf>,
@@ -340,34 +356,4 @@ pub struct PairsCmd {
     pub retrieve: RetrieveArgs,
     #[command(flatten)]
     pub graph: GraphArgs,
-}
-
-#[derive(Debug, Args)]
-pub struct BenchCmd {
-    /// Markdown file to write the results to (printed to stdout as well).
-    #[arg(long)]
-    pub out: Option<PathBuf>,
-    /// Real image folder for the embedding and feature timings (optional).
-    #[arg(long)]
-    pub images: Option<PathBuf>,
-    /// Database sizes for the all-vs-all retrieval timings.
-    #[arg(long, value_delimiter = ',', default_value = "500,1000")]
-    pub sizes: Vec<usize>,
-    /// Patch dimension of the synthetic embeddings.
-    #[arg(long, default_value_t = 256)]
-    pub dim: usize,
-    /// Queries timed per configuration.
-    #[arg(long, default_value_t = 20)]
-    pub queries: usize,
-    /// ONNX model to time (e.g. fixtures/tiny_vit.onnx; needs ORT_DYLIB_PATH).
-    #[arg(long)]
-    pub model: Option<PathBuf>,
-    /// Scale run instead of the standard benchmarks: index sizes to write to disk (streaming,
-    /// synthetic embeddings of dimension --dim), memory-map and retrieve against with prefilter
-    /// 100, reporting time and peak resident memory per size (e.g. 1000,5000,20000).
-    #[arg(long, value_delimiter = ',')]
-    pub scale: Vec<usize>,
-    /// Folder for the scale run's index files (kept, so a re-run skips writing them).
-    #[arg(long, default_value = "target/vop-bench-scale")]
-    pub scale_dir: PathBuf,
 }

@@ -1,10 +1,10 @@
 //! The `vop` binary: argument parsing, progress, logging and error reporting. No algorithm lives
 //! here; every step calls into `vop-score`, `vop-graph` or `vop-export`.
 //!
-//! Exit codes: 0 success, 1 usage or input error, 2 failure.
+//! Exit codes: 0 success, 1 usage or input error, 2 failure (see [`exit`]).
 
-mod bench;
 mod cli;
+mod exit;
 mod progress;
 mod run;
 
@@ -34,11 +34,7 @@ fn main() -> ExitCode {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("vop: error: {e:#}");
-            if e.downcast_ref::<run::InputError>().is_some() {
-                ExitCode::from(1)
-            } else {
-                ExitCode::from(2)
-            }
+            ExitCode::from(exit::code(&e))
         }
     }
 }

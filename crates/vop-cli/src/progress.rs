@@ -1,6 +1,8 @@
 //! indicatif progress bars on stderr, hidden with --quiet or when stderr is not a terminal.
 
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use std::sync::Mutex;
+use vop_io::{Progress, Skipped};
 
 /// A bar of `len` steps titled `what`.
 pub fn bar(len: usize, what: &str, quiet: bool) -> ProgressBar {
@@ -19,4 +21,62 @@ pub fn bar(len: usize, what: &str, quiet: bool) -> ProgressBar {
     );
     pb.set_prefix(what.to_string());
     pb
+}
+
+/// The libraries' progress hook as one bar per stage; notes go to stderr unless quiet, skipped
+/// files always (they are one-line errors about the user's files).
+pub struct Bars {
+    quiet: bool,
+    current: Mutex<Option<ProgressBar>>,
+}
+
+impl Bars {
+    /// Bars shown unless `quiet`.
+    pub fn new(quiet: bool) -> Self {
+        Bars {
+            quiet,
+            current: Mutex::new(None),
+        }
+    }
+
+    fn with(&self, f: impl FnOnce(&mut Option<ProgressBar>)) {
+        f(&mut self
+            .current
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner));
+    }
+}
+
+impl Progress for Bars {
+    fn begin(&self, stage: &'static str, len: usize) {
+        let quiet = self.quiet;
+        self.with(|c| {
+            if let Some(pb) = c.take() {
+                pb.finish_and_clear();
+            }
+            *c = Some(bar(len, stage, quiet));
+        });
+    }
+    fn advance(&self, n: usize) {
+        self.with(|c| {
+            if let Some(pb) = c {
+                pb.inc(n as u64);
+            }
+        });
+    }
+    fn end(&self) {
+        self.with(|c| {
+            if let Some(pb) = c.take() {
+                pb.finish_and_clear();
+            }
+        });
+    }
+    fn note(&self, message: &str) {
+        if !self.quiet {
+            eprintln!("vop: {message}");
+        }
+    }
+    fn skipped(&self, file: &Skipped) {
+        eprintln!("vop: skipped {}", file.line());
+    }
 }

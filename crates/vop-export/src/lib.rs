@@ -1,8 +1,10 @@
 //! # vop-export — hand the pair graph to the tools that reconstruct
 //!
-//! - [`pairs`]: hloc and COLMAP `matches_importer` pairs files (and readers for them).
-//! - [`colmap_db`]: verified matches and two-view geometries in a COLMAP `database.db`, either
-//!   added to one that COLMAP's extractor filled, or a complete database from vop's own features.
+//! - [`pairs`]: which pairs of a run go into the hloc / COLMAP `matches_importer` pairs file
+//!   (the format is `vop_score::pairs_file`).
+//! - [`colmap_db`]: which verified matches and two-view geometries go into a COLMAP `database.db`,
+//!   either added to one that COLMAP's extractor filled, or a complete database from vop's own
+//!   features (the database format is `vop_features::colmap_db`).
 //! - [`report`]: the versioned JSON report of a run.
 //! - `rerun` (feature `rerun`): the graph growth as a rerun recording or live stream.
 //!

@@ -5,19 +5,11 @@ use crate::error::Result;
 use serde::Serialize;
 use std::path::Path;
 use vop_graph::builder::{BuildResult, BuilderConfig, Outcome};
-use vop_score::atomic::{write_atomic, write_string_atomic};
+use vop_io::atomic::write_string_atomic;
+use vop_io::Skipped;
 
 /// Version of the report format.
 pub const REPORT_VERSION: u32 = 1;
-
-/// An image that was not used, and why.
-#[derive(Debug, Clone, Serialize)]
-pub struct SkippedEntry {
-    /// Name (or path) of the file.
-    pub name: String,
-    /// One-line reason.
-    pub reason: String,
-}
 
 /// A connected component of the final graph: one scene for the mapper.
 #[derive(Debug, Clone, Serialize)]
@@ -122,7 +114,7 @@ pub struct Report {
     /// Images in the graph.
     pub images: usize,
     /// Inputs passed over.
-    pub skipped_images: Vec<SkippedEntry>,
+    pub skipped_images: Vec<Skipped>,
     /// Retrieval settings as recorded in the candidates file.
     pub retrieval: serde_json::Value,
     /// Builder settings.
@@ -158,7 +150,7 @@ impl Report {
         builder: &BuilderConfig,
         retrieval: serde_json::Value,
         verifier: serde_json::Value,
-        skipped_images: Vec<SkippedEntry>,
+        skipped_images: Vec<Skipped>,
     ) -> Self {
         let (s, ok, f) = build.stats.percentages();
         let mut scenes = Vec::new();
@@ -257,39 +249,8 @@ impl Report {
     /// Writes the report atomically as pretty JSON.
     pub fn write(&self, path: &Path) -> Result<()> {
         let text = serde_json::to_string_pretty(self)
-            .map_err(|e| vop_score::ScoreError::Invalid(e.to_string()))?;
+            .map_err(|e| crate::error::ExportError::Internal(e.to_string()))?;
         write_string_atomic(path, &text)?;
         Ok(())
     }
-}
-
-/// Writes every verification of `build` as `nameA nameB inliers tri_angle_deg forward_motion
-/// rotation_deg config` lines (`-` where unknown; the replay format read by `vop graph --verifier replay`,
-/// which also reads version 1's `nameA nameB inliers`), atomically.
-pub fn write_replay(path: &Path, names: &[String], build: &BuildResult) -> Result<()> {
-    write_atomic(path, |w| {
-        writeln!(
-            w,
-            "# vop-geometry 2: nameA nameB inliers tri_angle_deg forward_motion rotation_deg config"
-        )?;
-        for ((a, b), v) in &build.verifications {
-            if let Ok(v) = v {
-                let (angle, fwd, rot) = match &v.pose {
-                    Some(p) => (
-                        format!("{:.3}", p.tri_angle_deg),
-                        format!("{:.4}", p.forward_motion),
-                        format!("{:.3}", p.rotation_deg()),
-                    ),
-                    None => ("-".into(), "-".into(), "-".into()),
-                };
-                writeln!(
-                    w,
-                    "{} {} {} {angle} {fwd} {rot} {}",
-                    names[*a], names[*b], v.inliers, v.config
-                )?;
-            }
-        }
-        Ok(())
-    })?;
-    Ok(())
 }

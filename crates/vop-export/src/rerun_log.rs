@@ -222,3 +222,16 @@ mod tests {
         assert!(map_layout(&[Some([0.0; 3]), None]).is_none());
     }
 }
+
+/// A 160-px JPEG thumbnail of the photo at `p` for the viewer; `None` when it cannot be read.
+pub fn thumbnail(p: &Path) -> Option<Vec<u8>> {
+    let img = vop_io::image_io::load_image(p, vop_io::image_io::DEFAULT_MAX_ALLOC_BYTES).ok()?;
+    let t = image::DynamicImage::ImageRgb8(img.rgb).thumbnail(160, 160);
+    let mut buf = Vec::new();
+    t.write_to(
+        &mut std::io::Cursor::new(&mut buf),
+        image::ImageFormat::Jpeg,
+    )
+    .ok()?;
+    Some(buf)
+}

@@ -22,6 +22,7 @@
 //!   hold fewer than `densify_min_inliers` inliers in total. [`Densify::Rank`] instead adds
 //!   up to `extra` edges per query in rank waves. Measured in docs/evaluation.md (densification sweep).
 
+use crate::error::VerifyFailure;
 use crate::init_pair::{
     angle_histogram, best_qualifying, component_edges, mapper_hint, search_candidates,
     transitive_estimates, ComponentInit, InitPairConfig, InitSource,
@@ -36,6 +37,7 @@ use std::collections::{BTreeMap, HashMap, HashSet};
 use vop_score::candidates::CandidateList;
 
 /// In which order queries are visited within a round.
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "lowercase")]
 pub enum VisitOrder {
@@ -46,18 +48,8 @@ pub enum VisitOrder {
     Score,
 }
 
-impl std::str::FromStr for VisitOrder {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, Self::Err> {
-        match s {
-            "shuffle" => Ok(VisitOrder::Shuffle),
-            "score" => Ok(VisitOrder::Score),
-            _ => Err(format!("unknown order {s:?} (shuffle, score)")),
-        }
-    }
-}
-
 /// How densification picks its extra edges.
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "lowercase")]
 pub enum Densify {
@@ -76,18 +68,6 @@ pub enum Densify {
 /// The angle densification prefers partners up to this predicted baseline (degrees); beyond it
 /// they rank by overlap, since a wider angle buys little accuracy and costs matches.
 pub const ANGLE_TARGET_DEG: f64 = 16.0;
-
-impl std::str::FromStr for Densify {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, Self::Err> {
-        match s {
-            "growth" => Ok(Densify::Growth),
-            "rank" => Ok(Densify::Rank),
-            "angle" => Ok(Densify::Angle),
-            _ => Err(format!("unknown densification {s:?} (growth, rank, angle)")),
-        }
-    }
-}
 
 /// Growth densification tries at most this many candidates per wanted edge of an image, so an
 /// image whose earlier candidates all fail costs a bounded number of RANSACs.
@@ -165,12 +145,60 @@ impl Default for BuilderConfig {
 }
 
 impl BuilderConfig {
-    /// The paper-faithful settings: no densification, no failure bound, no bridge rule.
+    /// The paper-faithful settings: keep an edge with more than 10 inliers, no densification, no
+    /// failure bound, no bridge rule (its inlier bar, 40, is recorded but inactive), no initial-pair
+    /// search.
     pub fn paper(seed: u64) -> Self {
         BuilderConfig {
             seed,
+            bridge_min_inliers: 40,
             ..Default::default()
         }
+    }
+
+    /// vop's recommended settings, the `vop` command's defaults; each was chosen from a
+    /// measurement in docs/evaluation.md: more than 15 inliers (fewer admitted false pairs on the
+    /// mixed folder), one extra edge per image in growth order plus more while its edges hold fewer
+    /// than 200 inliers (at most twice its strongest edge), give up on a query after 4 consecutive
+    /// failures, a bridge between two components of 5 or more images needs 40 inliers, and every
+    /// scene gets a start pair for COLMAP's mapper.
+    pub fn recommended(seed: u64) -> Self {
+        BuilderConfig {
+            seed,
+            min_inliers: 15,
+            extra: 1,
+            densify_min_inliers: 200,
+            densify_relative_floor: 2.0,
+            max_failures: 4,
+            bridge_min_size: 5,
+            bridge_min_inliers: 40,
+            init_pair: Some(InitPairConfig::default()),
+            ..Default::default()
+        }
+    }
+
+    /// Refuses settings that cannot work, with the setting's name.
+    pub fn validate(&self) -> crate::error::Result<()> {
+        let bad = |m: &str| Err(crate::GraphError::Invalid(m.to_string()));
+        if self.window == 0 {
+            return bad("window must be at least 1");
+        }
+        if self.max_rank == Some(0) {
+            return bad("max rank must be at least 1");
+        }
+        if !(self.densify_relative_floor.is_finite() && self.densify_relative_floor >= 0.0) {
+            return bad("densify relative floor must be a number ≥ 0");
+        }
+        if let Some(ic) = &self.init_pair {
+            let c = &ic.criteria;
+            if !(c.min_tri_angle_deg.is_finite() && (0.0..180.0).contains(&c.min_tri_angle_deg)) {
+                return bad("initial-pair angle must be in [0, 180) degrees");
+            }
+            if !(0.0..=1.0).contains(&c.max_forward_motion) {
+                return bad("initial-pair forward motion must be in [0, 1]");
+            }
+        }
+        Ok(())
     }
 }
 
@@ -300,7 +328,7 @@ pub struct BuildResult {
     /// The initial pair of every component of ≥ 2 images, when the search is on.
     pub inits: Vec<ComponentInit>,
     /// Every verification run, by unordered pair (lo, hi); errors as strings.
-    pub verifications: BTreeMap<(usize, usize), Result<Verification, String>>,
+    pub verifications: BTreeMap<(usize, usize), Result<Verification, VerifyFailure>>,
     /// Final components (image positions), largest first, members ascending.
     pub components: Vec<Vec<usize>>,
     /// Counters.
@@ -373,7 +401,7 @@ fn sequence(cands: &CandidateList, cfg: &BuilderConfig) -> Vec<Step> {
 }
 
 /// Every verification of a build, by unordered pair (lo, hi); errors as strings.
-pub(crate) type Cache = BTreeMap<(usize, usize), Result<Verification, String>>;
+pub(crate) type Cache = BTreeMap<(usize, usize), Result<Verification, VerifyFailure>>;
 
 /// The successful verification of pair `k` (lo, hi) in `cache`, if any.
 pub(crate) fn verified(cache: &Cache, k: (usize, usize)) -> Option<&Verification> {
@@ -402,7 +430,7 @@ fn verify_uncached(
         .map(|&(a, b)| {
             verifier
                 .verify(a, b, pair_seed(seed, a, b))
-                .map_err(|e| e.to_string())
+                .map_err(|e| VerifyFailure::from(&e))
         })
         .collect();
     for (&k, r) in todo.iter().zip(results) {

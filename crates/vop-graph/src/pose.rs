@@ -246,7 +246,6 @@ pub fn normalise(k_inv: &Matrix3<f64>, p: &[[f64; 2]]) -> Vec<[f64; 2]> {
 mod tests {
     use super::*;
     use nalgebra::Rotation3;
-    use rand::{Rng, SeedableRng};
 
     fn skew(t: &Vector3<f64>) -> Matrix3<f64> {
         Matrix3::new(0.0, -t[2], t[1], t[2], 0.0, -t[0], -t[1], t[0], 0.0)
@@ -255,25 +254,20 @@ mod tests {
     /// 3-D points (camera a's frame) and their normalised projections in a and in b.
     type Scene = (Vec<Vector3<f64>>, Vec<[f64; 2]>, Vec<[f64; 2]>);
 
-    /// Random points in front of camera a (depth 4–8), projected into both cameras.
+    /// Random points in front of camera a (depth 4–8), projected into both cameras in
+    /// normalised coordinates (the shared generator with K = I, no noise, no outliers).
     fn scene(r: &Matrix3<f64>, t: &Vector3<f64>, n: usize, seed: u64) -> Scene {
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-        let (mut pts, mut a, mut b) = (Vec::new(), Vec::new(), Vec::new());
-        while pts.len() < n {
-            let x = Vector3::new(
-                rng.random_range(-2.0..2.0),
-                rng.random_range(-1.5..1.5),
-                rng.random_range(4.0..8.0),
-            );
-            let y = r * x + t;
-            if y[2] <= 0.1 {
-                continue;
-            }
-            a.push([x[0] / x[2], x[1] / x[2]]);
-            b.push([y[0] / y[2], y[1] / y[2]]);
-            pts.push(x);
-        }
-        (pts, a, b)
+        let spec = crate::synthetic::SceneSpec {
+            n,
+            depth: (4.0, 8.0),
+            extent: (2.0, 1.5),
+            k: Matrix3::identity(),
+            rotation: *r,
+            translation: *t,
+            ..Default::default()
+        };
+        let s = crate::synthetic::two_view(&spec, seed);
+        (s.points, s.a, s.b)
     }
 
     fn true_angle(x: &Vector3<f64>, cb: &Vector3<f64>) -> f64 {

@@ -490,9 +490,9 @@ impl Estimator for FundamentalEstimator<'_> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use nalgebra::{Matrix3, Rotation3, Vector3};
+    use nalgebra::Matrix3;
 
-    /// Random 3D points seen by two cameras; returns pixels and the true inlier flags.
+    /// Random 3D points seen by two cameras (the shared generator); pixels and true inlier flags.
     fn scene(
         seed: u64,
         n: usize,
@@ -500,65 +500,33 @@ mod tests {
         noise_px: f64,
         planar: bool,
     ) -> (Vec<[f64; 2]>, Vec<[f64; 2]>, Vec<bool>) {
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-        let k = Matrix3::new(800.0, 0.0, 320.0, 0.0, 800.0, 240.0, 0.0, 0.0, 1.0);
-        let r = Rotation3::from_euler_angles(0.05, -0.2, 0.03);
-        let t = Vector3::new(-1.0, 0.1, 0.2);
-        let (mut a, mut b, mut truth) = (Vec::new(), Vec::new(), Vec::new());
-        let gauss = |rng: &mut rand_chacha::ChaCha8Rng| {
-            let (u, v): (f64, f64) = (rng.random_range(1e-9..1.0), rng.random_range(0.0..1.0));
-            (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()
+        let spec = crate::synthetic::SceneSpec {
+            n,
+            outlier_frac,
+            noise_px,
+            depth: if planar { (6.0, 6.0) } else { (4.0, 10.0) },
+            ..Default::default()
         };
-        while a.len() < n {
-            let z = if planar {
-                6.0
-            } else {
-                rng.random_range(4.0..10.0)
-            };
-            let p = Vector3::new(rng.random_range(-3.0..3.0), rng.random_range(-2.0..2.0), z);
-            let pa = k * p;
-            let pb = k * (r * p + t);
-            if pb[2] <= 0.0 {
-                continue;
-            }
-            let inlier = rng.random_range(0.0..1.0) >= outlier_frac;
-            let xa = [
-                pa[0] / pa[2] + noise_px * gauss(&mut rng),
-                pa[1] / pa[2] + noise_px * gauss(&mut rng),
-            ];
-            let xb = if inlier {
-                [
-                    pb[0] / pb[2] + noise_px * gauss(&mut rng),
-                    pb[1] / pb[2] + noise_px * gauss(&mut rng),
-                ]
-            } else {
-                [rng.random_range(0.0..640.0), rng.random_range(0.0..480.0)]
-            };
-            a.push(xa);
-            b.push(xb);
-            truth.push(inlier);
-        }
-        (a, b, truth)
+        let s = crate::synthetic::two_view(&spec, seed);
+        (s.a, s.b, s.inlier)
     }
 
     /// The benchmark's case: 2 000 matches, 30 % inliers, ordered by a quality score that favours
     /// inliers (as the ratio test does on real photos) — or not at all.
     fn ordered_scene(seed: u64, informative: bool) -> (Vec<[f64; 2]>, Vec<[f64; 2]>, Vec<bool>) {
-        let (a, b, truth) = scene(seed, 2000, 0.7, 0.3, false);
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed + 99);
-        let mut keyed: Vec<(f64, usize)> = (0..a.len())
-            .map(|i| {
-                let q: f64 = rng.random_range(0.0..1.0);
-                (if informative && !truth[i] { q + 0.5 } else { q }, i)
-            })
-            .collect();
-        keyed.sort_by(|x, y| x.0.total_cmp(&y.0));
-        let pick = |v: &[[f64; 2]]| keyed.iter().map(|&(_, i)| v[i]).collect::<Vec<_>>();
-        (
-            pick(&a),
-            pick(&b),
-            keyed.iter().map(|&(_, i)| truth[i]).collect(),
-        )
+        let spec = crate::synthetic::SceneSpec {
+            n: 2000,
+            outlier_frac: 0.7,
+            noise_px: 0.3,
+            ..Default::default()
+        };
+        let offset = if informative { 0.5 } else { 0.0 };
+        let s = crate::synthetic::ratio_ordered(
+            &crate::synthetic::two_view(&spec, seed),
+            offset,
+            seed + 99,
+        );
+        (s.a, s.b, s.inlier)
     }
 
     #[test]

@@ -44,7 +44,7 @@ fn disk_feature_cache_gives_identical_results_and_is_used() {
     ];
     let d = tempfile::tempdir().unwrap();
     let cfg = VerifyConfig::default();
-    let cache = || vop_graph::feature_cache::FeatureCache::new(d.path(), &cfg.features).unwrap();
+    let cache = || vop_features::cache::FeatureCache::new(d.path(), &cfg.features).unwrap();
     let plain = BuiltinVerifier::new(paths.clone(), None, cfg)
         .verify(0, 1, 3)
         .unwrap();

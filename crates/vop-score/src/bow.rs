@@ -15,7 +15,6 @@
 
 use crate::embed::{l2_normalise, Embedder, EmbedderId, Embedding};
 use crate::error::{Result, ScoreError};
-use crate::features::{extract, FeatureConfig, FeatureMemo, Features, DESC_DIM};
 use crate::preprocess::{Layout, Preprocessed};
 use crate::{GRID, PATCHES};
 use image::RgbImage;
@@ -23,6 +22,7 @@ use rand::seq::SliceRandom;
 use rand::SeedableRng;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
+use vop_features::{extract, FeatureConfig, FeatureMemo, Features, DESC_DIM};
 
 /// Default number of visual words.
 pub const DEFAULT_WORDS: usize = 1024;
@@ -308,10 +308,10 @@ impl Embedder for BowEmbedder {
             return Ok(self.embed_features(&extract(rgb, &self.features)));
         };
         let f = memo
-            .fetch(name)
+            .fetch(name, &self.features)
             .unwrap_or_else(|| std::sync::Arc::new(extract(rgb, &self.features)));
         if memo.keeps() {
-            memo.put(name, f.clone());
+            memo.put(name, &self.features, f.clone());
         }
         Ok(self.embed_features(&f))
     }
@@ -320,8 +320,8 @@ impl Embedder for BowEmbedder {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::features::Keypoint;
     use rand::Rng;
+    use vop_features::Keypoint;
 
     fn unit_rows(n: usize, rng: &mut impl Rng) -> Vec<f32> {
         let mut v: Vec<f32> = (0..n * DESC_DIM)

@@ -8,10 +8,11 @@
 //! ```
 //! The first two columns are an hloc pairs file, so hloc-style readers that skip `#` lines can use it.
 
-use crate::atomic::write_atomic;
 use crate::error::{Result, ScoreError};
 use std::collections::HashMap;
 use std::path::Path;
+use vop_io::atomic::write_atomic;
+use vop_io::names::check_name;
 
 /// Format version written in the first line.
 pub const CANDIDATES_VERSION: u32 = 1;
@@ -40,16 +41,6 @@ pub struct CandidateList {
     pub settings: serde_json::Value,
 }
 
-/// Refuses names that the space-separated pair formats cannot express.
-pub fn check_name(name: &str) -> Result<()> {
-    if name.is_empty() || name.chars().any(|c| c.is_whitespace()) || name.starts_with('#') {
-        return Err(ScoreError::Invalid(format!(
-            "image name {name:?} contains whitespace or starts with '#', which pairs files cannot express; rename the file"
-        )));
-    }
-    Ok(())
-}
-
 impl CandidateList {
     /// Keeps, for each unordered pair, only its best-ranked direction.
     pub fn dedup_unordered(&mut self) {
@@ -64,8 +55,8 @@ impl CandidateList {
             check_name(n)?;
         }
         let settings = serde_json::to_string(&self.settings)
-            .map_err(|e| ScoreError::Invalid(e.to_string()))?;
-        write_atomic(path, |w| {
+            .map_err(|e| ScoreError::Internal(e.to_string()))?;
+        Ok(write_atomic(path, |w| {
             writeln!(w, "# vop-candidates {CANDIDATES_VERSION}")?;
             writeln!(w, "# settings {settings}")?;
             for n in &self.names {
@@ -79,13 +70,13 @@ impl CandidateList {
                 )?;
             }
             Ok(())
-        })
+        })?)
     }
 
     /// Reads a candidates file; also accepts a plain hloc/COLMAP pairs file (two columns, ranks
     /// assigned in file order per query). Tolerates CRLF, trailing spaces and a missing final newline.
     pub fn read(path: &Path) -> Result<Self> {
-        let text = std::fs::read(path).map_err(|e| ScoreError::io(path, e))?;
+        let text = std::fs::read(path).map_err(|e| ScoreError::read(path, e))?;
         let text = String::from_utf8(text).map_err(|_| ScoreError::Candidates {
             path: path.display().to_string(),
             line: 0,

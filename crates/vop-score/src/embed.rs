@@ -24,6 +24,28 @@ pub struct EmbedderId {
     pub layout: Layout,
 }
 
+impl EmbedderId {
+    /// ε quantile retrieval uses for this embedder when neither ε nor a quantile is given. The
+    /// gradient and colour histograms are non-negative, so their cosines crowd near the median and
+    /// a high quantile picks out the few truly similar patches; bag-of-words patches are sparse
+    /// (most pairs share no word, cosine 0). Learned models use the paper's median. Measured in
+    /// docs/evaluation.md.
+    pub fn default_epsilon_quantile(&self) -> f32 {
+        match self.name.as_str() {
+            "builtin-grad" | "histogram" => 0.9,
+            "builtin-bow" => 0.99,
+            _ => 0.5,
+        }
+    }
+
+    /// Whether TF-IDF patch weights are on by default: on for learned models (the paper's), off for
+    /// the built-in embedders, whose bag-of-words patches already carry IDF word weights and where
+    /// TF-IDF lowered the inlier gain@5 on the real sets (docs/evaluation.md).
+    pub fn tfidf_by_default(&self) -> bool {
+        !self.name.starts_with("builtin-")
+    }
+}
+
 impl std::fmt::Display for EmbedderId {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(

@@ -1,27 +1,15 @@
 //! The one error type of the scorer. Messages name the file they are about and, where possible, the fix.
 
 use std::path::Path;
+use vop_io::ErrorKind;
 
 /// Everything that can go wrong while embedding, indexing or retrieving.
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
 pub enum ScoreError {
-    /// Reading or writing a file failed.
-    #[error("{path}: {source}")]
-    Io {
-        /// The file.
-        path: String,
-        /// What the OS said.
-        source: std::io::Error,
-    },
-    /// An image could not be decoded (empty, truncated, corrupt, unsupported, too large).
-    #[error("{path}: cannot read image: {reason}")]
-    Image {
-        /// The file.
-        path: String,
-        /// Why.
-        reason: String,
-    },
+    /// A file could not be read, decoded or written, or an image name cannot be expressed.
+    #[error(transparent)]
+    Io(#[from] vop_io::IoError),
     /// An index file is not a valid vop index (truncated, corrupt, other version).
     #[error("{path}: invalid index: {reason}")]
     Index {
@@ -43,29 +31,41 @@ pub enum ScoreError {
         /// Why.
         reason: String,
     },
+    /// A folder holds fewer than two usable images.
+    #[error("{path}: need at least 2 readable images, found {found} ({skipped} skipped)")]
+    TooFewImages {
+        /// The folder.
+        path: String,
+        /// Readable images.
+        found: usize,
+        /// Files passed over.
+        skipped: usize,
+    },
+    /// A pose-prior file is malformed.
+    #[error("{path}:{line}: {reason}")]
+    PosePrior {
+        /// The file.
+        path: String,
+        /// 1-based line number.
+        line: usize,
+        /// Why.
+        reason: String,
+    },
     /// The ONNX backend failed (library, model contract, inference).
     #[error("onnx: {0}")]
     Onnx(String),
     /// A parameter is out of range.
     #[error("invalid argument: {0}")]
     Invalid(String),
+    /// vop could not do what it should have been able to (serialising its own header, say).
+    #[error("internal error: {0}")]
+    Internal(String),
 }
 
 impl ScoreError {
-    /// An I/O error about `path`.
-    pub fn io(path: &Path, source: std::io::Error) -> Self {
-        ScoreError::Io {
-            path: path.display().to_string(),
-            source,
-        }
-    }
-
-    /// A decode error about `path`.
-    pub fn image(path: &Path, reason: impl Into<String>) -> Self {
-        ScoreError::Image {
-            path: path.display().to_string(),
-            reason: reason.into(),
-        }
+    /// A read error about `path`.
+    pub fn read(path: &Path, source: std::io::Error) -> Self {
+        ScoreError::Io(vop_io::IoError::read(path, source))
     }
 
     /// An index error about `path`.
@@ -73,6 +73,22 @@ impl ScoreError {
         ScoreError::Index {
             path: path.display().to_string(),
             reason: reason.into(),
+        }
+    }
+
+    /// What kind of failure this is.
+    pub fn kind(&self) -> ErrorKind {
+        match self {
+            ScoreError::Io(e) => e.kind(),
+            ScoreError::Index { .. }
+            | ScoreError::EmbedderMismatch(_)
+            | ScoreError::Candidates { .. }
+            | ScoreError::TooFewImages { .. }
+            | ScoreError::PosePrior { .. } => ErrorKind::Input,
+            // The model or the runtime library the user pointed at is unusable.
+            ScoreError::Onnx(_) => ErrorKind::Input,
+            ScoreError::Invalid(_) => ErrorKind::Usage,
+            ScoreError::Internal(_) => ErrorKind::Internal,
         }
     }
 }

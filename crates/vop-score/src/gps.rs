@@ -54,7 +54,7 @@ pub fn ecef_to_enu(ecef: [f64; 3], origin: &GeoPosition) -> [f64; 3] {
 
 /// EXIF GPS of a JPEG's bytes, when it has latitude and longitude (altitude optional).
 pub fn exif_gps(bytes: &[u8]) -> Option<GeoPosition> {
-    let exif = crate::image_io::read_exif(bytes)?;
+    let exif = vop_io::image_io::read_exif(bytes)?;
     let get = |t| exif.get_field(t, exif::In::PRIMARY);
     let dms = |t| -> Option<f64> {
         match &get(t)?.value {
@@ -125,7 +125,11 @@ pub fn read_pose_prior(text: &str, origin: &str) -> Result<HashMap<String, [f64;
         if line.is_empty() || line.starts_with('#') || (i == 0 && line.starts_with("name")) {
             continue;
         }
-        let bad = |r: String| ScoreError::Invalid(format!("{origin}:{}: {r}", i + 1));
+        let bad = |reason: String| ScoreError::PosePrior {
+            path: origin.to_string(),
+            line: i + 1,
+            reason,
+        };
         let f: Vec<&str> = line.split(',').map(str::trim).collect();
         if f.len() < 4 {
             return Err(bad("expected `name,x,y,z[,yaw,pitch]`".into()));
@@ -399,6 +403,82 @@ pub struct Positions {
     pub geo: Vec<Option<GeoPosition>>,
     /// Where the position came from.
     pub source: Vec<Option<PositionSource>>,
+}
+
+/// Where photo positions come from in a run.
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum GpsMode {
+    /// EXIF GPS (and a pose-prior file, when given) wherever photos have it.
+    #[default]
+    Auto,
+    /// Ignore positions: overlap ranking only.
+    Off,
+}
+
+/// What photo positions add to a run: the fused candidate list, the spatial-neighbour pairs
+/// (exempt from the bridge rule) and each photo's position, with a report of it all.
+#[derive(Debug, Clone)]
+pub struct SpatialPrior {
+    /// The candidates with the spatial neighbours fused in.
+    pub fused: crate::candidates::CandidateList,
+    /// Spatial-neighbour pairs (lo, hi).
+    pub neighbours: Vec<(usize, usize)>,
+    /// Each photo's local position.
+    pub positions: Vec<Option<[f64; 3]>>,
+    /// The report's `spatial` section: settings, fusion counts, every photo's position.
+    pub report: serde_json::Value,
+}
+
+/// Reads a pose-prior file (see [`read_pose_prior`]).
+pub fn read_pose_prior_file(path: &std::path::Path) -> Result<HashMap<String, [f64; 3]>> {
+    let text = std::fs::read_to_string(path).map_err(|e| ScoreError::read(path, e))?;
+    read_pose_prior(&text, &path.display().to_string())
+}
+
+/// Photo positions of the images `cands.names` under `root` (EXIF GPS, or `prior` where given)
+/// fused into the candidates. `None` when fewer than two photos have a position.
+pub fn spatial_prior(
+    cands: &crate::candidates::CandidateList,
+    root: &std::path::Path,
+    prior: Option<&HashMap<String, [f64; 3]>>,
+    cfg: &SpatialConfig,
+) -> Option<SpatialPrior> {
+    let pos = positions(root, &cands.names, prior);
+    if pos.local.iter().filter(|p| p.is_some()).count() < 2 {
+        return None;
+    }
+    let mut fused = cands.clone();
+    let stats = fuse_candidates(&mut fused, &pos.local, cfg);
+    tracing::info!(
+        "positions: {} photos, {} without; candidates from overlap {}, space {}, both {}",
+        stats.with_position,
+        stats.without_position,
+        stats.from_overlap,
+        stats.from_space,
+        stats.from_both
+    );
+    let per_image: Vec<serde_json::Value> = (0..cands.names.len())
+        .map(|i| {
+            let g = pos.geo[i];
+            serde_json::json!({
+                "name": cands.names[i],
+                "enu": pos.local[i],
+                "source": pos.source[i],
+                "lat_deg": g.map(|g| g.lat_deg),
+                "lon_deg": g.map(|g| g.lon_deg),
+                "alt_m": g.map(|g| g.alt_m),
+            })
+        })
+        .collect();
+    let report = serde_json::json!({"config": cfg, "stats": stats, "positions": per_image});
+    Some(SpatialPrior {
+        fused,
+        neighbours: stats.neighbour_pairs,
+        positions: pos.local,
+        report,
+    })
 }
 
 #[cfg(test)]

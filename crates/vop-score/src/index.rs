@@ -8,10 +8,8 @@
 //! ```
 //! The file is memory-mapped for reading; embeddings are used in place, never copied whole.
 
-use crate::atomic::write_atomic;
 use crate::embed::{Embedder, EmbedderId, Embedding};
 use crate::error::{Result, ScoreError};
-use crate::image_io::{load_image, ImageEntry, DEFAULT_MAX_ALLOC_BYTES};
 use crate::preprocess::{preprocess, Preprocessed};
 use crate::PATCHES;
 use half::f16;
@@ -19,6 +17,8 @@ use half::slice::HalfFloatSliceExt;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
+use vop_io::atomic::write_atomic;
+use vop_io::image_io::{load_image, ImageEntry, DEFAULT_MAX_ALLOC_BYTES};
 
 /// File magic.
 pub const MAGIC: &[u8; 8] = b"VOPINDEX";
@@ -299,8 +299,8 @@ impl Index {
 
     /// Memory-maps and validates the index at `path` (magic, version, checksum, sizes).
     pub fn open(path: &Path) -> Result<Self> {
-        let file = std::fs::File::open(path).map_err(|e| ScoreError::io(path, e))?;
-        let map = map_readonly(&file).map_err(|e| ScoreError::io(path, e))?;
+        let file = std::fs::File::open(path).map_err(|e| ScoreError::read(path, e))?;
+        let map = map_readonly(&file).map_err(|e| ScoreError::read(path, e))?;
         let release = map.len() > RELEASE_ABOVE;
         let layout = if release {
             validate_with(path, &map, &|off, len| release_pages(&map, off, len))?
@@ -316,6 +316,15 @@ impl Index {
                 release,
             },
         })
+    }
+
+    /// Positions of the images that are not in `old` (queries after an append); `old` must come
+    /// from the same embedder.
+    pub fn new_since(&self, old: &Index) -> Result<Vec<usize>> {
+        self.check_same_embedder(old.embedder())?;
+        Ok((0..self.len())
+            .filter(|&i| old.position(&self.images()[i].name).is_none())
+            .collect())
     }
 
     /// Checks that `other` comes from the same embedder as this index.
@@ -363,7 +372,7 @@ pub fn write_streaming(
     globals: impl Iterator<Item = Vec<f32>>,
 ) -> Result<()> {
     let json = serde_json::to_vec(header)
-        .map_err(|e| ScoreError::Invalid(format!("cannot serialise index header: {e}")))?;
+        .map_err(|e| ScoreError::Internal(format!("cannot serialise index header: {e}")))?;
     let (n, per, g) = (
         header.images.len(),
         PATCHES * header.embedder.dim,
@@ -418,7 +427,7 @@ pub fn write_streaming(
     });
     match (r, failure) {
         (_, Some(e)) => Err(e),
-        (r, None) => r,
+        (r, None) => Ok(r?),
     }
 }
 
@@ -572,7 +581,7 @@ pub fn embed_images(
                     embeddings.push(emb);
                 }
                 Ok((meta, input, None)) => pending.push((meta, input)),
-                Err(err @ ScoreError::Image { .. }) | Err(err @ ScoreError::Io { .. }) => {
+                Err(err @ ScoreError::Io(_)) => {
                     skipped.push(SkippedImage {
                         name: e.name.clone(),
                         reason: err.to_string(),
@@ -599,7 +608,6 @@ pub fn embed_images(
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
-    use crate::preprocess::Layout;
 
     pub(crate) fn toy_index(n: usize, dim: usize) -> Index {
         let embs: Vec<_> = (0..n)
@@ -615,14 +623,6 @@ pub(crate) mod tests {
 
     /// An index of a "toy" embedder (D = `dim`, G = 3) over `embs`, images `img{i}.jpg`.
     pub(crate) fn index_of(embs: &[Embedding], dim: usize) -> Index {
-        let id = EmbedderId {
-            name: "toy".into(),
-            version: 1,
-            model_hash: None,
-            dim,
-            global_dim: 3,
-            layout: Layout::Paper,
-        };
         let images = (0..embs.len())
             .map(|i| IndexedImage {
                 name: format!("img{i}.jpg"),
@@ -631,7 +631,7 @@ pub(crate) mod tests {
                 focal_px: None,
             })
             .collect();
-        Index::from_embeddings(id, images, embs).unwrap()
+        crate::synthetic::index_of(crate::synthetic::embedder_id("toy", dim, 3), images, embs)
     }
 
     #[test]

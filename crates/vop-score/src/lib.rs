@@ -7,25 +7,27 @@
 //! global descriptors, finds every database patch within a similarity radius of each query patch
 //! ([`search`]), and lets the patches vote with TF-IDF weights ([`vote`]).
 //!
-//! The data path is strictly one way: images → [`preprocess`] → [`embed`] → [`index`] → [`retrieve`] →
-//! candidate pairs. Nothing here knows about geometry; verification lives in `vop-graph`.
+//! The data path is strictly one way: images (`vop-io`) → [`preprocess`] → [`embed`] → [`index`] →
+//! [`retrieve`] → [`candidates`]. The default embedder ([`bow`]) is built from the local features of
+//! `vop-features`; nothing here knows about geometry, which lives in `vop-graph`.
 
-pub mod atomic;
 pub mod bow;
 pub mod builtin;
 pub mod candidates;
 pub mod embed;
 pub mod error;
-pub mod features;
 pub mod gps;
 pub mod histogram;
-pub mod image_io;
 pub mod index;
+pub mod indexer;
 #[cfg(feature = "onnx")]
 pub mod onnx;
+pub mod pairs_file;
 pub mod preprocess;
 pub mod retrieve;
 pub mod search;
+#[cfg(any(test, feature = "synthetic"))]
+pub mod synthetic;
 pub mod vote;
 
 pub use embed::{Embedder, EmbedderId, Embedding};

@@ -89,7 +89,7 @@ impl OnnxEmbedder {
     /// Loads `model`, checks its contract and records its BLAKE3 hash as identity.
     pub fn load(model: &Path, lib: Option<&Path>, batch: usize) -> Result<Self> {
         let env = runtime(lib)?;
-        let bytes = std::fs::read(model).map_err(|e| ScoreError::io(model, e))?;
+        let bytes = std::fs::read(model).map_err(|e| ScoreError::read(model, e))?;
         let name = model.display().to_string();
         let bad = |r: String| ScoreError::Onnx(format!("{name}: {r}"));
         let threads = rayon::current_num_threads().max(1);

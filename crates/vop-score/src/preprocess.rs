@@ -7,7 +7,7 @@
 //! - [`Layout::Paper`] — the paper's text: plain resize to 224×224 (aspect ratio not kept), /255.
 //!
 //! No mean/std normalisation (the reference code uses none). EXIF orientation has already been applied
-//! by [`crate::image_io::load_image`].
+//! by `vop_io::image_io::load_image`.
 
 use image::RgbImage;
 use serde::{Deserialize, Serialize};
@@ -18,6 +18,7 @@ pub const INPUT_SIDE: usize = 224;
 pub const PATCH_SIDE: usize = 14;
 
 /// How an image is fitted into the 224×224 input.
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "lowercase")]
 pub enum Layout {
@@ -26,19 +27,6 @@ pub enum Layout {
     /// Plain 224×224 resize (the paper's text).
     #[default]
     Paper,
-}
-
-impl std::str::FromStr for Layout {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, Self::Err> {
-        match s {
-            "reference" => Ok(Layout::Reference),
-            "paper" => Ok(Layout::Paper),
-            _ => Err(format!(
-                "unknown layout {s:?} (expected reference or paper)"
-            )),
-        }
-    }
 }
 
 impl std::fmt::Display for Layout {

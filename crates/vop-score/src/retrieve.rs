@@ -14,6 +14,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 /// Which radius-search backend to use.
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "lowercase")]
 pub enum SearchKind {
@@ -24,18 +25,8 @@ pub enum SearchKind {
     Kdtree,
 }
 
-impl std::str::FromStr for SearchKind {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, Self::Err> {
-        match s {
-            "brute" => Ok(SearchKind::Brute),
-            "kdtree" => Ok(SearchKind::Kdtree),
-            _ => Err(format!("unknown search backend {s:?} (brute, kdtree)")),
-        }
-    }
-}
-
 /// What ranks the database images.
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "lowercase")]
 pub enum Method {
@@ -44,17 +35,6 @@ pub enum Method {
     Vop,
     /// Global descriptor similarity only (the prefilter as a retrieval baseline).
     Global,
-}
-
-impl std::str::FromStr for Method {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, Self::Err> {
-        match s {
-            "vop" => Ok(Method::Vop),
-            "global" => Ok(Method::Global),
-            _ => Err(format!("unknown method {s:?} (vop, global)")),
-        }
-    }
 }
 
 /// Retrieval settings; every field is recorded in the candidates file.
@@ -94,11 +74,152 @@ impl Default for RetrieveConfig {
             tfidf: true,
             epsilon: None,
             epsilon_quantile: 0.5,
-            seed: 42,
+            seed: 0,
             search: SearchKind::Brute,
             method: Method::Vop,
             map_weights: false,
         }
+    }
+}
+
+/// Collections up to this size are voted exhaustively by [`Prefilter::Auto`].
+pub const AUTO_PREFILTER_ALL_UP_TO: usize = 200;
+/// Shortlist of [`Prefilter::Auto`] above [`AUTO_PREFILTER_ALL_UP_TO`] images (the paper's for 5k).
+pub const AUTO_PREFILTER_SHORTLIST: usize = 100;
+
+/// The global prefilter as a user asks for it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Prefilter {
+    /// Vote over every image up to [`AUTO_PREFILTER_ALL_UP_TO`] images, shortlist
+    /// [`AUTO_PREFILTER_SHORTLIST`] above. On a 75-photo folder of four scenes a shortlist of 20
+    /// lost a whole scene whose global descriptors resemble the others' (docs/evaluation.md).
+    #[default]
+    Auto,
+    /// This shortlist size; 0 = off.
+    Size(usize),
+}
+
+impl Prefilter {
+    /// The shortlist size for a collection of `images`.
+    pub fn size(self, images: usize) -> usize {
+        match self {
+            Prefilter::Auto if images <= AUTO_PREFILTER_ALL_UP_TO => 0,
+            Prefilter::Auto => AUTO_PREFILTER_SHORTLIST,
+            Prefilter::Size(n) => n,
+        }
+    }
+}
+
+impl std::str::FromStr for Prefilter {
+    type Err = String;
+    fn from_str(s: &str) -> std::result::Result<Self, Self::Err> {
+        if s == "auto" {
+            return Ok(Prefilter::Auto);
+        }
+        s.parse()
+            .map(Prefilter::Size)
+            .map_err(|_| format!("expected a number or `auto`, got {s:?}"))
+    }
+}
+
+/// TF-IDF patch weights as a user asks for them.
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum Tfidf {
+    /// The embedder's default ([`crate::EmbedderId::tfidf_by_default`]).
+    #[default]
+    Auto,
+    /// The paper's weights from the searched images.
+    On,
+    /// Unweighted votes.
+    Off,
+    /// The paper's weights precomputed at index time (`vop index --map-weights`).
+    Map,
+}
+
+/// Retrieval settings as a user gives them: what is left open is chosen from the index's
+/// embedder and size by [`RetrieveOptions::resolve`], so every caller gets the same defaults.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RetrieveOptions {
+    /// Global prefilter.
+    pub prefilter: Prefilter,
+    /// Candidates kept per query.
+    pub top_k: usize,
+    /// Voting mode.
+    pub mode: VoteMode,
+    /// TF-IDF weights.
+    pub tfidf: Tfidf,
+    /// Similarity threshold τ; `None` = estimated.
+    pub epsilon: Option<f32>,
+    /// Quantile behind the estimated τ; `None` = the embedder's default.
+    pub epsilon_quantile: Option<f32>,
+    /// Seed of the ε sampling.
+    pub seed: u64,
+    /// Radius-search backend.
+    pub search: SearchKind,
+    /// Ranking method.
+    pub method: Method,
+}
+
+impl Default for RetrieveOptions {
+    fn default() -> Self {
+        RetrieveOptions {
+            prefilter: Prefilter::Auto,
+            top_k: 10,
+            mode: VoteMode::PaperSoft,
+            tfidf: Tfidf::Auto,
+            epsilon: None,
+            epsilon_quantile: None,
+            seed: 0,
+            search: SearchKind::Brute,
+            method: Method::Vop,
+        }
+    }
+}
+
+impl RetrieveOptions {
+    /// The settings for retrieval over `index`, checked.
+    pub fn resolve(&self, index: &Index) -> Result<RetrieveConfig> {
+        let id = index.embedder();
+        let cfg = RetrieveConfig {
+            prefilter: self.prefilter.size(index.len()),
+            top_k: self.top_k,
+            mode: self.mode,
+            tfidf: match self.tfidf {
+                Tfidf::Off => false,
+                Tfidf::On | Tfidf::Map => true,
+                Tfidf::Auto => id.tfidf_by_default(),
+            },
+            map_weights: self.tfidf == Tfidf::Map,
+            epsilon: self.epsilon,
+            epsilon_quantile: self
+                .epsilon_quantile
+                .unwrap_or_else(|| id.default_epsilon_quantile()),
+            seed: self.seed,
+            search: self.search,
+            method: self.method,
+        };
+        cfg.validate()?;
+        Ok(cfg)
+    }
+}
+
+impl RetrieveConfig {
+    /// Refuses settings that cannot work, naming the setting.
+    pub fn validate(&self) -> Result<()> {
+        if self.top_k == 0 {
+            return Err(ScoreError::Invalid("top-k must be at least 1".into()));
+        }
+        if !(0.0..=1.0).contains(&self.epsilon_quantile) {
+            return Err(ScoreError::Invalid(
+                "the ε quantile must be in [0, 1]".into(),
+            ));
+        }
+        if self.epsilon.is_some_and(|e| !e.is_finite()) {
+            return Err(ScoreError::Invalid("ε must be a finite number".into()));
+        }
+        Ok(())
     }
 }
 
@@ -384,13 +505,7 @@ mod tests {
     /// neighbours are sparse and the TF-IDF weights differ from patch to patch.
     fn toy_index(n: usize, dim: usize) -> Index {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
-        let protos: Vec<Vec<f32>> = (0..4 * PATCHES)
-            .map(|_| {
-                let mut v: Vec<f32> = (0..dim).map(|_| rng.random_range(-1.0..1.0)).collect();
-                l2_normalise(&mut v);
-                v
-            })
-            .collect();
+        let protos = crate::synthetic::unit_vectors(&mut rng, 4 * PATCHES, dim);
         let embs: Vec<Embedding> = (0..n)
             .map(|i| {
                 let mut patches = Vec::new();

@@ -16,6 +16,7 @@ use crate::PATCHES;
 use serde::{Deserialize, Serialize};
 
 /// How patches vote for a database image.
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "kebab-case")]
 pub enum VoteMode {
@@ -48,16 +49,6 @@ impl VoteMode {
     /// True for the reference-code conventions (TF-IDF flavour, ε estimation).
     pub fn is_reference(self) -> bool {
         matches!(self, VoteMode::Reference)
-    }
-}
-
-impl std::str::FromStr for VoteMode {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, Self::Err> {
-        VoteMode::ALL
-            .into_iter()
-            .find(|m| m.name() == s)
-            .ok_or_else(|| format!("unknown vote mode {s:?} (paper-count, paper-soft, reference)"))
     }
 }
 

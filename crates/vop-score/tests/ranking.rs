@@ -4,10 +4,10 @@
 use image::imageops;
 use std::path::Path;
 use std::sync::Arc;
+use vop_features::{extract, FeatureMemo};
 use vop_score::bow::{BowEmbedder, Vocabulary, DEFAULT_WORDS};
 use vop_score::builtin::BuiltinEmbedder;
 use vop_score::embed::Embedder;
-use vop_score::features::{extract, FeatureMemo};
 use vop_score::index::{Index, IndexedImage};
 use vop_score::preprocess::preprocess;
 use vop_score::retrieve::{rank_query, RetrieveConfig};
@@ -15,7 +15,7 @@ use vop_score::search::BruteForce;
 use vop_score::vote::VoteMode;
 
 fn load(p: &Path) -> image::RgbImage {
-    vop_score::image_io::load_image(p, vop_score::image_io::DEFAULT_MAX_ALLOC_BYTES)
+    vop_io::image_io::load_image(p, vop_io::image_io::DEFAULT_MAX_ALLOC_BYTES)
         .unwrap()
         .rgb
 }
@@ -104,7 +104,7 @@ fn bag_of_words_ranks_the_shifted_crop_first_and_the_other_scene_last() {
     // Handed to the embedding pass by name, as `vop index` does, instead of extracting twice.
     let memo = Arc::new(FeatureMemo::new(false));
     for (i, f) in feats.iter().enumerate() {
-        memo.put(&format!("i{i}"), f.clone());
+        memo.put(&format!("i{i}"), &cfg, f.clone());
     }
     let e = BowEmbedder::new(Vocabulary::learn(&feats, DEFAULT_WORDS, 0))
         .unwrap()

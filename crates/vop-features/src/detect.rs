@@ -1,4 +1,4 @@
-//! Local features for verification: a DoG scale-space detector with SIFT-style orientation
+//! Keypoint detection and description: a DoG scale-space detector with SIFT-style orientation
 //! assignment and 128-d gradient-histogram descriptors (Lowe 2004), in pure Rust.
 //!
 //! Scale- and rotation-aware, deterministic, and cached per image by the verifier. Keypoints are
@@ -36,6 +36,26 @@ impl Default for FeatureConfig {
     }
 }
 
+impl FeatureConfig {
+    /// Refuses settings the detector cannot work with; the message names the setting as the
+    /// command line does.
+    pub fn validate(&self) -> Result<(), &'static str> {
+        if !(self.contrast_threshold.is_finite() && self.contrast_threshold > 0.0) {
+            return Err("--contrast-threshold must be a positive number");
+        }
+        if self.max_side < 64 {
+            return Err("--max-side must be at least 64 pixels");
+        }
+        if !(self.edge_threshold.is_finite() && self.edge_threshold > 1.0) {
+            return Err("the edge threshold must be a number above 1");
+        }
+        if self.max_keypoints == 0 {
+            return Err("--max-keypoints must be at least 1");
+        }
+        Ok(())
+    }
+}
+
 /// A keypoint: position (pixels), scale (σ in pixels), orientation (radians).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Keypoint {
@@ -67,63 +87,6 @@ pub struct Features {
 /// Descriptor length.
 pub const DESC_DIM: usize = 128;
 
-/// Features of named images held in memory between two stages, so that an image is not run through
-/// the detector twice: the bag-of-words vocabulary sample → the embedding pass (taken out once
-/// used), and in `vop pairs` the embedding pass → verification (`keep`: every image stays).
-#[derive(Debug, Default)]
-pub struct FeatureMemo {
-    map: std::sync::Mutex<std::collections::HashMap<String, std::sync::Arc<Features>>>,
-    keep: bool,
-}
-
-impl FeatureMemo {
-    /// An empty memo; with `keep`, [`FeatureMemo::fetch`] leaves entries in place and the embedding
-    /// pass adds every image it extracts.
-    pub fn new(keep: bool) -> Self {
-        FeatureMemo {
-            map: Default::default(),
-            keep,
-        }
-    }
-
-    /// Whether entries are kept after use.
-    pub fn keeps(&self) -> bool {
-        self.keep
-    }
-
-    /// Stores the features of `name`.
-    pub fn put(&self, name: &str, f: std::sync::Arc<Features>) {
-        self.lock().insert(name.to_string(), f);
-    }
-
-    /// The features of `name`, removed from the memo unless it keeps them.
-    pub fn fetch(&self, name: &str) -> Option<std::sync::Arc<Features>> {
-        let mut m = self.lock();
-        if self.keep {
-            m.get(name).cloned()
-        } else {
-            m.remove(name)
-        }
-    }
-
-    /// Number of images held.
-    pub fn len(&self) -> usize {
-        self.lock().len()
-    }
-
-    /// True when no image is held.
-    pub fn is_empty(&self) -> bool {
-        self.len() == 0
-    }
-
-    fn lock(
-        &self,
-    ) -> std::sync::MutexGuard<'_, std::collections::HashMap<String, std::sync::Arc<Features>>>
-    {
-        // A panic elsewhere cannot leave a half-inserted entry: recover the map.
-        self.map.lock().unwrap_or_else(|e| e.into_inner())
-    }
-}
 const SCALES: usize = 3;
 const SIGMA0: f32 = 1.6;
 

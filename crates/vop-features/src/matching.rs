@@ -1,6 +1,6 @@
 //! Descriptor matching: mutual nearest neighbours with Lowe's ratio test.
 
-use crate::features::DESC_DIM;
+use crate::detect::DESC_DIM;
 
 /// Matching settings.
 #[derive(Debug, Clone, Copy, serde::Serialize, serde::Deserialize)]
@@ -86,10 +86,11 @@ pub fn match_descriptors_reference(
         return Vec::new();
     }
     let sim = |i: usize, j: usize| {
-        vop_score::search::dot(
-            &a[i * DESC_DIM..(i + 1) * DESC_DIM],
-            &b[j * DESC_DIM..(j + 1) * DESC_DIM],
-        )
+        a[i * DESC_DIM..(i + 1) * DESC_DIM]
+            .iter()
+            .zip(&b[j * DESC_DIM..(j + 1) * DESC_DIM])
+            .map(|(x, y)| x * y)
+            .sum::<f32>()
     };
     let best_in_b = |i: usize| {
         let mut s: Vec<(f32, usize)> = (0..nb).map(|j| (sim(i, j), j)).collect();

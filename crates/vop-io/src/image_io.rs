@@ -1,8 +1,8 @@
 //! Finding and decoding images. Discovery is recursive and deterministic (sorted by relative name);
 //! decoding is bounded in memory, applies EXIF orientation first, and turns every failure into a
-//! [`ScoreError::Image`] that names the file, so callers can report it and carry on.
+//! [`IoError::Image`] that names the file, so callers can report it and carry on.
 
-use crate::error::{Result, ScoreError};
+use crate::error::{IoError, Result};
 use image::{ImageDecoder, ImageReader, RgbImage};
 use std::collections::HashSet;
 use std::path::{Path, PathBuf};
@@ -48,9 +48,9 @@ fn has_image_extension(path: &Path) -> bool {
 /// Recursively lists the images under `root`. Symlinked folders are followed once (loops are cut);
 /// names that are not UTF-8 are skipped with a reason, because COLMAP stores names as text.
 pub fn discover_images(root: &Path, opts: DiscoverOptions) -> Result<Discovery> {
-    let meta = std::fs::metadata(root).map_err(|e| ScoreError::io(root, e))?;
+    let meta = std::fs::metadata(root).map_err(|e| IoError::read(root, e))?;
     if !meta.is_dir() {
-        return Err(ScoreError::io(
+        return Err(IoError::read(
             root,
             std::io::Error::other("not a directory"),
         ));
@@ -109,7 +109,7 @@ pub fn discover_images(root: &Path, opts: DiscoverOptions) -> Result<Discovery> 
             let name = parts.join("/");
             // A name that pairs files cannot express is a bad file like any other: skipped
             // with its reason, not the end of the run.
-            if let Err(e) = crate::candidates::check_name(&name) {
+            if let Err(e) = crate::names::check_name(&name) {
                 out.skipped.push((path, e.to_string()));
                 continue;
             }
@@ -150,37 +150,37 @@ pub struct LoadedImage {
 /// Decodes `path` to upright RGB8 within `max_alloc_bytes`. Grayscale, 16-bit and CMYK inputs are
 /// converted; empty, truncated, corrupt or oversized files give an error naming the file.
 pub fn load_image(path: &Path, max_alloc_bytes: u64) -> Result<LoadedImage> {
-    let bytes = std::fs::read(path).map_err(|e| ScoreError::io(path, e))?;
+    let bytes = std::fs::read(path).map_err(|e| IoError::read(path, e))?;
     decode_image(path, &bytes, max_alloc_bytes)
 }
 
 /// Like [`load_image`] on bytes already in memory; `path` only names the file in errors.
 pub fn decode_image(path: &Path, bytes: &[u8], max_alloc_bytes: u64) -> Result<LoadedImage> {
     if bytes.is_empty() {
-        return Err(ScoreError::image(path, "file is empty"));
+        return Err(IoError::image(path, "file is empty"));
     }
     if bytes.starts_with(&[0xFF, 0xD8]) && !has_jpeg_end(bytes) {
         // Decoders fill a truncated JPEG with grey; embedding that would silently poison retrieval.
-        return Err(ScoreError::image(
+        return Err(IoError::image(
             path,
             "truncated JPEG (no end-of-image marker)",
         ));
     }
     let mut reader = ImageReader::new(std::io::Cursor::new(bytes))
         .with_guessed_format()
-        .map_err(|e| ScoreError::image(path, e.to_string()))?;
+        .map_err(|e| IoError::image(path, e.to_string()))?;
     let mut limits = image::Limits::default();
     limits.max_alloc = Some(max_alloc_bytes);
     reader.limits(limits);
     let mut decoder = reader
         .into_decoder()
-        .map_err(|e| ScoreError::image(path, e.to_string()))?;
+        .map_err(|e| IoError::image(path, e.to_string()))?;
     let (w, h) = decoder.dimensions();
     if w == 0 || h == 0 {
-        return Err(ScoreError::image(path, "image has zero size"));
+        return Err(IoError::image(path, "image has zero size"));
     }
     if u64::from(w) * u64::from(h) * 3 > max_alloc_bytes {
-        return Err(ScoreError::image(
+        return Err(IoError::image(
             path,
             format!("{w}x{h} px exceeds the decode memory limit of {max_alloc_bytes} bytes"),
         ));
@@ -189,7 +189,7 @@ pub fn decode_image(path: &Path, bytes: &[u8], max_alloc_bytes: u64) -> Result<L
         .orientation()
         .unwrap_or(image::metadata::Orientation::NoTransforms);
     let mut img = image::DynamicImage::from_decoder(decoder)
-        .map_err(|e| ScoreError::image(path, e.to_string()))?;
+        .map_err(|e| IoError::image(path, e.to_string()))?;
     img.apply_orientation(orientation);
     let rgb = img.into_rgb8();
     let focal_px = exif_focal_px(bytes, rgb.width().max(rgb.height()));
@@ -216,7 +216,7 @@ fn exif_focal_px(bytes: &[u8], long_side: u32) -> Option<f64> {
 /// between the 5-point E and the 7-point F for every pair of the photo, so a photo must not lose
 /// it because of how its bytes are laid out. Falls back to the first TIFF header that parses after
 /// an `Exif\0\0` marker in the first 64 KiB.
-pub(crate) fn read_exif(bytes: &[u8]) -> Option<exif::Exif> {
+pub fn read_exif(bytes: &[u8]) -> Option<exif::Exif> {
     let reader = exif::Reader::new();
     if let Ok(e) = reader.read_from_container(&mut std::io::Cursor::new(bytes)) {
         return Some(e);

@@ -1,155 +1,124 @@
-//! `vop bench`: timings of the hot paths, each next to a baseline measured in the same run, written
-//! as a markdown table (docs/benchmarks.md). Synthetic embeddings are unit vectors drawn around a
-//! few hundred cluster centres (real patch embeddings are clustered; uniform noise would flatter
-//! neither backend), seeded.
+//! `vop-bench`: timings of vop's hot paths, each next to a baseline measured in the same run,
+//! written as markdown tables (docs/benchmarks.md). Not part of the product (`publish = false`):
+//! the `vop` binary carries no benchmark code. Synthetic data comes from the generators the tests
+//! use (`vop_score::synthetic`, `vop_graph::synthetic`), seeded.
+//!
+//! ```sh
+//! cargo run --release -p vop-bench -- hot --images fixtures/sacre_coeur --model fixtures/tiny_vit.onnx
+//! cargo run --release -p vop-bench -- scale --scale 1000,5000,20000 --queries 200
+//! cargo run --release -p vop-bench -- spatial
+//! ```
 
-use crate::cli::{BenchCmd, GlobalArgs};
 use anyhow::{Context, Result};
+use clap::{Args, Parser, Subcommand};
 use rand::{Rng, SeedableRng};
 use std::collections::HashMap;
 use std::fmt::Write as _;
+use std::path::PathBuf;
 use std::time::Instant;
 use vop_graph::builder::{build, BuilderConfig};
 use vop_graph::essential::EssentialEstimator;
 use vop_graph::geometry::sampson_sq;
 use vop_graph::ransac::{ransac, FundamentalEstimator, RansacConfig};
+use vop_graph::synthetic::{ratio_ordered, two_view, SceneSpec};
 use vop_graph::verify::{pair_seed, tentative_matches, ReplayVerifier};
 use vop_score::candidates::{Candidate, CandidateList};
-use vop_score::embed::{l2_normalise, Embedder, EmbedderId, Embedding};
-use vop_score::index::{Index, IndexedImage};
+use vop_score::embed::{l2_normalise, Embedder};
+use vop_score::gps::{spatial_neighbours, spatial_neighbours_brute};
+use vop_score::index::Index;
 use vop_score::preprocess::Layout;
 use vop_score::retrieve::{rank_query, RetrieveConfig, SearchKind};
 use vop_score::search::{BruteForce, BruteKernel, KdTree};
+use vop_score::synthetic::{clustered_index, clustered_patches, embedder_id, images, unit_vectors};
 use vop_score::PATCHES;
 
-/// 512 random unit vectors: the cluster centres of the synthetic patch embeddings.
-fn cluster_centres(rng: &mut rand_chacha::ChaCha8Rng, dim: usize) -> Vec<Vec<f32>> {
-    (0..512)
-        .map(|_| {
-            let mut c: Vec<f32> = (0..dim).map(|_| rng.random_range(-1.0..1.0)).collect();
-            l2_normalise(&mut c);
-            c
-        })
-        .collect()
+/// vop's benchmarks.
+#[derive(Debug, Parser)]
+#[command(name = "vop-bench")]
+struct Cli {
+    #[command(subcommand)]
+    what: What,
 }
 
-fn synthetic_index(n: usize, dim: usize, seed: u64) -> Result<Index> {
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-    let centres = cluster_centres(&mut rng, dim);
-    let mut embs = Vec::with_capacity(n);
-    for _ in 0..n {
-        let mut patches = Vec::with_capacity(PATCHES * dim);
-        for _ in 0..PATCHES {
-            let c = &centres[rng.random_range(0..centres.len())];
-            let mut v: Vec<f32> = c
-                .iter()
-                .map(|x| x + 0.35 * rng.random_range(-1.0f32..1.0) / (dim as f32).sqrt() * 2.0)
-                .collect();
-            l2_normalise(&mut v);
-            patches.extend(v);
-        }
-        let mut global: Vec<f32> = (0..64).map(|_| rng.random_range(-1.0..1.0)).collect();
-        l2_normalise(&mut global);
-        embs.push(Embedding { patches, global });
+#[derive(Debug, Subcommand)]
+enum What {
+    /// Retrieval, verification, feature and builder timings on synthetic data (and real photos
+    /// with --images).
+    Hot(HotArgs),
+    /// Time and peak memory of retrieval against on-disk indexes of growing size.
+    Scale(ScaleArgs),
+    /// Spatial-neighbour search on photo positions: kiddo's k-d tree against brute force.
+    Spatial(OutArgs),
+}
+
+#[derive(Debug, Args)]
+struct OutArgs {
+    /// Markdown file to write the results to (printed to stdout as well).
+    #[arg(long)]
+    out: Option<PathBuf>,
+}
+
+#[derive(Debug, Args)]
+struct HotArgs {
+    #[command(flatten)]
+    out: OutArgs,
+    /// Real image folder for the embedding and feature timings (optional).
+    #[arg(long)]
+    images: Option<PathBuf>,
+    /// Database sizes for the all-vs-all retrieval timings.
+    #[arg(long, value_delimiter = ',', default_value = "1000,5000")]
+    sizes: Vec<usize>,
+    /// Patch dimension of the synthetic embeddings.
+    #[arg(long, default_value_t = 256)]
+    dim: usize,
+    /// Queries timed per configuration.
+    #[arg(long, default_value_t = 20)]
+    queries: usize,
+    /// ONNX model to time (e.g. fixtures/tiny_vit.onnx; needs ORT_DYLIB_PATH).
+    #[arg(long)]
+    model: Option<PathBuf>,
+}
+
+#[derive(Debug, Args)]
+struct ScaleArgs {
+    #[command(flatten)]
+    out: OutArgs,
+    /// Index sizes to write to disk (streaming), memory-map and retrieve against with prefilter 100.
+    #[arg(long, value_delimiter = ',', default_value = "1000,5000,20000")]
+    scale: Vec<usize>,
+    /// Patch dimension of the synthetic embeddings.
+    #[arg(long, default_value_t = 256)]
+    dim: usize,
+    /// Queries timed per size.
+    #[arg(long, default_value_t = 200)]
+    queries: usize,
+    /// Folder for the index files (kept, so a re-run skips writing them).
+    #[arg(long, default_value = "target/vop-bench-scale")]
+    scale_dir: PathBuf,
+}
+
+fn main() -> Result<()> {
+    let cli = Cli::parse();
+    let (md, out) = match &cli.what {
+        What::Hot(a) => (hot(a)?, &a.out),
+        What::Scale(a) => (run_scale(a)?, &a.out),
+        What::Spatial(a) => (spatial()?, a),
+    };
+    print!("{md}");
+    if let Some(p) = &out.out {
+        vop_io::atomic::write_string_atomic(p, &md)
+            .with_context(|| format!("writing {}", p.display()))?;
     }
-    Ok(Index::from_embeddings(
-        synthetic_id(dim),
-        synthetic_images(n),
-        &embs,
-    )?)
+    Ok(())
 }
 
-/// Identity of the synthetic embeddings (64-d global descriptors).
-fn synthetic_id(dim: usize) -> EmbedderId {
-    EmbedderId {
-        name: "synthetic".into(),
-        version: 1,
-        model_hash: None,
-        dim,
-        global_dim: 64,
-        layout: Layout::Paper,
-    }
-}
-
-/// `n` made-up 640 × 480 images named s00000.jpg, s00001.jpg, …
-fn synthetic_images(n: usize) -> Vec<IndexedImage> {
-    (0..n)
-        .map(|i| IndexedImage {
-            name: format!("s{i:05}.jpg"),
-            width: 640,
-            height: 480,
-            focal_px: None,
-        })
-        .collect()
-}
-
-/// `n` pixel matches between two calibrated views of random 3D points, a fraction `inliers` of
-/// them true (±0.5 px noise), the rest uniform; returns (points a, points b, K).
-/// Points in image a, in image b, the shared calibration, and which matches are true.
-type SyntheticMatches = (
-    Vec<[f64; 2]>,
-    Vec<[f64; 2]>,
-    nalgebra::Matrix3<f64>,
-    Vec<bool>,
-);
-
-fn calibrated_matches(n: usize, inliers: f64, seed: u64) -> SyntheticMatches {
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-    let k = nalgebra::Matrix3::new(900.0, 0.0, 500.0, 0.0, 900.0, 375.0, 0.0, 0.0, 1.0);
-    let r = nalgebra::Rotation3::from_euler_angles(0.04, -0.18, 0.02);
-    let t = nalgebra::Vector3::new(-1.0, 0.05, 0.15);
-    let (mut a, mut b, mut truth) = (Vec::new(), Vec::new(), Vec::new());
-    while a.len() < n {
-        let p = nalgebra::Vector3::new(
-            rng.random_range(-3.0..3.0),
-            rng.random_range(-2.0..2.0),
-            rng.random_range(4.0..12.0),
-        );
-        let (pa, pb) = (k * p, k * (r * p + t));
-        if pb[2] <= 0.0 {
-            continue;
-        }
-        let mut noise = || rng.random_range(-0.5..0.5);
-        a.push([pa[0] / pa[2] + noise(), pa[1] / pa[2] + noise()]);
-        let is_in = (a.len() as f64 - 1.0) % 10.0 < inliers * 10.0;
-        truth.push(is_in);
-        b.push(if is_in {
-            [pb[0] / pb[2] + noise(), pb[1] / pb[2] + noise()]
-        } else {
-            [rng.random_range(0.0..1000.0), rng.random_range(0.0..750.0)]
-        });
-    }
-    (a, b, k, truth)
-}
-
-/// The same matches sorted best first by a modelled ratio-test value: uniform in [0, 1) for
-/// inliers, in [0.07, 1.07) for outliers, so that the best tenth of the matches holds 1.5× the
-/// overall inlier share — what the real pairs below show (84 % against 55 %).
-fn modelled_order(
-    a: &[[f64; 2]],
-    b: &[[f64; 2]],
-    truth: &[bool],
-    seed: u64,
-) -> (Vec<[f64; 2]>, Vec<[f64; 2]>) {
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-    let mut keyed: Vec<(f64, usize)> = (0..a.len())
-        .map(|i| {
-            (
-                rng.random_range(0.0..1.0) + if truth[i] { 0.0 } else { 0.07 },
-                i,
-            )
-        })
-        .collect();
-    keyed.sort_by(|x, y| x.0.total_cmp(&y.0));
-    (
-        keyed.iter().map(|&(_, i)| a[i]).collect(),
-        keyed.iter().map(|&(_, i)| b[i]).collect(),
-    )
-}
+/// Outliers' offset in the modelled ratio order: the best tenth of the matches then holds about
+/// 1.5× the overall inlier share, as the real pairs measured below show (84 % against 55 %).
+const MODELLED_OUTLIER_OFFSET: f64 = 0.07;
 
 /// RANSAC on the tentative matches of every pair of real photos, uniform vs PROSAC sampling
 /// (F, 7-point, SPRT, matches sorted by ratio as the verifier does).
-fn real_pair_ransac(md: &mut String, feats: &[vop_graph::features::Features]) -> Result<()> {
+fn real_pair_ransac(md: &mut String, feats: &[vop_features::Features]) -> Result<()> {
     // The verifier's matching and order (PROSAC's: best ratio first) for both samplers.
     let sorted = vop_graph::verify::VerifyConfig::default();
     let uniform = RansacConfig {
@@ -249,46 +218,34 @@ fn reset_peak_rss() {
 /// Writes an `n`-image synthetic index one image at a time (never all in memory).
 fn write_synthetic_index(path: &std::path::Path, n: usize, dim: usize, seed: u64) -> Result<()> {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-    let centres = cluster_centres(&mut rng, dim);
+    let centres = unit_vectors(&mut rng, 512, dim);
+    let spread = 0.7 / (dim as f32).sqrt();
     let header = vop_score::index::IndexHeader {
         format: "vop-index".into(),
         version: vop_score::index::FORMAT_VERSION,
-        embedder: synthetic_id(dim),
-        images: synthetic_images(n),
-        created_by: "vop bench".into(),
+        embedder: embedder_id("synthetic", dim, 64),
+        images: images(n, "s", 640, 480),
+        created_by: "vop-bench".into(),
         vocabulary: None,
         map_weights: None,
     };
     let mut grng = rand_chacha::ChaCha8Rng::seed_from_u64(seed + 1);
-    let globals = (0..n).map(move |_| {
-        let mut g: Vec<f32> = (0..64).map(|_| grng.random_range(-1.0..1.0)).collect();
-        l2_normalise(&mut g);
-        g
-    });
+    let globals = (0..n).map(move |_| unit_vectors(&mut grng, 1, 64).remove(0));
     let patches = (0..n).map(move |_| {
-        let mut out = Vec::with_capacity(PATCHES * dim);
-        let mut v = vec![0f32; dim];
-        for _ in 0..PATCHES {
-            let c = &centres[rng.random_range(0..centres.len())];
-            for (x, y) in v.iter_mut().zip(c) {
-                *x = y + 0.7 * rng.random_range(-1.0f32..1.0) / (dim as f32).sqrt();
-            }
-            l2_normalise(&mut v);
-            out.extend(v.iter().map(|&x| half::f16::from_f32(x)));
-        }
-        Ok(out)
+        let p = clustered_patches(&mut rng, &centres, spread);
+        Ok(p.into_iter().map(half::f16::from_f32).collect())
     });
     vop_score::index::write_streaming(path, &header, patches, globals)?;
     Ok(())
 }
 
 /// The scale run: time and peak memory of all-vs-all retrieval against on-disk indexes.
-fn run_scale(c: &BenchCmd) -> Result<String> {
+fn run_scale(c: &ScaleArgs) -> Result<String> {
     let mut md = String::new();
     std::fs::create_dir_all(&c.scale_dir)
         .with_context(|| format!("cannot create {}", c.scale_dir.display()))?;
     let threads = rayon::current_num_threads();
-    writeln!(md, "Measured by `vop bench --scale` ({threads} threads), D = {}, prefilter 100, ε = 0.5, synthetic clustered embeddings written to disk and memory-mapped; {} queries timed per size, all-vs-all extrapolated ×N. Peak RSS is the process's VmHWM, reset before opening each index.\n", c.dim, c.queries)?;
+    writeln!(md, "Measured by `vop-bench scale` ({threads} threads), D = {}, prefilter 100, ε = 0.5, synthetic clustered embeddings written to disk and memory-mapped; {} queries timed per size, all-vs-all extrapolated ×N. Peak RSS is the process's VmHWM, reset before opening each index.\n", c.dim, c.queries)?;
     writeln!(md, "| images | index file | write s | open + checksum s | prefilter brute ms/query | prefilter kiddo ms/query (build s) | rerank ms/query | all-vs-all s (×N) | peak RSS MiB | RSS after MiB (anonymous + file pages) |")?;
     writeln!(md, "|---|---|---|---|---|---|---|---|---|---|")?;
     for &n in &c.scale {
@@ -354,19 +311,11 @@ fn run_scale(c: &BenchCmd) -> Result<String> {
     Ok(md)
 }
 
-/// Runs the benchmarks.
-pub fn run(c: &BenchCmd, _g: &GlobalArgs) -> Result<()> {
-    if !c.scale.is_empty() {
-        let md = run_scale(c)?;
-        print!("{md}");
-        if let Some(p) = &c.out {
-            vop_score::atomic::write_string_atomic(p, &md)?;
-        }
-        return Ok(());
-    }
+/// The standard benchmarks.
+fn hot(c: &HotArgs) -> Result<String> {
     let mut md = String::new();
     let threads = rayon::current_num_threads();
-    writeln!(md, "Measured by `vop bench` ({threads} threads), D = {}, ε = 0.5 on clustered synthetic unit embeddings unless noted.\n", c.dim)?;
+    writeln!(md, "Measured by `vop-bench hot` ({threads} threads), D = {}, ε = 0.5 on clustered synthetic unit embeddings unless noted.\n", c.dim)?;
 
     // 1. Rerank one query: brute force vs kd-tree, per DB size and prefilter.
     writeln!(
@@ -376,7 +325,7 @@ pub fn run(c: &BenchCmd, _g: &GlobalArgs) -> Result<()> {
     writeln!(md, "| database | prefilter | blocked kernel ms/query (baseline) | GEMM ms/query (default) | blocked / GEMM | kdtree ms/query | kdtree build s | kdtree / GEMM |")?;
     writeln!(md, "|---|---|---|---|---|---|---|---|")?;
     for &(n, prefilter) in &[(500usize, 20usize), (5000, 100)] {
-        let index = synthetic_index(n, c.dim, 1)?;
+        let index = clustered_index(n, c.dim, 1);
         let cfg = RetrieveConfig {
             prefilter,
             top_k: 10,
@@ -425,7 +374,7 @@ pub fn run(c: &BenchCmd, _g: &GlobalArgs) -> Result<()> {
     }
 
     // 2. f16 storage conversion vs the dot products it feeds.
-    let index = synthetic_index(64, c.dim, 2)?;
+    let index = clustered_index(64, c.dim, 2);
     let mut buf = vec![0f32; PATCHES * c.dim];
     let t = Instant::now();
     for r in 0..200 {
@@ -451,7 +400,7 @@ pub fn run(c: &BenchCmd, _g: &GlobalArgs) -> Result<()> {
     )?;
     writeln!(md, "|---|---|---|---|---|")?;
     for &n in &c.sizes {
-        let index = synthetic_index(n, c.dim, 3)?;
+        let index = clustered_index(n, c.dim, 3);
         let prefilter = if n >= 5000 { 100 } else { 20 };
         let cfg = RetrieveConfig {
             prefilter,
@@ -474,10 +423,19 @@ pub fn run(c: &BenchCmd, _g: &GlobalArgs) -> Result<()> {
     }
 
     // 4. RANSAC: 2000 tentative matches, 30 % inliers, from a calibrated two-camera scene.
-    let (a, b, k, truth) = calibrated_matches(2000, 0.3, 5);
-    let (sa, sb) = modelled_order(&a, &b, &truth, 5);
+    let spec = SceneSpec {
+        n: 2000,
+        outlier_frac: 0.7,
+        noise_px: 0.3,
+        ..Default::default()
+    };
+    let k = spec.k;
+    let scene = two_view(&spec, 5);
+    let (a, b) = (scene.a.clone(), scene.b.clone());
+    let sorted = ratio_ordered(&scene, MODELLED_OUTLIER_OFFSET, 5);
+    let (sa, sb) = (sorted.a, sorted.b);
     writeln!(md, "\n### Verification\n")?;
-    writeln!(md, "RANSAC on 2000 matches with 30 % inliers (600 true), calibrated synthetic scene, 1.5 px Sampson threshold, cap 10 000, confidence 0.999, 5 seeds. *Order*: the order of the matches that PROSAC samples from — `none` = generation order (inliers evenly spread: no quality information, PROSAC's worst case), `modelled` = sorted by a modelled ratio-test value (see `modelled_order` in bench.rs; real pairs are measured below):\n")?;
+    writeln!(md, "RANSAC on 2000 matches with 30 % inliers, calibrated synthetic scene (`vop_graph::synthetic`, 0.3 px noise), 1.5 px Sampson threshold, cap 10 000, confidence 0.999, 5 seeds. *Order*: the order of the matches that PROSAC samples from — `none` = generation order (inliers evenly spread: no quality information, PROSAC's worst case), `modelled` = sorted by a modelled ratio-test value (`ratio_ordered`, outliers offset by {MODELLED_OUTLIER_OFFSET}; real pairs are measured below):\n")?;
     writeln!(md, "| estimator | sampling | order | ms per pair | iterations | residuals evaluated | inliers found | vs baseline |")?;
     writeln!(md, "|---|---|---|---|---|---|---|---|")?;
     let plain = RansacConfig {
@@ -556,15 +514,15 @@ pub fn run(c: &BenchCmd, _g: &GlobalArgs) -> Result<()> {
             .collect()
     };
     let (da, db) = (desc(2048), desc(2048));
-    let mcfg = vop_graph::matching::MatchConfig::default();
+    let mcfg = vop_features::matching::MatchConfig::default();
     let t = Instant::now();
-    let slow = vop_graph::matching::match_descriptors_reference(&da, &db, &mcfg);
+    let slow = vop_features::matching::match_descriptors_reference(&da, &db, &mcfg);
     let slow_ms = ms(t);
     let t = Instant::now();
     let reps = 5;
     let mut fast = Vec::new();
     for _ in 0..reps {
-        fast = vop_graph::matching::match_descriptors(&da, &db, &mcfg);
+        fast = vop_features::matching::match_descriptors(&da, &db, &mcfg);
     }
     let fast_ms = ms(t) / reps as f64;
     writeln!(md, "\nMutual + ratio matching of 2 048 × 2 048 descriptors (one thread): reference double loop {slow_ms:.0} ms, GEMM {fast_ms:.1} ms ({:.1}× faster), {} vs {} matches.\n", slow_ms / fast_ms, slow.len(), fast.len())?;
@@ -581,16 +539,13 @@ pub fn run(c: &BenchCmd, _g: &GlobalArgs) -> Result<()> {
     writeln!(md, "\nScoring all 2000 matches once: {score_us:.0} µs. At 30 % inliers a 7-point sample is all-inlier with probability 0.3⁷ ≈ 2.2·10⁻⁴ (8-point: 6.6·10⁻⁵), so uniform sampling hits the 10 000 cap whatever the per-hypothesis cost; the 5-point sample (0.3⁵ ≈ 2.4·10⁻³) needs ~2 800 draws for 99.9 %.\n")?;
 
     if let Some(dir) = &c.images {
-        let found = vop_score::image_io::discover_images(dir, Default::default())?;
+        let found = vop_io::image_io::discover_images(dir, Default::default())?;
         let imgs: Vec<_> = found
             .images
             .iter()
             .take(8)
             .map(|e| {
-                vop_score::image_io::load_image(
-                    &e.path,
-                    vop_score::image_io::DEFAULT_MAX_ALLOC_BYTES,
-                )
+                vop_io::image_io::load_image(&e.path, vop_io::image_io::DEFAULT_MAX_ALLOC_BYTES)
             })
             .collect::<Result<_, _>>()?;
         let t = Instant::now();
@@ -607,11 +562,11 @@ pub fn run(c: &BenchCmd, _g: &GlobalArgs) -> Result<()> {
         }
         let emb_ms = ms(t) / imgs.len() as f64;
         // Features of every image with one setting: (features, total keypoints, ms per image).
-        let extract_all = |cfg: &vop_graph::features::FeatureConfig| {
+        let extract_all = |cfg: &vop_features::FeatureConfig| {
             let t = Instant::now();
             let f: Vec<_> = imgs
                 .iter()
-                .map(|i| vop_graph::features::extract(&i.rgb, cfg))
+                .map(|i| vop_features::extract(&i.rgb, cfg))
                 .collect();
             let kp: usize = f.iter().map(|x| x.keypoints.len()).sum();
             (f, kp, ms(t) / imgs.len() as f64)
@@ -702,10 +657,81 @@ pub fn run(c: &BenchCmd, _g: &GlobalArgs) -> Result<()> {
     let bs = t.elapsed().as_secs_f64();
     writeln!(md, "Pose-graph builder, 20 000 images × 10 synthetic candidates, replayed inlier counts: {bs:.2} s ({} edges processed, {} verifications replayed, {} components).\n", res.stats.processed, res.stats.ransac_runs + res.stats.densify_ransacs, res.stats.components)?;
 
-    print!("{md}");
-    if let Some(p) = &c.out {
-        vop_score::atomic::write_string_atomic(p, &md)
-            .with_context(|| format!("writing {}", p.display()))?;
+    Ok(md)
+}
+
+fn positions(n: usize, seed: u64) -> Vec<Option<[f64; 3]>> {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let side = (n as f64).sqrt().ceil() as usize;
+    (0..n)
+        .map(|i| {
+            // 20 m grid (a survey at 80 % overlap), ±3 m GPS noise, 100 ± 2 m altitude.
+            let (x, y) = ((i % side) as f64 * 20.0, (i / side) as f64 * 20.0);
+            Some([
+                x + rng.random_range(-3.0..3.0),
+                y + rng.random_range(-3.0..3.0),
+                100.0 + rng.random_range(-2.0..2.0),
+            ])
+        })
+        .collect()
+}
+
+/// kiddo against brute force on synthetic survey positions.
+fn spatial() -> Result<String> {
+    let mut md = String::new();
+    writeln!(md, "| positions | kiddo: build + all queries | kiddo per query | brute force per query | ratio | checked |")?;
+    writeln!(md, "|---|---|---|---|---|---|")?;
+    for n in [1_000usize, 20_000, 200_000] {
+        let pts = positions(n, 1);
+        let t = Instant::now();
+        let fast = spatial_neighbours(&pts, 6, 80.0);
+        let kd = t.elapsed().as_secs_f64();
+        let (brute, checked) = if n <= 20_000 {
+            let t = Instant::now();
+            let slow = spatial_neighbours_brute(&pts, 6, 80.0);
+            let per = t.elapsed().as_secs_f64() / n as f64;
+            let same = slow
+                .iter()
+                .zip(&fast)
+                .filter(|(a, b)| a.iter().map(|e| e.0).eq(b.iter().map(|e| e.0)))
+                .count();
+            (per, format!("{same} of {n} neighbour lists equal"))
+        } else {
+            // Quadratic: a sample of 2 000 queries.
+            let sample = 2_000;
+            let t = Instant::now();
+            for q in 0..sample {
+                let p = pts[q].unwrap_or_default();
+                let mut d: Vec<(f64, usize)> = pts
+                    .iter()
+                    .enumerate()
+                    .filter(|&(j, _)| j != q)
+                    .filter_map(|(j, o)| {
+                        o.map(|o| {
+                            let d2 = (p[0] - o[0]).powi(2)
+                                + (p[1] - o[1]).powi(2)
+                                + (p[2] - o[2]).powi(2);
+                            (d2, j)
+                        })
+                    })
+                    .collect();
+                d.select_nth_unstable_by(6, |a, b| a.0.total_cmp(&b.0));
+                std::hint::black_box(&d[..6]);
+            }
+            (
+                t.elapsed().as_secs_f64() / sample as f64,
+                format!("timed on {sample} queries"),
+            )
+        };
+        let per_q = kd / n as f64;
+        writeln!(
+            md,
+            "| {n} | {:.1} ms | {:.2} µs | {:.1} µs | {:.0}× | {checked} |",
+            kd * 1e3,
+            per_q * 1e6,
+            brute * 1e6,
+            brute / per_q
+        )?;
     }
-    Ok(())
+    Ok(md)
 }

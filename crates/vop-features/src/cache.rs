@@ -11,9 +11,10 @@
 //! ```
 //! A damaged or foreign cache file is a miss (logged), never an error: the cache only saves time.
 
-use crate::error::{GraphError, Result};
-use crate::features::{FeatureConfig, Features, Keypoint, DESC_DIM};
+use crate::detect::{FeatureConfig, Features, Keypoint, DESC_DIM};
+use crate::error::{FeatureError, Result};
 use std::path::{Path, PathBuf};
+use vop_io::IoError;
 
 const MAGIC: &[u8; 8] = b"VOPFEAT\0";
 /// Version of the cache file layout.
@@ -39,13 +40,11 @@ pub struct FeatureCache {
 impl FeatureCache {
     /// Opens (creating it if needed) the cache folder `dir` for features made with `cfg`.
     pub fn new(dir: &Path, cfg: &FeatureConfig) -> Result<Self> {
-        std::fs::create_dir_all(dir).map_err(|e| {
-            GraphError::Invalid(format!(
-                "{}: cannot create feature cache: {e}",
-                dir.display()
-            ))
+        std::fs::create_dir_all(dir).map_err(|e| IoError::write(dir, e))?;
+        let settings = serde_json::to_vec(cfg).map_err(|e| FeatureError::Cache {
+            path: dir.display().to_string(),
+            reason: e.to_string(),
         })?;
-        let settings = serde_json::to_vec(cfg).map_err(|e| GraphError::Invalid(e.to_string()))?;
         Ok(FeatureCache {
             dir: dir.to_path_buf(),
             settings,
@@ -79,8 +78,9 @@ impl FeatureCache {
     pub fn store(&self, image_bytes: &[u8], f: &Features, focal_px: Option<f64>) -> Result<()> {
         let path = self.path_for(image_bytes);
         let bytes = encode(f, focal_px);
-        vop_score::atomic::write_atomic(&path, |w| w.write_all(&bytes))
-            .map_err(|e| GraphError::Invalid(e.to_string()))
+        Ok(vop_io::atomic::write_atomic(&path, |w| {
+            w.write_all(&bytes)
+        })?)
     }
 }
 

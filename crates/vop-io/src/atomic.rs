@@ -4,7 +4,7 @@
 //! the file it replaces: a pairs file or report must stay readable by another user's COLMAP or web
 //! process, which a private temporary file's 0600 would not be.
 
-use crate::error::{Result, ScoreError};
+use crate::error::{IoError, Result};
 use std::io::Write;
 use std::path::Path;
 
@@ -17,17 +17,17 @@ where
         Some(p) if !p.as_os_str().is_empty() => p,
         _ => Path::new("."),
     };
-    let mut tmp = temp_file_for(path, dir, ".vop-tmp-", "").map_err(|e| ScoreError::io(path, e))?;
+    let mut tmp = temp_file_for(path, dir, ".vop-tmp-", "").map_err(|e| IoError::write(path, e))?;
     {
         let mut w = std::io::BufWriter::new(tmp.as_file_mut());
-        fill(&mut w).map_err(|e| ScoreError::io(path, e))?;
-        w.flush().map_err(|e| ScoreError::io(path, e))?;
+        fill(&mut w).map_err(|e| IoError::write(path, e))?;
+        w.flush().map_err(|e| IoError::write(path, e))?;
     }
     tmp.as_file()
         .sync_all()
-        .map_err(|e| ScoreError::io(path, e))?;
+        .map_err(|e| IoError::write(path, e))?;
     tmp.persist(path)
-        .map_err(|e| ScoreError::io(path, e.error))?;
+        .map_err(|e| IoError::write(path, e.error))?;
     Ok(())
 }
 

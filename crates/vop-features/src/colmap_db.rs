@@ -1,0 +1,524 @@
+//! COLMAP's `database.db`, read and written in one place: the schema pycolmap 4.2.1 creates, the
+//! keypoint/descriptor/match blobs, and the three ways vop touches a database:
+//! - [`read_features`]: keypoints and descriptors that COLMAP's `feature_extractor` wrote (the
+//!   COLMAP-verifier path);
+//! - [`add_two_views`]: vop's verified geometries added to such a database in one transaction (all
+//!   or nothing), so `colmap mapper` runs next with no matcher;
+//! - [`create`]: a complete database (cameras, rigs, frames, images, keypoints, descriptors,
+//!   matches, two-view geometries) from vop's own features, written to a temporary file and renamed
+//!   into place, so an existing file is never touched half-way.
+//!
+//! Types here are plain (names, features, matches): the pose-graph results that decide *which*
+//! geometries to write are turned into [`TwoView`]s by vop-export.
+
+use crate::detect::{Features, Keypoint, DESC_DIM};
+use crate::error::{FeatureError, Result};
+use rusqlite::{params, Connection};
+use std::collections::HashMap;
+use std::path::Path;
+use std::sync::Arc;
+
+/// COLMAP `TwoViewGeometry::ConfigurationType` codes that vop writes.
+pub mod config_type {
+    /// No geometry.
+    pub const UNDEFINED: u32 = 0;
+    /// Too few inliers.
+    pub const DEGENERATE: u32 = 1;
+    /// Essential matrix (focal lengths known).
+    pub const CALIBRATED: u32 = 2;
+    /// Fundamental matrix.
+    pub const UNCALIBRATED: u32 = 3;
+}
+
+/// COLMAP's pair id for image ids `a`, `b` (order-independent) and whether they were swapped.
+pub fn pair_id(a: i64, b: i64) -> (i64, bool) {
+    if a < b {
+        (a * 2_147_483_647 + b, false)
+    } else {
+        (b * 2_147_483_647 + a, true)
+    }
+}
+
+/// Inverse of [`pair_id`].
+pub fn image_ids(pair_id: i64) -> (i64, i64) {
+    (pair_id / 2_147_483_647, pair_id % 2_147_483_647)
+}
+
+/// What was written.
+#[derive(Debug, Clone, Copy, Default, serde::Serialize)]
+pub struct DbSummary {
+    /// Images written (0 when adding to an existing database).
+    pub images: usize,
+    /// Two-view geometries written.
+    pub geometries: usize,
+}
+
+/// An image of a new database.
+#[derive(Debug, Clone)]
+pub struct DbImage {
+    /// Name relative to the image root.
+    pub name: String,
+    /// Width in pixels.
+    pub width: u32,
+    /// Height in pixels.
+    pub height: u32,
+    /// Focal length in pixels, when known (EXIF).
+    pub focal_px: Option<f64>,
+}
+
+/// The schema pycolmap 4.2.1 creates (read off `pycolmap.Database.open` on an empty file).
+const SCHEMA: &str = "
+CREATE TABLE rigs (rig_id INTEGER PRIMARY KEY AUTOINCREMENT NOT NULL, ref_sensor_id INTEGER NOT NULL, ref_sensor_type INTEGER NOT NULL);
+CREATE UNIQUE INDEX rig_ref_sensor_assignment ON rigs(ref_sensor_id, ref_sensor_type);
+CREATE TABLE rig_sensors (rig_id INTEGER NOT NULL, sensor_id INTEGER NOT NULL, sensor_type INTEGER NOT NULL, sensor_from_rig BLOB, FOREIGN KEY(rig_id) REFERENCES rigs(rig_id) ON DELETE CASCADE);
+CREATE UNIQUE INDEX rig_sensor_assignment ON rig_sensors(sensor_id, sensor_type);
+CREATE TABLE cameras (camera_id INTEGER PRIMARY KEY AUTOINCREMENT NOT NULL, model INTEGER NOT NULL, width INTEGER NOT NULL, height INTEGER NOT NULL, params BLOB, prior_focal_length INTEGER NOT NULL);
+CREATE TABLE frames (frame_id INTEGER PRIMARY KEY AUTOINCREMENT NOT NULL, rig_id INTEGER NOT NULL, FOREIGN KEY(rig_id) REFERENCES rigs(rig_id) ON DELETE CASCADE);
+CREATE TABLE frame_data (frame_id INTEGER NOT NULL, data_id INTEGER NOT NULL, sensor_id INTEGER NOT NULL, sensor_type INTEGER NOT NULL, FOREIGN KEY(frame_id) REFERENCES frames(frame_id) ON DELETE CASCADE);
+CREATE UNIQUE INDEX frame_sensor_assignment ON frame_data(data_id, sensor_type);
+CREATE TABLE images (image_id INTEGER PRIMARY KEY AUTOINCREMENT NOT NULL, name TEXT NOT NULL UNIQUE, camera_id INTEGER NOT NULL, CONSTRAINT image_id_check CHECK(image_id >= 0 and image_id < 2147483647), FOREIGN KEY(camera_id) REFERENCES cameras(camera_id));
+CREATE UNIQUE INDEX index_name ON images(name);
+CREATE TABLE pose_priors (pose_prior_id INTEGER PRIMARY KEY NOT NULL, corr_data_id INTEGER NOT NULL, corr_sensor_id INTEGER NOT NULL, corr_sensor_type INTEGER NOT NULL, position BLOB, position_covariance BLOB, gravity BLOB, coordinate_system INTEGER NOT NULL);
+CREATE UNIQUE INDEX pose_prior_data_assignment ON pose_priors(corr_data_id, corr_sensor_id, corr_sensor_type);
+CREATE TABLE keypoints (image_id INTEGER PRIMARY KEY NOT NULL, rows INTEGER NOT NULL, cols INTEGER NOT NULL, data BLOB, FOREIGN KEY(image_id) REFERENCES images(image_id) ON DELETE CASCADE);
+CREATE TABLE descriptors (image_id INTEGER PRIMARY KEY NOT NULL, type INTEGER NOT NULL, rows INTEGER NOT NULL, cols INTEGER NOT NULL, data BLOB, FOREIGN KEY(image_id) REFERENCES images(image_id) ON DELETE CASCADE);
+CREATE TABLE matches (pair_id INTEGER PRIMARY KEY NOT NULL, rows INTEGER NOT NULL, cols INTEGER NOT NULL, data BLOB);
+CREATE TABLE two_view_geometries (pair_id INTEGER PRIMARY KEY NOT NULL, rows INTEGER NOT NULL, cols INTEGER NOT NULL, data BLOB, config INTEGER NOT NULL, F BLOB, E BLOB, H BLOB, qvec BLOB, tvec BLOB, camera1 BLOB, camera2 BLOB);
+";
+
+/// COLMAP camera model id of SIMPLE_RADIAL (f, cx, cy, k).
+const SIMPLE_RADIAL: i64 = 2;
+/// COLMAP sensor type CAMERA.
+const SENSOR_CAMERA: i64 = 0;
+
+fn read_err(path: &Path, reason: impl std::fmt::Display) -> FeatureError {
+    FeatureError::DatabaseRead {
+        path: path.display().to_string(),
+        reason: reason.to_string(),
+    }
+}
+
+fn db_err(path: &Path, reason: impl std::fmt::Display) -> FeatureError {
+    FeatureError::DatabaseWrite {
+        path: path.display().to_string(),
+        reason: reason.to_string(),
+    }
+}
+
+fn f64_blob(v: &[f64]) -> Vec<u8> {
+    v.iter().flat_map(|x| x.to_le_bytes()).collect()
+}
+
+fn check_schema(conn: &Connection, path: &Path) -> Result<()> {
+    let want: &[(&str, &[&str])] = &[
+        ("images", &["image_id", "name", "camera_id"]),
+        ("matches", &["pair_id", "rows", "cols", "data"]),
+        (
+            "two_view_geometries",
+            &[
+                "pair_id", "rows", "cols", "data", "config", "F", "E", "H", "qvec", "tvec",
+            ],
+        ),
+    ];
+    for (table, cols) in want {
+        let mut st = conn
+            .prepare(&format!("PRAGMA table_info({table})"))
+            .map_err(|e| db_err(path, e))?;
+        let have: Vec<String> = st
+            .query_map([], |r| r.get::<_, String>(1))
+            .map_err(|e| db_err(path, e))?
+            .filter_map(|r| r.ok())
+            .collect();
+        for c in *cols {
+            if !have.iter().any(|h| h == c) {
+                return Err(read_err(
+                    path,
+                    format!("not a COLMAP database of the expected schema: table {table} lacks column {c}"),
+                ));
+            }
+        }
+    }
+    Ok(())
+}
+
+fn write_geometry(
+    tx: &rusqlite::Transaction,
+    id_a: i64,
+    id_b: i64,
+    v: &TwoView,
+) -> rusqlite::Result<()> {
+    let (pid, swapped) = pair_id(id_a, id_b);
+    let mut data = Vec::with_capacity(v.matches.len() * 8);
+    for m in v.matches {
+        let (x, y) = if swapped { (m[1], m[0]) } else { (m[0], m[1]) };
+        data.extend_from_slice(&x.to_le_bytes());
+        data.extend_from_slice(&y.to_le_bytes());
+    }
+    let rows = v.matches.len() as i64;
+    // F maps a → b; swapping the images transposes it.
+    let f = v.f.map(|f| {
+        if swapped {
+            [f[0], f[3], f[6], f[1], f[4], f[7], f[2], f[5], f[8]]
+        } else {
+            f
+        }
+    });
+    let e = v.e.map(|e| {
+        if swapped {
+            [e[0], e[3], e[6], e[1], e[4], e[7], e[2], e[5], e[8]]
+        } else {
+            e
+        }
+    });
+    // Written as UNCALIBRATED with F, as COLMAP's own matcher does; no relative pose (qvec/tvec
+    // NULL): the mapper estimates it. A stored identity pose would be taken as zero baseline.
+    tx.execute(
+        "INSERT OR REPLACE INTO matches (pair_id, rows, cols, data) VALUES (?1, ?2, 2, ?3)",
+        params![pid, rows, data],
+    )?;
+    tx.execute(
+        "INSERT OR REPLACE INTO two_view_geometries (pair_id, rows, cols, data, config, F, E, H, qvec, tvec) \
+         VALUES (?1, ?2, 2, ?3, ?4, ?5, ?6, NULL, NULL, NULL)",
+        params![
+            pid,
+            rows,
+            data,
+            i64::from(if rows > 0 { config_type::UNCALIBRATED } else { config_type::DEGENERATE }),
+            f.map(|f| f64_blob(&f)),
+            e.map(|e| f64_blob(&e)),
+        ],
+    )?;
+    Ok(())
+}
+
+/// One verified image pair to write: positions `a`, `b` in the image list, inlier matches
+/// (keypoint index in a, in b), and the fundamental / essential matrix (row-major, a → b).
+#[derive(Debug, Clone, Copy)]
+pub struct TwoView<'a> {
+    /// First image (position in the names or images given).
+    pub a: usize,
+    /// Second image.
+    pub b: usize,
+    /// Inlier matches.
+    pub matches: &'a [[u32; 2]],
+    /// Fundamental matrix.
+    pub f: Option<[f64; 9]>,
+    /// Essential matrix (calibrated pairs).
+    pub e: Option<[f64; 9]>,
+}
+
+/// Keypoints and descriptors of `names` from the COLMAP database at `db`, in the order given,
+/// with each image's size from the cameras table.
+pub fn read_features(db: &Path, names: &[String]) -> Result<Vec<Features>> {
+    let err = |r: String| read_err(db, r);
+    let conn =
+        rusqlite::Connection::open_with_flags(db, rusqlite::OpenFlags::SQLITE_OPEN_READ_ONLY)
+            .map_err(|e| err(e.to_string()))?;
+    let mut ids = HashMap::new();
+    {
+        // Image sizes from the cameras table: the relative pose of an F-only pair uses
+        // COLMAP's prior focal length, which needs them.
+        let mut st = conn
+            .prepare(
+                "SELECT images.image_id, images.name, cameras.width, cameras.height \
+                     FROM images LEFT JOIN cameras ON images.camera_id = cameras.camera_id",
+            )
+            .map_err(|e| err(format!("not a COLMAP database ({e})")))?;
+        let rows = st
+            .query_map([], |r| {
+                Ok((
+                    r.get::<_, i64>(0)?,
+                    r.get::<_, String>(1)?,
+                    r.get::<_, Option<i64>>(2)?.unwrap_or(0),
+                    r.get::<_, Option<i64>>(3)?.unwrap_or(0),
+                ))
+            })
+            .map_err(|e| err(e.to_string()))?;
+        for row in rows {
+            let (id, name, w, h) = row.map_err(|e| err(e.to_string()))?;
+            let size = |v: i64| u32::try_from(v).unwrap_or(0);
+            ids.insert(name, (id, size(w), size(h)));
+        }
+    }
+    let mut features = Vec::with_capacity(names.len());
+    for name in names {
+        let (id, width, height) = *ids
+            .get(name)
+            .ok_or_else(|| err(format!("image {name} is not in the database")))?;
+        let (rows, cols, kp) = read_blob(&conn, "keypoints", id)
+            .map_err(|e| err(format!("keypoints of {name}: {e}")))?;
+        let (drows, dcols, desc) = read_blob(&conn, "descriptors", id)
+            .map_err(|e| err(format!("descriptors of {name}: {e}")))?;
+        let mut f = decode_features(rows, cols, &kp, drows, dcols, &desc)
+            .map_err(|r| err(format!("{name}: {r}")))?;
+        (f.width, f.height) = (width, height);
+        features.push(f);
+    }
+    Ok(features)
+}
+
+/// Adds verified two-view geometries to an existing COLMAP database whose keypoints they index
+/// (`names[i]` is image `i` of the geometries). One transaction; a locked database or another schema
+/// is an error and leaves the file untouched.
+pub fn add_two_views(path: &Path, names: &[String], views: &[TwoView]) -> Result<DbSummary> {
+    if !path.is_file() {
+        return Err(read_err(path, "database does not exist"));
+    }
+    let mut conn = Connection::open_with_flags(path, rusqlite::OpenFlags::SQLITE_OPEN_READ_WRITE)
+        .map_err(|e| db_err(path, e))?;
+    conn.busy_timeout(std::time::Duration::from_millis(500))
+        .map_err(|e| db_err(path, e))?;
+    check_schema(&conn, path)?;
+    let mut ids = Vec::with_capacity(names.len());
+    for n in names {
+        let id: i64 = conn
+            .query_row("SELECT image_id FROM images WHERE name = ?1", [n], |r| {
+                r.get(0)
+            })
+            .map_err(|_| read_err(path, format!("image {n} is not in the database")))?;
+        ids.push(id);
+    }
+    let tx = conn
+        .transaction_with_behavior(rusqlite::TransactionBehavior::Immediate)
+        .map_err(|e| {
+            db_err(
+                path,
+                format!("cannot lock for writing (in use by another process?): {e}"),
+            )
+        })?;
+    for v in views {
+        write_geometry(&tx, ids[v.a], ids[v.b], v).map_err(|e| db_err(path, e))?;
+    }
+    tx.commit().map_err(|e| db_err(path, e))?;
+    Ok(DbSummary {
+        images: 0,
+        geometries: views.len(),
+    })
+}
+
+/// Creates a complete COLMAP database at `path` from vop's features (`features(i)` for image
+/// `i`) and verified two-view geometries. Built in a temporary file, then renamed over `path`.
+pub fn create(
+    path: &Path,
+    images: &[DbImage],
+    features: &dyn Fn(usize) -> Option<Arc<Features>>,
+    views: &[TwoView],
+) -> Result<DbSummary> {
+    let dir = path
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    let tmp =
+        vop_io::atomic::temp_file_for(path, dir, ".vop-db-", ".db").map_err(|e| db_err(path, e))?;
+    let geometries;
+    {
+        let mut conn = Connection::open(tmp.path()).map_err(|e| db_err(path, e))?;
+        conn.execute_batch(SCHEMA).map_err(|e| db_err(path, e))?;
+        let tx = conn.transaction().map_err(|e| db_err(path, e))?;
+        for (i, img) in images.iter().enumerate() {
+            vop_io::names::check_name(&img.name)?;
+            let id = (i + 1) as i64;
+            let f = img
+                .focal_px
+                .unwrap_or(1.2 * f64::from(img.width.max(img.height)));
+            let params_blob = f64_blob(&[
+                f,
+                f64::from(img.width) / 2.0,
+                f64::from(img.height) / 2.0,
+                0.0,
+            ]);
+            let insert = || -> rusqlite::Result<()> {
+                tx.execute(
+                    "INSERT INTO cameras (camera_id, model, width, height, params, prior_focal_length) VALUES (?1, ?2, ?3, ?4, ?5, ?6)",
+                    params![id, SIMPLE_RADIAL, img.width, img.height, params_blob, i64::from(img.focal_px.is_some())],
+                )?;
+                tx.execute(
+                    "INSERT INTO rigs (rig_id, ref_sensor_id, ref_sensor_type) VALUES (?1, ?1, ?2)",
+                    params![id, SENSOR_CAMERA],
+                )?;
+                tx.execute(
+                    "INSERT INTO images (image_id, name, camera_id) VALUES (?1, ?2, ?1)",
+                    params![id, img.name],
+                )?;
+                tx.execute(
+                    "INSERT INTO frames (frame_id, rig_id) VALUES (?1, ?1)",
+                    params![id],
+                )?;
+                tx.execute(
+                    "INSERT INTO frame_data (frame_id, data_id, sensor_id, sensor_type) VALUES (?1, ?1, ?1, ?2)",
+                    params![id, SENSOR_CAMERA],
+                )?;
+                let feats = features(i).unwrap_or_default();
+                let kp: Vec<u8> = feats
+                    .keypoints
+                    .iter()
+                    .flat_map(|k| [k.x, k.y])
+                    .flat_map(f32::to_le_bytes)
+                    .collect();
+                let desc: Vec<u8> = feats
+                    .descriptors
+                    .iter()
+                    .map(|&d| (d * 512.0).round().clamp(0.0, 255.0) as u8)
+                    .collect();
+                let n = feats.keypoints.len() as i64;
+                tx.execute(
+                    "INSERT INTO keypoints (image_id, rows, cols, data) VALUES (?1, ?2, 2, ?3)",
+                    params![id, n, kp],
+                )?;
+                tx.execute(
+                    "INSERT INTO descriptors (image_id, type, rows, cols, data) VALUES (?1, 0, ?2, ?3, ?4)",
+                    params![id, n, DESC_DIM as i64, desc],
+                )?;
+                Ok(())
+            };
+            insert().map_err(|e| db_err(path, format!("{}: {e}", img.name)))?;
+        }
+        for v in views {
+            write_geometry(&tx, (v.a + 1) as i64, (v.b + 1) as i64, v)
+                .map_err(|e| db_err(path, e))?;
+        }
+        geometries = views.len();
+        tx.commit().map_err(|e| db_err(path, e))?;
+    }
+    let file = std::fs::File::open(tmp.path()).map_err(|e| db_err(path, e))?;
+    file.sync_all().map_err(|e| db_err(path, e))?;
+    tmp.persist(path).map_err(|e| db_err(path, e.error))?;
+    Ok(DbSummary {
+        images: images.len(),
+        geometries,
+    })
+}
+
+/// `(rows, cols, data)` of image `id` in a COLMAP blob table (`keypoints`, `descriptors`).
+fn read_blob(
+    conn: &rusqlite::Connection,
+    table: &str,
+    id: i64,
+) -> rusqlite::Result<(i64, i64, Vec<u8>)> {
+    conn.query_row(
+        &format!("SELECT rows, cols, data FROM {table} WHERE image_id = ?1"),
+        [id],
+        |r| {
+            Ok((
+                r.get(0)?,
+                r.get(1)?,
+                r.get::<_, Option<Vec<u8>>>(2)?.unwrap_or_default(),
+            ))
+        },
+    )
+}
+
+/// Decodes COLMAP keypoint (float32, 2/4/6 columns) and descriptor (uint8, 128 columns) blobs.
+pub fn decode_features(
+    rows: i64,
+    cols: i64,
+    kp: &[u8],
+    drows: i64,
+    dcols: i64,
+    desc: &[u8],
+) -> std::result::Result<Features, String> {
+    if rows < 0 || !(cols == 2 || cols == 4 || cols == 6) {
+        return Err(format!("keypoints blob has shape {rows}×{cols}"));
+    }
+    let (rows, cols) = (rows as usize, cols as usize);
+    if kp.len()
+        != rows
+            .checked_mul(cols * 4)
+            .ok_or("keypoint size overflows")?
+    {
+        return Err(format!(
+            "keypoints blob has {} bytes, expected {}",
+            kp.len(),
+            rows * cols * 4
+        ));
+    }
+    if usize::try_from(drows) != Ok(rows)
+        || usize::try_from(dcols) != Ok(DESC_DIM)
+        || rows.checked_mul(DESC_DIM) != Some(desc.len())
+    {
+        return Err(format!(
+            "descriptors blob has shape {drows}×{dcols}, {} bytes",
+            desc.len()
+        ));
+    }
+    let mut f = Features::default();
+    for r in 0..rows {
+        let at = |c: usize| {
+            let o = (r * cols + c) * 4;
+            f32::from_le_bytes([kp[o], kp[o + 1], kp[o + 2], kp[o + 3]])
+        };
+        f.keypoints.push(Keypoint {
+            x: at(0),
+            y: at(1),
+            scale: 1.0,
+            orientation: 0.0,
+            response: 0.0,
+        });
+        let d = &desc[r * DESC_DIM..(r + 1) * DESC_DIM];
+        let n = d
+            .iter()
+            .map(|&v| f32::from(v).powi(2))
+            .sum::<f32>()
+            .sqrt()
+            .max(1e-6);
+        f.descriptors.extend(d.iter().map(|&v| f32::from(v) / n));
+    }
+    Ok(f)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn pair_ids_follow_colmap() {
+        assert_eq!(pair_id(1, 2), (2_147_483_649, false));
+        assert_eq!(pair_id(2, 1), (2_147_483_649, true));
+        assert_eq!(image_ids(pair_id(7, 3).0), (3, 7));
+    }
+
+    #[test]
+    fn foreign_schema_is_refused_and_untouched() {
+        let d = tempfile::tempdir().unwrap();
+        let p = d.path().join("other.db");
+        let c = Connection::open(&p).unwrap();
+        c.execute_batch("CREATE TABLE images (id INTEGER, title TEXT);")
+            .unwrap();
+        drop(c);
+        let before = std::fs::read(&p).unwrap();
+        let e = add_two_views(&p, &[], &[]).unwrap_err().to_string();
+        assert!(e.contains("other.db") && e.contains("schema"), "{e}");
+        assert_eq!(std::fs::read(&p).unwrap(), before);
+    }
+
+    #[test]
+    fn locked_database_is_an_error_not_a_hang() {
+        let d = tempfile::tempdir().unwrap();
+        let p = d.path().join("db.db");
+        let c = Connection::open(&p).unwrap();
+        c.execute_batch(SCHEMA).unwrap();
+        c.execute("INSERT INTO cameras VALUES (1, 2, 10, 10, NULL, 0)", [])
+            .unwrap();
+        c.execute("INSERT INTO images VALUES (1, 'a.jpg', 1)", [])
+            .unwrap();
+        c.execute_batch("BEGIN EXCLUSIVE; INSERT INTO matches VALUES (5, 0, 2, NULL);")
+            .unwrap();
+        let e = add_two_views(&p, &["a.jpg".into()], &[])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("db.db"), "{e}");
+        c.execute_batch("ROLLBACK").unwrap();
+    }
+
+    #[test]
+    fn colmap_blob_shapes_that_overflow_are_errors() {
+        // 2-column keypoints whose descriptor size (rows × 128) overflows usize.
+        let rows = (usize::MAX / 128 + 1) as i64;
+        assert!(decode_features(0, 2, &[], rows, 128, &[]).is_err());
+        assert!(decode_features(1, 2, &[0; 8], -1, 128, &[]).is_err());
+        assert!(decode_features(1, 2, &[0; 8], 1, 128, &[0; 127]).is_err());
+        assert!(decode_features(-3, 2, &[], 0, 128, &[]).is_err());
+        let f = decode_features(1, 4, &[0; 16], 1, 128, &[1; 128]).unwrap();
+        assert_eq!((f.keypoints.len(), f.descriptors.len()), (1, 128));
+    }
+}

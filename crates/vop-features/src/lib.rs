@@ -1,0 +1,21 @@
+//! # vop-features — local features, wherever they come from
+//!
+//! Keypoints and descriptors are used twice in vop: the default embedder (`bow`, in vop-score)
+//! turns them into visual words, and the verifier (vop-graph) matches them. Both use this crate:
+//! - [`detect`]: a DoG scale-space detector with SIFT-style 128-d descriptors, in pure Rust.
+//! - [`matching`]: mutual nearest neighbours with Lowe's ratio test.
+//! - [`cache`]: features on disk, keyed by image bytes and settings.
+//! - [`memo`]: features in memory between two stages of one run, keyed by name and settings.
+//! - [`colmap_db`]: COLMAP's `database.db`: its schema, keypoint/descriptor/match blobs, read and
+//!   written side by side.
+
+pub mod cache;
+pub mod colmap_db;
+pub mod detect;
+pub mod error;
+pub mod matching;
+pub mod memo;
+
+pub use detect::{extract, FeatureConfig, Features, Keypoint, DESC_DIM};
+pub use error::FeatureError;
+pub use memo::FeatureMemo;

@@ -1,0 +1,294 @@
+//! Images → index, with everything a long run needs: the embedder chosen by kind, the
+//! bag-of-words vocabulary learned from a seeded sample (or kept from the index being extended),
+//! appending to an existing index, and checkpoints that let a killed run resume where it stopped.
+//!
+//! The index is always sorted by image name, so appending to an index (or resuming one) gives the
+//! same file as indexing everything at once.
+
+use crate::bow::{BowEmbedder, Vocabulary, DEFAULT_WORDS};
+use crate::embed::Embedder;
+use crate::error::{Result, ScoreError};
+use crate::index::{embed_images, Index};
+use crate::retrieve::{compute_map_weights, estimate_epsilon};
+use crate::vote::VoteMode;
+use crate::Embedding;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use vop_features::FeatureMemo;
+use vop_io::image_io::DEFAULT_MAX_ALLOC_BYTES;
+use vop_io::image_io::{discover_images, load_image, DiscoverOptions, ImageEntry};
+use vop_io::{Progress, Skipped};
+
+/// Images sampled to learn the bag-of-words vocabulary.
+pub const VOCAB_SAMPLE_IMAGES: usize = 100;
+
+/// Which embedder makes the index.
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
+pub enum EmbedderChoice {
+    /// Visual words of the local features that verification uses, vocabulary learned from the
+    /// collection (no download). The default.
+    #[default]
+    Bow,
+    /// Gradient histograms at 224 px: about 50× faster to index, less accurate.
+    Grad,
+    /// Colour histograms (a baseline).
+    Histogram,
+    /// DINOv2 + the VOP head, or any model with the same contract, through ONNX Runtime.
+    Onnx {
+        /// The `.onnx` model.
+        model: PathBuf,
+        /// `libonnxruntime.so`; `None` = `$ORT_DYLIB_PATH`.
+        ort_lib: Option<PathBuf>,
+        /// Images per inference batch.
+        batch_size: usize,
+    },
+}
+
+/// How to index a folder.
+#[derive(Debug, Clone, Default)]
+pub struct IndexOptions {
+    /// The embedder.
+    pub embedder: EmbedderChoice,
+    /// Refuse image names that differ only in case.
+    pub reject_case_duplicates: bool,
+    /// Seed of the vocabulary sample and of the map weights.
+    pub seed: u64,
+    /// Write a checkpoint after every this many embedded images; `None` = every 5 % of the images,
+    /// at least 32.
+    pub checkpoint_every: Option<usize>,
+    /// Also precompute map-side TF-IDF weights against this many sampled images.
+    pub map_weights: Option<usize>,
+}
+
+/// What indexing produced.
+#[derive(Debug)]
+pub struct Indexed {
+    /// The index, sorted by image name.
+    pub index: Index,
+    /// Files passed over, with the reason.
+    pub skipped: Vec<Skipped>,
+    /// Images that were in the index already (appended to or resumed from).
+    pub kept: usize,
+}
+
+/// The non-bag-of-words embedders, made from their choice.
+fn plain_embedder(choice: &EmbedderChoice) -> Result<Box<dyn Embedder>> {
+    match choice {
+        EmbedderChoice::Bow => Err(ScoreError::Internal(
+            "the bag-of-words embedder is made from a vocabulary".into(),
+        )),
+        EmbedderChoice::Grad => Ok(Box::new(crate::builtin::BuiltinEmbedder)),
+        EmbedderChoice::Histogram => Ok(Box::new(crate::histogram::HistogramEmbedder)),
+        #[cfg(feature = "onnx")]
+        EmbedderChoice::Onnx {
+            model,
+            ort_lib,
+            batch_size,
+        } => Ok(Box::new(crate::onnx::OnnxEmbedder::load(
+            model,
+            ort_lib.as_deref(),
+            *batch_size,
+        )?)),
+        #[cfg(not(feature = "onnx"))]
+        EmbedderChoice::Onnx { .. } => Err(ScoreError::Invalid(
+            "this vop was built without the `onnx` feature".into(),
+        )),
+    }
+}
+
+/// The bag-of-words embedder: the vocabulary of `existing` (append, resume), else one learned from
+/// a seeded sample of `todo`. The sample's features go into `memo` so the embedding pass does not
+/// extract them again.
+fn bow_embedder(
+    todo: &[ImageEntry],
+    existing: Option<&Index>,
+    seed: u64,
+    memo: Arc<FeatureMemo>,
+    progress: &dyn Progress,
+) -> Result<BowEmbedder> {
+    use rand::seq::SliceRandom;
+    use rand::SeedableRng;
+    use rayon::prelude::*;
+    if let Some(v) = existing.and_then(|i| i.header().vocabulary.clone()) {
+        return Ok(BowEmbedder::new(v)?.with_memo(memo));
+    }
+    let mut sample: Vec<_> = todo.iter().collect();
+    sample.shuffle(&mut rand_chacha::ChaCha8Rng::seed_from_u64(seed));
+    sample.truncate(VOCAB_SAMPLE_IMAGES);
+    sample.sort_by(|x, y| x.name.cmp(&y.name));
+    progress.begin("vocabulary", sample.len());
+    let cfg = BowEmbedder::feature_config();
+    let feats: Vec<_> = sample
+        .par_iter()
+        .filter_map(|e| {
+            let r = load_image(&e.path, DEFAULT_MAX_ALLOC_BYTES).ok();
+            progress.advance(1);
+            r.map(|img| {
+                let f = Arc::new(vop_features::extract(&img.rgb, &cfg));
+                memo.put(&e.name, &cfg, f.clone());
+                f
+            })
+        })
+        .collect();
+    progress.end();
+    let vocab = Vocabulary::learn(&feats, DEFAULT_WORDS, seed);
+    Ok(BowEmbedder::new(vocab)?.with_memo(memo))
+}
+
+/// Discovers and embeds the images of `dir`; images already in `existing` are kept as they are.
+/// With `checkpoint`, an index of everything done so far is written there (atomically) after
+/// every chunk. `memo` receives the bag-of-words features when it keeps them (for the verifier of
+/// the same run). Needs at least two readable images.
+pub fn index_folder(
+    dir: &Path,
+    opts: &IndexOptions,
+    existing: Option<&Index>,
+    checkpoint: Option<&Path>,
+    memo: Arc<FeatureMemo>,
+    progress: &dyn Progress,
+) -> Result<Indexed> {
+    let found = discover_images(
+        dir,
+        DiscoverOptions {
+            reject_case_duplicates: opts.reject_case_duplicates,
+        },
+    )?;
+    let mut vocabulary = None;
+    let embedder: Box<dyn Embedder> = if opts.embedder == EmbedderChoice::Bow {
+        let e = bow_embedder(&found.images, existing, opts.seed, memo, progress)?;
+        vocabulary = Some(e.vocabulary().clone());
+        Box::new(e)
+    } else {
+        plain_embedder(&opts.embedder)?
+    };
+    let mut skipped: Vec<Skipped> = found
+        .skipped
+        .iter()
+        .map(|(p, r)| Skipped {
+            name: p.display().to_string(),
+            reason: r.clone(),
+        })
+        .collect();
+    let (mut images, mut embeddings) = (Vec::new(), Vec::new());
+    let mut todo = found.images;
+    if let Some(old) = existing {
+        old.check_same_embedder(&embedder.id())?;
+        todo.retain(|e| old.position(&e.name).is_none());
+        for i in 0..old.len() {
+            images.push(old.images()[i].clone());
+            embeddings.push(Embedding {
+                patches: old.patches_f32(i),
+                global: old.global(i).to_vec(),
+            });
+        }
+    }
+    let kept = images.len();
+    progress.begin("embed", todo.len());
+    let every = opts
+        .checkpoint_every
+        .unwrap_or((todo.len() / 20).max(32))
+        .max(1);
+    let (mut new_images, mut new_embeddings, mut bad) = (Vec::new(), Vec::new(), Vec::new());
+    for chunk in todo.chunks(every) {
+        let (i, e, b) = embed_images(embedder.as_ref(), chunk, &|n| progress.advance(n))?;
+        new_images.extend(i);
+        new_embeddings.extend(e);
+        bad.extend(b);
+        if let Some(cp) = checkpoint {
+            if new_images.len() < todo.len() {
+                let imgs: Vec<_> = images.iter().chain(&new_images).cloned().collect();
+                let embs: Vec<_> = embeddings.iter().chain(&new_embeddings).cloned().collect();
+                Index::from_embeddings(embedder.id(), imgs, &embs)?
+                    .with_vocabulary(vocabulary.clone())
+                    .write(cp)?;
+            }
+        }
+    }
+    progress.end();
+    for s in bad {
+        skipped.push(Skipped {
+            name: dir.join(&s.name).display().to_string(),
+            reason: s.reason,
+        });
+    }
+    for s in &skipped {
+        progress.skipped(s);
+    }
+    images.extend(new_images);
+    embeddings.extend(new_embeddings);
+    let mut order: Vec<usize> = (0..images.len()).collect();
+    order.sort_by(|&x, &y| images[x].name.cmp(&images[y].name));
+    let images: Vec<_> = order.iter().map(|&i| images[i].clone()).collect();
+    let embeddings: Vec<_> = order.iter().map(|&i| embeddings[i].clone()).collect();
+    if images.len() < 2 {
+        return Err(ScoreError::TooFewImages {
+            path: dir.display().to_string(),
+            found: images.len(),
+            skipped: skipped.len(),
+        });
+    }
+    let index =
+        Index::from_embeddings(embedder.id(), images, &embeddings)?.with_vocabulary(vocabulary);
+    Ok(Indexed {
+        index,
+        skipped,
+        kept,
+    })
+}
+
+/// The checkpoint file of an index being written to `out`: `OUT.partial`.
+pub fn checkpoint_path(out: &Path) -> PathBuf {
+    let mut p = out.as_os_str().to_owned();
+    p.push(".partial");
+    PathBuf::from(p)
+}
+
+/// Indexes `dir` into the file `out`: resumes from `OUT.partial` when an interrupted run left one,
+/// else extends the index at `out` with `append`, else starts afresh; checkpoints as it goes,
+/// adds map weights when asked, writes `out` atomically and removes the checkpoint.
+pub fn index_to_file(
+    dir: &Path,
+    out: &Path,
+    append: bool,
+    opts: &IndexOptions,
+    progress: &dyn Progress,
+) -> Result<Indexed> {
+    let partial = checkpoint_path(out);
+    let existing = if partial.exists() {
+        let cp = Index::open(&partial)?;
+        progress.note(&format!(
+            "resuming from {} ({} images done)",
+            partial.display(),
+            cp.len()
+        ));
+        Some(cp)
+    } else if append && out.exists() {
+        Some(Index::open(out)?)
+    } else {
+        None
+    };
+    let mut run = index_folder(
+        dir,
+        opts,
+        existing.as_ref(),
+        Some(&partial),
+        Arc::new(FeatureMemo::new(false)),
+        progress,
+    )?;
+    if let Some(sample) = opts.map_weights {
+        let index = run.index;
+        // The ε and TF-IDF flavour that retrieval uses by default with the same seed.
+        let mode = VoteMode::default();
+        let q = index.embedder().default_epsilon_quantile();
+        let tau = estimate_epsilon(&index, mode, q, opts.seed);
+        progress.begin("map weights", index.len());
+        let w = compute_map_weights(&index, mode, tau, sample, opts.seed, &|| {
+            progress.advance(1);
+        });
+        progress.end();
+        run.index = index.with_map_weights(Some(w))?;
+    }
+    run.index.write(out)?;
+    let _ = std::fs::remove_file(&partial);
+    Ok(run)
+}

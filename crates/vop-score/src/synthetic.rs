@@ -1,0 +1,95 @@
+//! Seeded synthetic embeddings and indexes, shared by this crate's tests and the retrieval
+//! benchmarks (`crates/vop-bench`). Compiled for tests and with the `synthetic` feature.
+//!
+//! Patch embeddings are unit vectors drawn around a few hundred cluster centres: real patch
+//! embeddings are clustered, and uniform noise would flatter neither search backend.
+
+use crate::embed::{l2_normalise, EmbedderId, Embedding};
+use crate::index::{Index, IndexedImage};
+use crate::preprocess::Layout;
+use crate::PATCHES;
+use rand::{Rng, SeedableRng};
+
+/// Identity of synthetic embeddings: D = `dim`, G = `global_dim`.
+pub fn embedder_id(name: &str, dim: usize, global_dim: usize) -> EmbedderId {
+    EmbedderId {
+        name: name.into(),
+        version: 1,
+        model_hash: None,
+        dim,
+        global_dim,
+        layout: Layout::Paper,
+    }
+}
+
+/// `n` made-up images named with `prefix` and a zero-padded number, `width` × `height` pixels.
+pub fn images(n: usize, prefix: &str, width: u32, height: u32) -> Vec<IndexedImage> {
+    let digits = n.saturating_sub(1).to_string().len();
+    (0..n)
+        .map(|i| IndexedImage {
+            name: format!("{prefix}{i:0digits$}.jpg"),
+            width,
+            height,
+            focal_px: None,
+        })
+        .collect()
+}
+
+/// Random unit vectors of dimension `dim`.
+pub fn unit_vectors(rng: &mut rand_chacha::ChaCha8Rng, count: usize, dim: usize) -> Vec<Vec<f32>> {
+    (0..count)
+        .map(|_| {
+            let mut c: Vec<f32> = (0..dim).map(|_| rng.random_range(-1.0..1.0)).collect();
+            l2_normalise(&mut c);
+            c
+        })
+        .collect()
+}
+
+/// One image's patches: each a random centre plus uniform noise of half-width `spread`, normalised.
+pub fn clustered_patches(
+    rng: &mut rand_chacha::ChaCha8Rng,
+    centres: &[Vec<f32>],
+    spread: f32,
+) -> Vec<f32> {
+    let dim = centres[0].len();
+    let mut out = Vec::with_capacity(PATCHES * dim);
+    for _ in 0..PATCHES {
+        let c = &centres[rng.random_range(0..centres.len())];
+        let mut v: Vec<f32> = c
+            .iter()
+            .map(|x| x + spread * rng.random_range(-1.0f32..1.0))
+            .collect();
+        l2_normalise(&mut v);
+        out.extend(v);
+    }
+    out
+}
+
+/// An in-memory index of `n` images with clustered patches around 512 centres (D = `dim`,
+/// spread 0.7/√D) and random 64-d global descriptors.
+pub fn clustered_index(n: usize, dim: usize, seed: u64) -> Index {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let centres = unit_vectors(&mut rng, 512, dim);
+    let spread = 0.7 / (dim as f32).sqrt();
+    let embs: Vec<Embedding> = (0..n)
+        .map(|_| {
+            let patches = clustered_patches(&mut rng, &centres, spread);
+            let global = unit_vectors(&mut rng, 1, 64).remove(0);
+            Embedding { patches, global }
+        })
+        .collect();
+    index_of(
+        embedder_id("synthetic", dim, 64),
+        images(n, "s", 640, 480),
+        &embs,
+    )
+}
+
+/// An index of the given identity, images and embeddings (which must fit each other).
+pub fn index_of(id: EmbedderId, images: Vec<IndexedImage>, embs: &[Embedding]) -> Index {
+    match Index::from_embeddings(id, images, embs) {
+        Ok(i) => i,
+        Err(e) => panic!("synthetic embeddings do not fit their index: {e}"),
+    }
+}
