@@ -1,5 +1,8 @@
 //! Integration tests of the `vop` binary on the real fixture photos.
 
+// Test helpers may unwrap, as the tests themselves do (clippy.toml): a panic fails the test.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
 use std::collections::{BTreeSet, HashMap};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -33,7 +36,7 @@ fn images_in(dir: &str) -> BTreeSet<String> {
     std::fs::read_dir(dir)
         .unwrap()
         .map(|e| e.unwrap().file_name().into_string().unwrap())
-        .filter(|n| n.ends_with(".jpg"))
+        .filter(|n| Path::new(n).extension().is_some_and(|e| e == "jpg"))
         .collect()
 }
 
@@ -50,8 +53,6 @@ fn read_pairs(p: &Path) -> Vec<(String, String)> {
 }
 
 fn components(names: &BTreeSet<String>, pairs: &[(String, String)]) -> usize {
-    let idx: HashMap<&String, usize> = names.iter().enumerate().map(|(i, n)| (n, i)).collect();
-    let mut parent: Vec<usize> = (0..names.len()).collect();
     fn find(p: &mut [usize], mut i: usize) -> usize {
         while p[i] != i {
             p[i] = p[p[i]];
@@ -59,6 +60,8 @@ fn components(names: &BTreeSet<String>, pairs: &[(String, String)]) -> usize {
         }
         i
     }
+    let idx: HashMap<&String, usize> = names.iter().enumerate().map(|(i, n)| (n, i)).collect();
+    let mut parent: Vec<usize> = (0..names.len()).collect();
     for (a, b) in pairs {
         let (x, y) = (find(&mut parent, idx[a]), find(&mut parent, idx[b]));
         parent[x] = y;
@@ -308,6 +311,73 @@ fn usage_and_input_errors_exit_1() {
     );
     assert_eq!(vop(&["pairs"]).status.code(), Some(1));
     assert_eq!(vop(&["--help"]).status.code(), Some(0));
+}
+
+/// One exit-code rule for every command: a failed output write is a failure (2), whichever command
+/// writes; a bad argument or a missing input is the user's to fix (1).
+#[test]
+fn output_write_failures_exit_2_and_input_errors_exit_1_in_every_command() {
+    let d = tempfile::tempdir().unwrap();
+    let set = fixture("fountain");
+    let p = |n: &str| d.path().join(n).display().to_string();
+    let nowhere = |n: &str| format!("/nonexistent-vop-dir/{n}");
+    let fast = ["--embedder", "grad"];
+    let code = |args: &[&str]| {
+        let o = vop(args);
+        let err = String::from_utf8_lossy(&o.stderr).to_string();
+        (o.status.code(), err)
+    };
+    let (c, err) = code(&[&["index", &set, "--out", &nowhere("i.vopi")][..], &fast].concat());
+    assert_eq!(c, Some(2), "index: {err}");
+    assert!(err.contains("/nonexistent-vop-dir/i.vopi"), "{err}");
+    ok(&[&["index", &set, "--out", &p("i.vopi")][..], &fast].concat());
+    let (c, err) = code(&["retrieve", &p("i.vopi"), "--out", &nowhere("c.txt")]);
+    assert_eq!(c, Some(2), "retrieve: {err}");
+    ok(&["retrieve", &p("i.vopi"), "--out", &p("c.txt")]);
+    let graph = |out: &str, extra: &[&str]| {
+        code(
+            &[
+                &[
+                    "graph",
+                    &p("c.txt"),
+                    "--images",
+                    &set,
+                    "--out",
+                    out,
+                    "--no-upsample",
+                ][..],
+                extra,
+            ]
+            .concat(),
+        )
+    };
+    let (c, err) = graph(&nowhere("p.txt"), &[]);
+    assert_eq!(c, Some(2), "graph: {err}");
+    let (c, err) = graph(&p("p.txt"), &["--report", &nowhere("r.json")]);
+    assert_eq!(c, Some(2), "graph report: {err}");
+    let (c, err) = code(
+        &[
+            &["pairs", &set, "--out", &nowhere("p.txt"), "--no-upsample"][..],
+            &fast,
+        ]
+        .concat(),
+    );
+    assert_eq!(c, Some(2), "pairs: {err}");
+    // Input and usage errors: 1.
+    let (c, err) = code(&["retrieve", &p("missing.vopi"), "--out", &p("c2.txt")]);
+    assert_eq!(c, Some(1), "missing index: {err}");
+    let (c, err) = graph(&p("p.txt"), &["--window", "0"]);
+    assert_eq!(c, Some(1), "window 0: {err}");
+    assert!(
+        err.contains("window") && err.trim().lines().count() == 1,
+        "{err}"
+    );
+    let (c, err) = graph(&p("p.txt"), &["--verifier", "replay"]);
+    assert_eq!(c, Some(1), "replay without file: {err}");
+    let (c, err) =
+        code(&[&["index", &set, "--out", &p("o.vopi"), "--embedder", "onnx"][..]].concat());
+    assert_eq!(c, Some(1), "onnx without model: {err}");
+    assert!(err.contains("--model"), "{err}");
 }
 
 #[test]

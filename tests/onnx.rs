@@ -2,6 +2,9 @@
 //! (ORT_DYLIB_PATH) and the project's Python (VOP_PYTHON or .venv/bin/python): `scripts/test`
 //! provides both. Missing either is a test failure, never a silent skip.
 
+// Test helpers may unwrap, as the tests themselves do (clippy.toml): a panic fails the test.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use vop_io::image_io::{discover_images, load_image, DiscoverOptions, DEFAULT_MAX_ALLOC_BYTES};
@@ -15,8 +18,7 @@ fn root() -> PathBuf {
 
 fn python() -> PathBuf {
     let p = std::env::var_os("VOP_PYTHON")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| root().join(".venv/bin/python"));
+        .map_or_else(|| root().join(".venv/bin/python"), PathBuf::from);
     assert!(
         p.exists(),
         "Python with onnxruntime not found at {} (run scripts/test)",

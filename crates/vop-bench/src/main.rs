@@ -161,8 +161,8 @@ fn real_pair_ransac(md: &mut String, feats: &[vop_features::Features]) -> Result
     if pairs == 0 {
         return Ok(());
     }
-    let p = pairs as f64;
-    writeln!(md, "RANSAC on the real tentative matches of all {pairs} pairs of these photos (F, 7-point, SPRT; matches sorted by ratio): {:.0} tentative matches per pair; on the {shares} pairs with more than 15 inliers the best tenth of the matches by ratio holds {:.0} % inliers against {:.0} % over all matches.\n", tentative as f64 / p, 100.0 * top_share / shares.max(1) as f64, 100.0 * all_share / shares.max(1) as f64)?;
+    let p = f64::from(pairs);
+    writeln!(md, "RANSAC on the real tentative matches of all {pairs} pairs of these photos (F, 7-point, SPRT; matches sorted by ratio): {:.0} tentative matches per pair; on the {shares} pairs with more than 15 inliers the best tenth of the matches by ratio holds {:.0} % inliers against {:.0} % over all matches.\n", tentative as f64 / p, 100.0 * top_share / f64::from(shares.max(1)), 100.0 * all_share / f64::from(shares.max(1)))?;
     writeln!(md, "| sampling | ms per pair | iterations | inliers per pair | accept (> 15) decisions equal to uniform |\n|---|---|---|---|---|")?;
     writeln!(
         md,
@@ -285,7 +285,7 @@ fn run_scale(c: &ScaleArgs) -> Result<String> {
         for &i in qs.iter().take(kq) {
             std::hint::black_box(tree.nearest_n::<kiddo::SquaredEuclidean>(
                 &pts[i],
-                std::num::NonZero::new(101).expect("non-zero"),
+                std::num::NonZero::<usize>::MIN.saturating_add(100),
             ));
         }
         let pre_kiddo = ms(t) / kq as f64;
@@ -524,7 +524,7 @@ fn hot(c: &HotArgs) -> Result<String> {
     for _ in 0..reps {
         fast = vop_features::matching::match_descriptors(&da, &db, &mcfg);
     }
-    let fast_ms = ms(t) / reps as f64;
+    let fast_ms = ms(t) / f64::from(reps);
     writeln!(md, "\nMutual + ratio matching of 2 048 × 2 048 descriptors (one thread): reference double loop {slow_ms:.0} ms, GEMM {fast_ms:.1} ms ({:.1}× faster), {} vs {} matches.\n", slow_ms / fast_ms, slow.len(), fast.len())?;
     let t = Instant::now();
     let mut acc = 0.0;
@@ -539,7 +539,8 @@ fn hot(c: &HotArgs) -> Result<String> {
     writeln!(md, "\nScoring all 2000 matches once: {score_us:.0} µs. At 30 % inliers a 7-point sample is all-inlier with probability 0.3⁷ ≈ 2.2·10⁻⁴ (8-point: 6.6·10⁻⁵), so uniform sampling hits the 10 000 cap whatever the per-hypothesis cost; the 5-point sample (0.3⁵ ≈ 2.4·10⁻³) needs ~2 800 draws for 99.9 %.\n")?;
 
     if let Some(dir) = &c.images {
-        let found = vop_io::image_io::discover_images(dir, Default::default())?;
+        let found =
+            vop_io::image_io::discover_images(dir, vop_io::image_io::DiscoverOptions::default())?;
         let imgs: Vec<_> = found
             .images
             .iter()

@@ -41,9 +41,8 @@ pub fn kind(e: &anyhow::Error) -> Option<ErrorKind> {
 pub fn code(e: &anyhow::Error) -> u8 {
     match kind(e) {
         Some(ErrorKind::Usage | ErrorKind::Input) => 1,
-        Some(ErrorKind::Output | ErrorKind::External | ErrorKind::Internal) | None => 2,
         // ErrorKind is non_exhaustive: a kind added later is a failure until mapped here.
-        Some(_) => 2,
+        Some(_) | None => 2,
     }
 }
 

@@ -184,7 +184,7 @@ impl Report {
                     a: names[e.a].clone(),
                     b: names[e.b].clone(),
                     inliers: e.inliers,
-                    tri_angle_deg: v.and_then(|v| v.tri_angle_deg()),
+                    tri_angle_deg: v.and_then(vop_graph::Verification::tri_angle_deg),
                     forward_motion: v.and_then(|v| v.pose.as_ref().map(|p| p.forward_motion)),
                     config: v.map(|v| v.config),
                     kind,

@@ -81,12 +81,13 @@ pub fn map_layout(positions: &[Option<[f64; 3]>]) -> Option<Vec<[f32; 2]>> {
     Some(
         positions
             .iter()
-            .map(|p| match p {
-                Some(p) => [
-                    ((p[0] - lo[0]) * scale) as f32,
-                    ((hi[1] - p[1]) * scale) as f32,
-                ],
-                None => {
+            .map(|p| {
+                if let Some(p) = p {
+                    [
+                        ((p[0] - lo[0]) * scale) as f32,
+                        ((hi[1] - p[1]) * scale) as f32,
+                    ]
+                } else {
                     spare += 60.0;
                     [spare - 60.0, ((hi[1] - lo[1]) * scale) as f32 + 150.0]
                 }
@@ -209,6 +210,19 @@ pub fn save_growth(
     log_growth(&Sink::File(path.to_path_buf()), names, build, thumbnail)
 }
 
+/// A 160-px JPEG thumbnail of the photo at `p` for the viewer; `None` when it cannot be read.
+pub fn thumbnail(p: &Path) -> Option<Vec<u8>> {
+    let img = vop_io::image_io::load_image(p, vop_io::image_io::DEFAULT_MAX_ALLOC_BYTES).ok()?;
+    let t = image::DynamicImage::ImageRgb8(img.rgb).thumbnail(160, 160);
+    let mut buf = Vec::new();
+    t.write_to(
+        &mut std::io::Cursor::new(&mut buf),
+        image::ImageFormat::Jpeg,
+    )
+    .ok()?;
+    Some(buf)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -221,17 +235,4 @@ mod tests {
         assert!(l[2][1] > 1000.0, "no position: below the map");
         assert!(map_layout(&[Some([0.0; 3]), None]).is_none());
     }
-}
-
-/// A 160-px JPEG thumbnail of the photo at `p` for the viewer; `None` when it cannot be read.
-pub fn thumbnail(p: &Path) -> Option<Vec<u8>> {
-    let img = vop_io::image_io::load_image(p, vop_io::image_io::DEFAULT_MAX_ALLOC_BYTES).ok()?;
-    let t = image::DynamicImage::ImageRgb8(img.rgb).thumbnail(160, 160);
-    let mut buf = Vec::new();
-    t.write_to(
-        &mut std::io::Cursor::new(&mut buf),
-        image::ImageFormat::Jpeg,
-    )
-    .ok()?;
-    Some(buf)
 }

@@ -127,7 +127,7 @@ fn check_schema(conn: &Connection, path: &Path) -> Result<()> {
         let have: Vec<String> = st
             .query_map([], |r| r.get::<_, String>(1))
             .map_err(|e| db_err(path, e))?
-            .filter_map(|r| r.ok())
+            .filter_map(std::result::Result::ok)
             .collect();
         for c in *cols {
             if !have.iter().any(|h| h == c) {

@@ -205,13 +205,10 @@ fn upsample(p: &Plane) -> Plane {
 }
 
 /// `assumed_blur`: blur already in `base` (0.5 for a camera image, 1.0 after 2× upsampling).
-fn build_octaves(base: Plane, assumed_blur: f32) -> Vec<Octave> {
+fn build_octaves(base: &Plane, assumed_blur: f32) -> Vec<Octave> {
     let k = 2f32.powf(1.0 / SCALES as f32);
     let mut octaves = Vec::new();
-    let mut first = blur(
-        &base,
-        (SIGMA0 * SIGMA0 - assumed_blur * assumed_blur).sqrt(),
-    );
+    let mut first = blur(base, (SIGMA0 * SIGMA0 - assumed_blur * assumed_blur).sqrt());
     while first.w >= 24 && first.h >= 24 {
         let mut gauss = vec![first.clone()];
         for s in 1..SCALES + 3 {
@@ -243,7 +240,7 @@ pub fn extract(rgb: &RgbImage, cfg: &FeatureConfig) -> Features {
     } else {
         (plane, 0.5, plane_to_orig)
     };
-    let octaves = build_octaves(base, assumed_blur);
+    let octaves = build_octaves(&base, assumed_blur);
     let thr = 0.5 * cfg.contrast_threshold / SCALES as f32;
     let mut kps: Vec<(Keypoint, usize, usize, f32, f32, f32)> = Vec::new(); // kp, octave, scale idx, ox, oy, σ_oct
     for (o, oct) in octaves.iter().enumerate() {
@@ -420,7 +417,7 @@ fn orientations(g: &Plane, x: f32, y: f32, sigma: f32) -> Vec<f32> {
             hist[i] = (h0[(i + 35) % 36] + h0[i] + h0[(i + 1) % 36]) / 3.0;
         }
     }
-    let max = hist.iter().cloned().fold(0.0, f32::max);
+    let max = hist.iter().copied().fold(0.0, f32::max);
     if max <= 0.0 {
         return vec![0.0];
     }

@@ -138,7 +138,7 @@ impl Default for BuilderConfig {
             max_failures: 0,
             bridge_min_size: 0,
             bridge_min_inliers: 0,
-            bridge_exempt: Default::default(),
+            bridge_exempt: std::sync::Arc::default(),
             init_pair: None,
         }
     }
@@ -375,7 +375,7 @@ fn by_query(cands: &CandidateList) -> Vec<Vec<(usize, usize, f32)>> {
 fn sequence(cands: &CandidateList, cfg: &BuilderConfig) -> Vec<Step> {
     let n = cands.names.len();
     let by_query = by_query(cands);
-    let max_rank = by_query.iter().map(|v| v.len()).max().unwrap_or(0);
+    let max_rank = by_query.iter().map(std::vec::Vec::len).max().unwrap_or(0);
     let max_rank = cfg.max_rank.map_or(max_rank, |m| m.min(max_rank));
     let mut queries: Vec<usize> = (0..n).collect();
     queries.shuffle(&mut rand_chacha::ChaCha8Rng::seed_from_u64(cfg.seed));
@@ -551,7 +551,7 @@ pub fn build(cands: &CandidateList, verifier: &dyn Verifier, cfg: &BuilderConfig
     if cfg.extra > 0 {
         match cfg.densify {
             Densify::Growth | Densify::Angle => {
-                densify_growth(cands, verifier, cfg, &mut uf, &mut cache, &mut res)
+                densify_growth(cands, verifier, cfg, &mut uf, &mut cache, &mut res);
             }
             Densify::Rank => densify(cands, verifier, cfg, &mut uf, &mut cache, &mut res),
         }
@@ -562,7 +562,7 @@ pub fn build(cands: &CandidateList, verifier: &dyn Verifier, cfg: &BuilderConfig
     }
     let mut comps: Vec<Vec<usize>> = groups.into_values().collect();
     comps.sort_by(|x, y| y.len().cmp(&x.len()).then(x[0].cmp(&y[0])));
-    res.stats.max_component = comps.first().map_or(0, |c| c.len());
+    res.stats.max_component = comps.first().map_or(0, std::vec::Vec::len);
     if let Some(ic) = &cfg.init_pair {
         ensure_initial_pairs(cands, verifier, cfg, ic, &comps, &mut cache, &mut res);
     }
@@ -656,37 +656,34 @@ fn ensure_initial_pairs(
             angle_histogram: Vec::new(),
         };
         let mut selected = edges.clone();
-        match found {
-            Some(((k, level), is_selected)) => {
-                let v = verified(cache, k);
-                let source = if is_selected {
-                    InitSource::Selected
-                } else {
-                    searched.get(&k).copied().unwrap_or(InitSource::Verified)
-                };
-                if !is_selected {
-                    if let Some(v) = v {
-                        res.init_edges.push(GraphEdge {
-                            a: k.0,
-                            b: k.1,
-                            inliers: v.inliers,
-                        });
-                        res.stats.init_added += 1;
-                        selected.push(k);
-                    }
+        if let Some(((k, level), is_selected)) = found {
+            let v = verified(cache, k);
+            let source = if is_selected {
+                InitSource::Selected
+            } else {
+                searched.get(&k).copied().unwrap_or(InitSource::Verified)
+            };
+            if !is_selected {
+                if let Some(v) = v {
+                    res.init_edges.push(GraphEdge {
+                        a: k.0,
+                        b: k.1,
+                        inliers: v.inliers,
+                    });
+                    res.stats.init_added += 1;
+                    selected.push(k);
                 }
-                record.pair = Some(k);
-                record.inliers = v.map(|v| v.inliers);
-                record.tri_angle_deg = v.and_then(Verification::tri_angle_deg);
-                record.forward_motion = v.and_then(|v| v.pose.as_ref().map(|p| p.forward_motion));
-                record.relaxation = Some(level);
-                record.source = Some(source);
             }
-            None => {
-                res.stats.init_missing += 1;
-                let pool = edges.iter().copied().chain(searched.keys().copied());
-                record.mapper_hint = mapper_hint(crit, cache, pool, cfg.min_inliers);
-            }
+            record.pair = Some(k);
+            record.inliers = v.map(|v| v.inliers);
+            record.tri_angle_deg = v.and_then(Verification::tri_angle_deg);
+            record.forward_motion = v.and_then(|v| v.pose.as_ref().map(|p| p.forward_motion));
+            record.relaxation = Some(level);
+            record.source = Some(source);
+        } else {
+            res.stats.init_missing += 1;
+            let pool = edges.iter().copied().chain(searched.keys().copied());
+            record.mapper_hint = mapper_hint(crit, cache, pool, cfg.min_inliers);
         }
         let angles: Vec<f64> = selected
             .iter()
@@ -768,7 +765,7 @@ fn densify_growth(
     for p in &mut partners {
         p.sort_by_key(|&(rank, y)| (y, rank));
         p.dedup_by_key(|e| e.1);
-        p.sort();
+        p.sort_unstable();
     }
     if cfg.densify == Densify::Angle {
         let baseline = tree_path_angles(n, &res.tree_edges, cache);
@@ -891,7 +888,7 @@ fn densify(
     let by_query = by_query(cands);
     let mut have: HashSet<(usize, usize)> = res.tree_edges.iter().map(|e| (e.a, e.b)).collect();
     let mut added = vec![0usize; n];
-    let max_rank = by_query.iter().map(|v| v.len()).max().unwrap_or(0);
+    let max_rank = by_query.iter().map(std::vec::Vec::len).max().unwrap_or(0);
     for r in 0..max_rank {
         let wave: Vec<(usize, usize)> = (0..n)
             .filter(|&q| added[q] < cfg.extra)

@@ -101,7 +101,7 @@ impl Poly {
 
     fn scale(&self, s: f64) -> Poly {
         let mut r = *self;
-        for x in r.0.iter_mut() {
+        for x in &mut r.0 {
             *x *= s;
         }
         r

@@ -118,12 +118,12 @@ pub(crate) fn null_space_9<const R: usize, const F: usize>(
             return None;
         }
         q.swap(c, pr);
-        for row in q.iter_mut() {
+        for row in &mut q {
             row.swap(c, pc);
         }
         perm.swap(c, pc);
         let d = q[c][c];
-        for x in q[c].iter_mut() {
+        for x in &mut q[c] {
             *x /= d;
         }
         let pivot = q[c];
@@ -303,4 +303,146 @@ pub fn calibration(focal_px: f64, width: u32, height: u32) -> Matrix3<f64> {
         0.0,
         1.0,
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::synthetic::{two_view, SceneSpec};
+
+    /// The true F of a scene: K⁻ᵀ [t]ₓ R K⁻¹, unit norm.
+    fn true_f(s: &SceneSpec) -> Fundamental {
+        let t = s.translation;
+        let tx = Matrix3::new(0.0, -t[2], t[1], t[2], 0.0, -t[0], -t[1], t[0], 0.0);
+        let kinv = s.k.try_inverse().unwrap();
+        let f = kinv.transpose() * tx * s.rotation * kinv;
+        f / f.norm()
+    }
+
+    /// F up to sign.
+    fn same_f(a: &Fundamental, b: &Fundamental) -> f64 {
+        (a - b).norm().min((a + b).norm())
+    }
+
+    #[test]
+    fn normaliser_centres_and_scales_to_sqrt_two() {
+        let pts = [[10.0, 20.0], [30.0, 20.0], [10.0, 60.0], [50.0, 40.0]];
+        let t = normaliser(&pts).unwrap();
+        let n: Vec<[f64; 2]> = pts.iter().map(|p| normalised(&t, *p)).collect();
+        let c = n.iter().fold([0.0, 0.0], |a, p| [a[0] + p[0], a[1] + p[1]]);
+        assert!(c[0].abs() < 1e-12 && c[1].abs() < 1e-12, "centroid {c:?}");
+        let md = n.iter().map(|p| p[0].hypot(p[1])).sum::<f64>() / 4.0;
+        assert!((md - std::f64::consts::SQRT_2).abs() < 1e-12, "{md}");
+        assert!(normaliser(&[[3.0, 3.0]; 5]).is_none(), "coincident points");
+    }
+
+    #[test]
+    fn eight_point_recovers_f_from_exact_matches_and_refuses_too_few() {
+        let spec = SceneSpec {
+            n: 40,
+            ..Default::default()
+        };
+        let s = two_view(&spec, 3);
+        let f = eight_point(&s.a, &s.b).unwrap();
+        assert!(same_f(&f, &true_f(&spec)) < 1e-6);
+        assert!((f.norm() - 1.0).abs() < 1e-12, "unit norm");
+        assert!(f.determinant().abs() < 1e-12, "rank 2");
+        for (a, b) in s.a.iter().zip(&s.b) {
+            assert!(sampson_sq(&f, *a, *b) < 1e-12);
+        }
+        assert!(eight_point(&s.a[..7], &s.b[..7]).is_none());
+        assert!(
+            eight_point(&s.a[..9], &s.b[..8]).is_none(),
+            "length mismatch"
+        );
+    }
+
+    #[test]
+    fn one_of_the_seven_point_solutions_is_the_true_f() {
+        let spec = SceneSpec {
+            n: 7,
+            ..Default::default()
+        };
+        let s = two_view(&spec, 11);
+        let a: [[f64; 2]; 7] = std::array::from_fn(|i| s.a[i]);
+        let b: [[f64; 2]; 7] = std::array::from_fn(|i| s.b[i]);
+        let fs = seven_point(&a, &b);
+        assert!((1..=3).contains(&fs.len()), "{} solutions", fs.len());
+        let best = fs
+            .iter()
+            .map(|f| same_f(f, &true_f(&spec)))
+            .fold(f64::INFINITY, f64::min);
+        assert!(best < 1e-6, "closest solution {best}");
+        for f in &fs {
+            assert!(f.determinant().abs() < 1e-9, "every solution has rank 2");
+        }
+    }
+
+    #[test]
+    fn cubic_roots_of_known_polynomials() {
+        let mut r = real_cubic_roots(1.0, -6.0, 11.0, -6.0); // (x−1)(x−2)(x−3)
+        r.sort_by(f64::total_cmp);
+        assert_eq!(r.len(), 3);
+        for (x, want) in r.iter().zip([1.0, 2.0, 3.0]) {
+            assert!((x - want).abs() < 1e-9, "{r:?}");
+        }
+        assert_eq!(
+            real_cubic_roots(1.0, 0.0, 1.0, 0.0).len(),
+            1,
+            "x³ + x: one real root"
+        );
+        let q = real_cubic_roots(0.0, 1.0, 0.0, -4.0); // degree 2: ±2
+        assert!(
+            q.iter().any(|x| (x - 2.0).abs() < 1e-12) && q.iter().any(|x| (x + 2.0).abs() < 1e-12)
+        );
+        assert_eq!(real_cubic_roots(0.0, 0.0, 2.0, -1.0), vec![0.5]);
+        assert!(real_cubic_roots(0.0, 0.0, 0.0, 0.0).is_empty());
+        assert!(real_cubic_roots(f64::NAN, 1.0, 1.0, 1.0).is_empty());
+    }
+
+    #[test]
+    fn sampson_distance_is_the_first_order_distance_to_the_epipolar_line() {
+        // F = [e₂]ₓ of a pure horizontal translation: epipolar lines are rows y = const, so the
+        // Sampson distance of a vertical offset d is (d²)/2 (split between the two images).
+        let f = Matrix3::new(0.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 1.0, 0.0);
+        assert!(sampson_sq(&f, [5.0, 7.0], [9.0, 7.0]) < 1e-24);
+        let d = sampson_sq(&f, [5.0, 7.0], [9.0, 10.0]);
+        assert!((d - 4.5).abs() < 1e-12, "{d}");
+        assert_eq!(
+            sampson_sq(&Matrix3::zeros(), [0.0, 0.0], [1.0, 1.0]),
+            f64::INFINITY
+        );
+    }
+
+    #[test]
+    fn essential_from_f_has_two_equal_singular_values_and_calibration_centres() {
+        let spec = SceneSpec::default();
+        let f = true_f(&spec);
+        let e = essential_from_fundamental(&f, &spec.k, &spec.k);
+        let sv = e.svd(false, false).singular_values;
+        let mut s: Vec<f64> = sv.iter().copied().collect();
+        s.sort_by(|x, y| y.total_cmp(x));
+        assert!(
+            (s[0] - s[1]).abs() < 1e-12 * s[0] && s[2].abs() < 1e-12 * s[0],
+            "{s:?}"
+        );
+        // E ∝ [t]ₓ R.
+        let t = spec.translation;
+        let tx = Matrix3::new(0.0, -t[2], t[1], t[2], 0.0, -t[0], -t[1], t[0], 0.0);
+        let want = tx * spec.rotation;
+        assert!(same_f(&(e / e.norm()), &(want / want.norm())) < 1e-9);
+        let k = calibration(800.0, 640, 480);
+        assert_eq!(
+            (k[(0, 0)], k[(1, 1)], k[(0, 2)], k[(1, 2)]),
+            (800.0, 800.0, 320.0, 240.0)
+        );
+    }
+
+    #[test]
+    fn null_vector_solves_the_system_and_refuses_a_singular_one() {
+        let m = [[2.0, 1.0, -3.0], [1.0, 3.0, -5.0]]; // 2x + y = 3, x + 3y = 5 → (0.8, 1.4)
+        let v = null_vector::<2, 3>(m).unwrap();
+        assert!((v[0] - 0.8).abs() < 1e-12 && (v[1] - 1.4).abs() < 1e-12 && v[2] == 1.0);
+        assert!(null_vector::<2, 3>([[1.0, 2.0, 3.0], [2.0, 4.0, 6.0]]).is_none());
+    }
 }

@@ -307,10 +307,10 @@ fn prosac_stops(
         }
         let extra = (m - k) as f64;
         let random_max = k as f64 + beta * extra + 2.33 * (beta * (1.0 - beta) * extra).sqrt();
-        if (count as f64) <= random_max {
+        if f64::from(count) <= random_max {
             continue;
         }
-        let p = (count as f64 / m as f64).powi(k as i32) * survive;
+        let p = (f64::from(count) / m as f64).powi(k as i32) * survive;
         out.push((m, needed_iterations(p, cfg.confidence, cfg.max_iterations)));
     }
     out
@@ -354,15 +354,14 @@ pub fn ransac<E: Estimator>(est: &E, cfg: &RansacConfig, seed: u64) -> Option<Co
             }
         }
         it += 1;
-        match prosac.as_mut() {
-            Some(p) => p.sample(it, &mut sample, &mut rng),
-            None => {
-                for s in 0..k {
-                    let j = rng.random_range(s..n);
-                    pool.swap(s, j);
-                }
-                sample.copy_from_slice(&pool[..k]);
+        if let Some(p) = prosac.as_mut() {
+            p.sample(it, &mut sample, &mut rng)
+        } else {
+            for s in 0..k {
+                let j = rng.random_range(s..n);
+                pool.swap(s, j);
             }
+            sample.copy_from_slice(&pool[..k]);
         }
         models.clear();
         est.fit_minimal(&sample, &mut models);
@@ -537,7 +536,7 @@ mod tests {
         let mut out = vec![0; m];
         p.sample(1, &mut out, &mut rng);
         let mut first = out.clone();
-        first.sort();
+        first.sort_unstable();
         assert_eq!(
             first,
             (0..m).collect::<Vec<_>>(),
@@ -549,7 +548,7 @@ mod tests {
             assert!(p.size >= last_size && p.size <= n);
             last_size = p.size;
             let mut d = out.clone();
-            d.sort();
+            d.sort_unstable();
             d.dedup();
             assert_eq!(d.len(), m, "distinct points");
             assert!(out.iter().all(|&i| i < p.size), "within the hypothesis set");

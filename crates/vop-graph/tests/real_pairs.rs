@@ -1,6 +1,9 @@
 //! The built-in verifier on real fixture photos: an overlapping pair verifies, a pair of two
 //! different scenes does not.
 
+// Test helpers may unwrap, as the tests themselves do (clippy.toml): a panic fails the test.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
 use std::path::Path;
 use vop_graph::verify::{BuiltinVerifier, Verifier, VerifyConfig};
 

@@ -41,8 +41,7 @@ pub struct DiscoverOptions {
 fn has_image_extension(path: &Path) -> bool {
     path.extension()
         .and_then(|e| e.to_str())
-        .map(|e| IMAGE_EXTENSIONS.iter().any(|x| e.eq_ignore_ascii_case(x)))
-        .unwrap_or(false)
+        .is_some_and(|e| IMAGE_EXTENSIONS.iter().any(|x| e.eq_ignore_ascii_case(x)))
 }
 
 /// Recursively lists the images under `root`. Symlinked folders are followed once (loops are cut);
@@ -309,7 +308,7 @@ mod tests {
         assert!(found.skipped.iter().all(|(_, why)| why.contains("rename")));
     }
 
-    fn png_bytes(img: image::DynamicImage) -> Vec<u8> {
+    fn png_bytes(img: &image::DynamicImage) -> Vec<u8> {
         let mut buf = Vec::new();
         img.write_to(&mut std::io::Cursor::new(&mut buf), image::ImageFormat::Png)
             .unwrap();
@@ -329,7 +328,7 @@ mod tests {
         });
         let img = decode_image(
             Path::new("deep.png"),
-            &png_bytes(image::DynamicImage::ImageRgb16(g)),
+            &png_bytes(&image::DynamicImage::ImageRgb16(g)),
             DEFAULT_MAX_ALLOC_BYTES,
         )
         .unwrap();
@@ -337,7 +336,7 @@ mod tests {
         let one = image::RgbImage::from_pixel(1, 1, image::Rgb([9, 8, 7]));
         let img = decode_image(
             Path::new("dot.png"),
-            &png_bytes(image::DynamicImage::ImageRgb8(one)),
+            &png_bytes(&image::DynamicImage::ImageRgb8(one)),
             DEFAULT_MAX_ALLOC_BYTES,
         )
         .unwrap();
@@ -369,7 +368,7 @@ mod tests {
 
     #[test]
     fn bad_crc_png_and_huge_header_are_refused_with_the_file_name() {
-        let good = png_bytes(image::DynamicImage::ImageRgb8(image::RgbImage::from_fn(
+        let good = png_bytes(&image::DynamicImage::ImageRgb8(image::RgbImage::from_fn(
             64,
             64,
             |x, y| image::Rgb([x as u8, y as u8, 3]),

@@ -84,9 +84,9 @@ impl ScoreError {
             | ScoreError::EmbedderMismatch(_)
             | ScoreError::Candidates { .. }
             | ScoreError::TooFewImages { .. }
-            | ScoreError::PosePrior { .. } => ErrorKind::Input,
+            | ScoreError::PosePrior { .. }
             // The model or the runtime library the user pointed at is unusable.
-            ScoreError::Onnx(_) => ErrorKind::Input,
+            | ScoreError::Onnx(_) => ErrorKind::Input,
             ScoreError::Invalid(_) => ErrorKind::Usage,
             ScoreError::Internal(_) => ErrorKind::Internal,
         }

@@ -8,6 +8,7 @@
 //! points). Photos without a position simply have none: they fall back to overlap alone.
 
 use crate::error::{Result, ScoreError};
+use rayon::prelude::*;
 use std::collections::HashMap;
 
 /// A geodetic position from EXIF (degrees, metres above the ellipsoid or sea level as the
@@ -378,7 +379,6 @@ pub fn positions(
             source,
         };
     }
-    use rayon::prelude::*;
     let geo: Vec<Option<GeoPosition>> = names
         .par_iter()
         .map(|n| std::fs::read(root.join(n)).ok().and_then(|b| exif_gps(&b)))
@@ -551,7 +551,7 @@ mod tests {
         use crate::candidates::{Candidate, CandidateList};
         // Photos 0..5 on a line 10 m apart; photo 5 has no position. Overlap ranks 0 → 4, 3, 1.
         let pts: Vec<Option<[f64; 3]>> = (0..5)
-            .map(|i| Some([10.0 * i as f64, 0.0, 0.0]))
+            .map(|i| Some([10.0 * f64::from(i), 0.0, 0.0]))
             .chain([None])
             .collect();
         let c = |q, d, rank| Candidate {

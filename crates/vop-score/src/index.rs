@@ -132,7 +132,7 @@ impl std::fmt::Debug for Index {
         f.debug_struct("Index")
             .field("embedder", &self.header.embedder)
             .field("images", &self.header.images.len())
-            .finish()
+            .finish_non_exhaustive()
     }
 }
 

@@ -72,7 +72,7 @@ impl std::fmt::Debug for OnnxEmbedder {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("OnnxEmbedder")
             .field("id", &self.id)
-            .finish()
+            .finish_non_exhaustive()
     }
 }
 

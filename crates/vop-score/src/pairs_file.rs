@@ -58,9 +58,12 @@ pub fn write(
     Ok(pairs.len())
 }
 
+/// A pairs file read back: the names, and the pairs as positions into them.
+pub type PairsFile = (Vec<String>, Vec<(usize, usize)>);
+
 /// Reads a pairs file (either convention, or a candidates file): the names in order of first
 /// appearance and the pairs as positions into them, in file order.
-pub fn read(path: &Path) -> Result<(Vec<String>, Vec<(usize, usize)>)> {
+pub fn read(path: &Path) -> Result<PairsFile> {
     let list = CandidateList::read(path)?;
     let pairs = list.pairs.iter().map(|c| (c.query, c.db)).collect();
     Ok((list.names, pairs))
@@ -85,7 +88,7 @@ mod tests {
         let d = tempfile::tempdir().unwrap();
         let names: Vec<String> = ["a.jpg", "sub/b.jpg", "c d.jpg"]
             .iter()
-            .map(|s| s.to_string())
+            .map(std::string::ToString::to_string)
             .collect();
         let f = d.path().join("pairs.txt");
         assert_eq!(

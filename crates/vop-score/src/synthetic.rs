@@ -86,7 +86,9 @@ pub fn clustered_index(n: usize, dim: usize, seed: u64) -> Index {
     )
 }
 
-/// An index of the given identity, images and embeddings (which must fit each other).
+/// An index of the given identity, images and embeddings (which must fit each other: a
+/// generator bug, so it panics).
+#[allow(clippy::panic)] // test support: a misfit is a bug in the generator, not an input error
 pub fn index_of(id: EmbedderId, images: Vec<IndexedImage>, embs: &[Embedding]) -> Index {
     match Index::from_embeddings(id, images, embs) {
         Ok(i) => i,

@@ -230,7 +230,7 @@ mod tests {
             .map(|s| {
                 (0..PATCHES)
                     .map(|p| {
-                        let best = s[p].iter().cloned().fold(f32::MIN, f32::max);
+                        let best = s[p].iter().copied().fold(f32::MIN, f32::max);
                         let v = match mode {
                             VoteMode::PaperCount => f64::from(u8::from(best > tau)),
                             VoteMode::PaperSoft => f64::from((best - tau).max(0.0)),

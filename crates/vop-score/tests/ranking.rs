@@ -1,6 +1,9 @@
 //! Ranking on real fixture photos: a photo's own horizontally shifted crop ranks first, a photo of
 //! another scene ranks last, for both built-in embedders and every voting mode.
 
+// Test helpers may unwrap, as the tests themselves do (clippy.toml): a panic fails the test.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
 use image::imageops;
 use std::path::Path;
 use std::sync::Arc;
