@@ -29,13 +29,13 @@ fuzz_target!(|data: &[u8]| {
         .first()
         .map_or(0, |&b| usize::from(b) * rest.len() / 256);
     let (kp, desc) = rest.split_at(split);
-    if let Ok(f) = vop_graph::verify::decode_colmap_features(rows, cols, kp, drows, dcols, desc) {
+    if let Ok(f) = vop_features::colmap_db::decode_features(rows, cols, kp, drows, dcols, desc) {
         assert_eq!(f.descriptors.len(), f.keypoints.len() * 128);
     }
     // COLMAP image ids lie in 1..2^31 - 1 (kMaxNumImages).
     let a = 1 + i64_at(data, 4).rem_euclid(2_147_483_646);
     let b = 1 + i64_at(data, 5).rem_euclid(2_147_483_646);
-    let (id, _) = vop_export::colmap_db::pair_id(a, b);
-    let (x, y) = vop_export::colmap_db::image_ids(id);
+    let (id, _) = vop_features::colmap_db::pair_id(a, b);
+    let (x, y) = vop_features::colmap_db::image_ids(id);
     assert_eq!((x, y), (a.min(b), a.max(b)));
 });

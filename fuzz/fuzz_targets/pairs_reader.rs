@@ -1,4 +1,4 @@
-//! The candidates / pairs reader and the replay (`nameA nameB inliers`) reader on arbitrary text.
+//! The candidates / pairs reader and the geometry (replay) file reader on arbitrary text.
 #![no_main]
 use libfuzzer_sys::fuzz_target;
 
@@ -10,8 +10,12 @@ fuzz_target!(|data: &[u8]| {
         for c in &list.pairs {
             assert!(c.query < list.names.len() && c.db < list.names.len());
         }
-        let _ = vop_graph::verify::ReplayVerifier::parse(text, "fuzz.txt", &list.names);
+        if let Ok(records) = vop_graph::geometry_file::parse(text, "fuzz.txt", &list.names) {
+            for &(a, b) in records.keys() {
+                assert!(a <= b && b < list.names.len());
+            }
+        }
     }
     let names: Vec<String> = ["a.jpg", "b.jpg", "c.jpg"].map(String::from).to_vec();
-    let _ = vop_graph::verify::ReplayVerifier::parse(text, "fuzz.txt", &names);
+    let _ = vop_graph::geometry_file::parse(text, "fuzz.txt", &names);
 });

@@ -75,7 +75,7 @@ pub fn match_descriptors(a: &[f32], b: &[f32], cfg: &MatchConfig) -> Vec<(u32, u
 }
 
 /// The same matching by plain double loop over dot products: the obviously-correct reference for
-/// tests and the baseline that `vop bench` times the GEMM path against.
+/// tests and the baseline that `vop-bench hot` times the GEMM path against.
 pub fn match_descriptors_reference(
     a: &[f32],
     b: &[f32],
