@@ -502,7 +502,8 @@ fn hot(c: &HotArgs) -> Result<String> {
         )?;
     }
     // Descriptor matching: 2 048 × 2 048 unit descriptors (a real pair's size), GEMM vs the
-    // reference double loop, same matches.
+    // reference double loop, same matches. Half of b's descriptors are noisy copies of a's (true
+    // matches), the rest independent.
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(6);
     let mut desc = |n: usize| -> Vec<f32> {
         (0..n)
@@ -513,7 +514,15 @@ fn hot(c: &HotArgs) -> Result<String> {
             })
             .collect()
     };
-    let (da, db) = (desc(2048), desc(2048));
+    let da = desc(2048);
+    let mut db = desc(2048);
+    for (j, row) in db.chunks_exact_mut(128).take(1024).enumerate() {
+        let src = &da[(2 * j) * 128..(2 * j + 1) * 128];
+        for (x, y) in row.iter_mut().zip(src) {
+            *x = y + 0.05 * (*x - 0.5);
+        }
+        l2_normalise(row);
+    }
     let mcfg = vop_features::matching::MatchConfig::default();
     let t = Instant::now();
     let slow = vop_features::matching::match_descriptors_reference(&da, &db, &mcfg);

@@ -3,7 +3,8 @@
 //! Keypoints and descriptors are used twice in vop: the default embedder (`bow`, in vop-score)
 //! turns them into visual words, and the verifier (vop-graph) matches them. Both use this crate:
 //! - [`detect`]: a DoG scale-space detector with SIFT-style 128-d descriptors, in pure Rust.
-//! - [`matching`]: mutual nearest neighbours with Lowe's ratio test.
+//! - [`matching`]: mutual nearest neighbours with Lowe's ratio test ([`kernels`]: the dot product
+//!   it shares with patch search).
 //! - [`cache`]: features on disk, keyed by image bytes and settings.
 //! - [`memo`]: features in memory between two stages of one run, keyed by name and settings.
 //! - [`colmap_db`]: COLMAP's `database.db`: its schema, keypoint/descriptor/match blobs, read and
@@ -13,6 +14,7 @@ pub mod cache;
 pub mod colmap_db;
 pub mod detect;
 pub mod error;
+pub mod kernels;
 pub mod matching;
 pub mod memo;
 

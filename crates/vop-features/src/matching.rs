@@ -86,11 +86,10 @@ pub fn match_descriptors_reference(
         return Vec::new();
     }
     let sim = |i: usize, j: usize| {
-        a[i * DESC_DIM..(i + 1) * DESC_DIM]
-            .iter()
-            .zip(&b[j * DESC_DIM..(j + 1) * DESC_DIM])
-            .map(|(x, y)| x * y)
-            .sum::<f32>()
+        crate::kernels::dot(
+            &a[i * DESC_DIM..(i + 1) * DESC_DIM],
+            &b[j * DESC_DIM..(j + 1) * DESC_DIM],
+        )
     };
     let best_in_b = |i: usize| {
         let mut s: Vec<(f32, usize)> = (0..nb).map(|j| (sim(i, j), j)).collect();

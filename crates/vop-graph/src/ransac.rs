@@ -355,7 +355,7 @@ pub fn ransac<E: Estimator>(est: &E, cfg: &RansacConfig, seed: u64) -> Option<Co
         }
         it += 1;
         if let Some(p) = prosac.as_mut() {
-            p.sample(it, &mut sample, &mut rng)
+            p.sample(it, &mut sample, &mut rng);
         } else {
             for s in 0..k {
                 let j = rng.random_range(s..n);

@@ -360,7 +360,7 @@ mod tests {
             for (d, &g) in descs.chunks(DESC_DIM).zip(&got) {
                 let sims: Vec<f32> = words
                     .chunks(DESC_DIM)
-                    .map(|w| crate::search::dot(w, d))
+                    .map(|w| vop_features::kernels::dot(w, d))
                     .collect();
                 let best = (0..k).max_by(|&a, &b| sims[a].total_cmp(&sims[b])).unwrap();
                 assert!((sims[g] - sims[best]).abs() < 1e-5, "k {k}: {g} vs {best}");
@@ -416,18 +416,18 @@ mod tests {
         // 1600 px / 16 = 100 px per patch: (550, 250) is the centre of patch row 2, column 5.
         let one = features(train.descriptors[..DESC_DIM].to_vec(), &[(550.0, 250.0)]);
         let emb = e.embed_features(&one);
-        let norm = |p: usize| crate::search::dot(emb.patch(p, DIM), emb.patch(p, DIM));
+        let norm = |p: usize| vop_features::kernels::dot(emb.patch(p, DIM), emb.patch(p, DIM));
         assert!((norm(2 * GRID + 5) - 1.0).abs() < 1e-5);
         assert!((norm(GRID + 4) - 1.0).abs() < 1e-5, "3×3 neighbourhood");
         assert_eq!(norm(4 * GRID + 5), 0.0, "two patches away");
         // The same word in another image's patch: cosine 1; the global descriptor too.
         let moved = features(train.descriptors[..DESC_DIM].to_vec(), &[(1250.0, 850.0)]);
         let other = e.embed_features(&moved);
-        let cos = crate::search::dot(
+        let cos = vop_features::kernels::dot(
             emb.patch(2 * GRID + 5, DIM),
             other.patch(8 * GRID + 12, DIM),
         );
         assert!((cos - 1.0).abs() < 1e-5);
-        assert!((crate::search::dot(&emb.global, &other.global) - 1.0).abs() < 1e-5);
+        assert!((vop_features::kernels::dot(&emb.global, &other.global) - 1.0).abs() < 1e-5);
     }
 }

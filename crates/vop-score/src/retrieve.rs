@@ -6,12 +6,13 @@
 use crate::candidates::{Candidate, CandidateList};
 use crate::error::{Result, ScoreError};
 use crate::index::{Index, MapWeights};
-use crate::search::{dot, fold_block, BruteForce, KdTree, NeighbourStats, RadiusSearch};
+use crate::search::{fold_block, BruteForce, KdTree, NeighbourStats, RadiusSearch};
 use crate::vote::{scores, tfidf_weights, weighted_scores, VoteMode};
 use crate::PATCHES;
 use rand::{Rng, SeedableRng};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
+use vop_features::kernels::dot;
 
 /// Which radius-search backend to use.
 #[cfg_attr(feature = "clap", derive(clap::ValueEnum))]

@@ -11,6 +11,7 @@
 use crate::error::{Result, ScoreError};
 use crate::index::Index;
 use crate::PATCHES;
+use vop_features::kernels::dot;
 
 /// Neighbours of one query patch within one database image.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -42,24 +43,6 @@ pub trait RadiusSearch: Send + Sync {
     /// Neighbour stats of the query patches `query` (256 × D, f32, unit rows) in each of the
     /// database images `shortlist` (positions in the index), threshold `tau` on cosine similarity.
     fn search(&self, query: &[f32], shortlist: &[usize], tau: f32) -> QueryStats;
-}
-
-/// Dot product with eight independent accumulators (vectorises on any x86-64 / aarch64).
-#[inline]
-pub fn dot(a: &[f32], b: &[f32]) -> f32 {
-    let mut acc = [0f32; 8];
-    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
-    let (ra, rb) = (ca.remainder(), cb.remainder());
-    for (x, y) in ca.zip(cb) {
-        for k in 0..8 {
-            acc[k] += x[k] * y[k];
-        }
-    }
-    let mut s: f32 = acc.iter().sum();
-    for (x, y) in ra.iter().zip(rb) {
-        s += x * y;
-    }
-    s
 }
 
 /// All similarities of 256 query patches against 256 database patches, folded into stats.
