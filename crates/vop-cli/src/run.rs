@@ -195,6 +195,7 @@ fn spatial(cands: &CandidateList, images: &Path, a: &GraphArgs) -> Result<Option
         k: a.gps_k.unwrap_or(d.k),
         radius_factor: a.gps_radius_factor.unwrap_or(d.radius_factor),
     };
+    cfg.validate()?;
     Ok(vop_score::gps::spatial_prior(
         cands,
         images,

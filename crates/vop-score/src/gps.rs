@@ -240,6 +240,21 @@ impl Default for SpatialConfig {
     }
 }
 
+impl SpatialConfig {
+    /// Refuses settings that cannot work, naming the flag.
+    pub fn validate(&self) -> Result<()> {
+        if self.k == 0 {
+            return Err(ScoreError::Invalid("--gps-k must be at least 1".into()));
+        }
+        if !(self.radius_factor.is_finite() && self.radius_factor > 0.0) {
+            return Err(ScoreError::Invalid(
+                "--gps-radius-factor must be a positive number".into(),
+            ));
+        }
+        Ok(())
+    }
+}
+
 /// What the fusion did, for the report.
 #[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
 pub struct FusionStats {
