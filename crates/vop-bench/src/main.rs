@@ -228,6 +228,7 @@ fn write_synthetic_index(path: &std::path::Path, n: usize, dim: usize, seed: u64
         created_by: "vop-bench".into(),
         vocabulary: None,
         map_weights: None,
+        imported: None,
     };
     let mut grng = rand_chacha::ChaCha8Rng::seed_from_u64(seed + 1);
     let globals = (0..n).map(move |_| unit_vectors(&mut grng, 1, 64).remove(0));

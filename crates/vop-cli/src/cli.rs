@@ -7,7 +7,7 @@ use vop_graph::builder::{Densify, VisitOrder};
 use vop_graph::verify::VerifierKind;
 use vop_score::gps::GpsMode;
 use vop_score::pairs_file::PairFormat;
-use vop_score::retrieve::{Method, Prefilter, SearchKind, Tfidf};
+use vop_score::retrieve::{EpsilonEstimate, Method, Prefilter, SearchKind, Tfidf};
 use vop_score::vote::VoteMode;
 
 /// vop — choose which image pairs an SfM pipeline should match.
@@ -74,6 +74,12 @@ pub struct EmbedArgs {
     /// Embedder backend.
     #[arg(long, value_enum, default_value_t = EmbedderKind::Bow)]
     pub embedder: EmbedderKind,
+    /// Embeddings computed elsewhere instead of an embedder: an `.npz` with `names` [N] (relative
+    /// image paths), `patches` float32 [N, 256, D] and `global` float32 [N, G] (docs/formats.md has a
+    /// PyTorch snippet that writes it). Every name must be an image under IMAGE_DIR. Retrieval then
+    /// uses the defaults of a learned model (TF-IDF on, ε at the median).
+    #[arg(long, conflicts_with_all = ["model"])]
+    pub embeddings: Option<PathBuf>,
     /// ONNX model for `--embedder onnx` (see scripts/export_onnx.py and docs/formats.md for the contract).
     #[arg(long)]
     pub model: Option<PathBuf>,
@@ -126,7 +132,9 @@ pub struct RetrieveArgs {
     /// whole scene whose global descriptors resemble the others' (docs/evaluation.md).
     #[arg(long, default_value = "auto")]
     pub prefilter: Prefilter,
-    /// Patch voting.
+    /// Patch voting. `reference` is the authors' `Voting.rerank` (the shortlist is the database),
+    /// `reference-each` their `Voting.query_each` (every image is the database, the shortlist
+    /// only masks what is returned); both prefilter by the raw [CLS] dot product.
     #[arg(long, value_enum, default_value_t = VoteMode::PaperSoft)]
     pub mode: VoteMode,
     /// TF-IDF patch weights t_i = (n_id/n_d)·log(N/n_i) (the paper's). `auto` = on for ONNX models,
@@ -140,6 +148,17 @@ pub struct RetrieveArgs {
     /// Similarity threshold ε (cosine); default: estimated from 100 seeded random samples, rounded to 0.1.
     #[arg(long)]
     pub epsilon: Option<f32>,
+    /// The reference code's radius r instead of ε: a neighbour is kept when its cosine is > 1 − r.
+    #[arg(long, conflicts_with = "epsilon")]
+    pub radius: Option<f32>,
+    /// How ε is estimated when neither --epsilon nor --radius is given: `auto` (`pairs` for the
+    /// paper's modes, `within-image` for the reference modes), `pairs` (the paper's text: the
+    /// rounded median similarity of 100 random patch pairs from different images),
+    /// `within-image` (1 − the rounded median cosine between patches of the same image), or
+    /// `reference-channel-median` (the authors' register.py exactly: a per-channel quantity over
+    /// the patch axis, see docs/formats.md).
+    #[arg(long, value_enum, default_value_t = EpsilonEstimate::Auto)]
+    pub epsilon_estimate: EpsilonEstimate,
     /// Quantile of sampled similarities that sets ε (paper: median = 0.5); default depends on the embedder.
     #[arg(long)]
     pub epsilon_quantile: Option<f32>,

@@ -38,17 +38,25 @@ pub fn run(cli: &Cli) -> Result<()> {
 }
 
 fn index_options(a: &EmbedArgs, g: &GlobalArgs) -> Result<IndexOptions> {
-    let embedder = match a.embedder {
-        EmbedderKind::Bow => EmbedderChoice::Bow,
-        EmbedderKind::Grad => EmbedderChoice::Grad,
-        EmbedderKind::Histogram => EmbedderChoice::Histogram,
-        EmbedderKind::Onnx => EmbedderChoice::Onnx {
-            model: a
-                .model
-                .clone()
-                .ok_or_else(|| UsageError::new("--embedder onnx needs --model MODEL.onnx"))?,
-            ort_lib: a.ort_lib.clone(),
-            batch_size: a.batch_size,
+    let embedder = match (a.embedder, &a.embeddings) {
+        (EmbedderKind::Bow, Some(file)) => EmbedderChoice::Imported { file: file.clone() },
+        (_, Some(_)) => {
+            return Err(
+                UsageError::new("--embeddings replaces the embedder; drop --embedder").into(),
+            )
+        }
+        (kind, None) => match kind {
+            EmbedderKind::Bow => EmbedderChoice::Bow,
+            EmbedderKind::Grad => EmbedderChoice::Grad,
+            EmbedderKind::Histogram => EmbedderChoice::Histogram,
+            EmbedderKind::Onnx => EmbedderChoice::Onnx {
+                model: a
+                    .model
+                    .clone()
+                    .ok_or_else(|| UsageError::new("--embedder onnx needs --model MODEL.onnx"))?,
+                ort_lib: a.ort_lib.clone(),
+                batch_size: a.batch_size,
+            },
         },
     };
     Ok(IndexOptions {
@@ -87,6 +95,8 @@ fn retrieve_options(a: &RetrieveArgs, seed: u64) -> RetrieveOptions {
         mode: a.mode,
         tfidf: if a.no_tfidf { Tfidf::Off } else { a.tfidf },
         epsilon: a.epsilon,
+        radius: a.radius,
+        epsilon_estimate: a.epsilon_estimate,
         epsilon_quantile: a.epsilon_quantile,
         seed,
         search: a.search,

@@ -41,6 +41,14 @@ pub enum ScoreError {
         /// Files passed over.
         skipped: usize,
     },
+    /// An embeddings file (`--embeddings FILE.npz`) is unusable.
+    #[error("{path}: {reason}")]
+    Import {
+        /// The file.
+        path: String,
+        /// Why.
+        reason: String,
+    },
     /// A pose-prior file is malformed.
     #[error("{path}:{line}: {reason}")]
     PosePrior {
@@ -84,6 +92,7 @@ impl ScoreError {
             | ScoreError::EmbedderMismatch(_)
             | ScoreError::Candidates { .. }
             | ScoreError::TooFewImages { .. }
+            | ScoreError::Import { .. }
             | ScoreError::PosePrior { .. }
             // The model or the runtime library the user pointed at is unusable.
             | ScoreError::Onnx(_) => ErrorKind::Input,

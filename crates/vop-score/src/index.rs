@@ -68,6 +68,19 @@ pub struct IndexHeader {
     /// Precomputed map-side TF-IDF weights (`vop index --map-weights`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub map_weights: Option<MapWeights>,
+    /// Set when the embeddings were imported from a file (`vop index --embeddings`): patches and
+    /// global descriptors are stored as given, not L2-normalised.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub imported: Option<ImportedFrom>,
+}
+
+/// Where imported embeddings came from.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ImportedFrom {
+    /// The file, as given.
+    pub file: String,
+    /// BLAKE3 of its bytes.
+    pub blake3: String,
 }
 
 /// TF-IDF weights of every patch of every indexed image, computed once at index time against a
@@ -178,9 +191,16 @@ impl Index {
                 created_by: format!("vop {}", env!("CARGO_PKG_VERSION")),
                 vocabulary: None,
                 map_weights: None,
+                imported: None,
             },
             store: Store::Owned { patches, globals },
         })
+    }
+
+    /// Marks the embeddings as imported from a file (stored as given, see [`ImportedFrom`]).
+    pub fn with_imported(mut self, from: ImportedFrom) -> Self {
+        self.header.imported = Some(from);
+        self
     }
 
     /// Attaches the vocabulary of a bag-of-words embedder.
@@ -247,8 +267,20 @@ impl Index {
         &self.all_patches()[i * n..(i + 1) * n]
     }
 
-    /// Image `i`'s patches converted to f32 into `out` (length 256 × D).
+    /// Image `i`'s patches converted to f32 into `out` (length 256 × D), each row of unit length
+    /// (imported embeddings are stored as given and normalised here, as the reference does before
+    /// its radius search).
     pub fn patches_into(&self, i: usize, out: &mut [f32]) {
+        self.raw_patches_into(i, out);
+        if self.header.imported.is_some() {
+            for row in out.chunks_exact_mut(self.dim()) {
+                crate::embed::l2_normalise(row);
+            }
+        }
+    }
+
+    /// Image `i`'s patches as stored (un-normalised for imported embeddings).
+    pub fn raw_patches_into(&self, i: usize, out: &mut [f32]) {
         self.patches_f16(i).convert_to_f32_slice(out);
         if let Store::Mapped {
             map,
@@ -271,6 +303,12 @@ impl Index {
         let mut v = vec![0f32; PATCHES * self.dim()];
         self.patches_into(i, &mut v);
         v
+    }
+
+    /// Whether global descriptors are unit length (every built-in embedder and the ONNX contract;
+    /// imported ones are stored as given).
+    pub fn globals_are_unit(&self) -> bool {
+        self.header.imported.is_none()
     }
 
     /// Global descriptor of image `i`.

@@ -33,6 +33,11 @@ pub enum EmbedderChoice {
     Grad,
     /// Colour histograms (a baseline).
     Histogram,
+    /// Embeddings computed elsewhere, from an `.npz` file ([`crate::import`]).
+    Imported {
+        /// The file.
+        file: PathBuf,
+    },
     /// DINOv2 + the VOP head, or any model with the same contract, through ONNX Runtime.
     Onnx {
         /// The `.onnx` model.
@@ -76,6 +81,9 @@ fn plain_embedder(choice: &EmbedderChoice) -> Result<Box<dyn Embedder>> {
     match choice {
         EmbedderChoice::Bow => Err(ScoreError::Internal(
             "the bag-of-words embedder is made from a vocabulary".into(),
+        )),
+        EmbedderChoice::Imported { .. } => Err(ScoreError::Internal(
+            "imported embeddings are read, not computed".into(),
         )),
         EmbedderChoice::Grad => Ok(Box::new(crate::builtin::BuiltinEmbedder)),
         EmbedderChoice::Histogram => Ok(Box::new(crate::histogram::HistogramEmbedder)),
@@ -147,6 +155,22 @@ pub fn index_folder(
     memo: Arc<FeatureMemo>,
     progress: &dyn Progress,
 ) -> Result<Indexed> {
+    if let EmbedderChoice::Imported { file } = &opts.embedder {
+        if existing.is_some() {
+            return Err(ScoreError::Invalid(
+                "imported embeddings replace an index; they cannot be appended or resumed".into(),
+            ));
+        }
+        let (index, skipped) = crate::import::index_from_npz(file, dir)?;
+        for s in &skipped {
+            progress.skipped(s);
+        }
+        return Ok(Indexed {
+            index,
+            skipped,
+            kept: 0,
+        });
+    }
     let found = discover_images(
         dir,
         DiscoverOptions {
@@ -254,7 +278,10 @@ pub fn index_to_file(
     progress: &dyn Progress,
 ) -> Result<Indexed> {
     let partial = checkpoint_path(out);
-    let existing = if partial.exists() {
+    let imported = matches!(opts.embedder, EmbedderChoice::Imported { .. });
+    let existing = if imported {
+        None
+    } else if partial.exists() {
         let cp = Index::open(&partial)?;
         progress.note(&format!(
             "resuming from {} ({} images done)",

@@ -18,6 +18,7 @@ pub mod embed;
 pub mod error;
 pub mod gps;
 pub mod histogram;
+pub mod import;
 pub mod index;
 pub mod indexer;
 #[cfg(feature = "onnx")]

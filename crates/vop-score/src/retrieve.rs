@@ -7,7 +7,7 @@ use crate::candidates::{Candidate, CandidateList};
 use crate::error::{Result, ScoreError};
 use crate::index::{Index, MapWeights};
 use crate::search::{fold_block, BruteForce, KdTree, NeighbourStats, RadiusSearch};
-use crate::vote::{scores, tfidf_weights, weighted_scores, VoteMode};
+use crate::vote::{query_each_scores, scores, tfidf_weights, weighted_scores, VoteMode};
 use crate::PATCHES;
 use rand::{Rng, SeedableRng};
 use rayon::prelude::*;
@@ -64,6 +64,37 @@ pub struct RetrieveConfig {
     /// weights from the searched images. Default off.
     #[serde(default)]
     pub map_weights: bool,
+    /// How τ is estimated when `epsilon` is not given. Default [`EpsilonEstimate::Auto`].
+    #[serde(default, skip_serializing_if = "EpsilonEstimate::is_auto")]
+    pub epsilon_estimate: EpsilonEstimate,
+}
+
+/// How the similarity threshold τ is estimated when it is not given.
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum EpsilonEstimate {
+    /// `pairs` for the paper's voting modes, `within-image` for the reference modes.
+    #[default]
+    Auto,
+    /// The paper's text (Sec. 3.3): τ = the rounded quantile of the similarities of 100 random
+    /// (query patch, database patch) samples from pairs of different images.
+    Pairs,
+    /// τ = 1 − r, r = the rounded quantile of the cosines between patches of the same image, over
+    /// 100 random images (vop's reading of the reference radius).
+    WithinImage,
+    /// The reference code's estimate exactly (`register.py`): over 100 random images,
+    /// `cosine_similarity(d.unsqueeze(2), d.unsqueeze(1))` with torch's default `dim=1` — a
+    /// per-channel quantity sign(x_jd)·Σ_i x_id / (16·‖x_·d‖) over the raw patches, not a
+    /// patch-to-patch cosine; r = its lower median rounded to 0.1 (ties to even), τ = 1 − r.
+    ReferenceChannelMedian,
+}
+
+impl EpsilonEstimate {
+    #[allow(clippy::trivially_copy_pass_by_ref)] // serde's skip_serializing_if passes a reference
+    fn is_auto(&self) -> bool {
+        *self == EpsilonEstimate::Auto
+    }
 }
 
 impl Default for RetrieveConfig {
@@ -79,6 +110,7 @@ impl Default for RetrieveConfig {
             search: SearchKind::Brute,
             method: Method::Vop,
             map_weights: false,
+            epsilon_estimate: EpsilonEstimate::Auto,
         }
     }
 }
@@ -153,6 +185,10 @@ pub struct RetrieveOptions {
     pub tfidf: Tfidf,
     /// Similarity threshold τ; `None` = estimated.
     pub epsilon: Option<f32>,
+    /// The reference code's radius r instead of τ: a neighbour is kept when its cosine is > 1 − r.
+    pub radius: Option<f32>,
+    /// How τ is estimated when neither `epsilon` nor `radius` is given.
+    pub epsilon_estimate: EpsilonEstimate,
     /// Quantile behind the estimated τ; `None` = the embedder's default.
     pub epsilon_quantile: Option<f32>,
     /// Seed of the ε sampling.
@@ -171,6 +207,8 @@ impl Default for RetrieveOptions {
             mode: VoteMode::PaperSoft,
             tfidf: Tfidf::Auto,
             epsilon: None,
+            radius: None,
+            epsilon_estimate: EpsilonEstimate::Auto,
             epsilon_quantile: None,
             seed: 0,
             search: SearchKind::Brute,
@@ -183,6 +221,11 @@ impl RetrieveOptions {
     /// The settings for retrieval over `index`, checked.
     pub fn resolve(&self, index: &Index) -> Result<RetrieveConfig> {
         let id = index.embedder();
+        if self.epsilon.is_some() && self.radius.is_some() {
+            return Err(ScoreError::Invalid(
+                "give ε or the radius r (ε = 1 − r), not both".into(),
+            ));
+        }
         let cfg = RetrieveConfig {
             prefilter: self.prefilter.size(index.len()),
             top_k: self.top_k,
@@ -193,7 +236,8 @@ impl RetrieveOptions {
                 Tfidf::Auto => id.tfidf_by_default(),
             },
             map_weights: self.tfidf == Tfidf::Map,
-            epsilon: self.epsilon,
+            epsilon: self.epsilon.or(self.radius.map(|r| 1.0 - r)),
+            epsilon_estimate: self.epsilon_estimate,
             epsilon_quantile: self
                 .epsilon_quantile
                 .unwrap_or_else(|| id.default_epsilon_quantile()),
@@ -220,6 +264,12 @@ impl RetrieveConfig {
         if self.epsilon.is_some_and(|e| !e.is_finite()) {
             return Err(ScoreError::Invalid("ε must be a finite number".into()));
         }
+        if self.mode == VoteMode::ReferenceEach && self.map_weights {
+            return Err(ScoreError::Invalid(
+                "map weights are per-patch shortlist weights; `reference-each` computes its own"
+                    .into(),
+            ));
+        }
         Ok(())
     }
 }
@@ -243,6 +293,31 @@ fn quantile(mut v: Vec<f32>, q: f32) -> f32 {
 /// - reference mode: 100 random images; radius r = round(q-quantile of the similarities between
 ///   patches *within* each image) and τ = 1 − r (a neighbour is kept when cos > 1 − r).
 pub fn estimate_epsilon(index: &Index, mode: VoteMode, q: f32, seed: u64) -> f32 {
+    let v = sampled_quantile(index, mode.is_reference(), q, seed);
+    if mode.is_reference() {
+        1.0 - v
+    } else {
+        v
+    }
+}
+
+/// τ as `cfg` asks for it: given, or estimated by `cfg.epsilon_estimate`.
+pub fn threshold(index: &Index, cfg: &RetrieveConfig) -> f32 {
+    if let Some(e) = cfg.epsilon {
+        return e;
+    }
+    let (q, seed) = (cfg.epsilon_quantile, cfg.seed);
+    match cfg.epsilon_estimate {
+        EpsilonEstimate::Auto => estimate_epsilon(index, cfg.mode, q, seed),
+        EpsilonEstimate::Pairs => sampled_quantile(index, false, q, seed),
+        EpsilonEstimate::WithinImage => 1.0 - sampled_quantile(index, true, q, seed),
+        EpsilonEstimate::ReferenceChannelMedian => 1.0 - reference_channel_radius(index, seed),
+    }
+}
+
+/// The rounded `q`-quantile of sampled patch similarities: between patches of 100 random pairs of
+/// different images, or (`within`) between the patches of 100 random images.
+fn sampled_quantile(index: &Index, within: bool, q: f32, seed: u64) -> f32 {
     let n = index.len();
     if n < 2 {
         return 0.5;
@@ -252,7 +327,7 @@ pub fn estimate_epsilon(index: &Index, mode: VoteMode, q: f32, seed: u64) -> f32
     let mut sims = Vec::with_capacity(EPSILON_SAMPLES * PATCHES * PATCHES);
     for _ in 0..EPSILON_SAMPLES {
         let a = rng.random_range(0..n);
-        let b = if mode.is_reference() {
+        let b = if within {
             a
         } else {
             let b = rng.random_range(0..n - 1);
@@ -275,12 +350,54 @@ pub fn estimate_epsilon(index: &Index, mode: VoteMode, q: f32, seed: u64) -> f32
             }
         }
     }
-    let v = (quantile(sims, q) * 10.0).round() / 10.0;
-    if mode.is_reference() {
-        1.0 - v
+    (quantile(sims, q) * 10.0).round() / 10.0
+}
+
+/// The reference code's radius estimate (see [`EpsilonEstimate::ReferenceChannelMedian`]) over
+/// the raw patches of 100 images: all of them up to 100 images (then the reference's sample is
+/// the whole set too), else a seeded sample (the reference's torch permutation cannot be
+/// reproduced outside torch).
+pub fn reference_channel_radius(index: &Index, seed: u64) -> f32 {
+    let n = index.len();
+    let dim = index.dim();
+    let picks: Vec<usize> = if n <= EPSILON_SAMPLES {
+        (0..n).collect()
     } else {
+        let mut v: Vec<usize> = (0..n).collect();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        for s in 0..EPSILON_SAMPLES {
+            let j = rng.random_range(s..n);
+            v.swap(s, j);
+        }
+        v.truncate(EPSILON_SAMPLES);
         v
+    };
+    let mut vals = Vec::with_capacity(picks.len() * PATCHES * dim);
+    let mut x = vec![0f32; PATCHES * dim];
+    for &i in &picks {
+        index.raw_patches_into(i, &mut x);
+        for d in 0..dim {
+            // Σ_i x_id and ‖x_·d‖ over the patch axis, in f64 as the sum of 256 terms.
+            let (sum, sq) = (0..PATCHES).fold((0f64, 0f64), |(s, q), p| {
+                let v = f64::from(x[p * dim + d]);
+                (s + v, q + v * v)
+            });
+            let norm = sq.sqrt();
+            for p in 0..PATCHES {
+                let v = f64::from(x[p * dim + d]);
+                // torch: x1·x2 / (max(‖x1‖, ε)·max(‖x2‖, ε)), x2 = the constant vector x_jd·1.
+                let denom = norm.max(1e-8) * (v.abs() * (PATCHES as f64).sqrt()).max(1e-8);
+                vals.push((v * sum / denom) as f32);
+            }
+        }
     }
+    if vals.is_empty() {
+        return 0.5;
+    }
+    vals.sort_by(f32::total_cmp);
+    // torch.median: the lower of the two middle values.
+    let median = vals[(vals.len() - 1) / 2];
+    (median * 10.0).round_ties_even() / 10.0
 }
 
 /// Result of a retrieval run.
@@ -292,18 +409,63 @@ pub struct Retrieval {
     pub epsilon: f32,
 }
 
-/// The `prefilter` database images most similar to `q` by global descriptor (cosine; descriptors
-/// are unit length), excluding `q`; all of them when `prefilter == 0`. Ties break by position.
+/// How the prefilter compares global descriptors.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum GlobalMetric {
+    /// Raw dot product (the reference code's, on un-normalised [CLS] tokens).
+    Dot,
+    /// Cosine similarity.
+    Cosine,
+}
+
+impl GlobalMetric {
+    /// The prefilter metric of a retrieval: the reference modes use the reference's raw dot
+    /// product; the others cosine, which is the same dot product when the index's global
+    /// descriptors are unit length (every embedder of vop), so only imported ones are normalised.
+    pub fn of(index: &Index, mode: VoteMode) -> Self {
+        if mode.is_reference() || index.globals_are_unit() {
+            GlobalMetric::Dot
+        } else {
+            GlobalMetric::Cosine
+        }
+    }
+}
+
+/// The `prefilter` database images most similar to `q` by global descriptor (see
+/// [`GlobalMetric`]), excluding `q`; all of them when `prefilter == 0`. Ties break by position.
 pub fn shortlist(
     index: &Index,
     q: usize,
     prefilter: usize,
     allowed: &dyn Fn(usize) -> bool,
 ) -> Vec<(usize, f32)> {
+    shortlist_by(index, q, prefilter, allowed, GlobalMetric::Dot)
+}
+
+/// [`shortlist`] with an explicit metric.
+pub fn shortlist_by(
+    index: &Index,
+    q: usize,
+    prefilter: usize,
+    allowed: &dyn Fn(usize) -> bool,
+    metric: GlobalMetric,
+) -> Vec<(usize, f32)> {
     let gq = index.global(q);
+    let norm = |g: &[f32]| dot(g, g).sqrt().max(1e-12);
+    let nq = norm(gq);
     let mut all: Vec<(usize, f32)> = (0..index.len())
         .filter(|&j| j != q && allowed(j))
-        .map(|j| (j, dot(gq, index.global(j))))
+        .map(|j| {
+            let g = index.global(j);
+            let s = dot(gq, g);
+            (
+                j,
+                match metric {
+                    GlobalMetric::Dot => s,
+                    GlobalMetric::Cosine => s / (nq * norm(g)),
+                },
+            )
+        })
         .collect();
     if prefilter > 0 && prefilter < all.len() {
         // Partial selection first: O(N) instead of sorting every database image.
@@ -322,6 +484,65 @@ fn sort_desc(v: &mut [(usize, f32)]) {
     v.sort_by(by_score_desc);
 }
 
+/// One query's scores before ranking: the scores used by default and, for the reference modes
+/// with TF-IDF, the unweighted ones too (for the reference's fallback).
+struct QueryScores {
+    scores: Vec<(usize, f32)>,
+    unweighted: Option<Vec<(usize, f32)>>,
+}
+
+fn score_query(
+    index: &Index,
+    search: &dyn RadiusSearch,
+    q: usize,
+    cfg: &RetrieveConfig,
+    tau: f32,
+    allowed: &dyn Fn(usize) -> bool,
+) -> QueryScores {
+    let metric = GlobalMetric::of(index, cfg.mode);
+    let short = shortlist_by(index, q, cfg.prefilter, allowed, metric);
+    if cfg.method == Method::Global {
+        return QueryScores {
+            scores: short,
+            unweighted: None,
+        };
+    }
+    let query = index.patches_f32(q);
+    let fallback = cfg.tfidf && !cfg.map_weights && cfg.mode.is_reference();
+    if cfg.mode == VoteMode::ReferenceEach {
+        // Every image is the database (the query's own one too); the shortlist only says which
+        // images may be returned, as the reference masks its votes by the [CLS] top-k.
+        let all: Vec<usize> = (0..index.len()).collect();
+        let stats = search.search(&query, &all, tau);
+        let pick = |sc: &[f32]| short.iter().map(|&(j, _)| (j, sc[j])).collect::<Vec<_>>();
+        let weighted = query_each_scores(&stats, q, cfg.tfidf);
+        return QueryScores {
+            scores: pick(&weighted),
+            unweighted: fallback.then(|| pick(&query_each_scores(&stats, q, false))),
+        };
+    }
+    let ids: Vec<usize> = short.iter().map(|s| s.0).collect();
+    let stats = search.search(&query, &ids, tau);
+    let sc = match index.header().map_weights.as_ref() {
+        Some(m) if cfg.tfidf && cfg.map_weights => weighted_scores(&stats, cfg.mode, &m.of(q), tau),
+        _ => scores(&stats, cfg.mode, cfg.tfidf, tau),
+    };
+    let unweighted = fallback.then(|| {
+        let u = scores(&stats, cfg.mode, false, tau);
+        ids.iter().copied().zip(u).collect()
+    });
+    QueryScores {
+        scores: ids.into_iter().zip(sc).collect(),
+        unweighted,
+    }
+}
+
+fn top(mut v: Vec<(usize, f32)>, k: usize) -> Vec<(usize, f32)> {
+    sort_desc(&mut v);
+    v.truncate(k);
+    v
+}
+
 /// Ranks the database for one query; returns (database position, score), best first, at most
 /// `top_k`.
 pub fn rank_query(
@@ -332,25 +553,29 @@ pub fn rank_query(
     tau: f32,
     allowed: &dyn Fn(usize) -> bool,
 ) -> Vec<(usize, f32)> {
-    let short = shortlist(index, q, cfg.prefilter, allowed);
-    let mut ranked = match cfg.method {
-        Method::Global => short,
-        Method::Vop => {
-            let ids: Vec<usize> = short.iter().map(|s| s.0).collect();
-            let query = index.patches_f32(q);
-            let stats = search.search(&query, &ids, tau);
-            let sc = match index.header().map_weights.as_ref() {
-                Some(m) if cfg.tfidf && cfg.map_weights => {
-                    weighted_scores(&stats, cfg.mode, &m.of(q), tau)
-                }
-                _ => scores(&stats, cfg.mode, cfg.tfidf, tau),
-            };
-            ids.into_iter().zip(sc).collect()
-        }
-    };
-    sort_desc(&mut ranked);
-    ranked.truncate(cfg.top_k);
-    ranked
+    top(
+        score_query(index, search, q, cfg, tau, allowed).scores,
+        cfg.top_k,
+    )
+}
+
+/// Which scores ranked a retrieval (recorded in the candidates file's settings).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ScoresUsed {
+    /// TF-IDF-weighted votes.
+    Weighted,
+    /// Plain votes: TF-IDF was off, or the reference's fallback chose them.
+    Unweighted,
+}
+
+/// The reference's fallback for one run: its `register.py` ranks by the unweighted scores when
+/// the weighted ones are all zero in at least half of the scenes (every database image holding a
+/// neighbour of every patch makes every TF-IDF weight 0). A vop run does not know scenes, so the
+/// unit is the query: unweighted when at least half of the queries have all-zero weighted scores.
+pub fn weighted_fallback(per_query_all_zero: &[bool]) -> bool {
+    let zero = per_query_all_zero.iter().filter(|&&z| z).count();
+    !per_query_all_zero.is_empty() && 2 * zero >= per_query_all_zero.len()
 }
 
 /// Retrieval for `queries` (all images when `None`) against the whole index.
@@ -361,17 +586,8 @@ pub fn retrieve(
     queries: Option<&[usize]>,
     progress: &(dyn Fn() + Sync),
 ) -> Result<Retrieval> {
-    if !(0.0..=1.0).contains(&cfg.epsilon_quantile) {
-        return Err(ScoreError::Invalid(
-            "epsilon quantile must be in [0, 1]".into(),
-        ));
-    }
-    if cfg.top_k == 0 {
-        return Err(ScoreError::Invalid("top-k must be at least 1".into()));
-    }
-    let tau = cfg
-        .epsilon
-        .unwrap_or_else(|| estimate_epsilon(index, cfg.mode, cfg.epsilon_quantile, cfg.seed));
+    cfg.validate()?;
+    let tau = threshold(index, cfg);
     if cfg.tfidf && cfg.map_weights {
         check_map_weights(index, cfg.mode, tau)?;
     }
@@ -386,17 +602,32 @@ pub fn retrieve(
     };
     let all: Vec<usize> = (0..index.len()).collect();
     let qs = queries.unwrap_or(&all);
-    let ranked: Vec<Vec<(usize, f32)>> = qs
+    let scored: Vec<QueryScores> = qs
         .par_iter()
         .map(|&q| {
-            let r = rank_query(index, search, q, cfg, tau, &|_| true);
+            let r = score_query(index, search, q, cfg, tau, &|_| true);
             progress();
             r
         })
         .collect();
+    let zero: Vec<bool> = scored
+        .iter()
+        .filter(|s| s.unweighted.is_some())
+        .map(|s| s.scores.iter().all(|x| x.1 == 0.0))
+        .collect();
+    let fallback = weighted_fallback(&zero);
+    let used = if cfg.tfidf && !fallback {
+        ScoresUsed::Weighted
+    } else {
+        ScoresUsed::Unweighted
+    };
     let mut pairs = Vec::new();
-    for (&q, r) in qs.iter().zip(ranked) {
-        for (k, (db, score)) in r.into_iter().enumerate() {
+    for (&q, s) in qs.iter().zip(scored) {
+        let chosen = match (fallback, s.unweighted) {
+            (true, Some(u)) => u,
+            _ => s.scores,
+        };
+        for (k, (db, score)) in top(chosen, cfg.top_k).into_iter().enumerate() {
             pairs.push(Candidate {
                 query: q,
                 db,
@@ -405,13 +636,22 @@ pub fn retrieve(
             });
         }
     }
-    let mut settings = serde_json::to_value(cfg).map_err(|e| ScoreError::Invalid(e.to_string()))?;
+    let mut settings =
+        serde_json::to_value(cfg).map_err(|e| ScoreError::Internal(e.to_string()))?;
     if let Some(o) = settings.as_object_mut() {
         o.insert("epsilon".into(), serde_json::json!(tau));
         o.insert(
             "embedder".into(),
             serde_json::to_value(index.embedder()).unwrap_or_default(),
         );
+        if !zero.is_empty() {
+            // The reference modes with TF-IDF: which scores ranked, and why.
+            o.insert("scores_used".into(), serde_json::json!(used));
+            o.insert(
+                "all_zero_weighted_queries".into(),
+                serde_json::json!(zero.iter().filter(|&&z| z).count()),
+            );
+        }
     }
     Ok(Retrieval {
         candidates: CandidateList {

@@ -25,16 +25,23 @@ pub enum VoteMode {
     /// Paper, soft vote: best similarity minus τ.
     #[default]
     PaperSoft,
-    /// Reference code: every neighbour within the radius votes with its cosine.
+    /// Reference code, `Voting.rerank`: the shortlist is the database, every neighbour within the
+    /// radius votes with its cosine, TF-IDF per patch against the shortlist.
     Reference,
+    /// Reference code, `Voting.query_each` (what its `register.py` evaluates): every image is the
+    /// database, the query's own patches are dropped from the votes, one n_i per query image,
+    /// t_p = max(0, n_pd/256 · ln((N − 1)/(n_i + 1e-5))); a prefilter then only restricts which
+    /// images may be returned.
+    ReferenceEach,
 }
 
 impl VoteMode {
     /// All modes, for `--help` and evaluation.
-    pub const ALL: [VoteMode; 3] = [
+    pub const ALL: [VoteMode; 4] = [
         VoteMode::PaperCount,
         VoteMode::PaperSoft,
         VoteMode::Reference,
+        VoteMode::ReferenceEach,
     ];
 
     /// Name used on the command line and in files.
@@ -43,12 +50,13 @@ impl VoteMode {
             VoteMode::PaperCount => "paper-count",
             VoteMode::PaperSoft => "paper-soft",
             VoteMode::Reference => "reference",
+            VoteMode::ReferenceEach => "reference-each",
         }
     }
 
     /// True for the reference-code conventions (TF-IDF flavour, ε estimation).
     pub fn is_reference(self) -> bool {
-        matches!(self, VoteMode::Reference)
+        matches!(self, VoteMode::Reference | VoteMode::ReferenceEach)
     }
 }
 
@@ -88,8 +96,43 @@ pub fn patch_vote(s: &NeighbourStats, mode: VoteMode, tau: f32) -> f32 {
     match mode {
         VoteMode::PaperCount => 1.0,
         VoteMode::PaperSoft => (s.max - tau).max(0.0),
-        VoteMode::Reference => s.sum,
+        VoteMode::Reference | VoteMode::ReferenceEach => s.sum,
     }
+}
+
+/// `Voting.query_each` of the reference code for one query: `stats[j]` are the query's neighbour
+/// stats in image j of the whole index, `own` is the query's own image (searched too). Returns one
+/// score per image (0 for `own`): every neighbour in another image votes with its cosine, weighted
+/// when `tfidf` by t_p = max(0, n_pd/256 · ln((N − 1)/(n_i + 1e-5))) with n_pd the neighbours of
+/// patch p in every image but the patch itself (the query's other patches count, as in the
+/// reference) and n_i the number of other images holding a neighbour of any patch.
+pub fn query_each_scores(stats: &[[NeighbourStats; PATCHES]], own: usize, tfidf: bool) -> Vec<f32> {
+    let n = stats.len();
+    let mut w = [1.0f32; PATCHES];
+    if tfidf {
+        let n_i = (0..n)
+            .filter(|&j| j != own && stats[j].iter().any(|s| s.count > 0))
+            .count();
+        let idf = ((n as f64 - 1.0) / (n_i as f64 + 1e-5)).ln();
+        for (p, wp) in w.iter_mut().enumerate() {
+            let n_pd = stats.iter().map(|s| u64::from(s[p].count)).sum::<u64>();
+            let t = n_pd.saturating_sub(1) as f64 / PATCHES as f64 * idf;
+            *wp = t.max(0.0) as f32;
+        }
+    }
+    stats
+        .iter()
+        .enumerate()
+        .map(|(j, s)| {
+            if j == own {
+                return 0.0;
+            }
+            s.iter()
+                .zip(w.iter())
+                .map(|(st, wp)| if st.count == 0 { 0.0 } else { wp * st.sum })
+                .sum()
+        })
+        .collect()
 }
 
 /// Overlap score of each searched image.
@@ -234,7 +277,7 @@ mod tests {
                         let v = match mode {
                             VoteMode::PaperCount => f64::from(u8::from(best > tau)),
                             VoteMode::PaperSoft => f64::from((best - tau).max(0.0)),
-                            VoteMode::Reference => s[p]
+                            VoteMode::Reference | VoteMode::ReferenceEach => s[p]
                                 .iter()
                                 .filter(|&&v| v > tau)
                                 .map(|&v| f64::from(v))
@@ -274,7 +317,8 @@ mod tests {
                 fold_block(&query, db, dim, tau, &mut s);
                 s
             }).collect();
-            for mode in VoteMode::ALL {
+            // `reference-each` scores the whole index, not a shortlist (tested in retrieve).
+            for mode in VoteMode::ALL.into_iter().filter(|m| *m != VoteMode::ReferenceEach) {
                 let fast = scores(&stats, mode, true, tau);
                 let slow = slow_scores(&query, &dbs, dim, tau, mode);
                 for (a, b) in fast.iter().zip(&slow) {
