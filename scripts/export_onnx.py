@@ -2,6 +2,9 @@
 """Exports an embedder model with vop's ONNX contract (docs/formats.md):
 
     input  image   f32 [B, 3, 224, 224]   values in [0, 1], layout per metadata `vop_layout`
+    input  centres f32 [B, 256, 2]        the VOP head's normalised patch centres; vop computes them
+                                          from the content size of each resized photo (optional:
+                                          a model without it keeps square-grid centres constant)
     output patches f32 [B, 256, D]        VOP patch embeddings (row-major 16x16 grid)
     output global  f32 [B, G]             [CLS] token, for the prefilter
 
@@ -13,9 +16,15 @@ Two modes:
 
   --dinov2 --head CKPT
                   DINOv2 ViT-L/14 from torch hub (needs network and torch) with the trained VOP head
-                  of the authors' checkpoint: Linear(1024->256) on the patch token plus the patch-centre
-                  encoder Linear(2->512) -> LayerNorm -> GELU -> Dropout -> Linear(512->256), exported with
-                  torch.onnx and the same metadata.
+                  of the authors' checkpoint (`checkpoint_best.tar`): Linear(1024->256) on the patch
+                  token plus the patch-centre encoder Linear(2->512) -> LayerNorm -> GELU -> Dropout ->
+                  Linear(512->256), exported with torch.onnx and the same metadata. The head tensors
+                  are read by their names in the checkpoint (HEAD_KEYS below) and loaded strictly: a
+                  checkpoint with a missing, unused or misshapen head tensor is refused.
+
+  --check-head CKPT
+                  Reads the checkpoint without torch (torch's zip format, see read_checkpoint) and
+                  checks its head tensors as --dinov2 would, printing what it found.
 """
 import argparse
 import sys
@@ -28,13 +37,109 @@ GRID = SIDE // PATCH
 N = GRID * GRID
 
 
-def patch_centres():
+def patch_centres(w=SIDE, h=SIDE):
     """Normalised patch centres as the reference code computes them: centre of patch j at
-    j*14 + 7.5 px, shifted by size/2 and scaled by max(w, h)/2 (224 here)."""
+    j*14 + 7.5 px, shifted by the content size [w, h]/2 and scaled by max(w, h)/2."""
     c = np.arange(GRID) * PATCH + 7.5
     xs, ys = np.meshgrid(c, c)  # row-major: y outer, x inner
     pts = np.stack([xs.ravel(), ys.ravel()], 1)
-    return ((pts - SIDE / 2) / (SIDE / 2)).astype(np.float32)
+    return ((pts - np.array([w, h]) / 2) / (max(w, h) / 2)).astype(np.float32)
+
+
+# The VOP head's tensors in the authors' checkpoint (glue-factory training state, under "model"),
+# the name of each in the exported head module, and its shape.
+HEAD_KEYS = {
+    "matcher.input_proj.weight": ("proj.weight", (256, 1024)),
+    "matcher.input_proj.bias": ("proj.bias", (256,)),
+    "matcher.keypoint_encoder.0.weight": ("pos.0.weight", (512, 2)),
+    "matcher.keypoint_encoder.0.bias": ("pos.0.bias", (512,)),
+    "matcher.keypoint_encoder.1.weight": ("pos.1.weight", (512,)),  # LayerNorm
+    "matcher.keypoint_encoder.1.bias": ("pos.1.bias", (512,)),
+    "matcher.keypoint_encoder.4.weight": ("pos.4.weight", (256, 512)),  # after GELU, Dropout
+    "matcher.keypoint_encoder.4.bias": ("pos.4.bias", (256,)),
+}
+
+
+class HeadError(ValueError):
+    """The checkpoint's head tensors are not the VOP head's."""
+
+
+def map_head(state):
+    """The head tensors of a checkpoint state dict, renamed for the export's head module. Strict:
+    every head tensor must be present with its shape, and no other `matcher.` tensor may be left
+    over (it would mean another head architecture, exported with random weights)."""
+    state = state.get("model", state) if isinstance(state, dict) else state
+    missing = [k for k in HEAD_KEYS if k not in state]
+    unused = sorted(k for k in state if k.startswith("matcher.") and k not in HEAD_KEYS)
+    if missing or unused:
+        raise HeadError(f"checkpoint head does not match the VOP head: missing {missing or 'none'}, "
+                        f"unused {unused or 'none'}")
+    out = {}
+    for k, (name, shape) in HEAD_KEYS.items():
+        got = tuple(state[k].shape)
+        if got != shape:
+            raise HeadError(f"{k} has shape {list(got)}, expected {list(shape)}")
+        out[name] = state[k]
+    return out
+
+
+def read_checkpoint(path):
+    """Reads a torch.save zip checkpoint without torch: tensors become numpy arrays, other objects
+    stand-ins that only hold their state (nothing from the file is executed)."""
+    import collections
+    import pickle
+    import zipfile
+
+    zf = zipfile.ZipFile(path)
+    pkl = [n for n in zf.namelist() if n.endswith("/data.pkl") or n == "data.pkl"]
+    if not pkl:
+        raise HeadError(f"{path}: not a torch zip checkpoint (no data.pkl)")
+    prefix = pkl[0][: -len("data.pkl")]
+    dtypes = {"FloatStorage": np.float32, "DoubleStorage": np.float64, "HalfStorage": np.float16,
+              "BFloat16Storage": None, "LongStorage": np.int64, "IntStorage": np.int32,
+              "ShortStorage": np.int16, "CharStorage": np.int8, "ByteStorage": np.uint8, "BoolStorage": np.bool_}
+
+    class Storage:
+        def __init__(self, name):
+            self.name, self.dtype = name, dtypes.get(name)
+
+    def rebuild(storage, offset, size, stride, *rest):
+        a = storage
+        if not size:
+            return a[offset:offset + 1].reshape(())
+        item = a.itemsize
+        return np.lib.stride_tricks.as_strided(a[offset:], shape=tuple(size),
+                                               strides=tuple(s * item for s in stride)).copy()
+
+    class Opaque:
+        def __init__(self, *a, **k):
+            self.args = a
+
+        def __setstate__(self, state):
+            self.state = state
+
+    safe = {("collections", "OrderedDict"): collections.OrderedDict,
+            ("torch._utils", "_rebuild_tensor_v2"): rebuild,
+            ("torch._utils", "_rebuild_parameter"): lambda data, *a: data,
+            ("builtins", "set"): set, ("builtins", "frozenset"): frozenset,
+            ("builtins", "slice"): slice, ("builtins", "complex"): complex}
+
+    class Unpickler(pickle.Unpickler):
+        def find_class(self, module, name):
+            if (module, name) in safe:
+                return safe[(module, name)]
+            if module == "torch" and name.endswith("Storage"):
+                return Storage(name)
+            return type(name, (Opaque,), {})
+
+        def persistent_load(self, pid):
+            kind, storage, key, _location, _numel = pid
+            if kind != "storage" or storage.dtype is None:
+                raise HeadError(f"{path}: unsupported tensor storage {getattr(storage, 'name', storage)}")
+            return np.frombuffer(zf.read(f"{prefix}data/{key}"), storage.dtype)
+
+    with zf.open(pkl[0]) as f:
+        return Unpickler(f).load()
 
 
 def tiny_random(out, seed=0, embed=48, depth=2, heads=4, mlp=96, dim=32, hidden=64):
@@ -112,8 +217,7 @@ def tiny_random(out, seed=0, embed=48, depth=2, heads=4, mlp=96, dim=32, hidden=
                          const("t_ax", np.array([1], np.int64))], ["patch_tokens"])
     # VOP head (reference structure): Linear on the token + patch-centre encoder, then L2.
     feat = linear(tok, "head_proj", embed, dim)
-    pc = const("centres", patch_centres())
-    pe = linear(pc, "pos_fc1", 2, hidden)
+    pe = linear("centres", "pos_fc1", 2, hidden)
     pe = gelu(layernorm(pe, "pos_ln", hidden), "pos_gelu")
     pe = linear(pe, "pos_fc2", hidden, dim)
     y = node("Add", [feat, pe], ["head_sum"])
@@ -123,7 +227,8 @@ def tiny_random(out, seed=0, embed=48, depth=2, heads=4, mlp=96, dim=32, hidden=
 
     graph = helper.make_graph(
         nodes, "vop_tiny_vit",
-        [helper.make_tensor_value_info("image", TensorProto.FLOAT, ["B", 3, SIDE, SIDE])],
+        [helper.make_tensor_value_info("image", TensorProto.FLOAT, ["B", 3, SIDE, SIDE]),
+         helper.make_tensor_value_info("centres", TensorProto.FLOAT, ["B", N, 2])],
         [helper.make_tensor_value_info("patches", TensorProto.FLOAT, ["B", N, dim]),
          helper.make_tensor_value_info("global", TensorProto.FLOAT, ["B", embed])],
         inits)
@@ -137,7 +242,7 @@ def tiny_random(out, seed=0, embed=48, depth=2, heads=4, mlp=96, dim=32, hidden=
 def write_metadata(model, layout, dim, source):
     import onnx
     for k, v in {"vop_layout": layout, "vop_embedding_dim": str(dim), "vop_source": source,
-                 "vop_contract": "image[B,3,224,224] -> patches[B,256,D], global[B,G]"}.items():
+                 "vop_contract": "image[B,3,224,224], centres[B,256,2] -> patches[B,256,D], global[B,G]"}.items():
         e = onnx.StringStringEntryProto()
         e.key, e.value = k, v
         model.metadata_props.append(e)
@@ -148,8 +253,10 @@ def dinov2(out, head_ckpt, layout):  # pragma: no cover - needs network, torch a
     import torch
 
     backbone = torch.hub.load("facebookresearch/dinov2", "dinov2_vitl14").eval()
-    state = torch.load(head_ckpt, map_location="cpu")
-    state = state.get("model", state)
+    try:
+        state = torch.load(head_ckpt, map_location="cpu", weights_only=False)
+    except Exception:  # noqa: BLE001 - fall back to the torch-free reader
+        state = read_checkpoint(head_ckpt)
 
     class Head(torch.nn.Module):
         def __init__(self):
@@ -162,32 +269,48 @@ def dinov2(out, head_ckpt, layout):  # pragma: no cover - needs network, torch a
             return torch.nn.functional.normalize(self.proj(tokens) + self.pos(centres), dim=-1)
 
     head = Head().eval()
-    missing = head.load_state_dict({k.split("head.", 1)[-1]: v for k, v in state.items()}, strict=False)
-    print("head checkpoint:", missing, file=sys.stderr)
-    centres = torch.from_numpy(patch_centres())
+    mapped = {k: torch.as_tensor(np.asarray(v)) for k, v in map_head(state).items()}
+    head.load_state_dict(mapped, strict=True)
 
     class Model(torch.nn.Module):
-        def forward(self, image):
+        def forward(self, image, centres):
             f = backbone.forward_features(image)
             return head(f["x_norm_patchtokens"], centres), f["x_norm_clstoken"]
 
-    torch.onnx.export(Model(), torch.zeros(1, 3, SIDE, SIDE), out, input_names=["image"],
+    centres = torch.from_numpy(patch_centres())[None]
+    torch.onnx.export(Model(), (torch.zeros(1, 3, SIDE, SIDE), centres), out, input_names=["image", "centres"],
                       output_names=["patches", "global"], opset_version=18,
-                      dynamic_axes={"image": {0: "B"}, "patches": {0: "B"}, "global": {0: "B"}})
+                      dynamic_axes={"image": {0: "B"}, "centres": {0: "B"}, "patches": {0: "B"}, "global": {0: "B"}})
     model = onnx.load(out)
     write_metadata(model, layout=layout, dim=256, source=f"dinov2_vitl14 + VOP head {head_ckpt}")
     onnx.save(model, out)
 
 
+def check_head(ckpt):
+    try:
+        mapped = map_head(read_checkpoint(ckpt))
+    except (HeadError, OSError, ValueError) as e:
+        sys.exit(f"export_onnx: {ckpt}: {e}")
+    for name, v in mapped.items():
+        print(f"{name:14s} {list(v.shape)} {v.dtype}")
+    print(f"export_onnx: {ckpt}: VOP head found, {sum(int(np.prod(v.shape)) for v in mapped.values())} parameters")
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--out", required=True, help="model file to write")
+    ap.add_argument("--out", help="model file to write")
+    ap.add_argument("--check-head", metavar="CKPT", help="check a head checkpoint without torch and exit")
     ap.add_argument("--tiny-random", action="store_true", help="small seeded random ViT, no download")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--dinov2", action="store_true", help="DINOv2 ViT-L/14 via torch hub + --head")
     ap.add_argument("--head", help="VOP head checkpoint (.pth/.tar) from the authors")
     ap.add_argument("--layout", default="reference", choices=["reference", "paper"])
     a = ap.parse_args()
+    if a.check_head:
+        check_head(a.check_head)
+        return
+    if not a.out:
+        ap.error("--out is required")
     if a.tiny_random:
         tiny_random(a.out, seed=a.seed)
     elif a.dinov2:

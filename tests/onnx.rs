@@ -78,10 +78,23 @@ fn rust_ort_equals_onnxruntime_python_on_fixture_photos() {
         .flat_map(|p| p.chw.iter().flat_map(|v| v.to_le_bytes()))
         .collect();
     std::fs::write(&inp, bytes).unwrap();
+    // Content sizes, from which the Python side computes the head's patch centres itself.
+    let sizes = d.path().join("sizes.txt");
+    let text: String = inputs
+        .iter()
+        .map(|p| format!("{} {}\n", p.content_width, p.content_height))
+        .collect();
+    std::fs::write(&sizes, text).unwrap();
+    assert!(emb.takes_centres(), "the fixture model takes the patch centres");
+    assert!(
+        inputs.iter().any(|p| p.content_width != p.content_height),
+        "the fixture photos include non-square ones"
+    );
     let st = Command::new(python())
         .arg(root().join("scripts/ort_reference.py"))
         .args([model().as_os_str(), inp.as_os_str(), out.as_os_str()])
         .arg(inputs.len().to_string())
+        .arg(&sizes)
         .status()
         .unwrap();
     assert!(st.success());

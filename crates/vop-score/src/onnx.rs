@@ -66,6 +66,8 @@ pub struct OnnxEmbedder {
     session: Mutex<Session>,
     id: EmbedderId,
     batch: usize,
+    /// The model takes the patch centres as its `centres` input.
+    centres: bool,
 }
 
 impl std::fmt::Debug for OnnxEmbedder {
@@ -117,6 +119,22 @@ impl OnnxEmbedder {
                 "input `image` has shape {ishape:?}, expected [B, 3, 224, 224]"
             )));
         }
+        // Optional second input: the patch centres of each image (256 × 2), so the VOP head sees
+        // the content size of non-square photos as the reference does. Older models without it
+        // carry the square-grid centres as a constant.
+        let centres = match session.inputs().iter().find(|i| i.name() == "centres") {
+            None => false,
+            Some(c) => {
+                let s = tensor_shape(c.dtype())
+                    .ok_or_else(|| bad("input `centres` is not an f32 tensor".into()))?;
+                if s.len() != 3 || s[1] != PATCHES as i64 || s[2] != 2 {
+                    return Err(bad(format!(
+                        "input `centres` has shape {s:?}, expected [B, 256, 2]"
+                    )));
+                }
+                true
+            }
+        };
         let out = |n: &str| -> Result<Vec<i64>> {
             let o = session
                 .outputs()
@@ -160,7 +178,13 @@ impl OnnxEmbedder {
             session: Mutex::new(session),
             id,
             batch: batch.max(1),
+            centres,
         })
+    }
+
+    /// Whether the model takes the patch centres as its `centres` input.
+    pub fn takes_centres(&self) -> bool {
+        self.centres
     }
 
     /// Raw model outputs for a batch: (patches B×256×D, global B×G), before normalisation.
@@ -176,9 +200,17 @@ impl OnnxEmbedder {
             .session
             .lock()
             .map_err(|_| ScoreError::Onnx("session poisoned".into()))?;
-        let outputs = session
-            .run(ort::inputs!["image" => tensor])
-            .map_err(onnx_err)?;
+        let outputs = if self.centres {
+            let c: Vec<f32> = inputs.iter().flat_map(Preprocessed::head_centres).collect();
+            let centres = Tensor::from_array(([inputs.len(), PATCHES, 2], c)).map_err(onnx_err)?;
+            session
+                .run(ort::inputs!["image" => tensor, "centres" => centres])
+                .map_err(onnx_err)?
+        } else {
+            session
+                .run(ort::inputs!["image" => tensor])
+                .map_err(onnx_err)?
+        };
         let (_, patches) = outputs["patches"]
             .try_extract_tensor::<f32>()
             .map_err(onnx_err)?;

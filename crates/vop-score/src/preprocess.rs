@@ -66,6 +66,27 @@ impl Preprocessed {
         ]
     }
 
+    /// The VOP head's patch-centre input, as the reference computes it: the centre of patch
+    /// (row, col) at (col·14 + 7.5, row·14 + 7.5) input pixels, shifted by half the *content* size
+    /// and scaled by half its longer side, so a 4:3 photo's centres differ from a square's. 256 × 2
+    /// values (x, y), row-major grid order.
+    pub fn head_centres(&self) -> Vec<f32> {
+        let (w, h) = (self.content_width as f32, self.content_height as f32);
+        let scale = w.max(h) / 2.0;
+        let mut out = Vec::with_capacity(crate::PATCHES * 2);
+        for row in 0..crate::GRID {
+            for col in 0..crate::GRID {
+                let (x, y) = (
+                    (col * PATCH_SIDE) as f32 + 7.5,
+                    (row * PATCH_SIDE) as f32 + 7.5,
+                );
+                out.push((x - w / 2.0) / scale);
+                out.push((y - h / 2.0) / scale);
+            }
+        }
+        out
+    }
+
     /// Value of channel `c` at input pixel (x, y).
     #[inline]
     pub fn at(&self, c: usize, x: usize, y: usize) -> f32 {
@@ -192,6 +213,41 @@ mod tests {
         assert_eq!(p.at(0, 10, 150), 0.0, "bottom is zero padding");
         // Patch centres map back to original pixels.
         assert_eq!(p.patch_centre(0, 0), [14.0, 14.0]);
+    }
+
+    #[test]
+    fn head_centres_follow_the_content_size_of_landscape_and_portrait_photos() {
+        // 4:3 landscape → 224 × 168 content; 3:4 portrait → 168 × 224; square → 224 × 224.
+        for (w, h, cw, ch) in [
+            (1024u32, 768u32, 224.0f32, 168.0f32),
+            (768, 1024, 168.0, 224.0),
+            (500, 500, 224.0, 224.0),
+        ] {
+            let p = preprocess(&RgbImage::new(w, h), Layout::Reference);
+            assert_eq!((p.content_width as f32, p.content_height as f32), (cw, ch));
+            let c = p.head_centres();
+            assert_eq!(c.len(), 512);
+            for row in 0..16 {
+                for col in 0..16 {
+                    // Direct: shift = [w, h] / 2, scale = max(w, h) / 2 of the content.
+                    let x = (col as f32 * 14.0 + 7.5 - cw / 2.0) / (cw.max(ch) / 2.0);
+                    let y = (row as f32 * 14.0 + 7.5 - ch / 2.0) / (cw.max(ch) / 2.0);
+                    let k = (row * 16 + col) * 2;
+                    assert!(
+                        (c[k] - x).abs() < 1e-6 && (c[k + 1] - y).abs() < 1e-6,
+                        "{w}x{h} ({row},{col})"
+                    );
+                }
+            }
+        }
+        // The landscape photo's rows are centred on 84, not 112: its first row sits higher.
+        let land = preprocess(&RgbImage::new(1024, 768), Layout::Reference).head_centres();
+        let square = preprocess(&RgbImage::new(500, 500), Layout::Reference).head_centres();
+        assert!((land[1] - (7.5 - 84.0) / 112.0).abs() < 1e-6);
+        assert!((land[1] - square[1]).abs() > 0.2);
+        // The paper layout fills the square: square centres for any photo.
+        let paper = preprocess(&RgbImage::new(1024, 768), Layout::Paper).head_centres();
+        assert_eq!(paper, square);
     }
 
     #[test]
