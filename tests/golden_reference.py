@@ -228,6 +228,25 @@ def main():
         compare("Voting.query_each masked by the [CLS] top 20", got,
                 [top10(each[i], short[i]) for i in range(N)], names)
 
+        # Bad files: one line naming the file and the problem, exit 1, nothing written.
+        bad = {
+            "duplicate": (np.array([*names[:-1], names[0]]), patches, glob, "appears twice"),
+            "unknown": (np.array([*names[:-1], "nothere.png"]), patches, glob, "nothere.png"),
+            "shape": (names, patches[:, :128], glob, "256"),
+            "nan": (names, np.where(np.arange(P)[None, :, None] == 3, np.nan, patches).astype(np.float32), glob,
+                    "not finite"),
+            "globals": (names, patches, glob[:-1], "global has shape"),
+        }
+        for label, (n_, p_, g_, needle) in bad.items():
+            f = c(f"bad_{label}.npz")
+            np.savez(f, names=n_, patches=p_, **{"global": g_})
+            out = c(f"bad_{label}.vopi")
+            r = subprocess.run([VOP, "index", img_dir, "--embeddings", f, "--out", out], capture_output=True, text=True)
+            err = r.stderr.strip()
+            assert r.returncode == 1 and needle in err and f in err and len(err.splitlines()) == 1, (label, r.returncode, err)
+            assert not os.path.exists(out), label
+        print(f"golden: {len(bad)} bad embedding files refused with one line naming the file")
+
         r = channel_radius(patches)
         vop("retrieve", idx, "--out", c("x.txt"), "--mode", "reference-each",
             "--epsilon-estimate", "reference-channel-median", "-k", 10)

@@ -1,0 +1,227 @@
+#!/usr/bin/env python3
+"""The paper's own metric: relative-pose AUC@5/10/20° of the top-k retrieved pairs.
+
+    .venv/bin/python eval/pose_auc.py [--sets strecha_fountain_p11,strecha_herzjesu_p25] [--out docs/evaluation/pose_auc]
+
+Protocol (paper Sec. 4, with COLMAP's SIFT in place of SuperPoint + LightGlue, which are not
+available here): for every query image, each of its top-k retrieved database images is matched
+(COLMAP SIFT, 8 192 features, ratio + cross check, from one exhaustive pycolmap database) and its
+relative pose estimated with the ground-truth intrinsics (5-point LO-RANSAC, 10 000 trials,
+seeded); among the k pairs the one with most inliers is the query's answer; its pose error is
+max(rotation error, translation-direction error) against the ground truth (an estimation failure is
+an infinite error); AUC@t is the area under the recall-vs-error curve up to t degrees, over all
+queries. The RANSAC threshold is taken from {0.5, 1, 2, 3} px — each reported, and the best per
+method, as the paper tunes it.
+
+Methods: vop's embedders with their defaults (`bow`, `grad`), the authors' retrieval on bow patches
+(`bow-reference-each`), global descriptors only (`bow-global`, `histogram-global`: the prefilter as a
+retriever), random retrieval (seeded, mean of 3 seeds) and every other image (`all`, the upper
+bound of top-k with k = N − 1). Sets: the shared ones with ground-truth poses (Strecha fountain-P11,
+herzjesu-P25). Writes OUT.json and OUT.md.
+"""
+import argparse
+import json
+import os
+import random
+import sqlite3
+import subprocess
+import sys
+
+import numpy as np
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "scripts"))
+import colmap_eval as ce  # noqa: E402
+
+ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), ".."))
+VOP = os.environ.get("VOP_BIN", os.path.join(ROOT, "target", "debug", "vop"))
+DATA = os.path.abspath(os.path.join(ROOT, "..", "shared", "data"))
+WORK = os.path.join(ROOT, "eval", "work")
+THRESHOLDS_PX = [0.5, 1.0, 2.0, 3.0]
+AUC_DEG = [5, 10, 20]
+TOPK = [1, 5, 10]
+
+METHODS = {
+    "bow": ["--embedder", "bow"], "grad": ["--embedder", "grad"],
+    "bow-reference-each": ["--embedder", "bow", "|", "--mode", "reference-each", "--tfidf", "on"],
+    "bow-global": ["--embedder", "bow", "|", "--method", "global"],
+    "histogram-global": ["--embedder", "histogram", "|", "--method", "global"],
+}
+
+
+def vop(*args):
+    r = subprocess.run([VOP, *map(str, args), "-q"], capture_output=True, text=True)
+    if r.returncode != 0:
+        raise RuntimeError(f"vop {args}: {r.stderr}")
+
+
+def read_gt(path):
+    gt = {}
+    for line in open(path):
+        f = line.split()
+        if len(f) < 17:
+            continue
+        v = list(map(float, f[1:]))
+        gt[f[0]] = {"K": v[0:4], "R": np.array(v[4:13]).reshape(3, 3), "t": np.array(v[13:16]),
+                    "size": (int(v[16]), int(v[17]))}
+    return gt
+
+
+def angle(a, b):
+    c = np.dot(a, b) / (np.linalg.norm(a) * np.linalg.norm(b))
+    return np.degrees(np.arccos(np.clip(c, -1, 1)))
+
+
+def rot_err(Ra, Rb):
+    return np.degrees(np.arccos(np.clip((np.trace(Ra.T @ Rb) - 1) / 2, -1, 1)))
+
+
+def auc(errors, t):
+    """Area under recall(error) up to t, over t (gluefactory's pose_auc, our own code)."""
+    e = np.sort(np.asarray(errors, float))
+    rec = np.arange(1, len(e) + 1) / len(e)
+    e, rec = np.r_[0.0, e], np.r_[0.0, rec]
+    k = np.searchsorted(e, t)
+    x = np.r_[e[:k], t]
+    y = np.r_[rec[:k], rec[k - 1]]
+    return float(np.sum((x[1:] - x[:-1]) * (y[1:] + y[:-1]) / 2) / t)
+
+
+def matches_of(db):
+    """{(nameA, nameB): (xyA [m,2], xyB [m,2])} of every pair's raw (tentative) matches."""
+    con = sqlite3.connect(db)
+    names = dict(con.execute("SELECT image_id, name FROM images"))
+    kps = {}
+    for iid, rows, cols, data in con.execute("SELECT image_id, rows, cols, data FROM keypoints"):
+        kps[iid] = np.frombuffer(data, np.float32).reshape(rows, cols)[:, :2].astype(np.float64)
+    out = {}
+    for pid, rows, data in con.execute("SELECT pair_id, rows, data FROM matches"):
+        if not rows:
+            continue
+        a, b = ce.image_ids(pid)
+        m = np.frombuffer(data, np.uint32).reshape(rows, 2)
+        out[(names[a], names[b])] = (kps[a][m[:, 0]], kps[b][m[:, 1]])
+    con.close()
+    return out
+
+
+def pair_poses(matches, gt, thr):
+    """{(a, b): (inliers, pose error deg)} for every matched pair at RANSAC threshold thr px."""
+    import pycolmap
+    cams = {n: pycolmap.Camera(model="PINHOLE", width=g["size"][0], height=g["size"][1], params=g["K"])
+            for n, g in gt.items()}
+    opts = pycolmap.RANSACOptions()
+    opts.max_error, opts.max_num_trials, opts.random_seed = thr, 10000, 0
+    out = {}
+    for (a, b), (xa, xb) in matches.items():
+        r = pycolmap.estimate_essential_matrix(xa, xb, cams[a], cams[b], opts) if len(xa) >= 5 else None
+        Rg = gt[b]["R"] @ gt[a]["R"].T
+        tg = gt[b]["t"] - Rg @ gt[a]["t"]
+        if r is None:
+            out[(a, b)] = (0, float("inf"))
+            continue
+        p = r["cam2_from_cam1"]
+        R, t = p.rotation.matrix(), np.asarray(p.translation)
+        te = angle(t, tg)
+        err = max(rot_err(R, Rg), min(te, 180 - te))
+        out[(a, b)] = (int(r["num_inliers"]), float(err))
+    return out
+
+
+def retrieved(set_dir, work, method, names):
+    """{query: [db names, best first]} (top 10) for a method."""
+    if method == "all":
+        return {q: [d for d in names if d != q] for q in names}
+    idx_args, _, ret_args = " ".join(METHODS[method]).partition("|")
+    idx = os.path.join(work, f"pose_{method.split('-')[0]}.vopi")
+    if not os.path.exists(idx):
+        vop("index", set_dir, "--out", idx, *idx_args.split())
+    cand = os.path.join(work, f"pose_{method}.txt")
+    vop("retrieve", idx, "--out", cand, "-k", 10, *ret_args.split())
+    out = {q: [] for q in names}
+    for line in open(cand):
+        if line.startswith("#") or not line.strip():
+            continue
+        q, d = line.split()[:2]
+        out[q].append(d)
+    return out
+
+
+def random_lists(names, seed):
+    rng = random.Random(seed)
+    return {q: rng.sample([d for d in names if d != q], len(names) - 1) for q in names}
+
+
+def score(lists, poses, k):
+    errs = []
+    for q, ds in lists.items():
+        best = None
+        for d in ds[:k]:
+            key = (q, d) if (q, d) in poses else (d, q)
+            inl, err = poses.get(key, (0, float("inf")))
+            if best is None or inl > best[0]:
+                best = (inl, err)
+        errs.append(best[1] if best else float("inf"))
+    return [round(100 * auc(errs, t), 1) for t in AUC_DEG], float(np.median(errs))
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--sets", default="strecha_fountain_p11,strecha_herzjesu_p25")
+    ap.add_argument("--out", default=os.path.join(ROOT, "docs", "evaluation", "pose_auc"))
+    a = ap.parse_args()
+    result = {}
+    for s in a.sets.split(","):
+        set_dir = os.path.join(DATA, s, "images")
+        work = os.path.join(WORK, s)
+        os.makedirs(work, exist_ok=True)
+        gt = read_gt(os.path.join(DATA, s, "gt_cameras.txt"))
+        names = sorted(gt)
+        db = os.path.join(work, "pose_sift.db")
+        if not os.path.exists(db):
+            ce.extract(db + ".tmp", set_dir, max_features=8192)
+            ce.match(db + ".tmp")
+            os.replace(db + ".tmp", db)
+        matches = matches_of(db)
+        poses = {thr: pair_poses(matches, gt, thr) for thr in THRESHOLDS_PX}
+        lists = {m: retrieved(set_dir, work, m, names) for m in [*METHODS, "all"]}
+        rows = {}
+        for m in [*METHODS, "random", "all"]:
+            for k in TOPK:
+                per_thr = {}
+                for thr in THRESHOLDS_PX:
+                    if m == "random":
+                        runs = [score(random_lists(names, sd), poses[thr], k) for sd in (0, 1, 2)]
+                        aucs = [round(float(np.mean([r[0][i] for r in runs])), 1) for i in range(3)]
+                        med = float(np.mean([r[1] for r in runs]))
+                    else:
+                        aucs, med = score(lists[m], poses[thr], k)
+                    per_thr[str(thr)] = {"auc": aucs, "median_deg": med}
+                best = max(per_thr, key=lambda t: per_thr[t]["auc"][1])
+                rows[f"{m}@{k}"] = {"method": m, "k": k, "per_threshold": per_thr, "best_threshold": best}
+                if m == "all":
+                    break
+        result[s] = {"images": len(names), "pairs_matched": len(matches), "rows": rows}
+        print(f"{s}: done", file=sys.stderr)
+    with open(a.out + ".json", "w") as f:
+        json.dump(result, f, indent=1)
+    lines = ["# Relative-pose AUC of the top-k retrieved pairs (the paper's metric)", "",
+             "Written by `.venv/bin/python eval/pose_auc.py` (protocol in its docstring and in docs/evaluation.md).",
+             "AUC@5/10/20° in %, median pose error in degrees, at the RANSAC threshold (px) that gives the best",
+             "AUC@10° for that row; every threshold is in pose_auc.json.", ""]
+    for s, r in result.items():
+        lines += [f"## {s} ({r['images']} images)", "",
+                  "| method | top-k | AUC@5° | AUC@10° | AUC@20° | median ° | threshold px |",
+                  "|---|---|---|---|---|---|---|"]
+        for key, row in r["rows"].items():
+            b = row["per_threshold"][row["best_threshold"]]
+            k = "N−1" if row["method"] == "all" else row["k"]
+            lines.append(f"| {row['method']} | {k} | {b['auc'][0]} | {b['auc'][1]} | {b['auc'][2]} | "
+                         f"{b['median_deg']:.2f} | {row['best_threshold']} |")
+        lines.append("")
+    with open(a.out + ".md", "w") as f:
+        f.write("\n".join(lines))
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
