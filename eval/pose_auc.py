@@ -13,6 +13,11 @@ an infinite error); AUC@t is the area under the recall-vs-error curve up to t de
 queries. The RANSAC threshold is taken from {0.5, 1, 2, 3} px — each reported, and the best per
 method, as the paper tunes it.
 
+With `--distractors`, the database is the mixed folder of every shared set (110 photos; the
+Strecha images are the queries, a retrieved photo of another scene has no true pose: an infinite
+error), which is where retrieval methods differ; the upper bound `all` is then not run. Only the
+retrieved pairs are matched (pycolmap `match_image_pairs`).
+
 Methods: vop's embedders with their defaults (`bow`, `grad`), the authors' retrieval on bow patches
 (`bow-reference-each`), global descriptors only (`bow-global`, `histogram-global`: the prefilter as a
 retriever), random retrieval (seeded, mean of 3 seeds) and every other image (`all`, the upper
@@ -127,28 +132,81 @@ def pair_poses(matches, gt, thr):
     return out
 
 
-def retrieved(set_dir, work, method, names):
+def retrieved(set_dir, work, method, names, queries=None):
     """{query: [db names, best first]} (top 10) for a method."""
     if method == "all":
         return {q: [d for d in names if d != q] for q in names}
+    queries = queries or names
     idx_args, _, ret_args = " ".join(METHODS[method]).partition("|")
     idx = os.path.join(work, f"pose_{method.split('-')[0]}.vopi")
     if not os.path.exists(idx):
         vop("index", set_dir, "--out", idx, *idx_args.split())
     cand = os.path.join(work, f"pose_{method}.txt")
     vop("retrieve", idx, "--out", cand, "-k", 10, *ret_args.split())
-    out = {q: [] for q in names}
+    out = {q: [] for q in queries}
     for line in open(cand):
         if line.startswith("#") or not line.strip():
             continue
         q, d = line.split()[:2]
-        out[q].append(d)
+        if q in out:
+            out[q].append(d)
     return out
 
 
-def random_lists(names, seed):
+def random_lists(names, seed, queries=None):
     rng = random.Random(seed)
-    return {q: rng.sample([d for d in names if d != q], len(names) - 1) for q in names}
+    return {q: rng.sample([d for d in names if d != q], min(10, len(names) - 1)) for q in (queries or names)}
+
+
+def distractor_eval(sets):
+    """Queries: the images with ground truth; database: the mixed folder of every shared set."""
+    import shutil
+    mixed = os.path.join(WORK, "pose_mixed")
+    os.makedirs(mixed, exist_ok=True)
+    for s in sorted(os.listdir(DATA)):
+        src, dst = os.path.join(DATA, s, "images"), os.path.join(mixed, s)
+        if os.path.islink(dst):
+            os.remove(dst)
+        if os.path.isdir(src) and not os.path.exists(dst):
+            shutil.copytree(src, dst)  # a copy: COLMAP's extractor does not follow symlinks
+    names = sorted(f"{s}/{f}" for s in os.listdir(mixed) for f in os.listdir(os.path.join(mixed, s)))
+    gt = {f"{s}/{n}": g for s in sets for n, g in read_gt(os.path.join(DATA, s, "gt_cameras.txt")).items()}
+    queries = sorted(gt)
+    work = os.path.join(WORK, "pose_mixed_work")
+    os.makedirs(work, exist_ok=True)
+    lists = {m: retrieved(mixed, work, m, names, queries) for m in METHODS}
+    rand = {sd: random_lists(names, sd, queries) for sd in (0, 1, 2)}
+    pairs = {tuple(sorted((q, d))) for ls in [*lists.values(), *rand.values()] for q, ds in ls.items() for d in ds}
+    db = os.path.join(work, "pose_sift.db")
+    pf = os.path.join(work, "pairs.txt")
+    with open(pf, "w") as f:
+        f.writelines(f"{a} {b}\n" for a, b in sorted(pairs))
+    if not os.path.exists(db):
+        ce.extract(db + ".tmp", mixed, max_features=8192)
+        ce.match(db + ".tmp", pf)
+        os.replace(db + ".tmp", db)
+    matches = matches_of(db)
+    same = {k: v for k, v in matches.items() if k[0] in gt and k[1] in gt and k[0].split("/")[0] == k[1].split("/")[0]}
+    poses = {thr: pair_poses(same, gt, thr) for thr in THRESHOLDS_PX}
+    rows = {}
+    for m in [*METHODS, "random"]:
+        for k in TOPK:
+            per_thr = {}
+            for thr in THRESHOLDS_PX:
+                # A pair across scenes (or not matched) counts by its inliers, with an infinite error.
+                full = dict(poses[thr])
+                for key, (xa, _) in matches.items():
+                    full.setdefault(key, (len(xa), float("inf")))
+                if m == "random":
+                    runs = [score(rand[sd], full, k) for sd in (0, 1, 2)]
+                    aucs = [round(float(np.mean([r[0][i] for r in runs])), 1) for i in range(3)]
+                    med = float(np.mean([r[1] for r in runs]))
+                else:
+                    aucs, med = score(lists[m], full, k)
+                per_thr[str(thr)] = {"auc": aucs, "median_deg": med}
+            best = max(per_thr, key=lambda t: per_thr[t]["auc"][1])
+            rows[f"{m}@{k}"] = {"method": m, "k": k, "per_threshold": per_thr, "best_threshold": best}
+    return {"images": len(names), "queries": len(queries), "pairs_matched": len(matches), "rows": rows}
 
 
 def score(lists, poses, k):
@@ -168,9 +226,12 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--sets", default="strecha_fountain_p11,strecha_herzjesu_p25")
     ap.add_argument("--out", default=os.path.join(ROOT, "docs", "evaluation", "pose_auc"))
+    ap.add_argument("--distractors", action="store_true", help="database: every shared photo (110)")
     a = ap.parse_args()
     result = {}
-    for s in a.sets.split(","):
+    if a.distractors:
+        result["mixed folder (Strecha queries, 110-photo database)"] = distractor_eval(a.sets.split(","))
+    for s in ([] if a.distractors else a.sets.split(",")):
         set_dir = os.path.join(DATA, s, "images")
         work = os.path.join(WORK, s)
         os.makedirs(work, exist_ok=True)
@@ -209,7 +270,7 @@ def main():
              "AUC@5/10/20° in %, median pose error in degrees, at the RANSAC threshold (px) that gives the best",
              "AUC@10° for that row; every threshold is in pose_auc.json.", ""]
     for s, r in result.items():
-        lines += [f"## {s} ({r['images']} images)", "",
+        lines += [f"## {s} ({r['images']} images" + (f", {r['queries']} queries)" if "queries" in r else ")"), "",
                   "| method | top-k | AUC@5° | AUC@10° | AUC@20° | median ° | threshold px |",
                   "|---|---|---|---|---|---|---|"]
         for key, row in r["rows"].items():

@@ -4,7 +4,7 @@
 //! `cargo run -p vop-cli --example rerun_stream -- graph.rrd` (or `--spawn` to open a viewer)
 
 use std::collections::HashMap;
-use vop_export::rerun_log::{log_growth, Sink};
+use vop_export::rerun_log::{record, RecordingInputs, RerunLevel, Sink};
 use vop_graph::builder::{build, BuilderConfig};
 use vop_graph::verify::ReplayVerifier;
 use vop_score::candidates::{Candidate, CandidateList};
@@ -53,7 +53,18 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         &ReplayVerifier::from_counts(inliers),
         &BuilderConfig::paper(1),
     );
-    log_growth(&sink, &names, &graph, &|_| None)?;
+    // No photos: the recording holds the graph, the outcomes, the candidate bars and the counters.
+    let inputs = RecordingInputs {
+        names: &names,
+        build: &graph,
+        candidates: &cands,
+        thumbnail: &|_| None,
+        keypoints: &|_| None,
+        patch_votes: &|_, _| None,
+        positions: None,
+        level: RerunLevel::Full,
+    };
+    record(&sink, &inputs)?;
     println!(
         "{} steps logged, {} components → {arg}",
         graph.processed.len(),

@@ -1,17 +1,31 @@
 #!/usr/bin/env python3
-"""Reads the rerun recording of `vop pairs --rerun` back with the PyPI rerun-sdk of the same
-version (its `rerun rrd verify` / `rrd print` commands) and checks entities and step count."""
+"""Reads the rerun recordings of `vop pairs --rerun` back with the PyPI rerun-sdk of the same version
+(`rerun rrd verify`, and its RRD reader for the data) and checks them against the run's report:
+
+- the blueprint is in the file: one blueprint store with a viewport and the five views (graph,
+  current edge, outcome, candidate bars, time series);
+- every processed edge has its outcome text, naming its pair and saying what the report says;
+- every heat map is a 16 × 16 image, and the pair view exists exactly for the edges that ran RANSAC;
+- the inlier lines of each verified edge are as many as the report's inliers, drawn inside the
+  two photos;
+- the final graph's nodes, grouped by colour, are the report's components;
+- the levels: `summary` holds no photos and is the smallest, `full` has the pair view at every step
+  and is the largest (sizes printed: docs/viewer.md quotes them).
+"""
 import json
 import os
-import re
 import subprocess
 import sys
 import tempfile
 from collections import Counter
 
+from rerun.experimental import RrdReader
+
 VOP = os.environ.get("VOP_BIN", "target/debug/vop")
 RERUN = os.path.join(os.path.dirname(sys.executable), "rerun")
 IMAGES = "fixtures/sacre_coeur"
+WORD = {"accepted": "verified", "skipped": "skipped", "failed": "failed", "repeated": "repeated",
+        "bridge-rejected": "bridge rule", "gave-up": "gave up", "error": "failed"}
 
 
 def rerun(*args):
@@ -21,27 +35,99 @@ def rerun(*args):
     return r.stdout
 
 
+def rows(path, store=None):
+    """{entity: [(step, {column: value})]} of a store (the first recording by default)."""
+    out = {}
+    r = RrdReader(path)
+    for c in r.stream(store=store):
+        batch = c.to_record_batch()
+        keep = [k for k in batch.schema.names if k not in ("log_time", "rerun.controls.RowId")]
+        b = batch.select(keep).to_pylist()
+        for row in b:
+            out.setdefault(c.entity_path, []).append((row.get("step"), row))
+    for v in out.values():
+        v.sort(key=lambda x: -1 if x[0] is None else x[0])
+    return out
+
+
+def at(entity_rows, step, column):
+    """The latest value of `column` at or before `step`."""
+    val = None
+    for s, row in entity_rows:
+        if s is not None and s > step:
+            break
+        if row.get(column) is not None:
+            val = row[column]
+    return val
+
+
 def main():
     subprocess.run([RERUN, "analytics", "disable"], capture_output=True, stdin=subprocess.DEVNULL, timeout=120)
     with tempfile.TemporaryDirectory() as d:
-        rrd, report = os.path.join(d, "g.rrd"), os.path.join(d, "r.json")
-        subprocess.run([VOP, "pairs", IMAGES, "--out", os.path.join(d, "p.txt"), "--rerun", rrd,
-                        "--report", report, "-q"], check=True)
-        rerun("rrd", "verify", rrd)
-        rows = Counter()
-        for line in rerun("rrd", "print", "-v", rrd).splitlines():
-            m = re.search(r"with (\d+) rows .* - (/\S+) - data columns", line)
-            if m:
-                rows[m.group(2)] += int(m.group(1))
-        processed = json.load(open(report))["stats"]["processed"]
-        for e in ["/graph/nodes", "/graph/accepted", "/stats/components", "/stats/max_component", "/stats/skipped"]:
-            assert e in rows, f"missing entity {e}: {sorted(rows)}"
-        assert rows["/graph/nodes"] == processed + 1, (rows["/graph/nodes"], processed)
-        assert rows["/stats/skipped"] == processed
-        n_images = len([f for f in os.listdir(IMAGES) if f.endswith(".jpg")])
-        thumbs = [e for e in rows if e.startswith("/images/")]
-        assert len(thumbs) == n_images, thumbs
-        print(f"e2e_rerun: ok ({processed} steps, {len(rows)} entities)")
+        sizes = {}
+        for level in ["summary", "edges", "full"]:
+            rrd, report = os.path.join(d, f"{level}.rrd"), os.path.join(d, f"{level}.json")
+            subprocess.run([VOP, "pairs", IMAGES, "--out", os.path.join(d, "p.txt"), "--rerun", rrd,
+                            "--rerun-level", level, "--report", report, "-q"], check=True)
+            rerun("rrd", "verify", rrd)
+            sizes[level] = os.path.getsize(rrd)
+        rep = json.load(open(os.path.join(d, "edges.json")))
+        processed = rep["processed"]
+        n = len(processed)
+        names = sorted(f for f in os.listdir(IMAGES) if f.endswith(".jpg"))
+
+        # The blueprint.
+        path = os.path.join(d, "edges.rrd")
+        reader = RrdReader(path)
+        assert len(reader.blueprints()) == 1, reader.blueprints()
+        bp = rows(path, reader.blueprints()[0])
+        assert "/viewport" in bp, sorted(bp)
+        classes = Counter(r["ViewBlueprint:class_identifier"][0] for e, v in bp.items() for _, r in v
+                          if r.get("ViewBlueprint:class_identifier"))
+        assert classes == Counter({"Graph": 1, "2D": 1, "TextDocument": 1, "BarChart": 1, "TimeSeries": 1}), classes
+
+        ent = rows(path)
+        # Every processed edge has its outcome.
+        out = ent["/edge/outcome"]
+        assert [s for s, _ in out] == list(range(1, n + 1)), [s for s, _ in out][:5]
+        for (s, row), p in zip(out, processed):
+            text = row["TextDocument:text"][0]
+            assert p["a"] in text and p["b"] in text and WORD[p["outcome"]] in text, (s, p, text)
+        # The pair view: exactly at the RANSAC steps; heat maps 16 × 16; inlier lines = inliers.
+        ransac = [k + 1 for k, p in enumerate(processed) if p["outcome"] in ("accepted", "failed", "bridge-rejected")]
+        img_steps = sorted(s for s, r in ent["/edge/a/image"] if r.get("EncodedImage:blob") is not None)
+        assert img_steps == ransac, (img_steps, ransac)
+        for who in ("a", "b"):
+            fmts = [r["Image:format"][0] for _, r in ent[f"/edge/{who}/heat"] if r.get("Image:format")]
+            assert len(fmts) == len(ransac) and all((f["width"], f["height"]) == (16, 16) for f in fmts), fmts[:2]
+        off_rows = ent["/edge/b"]
+        lines = 0
+        for k in ransac:
+            strips = at(ent["/edge/matches"], k, "LineStrips2D:strips")
+            want = processed[k - 1]["inliers"]
+            assert len(strips) == want, (k, len(strips), want)
+            off = at(off_rows, k, "Transform3D:translation")[0][0]
+            for (xa, ya), (xb, yb) in strips:
+                assert 0 <= xa <= off and 0 <= ya <= 160 and off <= xb <= off + 160 and 0 <= yb <= 160, (k, xa, xb, off)
+            lines += want
+        # The candidate bars: the query's ranked scores.
+        bars = ent["/candidates/scores"]
+        assert len(bars) == n
+        # The final graph: nodes grouped by colour are the report's components.
+        colors = at(ent["/graph/nodes"], 10 ** 9, "GraphNodes:colors")
+        got = sorted(Counter(colors).values())
+        want = sorted([s["size"] for s in rep["scenes"]] + [1] * len(rep["singletons"]))
+        assert got == want, (got, want)
+
+        # Levels.
+        summ, full = rows(os.path.join(d, "summary.rrd")), rows(os.path.join(d, "full.rrd"))
+        assert "/edge/a/image" not in summ and len(summ["/edge/outcome"]) == n
+        assert len([1 for _, r in full["/edge/a/image"] if r.get("EncodedImage:blob") is not None]) == n
+        assert sizes["summary"] < sizes["edges"] < sizes["full"], sizes
+        per = {k: v / len(names) / 1024 for k, v in sizes.items()}
+        print(f"e2e_rerun: ok ({n} steps, {len(ransac)} with RANSAC, {lines} inlier lines, "
+              f"{len(classes)} views); bytes per image: "
+              + ", ".join(f"{k} {v:.1f} kB" for k, v in per.items()))
 
 
 if __name__ == "__main__":

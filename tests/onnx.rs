@@ -80,12 +80,16 @@ fn rust_ort_equals_onnxruntime_python_on_fixture_photos() {
     std::fs::write(&inp, bytes).unwrap();
     // Content sizes, from which the Python side computes the head's patch centres itself.
     let sizes = d.path().join("sizes.txt");
-    let text: String = inputs
-        .iter()
-        .map(|p| format!("{} {}\n", p.content_width, p.content_height))
-        .collect();
+    let text = inputs.iter().fold(String::new(), |mut t, p| {
+        use std::fmt::Write as _;
+        let _ = writeln!(t, "{} {}", p.content_width, p.content_height);
+        t
+    });
     std::fs::write(&sizes, text).unwrap();
-    assert!(emb.takes_centres(), "the fixture model takes the patch centres");
+    assert!(
+        emb.takes_centres(),
+        "the fixture model takes the patch centres"
+    );
     assert!(
         inputs.iter().any(|p| p.content_width != p.content_height),
         "the fixture photos include non-square ones"

@@ -3,6 +3,7 @@
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use std::path::PathBuf;
 use vop_export::pairs::PairSelection;
+use vop_export::viewer::RerunLevel;
 use vop_graph::builder::{Densify, VisitOrder};
 use vop_graph::verify::VerifierKind;
 use vop_score::gps::GpsMode;
@@ -331,9 +332,15 @@ pub struct GraphArgs {
     /// JSON report with every statistic and setting (docs/formats.md).
     #[arg(long)]
     pub report: Option<PathBuf>,
-    /// Save the graph growth as a rerun recording (.rrd).
+    /// Save the graph growth as a rerun recording (.rrd), laid out for debugging (docs/viewer.md).
     #[arg(long)]
     pub rerun: Option<PathBuf>,
+    /// How much the recording holds: `summary` (counters, outcome texts, final graph: ~0.2 kB
+    /// per image), `edges` (also graph snapshots within a budget, the candidate bars and the
+    /// photos, patch-vote heat maps and inlier matches of every edge that ran RANSAC) or `full`
+    /// (the graph and the pair view at every step). Sizes per image: docs/viewer.md.
+    #[arg(long, value_enum, default_value_t = RerunLevel::Edges)]
+    pub rerun_level: RerunLevel,
     /// Stream the graph growth to a newly spawned rerun viewer.
     #[arg(long)]
     pub rerun_spawn: bool,
@@ -349,6 +356,9 @@ pub struct GraphCmd {
     /// Image root the names are relative to.
     #[arg(long)]
     pub images: PathBuf,
+    /// The index the candidates came from: gives the rerun recording its patch-vote heat maps.
+    #[arg(long)]
+    pub index: Option<PathBuf>,
     /// Pairs file to write.
     #[arg(long)]
     pub out: PathBuf,

@@ -234,6 +234,17 @@ impl Verifier for Ticking<'_> {
     }
 }
 
+/// What the index and retrieval stages of the same run hand to the graph stage.
+#[derive(Default)]
+struct Earlier<'a> {
+    /// Files they passed over (for the report).
+    skipped: Vec<Skipped>,
+    /// Features they extracted.
+    preloaded: Option<Preloaded<'a>>,
+    /// The index (for the recording's heat maps).
+    index: Option<&'a Index>,
+}
+
 /// Features an earlier stage of the same run extracted (the memo hands out only those made with
 /// the verifier's settings), with each image's EXIF focal length.
 struct Preloaded<'a> {
@@ -294,9 +305,13 @@ fn run_graph(
     out: &Path,
     a: &GraphArgs,
     g: &GlobalArgs,
-    skipped: Vec<Skipped>,
-    preloaded: Option<Preloaded>,
+    earlier: Earlier,
 ) -> Result<()> {
+    let Earlier {
+        skipped,
+        preloaded,
+        index,
+    } = earlier;
     let mut cfg = builder_config(a, g.seed)?;
     let vcfg = verify_config(a)?;
     for n in &cands.names {
@@ -346,22 +361,36 @@ fn run_graph(
         vop_export::colmap_db::add_verified(db, &cands.names, &build)?;
     }
     let positions = spatial.as_ref().map(|s| s.positions.as_slice());
-    log_rerun(a, &cands.names, &paths, &build, positions)?;
+    let view = RunView {
+        cands,
+        paths: &paths,
+        build: &build,
+        verifier: verifier.as_ref(),
+        positions,
+        index,
+    };
+    log_rerun(a, &view)?;
     if !g.quiet {
         summary(&build, written, out);
     }
     Ok(())
 }
 
+/// What a run hands to its rerun recording.
+#[cfg_attr(not(feature = "rerun"), allow(dead_code))] // read only by the recording
+struct RunView<'a> {
+    cands: &'a CandidateList,
+    paths: &'a [PathBuf],
+    build: &'a BuildResult,
+    verifier: &'a dyn Verifier,
+    positions: Option<&'a [Option<[f64; 3]>]>,
+    index: Option<&'a Index>,
+}
+
 #[cfg(feature = "rerun")]
-fn log_rerun(
-    a: &GraphArgs,
-    names: &[String],
-    paths: &[PathBuf],
-    build: &BuildResult,
-    positions: Option<&[Option<[f64; 3]>]>,
-) -> Result<()> {
-    use vop_export::rerun_log::{log_growth_at, thumbnail, Sink};
+fn log_rerun(a: &GraphArgs, v: &RunView) -> Result<()> {
+    use vop_export::rerun_log::{record, RecordingInputs, Sink};
+    use vop_export::viewer::thumbnail;
     let mut sinks = Vec::new();
     if let Some(p) = &a.rerun {
         sinks.push(Sink::File(p.clone()));
@@ -372,20 +401,48 @@ fn log_rerun(
     if let Some(u) = &a.rerun_connect {
         sinks.push(Sink::Connect(u.clone()));
     }
+    if sinks.is_empty() {
+        return Ok(());
+    }
+    let layout = v.index.map_or(vop_score::preprocess::Layout::Paper, |i| {
+        i.embedder().layout
+    });
+    // The heat maps need the embeddings and the run's threshold and voting mode.
+    let tau = v
+        .cands
+        .settings
+        .get("epsilon")
+        .and_then(serde_json::Value::as_f64);
+    let mode: vop_score::vote::VoteMode = v
+        .cands
+        .settings
+        .get("mode")
+        .and_then(|m| serde_json::from_value(m.clone()).ok())
+        .unwrap_or_default();
+    let votes = |q: usize, d: usize| {
+        let (index, tau) = (v.index?, tau?);
+        Some(vop_score::retrieve::patch_votes(
+            index, q, d, tau as f32, mode,
+        ))
+    };
+    let inputs = RecordingInputs {
+        names: &v.cands.names,
+        build: v.build,
+        candidates: v.cands,
+        thumbnail: &|i| thumbnail(&v.paths[i], layout),
+        keypoints: &|i| v.verifier.keypoints(i),
+        patch_votes: &votes,
+        positions: v.positions,
+        level: a.rerun_level,
+    };
     for s in sinks {
-        log_growth_at(&s, names, build, &|i| thumbnail(&paths[i]), positions)?;
+        record(&s, &inputs)?;
     }
     Ok(())
 }
 
 #[cfg(not(feature = "rerun"))]
-fn log_rerun(
-    a: &GraphArgs,
-    _: &[String],
-    _: &[PathBuf],
-    _: &BuildResult,
-    _: Option<&[Option<[f64; 3]>]>,
-) -> Result<()> {
+fn log_rerun(a: &GraphArgs, _: &RunView) -> Result<()> {
     if a.rerun.is_some() || a.rerun_spawn || a.rerun_connect.is_some() {
         return Err(UsageError::new("this vop was built without the `rerun` feature").into());
     }
@@ -433,7 +490,15 @@ fn cmd_graph(c: &GraphCmd, g: &GlobalArgs) -> Result<()> {
         }
         .into());
     }
-    run_graph(&cands, &c.images, &c.out, &c.graph, g, Vec::new(), None)
+    let index = match &c.index {
+        Some(p) => Some(Index::open(p)?),
+        None => None,
+    };
+    let earlier = Earlier {
+        index: index.as_ref(),
+        ..Earlier::default()
+    };
+    run_graph(&cands, &c.images, &c.out, &c.graph, g, earlier)
 }
 
 fn cmd_pairs(c: &PairsCmd, g: &GlobalArgs) -> Result<()> {
@@ -472,7 +537,10 @@ fn cmd_pairs(c: &PairsCmd, g: &GlobalArgs) -> Result<()> {
         &c.out,
         &c.graph,
         g,
-        run.skipped,
-        Some(preloaded),
+        Earlier {
+            skipped: run.skipped,
+            preloaded: Some(preloaded),
+            index: Some(&index),
+        },
     )
 }

@@ -16,5 +16,6 @@ pub mod pairs;
 pub mod report;
 #[cfg(feature = "rerun")]
 pub mod rerun_log;
+pub mod viewer;
 
 pub use error::ExportError;

@@ -1,17 +1,49 @@
-//! The graph growth as a rerun recording: one step of the `step` timeline per processed candidate
-//! edge. Entities (documented in `docs/formats.md`):
-//! - `graph/nodes`    GraphNodes: one node per image, label = name, colour = its component
-//! - `graph/accepted` GraphEdges: accepted (tree) edges so far
-//! - `graph/failed`   GraphEdges: pairs whose RANSAC failed so far (drawn in red)
-//! - `stats/components`, `stats/max_component`, `stats/skipped`, `stats/ransac_failed`: scalars
-//! - `images/<name>`  each image's thumbnail (static)
+//! The graph growth as a rerun recording, designed to answer "why did vop pick (or drop) this
+//! pair?". One step of the `step` timeline per processed candidate edge; a blueprint lays the
+//! viewer out (the graph large, beside it the current edge, below the time series). Entities
+//! (documented in `docs/viewer.md`):
+//! - `graph/nodes` GraphNodes: one node per image, coloured by its component, sized by its verified
+//!   degree; `graph/edges/{tree,failed,densify,init,candidates}` GraphEdges, one entity per state
+//!   (GraphEdges carry no colour, so the state is the entity and the blueprint panel toggles it);
+//! - `edge/outcome` TextDocument: the step's pair, rank, predicted score and what happened;
+//! - `edge/a/image`, `edge/b/image` the two photos side by side, `edge/a/heat` the query's 16 × 16
+//!   patch votes for the other image, `edge/b/heat` the other image's voting partner patches (RGBA
+//!   heat maps scaled onto the photos), `edge/matches` LineStrips2D: the verified inlier matches;
+//! - `candidates/scores` BarChart: the query's ranked candidate scores, the ranking the builder walked;
+//! - `stats/{components,max_component,ransacs,skipped,failed}` Scalars.
 //!
-//! The full node and edge lists are re-logged at every step (latest wins), so scrubbing the
-//! timeline shows the graph as it was after that edge.
+//! [`RerunLevel`] bounds the size: `summary` logs the counters, the outcome texts and the final
+//! graph; `edges` (default) adds graph snapshots within a budget, the candidate bars and the pair
+//! view of every edge that ran RANSAC; `full` logs the graph and the pair view at every step.
 
 use crate::error::{ExportError, Result};
-use std::path::Path;
+use std::sync::Arc;
+use vop_features::Features;
 use vop_graph::builder::{BuildResult, Outcome};
+use vop_score::candidates::CandidateList;
+use vop_score::retrieve::PatchVotes;
+
+pub use crate::viewer::{RerunLevel, Thumbnail, NODE_BUDGET};
+
+/// Everything a recording is made from.
+pub struct RecordingInputs<'a> {
+    /// Image names, in builder order.
+    pub names: &'a [String],
+    /// The build.
+    pub build: &'a BuildResult,
+    /// The candidates the builder walked (for the bars and the candidate edges).
+    pub candidates: &'a CandidateList,
+    /// Thumbnail of image `i`.
+    pub thumbnail: &'a dyn Fn(usize) -> Option<Thumbnail>,
+    /// Keypoints of image `i` (for the inlier matches).
+    pub keypoints: &'a dyn Fn(usize) -> Option<Arc<Features>>,
+    /// Patch votes of query `a` for image `b` (from the index, when the run has it).
+    pub patch_votes: &'a dyn Fn(usize, usize) -> Option<PatchVotes>,
+    /// Photo positions, for a map layout of the graph.
+    pub positions: Option<&'a [Option<[f64; 3]>]>,
+    /// How much to log.
+    pub level: RerunLevel,
+}
 
 /// Where the recording goes.
 #[derive(Debug, Clone)]
@@ -50,16 +82,6 @@ fn err(e: impl std::fmt::Display) -> ExportError {
     ExportError::Rerun(e.to_string())
 }
 
-/// Logs the growth of `build` over images `names`; `thumbnail(i)` gives JPEG bytes of image `i`.
-pub fn log_growth(
-    sink: &Sink,
-    names: &[String],
-    build: &BuildResult,
-    thumbnail: &dyn Fn(usize) -> Option<Vec<u8>>,
-) -> Result<()> {
-    log_growth_at(sink, names, build, thumbnail, None)
-}
-
 /// Graph-view positions from photo positions (east, −north: a map seen from above, north up),
 /// scaled to ~1 000 view units; photos without one on a row below the map. `None` when fewer than
 /// two photos have a position.
@@ -96,70 +118,329 @@ pub fn map_layout(positions: &[Option<[f64; 3]>]) -> Option<Vec<[f32; 2]>> {
     )
 }
 
-/// [`log_growth`] with photo positions: graph nodes are placed on a map of them
-/// ([`map_layout`]) instead of the viewer's force layout.
-pub fn log_growth_at(
-    sink: &Sink,
+/// Heat colour of a vote in [0, 1]: transparent at 0, then yellow → red, half opaque.
+fn heat(v: f32) -> [u8; 4] {
+    if v <= 0.0 {
+        return [0, 0, 0, 0];
+    }
+    let v = v.clamp(0.0, 1.0);
+    [255, (230.0 * (1.0 - v)) as u8, 0, (90.0 + 120.0 * v) as u8]
+}
+
+/// A 16 × 16 RGBA heat map of `votes` (normalised by their maximum).
+fn heat_image(votes: &[f32]) -> rerun::Image {
+    let max = votes.iter().copied().fold(0f32, f32::max);
+    let bytes: Vec<u8> = votes
+        .iter()
+        .flat_map(|&v| heat(if max > 0.0 { v / max } else { 0.0 }))
+        .collect();
+    rerun::Image::from_rgba32(bytes, [16, 16]).with_draw_order(10.0)
+}
+
+fn outcome_text(
+    k: usize,
+    e: &vop_graph::builder::ProcessedEdge,
     names: &[String],
     build: &BuildResult,
-    thumbnail: &dyn Fn(usize) -> Option<Vec<u8>>,
-    positions: Option<&[Option<[f64; 3]>]>,
+) -> String {
+    let (a, b) = (&names[e.a], &names[e.b]);
+    let v = build
+        .verifications
+        .get(&(e.a.min(e.b), e.a.max(e.b)))
+        .and_then(|r| r.as_ref().ok());
+    let angle = v
+        .and_then(vop_graph::Verification::tri_angle_deg)
+        .map_or(String::new(), |t| format!(", triangulation angle {t:.1}°"));
+    let inl = e.inliers.unwrap_or(0);
+    let what = match e.outcome {
+        Outcome::Skipped => {
+            "**skipped**: both images are already in one component (no RANSAC)".to_string()
+        }
+        Outcome::Accepted => {
+            format!("**verified**: {inl} inliers{angle}; joins two components (tree edge)")
+        }
+        Outcome::Failed => format!("**failed**: {inl} inliers{angle}, too few to keep"),
+        Outcome::BridgeRejected => format!(
+            "**failed** (bridge rule): {inl} inliers{angle}, too few to join two large components"
+        ),
+        Outcome::Repeated => "**repeated**: this pair was verified at an earlier step".to_string(),
+        Outcome::GaveUp => "**gave up**: the query failed too often in a row".to_string(),
+        Outcome::Error => {
+            "**failed**: the pair could not be verified (unreadable image)".to_string()
+        }
+    };
+    format!(
+        "step {k}: **{a}** → **{b}** (rank {}, predicted overlap {:.3})\n\n{what}\n\ncomponents after: {}",
+        e.rank, e.score, e.components
+    )
+}
+
+/// Whether step `k` of the processed edges ran RANSAC.
+fn ran_ransac(o: Outcome) -> bool {
+    matches!(
+        o,
+        Outcome::Accepted | Outcome::Failed | Outcome::BridgeRejected | Outcome::Error
+    )
+}
+
+fn edges_entity(pairs: &[(String, String)]) -> rerun::GraphEdges {
+    rerun::GraphEdges::new(pairs.to_vec()).with_undirected_edges()
+}
+
+/// The viewer layout: the graph large, beside it the current edge (photos, heat maps, matches),
+/// its outcome and the query's candidate bars, below the counters.
+fn blueprint() -> rerun::blueprint::Blueprint {
+    use rerun::blueprint::{
+        BarChartView, Blueprint, GraphView, Horizontal, Spatial2DView, TextDocumentView, TimePanel,
+        TimeSeriesView, Vertical,
+    };
+    let side = Vertical::new([
+        Spatial2DView::new("current edge: votes and inlier matches")
+            .with_origin("edge")
+            .into(),
+        Horizontal::new([
+            TextDocumentView::new("outcome")
+                .with_origin("edge/outcome")
+                .into(),
+            BarChartView::new("the query's candidates (score by rank)")
+                .with_origin("candidates")
+                .into(),
+        ])
+        .into(),
+    ])
+    .with_row_shares([3.0, 2.0]);
+    let top = Horizontal::new([
+        GraphView::new("pose graph").with_origin("graph").into(),
+        side.into(),
+    ])
+    .with_column_shares([3.0, 2.0]);
+    let root = Vertical::new([
+        top.into(),
+        TimeSeriesView::new("growth").with_origin("stats").into(),
+    ])
+    .with_row_shares([3.0, 1.0]);
+    Blueprint::new(root)
+        .with_auto_views(false)
+        .with_time_panel(TimePanel::new().with_timeline("step"))
+}
+
+/// Logs the pair view of edge (a, b) at the current step.
+fn log_pair(
+    rec: &rerun::RecordingStream,
+    inp: &RecordingInputs,
+    a: usize,
+    b: usize,
+    thumbs: &mut std::collections::HashMap<usize, Option<Thumbnail>>,
 ) -> Result<()> {
-    let layout = positions.and_then(map_layout);
+    let mut get = |i: usize| {
+        thumbs
+            .entry(i)
+            .or_insert_with(|| (inp.thumbnail)(i))
+            .clone()
+    };
+    let (ta, tb) = (get(a), get(b));
+    let gap = 12.0f32;
+    let off = ta.as_ref().map_or(0.0, |t| t.size[0] as f32 + gap);
+    rec.log(
+        "edge/b",
+        &rerun::Transform3D::from_translation([off, 0.0, 0.0]),
+    )
+    .map_err(err)?;
+    for (path, t) in [("edge/a", &ta), ("edge/b", &tb)] {
+        match t {
+            Some(t) => rec
+                .log(
+                    format!("{path}/image"),
+                    &rerun::EncodedImage::from_file_contents(t.jpeg.clone()),
+                )
+                .map_err(err)?,
+            None => rec
+                .log(format!("{path}/image"), &rerun::Clear::flat())
+                .map_err(err)?,
+        }
+    }
+    match (inp.patch_votes)(a, b) {
+        Some(v) => {
+            for (path, t, votes) in [("edge/a", &ta, &v.query), ("edge/b", &tb, &v.partner)] {
+                let cell = t.as_ref().map_or([1.0, 1.0], |t| t.cell);
+                rec.log(
+                    format!("{path}/heat"),
+                    &rerun::Transform3D::from_scale([cell[0], cell[1], 1.0]),
+                )
+                .map_err(err)?;
+                rec.log(format!("{path}/heat"), &heat_image(votes))
+                    .map_err(err)?;
+            }
+        }
+        None => {
+            for path in ["edge/a/heat", "edge/b/heat"] {
+                rec.log(path, &rerun::Clear::flat()).map_err(err)?;
+            }
+        }
+    }
+    // Inlier matches, keypoints scaled from photo to thumbnail pixels.
+    let key = (a.min(b), a.max(b));
+    let v = inp
+        .build
+        .verifications
+        .get(&key)
+        .and_then(|r| r.as_ref().ok());
+    let (fa, fb) = ((inp.keypoints)(a), (inp.keypoints)(b));
+    let mut strips: Vec<[[f32; 2]; 2]> = Vec::new();
+    if let (Some(v), Some(fa), Some(fb), Some(ta), Some(tb)) = (v, fa, fb, &ta, &tb) {
+        // The verification stores matches (keypoint of the lower, of the higher image).
+        let (lo, hi) = if a < b { (&fa, &fb) } else { (&fb, &fa) };
+        let scale = |t: &Thumbnail| {
+            [
+                t.size[0] as f32 / t.original[0].max(1) as f32,
+                t.size[1] as f32 / t.original[1].max(1) as f32,
+            ]
+        };
+        let (sa, sb) = (scale(ta), scale(tb));
+        for m in &v.inlier_matches {
+            let (ka, kb) = (
+                lo.keypoints.get(m[0] as usize),
+                hi.keypoints.get(m[1] as usize),
+            );
+            let (Some(ka), Some(kb)) = (ka, kb) else {
+                continue;
+            };
+            let (pa, pb) = if a < b { (ka, kb) } else { (kb, ka) };
+            strips.push([
+                [pa.x * sa[0], pa.y * sa[1]],
+                [off + pb.x * sb[0], pb.y * sb[1]],
+            ]);
+        }
+    }
+    rec.log(
+        "edge/matches",
+        &rerun::LineStrips2D::new(strips)
+            .with_colors([rerun::Color::from_unmultiplied_rgba(60, 220, 90, 160)])
+            .with_draw_order(20.0),
+    )
+    .map_err(err)?;
+    Ok(())
+}
+
+/// Records the growth of `inp.build` into `sink`.
+pub fn record(sink: &Sink, inp: &RecordingInputs) -> Result<()> {
+    let names = inp.names;
+    let build = inp.build;
+    let layout = inp.positions.and_then(map_layout);
     let builder = rerun::RecordingStreamBuilder::new("vop");
     let rec = match sink {
         Sink::File(p) => builder.save(p).map_err(err)?,
         Sink::Spawn => builder.spawn().map_err(err)?,
         Sink::Connect(url) => builder.connect_grpc_opts(url.clone()).map_err(err)?,
     };
-    for (i, n) in names.iter().enumerate() {
-        if let Some(jpeg) = thumbnail(i) {
-            rec.log_static(
-                format!("images/{n}"),
-                &rerun::EncodedImage::from_file_contents(jpeg),
-            )
+    blueprint()
+        .send(&rec, rerun::blueprint::BlueprintActivation::default())
+        .map_err(err)?;
+    let level = inp.level;
+    // Candidates per query in rank order, and all candidate pairs once.
+    let mut by_query: std::collections::HashMap<usize, Vec<(usize, f32)>> =
+        std::collections::HashMap::new();
+    let mut cand_pairs = std::collections::BTreeSet::new();
+    for c in &inp.candidates.pairs {
+        by_query.entry(c.query).or_default().push((c.rank, c.score));
+        cand_pairs.insert((c.query.min(c.db), c.query.max(c.db)));
+    }
+    for v in by_query.values_mut() {
+        v.sort_by_key(|x| x.0);
+    }
+    if level != RerunLevel::Summary {
+        let pairs: Vec<(String, String)> = cand_pairs
+            .iter()
+            .map(|&(x, y)| (names[x].clone(), names[y].clone()))
+            .collect();
+        rec.log_static("graph/edges/candidates", &edges_entity(&pairs))
             .map_err(err)?;
-        }
     }
     let mut uf: Vec<usize> = (0..names.len()).collect();
-    let mut accepted: Vec<(String, String)> = Vec::new();
+    let mut degree = vec![0usize; names.len()];
+    let mut tree: Vec<(String, String)> = Vec::new();
     let mut failed: Vec<(String, String)> = Vec::new();
-    let (mut skipped, mut n_failed) = (0i64, 0i64);
-    let step_nodes = |rec: &rerun::RecordingStream, uf: &mut Vec<usize>| -> Result<()> {
+    let (mut ransacs, mut skipped, mut n_failed) = (0i64, 0i64, 0i64);
+    let n_steps = build.processed.len();
+    // Graph snapshots: every step (full), the final one (summary), or the accepted steps within
+    // the node budget (edges).
+    let accepted: Vec<usize> = build
+        .processed
+        .iter()
+        .enumerate()
+        .filter(|(_, e)| e.outcome == Outcome::Accepted)
+        .map(|(k, _)| k + 1)
+        .collect();
+    let budget = (NODE_BUDGET / names.len().max(1)).max(2);
+    let stride = accepted.len().div_ceil(budget).max(1);
+    let snap: std::collections::HashSet<usize> = match level {
+        RerunLevel::Full => (0..=n_steps).collect(),
+        RerunLevel::Summary => [n_steps].into_iter().collect(),
+        RerunLevel::Edges => accepted
+            .iter()
+            .copied()
+            .step_by(stride)
+            .chain([0, n_steps])
+            .collect(),
+    };
+    let log_graph = |rec: &rerun::RecordingStream,
+                     uf: &mut Vec<usize>,
+                     degree: &[usize],
+                     tree: &[(String, String)],
+                     failed: &[(String, String)]|
+     -> Result<()> {
         let labels: Vec<usize> = (0..names.len()).map(|i| find(uf, i)).collect();
-        let mut sizes = std::collections::HashMap::new();
-        for &l in &labels {
-            *sizes.entry(l).or_insert(0usize) += 1;
-        }
         let mut nodes = rerun::GraphNodes::new(names.iter().map(String::as_str))
             .with_labels(names.iter().map(String::as_str))
-            .with_colors(labels.iter().map(|&l| colour(l)));
+            .with_colors(labels.iter().map(|&l| colour(l)))
+            .with_radii(degree.iter().map(|&d| 4.0 + 2.0 * (d as f32).sqrt()));
         if let Some(l) = &layout {
             nodes = nodes.with_positions(l.iter().copied());
         }
         rec.log("graph/nodes", &nodes).map_err(err)?;
-        rec.log(
-            "stats/components",
-            &rerun::Scalars::single(sizes.len() as f64),
-        )
-        .map_err(err)?;
-        rec.log(
-            "stats/max_component",
-            &rerun::Scalars::single(*sizes.values().max().unwrap_or(&0) as f64),
-        )
-        .map_err(err)?;
+        rec.log("graph/edges/tree", &edges_entity(tree))
+            .map_err(err)?;
+        rec.log("graph/edges/failed", &edges_entity(failed))
+            .map_err(err)?;
         Ok(())
     };
+    let log_stats = |rec: &rerun::RecordingStream, uf: &mut Vec<usize>, r: i64, s: i64, f: i64| {
+        let mut sizes = std::collections::HashMap::new();
+        for i in 0..names.len() {
+            *sizes.entry(find(uf, i)).or_insert(0usize) += 1;
+        }
+        let max = sizes.values().max().copied().unwrap_or(0);
+        for (path, v) in [
+            ("stats/components", sizes.len() as f64),
+            ("stats/max_component", max as f64),
+            ("stats/ransacs", r as f64),
+            ("stats/skipped", s as f64),
+            ("stats/failed", f as f64),
+        ] {
+            rec.log(path, &rerun::Scalars::single(v)).map_err(err)?;
+        }
+        Ok::<(), ExportError>(())
+    };
+    let mut thumbs = std::collections::HashMap::new();
     rec.set_time_sequence("step", 0);
-    step_nodes(&rec, &mut uf)?;
+    log_stats(&rec, &mut uf, 0, 0, 0)?;
+    if snap.contains(&0) {
+        log_graph(&rec, &mut uf, &degree, &tree, &failed)?;
+    }
     for (k, e) in build.processed.iter().enumerate() {
-        rec.set_time_sequence("step", (k + 1) as i64);
+        let step = k + 1;
+        rec.set_time_sequence("step", step as i64);
         let pair = (names[e.a].clone(), names[e.b].clone());
+        if ran_ransac(e.outcome) {
+            ransacs += 1;
+        }
         match e.outcome {
             Outcome::Accepted => {
                 let (ra, rb) = (find(&mut uf, e.a), find(&mut uf, e.b));
                 uf[ra.max(rb)] = ra.min(rb);
-                accepted.push(pair);
+                degree[e.a] += 1;
+                degree[e.b] += 1;
+                tree.push(pair);
             }
             Outcome::Failed | Outcome::BridgeRejected | Outcome::Error => {
                 n_failed += 1;
@@ -168,25 +449,51 @@ pub fn log_growth_at(
             Outcome::Skipped => skipped += 1,
             Outcome::Repeated | Outcome::GaveUp => {}
         }
-        step_nodes(&rec, &mut uf)?;
+        log_stats(&rec, &mut uf, ransacs, skipped, n_failed)?;
         rec.log(
-            "graph/accepted",
-            &rerun::GraphEdges::new(accepted.clone()).with_undirected_edges(),
+            "edge/outcome",
+            &rerun::TextDocument::new(outcome_text(step, e, names, build))
+                .with_media_type(rerun::MediaType::markdown()),
         )
         .map_err(err)?;
-        rec.log(
-            "graph/failed",
-            &rerun::GraphEdges::new(failed.clone()).with_undirected_edges(),
-        )
-        .map_err(err)?;
-        rec.log("stats/skipped", &rerun::Scalars::single(skipped as f64))
-            .map_err(err)?;
-        rec.log(
-            "stats/ransac_failed",
-            &rerun::Scalars::single(n_failed as f64),
-        )
-        .map_err(err)?;
+        if level != RerunLevel::Summary {
+            let scores: Vec<f64> = by_query
+                .get(&e.a)
+                .map(|v| v.iter().map(|x| f64::from(x.1)).collect())
+                .unwrap_or_default();
+            rec.log("candidates/scores", &rerun::BarChart::new(scores))
+                .map_err(err)?;
+        }
+        let pair_view = match level {
+            RerunLevel::Summary => false,
+            RerunLevel::Edges => ran_ransac(e.outcome),
+            RerunLevel::Full => true,
+        };
+        if pair_view {
+            log_pair(&rec, inp, e.a, e.b, &mut thumbs)?;
+        }
+        if snap.contains(&step) && step != n_steps {
+            log_graph(&rec, &mut uf, &degree, &tree, &failed)?;
+        }
     }
+    // The final graph, with the densification and initial-pair edges.
+    for g in build.extra_edges.iter().chain(&build.init_edges) {
+        degree[g.a] += 1;
+        degree[g.b] += 1;
+    }
+    log_graph(&rec, &mut uf, &degree, &tree, &failed)?;
+    let named = |v: &[vop_graph::builder::GraphEdge]| -> Vec<(String, String)> {
+        v.iter()
+            .map(|g| (names[g.a].clone(), names[g.b].clone()))
+            .collect()
+    };
+    rec.log(
+        "graph/edges/densify",
+        &edges_entity(&named(&build.extra_edges)),
+    )
+    .map_err(err)?;
+    rec.log("graph/edges/init", &edges_entity(&named(&build.init_edges)))
+        .map_err(err)?;
     rec.flush_blocking().map_err(err)?;
     Ok(())
 }
@@ -198,29 +505,6 @@ fn find(uf: &mut [usize], mut i: usize) -> usize {
         i = uf[i];
     }
     i
-}
-
-/// Convenience: save to `path`.
-pub fn save_growth(
-    path: &Path,
-    names: &[String],
-    build: &BuildResult,
-    thumbnail: &dyn Fn(usize) -> Option<Vec<u8>>,
-) -> Result<()> {
-    log_growth(&Sink::File(path.to_path_buf()), names, build, thumbnail)
-}
-
-/// A 160-px JPEG thumbnail of the photo at `p` for the viewer; `None` when it cannot be read.
-pub fn thumbnail(p: &Path) -> Option<Vec<u8>> {
-    let img = vop_io::image_io::load_image(p, vop_io::image_io::DEFAULT_MAX_ALLOC_BYTES).ok()?;
-    let t = image::DynamicImage::ImageRgb8(img.rgb).thumbnail(160, 160);
-    let mut buf = Vec::new();
-    t.write_to(
-        &mut std::io::Cursor::new(&mut buf),
-        image::ImageFormat::Jpeg,
-    )
-    .ok()?;
-    Some(buf)
 }
 
 #[cfg(test)]

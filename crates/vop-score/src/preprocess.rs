@@ -94,10 +94,10 @@ impl Preprocessed {
     }
 }
 
-/// Fits `rgb` into the 224×224 input according to `layout`.
-pub fn preprocess(rgb: &RgbImage, layout: Layout) -> Preprocessed {
-    let (w, h) = (rgb.width() as usize, rgb.height() as usize);
-    let (cw, ch) = match layout {
+/// Size of a `w` × `h` photo's content inside the 224×224 input for `layout`.
+pub fn content_size(w: u32, h: u32, layout: Layout) -> (usize, usize) {
+    let (w, h) = (w.max(1) as usize, h.max(1) as usize);
+    match layout {
         Layout::Paper => (INPUT_SIDE, INPUT_SIDE),
         Layout::Reference => {
             let s = INPUT_SIDE as f64 / w.max(h) as f64;
@@ -106,7 +106,13 @@ pub fn preprocess(rgb: &RgbImage, layout: Layout) -> Preprocessed {
                 ((h as f64 * s).round() as usize).clamp(1, INPUT_SIDE),
             )
         }
-    };
+    }
+}
+
+/// Fits `rgb` into the 224×224 input according to `layout`.
+pub fn preprocess(rgb: &RgbImage, layout: Layout) -> Preprocessed {
+    let (w, h) = (rgb.width() as usize, rgb.height() as usize);
+    let (cw, ch) = content_size(rgb.width(), rgb.height(), layout);
     let mut chw = vec![0f32; 3 * INPUT_SIDE * INPUT_SIDE];
     let xs = area_weights(w, cw);
     let ys = area_weights(h, ch);

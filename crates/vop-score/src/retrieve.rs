@@ -559,6 +559,37 @@ pub fn rank_query(
     )
 }
 
+/// Where the overlap of one pair comes from, patch by patch (for the viewer's heat maps).
+#[derive(Debug, Clone, PartialEq)]
+pub struct PatchVotes {
+    /// Each query patch's vote for the database image (256, row-major grid), as the retrieval's
+    /// mode counts it, before TF-IDF.
+    pub query: Vec<f32>,
+    /// Each database patch's share: the summed similarities of the query patches within the
+    /// threshold of it (its voting partners).
+    pub partner: Vec<f32>,
+}
+
+/// The patch votes of query `q` for database image `db` at threshold `tau`.
+pub fn patch_votes(index: &Index, q: usize, db: usize, tau: f32, mode: VoteMode) -> PatchVotes {
+    let dim = index.dim();
+    let (a, b) = (index.patches_f32(q), index.patches_f32(db));
+    let mut query = vec![0f32; PATCHES];
+    let mut partner = vec![0f32; PATCHES];
+    for (p, qv) in query.iter_mut().enumerate() {
+        let mut st = NeighbourStats::default();
+        for (r, pv) in partner.iter_mut().enumerate() {
+            let s = dot(&a[p * dim..(p + 1) * dim], &b[r * dim..(r + 1) * dim]);
+            if s > tau {
+                st.add(s);
+                *pv += s;
+            }
+        }
+        *qv = crate::vote::patch_vote(&st, mode, tau);
+    }
+    PatchVotes { query, partner }
+}
+
 /// Which scores ranked a retrieval (recorded in the candidates file's settings).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "lowercase")]

@@ -26,7 +26,7 @@ pub struct NeighbourStats {
 
 impl NeighbourStats {
     #[inline]
-    fn add(&mut self, sim: f32) {
+    pub(crate) fn add(&mut self, sim: f32) {
         self.count += 1;
         self.sum += sim;
         if sim > self.max {
