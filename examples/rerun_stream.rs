@@ -63,6 +63,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         patch_votes: &|_, _| None,
         positions: None,
         level: RerunLevel::Full,
+        stop_at: None,
     };
     record(&sink, &inputs)?;
     println!(

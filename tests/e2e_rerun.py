@@ -8,7 +8,8 @@
 - every heat map is a 16 × 16 image, and the pair view exists exactly for the edges that ran RANSAC;
 - the inlier lines of each verified edge are as many as the report's inliers, drawn inside the
   two photos;
-- the final graph's nodes, grouped by colour, are the report's components;
+- the final graph's nodes, grouped by colour, are the report's components, and each edge state
+  (tree, densification, initial pair, failed) has as many lines as the report has such edges;
 - the levels: `summary` holds no photos and is the smallest, `full` has the pair view at every step
   and is the largest (sizes printed: docs/viewer.md quotes them).
 """
@@ -84,7 +85,7 @@ def main():
         assert "/viewport" in bp, sorted(bp)
         classes = Counter(r["ViewBlueprint:class_identifier"][0] for e, v in bp.items() for _, r in v
                           if r.get("ViewBlueprint:class_identifier"))
-        assert classes == Counter({"Graph": 1, "2D": 1, "TextDocument": 1, "BarChart": 1, "TimeSeries": 1}), classes
+        assert classes == Counter({"2D": 2, "TextDocument": 1, "BarChart": 1, "TimeSeries": 1}), classes
 
         ent = rows(path)
         # Every processed edge has its outcome.
@@ -113,11 +114,19 @@ def main():
         # The candidate bars: the query's ranked scores.
         bars = ent["/candidates/scores"]
         assert len(bars) == n
-        # The final graph: nodes grouped by colour are the report's components.
-        colors = at(ent["/graph/nodes"], 10 ** 9, "GraphNodes:colors")
+        # The final graph: nodes grouped by colour are the report's components; one line per edge
+        # of each state.
+        colors = at(ent["/graph/nodes"], 10 ** 9, "Points2D:colors")
+        assert len(colors) == len(names)
         got = sorted(Counter(colors).values())
         want = sorted([s["size"] for s in rep["scenes"]] + [1] * len(rep["singletons"]))
         assert got == want, (got, want)
+        kinds = Counter(e["kind"] for e in rep["edges"])
+        for entity, kind in [("tree", "tree"), ("densify", "extra"), ("init", "init")]:
+            strips = at(ent[f"/graph/edges/{entity}"], 10 ** 9, "LineStrips2D:strips") or []
+            assert len(strips) == kinds.get(kind, 0), (entity, len(strips), kinds)
+        failed = at(ent["/graph/edges/failed"], 10 ** 9, "LineStrips2D:strips") or []
+        assert len(failed) == sum(p["outcome"] in ("failed", "bridge-rejected", "error") for p in processed)
 
         # Levels.
         summ, full = rows(os.path.join(d, "summary.rrd")), rows(os.path.join(d, "full.rrd"))

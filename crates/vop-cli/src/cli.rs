@@ -341,6 +341,10 @@ pub struct GraphArgs {
     /// (the graph and the pair view at every step). Sizes per image: docs/viewer.md.
     #[arg(long, value_enum, default_value_t = RerunLevel::Edges)]
     pub rerun_level: RerunLevel,
+    /// End the recording at this step of the `step` timeline, so the viewer opens on that edge
+    /// (for a screenshot or a bug report); default: the whole run.
+    #[arg(long)]
+    pub rerun_stop_at: Option<usize>,
     /// Stream the graph growth to a newly spawned rerun viewer.
     #[arg(long)]
     pub rerun_spawn: bool,

@@ -434,6 +434,7 @@ fn log_rerun(a: &GraphArgs, v: &RunView) -> Result<()> {
         patch_votes: &votes,
         positions: v.positions,
         level: a.rerun_level,
+        stop_at: a.rerun_stop_at,
     };
     for s in sinks {
         record(&s, &inputs)?;

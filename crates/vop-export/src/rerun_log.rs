@@ -2,9 +2,12 @@
 //! pair?". One step of the `step` timeline per processed candidate edge; a blueprint lays the
 //! viewer out (the graph large, beside it the current edge, below the time series). Entities
 //! (documented in `docs/viewer.md`):
-//! - `graph/nodes` GraphNodes: one node per image, coloured by its component, sized by its verified
-//!   degree; `graph/edges/{tree,failed,densify,init,candidates}` GraphEdges, one entity per state
-//!   (GraphEdges carry no colour, so the state is the entity and the blueprint panel toggles it);
+//! - `graph/nodes` Points2D: one point per image (a map of the photo positions when the run has
+//!   them, else a ring with each final component on its own arc), coloured by its component and
+//!   sized by its verified degree; `graph/edges/{candidates,tree,densify,init,failed}` LineStrips2D,
+//!   one entity and colour per edge state (grey candidates, green spanning-forest edges, blue
+//!   densification, violet initial pairs, red failed). rerun's GraphEdges can neither colour edges
+//!   nor join nodes of another entity, so the graph is drawn in a 2-D view;
 //! - `edge/outcome` TextDocument: the step's pair, rank, predicted score and what happened;
 //! - `edge/a/image`, `edge/b/image` the two photos side by side, `edge/a/heat` the query's 16 × 16
 //!   patch votes for the other image, `edge/b/heat` the other image's voting partner patches (RGBA
@@ -43,6 +46,9 @@ pub struct RecordingInputs<'a> {
     pub positions: Option<&'a [Option<[f64; 3]>]>,
     /// How much to log.
     pub level: RerunLevel,
+    /// End the recording at this step (the viewer then opens on it), instead of after the last
+    /// processed edge and densification.
+    pub stop_at: Option<usize>,
 }
 
 /// Where the recording goes.
@@ -118,23 +124,26 @@ pub fn map_layout(positions: &[Option<[f64; 3]>]) -> Option<Vec<[f32; 2]>> {
     )
 }
 
-/// Heat colour of a vote in [0, 1]: transparent at 0, then yellow → red, half opaque.
+/// Heat colour of a vote in [0, 1]: black without a vote (the overlay darkens those patches),
+/// then yellow → red. The viewer draws the map over the photo with partial opacity.
 fn heat(v: f32) -> [u8; 4] {
     if v <= 0.0 {
-        return [0, 0, 0, 0];
+        return [0, 0, 0, 255];
     }
     let v = v.clamp(0.0, 1.0);
-    [255, (230.0 * (1.0 - v)) as u8, 0, (90.0 + 120.0 * v) as u8]
+    [255, (230.0 * (1.0 - v)) as u8, 0, 255]
 }
 
-/// A 16 × 16 RGBA heat map of `votes` (normalised by their maximum).
+/// A 16 × 16 RGBA heat map of `votes` (normalised by their maximum), half opaque over the photo.
 fn heat_image(votes: &[f32]) -> rerun::Image {
     let max = votes.iter().copied().fold(0f32, f32::max);
     let bytes: Vec<u8> = votes
         .iter()
         .flat_map(|&v| heat(if max > 0.0 { v / max } else { 0.0 }))
         .collect();
-    rerun::Image::from_rgba32(bytes, [16, 16]).with_draw_order(10.0)
+    rerun::Image::from_rgba32(bytes, [16, 16])
+        .with_draw_order(10.0)
+        .with_opacity(0.5)
 }
 
 fn outcome_text(
@@ -183,16 +192,64 @@ fn ran_ransac(o: Outcome) -> bool {
     )
 }
 
-fn edges_entity(pairs: &[(String, String)]) -> rerun::GraphEdges {
-    rerun::GraphEdges::new(pairs.to_vec()).with_undirected_edges()
+/// Edge colours by state.
+const CANDIDATE: [u8; 4] = [150, 150, 150, 60];
+const TREE: [u8; 4] = [70, 200, 90, 255];
+const DENSIFY: [u8; 4] = [80, 140, 255, 220];
+const INIT: [u8; 4] = [190, 90, 255, 255];
+const FAILED: [u8; 4] = [235, 60, 50, 200];
+
+/// The edges `pairs` (image positions) as line segments between the nodes' layout positions.
+fn strips(pairs: &[(usize, usize)], at: &[[f32; 2]], rgba: [u8; 4]) -> rerun::LineStrips2D {
+    rerun::LineStrips2D::new(pairs.iter().map(|&(a, b)| [at[a], at[b]]))
+        .with_colors([rerun::Color::from_unmultiplied_rgba(
+            rgba[0], rgba[1], rgba[2], rgba[3],
+        )])
+        .with_radii([rerun::Radius::new_ui_points(if rgba == CANDIDATE {
+            0.5
+        } else {
+            1.5
+        })])
 }
 
-/// The viewer layout: the graph large, beside it the current edge (photos, heat maps, matches),
-/// its outcome and the query's candidate bars, below the counters.
+/// Node positions without photo positions: a ring of radius 500 with each final component on its
+/// own arc (largest first), one empty slot between components.
+pub fn ring_layout(n: usize, components: &[Vec<usize>]) -> Vec<[f32; 2]> {
+    let mut order: Vec<&Vec<usize>> = components.iter().collect();
+    order.sort_by_key(|c| std::cmp::Reverse(c.len()));
+    let slots = n + order.len();
+    let place = |slot: usize| {
+        let t = std::f32::consts::TAU * slot as f32 / slots.max(1) as f32;
+        [500.0 * t.cos(), 500.0 * t.sin()]
+    };
+    let mut at = vec![[0.0f32; 2]; n];
+    let mut placed = vec![false; n];
+    let mut slot = 0usize;
+    for c in order {
+        for &i in c {
+            if i < n && !placed[i] {
+                at[i] = place(slot);
+                placed[i] = true;
+                slot += 1;
+            }
+        }
+        slot += 1;
+    }
+    for i in 0..n {
+        if !placed[i] {
+            at[i] = place(slot);
+            slot += 1;
+        }
+    }
+    at
+}
+
+/// The viewer layout: the current edge (photos, heat maps, matches) with its outcome and the
+/// query's candidate bars on the left, the graph on the right, the counters below.
 fn blueprint() -> rerun::blueprint::Blueprint {
     use rerun::blueprint::{
-        BarChartView, Blueprint, GraphView, Horizontal, Spatial2DView, TextDocumentView, TimePanel,
-        TimeSeriesView, Vertical,
+        BarChartView, Blueprint, BlueprintPanel, Horizontal, SelectionPanel, Spatial2DView,
+        TextDocumentView, TimePanel, TimeSeriesView, Vertical,
     };
     let side = Vertical::new([
         Spatial2DView::new("current edge: votes and inlier matches")
@@ -206,14 +263,15 @@ fn blueprint() -> rerun::blueprint::Blueprint {
                 .with_origin("candidates")
                 .into(),
         ])
+        .with_column_shares([3.0, 2.0])
         .into(),
     ])
-    .with_row_shares([3.0, 2.0]);
+    .with_row_shares([1.0, 1.0]);
     let top = Horizontal::new([
-        GraphView::new("pose graph").with_origin("graph").into(),
         side.into(),
+        Spatial2DView::new("pose graph").with_origin("graph").into(),
     ])
-    .with_column_shares([3.0, 2.0]);
+    .with_column_shares([1.0, 1.0]);
     let root = Vertical::new([
         top.into(),
         TimeSeriesView::new("growth").with_origin("stats").into(),
@@ -222,6 +280,12 @@ fn blueprint() -> rerun::blueprint::Blueprint {
     Blueprint::new(root)
         .with_auto_views(false)
         .with_time_panel(TimePanel::new().with_timeline("step"))
+        .with_selection_panel(
+            SelectionPanel::new().with_state(rerun::blueprint::components::PanelState::Collapsed),
+        )
+        .with_blueprint_panel(
+            BlueprintPanel::new().with_state(rerun::blueprint::components::PanelState::Collapsed),
+        )
 }
 
 /// Logs the pair view of edge (a, b) at the current step.
@@ -326,7 +390,10 @@ fn log_pair(
 pub fn record(sink: &Sink, inp: &RecordingInputs) -> Result<()> {
     let names = inp.names;
     let build = inp.build;
-    let layout = inp.positions.and_then(map_layout);
+    let at = inp
+        .positions
+        .and_then(map_layout)
+        .unwrap_or_else(|| ring_layout(names.len(), &build.components));
     let builder = rerun::RecordingStreamBuilder::new("vop");
     let rec = match sink {
         Sink::File(p) => builder.save(p).map_err(err)?,
@@ -348,20 +415,27 @@ pub fn record(sink: &Sink, inp: &RecordingInputs) -> Result<()> {
     for v in by_query.values_mut() {
         v.sort_by_key(|x| x.0);
     }
+    // Fixed per image: position and label (static); colour and size change with the growth.
+    rec.log_static(
+        "graph/nodes",
+        &rerun::Points2D::new(at.iter().copied())
+            .with_labels(names.iter().map(String::as_str))
+            .with_show_labels(names.len() <= 60),
+    )
+    .map_err(err)?;
     if level != RerunLevel::Summary {
-        let pairs: Vec<(String, String)> = cand_pairs
-            .iter()
-            .map(|&(x, y)| (names[x].clone(), names[y].clone()))
-            .collect();
-        rec.log_static("graph/edges/candidates", &edges_entity(&pairs))
+        let pairs: Vec<(usize, usize)> = cand_pairs.iter().copied().collect();
+        rec.log_static("graph/edges/candidates", &strips(&pairs, &at, CANDIDATE))
             .map_err(err)?;
     }
     let mut uf: Vec<usize> = (0..names.len()).collect();
     let mut degree = vec![0usize; names.len()];
-    let mut tree: Vec<(String, String)> = Vec::new();
-    let mut failed: Vec<(String, String)> = Vec::new();
+    let mut tree: Vec<(usize, usize)> = Vec::new();
+    let mut failed: Vec<(usize, usize)> = Vec::new();
     let (mut ransacs, mut skipped, mut n_failed) = (0i64, 0i64, 0i64);
-    let n_steps = build.processed.len();
+    let n_steps = inp
+        .stop_at
+        .map_or(build.processed.len(), |k| k.min(build.processed.len()));
     // Graph snapshots: every step (full), the final one (summary), or the accepted steps within
     // the node budget (edges).
     let accepted: Vec<usize> = build
@@ -386,21 +460,21 @@ pub fn record(sink: &Sink, inp: &RecordingInputs) -> Result<()> {
     let log_graph = |rec: &rerun::RecordingStream,
                      uf: &mut Vec<usize>,
                      degree: &[usize],
-                     tree: &[(String, String)],
-                     failed: &[(String, String)]|
+                     tree: &[(usize, usize)],
+                     failed: &[(usize, usize)]|
      -> Result<()> {
         let labels: Vec<usize> = (0..names.len()).map(|i| find(uf, i)).collect();
-        let mut nodes = rerun::GraphNodes::new(names.iter().map(String::as_str))
-            .with_labels(names.iter().map(String::as_str))
+        let nodes = rerun::Points2D::update_fields()
             .with_colors(labels.iter().map(|&l| colour(l)))
-            .with_radii(degree.iter().map(|&d| 4.0 + 2.0 * (d as f32).sqrt()));
-        if let Some(l) = &layout {
-            nodes = nodes.with_positions(l.iter().copied());
-        }
+            .with_radii(
+                degree
+                    .iter()
+                    .map(|&d| rerun::Radius::new_ui_points(4.0 + 2.0 * (d as f32).sqrt())),
+            );
         rec.log("graph/nodes", &nodes).map_err(err)?;
-        rec.log("graph/edges/tree", &edges_entity(tree))
+        rec.log("graph/edges/tree", &strips(tree, &at, TREE))
             .map_err(err)?;
-        rec.log("graph/edges/failed", &edges_entity(failed))
+        rec.log("graph/edges/failed", &strips(failed, &at, FAILED))
             .map_err(err)?;
         Ok(())
     };
@@ -427,10 +501,10 @@ pub fn record(sink: &Sink, inp: &RecordingInputs) -> Result<()> {
     if snap.contains(&0) {
         log_graph(&rec, &mut uf, &degree, &tree, &failed)?;
     }
-    for (k, e) in build.processed.iter().enumerate() {
+    for (k, e) in build.processed.iter().enumerate().take(n_steps) {
         let step = k + 1;
         rec.set_time_sequence("step", step as i64);
-        let pair = (names[e.a].clone(), names[e.b].clone());
+        let pair = (e.a, e.b);
         if ran_ransac(e.outcome) {
             ransacs += 1;
         }
@@ -476,24 +550,31 @@ pub fn record(sink: &Sink, inp: &RecordingInputs) -> Result<()> {
             log_graph(&rec, &mut uf, &degree, &tree, &failed)?;
         }
     }
+    if n_steps < build.processed.len() {
+        // Stopped early: the graph as it was at that step.
+        log_graph(&rec, &mut uf, &degree, &tree, &failed)?;
+        rec.flush_blocking().map_err(err)?;
+        return Ok(());
+    }
     // The final graph, with the densification and initial-pair edges.
     for g in build.extra_edges.iter().chain(&build.init_edges) {
         degree[g.a] += 1;
         degree[g.b] += 1;
     }
     log_graph(&rec, &mut uf, &degree, &tree, &failed)?;
-    let named = |v: &[vop_graph::builder::GraphEdge]| -> Vec<(String, String)> {
-        v.iter()
-            .map(|g| (names[g.a].clone(), names[g.b].clone()))
-            .collect()
+    let pairs = |v: &[vop_graph::builder::GraphEdge]| -> Vec<(usize, usize)> {
+        v.iter().map(|g| (g.a, g.b)).collect()
     };
     rec.log(
         "graph/edges/densify",
-        &edges_entity(&named(&build.extra_edges)),
+        &strips(&pairs(&build.extra_edges), &at, DENSIFY),
     )
     .map_err(err)?;
-    rec.log("graph/edges/init", &edges_entity(&named(&build.init_edges)))
-        .map_err(err)?;
+    rec.log(
+        "graph/edges/init",
+        &strips(&pairs(&build.init_edges), &at, INIT),
+    )
+    .map_err(err)?;
     rec.flush_blocking().map_err(err)?;
     Ok(())
 }
