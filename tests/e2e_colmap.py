@@ -11,7 +11,12 @@
    images than COLMAP's SIFT does: see docs/evaluation.md.)
 4. Forward motion (fixtures/lund_forward): vop's relative pose per edge against COLMAP's own, and the
    report's missing start pair with its mapper hint.
+5. COLMAP's features as the input (extract → `vop pairs --colmap-db` → mapper): the bag-of-words
+   embedder and the verifier read COLMAP's SIFT, the verified geometries go into the same database and
+   the mapper registers the photos with no matcher (all but at most one, see the measurement there); the same run on a folder of *empty* files with the
+   photos' names gives the same pairs, so vop decoded and extracted nothing.
 """
+import json
 import os
 import subprocess
 import sys
@@ -74,7 +79,41 @@ def main():
               f"{direct['points3D']} points")
         assert direct["registered"] >= 3, direct
     forward_motion_geometry()
+    colmap_features_pipeline()
     print("e2e_colmap: ok")
+
+
+def colmap_features_pipeline():
+    names = sorted(f for f in os.listdir(IMAGES) if f.lower().endswith(".jpg"))
+    with tempfile.TemporaryDirectory() as d:
+        db = os.path.join(d, "colmap.db")
+        ce.extract(db, IMAGES, max_features=4096)
+        copy = os.path.join(d, "copy.db")
+        with open(db, "rb") as src, open(copy, "wb") as dst:
+            dst.write(src.read())
+        assert ce.matched_pair_count(db) == 0
+        pairs, rep = os.path.join(d, "pairs.txt"), os.path.join(d, "r.json")
+        run(["pairs", IMAGES, "--colmap-db", db, "--out", pairs, "--report", rep, "--quiet"])
+        r = json.load(open(rep))
+        assert r["verifier"]["kind"] == "colmap" and r["retrieval"]["embedder"]["name"] == "builtin-bow", r["verifier"]["kind"]
+        n_pairs = sum(1 for line in open(pairs) if line.strip())
+        assert ce.matched_pair_count(db) > 0
+        rec, _ = ce.mapping(db, IMAGES, os.path.join(d, "m"))
+        print(f"extract -> vop pairs --colmap-db -> mapper: {n_pairs} pairs, {rec['registered']} of {len(names)} "
+              f"registered, {rec['points3D']} points, no matcher")
+        # Measured: 9 of 10 with the defaults (one photo keeps only 18-27-inlier edges: the relative
+        # densification floor, tuned on vop's own features, stops early on COLMAP's 4 096 SIFT);
+        # 10 of 10 with --densify-relative-floor 0 (21 pairs) or --min-inliers 30 (17 pairs).
+        assert rec["registered"] >= len(names) - 1, rec
+        # Empty files with the photos' names: nothing to decode, the same pairs.
+        empty = os.path.join(d, "empty")
+        os.makedirs(empty)
+        for n in names:
+            open(os.path.join(empty, n), "wb").close()
+        pairs2 = os.path.join(d, "pairs2.txt")
+        run(["pairs", empty, "--colmap-db", copy, "--out", pairs2, "--quiet"])
+        assert open(pairs2).read() == open(pairs).read(), "a run on empty files must give the same pairs"
+        print("extract -> vop pairs --colmap-db: same pairs from empty files (vop decoded nothing)")
 
 
 def colmap_pose(db, a, b):

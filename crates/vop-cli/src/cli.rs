@@ -269,10 +269,13 @@ pub struct GraphArgs {
     /// Candidate edges verified in parallel per window (results are identical for any value).
     #[arg(long, default_value_t = 8)]
     pub window: usize,
-    /// Verifier.
-    #[arg(long, value_enum, default_value_t = VerifierKind::Builtin)]
-    pub verifier: VerifierKind,
-    /// COLMAP database with extracted features, for `--verifier colmap`; verified matches are added to it.
+    /// Verifier. Default: `colmap` when --colmap-db is given, else `builtin`.
+    #[arg(long, value_enum)]
+    pub verifier: Option<VerifierKind>,
+    /// COLMAP database that `colmap feature_extractor` filled: vop verifies with its SIFT features
+    /// and adds the verified matches and two-view geometries to it, so `colmap mapper` runs next with
+    /// no matcher. In `vop pairs` the bag-of-words embedder is built from the same features: vop
+    /// decodes no photo and extracts nothing.
     #[arg(long)]
     pub colmap_db: Option<PathBuf>,
     /// Recorded verifications (a `--save-geometry` file: inliers, triangulation angle, forward

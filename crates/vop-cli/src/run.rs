@@ -252,6 +252,15 @@ struct Preloaded<'a> {
     focal: HashMap<&'a str, Option<f64>>,
 }
 
+/// `--verifier`, or `colmap` when a COLMAP database is given, else `builtin`.
+fn verifier_kind(a: &GraphArgs) -> VerifierKind {
+    a.verifier.unwrap_or(if a.colmap_db.is_some() {
+        VerifierKind::Colmap
+    } else {
+        VerifierKind::Builtin
+    })
+}
+
 fn open_verifier(
     a: &GraphArgs,
     g: &GlobalArgs,
@@ -260,7 +269,7 @@ fn open_verifier(
     vcfg: VerifyConfig,
     preloaded: Option<Preloaded>,
 ) -> Result<Box<dyn Verifier>> {
-    Ok(match a.verifier {
+    Ok(match verifier_kind(a) {
         VerifierKind::Builtin => {
             let mut v = BuiltinVerifier::open(paths.to_vec(), a.focal, vcfg)?;
             if let Some(dir) = &a.feature_cache {
@@ -345,7 +354,7 @@ fn run_graph(
             &build,
             &cfg,
             cands.settings.clone(),
-            serde_json::json!({"kind": a.verifier, "config": vcfg}),
+            serde_json::json!({"kind": verifier_kind(a), "config": vcfg}),
             skipped,
         );
         report.spatial = spatial.as_ref().map(|s| s.report.clone());
@@ -357,7 +366,7 @@ fn run_graph(
     if let Some(db) = &a.database {
         vop_export::colmap_db::write_run(db, &cands.names, &paths, &build, verifier.as_ref())?;
     }
-    if let (VerifierKind::Colmap, Some(db)) = (a.verifier, &a.colmap_db) {
+    if let (VerifierKind::Colmap, Some(db)) = (verifier_kind(a), &a.colmap_db) {
         vop_export::colmap_db::add_verified(db, &cands.names, &build)?;
     }
     let positions = spatial.as_ref().map(|s| s.positions.as_slice());
@@ -506,7 +515,11 @@ fn cmd_pairs(c: &PairsCmd, g: &GlobalArgs) -> Result<()> {
     // The bag-of-words index extracts features the verifier can use: keep them for it.
     let memo = Arc::new(FeatureMemo::new(true));
     let bars = Bars::new(g.quiet);
-    let opts = index_options(&c.embed, g)?;
+    let mut opts = index_options(&c.embed, g)?;
+    // COLMAP's features as the input: the embedder reads them too (nothing is extracted).
+    if let (Some(db), EmbedderChoice::Bow) = (&c.graph.colmap_db, &opts.embedder) {
+        opts.embedder = EmbedderChoice::BowFromColmap { db: db.clone() };
+    }
     let run =
         vop_score::indexer::index_folder(&c.image_dir, &opts, None, None, memo.clone(), &bars)?;
     let index = run.index;

@@ -33,6 +33,12 @@ pub enum EmbedderChoice {
     Grad,
     /// Colour histograms (a baseline).
     Histogram,
+    /// The bag-of-words embedder over the SIFT features COLMAP's `feature_extractor` wrote into
+    /// this database: vop extracts nothing, and the vocabulary is learned from COLMAP's descriptors.
+    BowFromColmap {
+        /// The COLMAP database.
+        db: PathBuf,
+    },
     /// Embeddings computed elsewhere, from an `.npz` file ([`crate::import`]).
     Imported {
         /// The file.
@@ -82,9 +88,9 @@ fn plain_embedder(choice: &EmbedderChoice) -> Result<Box<dyn Embedder>> {
         EmbedderChoice::Bow => Err(ScoreError::Internal(
             "the bag-of-words embedder is made from a vocabulary".into(),
         )),
-        EmbedderChoice::Imported { .. } => Err(ScoreError::Internal(
-            "imported embeddings are read, not computed".into(),
-        )),
+        EmbedderChoice::Imported { .. } | EmbedderChoice::BowFromColmap { .. } => Err(
+            ScoreError::Internal("this embedder is made from its input file".into()),
+        ),
         EmbedderChoice::Grad => Ok(Box::new(crate::builtin::BuiltinEmbedder)),
         EmbedderChoice::Histogram => Ok(Box::new(crate::histogram::HistogramEmbedder)),
         #[cfg(feature = "onnx")]
@@ -170,6 +176,15 @@ pub fn index_folder(
             skipped,
             kept: 0,
         });
+    }
+    if let EmbedderChoice::BowFromColmap { db } = &opts.embedder {
+        if existing.is_some() {
+            return Err(ScoreError::Invalid(
+                "an index from a COLMAP database is made in one go; it cannot be appended or resumed"
+                    .into(),
+            ));
+        }
+        return index_from_colmap(dir, db, opts, progress);
     }
     let found = discover_images(
         dir,
@@ -260,6 +275,84 @@ pub fn index_folder(
     })
 }
 
+/// The bag-of-words index of the images under `dir` from the keypoints and descriptors COLMAP
+/// extracted into `db` (every image must be there): the vocabulary is learned from a seeded sample
+/// of them, each image embedded from its own, and nothing is decoded or extracted.
+fn index_from_colmap(
+    dir: &Path,
+    db: &Path,
+    opts: &IndexOptions,
+    progress: &dyn Progress,
+) -> Result<Indexed> {
+    use rand::seq::SliceRandom;
+    use rand::SeedableRng;
+    use rayon::prelude::*;
+    let found = discover_images(
+        dir,
+        DiscoverOptions {
+            reject_case_duplicates: opts.reject_case_duplicates,
+        },
+    )?;
+    let names: Vec<String> = found.images.iter().map(|e| e.name.clone()).collect();
+    progress.begin("COLMAP features", names.len());
+    let feats =
+        vop_features::colmap_db::read_features(db, &names).map_err(|e| ScoreError::Import {
+            path: db.display().to_string(),
+            reason: e.to_string(),
+        })?;
+    progress.end();
+    let mut sample: Vec<&vop_features::Features> = feats.iter().collect();
+    sample.shuffle(&mut rand_chacha::ChaCha8Rng::seed_from_u64(opts.seed));
+    sample.truncate(VOCAB_SAMPLE_IMAGES);
+    let vocab = Vocabulary::learn(&sample, DEFAULT_WORDS, opts.seed);
+    let bow = BowEmbedder::new(vocab)?;
+    progress.begin("embed", feats.len());
+    let embeddings: Vec<Embedding> = feats
+        .par_iter()
+        .map(|f| {
+            let e = bow.embed_features(f);
+            progress.advance(1);
+            e
+        })
+        .collect();
+    progress.end();
+    let images = names
+        .iter()
+        .zip(&feats)
+        .map(|(n, f)| crate::index::IndexedImage {
+            name: n.clone(),
+            width: f.width,
+            height: f.height,
+            focal_px: None,
+        })
+        .collect();
+    let skipped: Vec<Skipped> = found
+        .skipped
+        .iter()
+        .map(|(p, r)| Skipped {
+            name: p.display().to_string(),
+            reason: r.clone(),
+        })
+        .collect();
+    for s in &skipped {
+        progress.skipped(s);
+    }
+    if feats.len() < 2 {
+        return Err(ScoreError::TooFewImages {
+            path: dir.display().to_string(),
+            found: feats.len(),
+            skipped: skipped.len(),
+        });
+    }
+    let index = Index::from_embeddings(bow.id(), images, &embeddings)?
+        .with_vocabulary(Some(bow.vocabulary().clone()));
+    Ok(Indexed {
+        index,
+        skipped,
+        kept: 0,
+    })
+}
+
 /// The checkpoint file of an index being written to `out`: `OUT.partial`.
 pub fn checkpoint_path(out: &Path) -> PathBuf {
     let mut p = out.as_os_str().to_owned();
@@ -278,7 +371,10 @@ pub fn index_to_file(
     progress: &dyn Progress,
 ) -> Result<Indexed> {
     let partial = checkpoint_path(out);
-    let imported = matches!(opts.embedder, EmbedderChoice::Imported { .. });
+    let imported = matches!(
+        opts.embedder,
+        EmbedderChoice::Imported { .. } | EmbedderChoice::BowFromColmap { .. }
+    );
     let existing = if imported {
         None
     } else if partial.exists() {
