@@ -380,6 +380,72 @@ fn output_write_failures_exit_2_and_input_errors_exit_1_in_every_command() {
     assert!(err.contains("--model"), "{err}");
 }
 
+/// N machines index one collection: `vop vocab` once, `vop index --shard i/n` each, `vop merge`:
+/// the merged index is the single run's, byte for byte (bag-of-words and gradient embedders).
+#[test]
+fn shards_merge_into_the_single_run_index_byte_for_byte() {
+    let d = tempfile::tempdir().unwrap();
+    let set = fixture("fountain");
+    let p = |n: &str| d.path().join(n).display().to_string();
+    for (tag, extra) in [("bow", vec![]), ("grad", vec!["--embedder", "grad"])] {
+        let whole = p(&format!("{tag}_whole.vopi"));
+        ok(&[&["index", &set, "--out", &whole][..], &extra].concat());
+        let mut shard_args: Vec<String> = Vec::new();
+        if tag == "bow" {
+            let vocab = p("vocab.json");
+            ok(&["vocab", &set, "--out", &vocab]);
+            shard_args = vec!["--vocab".into(), vocab];
+            // Without the shared vocabulary a bag-of-words shard is refused.
+            let o = vop(&["index", &set, "--out", &p("x.vopi"), "--shard", "0/3"]);
+            assert_eq!(o.status.code(), Some(1));
+            assert!(String::from_utf8_lossy(&o.stderr).contains("vop vocab"));
+        }
+        let mut shards = Vec::new();
+        for i in 0..3 {
+            let out = p(&format!("{tag}_{i}.vopi"));
+            let sh = format!("{i}/3");
+            let mut args: Vec<&str> = vec!["index", &set, "--out", &out, "--shard", &sh];
+            args.extend(shard_args.iter().map(String::as_str));
+            args.extend(&extra);
+            ok(&args);
+            shards.push(out);
+        }
+        // Any order.
+        let merged = p(&format!("{tag}_merged.vopi"));
+        let mut args: Vec<&str> = vec!["merge"];
+        args.extend(shards.iter().rev().map(String::as_str));
+        args.extend(["--out", &merged]);
+        ok(&args);
+        assert_eq!(
+            std::fs::read(&whole).unwrap(),
+            std::fs::read(&merged).unwrap(),
+            "{tag}: merged shards differ from the single run"
+        );
+        // The same shard twice is refused.
+        let o = vop(&["merge", &shards[0], &shards[0], "--out", &p("dup.vopi")]);
+        assert_eq!(o.status.code(), Some(1), "{tag}");
+        // Retrieval in query slices against the whole index, merged: the single run's file.
+        let whole_c = p(&format!("{tag}_whole.txt"));
+        ok(&["retrieve", &merged, "--out", &whole_c]);
+        let mut parts = Vec::new();
+        for i in 0..3 {
+            let out = p(&format!("{tag}_q{i}.txt"));
+            ok(&["retrieve", &merged, "--out", &out, "--queries", &format!("{i}/3")]);
+            parts.push(out);
+        }
+        let merged_c = p(&format!("{tag}_merged.txt"));
+        let mut args: Vec<&str> = vec!["merge"];
+        args.extend(parts.iter().map(String::as_str));
+        args.extend(["--out", &merged_c]);
+        ok(&args);
+        assert_eq!(
+            std::fs::read(&whole_c).unwrap(),
+            std::fs::read(&merged_c).unwrap(),
+            "{tag}: merged query slices differ from the single retrieval"
+        );
+    }
+}
+
 #[test]
 fn index_retrieve_graph_steps_and_embedder_mismatch() {
     let d = tempfile::tempdir().unwrap();

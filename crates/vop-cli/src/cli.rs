@@ -53,6 +53,11 @@ pub enum Command {
     Graph(GraphCmd),
     /// Run index, retrieve and graph in one go: IMAGE_DIR → pairs file.
     Pairs(PairsCmd),
+    /// Learn the bag-of-words vocabulary of IMAGE_DIR once, for `vop index --vocab` on its shards.
+    Vocab(VocabCmd),
+    /// Join index shards (`vop index --shard i/n`) into the index of the whole collection, or
+    /// candidates files of query slices (`vop retrieve --queries i/n`) into one.
+    Merge(MergeCmd),
 }
 
 /// The embedders, by name.
@@ -118,8 +123,54 @@ pub struct IndexCmd {
     /// Database images sampled per image for --map-weights.
     #[arg(long, default_value_t = 100)]
     pub map_sample: usize,
+    /// Embed only shard I of N (`I/N`, 0-based): the I-th of N contiguous slices of the images sorted
+    /// by name, so N machines (a Slurm array, a shell loop) index one collection; `vop merge` joins
+    /// them into exactly the index a single run writes. The bag-of-words embedder needs --vocab.
+    #[arg(long, value_parser = parse_shard)]
+    pub shard: Option<(usize, usize)>,
+    /// Embed with this vocabulary (`vop vocab`) instead of learning one.
+    #[arg(long)]
+    pub vocab: Option<PathBuf>,
     #[command(flatten)]
     pub embed: EmbedArgs,
+}
+
+/// `I/N` with I < N.
+fn parse_shard(s: &str) -> Result<(usize, usize), String> {
+    let (i, n) = s
+        .split_once('/')
+        .ok_or_else(|| format!("expected I/N, got {s:?}"))?;
+    let (i, n): (usize, usize) = (
+        i.trim()
+            .parse()
+            .map_err(|_| format!("bad shard index {i:?}"))?,
+        n.trim()
+            .parse()
+            .map_err(|_| format!("bad shard count {n:?}"))?,
+    );
+    if n == 0 || i >= n {
+        return Err(format!("shard {s}: need 0 ≤ I < N"));
+    }
+    Ok((i, n))
+}
+
+#[derive(Debug, Args)]
+pub struct VocabCmd {
+    /// Folder of images (the whole collection).
+    pub image_dir: PathBuf,
+    /// Vocabulary file to write (JSON, docs/formats.md).
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+#[derive(Debug, Args)]
+pub struct MergeCmd {
+    /// The shard files: all index files, or all candidates files.
+    #[arg(required = true)]
+    pub shards: Vec<PathBuf>,
+    /// Index file to write.
+    #[arg(long)]
+    pub out: PathBuf,
 }
 
 #[derive(Debug, Args, Clone)]
@@ -181,6 +232,10 @@ pub struct RetrieveCmd {
     /// Rank only queries that are not in this earlier index (after `vop index --append`).
     #[arg(long)]
     pub new_only: Option<PathBuf>,
+    /// Rank only query slice I of N (`I/N`, 0-based, contiguous in index order) against the whole
+    /// index; `vop merge` joins the N candidates files into exactly the single run's file.
+    #[arg(long, value_parser = parse_shard, conflicts_with = "new_only")]
+    pub queries: Option<(usize, usize)>,
     /// Keep each unordered pair once (its best-ranked direction).
     #[arg(long)]
     pub dedup: bool,

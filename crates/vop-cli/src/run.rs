@@ -34,6 +34,54 @@ pub fn run(cli: &Cli) -> Result<()> {
         Command::Retrieve(c) => cmd_retrieve(c, g),
         Command::Graph(c) => cmd_graph(c, g),
         Command::Pairs(c) => cmd_pairs(c, g),
+        Command::Vocab(c) => {
+            let opts = IndexOptions {
+                seed: g.seed,
+                ..Default::default()
+            };
+            let v = vop_score::indexer::learn_vocabulary(&c.image_dir, &opts, &Bars::new(g.quiet))?;
+            v.write(&c.out)?;
+            if !g.quiet {
+                eprintln!("vop: vocabulary of {} words → {}", v.len(), c.out.display());
+            }
+            Ok(())
+        }
+        Command::Merge(c) if is_candidates(&c.shards[0]) => {
+            let lists = c
+                .shards
+                .iter()
+                .map(|p| CandidateList::read(p))
+                .collect::<std::result::Result<Vec<_>, _>>()?;
+            let merged = CandidateList::merge(&lists)?;
+            merged.write(&c.out)?;
+            if !g.quiet {
+                eprintln!(
+                    "vop: {} candidates files, {} pairs → {}",
+                    lists.len(),
+                    merged.pairs.len(),
+                    c.out.display()
+                );
+            }
+            Ok(())
+        }
+        Command::Merge(c) => {
+            let shards = c
+                .shards
+                .iter()
+                .map(|p| Index::open(p))
+                .collect::<std::result::Result<Vec<_>, _>>()?;
+            let index = vop_score::indexer::merge(&shards)?;
+            index.write(&c.out)?;
+            if !g.quiet {
+                eprintln!(
+                    "vop: {} shards, {} images → {}",
+                    shards.len(),
+                    index.len(),
+                    c.out.display()
+                );
+            }
+            Ok(())
+        }
     }
 }
 
@@ -71,6 +119,11 @@ fn cmd_index(c: &IndexCmd, g: &GlobalArgs) -> Result<()> {
     let opts = IndexOptions {
         checkpoint_every: c.checkpoint_every,
         map_weights: c.map_weights.then_some(c.map_sample),
+        shard: c.shard,
+        vocabulary: match &c.vocab {
+            Some(p) => Some(vop_score::bow::Vocabulary::read(p)?),
+            None => None,
+        },
         ..index_options(&c.embed, g)?
     };
     let bars = Bars::new(g.quiet);
@@ -121,9 +174,13 @@ fn run_retrieval(
 
 fn cmd_retrieve(c: &RetrieveCmd, g: &GlobalArgs) -> Result<()> {
     let index = Index::open(&c.index)?;
-    let queries = match &c.new_only {
-        Some(old) => Some(index.new_since(&Index::open(old)?)?),
-        None => None,
+    let queries = match (&c.new_only, c.queries) {
+        (Some(old), _) => Some(index.new_since(&Index::open(old)?)?),
+        (None, Some((i, n))) => {
+            let len = index.len();
+            Some((i * len / n..(i + 1) * len / n).collect())
+        }
+        (None, None) => None,
     };
     let mut cands = run_retrieval(&index, &c.retrieve, g, queries.as_deref())?;
     if c.dedup {
@@ -139,6 +196,15 @@ fn cmd_retrieve(c: &RetrieveCmd, g: &GlobalArgs) -> Result<()> {
         );
     }
     Ok(())
+}
+
+/// Whether `p` is a candidates file (text starting with its header) rather than an index.
+fn is_candidates(p: &Path) -> bool {
+    use std::io::Read;
+    let mut head = [0u8; 16];
+    std::fs::File::open(p)
+        .and_then(|mut f| f.read_exact(&mut head))
+        .is_ok_and(|()| head.starts_with(b"# vop-candidates"))
 }
 
 /// The builder settings: the library's recommended (or paper) preset with the flags given on top.

@@ -44,6 +44,48 @@ pub struct Vocabulary {
     pub idf: Vec<f32>,
 }
 
+/// Version of the vocabulary file (`vop vocab`).
+pub const VOCABULARY_VERSION: u32 = 1;
+
+#[derive(Serialize, Deserialize)]
+struct VocabularyFile {
+    format: String,
+    version: u32,
+    vocabulary: Vocabulary,
+}
+
+impl Vocabulary {
+    /// Writes the vocabulary file (`{"format":"vop-vocabulary","version":1,"vocabulary":…}`) atomically.
+    pub fn write(&self, path: &std::path::Path) -> Result<()> {
+        let text = serde_json::to_string(&VocabularyFile {
+            format: "vop-vocabulary".into(),
+            version: VOCABULARY_VERSION,
+            vocabulary: self.clone(),
+        })
+        .map_err(|e| ScoreError::Internal(e.to_string()))?;
+        Ok(vop_io::atomic::write_string_atomic(path, &text)?)
+    }
+
+    /// Reads and checks a vocabulary file.
+    pub fn read(path: &std::path::Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path).map_err(|e| ScoreError::read(path, e))?;
+        let bad = |reason: String| ScoreError::Import {
+            path: path.display().to_string(),
+            reason,
+        };
+        let f: VocabularyFile =
+            serde_json::from_str(&text).map_err(|e| bad(format!("not a vop vocabulary: {e}")))?;
+        if f.format != "vop-vocabulary" || f.version != VOCABULARY_VERSION {
+            return Err(bad(format!(
+                "format {} version {}, expected vop-vocabulary 1",
+                f.format, f.version
+            )));
+        }
+        f.vocabulary.check()?;
+        Ok(f.vocabulary)
+    }
+}
+
 /// Dimension that word `w` folds into: a fixed multiplicative hash, so that the words sharing a
 /// dimension are unrelated (k-means numbers its words in no meaningful order, the hash makes sure).
 pub fn fold(w: usize) -> usize {

@@ -73,6 +73,41 @@ impl CandidateList {
         })?)
     }
 
+    /// Joins candidates files of disjoint query slices of one retrieval (`vop retrieve --queries
+    /// i/n`): same images and settings required; pairs grouped by query in index order, so the
+    /// result is the file a single run writes.
+    pub fn merge(lists: &[CandidateList]) -> Result<Self> {
+        let first = lists
+            .first()
+            .ok_or_else(|| ScoreError::Invalid("nothing to merge".into()))?;
+        let mut pairs = Vec::new();
+        let mut seen = std::collections::HashSet::new();
+        for l in lists {
+            if l.names != first.names || l.settings != first.settings {
+                return Err(ScoreError::Invalid(
+                    "the candidates files come from different indexes or settings".into(),
+                ));
+            }
+            let queries: std::collections::BTreeSet<usize> =
+                l.pairs.iter().map(|c| c.query).collect();
+            for q in queries {
+                if !seen.insert(q) {
+                    return Err(ScoreError::Invalid(format!(
+                        "query {} is in more than one file",
+                        first.names[q]
+                    )));
+                }
+            }
+            pairs.extend(l.pairs.iter().copied());
+        }
+        pairs.sort_by_key(|c| (c.query, c.rank));
+        Ok(CandidateList {
+            names: first.names.clone(),
+            pairs,
+            settings: first.settings.clone(),
+        })
+    }
+
     /// Reads a candidates file; also accepts a plain hloc/COLMAP pairs file (two columns, ranks
     /// assigned in file order per query). Tolerates CRLF, trailing spaces and a missing final newline.
     pub fn read(path: &Path) -> Result<Self> {

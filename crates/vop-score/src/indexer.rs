@@ -69,6 +69,12 @@ pub struct IndexOptions {
     pub checkpoint_every: Option<usize>,
     /// Also precompute map-side TF-IDF weights against this many sampled images.
     pub map_weights: Option<usize>,
+    /// The bag-of-words vocabulary to embed with, instead of learning one ([`learn_vocabulary`]):
+    /// every shard of a collection must use the same words.
+    pub vocabulary: Option<Vocabulary>,
+    /// Embed only shard `i` of `n` (0-based): the `i`-th of `n` contiguous slices of the images,
+    /// sorted by name. [`merge`] joins the shards into the index of the whole collection.
+    pub shard: Option<(usize, usize)>,
 }
 
 /// What indexing produced.
@@ -116,6 +122,7 @@ fn plain_embedder(choice: &EmbedderChoice) -> Result<Box<dyn Embedder>> {
 fn bow_embedder(
     todo: &[ImageEntry],
     existing: Option<&Index>,
+    given: Option<&Vocabulary>,
     seed: u64,
     memo: Arc<FeatureMemo>,
     progress: &dyn Progress,
@@ -123,7 +130,10 @@ fn bow_embedder(
     use rand::seq::SliceRandom;
     use rand::SeedableRng;
     use rayon::prelude::*;
-    if let Some(v) = existing.and_then(|i| i.header().vocabulary.clone()) {
+    if let Some(v) = existing
+        .and_then(|i| i.header().vocabulary.clone())
+        .or_else(|| given.cloned())
+    {
         return Ok(BowEmbedder::new(v)?.with_memo(memo));
     }
     let mut sample: Vec<_> = todo.iter().collect();
@@ -193,8 +203,32 @@ pub fn index_folder(
         },
     )?;
     let mut vocabulary = None;
+    let mut found = found;
+    if let Some((i, n)) = opts.shard {
+        if n == 0 || i >= n {
+            return Err(ScoreError::Invalid(format!(
+                "shard {i}/{n}: need 0 ≤ i < n"
+            )));
+        }
+        if opts.embedder == EmbedderChoice::Bow && opts.vocabulary.is_none() && existing.is_none() {
+            return Err(ScoreError::Invalid(
+                "a shard of a bag-of-words index needs the collection's vocabulary (`vop vocab`), \
+                 so that every shard embeds with the same words"
+                    .into(),
+            ));
+        }
+        let len = found.images.len();
+        found.images = found.images[i * len / n..(i + 1) * len / n].to_vec();
+    }
     let embedder: Box<dyn Embedder> = if opts.embedder == EmbedderChoice::Bow {
-        let e = bow_embedder(&found.images, existing, opts.seed, memo, progress)?;
+        let e = bow_embedder(
+            &found.images,
+            existing,
+            opts.vocabulary.as_ref(),
+            opts.seed,
+            memo,
+            progress,
+        )?;
         vocabulary = Some(e.vocabulary().clone());
         Box::new(e)
     } else {
@@ -259,7 +293,8 @@ pub fn index_folder(
     order.sort_by(|&x, &y| images[x].name.cmp(&images[y].name));
     let images: Vec<_> = order.iter().map(|&i| images[i].clone()).collect();
     let embeddings: Vec<_> = order.iter().map(|&i| embeddings[i].clone()).collect();
-    if images.len() < 2 {
+    // A shard may hold a single image; a whole collection needs two.
+    if images.len() < if opts.shard.is_some() { 1 } else { 2 } {
         return Err(ScoreError::TooFewImages {
             path: dir.display().to_string(),
             found: images.len(),
@@ -351,6 +386,78 @@ fn index_from_colmap(
         skipped,
         kept: 0,
     })
+}
+
+/// The bag-of-words vocabulary `index_folder` would learn for the images under `dir` (the same
+/// seeded sample), to share between the shards of one collection.
+pub fn learn_vocabulary(
+    dir: &Path,
+    opts: &IndexOptions,
+    progress: &dyn Progress,
+) -> Result<Vocabulary> {
+    let found = discover_images(
+        dir,
+        DiscoverOptions {
+            reject_case_duplicates: opts.reject_case_duplicates,
+        },
+    )?;
+    let e = bow_embedder(
+        &found.images,
+        None,
+        None,
+        opts.seed,
+        Arc::new(FeatureMemo::new(false)),
+        progress,
+    )?;
+    Ok(e.vocabulary().clone())
+}
+
+/// The index of a whole collection from its shards (any order): same embedder (and vocabulary),
+/// no image twice; images sorted by name, so the result is the index a single run writes.
+pub fn merge(shards: &[Index]) -> Result<Index> {
+    let first = shards
+        .first()
+        .ok_or_else(|| ScoreError::Invalid("nothing to merge".into()))?;
+    let mut entries = Vec::new();
+    let mut seen = std::collections::HashSet::new();
+    for s in shards {
+        s.check_same_embedder(first.embedder())?;
+        if s.header().imported.is_some() {
+            return Err(ScoreError::Invalid(
+                "imported embeddings are one file already; re-import them instead of merging"
+                    .into(),
+            ));
+        }
+        if s.header().vocabulary != first.header().vocabulary {
+            return Err(ScoreError::EmbedderMismatch(
+                "the shards were embedded with different vocabularies".into(),
+            ));
+        }
+        for i in 0..s.len() {
+            let img = &s.images()[i];
+            if !seen.insert(img.name.clone()) {
+                return Err(ScoreError::Invalid(format!(
+                    "image {} is in more than one shard",
+                    img.name
+                )));
+            }
+            let mut patches = vec![0f32; crate::PATCHES * s.dim()];
+            s.raw_patches_into(i, &mut patches);
+            entries.push((
+                img.clone(),
+                Embedding {
+                    patches,
+                    global: s.global(i).to_vec(),
+                },
+            ));
+        }
+    }
+    entries.sort_by(|a, b| a.0.name.cmp(&b.0.name));
+    let (images, embs): (Vec<_>, Vec<_>) = entries.into_iter().unzip();
+    Ok(
+        Index::from_embeddings(first.embedder().clone(), images, &embs)?
+            .with_vocabulary(first.header().vocabulary.clone()),
+    )
 }
 
 /// The checkpoint file of an index being written to `out`: `OUT.partial`.
