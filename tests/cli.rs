@@ -430,7 +430,14 @@ fn shards_merge_into_the_single_run_index_byte_for_byte() {
         let mut parts = Vec::new();
         for i in 0..3 {
             let out = p(&format!("{tag}_q{i}.txt"));
-            ok(&["retrieve", &merged, "--out", &out, "--queries", &format!("{i}/3")]);
+            ok(&[
+                "retrieve",
+                &merged,
+                "--out",
+                &out,
+                "--queries",
+                &format!("{i}/3"),
+            ]);
             parts.push(out);
         }
         let merged_c = p(&format!("{tag}_merged.txt"));
