@@ -122,12 +122,12 @@ fn rust_ort_equals_onnxruntime_python_on_fixture_photos() {
             .fold(0f32, f32::max);
         assert!(d <= 1e-4, "image {b}: patch embeddings differ by {d}");
         let g = &reference[np + b * id.global_dim..np + (b + 1) * id.global_dim];
-        let n = g.iter().map(|v| v * v).sum::<f32>().sqrt();
+        // The [CLS] token is stored raw (the reference prefilter uses its dot product).
         let dg = e
             .global
             .iter()
             .zip(g)
-            .map(|(a, b)| (a - b / n).abs())
+            .map(|(a, b)| (a - b).abs())
             .fold(0f32, f32::max);
         assert!(dg <= 1e-4, "image {b}: global differs by {dg}");
     }

@@ -65,7 +65,8 @@ impl std::fmt::Display for EmbedderId {
 pub struct Embedding {
     /// `PATCHES × dim` values, one L2-normalised row per patch, row-major grid order.
     pub patches: Vec<f32>,
-    /// Global descriptor (length G), L2-normalised.
+    /// Global descriptor (length G): L2-normalised by the built-in embedders, as the model gives it
+    /// for ONNX models and imported embeddings (see `Index::globals_are_unit`).
     pub global: Vec<f32>,
 }
 

@@ -305,10 +305,12 @@ impl Index {
         v
     }
 
-    /// Whether global descriptors are unit length (every built-in embedder and the ONNX contract;
-    /// imported ones are stored as given).
+    /// Whether global descriptors are unit length: the built-in embedders' are; an ONNX model's
+    /// [CLS] token (embedder version 2) and imported ones are stored as given, for the reference
+    /// prefilter's raw dot product.
     pub fn globals_are_unit(&self) -> bool {
-        self.header.imported.is_none()
+        let e = &self.header.embedder;
+        self.header.imported.is_none() && !(e.name == "onnx" && e.version >= 2)
     }
 
     /// Global descriptor of image `i`.

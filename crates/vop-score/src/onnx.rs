@@ -167,7 +167,8 @@ impl OnnxEmbedder {
         };
         let id = EmbedderId {
             name: "onnx".into(),
-            version: 1,
+            // 2: global descriptors stored raw (1 stored them L2-normalised).
+            version: 2,
             model_hash: Some(blake3::hash(&bytes).to_hex().to_string()),
             dim: pshape[2] as usize,
             global_dim: gshape[1] as usize,
@@ -256,8 +257,9 @@ impl Embedder for OnnxEmbedder {
                 for row in p.chunks_mut(self.id.dim) {
                     l2_normalise(row);
                 }
-                let mut g = global[b * gd..(b + 1) * gd].to_vec();
-                l2_normalise(&mut g);
+                // The [CLS] token is kept as the model gives it: the reference prefilter ranks
+                // by its raw dot product, the other modes normalise it (cosine).
+                let g = global[b * gd..(b + 1) * gd].to_vec();
                 out.push(Embedding {
                     patches: p,
                     global: g,
