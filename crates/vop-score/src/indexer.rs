@@ -88,6 +88,28 @@ pub struct Indexed {
     pub kept: usize,
 }
 
+/// The images under `dir`, as `opts` asks to find them.
+fn discover(dir: &Path, opts: &IndexOptions) -> Result<vop_io::image_io::Discovery> {
+    Ok(discover_images(
+        dir,
+        DiscoverOptions {
+            reject_case_duplicates: opts.reject_case_duplicates,
+        },
+    )?)
+}
+
+/// What discovery passed over, as skipped files.
+fn skipped_in(found: &vop_io::image_io::Discovery) -> Vec<Skipped> {
+    found
+        .skipped
+        .iter()
+        .map(|(p, r)| Skipped {
+            name: p.display().to_string(),
+            reason: r.clone(),
+        })
+        .collect()
+}
+
 /// The non-bag-of-words embedders, made from their choice.
 fn plain_embedder(choice: &EmbedderChoice) -> Result<Box<dyn Embedder>> {
     match choice {
@@ -196,12 +218,7 @@ pub fn index_folder(
         }
         return index_from_colmap(dir, db, opts, progress);
     }
-    let found = discover_images(
-        dir,
-        DiscoverOptions {
-            reject_case_duplicates: opts.reject_case_duplicates,
-        },
-    )?;
+    let found = discover(dir, opts)?;
     let mut vocabulary = None;
     let mut found = found;
     if let Some((i, n)) = opts.shard {
@@ -234,14 +251,7 @@ pub fn index_folder(
     } else {
         plain_embedder(&opts.embedder)?
     };
-    let mut skipped: Vec<Skipped> = found
-        .skipped
-        .iter()
-        .map(|(p, r)| Skipped {
-            name: p.display().to_string(),
-            reason: r.clone(),
-        })
-        .collect();
+    let mut skipped: Vec<Skipped> = skipped_in(&found);
     let (mut images, mut embeddings) = (Vec::new(), Vec::new());
     let mut todo = found.images;
     if let Some(old) = existing {
@@ -322,12 +332,7 @@ fn index_from_colmap(
     use rand::seq::SliceRandom;
     use rand::SeedableRng;
     use rayon::prelude::*;
-    let found = discover_images(
-        dir,
-        DiscoverOptions {
-            reject_case_duplicates: opts.reject_case_duplicates,
-        },
-    )?;
+    let found = discover(dir, opts)?;
     let names: Vec<String> = found.images.iter().map(|e| e.name.clone()).collect();
     progress.begin("COLMAP features", names.len());
     let feats =
@@ -361,14 +366,7 @@ fn index_from_colmap(
             focal_px: None,
         })
         .collect();
-    let skipped: Vec<Skipped> = found
-        .skipped
-        .iter()
-        .map(|(p, r)| Skipped {
-            name: p.display().to_string(),
-            reason: r.clone(),
-        })
-        .collect();
+    let skipped: Vec<Skipped> = skipped_in(&found);
     for s in &skipped {
         progress.skipped(s);
     }
@@ -395,12 +393,7 @@ pub fn learn_vocabulary(
     opts: &IndexOptions,
     progress: &dyn Progress,
 ) -> Result<Vocabulary> {
-    let found = discover_images(
-        dir,
-        DiscoverOptions {
-            reject_case_duplicates: opts.reject_case_duplicates,
-        },
-    )?;
+    let found = discover(dir, opts)?;
     let e = bow_embedder(
         &found.images,
         None,
