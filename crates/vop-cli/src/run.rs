@@ -176,10 +176,7 @@ fn cmd_retrieve(c: &RetrieveCmd, g: &GlobalArgs) -> Result<()> {
     let index = Index::open(&c.index)?;
     let queries = match (&c.new_only, c.queries) {
         (Some(old), _) => Some(index.new_since(&Index::open(old)?)?),
-        (None, Some((i, n))) => {
-            let len = index.len();
-            Some((i * len / n..(i + 1) * len / n).collect())
-        }
+        (None, Some((i, n))) => Some(vop_score::indexer::shard_range(index.len(), i, n).collect()),
         (None, None) => None,
     };
     let mut cands = run_retrieval(&index, &c.retrieve, g, queries.as_deref())?;

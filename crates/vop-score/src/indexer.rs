@@ -88,6 +88,20 @@ pub struct Indexed {
     pub kept: usize,
 }
 
+/// The seeded sample of at most [`VOCAB_SAMPLE_IMAGES`] items a vocabulary is learned from.
+fn vocab_sample<T>(mut items: Vec<T>, seed: u64) -> Vec<T> {
+    use rand::seq::SliceRandom;
+    use rand::SeedableRng;
+    items.shuffle(&mut rand_chacha::ChaCha8Rng::seed_from_u64(seed));
+    items.truncate(VOCAB_SAMPLE_IMAGES);
+    items
+}
+
+/// Positions of slice `i` of `n` contiguous slices of `len` items (shards of images, of queries).
+pub fn shard_range(len: usize, i: usize, n: usize) -> std::ops::Range<usize> {
+    i * len / n..(i + 1) * len / n
+}
+
 /// The images under `dir`, as `opts` asks to find them.
 fn discover(dir: &Path, opts: &IndexOptions) -> Result<vop_io::image_io::Discovery> {
     Ok(discover_images(
@@ -149,8 +163,6 @@ fn bow_embedder(
     memo: Arc<FeatureMemo>,
     progress: &dyn Progress,
 ) -> Result<BowEmbedder> {
-    use rand::seq::SliceRandom;
-    use rand::SeedableRng;
     use rayon::prelude::*;
     if let Some(v) = existing
         .and_then(|i| i.header().vocabulary.clone())
@@ -158,9 +170,7 @@ fn bow_embedder(
     {
         return Ok(BowEmbedder::new(v)?.with_memo(memo));
     }
-    let mut sample: Vec<_> = todo.iter().collect();
-    sample.shuffle(&mut rand_chacha::ChaCha8Rng::seed_from_u64(seed));
-    sample.truncate(VOCAB_SAMPLE_IMAGES);
+    let mut sample = vocab_sample(todo.iter().collect(), seed);
     sample.sort_by(|x, y| x.name.cmp(&y.name));
     progress.begin("vocabulary", sample.len());
     let cfg = BowEmbedder::feature_config();
@@ -234,8 +244,7 @@ pub fn index_folder(
                     .into(),
             ));
         }
-        let len = found.images.len();
-        found.images = found.images[i * len / n..(i + 1) * len / n].to_vec();
+        found.images = found.images[shard_range(found.images.len(), i, n)].to_vec();
     }
     let embedder: Box<dyn Embedder> = if opts.embedder == EmbedderChoice::Bow {
         let e = bow_embedder(
@@ -329,8 +338,6 @@ fn index_from_colmap(
     opts: &IndexOptions,
     progress: &dyn Progress,
 ) -> Result<Indexed> {
-    use rand::seq::SliceRandom;
-    use rand::SeedableRng;
     use rayon::prelude::*;
     let found = discover(dir, opts)?;
     let names: Vec<String> = found.images.iter().map(|e| e.name.clone()).collect();
@@ -341,9 +348,7 @@ fn index_from_colmap(
             reason: e.to_string(),
         })?;
     progress.end();
-    let mut sample: Vec<&vop_features::Features> = feats.iter().collect();
-    sample.shuffle(&mut rand_chacha::ChaCha8Rng::seed_from_u64(opts.seed));
-    sample.truncate(VOCAB_SAMPLE_IMAGES);
+    let sample = vocab_sample(feats.iter().collect(), opts.seed);
     let vocab = Vocabulary::learn(&sample, DEFAULT_WORDS, opts.seed);
     let bow = BowEmbedder::new(vocab)?;
     progress.begin("embed", feats.len());

@@ -353,6 +353,16 @@ fn sampled_quantile(index: &Index, within: bool, q: f32, seed: u64) -> f32 {
     (quantile(sims, q) * 10.0).round() / 10.0
 }
 
+/// Keeps a random `k` of `v` (all when fewer), drawn by a partial Fisher–Yates shuffle.
+fn seeded_prefix(v: &mut Vec<usize>, k: usize, rng: &mut rand_chacha::ChaCha8Rng) {
+    let k = k.min(v.len());
+    for s in 0..k {
+        let j = rng.random_range(s..v.len());
+        v.swap(s, j);
+    }
+    v.truncate(k);
+}
+
 /// The reference code's radius estimate (see [`EpsilonEstimate::ReferenceChannelMedian`]) over
 /// the raw patches of 100 images: all of them up to 100 images (then the reference's sample is
 /// the whole set too), else a seeded sample (the reference's torch permutation cannot be
@@ -364,12 +374,11 @@ pub fn reference_channel_radius(index: &Index, seed: u64) -> f32 {
         (0..n).collect()
     } else {
         let mut v: Vec<usize> = (0..n).collect();
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-        for s in 0..EPSILON_SAMPLES {
-            let j = rng.random_range(s..n);
-            v.swap(s, j);
-        }
-        v.truncate(EPSILON_SAMPLES);
+        seeded_prefix(
+            &mut v,
+            EPSILON_SAMPLES,
+            &mut rand_chacha::ChaCha8Rng::seed_from_u64(seed),
+        );
         v
     };
     let mut vals = Vec::with_capacity(picks.len() * PATCHES * dim);
@@ -734,13 +743,8 @@ pub fn compute_map_weights(
                 let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(
                     seed ^ (i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15),
                 );
-                // Partial Fisher–Yates over the other images.
                 let mut v: Vec<usize> = (0..n).filter(|&j| j != i).collect();
-                for s in 0..sample {
-                    let j = rng.random_range(s..v.len());
-                    v.swap(s, j);
-                }
-                v.truncate(sample);
+                seeded_prefix(&mut v, sample, &mut rng);
                 v.sort_unstable();
                 v
             };
