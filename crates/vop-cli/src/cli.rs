@@ -58,6 +58,11 @@ pub enum Command {
     /// Join index shards (`vop index --shard i/n`) into the index of the whole collection, or
     /// candidates files of query slices (`vop retrieve --queries i/n`) into one.
     Merge(MergeCmd),
+    /// Verify a list of pairs (a `vop graph --plan` file) into a verified-pairs file, on any
+    /// machine: the builder's verification rounds for a scheduler (docs/scale.md).
+    Verify(VerifyCmd),
+    /// Extract the verifier's features of IMAGE_DIR (or one shard of it) into a feature cache.
+    Features(FeaturesCmd),
 }
 
 /// The embedders, by name.
@@ -324,6 +329,48 @@ pub struct GraphArgs {
     /// Candidate edges verified in parallel per window (results are identical for any value).
     #[arg(long, default_value_t = 8)]
     pub window: usize,
+    #[command(flatten)]
+    pub verify: VerifierArgs,
+    /// Save every verification here (inliers, median triangulation angle, forward motion, rotation,
+    /// configuration; the replay format) to inspect the geometry or re-run the builder cheaply.
+    #[arg(long)]
+    pub save_geometry: Option<PathBuf>,
+    /// Write a complete new COLMAP database (cameras, images, keypoints, verified matches) from vop's features.
+    #[arg(long)]
+    pub database: Option<PathBuf>,
+    /// Pairs file layout.
+    #[arg(long, value_enum, default_value_t = PairFormat::Colmap)]
+    pub format: PairFormat,
+    /// Which pairs to write.
+    #[arg(long, value_enum, default_value_t = PairSelection::VerifiedDensified)]
+    pub select: PairSelection,
+    /// JSON report with every statistic and setting (docs/formats.md).
+    #[arg(long)]
+    pub report: Option<PathBuf>,
+    /// Save the graph growth as a rerun recording (.rrd), laid out for debugging (docs/viewer.md).
+    #[arg(long)]
+    pub rerun: Option<PathBuf>,
+    /// How much the recording holds: `summary` (counters, outcome texts, final graph: ~0.2 kB
+    /// per image), `edges` (also graph snapshots within a budget, the candidate bars and the
+    /// photos, patch-vote heat maps and inlier matches of every edge that ran RANSAC) or `full`
+    /// (the graph and the pair view at every step). Sizes per image: docs/viewer.md.
+    #[arg(long, value_enum, default_value_t = RerunLevel::Edges)]
+    pub rerun_level: RerunLevel,
+    /// End the recording at this step of the `step` timeline, so the viewer opens on that edge
+    /// (for a screenshot or a bug report); default: the whole run.
+    #[arg(long)]
+    pub rerun_stop_at: Option<usize>,
+    /// Stream the graph growth to a newly spawned rerun viewer.
+    #[arg(long)]
+    pub rerun_spawn: bool,
+    /// Stream the graph growth to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy.
+    #[arg(long)]
+    pub rerun_connect: Option<String>,
+}
+
+/// How pairs are verified: the verifier and its settings (`vop graph`, `vop pairs`, `vop verify`).
+#[derive(Debug, Args, Clone)]
+pub struct VerifierArgs {
     /// Verifier. Default: `colmap` when --colmap-db is given, else `builtin`.
     #[arg(long, value_enum)]
     pub verifier: Option<VerifierKind>,
@@ -337,13 +384,6 @@ pub struct GraphArgs {
     /// motion, rotation, configuration per pair; or version 1's `nameA nameB inliers`), for `--verifier replay`.
     #[arg(long)]
     pub replay: Option<PathBuf>,
-    /// Save every verification here (inliers, median triangulation angle, forward motion, rotation,
-    /// configuration; the replay format) to inspect the geometry or re-run the builder cheaply.
-    #[arg(long)]
-    pub save_geometry: Option<PathBuf>,
-    /// Write a complete new COLMAP database (cameras, images, keypoints, verified matches) from vop's features.
-    #[arg(long)]
-    pub database: Option<PathBuf>,
     /// Focal length in pixels for all images (default: EXIF when present, else uncalibrated).
     #[arg(long)]
     pub focal: Option<f64>,
@@ -381,34 +421,6 @@ pub struct GraphArgs {
     /// pixels. Default 1024.
     #[arg(long)]
     pub max_side: Option<u32>,
-    /// Pairs file layout.
-    #[arg(long, value_enum, default_value_t = PairFormat::Colmap)]
-    pub format: PairFormat,
-    /// Which pairs to write.
-    #[arg(long, value_enum, default_value_t = PairSelection::VerifiedDensified)]
-    pub select: PairSelection,
-    /// JSON report with every statistic and setting (docs/formats.md).
-    #[arg(long)]
-    pub report: Option<PathBuf>,
-    /// Save the graph growth as a rerun recording (.rrd), laid out for debugging (docs/viewer.md).
-    #[arg(long)]
-    pub rerun: Option<PathBuf>,
-    /// How much the recording holds: `summary` (counters, outcome texts, final graph: ~0.2 kB
-    /// per image), `edges` (also graph snapshots within a budget, the candidate bars and the
-    /// photos, patch-vote heat maps and inlier matches of every edge that ran RANSAC) or `full`
-    /// (the graph and the pair view at every step). Sizes per image: docs/viewer.md.
-    #[arg(long, value_enum, default_value_t = RerunLevel::Edges)]
-    pub rerun_level: RerunLevel,
-    /// End the recording at this step of the `step` timeline, so the viewer opens on that edge
-    /// (for a screenshot or a bug report); default: the whole run.
-    #[arg(long)]
-    pub rerun_stop_at: Option<usize>,
-    /// Stream the graph growth to a newly spawned rerun viewer.
-    #[arg(long)]
-    pub rerun_spawn: bool,
-    /// Stream the graph growth to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy.
-    #[arg(long)]
-    pub rerun_connect: Option<String>,
 }
 
 #[derive(Debug, Args)]
@@ -424,8 +436,49 @@ pub struct GraphCmd {
     /// Pairs file to write.
     #[arg(long)]
     pub out: PathBuf,
+    /// Verifications made elsewhere (`vop verify` outputs; a folder means every `*.jsonl` in
+    /// it), instead of verifying here. The builder stops at the first round that needs pairs not
+    /// in them and writes those to --plan; verify them, add the file and run again. When nothing
+    /// is missing, every output is exactly what an in-process run writes.
+    #[arg(long, num_args = 1.., value_name = "FILE_OR_DIR")]
+    pub verified: Vec<PathBuf>,
+    /// With --verified: where to write the pairs still to verify (`nameA nameB` lines; an empty
+    /// file once the graph is complete).
+    #[arg(long, requires = "verified")]
+    pub plan: Option<PathBuf>,
     #[command(flatten)]
     pub graph: GraphArgs,
+}
+
+#[derive(Debug, Args)]
+pub struct VerifyCmd {
+    /// The candidates file the graph stage reads: its image order sets each pair's RANSAC seed.
+    pub candidates: PathBuf,
+    /// Image root the names are relative to.
+    #[arg(long)]
+    pub images: PathBuf,
+    /// Pairs to verify: a `vop graph --plan` file or any pairs file (`nameA nameB` lines).
+    #[arg(long)]
+    pub pairs: PathBuf,
+    /// Verified-pairs file to write, atomically (JSON lines, docs/formats.md).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Verify only slice I of N of the pairs (`I/N`, 0-based, contiguous in file order).
+    #[arg(long, value_parser = parse_shard)]
+    pub shard: Option<(usize, usize)>,
+    #[command(flatten)]
+    pub verify: VerifierArgs,
+}
+
+#[derive(Debug, Args)]
+pub struct FeaturesCmd {
+    /// Folder of images (searched recursively).
+    pub image_dir: PathBuf,
+    /// Extract only shard I of N of the images sorted by name (`I/N`, 0-based).
+    #[arg(long, value_parser = parse_shard)]
+    pub shard: Option<(usize, usize)>,
+    #[command(flatten)]
+    pub verify: VerifierArgs,
 }
 
 #[derive(Debug, Args)]

@@ -2,8 +2,8 @@
 //! (defaults, validation, resume, hand-over of features) lives in the library that owns it.
 
 use crate::cli::{
-    Cli, Command, EmbedArgs, EmbedderKind, GlobalArgs, GraphArgs, GraphCmd, IndexCmd, PairsCmd,
-    RetrieveArgs, RetrieveCmd,
+    Cli, Command, EmbedArgs, EmbedderKind, FeaturesCmd, GlobalArgs, GraphArgs, GraphCmd, IndexCmd,
+    PairsCmd, RetrieveArgs, RetrieveCmd, VerifierArgs, VerifyCmd,
 };
 use crate::exit::UsageError;
 use crate::progress::{bar, Bars};
@@ -15,9 +15,10 @@ use vop_export::report::Report;
 use vop_features::cache::FeatureCache;
 use vop_features::FeatureMemo;
 use vop_graph::builder::{BuildResult, BuilderConfig};
+use vop_graph::verified_file::Recorded;
 use vop_graph::verify::{
-    BuiltinVerifier, ColmapVerifier, ReplayVerifier, Verification, Verifier, VerifierKind,
-    VerifyConfig,
+    pair_seed, BuiltinVerifier, ColmapVerifier, RecordedVerifier, ReplayVerifier, Verification,
+    Verifier, VerifierKind, VerifyConfig,
 };
 use vop_io::Skipped;
 use vop_score::candidates::CandidateList;
@@ -34,6 +35,8 @@ pub fn run(cli: &Cli) -> Result<()> {
         Command::Retrieve(c) => cmd_retrieve(c, g),
         Command::Graph(c) => cmd_graph(c, g),
         Command::Pairs(c) => cmd_pairs(c, g),
+        Command::Verify(c) => cmd_verify(c, g),
+        Command::Features(c) => cmd_features(c, g),
         Command::Vocab(c) => {
             let opts = IndexOptions {
                 seed: g.seed,
@@ -205,6 +208,31 @@ fn is_candidates(p: &Path) -> bool {
 }
 
 /// The builder settings: the library's recommended (or paper) preset with the flags given on top.
+/// Outside verification for `vop graph --verified … --plan …`.
+struct External<'a> {
+    verified: &'a [PathBuf],
+    plan: Option<&'a Path>,
+}
+
+/// The `--verified` arguments as files: a folder stands for its `*.jsonl` files, sorted.
+fn verified_files(args: &[PathBuf]) -> Result<Vec<PathBuf>> {
+    let mut files = Vec::new();
+    for p in args {
+        if p.is_dir() {
+            let mut inside: Vec<PathBuf> = std::fs::read_dir(p)
+                .map_err(|e| vop_io::IoError::read(p, e))?
+                .filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|f| f.extension().is_some_and(|x| x == "jsonl") && f.is_file())
+                .collect();
+            inside.sort();
+            files.extend(inside);
+        } else {
+            files.push(p.clone());
+        }
+    }
+    Ok(files)
+}
+
 fn builder_config(a: &GraphArgs, seed: u64) -> Result<BuilderConfig> {
     let mut cfg = if a.paper {
         BuilderConfig::paper(seed)
@@ -239,7 +267,7 @@ fn builder_config(a: &GraphArgs, seed: u64) -> Result<BuilderConfig> {
 }
 
 /// The verifier settings: the library's defaults with the flags given on top.
-fn verify_config(a: &GraphArgs) -> Result<VerifyConfig> {
+fn verify_config(a: &VerifierArgs) -> Result<VerifyConfig> {
     let mut v = VerifyConfig::default();
     v.ransac.threshold_px = a.ransac_threshold.unwrap_or(v.ransac.threshold_px);
     v.ransac.sprt = !a.no_sprt;
@@ -316,7 +344,7 @@ struct Preloaded<'a> {
 }
 
 /// `--verifier`, or `colmap` when a COLMAP database is given, else `builtin`.
-fn verifier_kind(a: &GraphArgs) -> VerifierKind {
+fn verifier_kind(a: &VerifierArgs) -> VerifierKind {
     a.verifier.unwrap_or(if a.colmap_db.is_some() {
         VerifierKind::Colmap
     } else {
@@ -324,13 +352,20 @@ fn verifier_kind(a: &GraphArgs) -> VerifierKind {
     })
 }
 
+/// The verifier and its settings, as the report and verified-pairs files record them.
+fn verifier_settings(a: &VerifierArgs, vcfg: &VerifyConfig) -> serde_json::Value {
+    serde_json::json!({"kind": verifier_kind(a), "config": vcfg})
+}
+
+/// Opens the verifier; the built-in one extracts every image's features now unless `lazy`.
 fn open_verifier(
-    a: &GraphArgs,
+    a: &VerifierArgs,
     g: &GlobalArgs,
     names: &[String],
     paths: &[PathBuf],
     vcfg: VerifyConfig,
     preloaded: Option<Preloaded>,
+    lazy: bool,
 ) -> Result<Box<dyn Verifier>> {
     Ok(match verifier_kind(a) {
         VerifierKind::Builtin => {
@@ -342,9 +377,11 @@ fn open_verifier(
                 let handed = v.preload_memo(names, p.memo, &|n| p.focal.get(n).copied());
                 tracing::info!("features: {handed} images handed over from the index stage");
             }
-            let pb = bar(paths.len(), "features", g.quiet);
-            v.warm_up(&|| pb.inc(1));
-            pb.finish_and_clear();
+            if !lazy {
+                let pb = bar(paths.len(), "features", g.quiet);
+                v.warm_up(&|| pb.inc(1));
+                pb.finish_and_clear();
+            }
             if a.feature_cache.is_some() {
                 tracing::info!(
                     "features: {} of {} from the disk cache",
@@ -378,6 +415,7 @@ fn run_graph(
     a: &GraphArgs,
     g: &GlobalArgs,
     earlier: Earlier,
+    external: Option<External>,
 ) -> Result<()> {
     let Earlier {
         skipped,
@@ -385,7 +423,7 @@ fn run_graph(
         index,
     } = earlier;
     let mut cfg = builder_config(a, g.seed)?;
-    let vcfg = verify_config(a)?;
+    let vcfg = verify_config(&a.verify)?;
     for n in &cands.names {
         vop_io::names::check_name(n)?;
     }
@@ -395,13 +433,61 @@ fn run_graph(
     if let Some(s) = &spatial {
         cfg.bridge_exempt = Arc::new(s.neighbours.iter().copied().collect());
     }
-    let verifier = open_verifier(a, g, &cands.names, &paths, vcfg, preloaded)?;
+    let (verifier, settings): (Box<dyn Verifier>, _) = match &external {
+        None => (
+            open_verifier(&a.verify, g, &cands.names, &paths, vcfg, preloaded, false)?,
+            verifier_settings(&a.verify, &vcfg),
+        ),
+        Some(x) => {
+            if a.database.is_some() {
+                return Err(UsageError::new(
+                    "--database needs the features: write it from an in-process run, not --verified",
+                )
+                .into());
+            }
+            let r = RecordedVerifier::read(&verified_files(x.verified)?, &cands.names)?;
+            r.check_seed(g.seed, &cands.names)?;
+            let settings = r
+                .settings()
+                .cloned()
+                .unwrap_or_else(|| verifier_settings(&a.verify, &vcfg));
+            (Box::new(r), settings)
+        }
+    };
     let ticking = Ticking {
         inner: verifier.as_ref(),
         pb: bar(cands.pairs.len(), "ransac", g.quiet),
     };
     let build = vop_graph::build(cands, &ticking, &cfg);
     ticking.pb.finish_and_clear();
+    if let Some(x) = &external {
+        let todo = &build.pending;
+        if let Some(plan) = x.plan {
+            vop_score::pairs_file::write(
+                plan,
+                &cands.names,
+                todo,
+                vop_score::pairs_file::PairFormat::Colmap,
+            )?;
+        }
+        if !todo.is_empty() {
+            if x.plan.is_none() {
+                return Err(UsageError::new(format!(
+                    "{} pairs still need verifying: give --plan FILE to have them listed",
+                    todo.len()
+                ))
+                .into());
+            }
+            if !g.quiet {
+                eprintln!(
+                    "vop: {} pairs to verify before the graph is complete → {}",
+                    todo.len(),
+                    x.plan.map_or(String::new(), |p| p.display().to_string())
+                );
+            }
+            return Ok(());
+        }
+    }
     for ((x, y), r) in &build.verifications {
         if let Err(e) = r {
             eprintln!(
@@ -417,7 +503,7 @@ fn run_graph(
             &build,
             &cfg,
             cands.settings.clone(),
-            serde_json::json!({"kind": verifier_kind(a), "config": vcfg}),
+            settings,
             skipped,
         );
         report.spatial = spatial.as_ref().map(|s| s.report.clone());
@@ -429,7 +515,9 @@ fn run_graph(
     if let Some(db) = &a.database {
         vop_export::colmap_db::write_run(db, &cands.names, &paths, &build, verifier.as_ref())?;
     }
-    if let (VerifierKind::Colmap, Some(db)) = (verifier_kind(a), &a.colmap_db) {
+    if let (VerifierKind::Colmap, Some(db), None) =
+        (verifier_kind(&a.verify), &a.verify.colmap_db, &external)
+    {
         vop_export::colmap_db::add_verified(db, &cands.names, &build)?;
     }
     let positions = spatial.as_ref().map(|s| s.positions.as_slice());
@@ -571,7 +659,113 @@ fn cmd_graph(c: &GraphCmd, g: &GlobalArgs) -> Result<()> {
         index: index.as_ref(),
         ..Earlier::default()
     };
-    run_graph(&cands, &c.images, &c.out, &c.graph, g, earlier)
+    let external = (!c.verified.is_empty()).then(|| External {
+        verified: &c.verified,
+        plan: c.plan.as_deref(),
+    });
+    run_graph(&cands, &c.images, &c.out, &c.graph, g, earlier, external)
+}
+
+fn cmd_verify(c: &VerifyCmd, g: &GlobalArgs) -> Result<()> {
+    let cands = CandidateList::read(&c.candidates)?;
+    for n in &cands.names {
+        vop_io::names::check_name(n)?;
+    }
+    let (names, pairs) = vop_score::pairs_file::read(&c.pairs)?;
+    let pos: HashMap<&str, usize> = cands
+        .names
+        .iter()
+        .enumerate()
+        .map(|(i, n)| (n.as_str(), i))
+        .collect();
+    let mut todo: Vec<(usize, usize)> = Vec::with_capacity(pairs.len());
+    for (a, b) in pairs {
+        let at = |i: usize| {
+            pos.get(names[i].as_str()).copied().ok_or_else(|| {
+                UsageError::new(format!(
+                    "{}: image {} is not in {}",
+                    c.pairs.display(),
+                    names[i],
+                    c.candidates.display()
+                ))
+            })
+        };
+        let (a, b) = (at(a)?, at(b)?);
+        todo.push((a.min(b), a.max(b)));
+    }
+    if let Some((i, n)) = c.shard {
+        todo = todo[vop_score::indexer::shard_range(todo.len(), i, n)].to_vec();
+    }
+    let vcfg = verify_config(&c.verify)?;
+    let paths: Vec<PathBuf> = cands.names.iter().map(|n| c.images.join(n)).collect();
+    let verifier = open_verifier(&c.verify, g, &cands.names, &paths, vcfg, None, true)?;
+    let pb = bar(todo.len(), "verify", g.quiet);
+    let results: Vec<((usize, usize), Recorded)> = {
+        use rayon::prelude::*;
+        todo.par_iter()
+            .map(|&(a, b)| {
+                let seed = pair_seed(g.seed, a, b);
+                let result = verifier
+                    .verify(a, b, seed)
+                    .map_err(|e| vop_graph::VerifyFailure::from(&e));
+                pb.inc(1);
+                ((a, b), Recorded { seed, result })
+            })
+            .collect()
+    };
+    pb.finish_and_clear();
+    let settings = verifier_settings(&c.verify, &vcfg);
+    vop_graph::verified_file::write(&c.out, &cands.names, &settings, &results)?;
+    if !g.quiet {
+        let failed = results.iter().filter(|r| r.1.result.is_err()).count();
+        eprintln!(
+            "vop: verified {} pairs ({failed} could not be verified) → {}",
+            results.len(),
+            c.out.display()
+        );
+    }
+    Ok(())
+}
+
+fn cmd_features(c: &FeaturesCmd, g: &GlobalArgs) -> Result<()> {
+    let Some(cache_dir) = &c.verify.feature_cache else {
+        return Err(UsageError::new("vop features needs --feature-cache DIR").into());
+    };
+    if verifier_kind(&c.verify) != VerifierKind::Builtin {
+        return Err(
+            UsageError::new("vop features extracts the built-in verifier's features").into(),
+        );
+    }
+    let found = vop_io::image_io::discover_images(&c.image_dir, Default::default())?;
+    let mut images = found.images;
+    if let Some((i, n)) = c.shard {
+        images = images
+            .drain(vop_score::indexer::shard_range(images.len(), i, n))
+            .collect();
+    }
+    let names: Vec<String> = images.iter().map(|e| e.name.clone()).collect();
+    let paths: Vec<PathBuf> = images.into_iter().map(|e| e.path).collect();
+    let vcfg = verify_config(&c.verify)?;
+    let v = BuiltinVerifier::open(paths.clone(), c.verify.focal, vcfg)?
+        .with_disk_cache(FeatureCache::new(cache_dir, &vcfg.features)?);
+    let pb = bar(paths.len(), "features", g.quiet);
+    v.warm_up(&|| pb.inc(1));
+    pb.finish_and_clear();
+    let failed: Vec<String> = (0..names.len())
+        .filter_map(|i| v.features(i).err().map(|e| format!("{}: {e}", names[i])))
+        .collect();
+    for f in &failed {
+        eprintln!("vop: skipped {f}");
+    }
+    if !g.quiet {
+        eprintln!(
+            "vop: features of {} images ({} from the cache before, {} skipped)",
+            names.len(),
+            v.disk_hits(),
+            failed.len()
+        );
+    }
+    Ok(())
 }
 
 fn cmd_pairs(c: &PairsCmd, g: &GlobalArgs) -> Result<()> {
@@ -580,7 +774,7 @@ fn cmd_pairs(c: &PairsCmd, g: &GlobalArgs) -> Result<()> {
     let bars = Bars::new(g.quiet);
     let mut opts = index_options(&c.embed, g)?;
     // COLMAP's features as the input: the embedder reads them too (nothing is extracted).
-    if let (Some(db), EmbedderChoice::Bow) = (&c.graph.colmap_db, &opts.embedder) {
+    if let (Some(db), EmbedderChoice::Bow) = (&c.graph.verify.colmap_db, &opts.embedder) {
         opts.embedder = EmbedderChoice::BowFromColmap { db: db.clone() };
     }
     let run =
@@ -619,5 +813,6 @@ fn cmd_pairs(c: &PairsCmd, g: &GlobalArgs) -> Result<()> {
             preloaded: Some(preloaded),
             index: Some(&index),
         },
+        None,
     )
 }

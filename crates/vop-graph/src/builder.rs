@@ -22,7 +22,7 @@
 //!   hold fewer than `densify_min_inliers` inliers in total. [`Densify::Rank`] instead adds
 //!   up to `extra` edges per query in rank waves. Measured in docs/evaluation.md (densification sweep).
 
-use crate::error::VerifyFailure;
+use crate::error::{GraphError, VerifyFailure};
 use crate::init_pair::{
     angle_histogram, best_qualifying, component_edges, mapper_hint, search_candidates,
     transitive_estimates, ComponentInit, InitPairConfig, InitSource,
@@ -331,6 +331,11 @@ pub struct BuildResult {
     pub verifications: BTreeMap<(usize, usize), Result<Verification, VerifyFailure>>,
     /// Final components (image positions), largest first, members ascending.
     pub components: Vec<Vec<usize>>,
+    /// Pairs the verifier has no result for yet (a [`crate::verify::RecordedVerifier`] over
+    /// verifications made elsewhere): the build stopped at the first step that needs them, so the
+    /// rest of this result is partial. Verify these pairs, add the results and build again; the
+    /// build is complete, and equal to one with the verifier in-process, when this is empty.
+    pub pending: Vec<(usize, usize)>,
     /// Counters.
     pub stats: BuildStats,
 }
@@ -414,12 +419,15 @@ pub(crate) fn verified(cache: &Cache, k: (usize, usize)) -> Option<&Verification
 /// Verifies, in parallel, every pair of `pairs` that `cache` does not hold yet (each once) and
 /// records the results; returns the pairs verified now, in first-occurrence order. Results depend
 /// only on the pair and the seed, so the order of verification does not matter.
+///
+/// When the verifier has no result yet for some of them ([`GraphError::NotVerified`]), nothing
+/// is recorded and those pairs come back as [`Pending`]: the caller stops the build there.
 fn verify_uncached(
     verifier: &dyn Verifier,
     cache: &mut Cache,
     pairs: impl IntoIterator<Item = (usize, usize)>,
     seed: u64,
-) -> Vec<(usize, usize)> {
+) -> Result<Vec<(usize, usize)>, Pending> {
     let mut seen = HashSet::new();
     let todo: Vec<(usize, usize)> = pairs
         .into_iter()
@@ -427,20 +435,43 @@ fn verify_uncached(
         .collect();
     let results: Vec<_> = todo
         .par_iter()
-        .map(|&(a, b)| {
-            verifier
-                .verify(a, b, pair_seed(seed, a, b))
-                .map_err(|e| VerifyFailure::from(&e))
-        })
+        .map(|&(a, b)| verifier.verify(a, b, pair_seed(seed, a, b)))
+        .collect::<Vec<_>>();
+    let pending: Vec<(usize, usize)> = todo
+        .iter()
+        .zip(&results)
+        .filter(|(_, r)| matches!(r, Err(GraphError::NotVerified { .. })))
+        .map(|(&k, _)| k)
         .collect();
-    for (&k, r) in todo.iter().zip(results) {
-        cache.insert(k, r);
+    if !pending.is_empty() {
+        return Err(Pending(pending));
     }
-    todo
+    for (&k, r) in todo.iter().zip(results) {
+        cache.insert(k, r.map_err(|e| VerifyFailure::from(&e)));
+    }
+    Ok(todo)
 }
 
-/// Builds the verified pose graph from ranked candidates.
+/// Pairs a build needs verified before it can go on.
+struct Pending(Vec<(usize, usize)>);
+
+/// Builds the verified pose graph from ranked candidates. With a verifier that lacks some
+/// results (verification done elsewhere), the result is partial and lists the pairs it needs
+/// in [`BuildResult::pending`].
 pub fn build(cands: &CandidateList, verifier: &dyn Verifier, cfg: &BuilderConfig) -> BuildResult {
+    let mut res = BuildResult::default();
+    if let Err(Pending(pairs)) = build_into(cands, verifier, cfg, &mut res) {
+        res.pending = pairs;
+    }
+    res
+}
+
+fn build_into(
+    cands: &CandidateList,
+    verifier: &dyn Verifier,
+    cfg: &BuilderConfig,
+    res: &mut BuildResult,
+) -> Result<(), Pending> {
     let n = cands.names.len();
     let seq = sequence(cands, cfg);
     let mut uf = UnionFind::<usize>::new(n);
@@ -449,7 +480,6 @@ pub fn build(cands: &CandidateList, verifier: &dyn Verifier, cfg: &BuilderConfig
     let mut cache: Cache = BTreeMap::new();
     let mut used: HashSet<(usize, usize)> = HashSet::new();
     let mut fails_in_row = vec![0usize; n];
-    let mut res = BuildResult::default();
     let st = &mut res.stats;
     st.images = n;
     st.candidate_edges = seq.len();
@@ -473,7 +503,7 @@ pub fn build(cands: &CandidateList, verifier: &dyn Verifier, cfg: &BuilderConfig
             .map(|s| key(s.a, s.b))
             .collect();
         let fresh: HashSet<(usize, usize)> =
-            verify_uncached(verifier, &mut cache, wanted, cfg.seed)
+            verify_uncached(verifier, &mut cache, wanted, cfg.seed)?
                 .into_iter()
                 .collect();
         st.ransac_runs += fresh.len();
@@ -551,9 +581,9 @@ pub fn build(cands: &CandidateList, verifier: &dyn Verifier, cfg: &BuilderConfig
     if cfg.extra > 0 {
         match cfg.densify {
             Densify::Growth | Densify::Angle => {
-                densify_growth(cands, verifier, cfg, &mut uf, &mut cache, &mut res);
+                densify_growth(cands, verifier, cfg, &mut uf, &mut cache, res)?;
             }
-            Densify::Rank => densify(cands, verifier, cfg, &mut uf, &mut cache, &mut res),
+            Densify::Rank => densify(cands, verifier, cfg, &mut uf, &mut cache, res)?,
         }
     }
     let mut groups: HashMap<usize, Vec<usize>> = HashMap::new();
@@ -564,11 +594,11 @@ pub fn build(cands: &CandidateList, verifier: &dyn Verifier, cfg: &BuilderConfig
     comps.sort_by(|x, y| y.len().cmp(&x.len()).then(x[0].cmp(&y[0])));
     res.stats.max_component = comps.first().map_or(0, std::vec::Vec::len);
     if let Some(ic) = &cfg.init_pair {
-        ensure_initial_pairs(cands, verifier, cfg, ic, &comps, &mut cache, &mut res);
+        ensure_initial_pairs(cands, verifier, cfg, ic, &comps, &mut cache, res)?;
     }
     res.components = comps;
     res.verifications = cache;
-    res
+    Ok(())
 }
 
 /// The initial-pair search ([`crate::init_pair`]) over every component of ≥ 2 images. A
@@ -583,7 +613,7 @@ fn ensure_initial_pairs(
     comps: &[Vec<usize>],
     cache: &mut Cache,
     res: &mut BuildResult,
-) {
+) -> Result<(), Pending> {
     let crit = &ic.criteria;
     let by_query = by_query(cands);
     let by_query = &by_query;
@@ -626,7 +656,7 @@ fn ensure_initial_pairs(
                     examined.push((k, src));
                 }
                 ransacs +=
-                    verify_uncached(verifier, cache, wave.iter().map(|w| w.0), cfg.seed).len();
+                    verify_uncached(verifier, cache, wave.iter().map(|w| w.0), cfg.seed)?.len();
                 if strict(best_qualifying(crit, cache, wave.iter().map(|w| w.0))) {
                     break;
                 }
@@ -692,6 +722,7 @@ fn ensure_initial_pairs(
         record.angle_histogram = angle_histogram(angles);
         res.inits.push(record);
     }
+    Ok(())
 }
 
 /// Each image's position in the growth order of its component, `None` for singletons: Prim over
@@ -744,7 +775,7 @@ fn densify_growth(
     uf: &mut UnionFind<usize>,
     cache: &mut Cache,
     res: &mut BuildResult,
-) {
+) -> Result<(), Pending> {
     let n = cands.names.len();
     let pos = growth_order(n, &res.tree_edges);
     let earlier = |x: usize, d: usize| matches!((pos[x], pos[d]), (Some(px), Some(pd)) if pd < px);
@@ -818,7 +849,8 @@ fn densify_growth(
         if wave.is_empty() {
             break;
         }
-        res.stats.densify_ransacs += verify_uncached(verifier, cache, wave.clone(), cfg.seed).len();
+        res.stats.densify_ransacs +=
+            verify_uncached(verifier, cache, wave.clone(), cfg.seed)?.len();
         for k in wave {
             if let Some(Ok(v)) = cache.get(&k) {
                 if v.inliers > cfg.min_inliers && have.insert(k) {
@@ -835,6 +867,7 @@ fn densify_growth(
         }
     }
     res.stats.densify_added = res.extra_edges.len();
+    Ok(())
 }
 
 /// Predicted baseline between images of one tree: for every image, the sum of the median
@@ -883,7 +916,7 @@ fn densify(
     uf: &mut UnionFind<usize>,
     cache: &mut Cache,
     res: &mut BuildResult,
-) {
+) -> Result<(), Pending> {
     let n = cands.names.len();
     let by_query = by_query(cands);
     let mut have: HashSet<(usize, usize)> = res.tree_edges.iter().map(|e| (e.a, e.b)).collect();
@@ -901,7 +934,7 @@ fn densify(
             })
             .collect();
         let keys = wave.iter().map(|&(q, d)| key(q, d));
-        res.stats.densify_ransacs += verify_uncached(verifier, cache, keys, cfg.seed).len();
+        res.stats.densify_ransacs += verify_uncached(verifier, cache, keys, cfg.seed)?.len();
         for (q, d) in wave {
             let k = key(q, d);
             if have.contains(&k) {
@@ -921,6 +954,7 @@ fn densify(
         }
     }
     res.stats.densify_added = res.extra_edges.len();
+    Ok(())
 }
 
 #[cfg(test)]
@@ -1198,6 +1232,95 @@ mod tests {
         assert_eq!(hint.init_max_forward_motion, 1.0);
         assert!((hint.init_min_tri_angle - 1.8).abs() < 1e-9, "{hint:?}");
         assert_eq!(hint.init_min_num_inliers, 100);
+    }
+
+    #[test]
+    fn rounds_verified_elsewhere_give_the_same_build() {
+        use crate::verified_file::{Recorded, VerifiedFile};
+        use crate::verify::RecordedVerifier;
+        // The initial-pair scene above, with the recommended builder (densification and the
+        // initial-pair search both ask for pairs after the tree rounds).
+        let cands = list(
+            6,
+            &[
+                (0, 1, 1),
+                (1, 2, 1),
+                (2, 3, 1),
+                (4, 5, 1),
+                (0, 2, 2),
+                (0, 3, 3),
+                (3, 4, 4),
+                (5, 3, 2),
+            ],
+        );
+        let truth = replay(&[
+            ((0, 1), 300),
+            ((1, 2), 300),
+            ((2, 3), 300),
+            ((4, 5), 120),
+            ((0, 2), 400),
+            ((0, 3), 150),
+        ])
+        .with_geometry((0, 1), 2.0, 0.99)
+        .with_geometry((1, 2), 2.0, 0.99)
+        .with_geometry((2, 3), 2.0, 0.99)
+        .with_geometry((4, 5), 25.0, 0.3)
+        .with_geometry((0, 2), 0.3, 0.5)
+        .with_geometry((0, 3), 20.0, 0.6);
+        for window in [1, 3] {
+            let mut cfg = BuilderConfig::recommended(9);
+            cfg.window = window;
+            let direct = build(&cands, &truth, &cfg);
+            assert!(direct.pending.is_empty());
+            let mut recorded = RecordedVerifier::default();
+            let mut rounds = 0;
+            let done = loop {
+                let r = build(&cands, &recorded, &cfg);
+                if r.pending.is_empty() {
+                    break r;
+                }
+                rounds += 1;
+                assert!(rounds < 50, "the rounds end");
+                // What `vop verify` does with the pending pairs, anywhere.
+                let records = r
+                    .pending
+                    .iter()
+                    .map(|&(a, b)| {
+                        let seed = pair_seed(cfg.seed, a, b);
+                        let result = truth
+                            .verify(a, b, seed)
+                            .map_err(|e| VerifyFailure::from(&e));
+                        ((a, b), Recorded { seed, result })
+                    })
+                    .collect();
+                let file = VerifiedFile {
+                    verifier: serde_json::Value::Null,
+                    records,
+                };
+                recorded.add(file, "round").unwrap();
+            };
+            assert!(
+                rounds >= 2,
+                "tree rounds, then densification or the start search"
+            );
+            assert_eq!(done.tree_edges, direct.tree_edges);
+            assert_eq!(done.extra_edges, direct.extra_edges);
+            assert_eq!(done.init_edges, direct.init_edges);
+            assert_eq!(done.components, direct.components);
+            assert_eq!(done.verifications, direct.verifications);
+            assert_eq!(
+                serde_json::to_value(&done.stats).unwrap(),
+                serde_json::to_value(&direct.stats).unwrap()
+            );
+            assert_eq!(
+                recorded.len(),
+                direct.verifications.len(),
+                "nothing verified twice"
+            );
+            recorded.check_seed(cfg.seed, &cands.names).unwrap();
+            let e = recorded.check_seed(cfg.seed + 1, &cands.names).unwrap_err();
+            assert!(e.to_string().contains("another --seed"), "{e}");
+        }
     }
 
     #[test]

@@ -25,6 +25,15 @@ pub enum GraphError {
     /// An argument is out of range or inconsistent.
     #[error("invalid argument: {0}")]
     Invalid(String),
+    /// The verifier has no result for this pair yet: it is verified elsewhere
+    /// ([`crate::verify::RecordedVerifier`]), and the builder asks for it ([`crate::BuildResult::pending`]).
+    #[error("pair ({a}, {b}) has not been verified yet")]
+    NotVerified {
+        /// Lower image position.
+        a: usize,
+        /// Higher image position.
+        b: usize,
+    },
     /// A verification failed earlier in this run (recorded, replayed from the builder's cache).
     #[error(transparent)]
     Verify(#[from] VerifyFailure),
@@ -38,6 +47,7 @@ impl GraphError {
             GraphError::Features(e) => e.kind(),
             GraphError::Replay { .. } => ErrorKind::Input,
             GraphError::Invalid(_) => ErrorKind::Usage,
+            GraphError::NotVerified { .. } => ErrorKind::Input,
             GraphError::Verify(f) => f.kind,
         }
     }

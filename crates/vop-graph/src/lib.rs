@@ -6,7 +6,9 @@
 //! over the local features of `vop-features`: seeded RANSAC with local optimisation and SPRT
 //! ([`ransac`]) on the 7-point fundamental matrix ([`geometry`]) or, with known focal lengths, the
 //! 5-point essential matrix ([`essential`]); the relative pose and triangulation angle of each
-//! verified pair ([`pose`]). Every verification can be saved and replayed ([`geometry_file`]).
+//! verified pair ([`pose`]). Every verification can be saved and replayed ([`geometry_file`]),
+//! or made elsewhere and handed back complete ([`verified_file`]), so any scheduler can run the
+//! verification rounds.
 
 pub mod builder;
 pub mod error;
@@ -18,6 +20,7 @@ pub mod pose;
 pub mod ransac;
 #[cfg(any(test, feature = "synthetic"))]
 pub mod synthetic;
+pub mod verified_file;
 pub mod verify;
 
 pub use builder::{build, BuildResult, BuilderConfig};

@@ -73,7 +73,7 @@ impl InitCriteria {
 }
 
 /// Relative pose of image b with respect to image a, and the baseline it gives.
-#[derive(Debug, Clone, PartialEq, Default)]
+#[derive(Debug, Clone, PartialEq, Default, serde::Serialize, serde::Deserialize)]
 pub struct TwoViewPose {
     /// Rotation, row-major (x_b = R x_a + t).
     pub rotation: [f64; 9],

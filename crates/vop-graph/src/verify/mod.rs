@@ -3,16 +3,19 @@
 //! A [`Verifier`] is the only place where pixels meet geometry. Variants plug in behind that one
 //! method, one file each: [`BuiltinVerifier`] (pure-Rust DoG features, mutual ratio matching, RANSAC on F),
 //! [`ColmapVerifier`] (same matching and RANSAC on the SIFT features COLMAP already extracted into
-//! its database), and [`ReplayVerifier`] (recorded inlier counts: re-run the builder with other
-//! settings without any image work). Results depend only on the pair and the seed, never on the
+//! its database), [`ReplayVerifier`] (recorded inlier counts: re-run the builder with other
+//! settings without any image work) and [`RecordedVerifier`] (complete verifications made
+//! elsewhere, `vop verify` on other machines: the builder asks for the pairs it lacks). Results depend only on the pair and the seed, never on the
 //! order of calls, which is what lets the builder verify speculatively in parallel.
 
 mod builtin;
 mod colmap;
+mod recorded;
 mod replay;
 
 pub use builtin::BuiltinVerifier;
 pub use colmap::ColmapVerifier;
+pub use recorded::RecordedVerifier;
 pub use replay::ReplayVerifier;
 
 use crate::error::Result;
@@ -41,7 +44,7 @@ pub enum VerifierKind {
 }
 
 /// Outcome of verifying one pair.
-#[derive(Debug, Clone, Default, PartialEq)]
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Verification {
     /// Tentative matches before RANSAC.
     pub tentative: usize,

@@ -1,0 +1,100 @@
+//! Verifications made elsewhere: the builder's decisions without its RANSACs.
+
+use super::{Verification, Verifier};
+use crate::error::{GraphError, Result};
+use crate::verified_file::{Recorded, VerifiedFile};
+use std::collections::HashMap;
+
+/// Complete verifications read from [`crate::verified_file`]s (`vop verify` run by any
+/// scheduler). A pair with no record is [`GraphError::NotVerified`], which makes the builder stop
+/// and list what it needs ([`crate::BuildResult::pending`]); a record made with another pair seed
+/// is refused. With every pair it asks for recorded, a build equals one with the verifier that
+/// made the records in-process.
+#[derive(Debug, Default)]
+pub struct RecordedVerifier {
+    records: HashMap<(usize, usize), Recorded>,
+    settings: Option<serde_json::Value>,
+}
+
+impl RecordedVerifier {
+    /// Joins the records of `files` (names resolved against `names`, builder order). The files
+    /// must come from verifiers with the same settings.
+    pub fn read(paths: &[std::path::PathBuf], names: &[String]) -> Result<Self> {
+        let mut out = RecordedVerifier::default();
+        for p in paths {
+            out.add(
+                crate::verified_file::read(p, names)?,
+                &p.display().to_string(),
+            )?;
+        }
+        Ok(out)
+    }
+
+    /// Adds the records of one file (`origin` names it in errors).
+    pub fn add(&mut self, file: VerifiedFile, origin: &str) -> Result<()> {
+        match &self.settings {
+            Some(s) if *s != file.verifier => {
+                return Err(GraphError::Invalid(format!(
+                    "{origin}: made with other verifier settings than the files before it"
+                )))
+            }
+            _ => self.settings = Some(file.verifier),
+        }
+        self.records.extend(file.records);
+        Ok(())
+    }
+
+    /// Checks that every record was made with this run's seed (`vop verify --seed` and the same
+    /// candidates file): its pair seeds are [`super::pair_seed`] of `seed` and the positions.
+    pub fn check_seed(&self, seed: u64, names: &[String]) -> Result<()> {
+        let mut wrong: Vec<&(usize, usize)> = self
+            .records
+            .iter()
+            .filter(|(k, r)| r.seed != super::pair_seed(seed, k.0, k.1))
+            .map(|(k, _)| k)
+            .collect();
+        wrong.sort_unstable();
+        match wrong.first() {
+            None => Ok(()),
+            Some(&&(a, b)) => Err(GraphError::Invalid(format!(
+                "{} recorded verifications (first: {} {}) were made with another --seed or \
+                 another candidates file than this run",
+                wrong.len(),
+                names[a],
+                names[b]
+            ))),
+        }
+    }
+
+    /// The settings of the verifier that made the records (`None` without files).
+    pub fn settings(&self) -> Option<&serde_json::Value> {
+        self.settings.as_ref()
+    }
+
+    /// Pairs recorded.
+    pub fn len(&self) -> usize {
+        self.records.len()
+    }
+
+    /// Whether nothing is recorded.
+    pub fn is_empty(&self) -> bool {
+        self.records.is_empty()
+    }
+}
+
+impl Verifier for RecordedVerifier {
+    fn verify(&self, a: usize, b: usize, seed: u64) -> Result<Verification> {
+        let k = (a.min(b), a.max(b));
+        let Some(r) = self.records.get(&k) else {
+            return Err(GraphError::NotVerified { a: k.0, b: k.1 });
+        };
+        if r.seed != seed {
+            return Err(GraphError::Invalid(format!(
+                "pair ({}, {}) was verified with seed {} but this run's pair seed is {seed} \
+                 (another --seed, or another candidates file)",
+                k.0, k.1, r.seed
+            )));
+        }
+        r.result.clone().map_err(GraphError::Verify)
+    }
+}
