@@ -453,6 +453,136 @@ fn shards_merge_into_the_single_run_index_byte_for_byte() {
     }
 }
 
+/// Any scheduler runs the builder's verification rounds: `vop graph --verified DIR --plan TODO`
+/// lists what the next round needs, `vop verify` (in shards, anywhere) answers it, and once nothing
+/// is missing the pairs and the report are exactly the in-process run's.
+#[test]
+fn verification_rounds_run_elsewhere_give_the_in_process_outputs() {
+    let d = tempfile::tempdir().unwrap();
+    let set = fixture("sacre_coeur");
+    let p = |n: &str| d.path().join(n).display().to_string();
+    let (cands, parts, todo, cache) = (p("c.txt"), p("parts"), p("todo.txt"), p("features"));
+    std::fs::create_dir(&parts).unwrap();
+    ok(&[
+        "pairs",
+        &set,
+        "--out",
+        &p("direct.txt"),
+        "--report",
+        &p("direct.json"),
+        "--save-candidates",
+        &cands,
+        "--seed",
+        "3",
+    ]);
+    ok(&[
+        "features",
+        &set,
+        "--feature-cache",
+        &cache,
+        "--shard",
+        "0/2",
+    ]);
+    ok(&[
+        "features",
+        &set,
+        "--feature-cache",
+        &cache,
+        "--shard",
+        "1/2",
+    ]);
+    let graph = |out: &str| {
+        ok(&[
+            "graph",
+            &cands,
+            "--images",
+            &set,
+            "--out",
+            &p(out),
+            "--report",
+            &p(&format!("{out}.json")),
+            "--verified",
+            &parts,
+            "--plan",
+            &todo,
+            "--seed",
+            "3",
+        ])
+    };
+    let mut rounds = 0;
+    loop {
+        graph("ext.txt");
+        let n = std::fs::read_to_string(&todo).unwrap().lines().count();
+        if n == 0 {
+            break;
+        }
+        assert!(
+            !Path::new(&p("ext.txt")).exists(),
+            "no pairs file before the graph is complete"
+        );
+        for s in 0..2 {
+            ok(&[
+                "verify",
+                &cands,
+                "--images",
+                &set,
+                "--pairs",
+                &todo,
+                "--seed",
+                "3",
+                "--feature-cache",
+                &cache,
+                "--shard",
+                &format!("{s}/2"),
+                "--out",
+                &p(&format!("parts/r{rounds}_{s}.jsonl")),
+            ]);
+        }
+        rounds += 1;
+        assert!(rounds < 40, "rounds end");
+    }
+    assert!(rounds >= 2, "{rounds} rounds");
+    assert_eq!(
+        std::fs::read(p("direct.txt")).unwrap(),
+        std::fs::read(p("ext.txt")).unwrap()
+    );
+    assert_eq!(
+        std::fs::read(p("direct.json")).unwrap(),
+        std::fs::read(p("ext.txt.json")).unwrap()
+    );
+    // Results made with another seed are refused, not silently used.
+    let o = vop(&[
+        "graph",
+        &cands,
+        "--images",
+        &set,
+        "--out",
+        &p("x.txt"),
+        "--verified",
+        &parts,
+        "--plan",
+        &todo,
+        "--seed",
+        "4",
+    ]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("another --seed"));
+    // A pairs list naming an image outside the candidates is a one-line usage error.
+    std::fs::write(p("bad.txt"), "nothere.jpg other.jpg\n").unwrap();
+    let o = vop(&[
+        "verify",
+        &cands,
+        "--images",
+        &set,
+        "--pairs",
+        &p("bad.txt"),
+        "--out",
+        &p("v.jsonl"),
+    ]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("nothere.jpg"));
+}
+
 #[test]
 fn index_retrieve_graph_steps_and_embedder_mismatch() {
     let d = tempfile::tempdir().unwrap();

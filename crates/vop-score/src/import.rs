@@ -217,16 +217,29 @@ pub fn read_npz(path: &Path) -> Result<ImportedEmbeddings> {
     }
     let (names, patches, global) = (&arrays["names"], &arrays["patches"], &arrays["global"]);
     let names = names.strings("names").map_err(|r| bad(path, r))?;
+    let pv = patches.floats("patches").map_err(|r| bad(path, r))?;
+    let gv = global.floats("global").map_err(|r| bad(path, r))?;
+    embeddings_from_arrays(path, names, (pv, &patches.shape), (gv, &global.shape), hash)
+}
+
+/// Checks embeddings given as arrays (flat values with their shapes: patches `[N, 256, D]`,
+/// global `[N, G]`, one name per row) the way an `.npz` is checked; `origin` names them in
+/// errors and `blake3` identifies them (the embedder's model hash).
+pub fn embeddings_from_arrays(
+    origin: &Path,
+    names: Vec<String>,
+    (pv, patches_shape): (Vec<f32>, &[usize]),
+    (gv, global_shape): (Vec<f32>, &[usize]),
+    blake3: String,
+) -> Result<ImportedEmbeddings> {
+    let path = origin;
     let n = names.len();
-    let (p, d) = match patches.shape[..] {
+    let (p, d) = match patches_shape[..] {
         [pn, p, d] if pn == n => (p, d),
         _ => {
             return Err(bad(
                 path,
-                format!(
-                    "patches has shape {:?}, expected [{n}, 256, D]",
-                    patches.shape
-                ),
+                format!("patches has shape {patches_shape:?}, expected [{n}, 256, D]"),
             ))
         }
     };
@@ -238,17 +251,18 @@ pub fn read_npz(path: &Path) -> Result<ImportedEmbeddings> {
             ),
         ));
     }
-    let g = match global.shape[..] {
+    let g = match global_shape[..] {
         [gn, g] if gn == n && g > 0 => g,
         _ => {
             return Err(bad(
                 path,
-                format!("global has shape {:?}, expected [{n}, G]", global.shape),
+                format!("global has shape {global_shape:?}, expected [{n}, G]"),
             ))
         }
     };
-    let pv = patches.floats("patches").map_err(|r| bad(path, r))?;
-    let gv = global.floats("global").map_err(|r| bad(path, r))?;
+    if pv.len() != n * p * d || gv.len() != n * g {
+        return Err(bad(path, "array values do not match their shapes"));
+    }
     if let Some(k) = pv.iter().position(|x| !x.is_finite() || x.abs() > F16_MAX) {
         let (img, rest) = (k / (p * d), k % (p * d));
         return Err(bad(
@@ -285,8 +299,44 @@ pub fn read_npz(path: &Path) -> Result<ImportedEmbeddings> {
         embeddings,
         dim: d,
         global_dim: g,
-        blake3: hash,
+        blake3,
     })
+}
+
+/// The embedder identity of imported embeddings.
+fn imported_id(imp: &ImportedEmbeddings) -> EmbedderId {
+    EmbedderId {
+        name: IMPORTED_EMBEDDER.into(),
+        version: 1,
+        model_hash: Some(imp.blake3.clone()),
+        dim: imp.dim,
+        global_dim: imp.global_dim,
+        layout: Layout::Reference,
+    }
+}
+
+/// An in-memory index of embeddings with no image files behind them (sizes and focal lengths
+/// unknown): for retrieval alone, e.g. from Python with a model's own patch embeddings. Images
+/// are sorted by name, as every index is.
+pub fn index_without_images(imp: ImportedEmbeddings, origin: &str) -> Result<Index> {
+    let mut order: Vec<usize> = (0..imp.names.len()).collect();
+    order.sort_by(|&a, &b| imp.names[a].cmp(&imp.names[b]));
+    let images = order
+        .iter()
+        .map(|&i| IndexedImage {
+            name: imp.names[i].clone(),
+            width: 0,
+            height: 0,
+            focal_px: None,
+        })
+        .collect();
+    let embs: Vec<Embedding> = order.iter().map(|&i| imp.embeddings[i].clone()).collect();
+    Ok(
+        Index::from_embeddings(imported_id(&imp), images, &embs)?.with_imported(ImportedFrom {
+            file: origin.into(),
+            blake3: imp.blake3,
+        }),
+    )
 }
 
 /// An index of the embeddings in `file` for the images under `root`: every name must be an image
@@ -334,14 +384,7 @@ pub fn index_from_npz(file: &Path, root: &Path) -> Result<(Index, Vec<vop_io::Sk
             reason: r.clone(),
         }))
         .collect();
-    let id = EmbedderId {
-        name: IMPORTED_EMBEDDER.into(),
-        version: 1,
-        model_hash: Some(imp.blake3.clone()),
-        dim: imp.dim,
-        global_dim: imp.global_dim,
-        layout: Layout::Reference,
-    };
+    let id = imported_id(&imp);
     let embs: Vec<Embedding> = order.iter().map(|&i| imp.embeddings[i].clone()).collect();
     let index = Index::from_embeddings(id, images, &embs)?.with_imported(ImportedFrom {
         file: file.display().to_string(),

@@ -1,0 +1,345 @@
+"""vop — which image pairs should Structure-from-Motion match?
+
+The pipeline in a few calls, in the style of hloc and pycolmap::
+
+    import vop
+    result = vop.pairs("images/", "pairs.txt")          # images → verified pairs file
+    result.pairs, result.components, result.report       # what was chosen, and why
+
+Every function runs the same code as the ``vop`` command line, in-process, with the GIL released:
+the same flags (any ``vop`` flag is a keyword argument: ``min_inliers=30`` is ``--min-inliers 30``),
+the same defaults, byte-identical outputs for the same seed. Errors raise :class:`VopError` with the
+one-line message the CLI prints. Arrays are numpy: :func:`load_index` gives a collection's patch and
+global embeddings, :func:`retrieve` returns candidate scores as arrays, and
+:func:`pairs_from_overlap` ranks embeddings of your own model. :mod:`vop.ray` runs the stages as Ray
+tasks over a cluster.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterable, Mapping, Optional, Sequence, Union
+
+import numpy as np
+
+from . import _native
+from ._native import VopError
+
+__all__ = [
+    "VopError",
+    "PairsResult",
+    "Candidates",
+    "Embeddings",
+    "run",
+    "pairs",
+    "index",
+    "vocab",
+    "merge",
+    "retrieve",
+    "build_graph",
+    "verify",
+    "load_index",
+    "load_candidates",
+    "pairs_from_overlap",
+    "read_pairs",
+]
+__version__ = _native.__version__
+
+PathLike = Union[str, "os.PathLike[str]"]
+
+
+def _flags(options: Mapping[str, Any]) -> list[str]:
+    """Keyword arguments as CLI flags: ``top_k=5`` → ``--top-k 5``; True → the bare flag;
+    False/None → omitted; a list or tuple → the flag with several values."""
+    out: list[str] = []
+    for key, value in options.items():
+        if value is None or value is False:
+            continue
+        flag = "--" + key.replace("_", "-")
+        if value is True:
+            out.append(flag)
+        elif isinstance(value, (list, tuple)):
+            out.append(flag)
+            out.extend(os.fspath(v) if isinstance(v, os.PathLike) else str(v) for v in value)
+        else:
+            out += [flag, os.fspath(value) if isinstance(value, os.PathLike) else str(value)]
+    return out
+
+
+def run(*args: Union[str, "os.PathLike[str]"]) -> Optional[str]:
+    """Runs one ``vop`` command line in-process, e.g. ``vop.run("index", "images/", "--out",
+    "x.vopi")``. Returns the text of ``--help``/``--version``, else None."""
+    return _native.run([os.fspath(a) if isinstance(a, os.PathLike) else str(a) for a in args])
+
+
+def read_pairs(path: PathLike) -> list[tuple[str, str]]:
+    """The pairs of a pairs file (hloc or COLMAP convention), in file order."""
+    text = Path(path).read_text()
+    return [tuple(line.split()[:2]) for line in text.splitlines() if line.strip() and not line.startswith("#")]  # type: ignore[misc]
+
+
+@dataclass
+class PairsResult:
+    """What :func:`pairs` and :func:`build_graph` chose: the pairs written to ``output``, the
+    components of the verified graph (largest first; singletons last), and the JSON report
+    (every statistic and setting, docs/formats.md)."""
+
+    output: Path
+    pairs: list[tuple[str, str]]
+    components: list[list[str]]
+    report: dict = field(repr=False)
+
+    @property
+    def stats(self) -> dict:
+        """The builder's counters (skipped, successful, failed RANSACs, …)."""
+        return self.report["stats"]
+
+
+def _with_report(args: list[str], report: Optional[PathLike], output: Path, plan: Optional[PathLike] = None) -> Optional[PairsResult]:
+    """Runs a graph-building command with a report; None when ``plan`` lists pairs still to verify."""
+    with tempfile.TemporaryDirectory(prefix="vop-") as tmp:
+        rep = Path(report) if report is not None else Path(tmp) / "report.json"
+        _native.run(args + ["--report", os.fspath(rep)])
+        if plan is not None and Path(plan).read_text().strip():
+            return None
+        data = json.loads(rep.read_text())
+    comps = [s["images"] for s in data.get("scenes", [])] + [[s] for s in data.get("singletons", [])]
+    return PairsResult(output=output, pairs=read_pairs(output), components=comps, report=data)
+
+
+def pairs(
+    image_dir: PathLike,
+    output: PathLike = "pairs.txt",
+    *,
+    top_k: int = 10,
+    embedder: str = "bow",
+    seed: int = 0,
+    report: Optional[PathLike] = None,
+    threads: int = 0,
+    quiet: bool = True,
+    **options: Any,
+) -> PairsResult:
+    """Images → verified pairs file: index, retrieve and build the graph in one go (``vop pairs``).
+
+    ``output`` gets the pairs (COLMAP ``matches_importer`` convention unless ``format="hloc"``).
+    Any other ``vop pairs`` flag is a keyword: ``database="db.db"`` (a COLMAP database of vop's
+    verified matches), ``colmap_db="colmap.db"`` (verify with COLMAP's own SIFT and write the
+    two-view geometries into it), ``min_inliers=30``, ``prefilter=20``, ``gps="off"``, …
+    """
+    out = Path(output)
+    args = ["--seed", str(seed), "--threads", str(threads)] + (["--quiet"] if quiet else [])
+    args += ["pairs", os.fspath(image_dir), "--out", os.fspath(out), "--embedder", embedder]
+    args += ["--top-k", str(top_k)] + _flags(options)
+    result = _with_report(args, report, out)
+    assert result is not None
+    return result
+
+
+def vocab(image_dir: PathLike, output: PathLike, *, seed: int = 0, quiet: bool = True) -> Path:
+    """Learns the bag-of-words vocabulary of a collection once, for sharded indexing (``vop vocab``)."""
+    _native.run(["--seed", str(seed)] + (["--quiet"] if quiet else []) + ["vocab", os.fspath(image_dir), "--out", os.fspath(output)])
+    return Path(output)
+
+
+def index(
+    image_dir: PathLike,
+    output: PathLike,
+    *,
+    embedder: str = "bow",
+    shard: Optional[tuple[int, int]] = None,
+    vocab: Optional[PathLike] = None,
+    seed: int = 0,
+    threads: int = 0,
+    quiet: bool = True,
+    **options: Any,
+) -> Path:
+    """Images → index file of patch + global embeddings (``vop index``). ``shard=(i, n)`` embeds
+    the i-th of n slices (with a shared ``vocab`` for the bag-of-words embedder); :func:`merge`
+    joins them into exactly the single run's index."""
+    args = ["--seed", str(seed), "--threads", str(threads)] + (["--quiet"] if quiet else [])
+    args += ["index", os.fspath(image_dir), "--out", os.fspath(output), "--embedder", embedder]
+    if shard is not None:
+        args += ["--shard", f"{shard[0]}/{shard[1]}"]
+    if vocab is not None:
+        args += ["--vocab", os.fspath(vocab)]
+    _native.run(args + _flags(options))
+    return Path(output)
+
+
+def merge(shards: Sequence[PathLike], output: PathLike, *, quiet: bool = True) -> Path:
+    """Joins index shards, or candidates files of query slices, into one (``vop merge``)."""
+    _native.run((["--quiet"] if quiet else []) + ["merge"] + [os.fspath(s) for s in shards] + ["--out", os.fspath(output)])
+    return Path(output)
+
+
+@dataclass
+class Candidates:
+    """Ranked candidate pairs as arrays: ``names[query[i]]`` ranks ``names[db[i]]`` at
+    ``rank[i]`` (1 = best) with overlap score ``score[i]``."""
+
+    names: list[str]
+    query: np.ndarray
+    db: np.ndarray
+    score: np.ndarray
+    rank: np.ndarray
+    settings: dict = field(repr=False)
+
+    def __len__(self) -> int:
+        return len(self.query)
+
+    def top(self, k: int) -> "Candidates":
+        """Only the candidates of rank ≤ k."""
+        keep = self.rank <= k
+        return Candidates(self.names, self.query[keep], self.db[keep], self.score[keep], self.rank[keep], self.settings)
+
+    def name_pairs(self) -> list[tuple[str, str]]:
+        """(query name, candidate name) per row."""
+        return [(self.names[q], self.names[d]) for q, d in zip(self.query.tolist(), self.db.tolist())]
+
+
+def _candidates(t: tuple) -> Candidates:
+    names, q, d, s, r, settings = t
+    return Candidates(names, q, d, s, r, json.loads(settings) if settings else {})
+
+
+def load_candidates(path: PathLike) -> Candidates:
+    """Reads a candidates file (``vop retrieve`` output) into arrays."""
+    return _candidates(_native.read_candidates(os.fspath(path)))
+
+
+def retrieve(
+    index_file: PathLike,
+    output: Optional[PathLike] = None,
+    *,
+    top_k: int = 10,
+    queries: Optional[tuple[int, int]] = None,
+    seed: int = 0,
+    threads: int = 0,
+    quiet: bool = True,
+    **options: Any,
+) -> Candidates:
+    """Index → ranked candidates (``vop retrieve``): global prefilter, then patch radius voting.
+    Writes ``output`` (a temporary file when None) and returns the candidates as arrays.
+    ``queries=(i, n)`` ranks only the i-th query slice (merge the files with :func:`merge`)."""
+    with tempfile.TemporaryDirectory(prefix="vop-") as tmp:
+        out = Path(output) if output is not None else Path(tmp) / "candidates.txt"
+        args = ["--seed", str(seed), "--threads", str(threads)] + (["--quiet"] if quiet else [])
+        args += ["retrieve", os.fspath(index_file), "--out", os.fspath(out), "--top-k", str(top_k)]
+        if queries is not None:
+            args += ["--queries", f"{queries[0]}/{queries[1]}"]
+        _native.run(args + _flags(options))
+        return load_candidates(out)
+
+
+def build_graph(
+    candidates: PathLike,
+    image_dir: PathLike,
+    output: PathLike = "pairs.txt",
+    *,
+    verified: Optional[Sequence[PathLike]] = None,
+    plan: Optional[PathLike] = None,
+    seed: int = 0,
+    report: Optional[PathLike] = None,
+    threads: int = 0,
+    quiet: bool = True,
+    **options: Any,
+) -> Optional[PairsResult]:
+    """Candidates → verified pose graph → pairs file (``vop graph``).
+
+    With ``verified`` (files or folders of :func:`verify` outputs made anywhere) the builder
+    verifies nothing itself: it returns None and writes the pairs still needed to ``plan`` until
+    every round it needs is answered, then writes exactly the in-process run's outputs."""
+    out = Path(output)
+    args = ["--seed", str(seed), "--threads", str(threads)] + (["--quiet"] if quiet else [])
+    args += ["graph", os.fspath(candidates), "--images", os.fspath(image_dir), "--out", os.fspath(out)]
+    if verified is not None:
+        if plan is None:
+            raise ValueError("verified= needs plan= (where the pairs still to verify go)")
+        args += ["--verified"] + [os.fspath(v) for v in verified] + ["--plan", os.fspath(plan)]
+    return _with_report(args + _flags(options), report, out, plan if verified is not None else None)
+
+
+def verify(
+    candidates: PathLike,
+    image_dir: PathLike,
+    pairs_file: PathLike,
+    output: PathLike,
+    *,
+    shard: Optional[tuple[int, int]] = None,
+    seed: int = 0,
+    threads: int = 0,
+    quiet: bool = True,
+    **options: Any,
+) -> Path:
+    """Verifies the pairs of ``pairs_file`` (a :func:`build_graph` plan) into a verified-pairs
+    file (``vop verify``); ``feature_cache="dir/"`` shares features between machines."""
+    args = ["--seed", str(seed), "--threads", str(threads)] + (["--quiet"] if quiet else [])
+    args += ["verify", os.fspath(candidates), "--images", os.fspath(image_dir), "--pairs", os.fspath(pairs_file), "--out", os.fspath(output)]
+    if shard is not None:
+        args += ["--shard", f"{shard[0]}/{shard[1]}"]
+    _native.run(args + _flags(options))
+    return Path(output)
+
+
+@dataclass
+class Embeddings:
+    """A collection's embeddings: ``patches[i]`` (256 × D, the 16 × 16 grid row-major) and
+    ``global_[i]`` (G) belong to ``names[i]``."""
+
+    names: list[str]
+    patches: np.ndarray
+    global_: np.ndarray
+    embedder: dict = field(default_factory=dict, repr=False)
+
+
+def load_index(path: PathLike) -> Embeddings:
+    """Reads an index file into numpy arrays (float32)."""
+    names, patches, glob, embedder = _native.read_index(os.fspath(path))
+    return Embeddings(names, patches, glob, json.loads(embedder) if embedder else {})
+
+
+def _retrieval_options(top_k: int, seed: int, options: Mapping[str, Any]) -> str:
+    opts = {"top_k": int(top_k), "seed": int(seed)}
+    for k, v in options.items():
+        if v is not None:
+            opts[k] = v
+    return json.dumps(opts)
+
+
+def pairs_from_overlap(
+    descriptors: Union[PathLike, Embeddings, Mapping[str, Any]],
+    output: PathLike,
+    num_matched: int = 10,
+    *,
+    format: str = "hloc",
+    seed: int = 0,
+    **options: Any,
+) -> Candidates:
+    """hloc's ``pairs_from_retrieval`` with VOP's overlap score: ranks every image against the
+    others and writes each image's ``num_matched`` best as a pairs file (hloc convention: one line
+    per direction; ``format="colmap"`` for one per unordered pair).
+
+    ``descriptors`` is an index file (``vop index``: ranked exactly as ``vop retrieve`` ranks
+    it), an :class:`Embeddings`, or a mapping with ``names`` (N), ``patches`` (N × 256 × D) and
+    ``global`` (N × G) arrays — e.g. your own model's patch tokens, ranked with the defaults of a
+    learned model (TF-IDF on, ε at the median, as for ``vop index --embeddings``). Retrieval settings are keywords with ``vop retrieve``'s names and defaults
+    (``prefilter``, ``mode``, ``tfidf``, ``epsilon``, ``radius``, ``epsilon_quantile``, …)."""
+    if isinstance(descriptors, (str, os.PathLike)):
+        # An index keeps its embedder's own retrieval defaults: rank it as `vop retrieve` does.
+        c = retrieve(descriptors, top_k=num_matched, seed=seed, **options)
+        _native.write_pairs(os.fspath(output), c.names, list(zip(c.query.tolist(), c.db.tolist())), format)
+        return c
+    if isinstance(descriptors, Embeddings):
+        names, patches, glob = descriptors.names, descriptors.patches, descriptors.global_
+    else:
+        names = [str(n) for n in descriptors["names"]]
+        patches, glob = descriptors["patches"], descriptors["global"]
+    patches = np.ascontiguousarray(patches, dtype=np.float32)
+    glob = np.ascontiguousarray(glob, dtype=np.float32)
+    c = _candidates(_native.retrieve_arrays(list(names), patches, glob, _retrieval_options(num_matched, seed, options)))
+    _native.write_pairs(os.fspath(output), c.names, list(zip(c.query.tolist(), c.db.tolist())), format)
+    return c

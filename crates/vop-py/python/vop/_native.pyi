@@ -1,0 +1,36 @@
+"""Type stubs of the Rust extension (crates/vop-py/src/lib.rs). Use the wrappers in ``vop``."""
+
+from typing import Optional
+
+import numpy as np
+import numpy.typing as npt
+
+__version__: str
+
+class VopError(Exception):
+    """A vop command failed: ``args[0]`` is the CLI's one-line message, ``code`` its exit code
+    (1 usage or input error, 2 vop could not finish)."""
+
+    code: int
+
+def run(args: list[str]) -> Optional[str]:
+    """Runs one ``vop`` command line (without the program name), GIL released."""
+
+def read_candidates(
+    path: str,
+) -> tuple[list[str], npt.NDArray[np.int64], npt.NDArray[np.int64], npt.NDArray[np.float32], npt.NDArray[np.int64], str]:
+    """(names, query, db, score, rank, settings JSON) of a candidates file."""
+
+def read_index(path: str) -> tuple[list[str], npt.NDArray[np.float32], npt.NDArray[np.float32], str]:
+    """(names, patches [N, 256, D], global [N, G], embedder JSON) of an index file."""
+
+def retrieve_arrays(
+    names: list[str],
+    patches: npt.NDArray[np.float32],
+    global_: npt.NDArray[np.float32],
+    options: str,
+) -> tuple[list[str], npt.NDArray[np.int64], npt.NDArray[np.int64], npt.NDArray[np.float32], npt.NDArray[np.int64], str]:
+    """Candidates from embeddings as arrays; ``options`` is a JSON object of retrieval settings."""
+
+def write_pairs(path: str, names: list[str], pairs: list[tuple[int, int]], format: str) -> int:
+    """Writes a pairs file atomically ("hloc" or "colmap" convention); returns the lines written."""
