@@ -415,7 +415,7 @@ fn run_graph(
     a: &GraphArgs,
     g: &GlobalArgs,
     earlier: Earlier,
-    external: Option<External>,
+    external: Option<&External>,
 ) -> Result<()> {
     let Earlier {
         skipped,
@@ -433,7 +433,7 @@ fn run_graph(
     if let Some(s) = &spatial {
         cfg.bridge_exempt = Arc::new(s.neighbours.iter().copied().collect());
     }
-    let (verifier, settings): (Box<dyn Verifier>, _) = match &external {
+    let (verifier, settings): (Box<dyn Verifier>, _) = match external {
         None => (
             open_verifier(&a.verify, g, &cands.names, &paths, vcfg, preloaded, false)?,
             verifier_settings(&a.verify, &vcfg),
@@ -460,7 +460,7 @@ fn run_graph(
     };
     let build = vop_graph::build(cands, &ticking, &cfg);
     ticking.pb.finish_and_clear();
-    if let Some(x) = &external {
+    if let Some(x) = external {
         let todo = &build.pending;
         if let Some(plan) = x.plan {
             vop_score::pairs_file::write(
@@ -516,7 +516,7 @@ fn run_graph(
         vop_export::colmap_db::write_run(db, &cands.names, &paths, &build, verifier.as_ref())?;
     }
     if let (VerifierKind::Colmap, Some(db), None) =
-        (verifier_kind(&a.verify), &a.verify.colmap_db, &external)
+        (verifier_kind(&a.verify), &a.verify.colmap_db, external)
     {
         vop_export::colmap_db::add_verified(db, &cands.names, &build)?;
     }
@@ -663,7 +663,15 @@ fn cmd_graph(c: &GraphCmd, g: &GlobalArgs) -> Result<()> {
         verified: &c.verified,
         plan: c.plan.as_deref(),
     });
-    run_graph(&cands, &c.images, &c.out, &c.graph, g, earlier, external)
+    run_graph(
+        &cands,
+        &c.images,
+        &c.out,
+        &c.graph,
+        g,
+        earlier,
+        external.as_ref(),
+    )
 }
 
 fn cmd_verify(c: &VerifyCmd, g: &GlobalArgs) -> Result<()> {
@@ -736,7 +744,10 @@ fn cmd_features(c: &FeaturesCmd, g: &GlobalArgs) -> Result<()> {
             UsageError::new("vop features extracts the built-in verifier's features").into(),
         );
     }
-    let found = vop_io::image_io::discover_images(&c.image_dir, Default::default())?;
+    let found = vop_io::image_io::discover_images(
+        &c.image_dir,
+        vop_io::image_io::DiscoverOptions::default(),
+    )?;
     let mut images = found.images;
     if let Some((i, n)) = c.shard {
         images = images

@@ -45,9 +45,8 @@ impl GraphError {
         match self {
             GraphError::Io(e) => e.kind(),
             GraphError::Features(e) => e.kind(),
-            GraphError::Replay { .. } => ErrorKind::Input,
+            GraphError::Replay { .. } | GraphError::NotVerified { .. } => ErrorKind::Input,
             GraphError::Invalid(_) => ErrorKind::Usage,
-            GraphError::NotVerified { .. } => ErrorKind::Input,
             GraphError::Verify(f) => f.kind,
         }
     }

@@ -33,11 +33,11 @@ fn score_error(py: Python<'_>, e: &vop_score::ScoreError) -> PyErr {
 }
 
 /// Runs one `vop` command line (without the program name) with the GIL released. Returns the
-/// text of `--help`/`--version`, else None; raises VopError with the CLI's message and code.
+/// text of `--help`/`--version`, else `None`; raises `VopError` with the CLI's message and code.
 #[pyfunction]
 fn run(py: Python<'_>, args: Vec<String>) -> PyResult<Option<String>> {
-    let argv: Vec<String> = std::iter::once("vop".to_string()).chain(args).collect();
-    match py.detach(|| vop_cli::run_args(argv)) {
+    let command_line: Vec<String> = std::iter::once("vop".to_string()).chain(args).collect();
+    match py.detach(|| vop_cli::run_args(command_line)) {
         Ok(vop_cli::Outcome::Done) => Ok(None),
         Ok(vop_cli::Outcome::Printed(t)) => Ok(Some(t)),
         Err(f) => Err(vop_error(py, f.code, f.message)),
@@ -55,15 +55,21 @@ type CandidateArrays<'py> = (
 );
 
 fn candidate_arrays<'py>(py: Python<'py>, c: &CandidateList) -> CandidateArrays<'py> {
-    let col = |f: &dyn Fn(&vop_score::candidates::Candidate) -> i64| {
-        PyArray1::from_vec(py, c.pairs.iter().map(f).collect())
+    let col = |f: &dyn Fn(&vop_score::candidates::Candidate) -> usize| {
+        PyArray1::from_vec(
+            py,
+            c.pairs
+                .iter()
+                .map(|p| i64::try_from(f(p)).unwrap_or(i64::MAX))
+                .collect(),
+        )
     };
     (
         c.names.clone(),
-        col(&|p| p.query as i64),
-        col(&|p| p.db as i64),
+        col(&|p| p.query),
+        col(&|p| p.db),
         PyArray1::from_vec(py, c.pairs.iter().map(|p| p.score).collect()),
-        col(&|p| p.rank as i64),
+        col(&|p| p.rank),
         c.settings.to_string(),
     )
 }
@@ -92,11 +98,7 @@ fn read_index(
     let index = py
         .detach(|| Index::open(&path))
         .map_err(|e| score_error(py, &e))?;
-    let (n, d, g) = (
-        index.len(),
-        index.dim(),
-        index.embedder().global_dim,
-    );
+    let (n, d, g) = (index.len(), index.dim(), index.embedder().global_dim);
     let mut patches = vec![0f32; n * vop_score::PATCHES * d];
     for (i, chunk) in patches.chunks_mut(vop_score::PATCHES * d).enumerate() {
         index.raw_patches_into(i, chunk);
@@ -166,9 +168,9 @@ fn retrieve_options(json: &str) -> Result<RetrieveOptions, String> {
             "prefilter" => {
                 o.prefilter = match &val {
                     serde_json::Value::String(s) => s.parse()?,
-                    serde_json::Value::Number(_) => {
-                        vop_score::retrieve::Prefilter::Size(parse(&val, "an integer").map_err(|w| bad(&w))?)
-                    }
+                    serde_json::Value::Number(_) => vop_score::retrieve::Prefilter::Size(
+                        parse(&val, "an integer").map_err(|w| bad(&w))?,
+                    ),
                     _ => return Err(bad("a number or \"auto\"")),
                 }
             }
@@ -176,8 +178,12 @@ fn retrieve_options(json: &str) -> Result<RetrieveOptions, String> {
             "tfidf" => o.tfidf = parse(&val, "auto, on, off or map").map_err(|w| bad(&w))?,
             "epsilon" => o.epsilon = parse(&val, "a number").map_err(|w| bad(&w))?,
             "radius" => o.radius = parse(&val, "a number").map_err(|w| bad(&w))?,
-            "epsilon_quantile" => o.epsilon_quantile = parse(&val, "a number").map_err(|w| bad(&w))?,
-            "epsilon_estimate" => o.epsilon_estimate = parse(&val, "an estimate name").map_err(|w| bad(&w))?,
+            "epsilon_quantile" => {
+                o.epsilon_quantile = parse(&val, "a number").map_err(|w| bad(&w))?;
+            }
+            "epsilon_estimate" => {
+                o.epsilon_estimate = parse(&val, "an estimate name").map_err(|w| bad(&w))?;
+            }
             "seed" => o.seed = parse(&val, "an integer").map_err(|w| bad(&w))?,
             "search" => o.search = parse(&val, "brute or kdtree").map_err(|w| bad(&w))?,
             "method" => o.method = parse(&val, "a method name").map_err(|w| bad(&w))?,
@@ -200,8 +206,15 @@ fn write_pairs(
     let format: vop_score::pairs_file::PairFormat =
         serde_json::from_value(serde_json::Value::String(format.into()))
             .map_err(|_| vop_error(py, 1, format!("pairs format {format:?}: hloc or colmap")))?;
-    if let Some(&(a, b)) = pairs.iter().find(|p| p.0 >= names.len() || p.1 >= names.len()) {
-        return Err(vop_error(py, 1, format!("pair ({a}, {b}) is outside the {} names", names.len())));
+    if let Some(&(a, b)) = pairs
+        .iter()
+        .find(|p| p.0 >= names.len() || p.1 >= names.len())
+    {
+        return Err(vop_error(
+            py,
+            1,
+            format!("pair ({a}, {b}) is outside the {} names", names.len()),
+        ));
     }
     py.detach(|| vop_score::pairs_file::write(&path, &names, &pairs, format))
         .map_err(|e| score_error(py, &e))

@@ -1,0 +1,141 @@
+"""vop on a Ray cluster: every stage as Ray tasks, files on shared storage.
+
+    import ray, vop.ray
+    ray.init()                                   # or ray.init(address="auto") on a cluster
+    result = vop.ray.pairs("/shared/images", "/shared/pairs.txt", workdir="/shared/vop-work")
+
+The stages are the engine-agnostic ones of the CLI (docs/scale.md), each task one ``vop`` command:
+``vop vocab`` once → ``vop index --shard i/n`` and ``vop features --shard i/n`` in parallel →
+``vop merge`` → ``vop retrieve --queries i/n`` → ``vop merge`` → builder rounds: the driver runs
+``vop graph --verified … --plan …`` (cheap: no image work) and the tasks ``vop verify --shard i/m``
+the pairs it asks for, until nothing is missing. Every task writes one file atomically and is
+deterministic, so a task that Ray retries after its worker died (``max_retries``) writes the same
+bytes, and the pairs are exactly those of :func:`vop.pairs` with the same seed.
+
+``workdir`` must be visible to every node under the same path (NFS, a cluster file system), as
+must ``image_dir``. Each task records ``workdir/tasks/<task>.<pid>.started`` and ``.done``, so you
+can see what ran where and what was retried.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+from typing import Any, Mapping, Optional
+
+from . import PairsResult, _flags, build_graph, run
+
+__all__ = ["pairs"]
+
+
+def _task(name: str, tasks_dir: str, args: list[str]) -> str:
+    """One vop command in a Ray worker, with start/done markers."""
+    pid = os.getpid()
+    base = os.path.join(tasks_dir, f"{name}.{pid}")
+    with open(base + ".started", "w") as f:
+        f.write(f"{time.time()}\n")
+    run(*args)
+    with open(base + ".done", "w") as f:
+        f.write(f"{time.time()}\n")
+    return name
+
+
+def pairs(
+    image_dir: os.PathLike | str,
+    output: os.PathLike | str,
+    *,
+    workdir: os.PathLike | str,
+    shards: Optional[int] = None,
+    verify_tasks: Optional[int] = None,
+    seed: int = 0,
+    top_k: int = 10,
+    embedder: str = "bow",
+    index_options: Optional[Mapping[str, Any]] = None,
+    retrieve_options: Optional[Mapping[str, Any]] = None,
+    graph_options: Optional[Mapping[str, Any]] = None,
+    verify_options: Optional[Mapping[str, Any]] = None,
+    report: Optional[os.PathLike | str] = None,
+    max_retries: int = 3,
+    threads_per_task: int = 1,
+) -> PairsResult:
+    """Images → verified pairs file, every stage as Ray tasks (see the module documentation).
+
+    ``shards``: index, feature and retrieval slices (default: the cluster's CPUs);
+    ``verify_tasks``: tasks per builder round (default: as many); ``*_options``: flags of
+    ``vop index``, ``vop retrieve``, ``vop graph`` and the verifier (``vop verify`` and ``vop
+    graph`` both) as keywords, e.g. ``graph_options={"min_inliers": 30}``. ``threads_per_task``
+    is each task's ``--threads`` and ``num_cpus``."""
+    import ray
+
+    if not ray.is_initialized():
+        ray.init()
+    work = Path(workdir).resolve()
+    images = os.fspath(Path(image_dir).resolve())
+    for sub in ("tasks", "index", "candidates", "verified", "plans", "features"):
+        (work / sub).mkdir(parents=True, exist_ok=True)
+    tasks_dir = os.fspath(work / "tasks")
+    cpus = int(ray.cluster_resources().get("CPU", 1))
+    n = shards or max(1, cpus // threads_per_task)
+    m = verify_tasks or n
+    remote = ray.remote(num_cpus=threads_per_task, max_retries=max_retries)(_task)
+    common = ["--seed", str(seed), "--threads", str(threads_per_task), "--quiet"]
+    verifier = _flags(verify_options or {})
+    cache = os.fspath(work / "features")
+
+    def wait(refs: list) -> None:
+        ray.get(refs)
+
+    # 1. The vocabulary, once (bag-of-words only).
+    index_flags = ["--embedder", embedder] + _flags(index_options or {})
+    if embedder == "bow":
+        vocab = os.fspath(work / "vocab.json")
+        wait([remote.remote("vocab", tasks_dir, common + ["vocab", images, "--out", vocab])])
+        index_flags += ["--vocab", vocab]
+    # 2. Index shards and the verifier's features, in parallel.
+    shard_files = [os.fspath(work / "index" / f"shard_{i}_of_{n}.vopi") for i in range(n)]
+    refs = [
+        remote.remote(f"index-{i}", tasks_dir, common + ["index", images, "--out", shard_files[i], "--shard", f"{i}/{n}"] + index_flags)
+        for i in range(n)
+    ]
+    if "colmap_db" not in (verify_options or {}):
+        refs += [
+            remote.remote(f"features-{i}", tasks_dir, common + ["features", images, "--shard", f"{i}/{n}", "--feature-cache", cache] + verifier)
+            for i in range(n)
+        ]
+    wait(refs)
+    index_file = os.fspath(work / "index.vopi")
+    wait([remote.remote("merge-index", tasks_dir, common + ["merge", *shard_files, "--out", index_file])])
+    # 3. Retrieval in query slices against the whole index.
+    retrieve_flags = ["--top-k", str(top_k)] + _flags(retrieve_options or {})
+    slices = [os.fspath(work / "candidates" / f"slice_{i}_of_{n}.txt") for i in range(n)]
+    wait([
+        remote.remote(f"retrieve-{i}", tasks_dir, common + ["retrieve", index_file, "--out", slices[i], "--queries", f"{i}/{n}"] + retrieve_flags)
+        for i in range(n)
+    ])
+    candidates = os.fspath(work / "candidates.txt")
+    wait([remote.remote("merge-candidates", tasks_dir, common + ["merge", *slices, "--out", candidates])])
+    # 4. Builder rounds: the driver plans (no image work), the tasks verify.
+    graph_flags = dict(graph_options or {})
+    verified = work / "verified"
+    for round_no in range(10_000):
+        plan = work / "plans" / f"round_{round_no}.txt"
+        result = build_graph(
+            candidates, images, output, verified=[verified], plan=plan, seed=seed, report=report, **graph_flags
+        )
+        if result is not None:
+            return result
+        todo = len(plan.read_text().splitlines())
+        parts = min(m, todo)
+        wait([
+            remote.remote(
+                f"verify-{round_no}-{i}",
+                tasks_dir,
+                common
+                + ["verify", candidates, "--images", images, "--pairs", os.fspath(plan), "--shard", f"{i}/{parts}"]
+                + ["--out", os.fspath(verified / f"round_{round_no}_{i}_of_{parts}.jsonl"), "--feature-cache", cache]
+                + verifier,
+            )
+            for i in range(parts)
+        ])
+    raise RuntimeError("the builder did not finish in 10 000 rounds")

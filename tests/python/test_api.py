@@ -1,0 +1,107 @@
+"""The vop-sfm package against the CLI: same defaults, byte-identical outputs, numpy in and out."""
+
+import pathlib
+
+import numpy as np
+import pytest
+import vop
+from conftest import cli
+
+
+def test_pairs_is_the_cli_byte_for_byte(tmp_path, fixtures, vop_bin):
+    images = fixtures / "sacre_coeur"
+    r = vop.pairs(images, tmp_path / "py.txt", seed=2, report=tmp_path / "py.json", save_candidates=tmp_path / "c.txt")
+    cli(vop_bin, "--seed", 2, "pairs", images, "--out", tmp_path / "cli.txt", "--report", tmp_path / "cli.json")
+    assert (tmp_path / "py.txt").read_bytes() == (tmp_path / "cli.txt").read_bytes()
+    assert (tmp_path / "py.json").read_bytes() == (tmp_path / "cli.json").read_bytes()
+    assert isinstance(r.output, pathlib.Path) and r.pairs == vop.read_pairs(tmp_path / "cli.txt")
+    names = {p.name for p in images.glob("*.jpg")}
+    assert sorted(n for c in r.components for n in c) == sorted(names)
+    assert r.stats["ransac_runs"] > 0 and r.report["format"] == "vop-report"
+    # A flag as a keyword changes the outcome the way the CLI flag does.
+    hloc = vop.pairs(images, tmp_path / "hloc.txt", seed=2, format="hloc", select="candidates", top_k=3)
+    assert len(hloc.pairs) == 3 * len(names)
+
+
+def test_stages_with_arrays(tmp_path, fixtures, vop_bin):
+    images = fixtures / "fountain"
+    idx = vop.index(images, tmp_path / "i.vopi")
+    emb = vop.load_index(idx)
+    n = len(emb.names)
+    assert emb.patches.shape[:2] == (n, 256) and emb.patches.dtype == np.float32
+    assert emb.global_.shape[0] == n and emb.embedder["name"] == "builtin-bow"
+    c = vop.retrieve(idx, tmp_path / "c.txt", top_k=4)
+    cli(vop_bin, "retrieve", idx, "--out", tmp_path / "cli_c.txt", "--top-k", 4)
+    assert (tmp_path / "c.txt").read_bytes() == (tmp_path / "cli_c.txt").read_bytes()
+    assert len(c) == 4 * n and c.query.dtype == np.int64 and c.score.dtype == np.float32
+    assert set(c.rank.tolist()) == {1, 2, 3, 4}
+    # Scores fall with rank within every query.
+    for q in range(n):
+        s = c.score[c.query == q]
+        assert np.all(np.diff(s) <= 0)
+    g = vop.build_graph(tmp_path / "c.txt", images, tmp_path / "g.txt")
+    assert g is not None and len(g.components) >= 1 and g.pairs
+    # hloc-style pairs from an index are `vop retrieve`'s ranking.
+    ov = vop.pairs_from_overlap(idx, tmp_path / "h.txt", num_matched=4)
+    assert ov.name_pairs() == vop.read_pairs(tmp_path / "h.txt")
+    assert ov.name_pairs() == c.name_pairs()
+
+
+def test_own_embeddings_as_arrays_rank_the_planted_overlap_first(tmp_path):
+    # Six "images" whose patches are random unit vectors; image k+1 shares half of image k's
+    # patches (overlap), so each image's best candidate is a neighbour in the chain. Random
+    # vectors are near-orthogonal, so the median-similarity ε would be 0: give the threshold.
+    rng = np.random.default_rng(0)
+    n, d = 6, 32
+    patches = rng.normal(size=(n, 256, d)).astype(np.float32)
+    for k in range(n - 1):
+        patches[k + 1, :128] = patches[k, 128:] + 0.01 * rng.normal(size=(128, d))
+    patches /= np.linalg.norm(patches, axis=2, keepdims=True)
+    glob = patches.mean(axis=1)
+    names = [f"img{k}.jpg" for k in range(n)]
+    c = vop.pairs_from_overlap({"names": names, "patches": patches, "global": glob}, tmp_path / "p.txt", 2, prefilter=0, epsilon=0.8)
+    best = {c.names[q]: c.names[d] for q, d, r in zip(c.query, c.db, c.rank) if r == 1}
+    for k in range(n):
+        assert abs(int(best[f"img{k}.jpg"][3]) - k) == 1, best
+    assert len(vop.read_pairs(tmp_path / "p.txt")) == 2 * n
+    # Bad arrays are a VopError with the reason, not a crash.
+    with pytest.raises(vop.VopError, match="256"):
+        vop.pairs_from_overlap({"names": names, "patches": patches[:, :100], "global": glob}, tmp_path / "x.txt")
+    with pytest.raises(vop.VopError, match="unknown retrieval option"):
+        vop.pairs_from_overlap({"names": names, "patches": patches, "global": glob}, tmp_path / "x.txt", bogus=1)
+
+
+def test_errors_are_one_line_exceptions_with_the_cli_code(tmp_path, fixtures):
+    with pytest.raises(vop.VopError) as e:
+        vop.pairs(tmp_path / "missing", tmp_path / "p.txt")
+    assert e.value.code == 1 and "missing" in str(e.value) and "\n" not in str(e.value)
+    bad = tmp_path / "bad.txt"
+    bad.write_text("only-one-name\n")
+    with pytest.raises(vop.VopError) as e:
+        vop.build_graph(bad, fixtures / "fountain", tmp_path / "g.txt")
+    assert e.value.code == 1 and "bad.txt" in str(e.value)
+    assert "vop" in vop.run("--version")
+
+
+def test_long_calls_release_the_gil(tmp_path, fixtures):
+    import threading
+    import time
+
+    ticks = []
+    stop = threading.Event()
+
+    def tick():
+        while not stop.is_set():
+            ticks.append(time.monotonic())
+            time.sleep(0.01)
+
+    t = threading.Thread(target=tick)
+    t.start()
+    start = time.monotonic()
+    vop.index(fixtures / "fountain", tmp_path / "i.vopi")
+    took = time.monotonic() - start
+    stop.set()
+    t.join()
+    during = [x for x in ticks if start < x < start + took]
+    # With the GIL held for the whole call the other thread could not tick at all.
+    assert took > 0.2 and len(during) > 10, (took, len(during))

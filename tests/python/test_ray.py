@@ -1,0 +1,63 @@
+"""vop.ray on a local Ray cluster (2 CPUs on this machine): the same pairs as the single-process
+run, and a run that loses a worker process mid-way still finishes with them."""
+
+import os
+import signal
+import threading
+import time
+
+import pytest
+import vop
+
+ray = pytest.importorskip("ray")
+import vop.ray  # noqa: E402  (after the skip: ray is an optional dependency)
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False)
+    yield
+    ray.shutdown()
+
+
+@pytest.fixture(scope="module")
+def single(tmp_path_factory, fixtures):
+    out = tmp_path_factory.mktemp("single") / "pairs.txt"
+    vop.pairs(fixtures / "fountain", out, seed=5)
+    return out.read_bytes()
+
+
+def test_ray_pairs_equal_the_single_process_run(cluster, single, tmp_path, fixtures):
+    r = vop.ray.pairs(fixtures / "fountain", tmp_path / "pairs.txt", workdir=tmp_path / "work", seed=5, shards=2)
+    assert (tmp_path / "pairs.txt").read_bytes() == single
+    done = {f.name.split(".")[0] for f in (tmp_path / "work" / "tasks").glob("*.done")}
+    assert {"vocab", "index-0", "index-1", "features-0", "retrieve-1", "merge-index"} <= done
+    assert any(d.startswith("verify-") for d in done), "the builder's rounds ran as tasks"
+    assert r.components and r.stats["ransac_runs"] > 0
+
+
+def test_a_killed_worker_is_retried_and_the_run_finishes(cluster, single, tmp_path, fixtures):
+    tasks = tmp_path / "work" / "tasks"
+    killed = {}
+
+    def killer():
+        # Kill the first index shard's worker process as soon as it has started.
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and not killed:
+            for f in tasks.glob("index-*.started") if tasks.exists() else []:
+                name, pid = f.name.split(".")[:2]
+                os.kill(int(pid), signal.SIGKILL)
+                killed[name] = int(pid)
+                return
+            time.sleep(0.02)
+
+    t = threading.Thread(target=killer)
+    t.start()
+    vop.ray.pairs(fixtures / "fountain", tmp_path / "pairs.txt", workdir=tmp_path / "work", seed=5, shards=2)
+    t.join()
+    assert killed, "no index task was seen running"
+    (name, pid), = killed.items()
+    assert not (tasks / f"{name}.{pid}.done").exists(), "the killed attempt did not finish"
+    retried = [f for f in tasks.glob(f"{name}.*.done")]
+    assert retried and all(int(f.name.split(".")[1]) != pid for f in retried), "Ray ran the task again elsewhere"
+    assert (tmp_path / "pairs.txt").read_bytes() == single
