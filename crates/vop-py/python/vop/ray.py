@@ -58,6 +58,7 @@ def pairs(
     report: Optional[os.PathLike | str] = None,
     max_retries: int = 3,
     threads_per_task: int = 1,
+    window: int = 256,
 ) -> PairsResult:
     """Images → verified pairs file, every stage as Ray tasks (see the module documentation).
 
@@ -65,7 +66,8 @@ def pairs(
     ``verify_tasks``: tasks per builder round (default: as many); ``*_options``: flags of
     ``vop index``, ``vop retrieve``, ``vop graph`` and the verifier (``vop verify`` and ``vop
     graph`` both) as keywords, e.g. ``graph_options={"min_inliers": 30}``. ``threads_per_task``
-    is each task's ``--threads`` and ``num_cpus``."""
+    is each task's ``--threads`` and ``num_cpus``; ``window`` the builder's ``--window`` (edges a
+    round may verify at once: the rounds are few and wide; the pairs are the same for any value)."""
     import ray
 
     if not ray.is_initialized():
@@ -116,7 +118,10 @@ def pairs(
     candidates = os.fspath(work / "candidates.txt")
     wait([remote.remote("merge-candidates", tasks_dir, common + ["merge", *slices, "--out", candidates])])
     # 4. Builder rounds: the driver plans (no image work), the tasks verify.
+    # One round per window: a wide window means few rounds (each re-reads every recorded result)
+    # at the price of some speculative RANSACs. The pairs do not depend on it.
     graph_flags = dict(graph_options or {})
+    graph_flags.setdefault("window", window)
     verified = work / "verified"
     for round_no in range(10_000):
         plan = work / "plans" / f"round_{round_no}.txt"
