@@ -207,7 +207,6 @@ fn is_candidates(p: &Path) -> bool {
         .is_ok_and(|()| head.starts_with(b"# vop-candidates"))
 }
 
-/// The builder settings: the library's recommended (or paper) preset with the flags given on top.
 /// Outside verification for `vop graph --verified … --plan …`.
 struct External<'a> {
     verified: &'a [PathBuf],
@@ -233,6 +232,7 @@ fn verified_files(args: &[PathBuf]) -> Result<Vec<PathBuf>> {
     Ok(files)
 }
 
+/// The builder settings: the library's recommended (or paper) preset with the flags given on top.
 fn builder_config(a: &GraphArgs, seed: u64) -> Result<BuilderConfig> {
     let mut cfg = if a.paper {
         BuilderConfig::paper(seed)

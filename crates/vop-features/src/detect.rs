@@ -116,24 +116,28 @@ fn gaussian_kernel(sigma: f32) -> Vec<f32> {
 
 fn blur(p: &Plane, sigma: f32) -> Plane {
     let k = gaussian_kernel(sigma);
-    let r = (k.len() / 2) as isize;
+    let r = k.len() / 2;
     let (w, h) = (p.w, p.h);
+    // Horizontal pass, tap by tap over a row padded with its edge values: each output pixel sums
+    // the same products in the same order as a per-pixel loop (bit-identical results), but the
+    // inner loop runs over contiguous memory, which the compiler vectorises.
     let mut tmp = vec![0f32; w * h];
     tmp.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
         let src = &p.v[y * w..(y + 1) * w];
-        for (x, out) in row.iter_mut().enumerate() {
-            let mut acc = 0.0;
-            for (i, kv) in k.iter().enumerate() {
-                let xx = (x as isize + i as isize - r).clamp(0, w as isize - 1) as usize;
-                acc += kv * src[xx];
+        let mut padded = Vec::with_capacity(w + 2 * r);
+        padded.extend(std::iter::repeat_n(src[0], r));
+        padded.extend_from_slice(src);
+        padded.extend(std::iter::repeat_n(src[w - 1], r));
+        for (i, kv) in k.iter().enumerate() {
+            for (o, s) in row.iter_mut().zip(&padded[i..i + w]) {
+                *o += kv * s;
             }
-            *out = acc;
         }
     });
     let mut out = vec![0f32; w * h];
     out.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
         for (i, kv) in k.iter().enumerate() {
-            let yy = (y as isize + i as isize - r).clamp(0, h as isize - 1) as usize;
+            let yy = (y + i).saturating_sub(r).min(h - 1);
             let src = &tmp[yy * w..(yy + 1) * w];
             for (o, s) in row.iter_mut().zip(src) {
                 *o += kv * s;
