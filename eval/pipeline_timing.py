@@ -42,13 +42,17 @@ def timed_vop(vop, *args):
     return time.perf_counter() - t
 
 
-def vocab_tree(db, path, words):
-    """A vocabulary tree from the database's own SIFT descriptors; returns seconds."""
+def vocab_tree(db, path, words, max_descriptors=200_000):
+    """A vocabulary tree from the database's own SIFT descriptors (a seeded sample of at most
+    `max_descriptors`, as COLMAP's vocab_tree_builder samples); returns seconds and the sample size."""
     t = time.perf_counter()
     con = sqlite3.connect(db)
     descs = [np.frombuffer(b, dtype=np.uint8).reshape(r, c) for r, c, b in con.execute("SELECT rows, cols, data FROM descriptors") if r]
     con.close()
-    data = np.concatenate(descs).astype(np.float32)
+    data = np.concatenate(descs)
+    if len(data) > max_descriptors:
+        data = data[np.random.default_rng(0).choice(len(data), max_descriptors, replace=False)]
+    data = data.astype(np.float32)
     index = pycolmap.VisualIndex.create(128, 64)
     opts = pycolmap.VisualIndex.BuildOptions()
     opts.num_visual_words = words
@@ -91,6 +95,7 @@ def main():
     ap.add_argument("--seeds", default="0,1,2")
     ap.add_argument("--only", default="a,b,b20,c,d,e")
     ap.add_argument("--out", default=os.path.join(ROOT, "docs", "evaluation", "pipeline_timing.json"))
+    ap.add_argument("--keep", action="store_true", help="keep the variants already in --out")
     a = ap.parse_args()
     seeds = [int(s) for s in a.seeds.split(",")]
     work = a.work
@@ -98,6 +103,8 @@ def main():
     images = os.path.join(work, "mixed")
     n = mixed_folder(images)
     res = {"images": n, "seeds": seeds, "variants": {}}
+    if os.path.exists(a.out) and a.keep:
+        res["variants"] = json.load(open(a.out)).get("variants", {})
     base = os.path.join(work, "extracted.db")
     need_colmap = set(a.only.split(",")) & {"a", "b", "b20", "c", "d"}
     if need_colmap:
@@ -110,9 +117,13 @@ def main():
             row["match_s"] = ce.match(db)
         elif tag in ("b", "b20"):
             # b: COLMAP's default of 100 retrieved images per query; b20: 20, as hloc users pick.
+            # One tree for both (its build time is counted in each row).
             db = copy(tag)
-            row["tree_s"], row["tree_descriptors"] = vocab_tree(db, os.path.join(work, f"{tag}_tree.bin"), words=4096)
-            row["match_s"] = match_vocabtree(db, os.path.join(work, f"{tag}_tree.bin"), None if tag == "b" else 20)
+            tree = os.path.join(work, "tree.bin")
+            if "tree" not in res:
+                res["tree"] = vocab_tree(base, tree, words=1024)
+            row["tree_s"], row["tree_descriptors"] = res["tree"]
+            row["match_s"] = match_vocabtree(db, tree, None if tag == "b" else 20)
         elif tag == "c":
             db = copy("c")
             pairs = os.path.join(work, "c_pairs.txt")

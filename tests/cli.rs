@@ -583,6 +583,79 @@ fn verification_rounds_run_elsewhere_give_the_in_process_outputs() {
     assert!(String::from_utf8_lossy(&o.stderr).contains("nothere.jpg"));
 }
 
+/// `--bow-features verifier`: the embedder reads the verifier's features, so `vop pairs` extracts
+/// every photo once (the verifier takes all of them over from the index stage); a vocabulary
+/// learned from one kind of features refuses to embed with the other.
+#[test]
+fn shared_features_are_extracted_once_and_vocabularies_keep_their_kind() {
+    let d = tempfile::tempdir().unwrap();
+    let set = fixture("fountain");
+    let n = images_in(&set).len();
+    let p = |f: &str| d.path().join(f).display().to_string();
+    let handed = |o: &Output| -> usize {
+        let err = String::from_utf8_lossy(&o.stderr).to_string();
+        let line = err
+            .lines()
+            .find(|l| l.contains("handed over from the index stage"))
+            .unwrap_or_else(|| panic!("no hand-over line in {err}"));
+        line.split("features: ")
+            .nth(1)
+            .unwrap()
+            .split(' ')
+            .next()
+            .unwrap()
+            .parse()
+            .unwrap()
+    };
+    let shared = ok(&[
+        "-v",
+        "pairs",
+        &set,
+        "--out",
+        &p("s.txt"),
+        "--bow-features",
+        "verifier",
+    ]);
+    assert_eq!(handed(&shared), n, "every photo extracted once, for both");
+    let own = ok(&["-v", "pairs", &set, "--out", &p("o.txt")]);
+    assert!(
+        handed(&own) < n,
+        "own features: the verifier extracts again"
+    );
+    ok(&[
+        "vocab",
+        &set,
+        "--out",
+        &p("v.json"),
+        "--bow-features",
+        "verifier",
+    ]);
+    let o = vop(&[
+        "index",
+        &set,
+        "--vocab",
+        &p("v.json"),
+        "--shard",
+        "0/2",
+        "--out",
+        &p("x.vopi"),
+    ]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--bow-features"));
+    ok(&[
+        "index",
+        &set,
+        "--vocab",
+        &p("v.json"),
+        "--shard",
+        "0/2",
+        "--out",
+        &p("x.vopi"),
+        "--bow-features",
+        "verifier",
+    ]);
+}
+
 #[test]
 fn index_retrieve_graph_steps_and_embedder_mismatch() {
     let d = tempfile::tempdir().unwrap();

@@ -6,6 +6,7 @@ use vop_export::pairs::PairSelection;
 use vop_export::viewer::RerunLevel;
 use vop_graph::builder::{Densify, VisitOrder};
 use vop_graph::verify::VerifierKind;
+use vop_score::bow::BowFeatures;
 use vop_score::gps::GpsMode;
 use vop_score::pairs_file::PairFormat;
 use vop_score::retrieve::{EpsilonEstimate, Method, Prefilter, SearchKind, Tfidf};
@@ -100,6 +101,11 @@ pub struct EmbedArgs {
     /// Images per ONNX inference batch.
     #[arg(long, default_value_t = 8)]
     pub batch_size: usize,
+    /// Which local features the bag-of-words embedder reads: `own` (at the image's resolution, a
+    /// third of the verifier's cost) or `verifier` (the verifier's upsampled ones: `vop pairs`
+    /// extracts each photo once for both; measured in docs/evaluation.md).
+    #[arg(long, value_enum, default_value_t = BowFeatures::Own)]
+    pub bow_features: BowFeatures,
     /// Refuse image names that differ only in case (they collide on case-insensitive file systems).
     #[arg(long)]
     pub reject_case_duplicates: bool,
@@ -166,6 +172,9 @@ pub struct VocabCmd {
     /// Vocabulary file to write (JSON, docs/formats.md).
     #[arg(long)]
     pub out: PathBuf,
+    /// Learn it from the embedder's own features or the verifier's (`vop index --bow-features`).
+    #[arg(long, value_enum, default_value_t = BowFeatures::Own)]
+    pub bow_features: BowFeatures,
 }
 
 #[derive(Debug, Args)]

@@ -40,6 +40,7 @@ pub fn run(cli: &Cli) -> Result<()> {
         Command::Vocab(c) => {
             let opts = IndexOptions {
                 seed: g.seed,
+                bow_features: c.bow_features,
                 ..Default::default()
             };
             let v = vop_score::indexer::learn_vocabulary(&c.image_dir, &opts, &Bars::new(g.quiet))?;
@@ -114,6 +115,7 @@ fn index_options(a: &EmbedArgs, g: &GlobalArgs) -> Result<IndexOptions> {
         embedder,
         reject_case_duplicates: a.reject_case_duplicates,
         seed: g.seed,
+        bow_features: a.bow_features,
         ..Default::default()
     })
 }

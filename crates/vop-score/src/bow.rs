@@ -42,6 +42,33 @@ pub struct Vocabulary {
     pub words: Vec<f32>,
     /// IDF weight per word, ln(N / (1 + images containing the word)) clipped at ≥ 0.1.
     pub idf: Vec<f32>,
+    /// Learned from (and embedding with) upsampled features: the verifier's own settings, so one
+    /// extraction per photo serves both ([`BowFeatures::Verifier`]). Absent in older files: false.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub upsampled: bool,
+}
+
+/// Which local features the bag-of-words embedder reads.
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum BowFeatures {
+    /// Its own, at the image's resolution (a third of the verifier's cost; what every retrieval
+    /// figure of docs/evaluation.md was measured with).
+    #[default]
+    Own,
+    /// The verifier's upsampled features: `vop pairs` extracts each photo once for both.
+    Verifier,
+}
+
+impl BowFeatures {
+    /// The feature settings.
+    pub fn config(self) -> FeatureConfig {
+        FeatureConfig {
+            upsample: self == BowFeatures::Verifier,
+            ..FeatureConfig::default()
+        }
+    }
 }
 
 /// Version of the vocabulary file (`vop vocab`).
@@ -167,6 +194,7 @@ impl Vocabulary {
             return Vocabulary {
                 words: Vec::new(),
                 idf: Vec::new(),
+                upsampled: false,
             };
         }
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
@@ -218,7 +246,11 @@ impl Vocabulary {
             .iter()
             .map(|&c| (n / (1.0 + c as f32)).ln().max(0.1))
             .collect();
-        Vocabulary { words, idf }
+        Vocabulary {
+            words,
+            idf,
+            upsampled: false,
+        }
     }
 
     /// BLAKE3 of the words and weights: the embedder identity.
@@ -226,6 +258,9 @@ impl Vocabulary {
         let mut h = blake3::Hasher::new();
         for v in self.words.iter().chain(&self.idf) {
             h.update(&v.to_le_bytes());
+        }
+        if self.upsampled {
+            h.update(b"upsampled");
         }
         h.finalize().to_hex().to_string()
     }
@@ -243,15 +278,20 @@ impl BowEmbedder {
     /// Feature settings: [`FeatureConfig::default`] (not upsampled: the vocabulary and every
     /// retrieval figure were measured with these, and they cost a third of the verifier's).
     pub fn feature_config() -> FeatureConfig {
-        FeatureConfig::default()
+        BowFeatures::Own.config()
     }
 
     /// An embedder with a learned vocabulary; refuses one whose words and weights disagree.
     pub fn new(vocab: Vocabulary) -> Result<Self> {
         vocab.check()?;
+        let features = if vocab.upsampled {
+            BowFeatures::Verifier.config()
+        } else {
+            Self::feature_config()
+        };
         Ok(BowEmbedder {
             vocab,
-            features: Self::feature_config(),
+            features,
             memo: None,
         })
     }
@@ -441,11 +481,13 @@ mod tests {
         let v = Vocabulary {
             words: vec![0.0; DESC_DIM * 2],
             idf: vec![1.0; 3],
+            upsampled: false,
         };
         assert!(BowEmbedder::new(v).is_err());
         let v = Vocabulary {
             words: vec![f32::NAN; DESC_DIM],
             idf: vec![1.0],
+            upsampled: false,
         };
         assert!(BowEmbedder::new(v).is_err());
     }

@@ -75,6 +75,9 @@ pub struct IndexOptions {
     /// Embed only shard `i` of `n` (0-based): the `i`-th of `n` contiguous slices of the images,
     /// sorted by name. [`merge`] joins the shards into the index of the whole collection.
     pub shard: Option<(usize, usize)>,
+    /// Which features a bag-of-words vocabulary is learned from (a given or existing vocabulary
+    /// says which it was learned with, and must agree).
+    pub bow_features: crate::bow::BowFeatures,
 }
 
 /// What indexing produced.
@@ -160,6 +163,7 @@ fn bow_embedder(
     existing: Option<&Index>,
     given: Option<&Vocabulary>,
     seed: u64,
+    features: crate::bow::BowFeatures,
     memo: Arc<FeatureMemo>,
     progress: &dyn Progress,
 ) -> Result<BowEmbedder> {
@@ -168,12 +172,22 @@ fn bow_embedder(
         .and_then(|i| i.header().vocabulary.clone())
         .or_else(|| given.cloned())
     {
+        if v.upsampled != (features == crate::bow::BowFeatures::Verifier) {
+            return Err(ScoreError::Invalid(format!(
+                "the vocabulary was learned from {} features; --bow-features must say the same",
+                if v.upsampled {
+                    "the verifier's"
+                } else {
+                    "its own"
+                }
+            )));
+        }
         return Ok(BowEmbedder::new(v)?.with_memo(memo));
     }
     let mut sample = vocab_sample(todo.iter().collect(), seed);
     sample.sort_by(|x, y| x.name.cmp(&y.name));
     progress.begin("vocabulary", sample.len());
-    let cfg = BowEmbedder::feature_config();
+    let cfg = features.config();
     let feats: Vec<_> = sample
         .par_iter()
         .filter_map(|e| {
@@ -187,7 +201,8 @@ fn bow_embedder(
         })
         .collect();
     progress.end();
-    let vocab = Vocabulary::learn(&feats, DEFAULT_WORDS, seed);
+    let mut vocab = Vocabulary::learn(&feats, DEFAULT_WORDS, seed);
+    vocab.upsampled = features == crate::bow::BowFeatures::Verifier;
     Ok(BowEmbedder::new(vocab)?.with_memo(memo))
 }
 
@@ -252,6 +267,7 @@ pub fn index_folder(
             existing,
             opts.vocabulary.as_ref(),
             opts.seed,
+            opts.bow_features,
             memo,
             progress,
         )?;
@@ -404,6 +420,7 @@ pub fn learn_vocabulary(
         None,
         None,
         opts.seed,
+        opts.bow_features,
         Arc::new(FeatureMemo::new(false)),
         progress,
     )?;
