@@ -630,30 +630,14 @@ fn shared_features_are_extracted_once_and_vocabularies_keep_their_kind() {
         "--bow-features",
         "verifier",
     ]);
-    let o = vop(&[
-        "index",
-        &set,
-        "--vocab",
-        &p("v.json"),
-        "--shard",
-        "0/2",
-        "--out",
-        &p("x.vopi"),
-    ]);
+    let (vocab, out) = (p("v.json"), p("x.vopi"));
+    let shard = [
+        "index", &set, "--vocab", &vocab, "--shard", "0/2", "--out", &out,
+    ];
+    let o = vop(&shard);
     assert_eq!(o.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&o.stderr).contains("--bow-features"));
-    ok(&[
-        "index",
-        &set,
-        "--vocab",
-        &p("v.json"),
-        "--shard",
-        "0/2",
-        "--out",
-        &p("x.vopi"),
-        "--bow-features",
-        "verifier",
-    ]);
+    ok(&[&shard[..], &["--bow-features", "verifier"]].concat());
 }
 
 #[test]

@@ -983,6 +983,37 @@ mod tests {
         ReplayVerifier::from_counts(counts.iter().map(|&(k, v)| (key(k.0, k.1), v)).collect())
     }
 
+    /// Scene A = {0,1,2,3}: a forward-motion chain (rank 1, 300 inliers, 2°). Its rank-3
+    /// candidates 0–2 (pure rotation: 400 inliers, 0.3°) and 0–3 (150 inliers, 20°).
+    /// Scene B = {4,5}: one pair at 120 inliers and 25°, already a start. `more` candidates.
+    fn start_search_scene(more: &[(usize, usize, usize)]) -> (CandidateList, ReplayVerifier) {
+        let mut pairs = vec![
+            (0, 1, 1),
+            (1, 2, 1),
+            (2, 3, 1),
+            (4, 5, 1),
+            (0, 2, 2),
+            (0, 3, 3),
+            (3, 4, 4),
+        ];
+        pairs.extend_from_slice(more);
+        let v = replay(&[
+            ((0, 1), 300),
+            ((1, 2), 300),
+            ((2, 3), 300),
+            ((4, 5), 120),
+            ((0, 2), 400),
+            ((0, 3), 150),
+        ])
+        .with_geometry((0, 1), 2.0, 0.99)
+        .with_geometry((1, 2), 2.0, 0.99)
+        .with_geometry((2, 3), 2.0, 0.99)
+        .with_geometry((4, 5), 25.0, 0.3)
+        .with_geometry((0, 2), 0.3, 0.5)
+        .with_geometry((0, 3), 20.0, 0.6);
+        (list(6, &pairs), v)
+    }
+
     #[test]
     fn hand_made_sequence_of_skips_and_verifications() {
         // 4 images. Rank 1: 0→1 (ok), 1→0 (same comp: skip), 2→3 (fails), 3→2 (repeated).
@@ -1139,35 +1170,7 @@ mod tests {
 
     #[test]
     fn each_component_gets_an_initial_pair_from_further_down_the_ranking() {
-        // Scene A = {0,1,2,3}: a forward-motion chain (rank 1, 300 inliers, 2°). Its rank-3
-        // candidates 0–2 (pure rotation: 400 inliers, 0.3°) and 0–3 (150 inliers, 20°).
-        // Scene B = {4,5}: one pair at 120 inliers and 25°, already a start.
-        let cands = list(
-            6,
-            &[
-                (0, 1, 1),
-                (1, 2, 1),
-                (2, 3, 1),
-                (4, 5, 1),
-                (0, 2, 2),
-                (0, 3, 3),
-                (3, 4, 4),
-            ],
-        );
-        let v = replay(&[
-            ((0, 1), 300),
-            ((1, 2), 300),
-            ((2, 3), 300),
-            ((4, 5), 120),
-            ((0, 2), 400),
-            ((0, 3), 150),
-        ])
-        .with_geometry((0, 1), 2.0, 0.99)
-        .with_geometry((1, 2), 2.0, 0.99)
-        .with_geometry((2, 3), 2.0, 0.99)
-        .with_geometry((4, 5), 25.0, 0.3)
-        .with_geometry((0, 2), 0.3, 0.5)
-        .with_geometry((0, 3), 20.0, 0.6);
+        let (cands, v) = start_search_scene(&[]);
         let mut cfg = BuilderConfig::paper(0);
         cfg.order = VisitOrder::Score;
         let off = build(&cands, &v, &cfg);
@@ -1240,33 +1243,7 @@ mod tests {
         use crate::verify::RecordedVerifier;
         // The initial-pair scene above, with the recommended builder (densification and the
         // initial-pair search both ask for pairs after the tree rounds).
-        let cands = list(
-            6,
-            &[
-                (0, 1, 1),
-                (1, 2, 1),
-                (2, 3, 1),
-                (4, 5, 1),
-                (0, 2, 2),
-                (0, 3, 3),
-                (3, 4, 4),
-                (5, 3, 2),
-            ],
-        );
-        let truth = replay(&[
-            ((0, 1), 300),
-            ((1, 2), 300),
-            ((2, 3), 300),
-            ((4, 5), 120),
-            ((0, 2), 400),
-            ((0, 3), 150),
-        ])
-        .with_geometry((0, 1), 2.0, 0.99)
-        .with_geometry((1, 2), 2.0, 0.99)
-        .with_geometry((2, 3), 2.0, 0.99)
-        .with_geometry((4, 5), 25.0, 0.3)
-        .with_geometry((0, 2), 0.3, 0.5)
-        .with_geometry((0, 3), 20.0, 0.6);
+        let (cands, truth) = start_search_scene(&[(5, 3, 2)]);
         for window in [1, 3] {
             let mut cfg = BuilderConfig::recommended(9);
             cfg.window = window;
