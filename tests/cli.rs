@@ -18,6 +18,14 @@ fn vop(args: &[&str]) -> Output {
         .expect("run vop")
 }
 
+/// Runs vop and checks it is refused as a usage or input error (exit 1) whose message says `why`.
+fn refused(args: &[&str], why: &str) {
+    let o = vop(args);
+    assert_eq!(o.status.code(), Some(1), "vop {args:?}");
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains(why), "vop {args:?}: {err}");
+}
+
 fn ok(args: &[&str]) -> Output {
     let o = vop(args);
     assert!(
@@ -396,9 +404,10 @@ fn shards_merge_into_the_single_run_index_byte_for_byte() {
             ok(&["vocab", &set, "--out", &vocab]);
             shard_args = vec!["--vocab".into(), vocab];
             // Without the shared vocabulary a bag-of-words shard is refused.
-            let o = vop(&["index", &set, "--out", &p("x.vopi"), "--shard", "0/3"]);
-            assert_eq!(o.status.code(), Some(1));
-            assert!(String::from_utf8_lossy(&o.stderr).contains("vop vocab"));
+            refused(
+                &["index", &set, "--out", &p("x.vopi"), "--shard", "0/3"],
+                "vop vocab",
+            );
         }
         let mut shards = Vec::new();
         for i in 0..3 {
@@ -551,36 +560,38 @@ fn verification_rounds_run_elsewhere_give_the_in_process_outputs() {
         std::fs::read(p("ext.txt.json")).unwrap()
     );
     // Results made with another seed are refused, not silently used.
-    let o = vop(&[
-        "graph",
-        &cands,
-        "--images",
-        &set,
-        "--out",
-        &p("x.txt"),
-        "--verified",
-        &parts,
-        "--plan",
-        &todo,
-        "--seed",
-        "4",
-    ]);
-    assert_eq!(o.status.code(), Some(1));
-    assert!(String::from_utf8_lossy(&o.stderr).contains("another --seed"));
+    refused(
+        &[
+            "graph",
+            &cands,
+            "--images",
+            &set,
+            "--out",
+            &p("x.txt"),
+            "--verified",
+            &parts,
+            "--plan",
+            &todo,
+            "--seed",
+            "4",
+        ],
+        "another --seed",
+    );
     // A pairs list naming an image outside the candidates is a one-line usage error.
     std::fs::write(p("bad.txt"), "nothere.jpg other.jpg\n").unwrap();
-    let o = vop(&[
-        "verify",
-        &cands,
-        "--images",
-        &set,
-        "--pairs",
-        &p("bad.txt"),
-        "--out",
-        &p("v.jsonl"),
-    ]);
-    assert_eq!(o.status.code(), Some(1));
-    assert!(String::from_utf8_lossy(&o.stderr).contains("nothere.jpg"));
+    refused(
+        &[
+            "verify",
+            &cands,
+            "--images",
+            &set,
+            "--pairs",
+            &p("bad.txt"),
+            "--out",
+            &p("v.jsonl"),
+        ],
+        "nothere.jpg",
+    );
 }
 
 /// `--bow-features verifier`: the embedder reads the verifier's features, so `vop pairs` extracts
@@ -634,9 +645,7 @@ fn shared_features_are_extracted_once_and_vocabularies_keep_their_kind() {
     let shard = [
         "index", &set, "--vocab", &vocab, "--shard", "0/2", "--out", &out,
     ];
-    let o = vop(&shard);
-    assert_eq!(o.status.code(), Some(1));
-    assert!(String::from_utf8_lossy(&o.stderr).contains("--bow-features"));
+    refused(&shard, "--bow-features");
     ok(&[&shard[..], &["--bow-features", "verifier"]].concat());
 }
 
@@ -696,16 +705,17 @@ fn index_retrieve_graph_steps_and_embedder_mismatch() {
         "--embedder",
         "histogram",
     ]);
-    let o = vop(&[
-        "retrieve",
-        &p("a.vopi"),
-        "--out",
-        &p("x.txt"),
-        "--new-only",
-        &p("h.vopi"),
-    ]);
-    assert_eq!(o.status.code(), Some(1));
-    assert!(String::from_utf8_lossy(&o.stderr).contains("embedder mismatch"));
+    refused(
+        &[
+            "retrieve",
+            &p("a.vopi"),
+            "--out",
+            &p("x.txt"),
+            "--new-only",
+            &p("h.vopi"),
+        ],
+        "embedder mismatch",
+    );
     let o = vop(&["index", &set, "--out", &p("h.vopi"), "--append"]);
     assert_eq!(
         o.status.code(),

@@ -682,12 +682,7 @@ fn cmd_verify(c: &VerifyCmd, g: &GlobalArgs) -> Result<()> {
         vop_io::names::check_name(n)?;
     }
     let (names, pairs) = vop_score::pairs_file::read(&c.pairs)?;
-    let pos: HashMap<&str, usize> = cands
-        .names
-        .iter()
-        .enumerate()
-        .map(|(i, n)| (n.as_str(), i))
-        .collect();
+    let pos = vop_io::names::positions(&cands.names);
     let mut todo: Vec<(usize, usize)> = Vec::with_capacity(pairs.len());
     for (a, b) in pairs {
         let at = |i: usize| {

@@ -70,11 +70,7 @@ pub fn parse(
     origin: &str,
     names: &[String],
 ) -> Result<HashMap<(usize, usize), GeometryRecord>> {
-    let pos: HashMap<&str, usize> = names
-        .iter()
-        .enumerate()
-        .map(|(i, n)| (n.as_str(), i))
-        .collect();
+    let pos = vop_io::names::positions(names);
     let mut out = HashMap::new();
     for (i, line) in text.lines().enumerate() {
         let line = line.trim();

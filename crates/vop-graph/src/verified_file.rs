@@ -161,11 +161,7 @@ pub fn parse(text: &str, origin: &str, names: &[String]) -> Result<VerifiedFile>
             ),
         ));
     }
-    let pos: HashMap<&str, usize> = names
-        .iter()
-        .enumerate()
-        .map(|(i, n)| (n.as_str(), i))
-        .collect();
+    let pos = vop_io::names::positions(names);
     let mut out = VerifiedFile {
         verifier: header.verifier,
         records: HashMap::new(),

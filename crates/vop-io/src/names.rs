@@ -15,6 +15,16 @@ pub fn check_name(name: &str) -> Result<()> {
     Ok(())
 }
 
+/// Each name's position in `names`: how the files that name images (geometry, verified pairs,
+/// pairs lists) are resolved against a run's image order.
+pub fn positions(names: &[String]) -> std::collections::HashMap<&str, usize> {
+    names
+        .iter()
+        .enumerate()
+        .map(|(i, n)| (n.as_str(), i))
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
