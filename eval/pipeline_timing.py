@@ -82,7 +82,7 @@ def mapped(db, images, out, seeds):
     rows = []
     for s in seeds:
         stats, _ = ce.mapping(db, images, os.path.join(out, f"seed{s}"), seed=s)
-        rows.append({"seed": s, "mapping_s": stats["mapping_s"], "registered_best": stats["registered"],
+        rows.append({"seed": s, "mapper_threads": 1, "mapping_s": stats["mapping_s"], "registered_best": stats["registered"],
                      "registered_all": sum(m["registered"] for m in stats["models"]),
                      "models": len(stats["models"])})
     return rows

@@ -5,7 +5,7 @@
 
 use std::path::PathBuf;
 use std::sync::Arc;
-use vop_export::colmap_db::write_run;
+use vop_export::colmap_db::{write_run, MAPPER_PRESET};
 use vop_export::pairs::{export, PairSelection};
 use vop_features::FeatureMemo;
 use vop_graph::builder::{build, BuilderConfig};
@@ -33,8 +33,18 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let cfg = RetrieveOptions::default().resolve(&index)?;
     let cands = retrieve(&index, &cfg, None, &|| {})?.candidates;
     let paths: Vec<PathBuf> = cands.names.iter().map(|n| dir.join(n)).collect();
-    let verifier = BuiltinVerifier::open(paths.clone(), None, VerifyConfig::default())?;
-    let graph = build(&cands, &verifier, &BuilderConfig::recommended(0));
+    // The mapper preset: 8 192 keypoints per photo for the database (decisions on the usual
+    // 2 048 strongest) and 3 loop edges per photo.
+    let verifier = BuiltinVerifier::open(
+        paths.clone(),
+        None,
+        MAPPER_PRESET.verifier(VerifyConfig::default()),
+    )?;
+    let graph = build(
+        &cands,
+        &verifier,
+        &MAPPER_PRESET.builder(BuilderConfig::recommended(0)),
+    );
 
     let pairs_file = out.join("pairs.txt");
     export(
@@ -45,7 +55,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         PairFormat::Colmap,
     )?;
     let db = out.join("database.db");
-    let summary = write_run(&db, &cands.names, &paths, &graph, &verifier)?;
+    let summary = write_run(&db, &cands.names, &paths, &graph, &verifier, 0, &NoProgress)?;
     println!(
         "wrote {} and {} ({} images, {} geometries)",
         pairs_file.display(),

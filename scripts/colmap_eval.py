@@ -78,9 +78,14 @@ def matched_pair_count(db):
     return n
 
 
-def mapping(db, images, out_dir, seed=0, threads=2, options=None):
+def mapping(db, images, out_dir, seed=0, threads=1, options=None):
     """Incremental mapping (default options unless `options` is given, seed and threads set
-    here); returns (stats dict, reconstructions)."""
+    here); returns (stats dict, reconstructions).
+
+    One thread by default: pycolmap 4.2.1's mapper is reproducible for a seed only then. With 2
+    threads the same database and seed gave 2 or 10 registered images from run to run
+    (fixtures/sacre_coeur, vop's database with 8 192 keypoints: 10, 2, 10, 10, 2, 10 in six
+    runs); with 1 thread 2 in every run."""
     shutil.rmtree(out_dir, ignore_errors=True)
     os.makedirs(out_dir)
     opts = options or pycolmap.IncrementalPipelineOptions()

@@ -7,8 +7,9 @@
    matches and verifies those keypoints and writes matches + two-view geometries into it; pycolmap's
    mapper then reconstructs every fixture image from it without any further matching.
 3. The complete database that vop creates from its built-in features (--database) opens in
-   pycolmap and its mapper builds a model from it without further matching. (It registers fewer
-   images than COLMAP's SIFT does: see docs/evaluation.md.)
+   pycolmap and its mapper registers every fixture photo from it without further matching. Its
+   decisions are those of a run without --database (same pairs as `--extra 3`, the preset's
+   densification), and its matches are denser than the decisions' inliers (8 192 keypoints).
 4. Forward motion (fixtures/lund_forward): vop's relative pose per edge against COLMAP's own, and the
    report's missing start pair with its mapper hint.
 5. COLMAP's features as the input (extract → `vop pairs --colmap-db` → mapper): the bag-of-words
@@ -18,6 +19,7 @@
 """
 import json
 import os
+import sqlite3
 import subprocess
 import sys
 import tempfile
@@ -74,10 +76,27 @@ def main():
               f"{via_colmap['registered']} registered, {via_colmap['points3D']} points")
         assert via_colmap["registered"] == n_images, via_colmap
 
-        direct, _ = ce.mapping(vop_db, IMAGES, os.path.join(d, "direct"))
-        print(f"vop built-in features database, no further matching: {direct['registered']} registered, "
-              f"{direct['points3D']} points")
-        assert direct["registered"] >= 3, direct
+        # The preset changes only what the database holds, not a single decision.
+        same_builder = os.path.join(d, "extra3.txt")
+        rep = os.path.join(d, "extra3.json")
+        run(["pairs", IMAGES, "--out", same_builder, "--extra", "3", "--report", rep, "--quiet"])
+        assert open(same_builder).read() == open(pairs).read(), "--database changed a decision"
+        decided = sum(e["inliers"] for e in json.load(open(rep))["edges"])
+        con = sqlite3.connect(vop_db)
+        most_kp = con.execute("SELECT MAX(rows) FROM keypoints").fetchone()[0]
+        exported = con.execute("SELECT SUM(rows) FROM two_view_geometries").fetchone()[0]
+        cams = con.execute("SELECT COUNT(*) FROM cameras").fetchone()[0]
+        con.close()
+        print(f"--database: up to {most_kp} keypoints per photo, {exported} exported matches "
+              f"against {decided} decision inliers, {cams} cameras")
+        assert most_kp > 2048 and exported > 1.5 * decided, (most_kp, exported, decided)
+        for seed in (0, 1, 2):
+            direct, _ = ce.mapping(vop_db, IMAGES, os.path.join(d, f"direct{seed}"), seed=seed)
+            print(f"vop built-in features database, no further matching, mapper seed {seed}: "
+                  f"{direct['registered']} registered, {direct['points3D']} points")
+            # Measured 10 of 10 on seeds 0-2 (one mapper thread); 2048 keypoints and one extra
+            # edge per photo registered 6, 3 and 3.
+            assert direct["registered"] == n_images, direct
     forward_motion_geometry()
     colmap_features_pipeline()
     print("e2e_colmap: ok")

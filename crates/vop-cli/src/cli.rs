@@ -276,7 +276,7 @@ pub struct GraphArgs {
     /// Use candidates up to this rank only.
     #[arg(long)]
     pub max_rank: Option<usize>,
-    /// Densification: extra verified edges per image after connectivity (loops for the mapper). Default 1; 0 with --paper.
+    /// Densification: extra verified edges per image after connectivity (loops for the mapper). Default 1 (3 with --database or --colmap-db, where the mapper reads only these edges); 0 with --paper.
     #[arg(long)]
     pub extra: Option<usize>,
     /// Which edges densification adds (`growth`: each image gets --extra edges to images registered
@@ -344,9 +344,17 @@ pub struct GraphArgs {
     /// configuration; the replay format) to inspect the geometry or re-run the builder cheaply.
     #[arg(long)]
     pub save_geometry: Option<PathBuf>,
-    /// Write a complete new COLMAP database (cameras, images, keypoints, verified matches) from vop's features.
+    /// Write a complete new COLMAP database (cameras, images, keypoints, verified matches) from
+    /// vop's features, for `colmap mapper` with no matcher. Applies the mapper preset where no
+    /// flag is given: --database-keypoints 8192 and --extra 3 (measured: docs/evaluation.md).
     #[arg(long)]
     pub database: Option<PathBuf>,
+    /// Keypoints per image in the --database: the verifier extracts this many, decides on the
+    /// --max-keypoints strongest (each decision is the one a run without --database makes) and
+    /// matches every verified edge
+    /// densely under its verified geometry for the mapper. Default 8192.
+    #[arg(long, requires = "database")]
+    pub database_keypoints: Option<usize>,
     /// Pairs file layout.
     #[arg(long, value_enum, default_value_t = PairFormat::Colmap)]
     pub format: PairFormat,

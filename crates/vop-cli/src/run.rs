@@ -246,6 +246,9 @@ fn builder_config(a: &GraphArgs, seed: u64) -> Result<BuilderConfig> {
     cfg.max_rank = a.max_rank;
     cfg.window = a.window;
     cfg.densify = a.densify;
+    if feeds_mapper(a) && !a.paper {
+        cfg = vop_export::colmap_db::MAPPER_PRESET.builder(cfg);
+    }
     let set = |slot: &mut usize, v: Option<usize>| *slot = v.unwrap_or(*slot);
     set(&mut cfg.min_inliers, a.min_inliers);
     set(&mut cfg.extra, a.extra);
@@ -268,8 +271,18 @@ fn builder_config(a: &GraphArgs, seed: u64) -> Result<BuilderConfig> {
     Ok(cfg)
 }
 
-/// The verifier settings: the library's defaults with the flags given on top.
-fn verify_config(a: &VerifierArgs) -> Result<VerifyConfig> {
+/// Whether the run writes geometries for COLMAP's mapper (`--database`, or `--colmap-db` with
+/// COLMAP's verifier): then [`vop_export::colmap_db::MAPPER_PRESET`] fills the flags not given.
+fn feeds_mapper(a: &GraphArgs) -> bool {
+    a.database.is_some()
+        || (a.verify.colmap_db.is_some() && verifier_kind(&a.verify) == VerifierKind::Colmap)
+}
+
+/// The verifier settings: the library's defaults and the flags given on top. With
+/// `database_keypoints` (`--database`), the built-in verifier extracts that many keypoints per
+/// image but decides on the usual `--max-keypoints` strongest of them, so the pairs are those of
+/// a run without `--database`, and the rest give the database its dense matches.
+fn verify_config(a: &VerifierArgs, database_keypoints: Option<usize>) -> Result<VerifyConfig> {
     let mut v = VerifyConfig::default();
     v.ransac.threshold_px = a.ransac_threshold.unwrap_or(v.ransac.threshold_px);
     v.ransac.sprt = !a.no_sprt;
@@ -280,6 +293,13 @@ fn verify_config(a: &VerifierArgs) -> Result<VerifyConfig> {
     f.upsample = !a.no_upsample;
     f.contrast_threshold = a.contrast_threshold.unwrap_or(f.contrast_threshold);
     f.max_side = a.max_side.unwrap_or(f.max_side);
+    if let Some(n) = database_keypoints {
+        let preset = vop_export::colmap_db::MapperPreset {
+            max_keypoints: n,
+            ..vop_export::colmap_db::MAPPER_PRESET
+        };
+        v = preset.verifier(v);
+    }
     v.validate()?;
     Ok(v)
 }
@@ -425,7 +445,13 @@ fn run_graph(
         index,
     } = earlier;
     let mut cfg = builder_config(a, g.seed)?;
-    let vcfg = verify_config(&a.verify)?;
+    let vcfg = verify_config(
+        &a.verify,
+        a.database.as_ref().map(|_| {
+            a.database_keypoints
+                .unwrap_or(vop_export::colmap_db::MAPPER_PRESET.max_keypoints)
+        }),
+    )?;
     for n in &cands.names {
         vop_io::names::check_name(n)?;
     }
@@ -515,7 +541,24 @@ fn run_graph(
         vop_graph::geometry_file::write(p, &cands.names, &build)?;
     }
     if let Some(db) = &a.database {
-        vop_export::colmap_db::write_run(db, &cands.names, &paths, &build, verifier.as_ref())?;
+        let s = vop_export::colmap_db::write_run(
+            db,
+            &cands.names,
+            &paths,
+            &build,
+            verifier.as_ref(),
+            g.seed,
+            &Bars::new(g.quiet),
+        )?;
+        if !g.quiet {
+            eprintln!(
+                "vop: database {}: {} images, {} two-view geometries, {} inlier matches",
+                db.display(),
+                s.images,
+                s.geometries,
+                s.matches
+            );
+        }
     }
     if let (VerifierKind::Colmap, Some(db), None) =
         (verifier_kind(&a.verify), &a.verify.colmap_db, external)
@@ -701,7 +744,7 @@ fn cmd_verify(c: &VerifyCmd, g: &GlobalArgs) -> Result<()> {
     if let Some((i, n)) = c.shard {
         todo = todo[vop_score::indexer::shard_range(todo.len(), i, n)].to_vec();
     }
-    let vcfg = verify_config(&c.verify)?;
+    let vcfg = verify_config(&c.verify, None)?;
     let paths: Vec<PathBuf> = cands.names.iter().map(|n| c.images.join(n)).collect();
     let verifier = open_verifier(&c.verify, g, &cands.names, &paths, vcfg, None, true)?;
     let pb = bar(todo.len(), "verify", g.quiet);
@@ -753,7 +796,7 @@ fn cmd_features(c: &FeaturesCmd, g: &GlobalArgs) -> Result<()> {
     }
     let names: Vec<String> = images.iter().map(|e| e.name.clone()).collect();
     let paths: Vec<PathBuf> = images.into_iter().map(|e| e.path).collect();
-    let vcfg = verify_config(&c.verify)?;
+    let vcfg = verify_config(&c.verify, None)?;
     let v = BuiltinVerifier::open(paths.clone(), c.verify.focal, vcfg)?
         .with_disk_cache(FeatureCache::new(cache_dir, &vcfg.features)?);
     let pb = bar(paths.len(), "features", g.quiet);

@@ -3,10 +3,53 @@
 //! `vop_features::colmap_db`; this module decides what of a build goes in.
 
 use crate::error::Result;
+use rayon::prelude::*;
 use std::path::{Path, PathBuf};
 use vop_features::colmap_db::{self, DbImage, DbSummary, TwoView};
-use vop_graph::verify::Verifier;
+use vop_graph::builder::BuilderConfig;
+use vop_graph::verify::{pair_seed, Verification, Verifier, VerifyConfig};
 use vop_graph::BuildResult;
+use vop_io::progress::Progress;
+
+/// What a database for COLMAP's mapper needs beyond what pair selection needs. The mapper reads
+/// only the database's geometries: it registers a photo from the 3-D points its matches see,
+/// so it needs dense matches and loops, where pair selection needs only the right pairs.
+/// Measured on the shared sets (docs/evaluation.md, "vop alone"): with the selection defaults
+/// (2 048 keypoints, 1 extra edge per image) vop's own database registered 53 of the 81 photos
+/// that COLMAP's extract + match registers; the drone flight lost at its weak edges (27–40
+/// inliers where COLMAP's SIFT has 200–300) and sacre_coeur's small baselines needed loops.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct MapperPreset {
+    /// Keypoints per image for the built-in verifier (`--database`): as many as COLMAP's SIFT
+    /// keeps on a 1 024-px photo.
+    pub max_keypoints: usize,
+    /// Densification edges per image (`--database`, `--colmap-db`).
+    pub extra_edges: usize,
+}
+
+/// The preset `--database` and `--colmap-db` apply where the user gave no flag.
+pub const MAPPER_PRESET: MapperPreset = MapperPreset {
+    max_keypoints: 8192,
+    extra_edges: 3,
+};
+
+impl MapperPreset {
+    /// `v` extracting `self.max_keypoints` per image while deciding on its own `max_keypoints`
+    /// strongest (unchanged decisions; the rest feed [`write_run`]'s dense re-verification).
+    pub fn verifier(&self, mut v: VerifyConfig) -> VerifyConfig {
+        if self.max_keypoints > v.features.max_keypoints {
+            v.decide_keypoints = Some(v.features.max_keypoints);
+            v.features.max_keypoints = self.max_keypoints;
+        }
+        v
+    }
+
+    /// `b` with the preset's densification (loops for the mapper).
+    pub fn builder(&self, mut b: BuilderConfig) -> BuilderConfig {
+        b.extra = self.extra_edges;
+        b
+    }
+}
 
 /// The two-view geometries of the graph's edges (forest, densification, initial pairs) that
 /// verified, in edge order.
@@ -35,13 +78,17 @@ pub fn add_verified(path: &Path, names: &[String], build: &BuildResult) -> Resul
 
 /// Writes a complete COLMAP database of a run: every image with the verifier's features (its
 /// size from them, else from the file header), EXIF focal lengths as the verifier read them, and
-/// the graph's verified edges.
+/// the graph's verified edges, each re-verified on the verifier's denser features where it holds
+/// more than it decided on (`seed`: the run's, so each pair gets its decision's RANSAC seed; one
+/// "database matches" stage on `progress`, edges in parallel).
 pub fn write_run(
     db: &Path,
     names: &[String],
     paths: &[PathBuf],
     build: &BuildResult,
     verifier: &dyn Verifier,
+    seed: u64,
+    progress: &dyn Progress,
 ) -> Result<DbSummary> {
     let mut imgs = Vec::with_capacity(names.len());
     for (i, (n, p)) in names.iter().zip(paths).enumerate() {
@@ -58,10 +105,32 @@ pub fn write_run(
             focal_px: verifier.exif_focal_px(i),
         });
     }
-    let s = colmap_db::create(db, &imgs, &|i| verifier.keypoints(i), &two_views(build))?;
+    let mut views = two_views(build);
+    progress.begin("database matches", views.len());
+    let dense: Vec<Option<Verification>> = views
+        .par_iter()
+        .map(|t| {
+            let d = match build.verifications.get(&(t.a, t.b)) {
+                Some(Ok(v)) => verifier.export_verification(t.a, t.b, v, pair_seed(seed, t.a, t.b)),
+                _ => None,
+            };
+            progress.advance(1);
+            d
+        })
+        .collect();
+    progress.end();
+    for (t, d) in views.iter_mut().zip(&dense) {
+        if let Some(d) = d {
+            t.matches = &d.inlier_matches;
+            t.f = d.f;
+            t.e = d.e;
+        }
+    }
+    let s = colmap_db::create(db, &imgs, &|i| verifier.keypoints(i), &views)?;
     tracing::info!(
         images = s.images,
         geometries = s.geometries,
+        densified = dense.iter().filter(|d| d.is_some()).count(),
         "wrote {}",
         db.display()
     );

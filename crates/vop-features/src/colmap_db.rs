@@ -51,6 +51,8 @@ pub struct DbSummary {
     pub images: usize,
     /// Two-view geometries written.
     pub geometries: usize,
+    /// Inlier matches in them.
+    pub matches: usize,
 }
 
 /// An image of a new database.
@@ -293,6 +295,7 @@ pub fn add_two_views(path: &Path, names: &[String], views: &[TwoView]) -> Result
     Ok(DbSummary {
         images: 0,
         geometries: views.len(),
+        matches: views.iter().map(|v| v.matches.len()).sum(),
     })
 }
 
@@ -315,38 +318,44 @@ pub fn create(
         let mut conn = Connection::open(tmp.path()).map_err(|e| db_err(path, e))?;
         conn.execute_batch(SCHEMA).map_err(|e| db_err(path, e))?;
         let tx = conn.transaction().map_err(|e| db_err(path, e))?;
+        let cams = shared_cameras(images);
         for (i, img) in images.iter().enumerate() {
             vop_io::names::check_name(&img.name)?;
             let id = (i + 1) as i64;
-            let f = img
-                .focal_px
-                .unwrap_or(1.2 * f64::from(img.width.max(img.height)));
-            let params_blob = f64_blob(&[
-                f,
-                f64::from(img.width) / 2.0,
-                f64::from(img.height) / 2.0,
-                0.0,
-            ]);
+            let cam = cams[i];
             let insert = || -> rusqlite::Result<()> {
+                if cam == id {
+                    // First image of its camera: the camera and its rig (COLMAP 4 keeps one
+                    // rig per camera, its only sensor).
+                    let f = img
+                        .focal_px
+                        .unwrap_or(1.2 * f64::from(img.width.max(img.height)));
+                    let params_blob = f64_blob(&[
+                        f,
+                        f64::from(img.width) / 2.0,
+                        f64::from(img.height) / 2.0,
+                        0.0,
+                    ]);
+                    tx.execute(
+                        "INSERT INTO cameras (camera_id, model, width, height, params, prior_focal_length) VALUES (?1, ?2, ?3, ?4, ?5, ?6)",
+                        params![cam, SIMPLE_RADIAL, img.width, img.height, params_blob, i64::from(img.focal_px.is_some())],
+                    )?;
+                    tx.execute(
+                        "INSERT INTO rigs (rig_id, ref_sensor_id, ref_sensor_type) VALUES (?1, ?1, ?2)",
+                        params![cam, SENSOR_CAMERA],
+                    )?;
+                }
                 tx.execute(
-                    "INSERT INTO cameras (camera_id, model, width, height, params, prior_focal_length) VALUES (?1, ?2, ?3, ?4, ?5, ?6)",
-                    params![id, SIMPLE_RADIAL, img.width, img.height, params_blob, i64::from(img.focal_px.is_some())],
+                    "INSERT INTO images (image_id, name, camera_id) VALUES (?1, ?2, ?3)",
+                    params![id, img.name, cam],
                 )?;
                 tx.execute(
-                    "INSERT INTO rigs (rig_id, ref_sensor_id, ref_sensor_type) VALUES (?1, ?1, ?2)",
-                    params![id, SENSOR_CAMERA],
+                    "INSERT INTO frames (frame_id, rig_id) VALUES (?1, ?2)",
+                    params![id, cam],
                 )?;
                 tx.execute(
-                    "INSERT INTO images (image_id, name, camera_id) VALUES (?1, ?2, ?1)",
-                    params![id, img.name],
-                )?;
-                tx.execute(
-                    "INSERT INTO frames (frame_id, rig_id) VALUES (?1, ?1)",
-                    params![id],
-                )?;
-                tx.execute(
-                    "INSERT INTO frame_data (frame_id, data_id, sensor_id, sensor_type) VALUES (?1, ?1, ?1, ?2)",
-                    params![id, SENSOR_CAMERA],
+                    "INSERT INTO frame_data (frame_id, data_id, sensor_id, sensor_type) VALUES (?1, ?1, ?2, ?3)",
+                    params![id, cam, SENSOR_CAMERA],
                 )?;
                 let feats = features(i).unwrap_or_default();
                 let kp: Vec<u8> = feats
@@ -386,7 +395,30 @@ pub fn create(
     Ok(DbSummary {
         images: images.len(),
         geometries,
+        matches: views.iter().map(|v| v.matches.len()).sum(),
     })
+}
+
+/// The camera id of each image (1-based; an image's own id when it opens a camera). Images share
+/// a camera when size and known focal length (EXIF or `--focal`) are equal, as COLMAP's
+/// `feature_extractor` groups them: bundle adjustment then refines one focal length for a
+/// whole drone flight instead of one per photo. Without a known focal length every image keeps
+/// its own camera (internet photos: same size, different lenses).
+fn shared_cameras(images: &[DbImage]) -> Vec<i64> {
+    let mut first: HashMap<(u32, u32, u64), i64> = HashMap::new();
+    images
+        .iter()
+        .enumerate()
+        .map(|(i, img)| {
+            let id = (i + 1) as i64;
+            match img.focal_px {
+                Some(f) => *first
+                    .entry((img.width, img.height, f.to_bits()))
+                    .or_insert(id),
+                None => id,
+            }
+        })
+        .collect()
 }
 
 /// `(rows, cols, data)` of image `id` in a COLMAP blob table (`keypoints`, `descriptors`).
@@ -520,5 +552,56 @@ mod tests {
         assert!(decode_features(-3, 2, &[], 0, 128, &[]).is_err());
         let f = decode_features(1, 4, &[0; 16], 1, 128, &[1; 128]).unwrap();
         assert_eq!((f.keypoints.len(), f.descriptors.len()), (1, 128));
+    }
+
+    #[test]
+    fn images_of_one_camera_share_its_intrinsics() {
+        let img = |name: &str, w, h, f| DbImage {
+            name: name.into(),
+            width: w,
+            height: h,
+            focal_px: f,
+        };
+        // A drone flight (same size, same EXIF focal), one frame of another size, and two
+        // photos without EXIF: four cameras for six images.
+        let images = [
+            img("a.jpg", 1024, 576, Some(650.0)),
+            img("b.jpg", 1024, 576, Some(650.0)),
+            img("c.jpg", 576, 1024, Some(650.0)),
+            img("d.jpg", 1024, 576, Some(650.0)),
+            img("e.jpg", 800, 600, None),
+            img("f.jpg", 800, 600, None),
+        ];
+        assert_eq!(shared_cameras(&images), vec![1, 1, 3, 1, 5, 6]);
+        let d = tempfile::tempdir().unwrap();
+        let p = d.path().join("new.db");
+        create(&p, &images, &|_| None, &[]).unwrap();
+        let c = Connection::open(&p).unwrap();
+        let col = |sql: &str| -> Vec<i64> {
+            let mut st = c.prepare(sql).unwrap();
+            st.query_map([], |r| r.get(0))
+                .unwrap()
+                .map(|v| v.unwrap())
+                .collect()
+        };
+        assert_eq!(
+            col("SELECT camera_id FROM cameras ORDER BY camera_id"),
+            vec![1, 3, 5, 6]
+        );
+        assert_eq!(
+            col("SELECT rig_id FROM rigs ORDER BY rig_id"),
+            vec![1, 3, 5, 6]
+        );
+        let want = vec![1, 1, 3, 1, 5, 6];
+        assert_eq!(col("SELECT camera_id FROM images ORDER BY image_id"), want);
+        assert_eq!(col("SELECT rig_id FROM frames ORDER BY frame_id"), want);
+        assert_eq!(
+            col("SELECT sensor_id FROM frame_data ORDER BY frame_id"),
+            want
+        );
+        assert_eq!(
+            col("SELECT prior_focal_length FROM cameras ORDER BY camera_id"),
+            vec![1, 1, 0, 0]
+        );
     }
 }

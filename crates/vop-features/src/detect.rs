@@ -118,9 +118,9 @@ fn blur(p: &Plane, sigma: f32) -> Plane {
     let k = gaussian_kernel(sigma);
     let r = k.len() / 2;
     let (w, h) = (p.w, p.h);
-    // Horizontal pass, tap by tap over a row padded with its edge values: each output pixel sums
-    // the same products in the same order as a per-pixel loop (bit-identical results), but the
-    // inner loop runs over contiguous memory, which the compiler vectorises.
+    // Horizontal pass over a row padded with its edge values, then the vertical pass: both are
+    // "output = Σ_tap k[tap] · shifted source row", summed tap by tap in the same order as a
+    // per-pixel loop (bit-identical results), in register-sized blocks of the row.
     let mut tmp = vec![0f32; w * h];
     tmp.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
         let src = &p.v[y * w..(y + 1) * w];
@@ -128,23 +128,68 @@ fn blur(p: &Plane, sigma: f32) -> Plane {
         padded.extend(std::iter::repeat_n(src[0], r));
         padded.extend_from_slice(src);
         padded.extend(std::iter::repeat_n(src[w - 1], r));
-        for (i, kv) in k.iter().enumerate() {
-            for (o, s) in row.iter_mut().zip(&padded[i..i + w]) {
-                *o += kv * s;
-            }
-        }
+        let srcs: Vec<&[f32]> = (0..k.len()).map(|i| &padded[i..i + w]).collect();
+        taps_into(row, &k, &srcs);
     });
     let mut out = vec![0f32; w * h];
     out.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
-        for (i, kv) in k.iter().enumerate() {
-            let yy = (y + i).saturating_sub(r).min(h - 1);
-            let src = &tmp[yy * w..(yy + 1) * w];
-            for (o, s) in row.iter_mut().zip(src) {
-                *o += kv * s;
-            }
-        }
+        let srcs: Vec<&[f32]> = (0..k.len())
+            .map(|i| {
+                let yy = (y + i).saturating_sub(r).min(h - 1);
+                &tmp[yy * w..(yy + 1) * w]
+            })
+            .collect();
+        taps_into(row, &k, &srcs);
     });
     Plane { w, h, v: out }
+}
+
+/// `row[x] = Σ_i k[i] · srcs[i][x]`, summed in tap order from 0, with AVX2 where the CPU has it.
+/// No fused multiply-add on either path, so both give the same bits.
+fn taps_into(row: &mut [f32], k: &[f32], srcs: &[&[f32]]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2 (checked just above), the only requirement of the call.
+        #[allow(unsafe_code)]
+        unsafe {
+            taps_into_avx2(row, k, srcs);
+        }
+        return;
+    }
+    taps_into_portable(row, k, srcs);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn taps_into_avx2(row: &mut [f32], k: &[f32], srcs: &[&[f32]]) {
+    taps_into_portable(row, k, srcs);
+}
+
+/// Blocks of 16 outputs held in registers across all taps: one store per block instead of one
+/// load and store per tap.
+#[inline(always)]
+fn taps_into_portable(row: &mut [f32], k: &[f32], srcs: &[&[f32]]) {
+    const B: usize = 16;
+    let w = row.len();
+    let mut x = 0;
+    while x + B <= w {
+        let mut acc = [0f32; B];
+        for (&kv, s) in k.iter().zip(srcs) {
+            let s = &s[x..x + B];
+            for l in 0..B {
+                acc[l] += kv * s[l];
+            }
+        }
+        row[x..x + B].copy_from_slice(&acc);
+        x += B;
+    }
+    for (o, xx) in row[x..].iter_mut().zip(x..) {
+        let mut a = 0f32;
+        for (&kv, s) in k.iter().zip(srcs) {
+            a += kv * s[xx];
+        }
+        *o = a;
+    }
 }
 
 fn downsample(p: &Plane) -> Plane {
@@ -189,22 +234,38 @@ struct Octave {
 }
 
 /// Bilinear 2× upsampling; output pixel centre (x + 0.5)/2 − 0.5 in input coordinates.
+/// Separable: each input row is interpolated horizontally once, then output rows blend two of
+/// those rows. Every output value is the same expression in the same order as the direct 2-D
+/// formula (`top·(1 − fy) + bottom·fy` of two horizontal interpolations), so the result is
+/// bit-identical to it, at a quarter of the horizontal work.
 fn upsample(p: &Plane) -> Plane {
     let (w, h) = (p.w * 2, p.h * 2);
+    // Source column and weight of every output column (the same for every row).
+    let taps: Vec<(usize, usize, f32)> = (0..w)
+        .map(|x| {
+            let sx = ((x as f32 + 0.5) / 2.0 - 0.5).clamp(0.0, (p.w - 1) as f32);
+            let (x0, fx) = (sx.floor() as usize, sx - sx.floor());
+            (x0, (x0 + 1).min(p.w - 1), fx)
+        })
+        .collect();
+    let rows: Vec<Vec<f32>> = (0..p.h)
+        .into_par_iter()
+        .map(|y| {
+            let src = &p.v[y * p.w..(y + 1) * p.w];
+            taps.iter()
+                .map(|&(x0, x1, fx)| src[x0] * (1.0 - fx) + src[x1] * fx)
+                .collect()
+        })
+        .collect();
     let mut v = vec![0f32; w * h];
-    for y in 0..h {
+    v.par_chunks_mut(w).enumerate().for_each(|(y, out)| {
         let sy = ((y as f32 + 0.5) / 2.0 - 0.5).clamp(0.0, (p.h - 1) as f32);
         let (y0, fy) = (sy.floor() as usize, sy - sy.floor());
         let y1 = (y0 + 1).min(p.h - 1);
-        for x in 0..w {
-            let sx = ((x as f32 + 0.5) / 2.0 - 0.5).clamp(0.0, (p.w - 1) as f32);
-            let (x0, fx) = (sx.floor() as usize, sx - sx.floor());
-            let x1 = (x0 + 1).min(p.w - 1);
-            let top = p.at(x0, y0) * (1.0 - fx) + p.at(x1, y0) * fx;
-            let bot = p.at(x0, y1) * (1.0 - fx) + p.at(x1, y1) * fx;
-            v[y * w + x] = top * (1.0 - fy) + bot * fy;
+        for ((o, &top), &bot) in out.iter_mut().zip(&rows[y0]).zip(&rows[y1]) {
+            *o = top * (1.0 - fy) + bot * fy;
         }
-    }
+    });
     Plane { w, h, v }
 }
 
@@ -295,20 +356,44 @@ pub fn extract(rgb: &RgbImage, cfg: &FeatureConfig) -> Features {
             .then(a.0.y.total_cmp(&b.0.y))
     });
     kps.truncate(cfg.max_keypoints);
-    let described: Vec<Vec<(Keypoint, [f32; DESC_DIM])>> = kps
-        .par_iter()
-        .map(|(kp, o, s, x, y, sigma)| {
-            let g = &octaves[*o].gauss[*s];
-            orientations(g, *x, *y, *sigma)
-                .into_iter()
-                .map(|ori| {
-                    let mut k = *kp;
-                    k.orientation = ori;
-                    (k, describe(g, *x, *y, *sigma, ori))
-                })
-                .collect()
-        })
-        .collect();
+    // Keypoints level by level, so each Gaussian level's gradients can be computed once when
+    // its keypoints' windows cover it several times over (dense keypoints); results go back to
+    // the strongest-first order.
+    let mut levels: std::collections::BTreeMap<(usize, usize), Vec<usize>> =
+        std::collections::BTreeMap::new();
+    for (i, k) in kps.iter().enumerate() {
+        levels.entry((k.1, k.2)).or_default().push(i);
+    }
+    let mut described: Vec<Vec<(Keypoint, [f32; DESC_DIM])>> = vec![Vec::new(); kps.len()];
+    for ((o, s), idx) in levels {
+        let g = &octaves[o].gauss[s];
+        let cover: usize = idx
+            .iter()
+            .map(|&i| (2 * describe_radius(kps[i].5) as usize + 1).pow(2))
+            .sum();
+        let grads = if cover > 2 * g.w * g.h {
+            Gradients::planes(g)
+        } else {
+            Gradients::OnTheFly(g)
+        };
+        let out: Vec<Vec<(Keypoint, [f32; DESC_DIM])>> = idx
+            .par_iter()
+            .map(|&i| {
+                let (kp, _, _, x, y, sigma) = &kps[i];
+                orientations(&grads, *x, *y, *sigma)
+                    .into_iter()
+                    .map(|ori| {
+                        let mut k = *kp;
+                        k.orientation = ori;
+                        (k, describe(&grads, *x, *y, *sigma, ori))
+                    })
+                    .collect()
+            })
+            .collect();
+        for (&i, d) in idx.iter().zip(out) {
+            described[i] = d;
+        }
+    }
     let mut feats = Features {
         width: rgb.width(),
         height: rgb.height(),
@@ -325,15 +410,20 @@ pub fn extract(rgb: &RgbImage, cfg: &FeatureConfig) -> Features {
 }
 
 fn is_extremum(d0: &Plane, d1: &Plane, d2: &Plane, x: usize, y: usize, v: f32) -> bool {
-    let greater = v > 0.0;
-    for p in [d0, d1, d2] {
+    // Same-level neighbours first: they are the most correlated with v, so most candidates fail
+    // there after a comparison or two. The answer does not depend on the order.
+    let beaten = |u: f32| if v > 0.0 { u >= v } else { u <= v };
+    for yy in y - 1..=y + 1 {
+        for xx in x - 1..=x + 1 {
+            if (xx != x || yy != y) && beaten(d1.at(xx, yy)) {
+                return false;
+            }
+        }
+    }
+    for p in [d0, d2] {
         for yy in y - 1..=y + 1 {
             for xx in x - 1..=x + 1 {
-                let u = p.at(xx, yy);
-                if std::ptr::eq(p, d1) && xx == x && yy == y {
-                    continue;
-                }
-                if (greater && u >= v) || (!greater && u <= v) {
+                if beaten(p.at(xx, yy)) {
                     return false;
                 }
             }
@@ -395,8 +485,68 @@ fn grad(g: &Plane, x: usize, y: usize) -> (f32, f32) {
     )
 }
 
+/// Gradient magnitude and angle (`atan2`, radians) of a Gaussian level's interior pixels:
+/// computed per sample, or read from planes computed once for the level. The same expressions
+/// either way, so the features are identical bit for bit; planes pay off when keypoint windows
+/// overlap (8 192 keypoints cover the first octave about seven times over).
+enum Gradients<'a> {
+    OnTheFly(&'a Plane),
+    Planes {
+        w: usize,
+        h: usize,
+        mag: Vec<f32>,
+        ang: Vec<f32>,
+    },
+}
+
+impl Gradients<'_> {
+    fn planes(g: &Plane) -> Gradients<'static> {
+        let (w, h) = (g.w, g.h);
+        let mut mag = vec![0f32; w * h];
+        let mut ang = vec![0f32; w * h];
+        mag.par_chunks_mut(w)
+            .zip(ang.par_chunks_mut(w))
+            .enumerate()
+            .filter(|(y, _)| *y >= 1 && *y + 1 < h)
+            .for_each(|(y, (m, a))| {
+                for x in 1..w.saturating_sub(1) {
+                    let (gx, gy) = grad(g, x, y);
+                    m[x] = (gx * gx + gy * gy).sqrt();
+                    a[x] = gy.atan2(gx);
+                }
+            });
+        Gradients::Planes { w, h, mag, ang }
+    }
+
+    /// Width and height of the level.
+    fn size(&self) -> (usize, usize) {
+        match self {
+            Gradients::OnTheFly(g) => (g.w, g.h),
+            Gradients::Planes { w, h, .. } => (*w, *h),
+        }
+    }
+
+    /// (magnitude, angle) at interior pixel (x, y).
+    #[inline]
+    fn at(&self, x: usize, y: usize) -> (f32, f32) {
+        match self {
+            Gradients::OnTheFly(g) => {
+                let (gx, gy) = grad(g, x, y);
+                ((gx * gx + gy * gy).sqrt(), gy.atan2(gx))
+            }
+            Gradients::Planes { w, mag, ang, .. } => (mag[y * w + x], ang[y * w + x]),
+        }
+    }
+}
+
+/// Half-size of the descriptor's sampling window for blob scale `sigma` (octave pixels).
+fn describe_radius(sigma: f32) -> i32 {
+    (3.0 * sigma * std::f32::consts::SQRT_2 * 5.0 * 0.5).round() as i32
+}
+
 /// Dominant orientations: peaks of a 36-bin histogram ≥ 0.8 × max (at most two).
-fn orientations(g: &Plane, x: f32, y: f32, sigma: f32) -> Vec<f32> {
+fn orientations(g: &Gradients, x: f32, y: f32, sigma: f32) -> Vec<f32> {
+    let (gw, gh) = g.size();
     let sw = 1.5 * sigma;
     let r = (3.0 * sw).round() as i32;
     let (cx, cy) = (x.round() as i32, y.round() as i32);
@@ -404,14 +554,14 @@ fn orientations(g: &Plane, x: f32, y: f32, sigma: f32) -> Vec<f32> {
     for dy in -r..=r {
         for dx in -r..=r {
             let (xx, yy) = (cx + dx, cy + dy);
-            if xx < 1 || yy < 1 || xx >= g.w as i32 - 1 || yy >= g.h as i32 - 1 {
+            if xx < 1 || yy < 1 || xx >= gw as i32 - 1 || yy >= gh as i32 - 1 {
                 continue;
             }
-            let (gx, gy) = grad(g, xx as usize, yy as usize);
+            let (mag, ang) = g.at(xx as usize, yy as usize);
             let wgt = (-((dx * dx + dy * dy) as f32) / (2.0 * sw * sw)).exp();
-            let a = gy.atan2(gx).rem_euclid(std::f32::consts::TAU);
+            let a = ang.rem_euclid(std::f32::consts::TAU);
             let b = ((a / std::f32::consts::TAU * 36.0) as usize).min(35);
-            hist[b] += wgt * (gx * gx + gy * gy).sqrt();
+            hist[b] += wgt * mag;
         }
     }
     // Smooth twice with [1 1 1]/3.
@@ -440,16 +590,17 @@ fn orientations(g: &Plane, x: f32, y: f32, sigma: f32) -> Vec<f32> {
 }
 
 /// 4×4 spatial × 8 orientation histogram, trilinear interpolation, normalise–clip–normalise.
-fn describe(g: &Plane, x: f32, y: f32, sigma: f32, ori: f32) -> [f32; DESC_DIM] {
+fn describe(g: &Gradients, x: f32, y: f32, sigma: f32, ori: f32) -> [f32; DESC_DIM] {
+    let (gw, gh) = g.size();
     let hist_w = 3.0 * sigma;
-    let radius = (hist_w * std::f32::consts::SQRT_2 * 5.0 * 0.5).round() as i32;
+    let radius = describe_radius(sigma);
     let (c, s) = (ori.cos(), ori.sin());
     let (cx, cy) = (x.round() as i32, y.round() as i32);
     let mut h = [0f32; DESC_DIM];
     for dy in -radius..=radius {
         for dx in -radius..=radius {
             let (xx, yy) = (cx + dx, cy + dy);
-            if xx < 1 || yy < 1 || xx >= g.w as i32 - 1 || yy >= g.h as i32 - 1 {
+            if xx < 1 || yy < 1 || xx >= gw as i32 - 1 || yy >= gh as i32 - 1 {
                 continue;
             }
             let (fx, fy) = (xx as f32 - x, yy as f32 - y);
@@ -459,9 +610,8 @@ fn describe(g: &Plane, x: f32, y: f32, sigma: f32, ori: f32) -> [f32; DESC_DIM] 
             if bx <= -1.0 || bx >= 4.0 || by <= -1.0 || by >= 4.0 {
                 continue;
             }
-            let (gx, gy) = grad(g, xx as usize, yy as usize);
-            let mag = (gx * gx + gy * gy).sqrt();
-            let a = (gy.atan2(gx) - ori).rem_euclid(std::f32::consts::TAU);
+            let (mag, ang) = g.at(xx as usize, yy as usize);
+            let a = (ang - ori).rem_euclid(std::f32::consts::TAU);
             let bo = a / std::f32::consts::TAU * 8.0;
             let wgt = (-(rx * rx + ry * ry) / 8.0).exp() * mag;
             let (x0, y0, o0) = (bx.floor(), by.floor(), bo.floor());
@@ -492,6 +642,101 @@ fn describe(g: &Plane, x: f32, y: f32, sigma: f32, ori: f32) -> [f32; DESC_DIM] 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A test image with many keypoints: 150 blobs of several sizes at pseudo-random places.
+    fn texture() -> RgbImage {
+        let blobs: Vec<(f32, f32, f32, f32)> = (0..150u32)
+            .map(|i| {
+                let h = i.wrapping_mul(2_654_435_761);
+                let (x, y) = ((h % 320) as f32, ((h >> 9) % 240) as f32);
+                let sigma = 1.5 + (i % 5) as f32;
+                let sign = if i % 2 == 0 { 1.0 } else { -1.0 };
+                (x, y, sigma, sign)
+            })
+            .collect();
+        RgbImage::from_fn(320, 240, |x, y| {
+            let mut v = 128.0f32;
+            for &(cx, cy, s, sign) in &blobs {
+                let (dx, dy) = (x as f32 - cx, y as f32 - cy);
+                v += sign * 90.0 * (-(dx * dx + dy * dy) / (2.0 * s * s)).exp();
+            }
+            let v = v.clamp(0.0, 255.0) as u8;
+            image::Rgb([v, v, v])
+        })
+    }
+
+    #[test]
+    fn gradient_planes_equal_per_sample_gradients() {
+        let g = gray_plane(&texture(), 1024).0;
+        let (fly, planes) = (Gradients::OnTheFly(&g), Gradients::planes(&g));
+        for y in 1..g.h - 1 {
+            for x in 1..g.w - 1 {
+                let (a, b) = (fly.at(x, y), planes.at(x, y));
+                assert_eq!(
+                    (a.0.to_bits(), a.1.to_bits()),
+                    (b.0.to_bits(), b.1.to_bits())
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn more_keypoints_extend_the_strongest_ones() {
+        // The verifier decides on a prefix of a denser extraction (`--database`): that prefix must
+        // be exactly the sparser extraction, bit for bit.
+        let img = texture();
+        let few = FeatureConfig {
+            max_keypoints: 60,
+            upsample: true,
+            ..FeatureConfig::default()
+        };
+        let many = FeatureConfig {
+            max_keypoints: 600,
+            ..few
+        };
+        let (a, b) = (extract(&img, &few), extract(&img, &many));
+        assert_eq!(a.keypoints.len(), 60);
+        assert!(
+            b.keypoints.len() > 3 * a.keypoints.len(),
+            "{}",
+            b.keypoints.len()
+        );
+        assert_eq!(a.keypoints[..], b.keypoints[..60]);
+        let bits = |d: &[f32]| d.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&a.descriptors), bits(&b.descriptors[..60 * DESC_DIM]));
+    }
+
+    #[test]
+    fn separable_upsampling_is_bit_identical_to_the_direct_formula() {
+        for (w, h) in [(7usize, 5usize), (1, 3), (32, 17)] {
+            let p = Plane {
+                w,
+                h,
+                v: (0..w * h)
+                    .map(|k| ((k * 7919) % 97) as f32 / 97.0)
+                    .collect(),
+            };
+            let up = upsample(&p);
+            for y in 0..2 * h {
+                let sy = ((y as f32 + 0.5) / 2.0 - 0.5).clamp(0.0, (h - 1) as f32);
+                let (y0, fy) = (sy.floor() as usize, sy - sy.floor());
+                let y1 = (y0 + 1).min(h - 1);
+                for x in 0..2 * w {
+                    let sx = ((x as f32 + 0.5) / 2.0 - 0.5).clamp(0.0, (w - 1) as f32);
+                    let (x0, fx) = (sx.floor() as usize, sx - sx.floor());
+                    let x1 = (x0 + 1).min(w - 1);
+                    let top = p.at(x0, y0) * (1.0 - fx) + p.at(x1, y0) * fx;
+                    let bot = p.at(x0, y1) * (1.0 - fx) + p.at(x1, y1) * fx;
+                    let want = top * (1.0 - fy) + bot * fy;
+                    assert_eq!(
+                        up.at(x, y).to_bits(),
+                        want.to_bits(),
+                        "{w}×{h} at ({x}, {y})"
+                    );
+                }
+            }
+        }
+    }
 
     fn blobs(shift: u32) -> RgbImage {
         RgbImage::from_fn(300, 240, |x, y| {

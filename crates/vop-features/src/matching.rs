@@ -33,7 +33,12 @@ pub fn match_descriptors(a: &[f32], b: &[f32], cfg: &MatchConfig) -> Vec<(u32, u
     // Best two similarities per row of a; best per column of b (for the mutual check). The
     // similarities come from one matrix product per block of rows of a (nalgebra's GEMM, AVX2/FMA
     // at run time): 2 048 × 2 048 descriptors are 0.5 G multiply-adds per pair.
-    let mut row_best = vec![(f32::MIN, f32::MIN, 0u32); na];
+    // Row bests as three flat arrays and a branch-free update per column: the compiler turns
+    // the scan into vector compares and selects (it was 44 % of a run with 8 192 keypoints when
+    // written as branches). Same strict `>` as the reference, so the same (first) index wins ties.
+    let mut best1 = vec![f32::MIN; na];
+    let mut best2 = vec![f32::MIN; na];
+    let mut best_j = vec![0u32; na];
     let mut col_best = vec![(f32::MIN, 0u32); nb];
     let bt = nalgebra::DMatrixView::from_slice(b, DESC_DIM, nb); // column j = descriptor j of b
     for start in (0..na).step_by(MATCH_BLOCK) {
@@ -43,24 +48,36 @@ pub fn match_descriptors(a: &[f32], b: &[f32], cfg: &MatchConfig) -> Vec<(u32, u
         // dimension is ≤ 5) mis-indexes strided views, so no row-major view is ever multiplied.
         let am = nalgebra::DMatrix::from_row_slice(rows, DESC_DIM, blk);
         let sims = am * bt; // rows × nb, column-major
-        for (j, col) in sims.column_iter().enumerate() {
+        let (b1, b2, bj) = (
+            &mut best1[start..start + rows],
+            &mut best2[start..start + rows],
+            &mut best_j[start..start + rows],
+        );
+        for (j, col) in sims.as_slice().chunks_exact(rows).enumerate() {
+            let ju = j as u32;
+            for (((&s, o1), o2), oj) in col
+                .iter()
+                .zip(b1.iter_mut())
+                .zip(b2.iter_mut())
+                .zip(bj.iter_mut())
+            {
+                let gt1 = s > *o1;
+                let second = if s > *o2 { s } else { *o2 };
+                *o2 = if gt1 { *o1 } else { second };
+                *oj = if gt1 { ju } else { *oj };
+                *o1 = if gt1 { s } else { *o1 };
+            }
+            let m = column_max(col);
             let cb = &mut col_best[j];
-            for (r, &s) in col.iter().enumerate() {
-                let rb = &mut row_best[start + r];
-                if s > rb.0 {
-                    *rb = (s, rb.0, j as u32);
-                } else if s > rb.1 {
-                    rb.1 = s;
-                }
-                if s > cb.0 {
-                    *cb = (s, (start + r) as u32);
-                }
+            if m > cb.0 {
+                let r = col.iter().position(|&s| s == m).unwrap_or(0);
+                *cb = (m, (start + r) as u32);
             }
         }
     }
     let r2 = cfg.ratio * cfg.ratio;
     let mut out = Vec::new();
-    for (i, &(s1, s2, j)) in row_best.iter().enumerate() {
+    for (i, ((&s1, &s2), &j)) in best1.iter().zip(&best2).zip(&best_j).enumerate() {
         // Unit vectors: squared distance = 2 − 2 cos.
         let (d1, d2) = ((2.0 - 2.0 * s1).max(0.0), (2.0 - 2.0 * s2).max(1e-12));
         if d1 > r2 * d2 {
@@ -72,6 +89,23 @@ pub fn match_descriptors(a: &[f32], b: &[f32], cfg: &MatchConfig) -> Vec<(u32, u
         out.push((i as u32, j, (d1 / d2).sqrt()));
     }
     out
+}
+
+/// Largest value of `v` (`f32::MIN` when empty), in eight lanes the compiler vectorises.
+fn column_max(v: &[f32]) -> f32 {
+    let mut lanes = [f32::MIN; 8];
+    let chunks = v.chunks_exact(8);
+    let tail = chunks.remainder();
+    for c in chunks {
+        for (l, &x) in lanes.iter_mut().zip(c) {
+            *l = if x > *l { x } else { *l };
+        }
+    }
+    let mut m = f32::MIN;
+    for &x in lanes.iter().chain(tail) {
+        m = if x > m { x } else { m };
+    }
+    m
 }
 
 /// The same matching by plain double loop over dot products: the obviously-correct reference for

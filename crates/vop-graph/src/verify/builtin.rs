@@ -13,12 +13,28 @@ use vop_io::IoError;
 /// Features of one image and its EXIF focal length (pixels), or why the image could not be read.
 type Cached = std::result::Result<(Arc<Features>, Option<f64>), VerifyFailure>;
 
+/// The strongest `n` keypoints of `f` (a prefix: the detector orders them by response), or `f`
+/// itself when it has no more.
+fn strongest(f: &Arc<Features>, n: Option<usize>) -> Arc<Features> {
+    match n {
+        Some(n) if n < f.keypoints.len() => Arc::new(Features {
+            keypoints: f.keypoints[..n].to_vec(),
+            descriptors: f.descriptors[..n * vop_features::DESC_DIM].to_vec(),
+            width: f.width,
+            height: f.height,
+        }),
+        _ => f.clone(),
+    }
+}
+
 /// The built-in verifier: features extracted once per image (lazily, thread-safe) and cached.
 pub struct BuiltinVerifier {
     paths: Vec<PathBuf>,
     focal_override: Option<f64>,
     cfg: VerifyConfig,
     cache: Vec<OnceLock<Cached>>,
+    /// The decision's prefix of each image's features (`cfg.decide_keypoints`).
+    decide: Vec<OnceLock<Arc<Features>>>,
     disk: Option<FeatureCache>,
     disk_hits: AtomicUsize,
 }
@@ -28,11 +44,13 @@ impl BuiltinVerifier {
     /// `focal_override` (pixels) is given for all images.
     pub fn new(paths: Vec<PathBuf>, focal_override: Option<f64>, cfg: VerifyConfig) -> Self {
         let cache = (0..paths.len()).map(|_| OnceLock::new()).collect();
+        let decide = (0..paths.len()).map(|_| OnceLock::new()).collect();
         BuiltinVerifier {
             paths,
             focal_override,
             cfg,
             cache,
+            decide,
             disk: None,
             disk_hits: AtomicUsize::new(0),
         }
@@ -155,14 +173,47 @@ impl BuiltinVerifier {
     }
 }
 
+impl BuiltinVerifier {
+    /// The features the decision of image `i` uses (all, or the strongest `decide_keypoints`).
+    fn deciding(&self, i: usize) -> Result<(Arc<Features>, Option<f64>)> {
+        let (f, focal) = self.cached(i)?;
+        let d = self.decide[i].get_or_init(|| strongest(&f, self.cfg.decide_keypoints));
+        Ok((d.clone(), focal))
+    }
+}
+
 impl Verifier for BuiltinVerifier {
     fn verify(&self, a: usize, b: usize, seed: u64) -> Result<Verification> {
-        let ((fa, exif_a), (fb, exif_b)) = (self.cached(a)?, self.cached(b)?);
+        let ((fa, exif_a), (fb, exif_b)) = (self.deciding(a)?, self.deciding(b)?);
         let focal = (
             self.focal_override.or(exif_a),
             self.focal_override.or(exif_b),
         );
         Ok(verify_features(&fa, &fb, focal, &self.cfg, seed))
+    }
+    /// RANSAC again on all extracted keypoints (seeded like the decision): the mapper gets the
+    /// dense inliers and the geometry fitted to them. Guiding the dense matches by the decision's
+    /// F instead was measured worse: where the 2 048-keypoint consensus was a wrong F on
+    /// repetitive structure, it exported 25 wrong matches (sacre_coeur: 6 of 10 registered
+    /// against 10 of 10). Kept only when it finds more inliers than the decision.
+    fn export_verification(
+        &self,
+        a: usize,
+        b: usize,
+        v: &Verification,
+        seed: u64,
+    ) -> Option<Verification> {
+        let n = self.cfg.decide_keypoints?;
+        let ((fa, exif_a), (fb, exif_b)) = (self.cached(a).ok()?, self.cached(b).ok()?);
+        if fa.keypoints.len() <= n && fb.keypoints.len() <= n {
+            return None;
+        }
+        let focal = (
+            self.focal_override.or(exif_a),
+            self.focal_override.or(exif_b),
+        );
+        let dense = verify_features(&fa, &fb, focal, &self.cfg, seed);
+        (dense.inliers > v.inliers).then_some(dense)
     }
     fn keypoints(&self, i: usize) -> Option<Arc<Features>> {
         self.features(i).ok()

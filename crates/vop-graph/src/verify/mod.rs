@@ -83,6 +83,18 @@ pub trait Verifier: Send + Sync {
     fn exif_focal_px(&self, _i: usize) -> Option<f64> {
         None
     }
+    /// The verified pair `(a, b)` re-verified for a COLMAP database on denser features than the
+    /// decision `v` used (a verifier that holds more keypoints than it decided on), keypoint
+    /// indices into [`Verifier::keypoints`]; `None`: export `v` as it is.
+    fn export_verification(
+        &self,
+        _a: usize,
+        _b: usize,
+        _v: &Verification,
+        _seed: u64,
+    ) -> Option<Verification> {
+        None
+    }
 }
 
 /// Settings of the feature-based verifiers.
@@ -98,6 +110,11 @@ pub struct VerifyConfig {
     /// Default on; off reproduces the uncalibrated path for every pair.
     #[serde(default = "yes")]
     pub essential: bool,
+    /// Decide on the strongest this many of the extracted keypoints (the detector's order makes
+    /// them a prefix of the list); the rest serve [`Verifier::export_matches`] only. `None`:
+    /// decide on all. Set by `--database`, whose mapper needs denser matches than the decision.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub decide_keypoints: Option<usize>,
 }
 
 fn yes() -> bool {
@@ -117,6 +134,7 @@ impl Default for VerifyConfig {
             matching: MatchConfig::default(),
             ransac: RansacConfig::default(),
             essential: true,
+            decide_keypoints: None,
         }
     }
 }
@@ -127,6 +145,11 @@ impl VerifyConfig {
         self.features
             .validate()
             .map_err(|m| crate::GraphError::Invalid(m.to_string()))?;
+        if self.decide_keypoints == Some(0) {
+            return Err(crate::GraphError::Invalid(
+                "the verifier must decide on at least one keypoint".into(),
+            ));
+        }
         if !(self.ransac.threshold_px.is_finite() && self.ransac.threshold_px > 0.0) {
             return Err(crate::GraphError::Invalid(
                 "RANSAC threshold must be a positive number of pixels".into(),
