@@ -43,8 +43,10 @@ def main():
     with tempfile.TemporaryDirectory() as d:
         pairs = os.path.join(d, "pairs.txt")
         vop_db = os.path.join(d, "vop.db")
-        run(["pairs", IMAGES, "--out", pairs, "--database", vop_db, "--quiet"])
+        run(["pairs", IMAGES, "--out", pairs, "--quiet"])
         n_pairs = sum(1 for line in open(pairs) if line.strip())
+        db_pairs = os.path.join(d, "db_pairs.txt")
+        run(["pairs", IMAGES, "--out", db_pairs, "--database", vop_db, "--quiet"])
 
         base = os.path.join(d, "base.db")
         ce.extract(base, IMAGES)
@@ -80,7 +82,7 @@ def main():
         same_builder = os.path.join(d, "extra3.txt")
         rep = os.path.join(d, "extra3.json")
         run(["pairs", IMAGES, "--out", same_builder, "--extra", "3", "--report", rep, "--quiet"])
-        assert open(same_builder).read() == open(pairs).read(), "--database changed a decision"
+        assert open(same_builder).read() == open(db_pairs).read(), "--database changed a decision"
         decided = sum(e["inliers"] for e in json.load(open(rep))["edges"])
         con = sqlite3.connect(vop_db)
         most_kp = con.execute("SELECT MAX(rows) FROM keypoints").fetchone()[0]
@@ -120,9 +122,10 @@ def colmap_features_pipeline():
         rec, _ = ce.mapping(db, IMAGES, os.path.join(d, "m"))
         print(f"extract -> vop pairs --colmap-db -> mapper: {n_pairs} pairs, {rec['registered']} of {len(names)} "
               f"registered, {rec['points3D']} points, no matcher")
-        # Measured: 9 of 10 with the defaults (one photo keeps only 18-27-inlier edges: the relative
-        # densification floor, tuned on vop's own features, stops early on COLMAP's 4 096 SIFT);
-        # 10 of 10 with --densify-relative-floor 0 (21 pairs) or --min-inliers 30 (17 pairs).
+        # Measured: 9 of 10 with the defaults, before and after the mapper preset's 3 extra edges
+        # (19 → 30 pairs; one photo keeps only 18-27-inlier edges: the relative densification
+        # floor, tuned on vop's own features, stops early on COLMAP's 4 096 SIFT); 10 of 10 with
+        # --densify-relative-floor 0 (21 pairs) or --min-inliers 30 (17 pairs), before the preset.
         assert rec["registered"] >= len(names) - 1, rec
         # Empty files with the photos' names: nothing to decode, the same pairs.
         empty = os.path.join(d, "empty")
