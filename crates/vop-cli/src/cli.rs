@@ -351,8 +351,7 @@ pub struct GraphArgs {
     pub database: Option<PathBuf>,
     /// Keypoints per image in the --database: the verifier extracts this many, decides on the
     /// --max-keypoints strongest (each decision is the one a run without --database makes) and
-    /// matches every verified edge
-    /// densely under its verified geometry for the mapper. Default 8192.
+    /// re-verifies every kept edge on all of them, for the mapper's dense matches. Default 8192.
     #[arg(long, requires = "database")]
     pub database_keypoints: Option<usize>,
     /// Pairs file layout.

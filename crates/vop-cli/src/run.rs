@@ -280,8 +280,8 @@ fn feeds_mapper(a: &GraphArgs) -> bool {
 
 /// The verifier settings: the library's defaults and the flags given on top. With
 /// `database_keypoints` (`--database`), the built-in verifier extracts that many keypoints per
-/// image but decides on the usual `--max-keypoints` strongest of them, so the pairs are those of
-/// a run without `--database`, and the rest give the database its dense matches.
+/// image but decides on the usual `--max-keypoints` strongest of them, so each decision is that
+/// of a run without `--database`, and the rest give the database its dense matches.
 fn verify_config(a: &VerifierArgs, database_keypoints: Option<usize>) -> Result<VerifyConfig> {
     let mut v = VerifyConfig::default();
     v.ransac.threshold_px = a.ransac_threshold.unwrap_or(v.ransac.threshold_px);

@@ -158,6 +158,13 @@ impl BuiltinVerifier {
             .map_err(GraphError::Verify)
     }
 
+    /// The features the decision of image `i` uses (all, or the strongest `decide_keypoints`).
+    fn deciding(&self, i: usize) -> Result<(Arc<Features>, Option<f64>)> {
+        let (f, focal) = self.cached(i)?;
+        let d = self.decide[i].get_or_init(|| strongest(&f, self.cfg.decide_keypoints));
+        Ok((d.clone(), focal))
+    }
+
     /// Features of image `i`, extracted on first use.
     pub fn features(&self, i: usize) -> Result<Arc<Features>> {
         self.cached(i).map(|c| c.0)
@@ -170,15 +177,6 @@ impl BuiltinVerifier {
             let _ = self.cached(i);
             progress();
         });
-    }
-}
-
-impl BuiltinVerifier {
-    /// The features the decision of image `i` uses (all, or the strongest `decide_keypoints`).
-    fn deciding(&self, i: usize) -> Result<(Arc<Features>, Option<f64>)> {
-        let (f, focal) = self.cached(i)?;
-        let d = self.decide[i].get_or_init(|| strongest(&f, self.cfg.decide_keypoints));
-        Ok((d.clone(), focal))
     }
 }
 

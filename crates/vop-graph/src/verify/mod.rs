@@ -111,7 +111,7 @@ pub struct VerifyConfig {
     #[serde(default = "yes")]
     pub essential: bool,
     /// Decide on the strongest this many of the extracted keypoints (the detector's order makes
-    /// them a prefix of the list); the rest serve [`Verifier::export_matches`] only. `None`:
+    /// them a prefix of the list); the rest serve [`Verifier::export_verification`] only. `None`:
     /// decide on all. Set by `--database`, whose mapper needs denser matches than the decision.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub decide_keypoints: Option<usize>,
