@@ -24,14 +24,16 @@ sys.path.insert(0, os.path.join(ROOT, "scripts"))
 import colmap_eval as ce  # noqa: E402
 
 # name → extra flags of `vop pairs --database`
+# (the variants other than the default keep the plain run's give-up rule, --max-failures 4)
 VARIANTS = {
-    "before: 2048 keypoints, 1 extra edge": ["--database-keypoints", "2048", "--extra", "1"],
-    "2048 keypoints, 3 extra edges": ["--database-keypoints", "2048", "--extra", "3"],
-    "8192 keypoints decide and export, 1 extra edge": ["--max-keypoints", "8192", "--extra", "1"],
-    "8192 keypoints decide and export, 3 extra edges": ["--max-keypoints", "8192", "--extra", "3"],
-    "default preset: decide on 2048, re-verify on 8192, 3 extra edges": [],
+    "before: 2048 keypoints, 1 extra edge": ["--database-keypoints", "2048", "--extra", "1", "--max-failures", "4"],
+    "2048 keypoints, 3 extra edges": ["--database-keypoints", "2048", "--extra", "3", "--max-failures", "4"],
+    "8192 keypoints decide and export, 1 extra edge": ["--max-keypoints", "8192", "--extra", "1", "--max-failures", "4"],
+    "8192 keypoints decide and export, 3 extra edges": ["--max-keypoints", "8192", "--extra", "3", "--max-failures", "4"],
+    "re-verify on 8192, 3 extra edges, give up after 4": ["--max-failures", "4"],
+    "default preset: decide on 2048, re-verify on 8192, 3 extra edges, never give up": [],
 }
-DEFAULT = "default preset: decide on 2048, re-verify on 8192, 3 extra edges"
+DEFAULT = "default preset: decide on 2048, re-verify on 8192, 3 extra edges, never give up"
 
 
 def db_size(db):
@@ -59,14 +61,20 @@ def main():
     ap.add_argument("--vop", default=os.path.join(ROOT, "target", "release", "vop"))
     ap.add_argument("--seeds", default="0,1,2")
     ap.add_argument("--out", default=os.path.join(ROOT, "docs", "evaluation", "database_gap.json"))
+    ap.add_argument("--only", help="comma-separated variant numbers (0-based) to run; others are kept from --out")
     a = ap.parse_args()
     seeds = [int(s) for s in a.seeds.split(",")]
     res = {"seeds": seeds, "mapper_threads": 1, "folders": {}}
+    only = None if a.only is None else {int(k) for k in a.only.split(",")}
+    if only is not None and os.path.exists(a.out):
+        res = json.load(open(a.out))
     for folder in a.folders:
         n = len([f for f in os.listdir(folder) if f.lower().endswith((".jpg", ".jpeg", ".png"))])
-        rows = {}
+        rows = res["folders"].get(folder, {}).get("variants", {})
         with tempfile.TemporaryDirectory() as work:
-            for name, flags in VARIANTS.items():
+            for k, (name, flags) in enumerate(VARIANTS.items()):
+                if only is not None and k not in only:
+                    continue
                 db, pairs = os.path.join(work, "v.db"), os.path.join(work, "p.txt")
                 if os.path.exists(db):
                     os.remove(db)

@@ -8,8 +8,9 @@
    mapper then reconstructs every fixture image from it without any further matching.
 3. The complete database that vop creates from its built-in features (--database) opens in
    pycolmap and its mapper registers every fixture photo from it without further matching. Its
-   decisions are those of a run without --database (same pairs as `--extra 3`, the preset's
-   densification), and its matches are denser than the decisions' inliers (8 192 keypoints).
+   decisions are those of a run without --database (same pairs as with the preset's
+   densification and give-up rule, `--extra 3 --max-failures 0`), and its matches are denser than
+   the decisions' inliers (8 192 keypoints).
 4. Forward motion (fixtures/lund_forward): vop's relative pose per edge against COLMAP's own, and the
    report's missing start pair with its mapper hint.
 5. COLMAP's features as the input (extract → `vop pairs --colmap-db` → mapper): the bag-of-words
@@ -81,7 +82,8 @@ def main():
         # The preset changes only what the database holds, not a single decision.
         same_builder = os.path.join(d, "extra3.txt")
         rep = os.path.join(d, "extra3.json")
-        run(["pairs", IMAGES, "--out", same_builder, "--extra", "3", "--report", rep, "--quiet"])
+        run(["pairs", IMAGES, "--out", same_builder, "--extra", "3", "--max-failures", "0", "--report", rep,
+             "--quiet"])
         assert open(same_builder).read() == open(db_pairs).read(), "--database changed a decision"
         decided = sum(e["inliers"] for e in json.load(open(rep))["edges"])
         con = sqlite3.connect(vop_db)

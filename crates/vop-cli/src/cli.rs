@@ -293,7 +293,7 @@ pub struct GraphArgs {
     /// they had many (0 = absolute floor only). Default 2; 0 with --paper.
     #[arg(long)]
     pub densify_relative_floor: Option<f64>,
-    /// Give up on a query after this many consecutive failed RANSACs (0 = never). Default 4; 0 with --paper.
+    /// Give up on a query after this many consecutive failed RANSACs (0 = never). Default 4 (0 with --database or --colmap-db: every photo attached counts for the mapper); 0 with --paper.
     #[arg(long)]
     pub max_failures: Option<usize>,
     /// Bridge rule: joining two components of at least this many images needs --bridge-min-inliers. Default 5; off with --paper.
@@ -346,7 +346,8 @@ pub struct GraphArgs {
     pub save_geometry: Option<PathBuf>,
     /// Write a complete new COLMAP database (cameras, images, keypoints, verified matches) from
     /// vop's features, for `colmap mapper` with no matcher. Applies the mapper preset where no
-    /// flag is given: --database-keypoints 8192 and --extra 3 (measured: docs/evaluation.md).
+    /// flag is given: --database-keypoints 8192, --extra 3 and --max-failures 0 (measured:
+    /// docs/evaluation.md).
     #[arg(long)]
     pub database: Option<PathBuf>,
     /// Keypoints per image in the --database: the verifier extracts this many, decides on the

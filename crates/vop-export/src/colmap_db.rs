@@ -25,12 +25,17 @@ pub struct MapperPreset {
     pub max_keypoints: usize,
     /// Densification edges per image (`--database`, `--colmap-db`).
     pub extra_edges: usize,
+    /// Consecutive failed RANSACs after which a query gives up (0 = never). Every photo attached
+    /// counts for the mapper, and top-k already bounds what a singleton costs: with COLMAP's
+    /// features two photos' true neighbours sat at ranks 7–8 behind four failures (pipeline (d)).
+    pub max_failures: usize,
 }
 
 /// The preset `--database` and `--colmap-db` apply where the user gave no flag.
 pub const MAPPER_PRESET: MapperPreset = MapperPreset {
     max_keypoints: 8192,
     extra_edges: 3,
+    max_failures: 0,
 };
 
 impl MapperPreset {
@@ -44,9 +49,10 @@ impl MapperPreset {
         v
     }
 
-    /// `b` with the preset's densification (loops for the mapper).
+    /// `b` with the preset's densification (loops for the mapper) and give-up rule.
     pub fn builder(&self, mut b: BuilderConfig) -> BuilderConfig {
         b.extra = self.extra_edges;
+        b.max_failures = self.max_failures;
         b
     }
 }
