@@ -485,6 +485,14 @@ fn grad(g: &Plane, x: usize, y: usize) -> (f32, f32) {
     )
 }
 
+/// Gradient magnitude and angle (`atan2`, radians) at interior pixel (x, y): the one expression
+/// both [`Gradients`] variants use.
+#[inline]
+fn mag_angle(g: &Plane, x: usize, y: usize) -> (f32, f32) {
+    let (gx, gy) = grad(g, x, y);
+    ((gx * gx + gy * gy).sqrt(), gy.atan2(gx))
+}
+
 /// Gradient magnitude and angle (`atan2`, radians) of a Gaussian level's interior pixels:
 /// computed per sample, or read from planes computed once for the level. The same expressions
 /// either way, so the features are identical bit for bit; planes pay off when keypoint windows
@@ -510,9 +518,7 @@ impl Gradients<'_> {
             .filter(|(y, _)| *y >= 1 && *y + 1 < h)
             .for_each(|(y, (m, a))| {
                 for x in 1..w.saturating_sub(1) {
-                    let (gx, gy) = grad(g, x, y);
-                    m[x] = (gx * gx + gy * gy).sqrt();
-                    a[x] = gy.atan2(gx);
+                    (m[x], a[x]) = mag_angle(g, x, y);
                 }
             });
         Gradients::Planes { w, h, mag, ang }
@@ -530,10 +536,7 @@ impl Gradients<'_> {
     #[inline]
     fn at(&self, x: usize, y: usize) -> (f32, f32) {
         match self {
-            Gradients::OnTheFly(g) => {
-                let (gx, gy) = grad(g, x, y);
-                ((gx * gx + gy * gy).sqrt(), gy.atan2(gx))
-            }
+            Gradients::OnTheFly(g) => mag_angle(g, x, y),
             Gradients::Planes { w, mag, ang, .. } => (mag[y * w + x], ang[y * w + x]),
         }
     }

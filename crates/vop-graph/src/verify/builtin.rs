@@ -165,6 +165,14 @@ impl BuiltinVerifier {
         Ok((d.clone(), focal))
     }
 
+    /// The focal lengths a pair is verified with: `--focal` for all, else each image's EXIF.
+    fn focals(&self, exif_a: Option<f64>, exif_b: Option<f64>) -> (Option<f64>, Option<f64>) {
+        (
+            self.focal_override.or(exif_a),
+            self.focal_override.or(exif_b),
+        )
+    }
+
     /// Features of image `i`, extracted on first use.
     pub fn features(&self, i: usize) -> Result<Arc<Features>> {
         self.cached(i).map(|c| c.0)
@@ -183,11 +191,13 @@ impl BuiltinVerifier {
 impl Verifier for BuiltinVerifier {
     fn verify(&self, a: usize, b: usize, seed: u64) -> Result<Verification> {
         let ((fa, exif_a), (fb, exif_b)) = (self.deciding(a)?, self.deciding(b)?);
-        let focal = (
-            self.focal_override.or(exif_a),
-            self.focal_override.or(exif_b),
-        );
-        Ok(verify_features(&fa, &fb, focal, &self.cfg, seed))
+        Ok(verify_features(
+            &fa,
+            &fb,
+            self.focals(exif_a, exif_b),
+            &self.cfg,
+            seed,
+        ))
     }
     /// RANSAC again on all extracted keypoints (seeded like the decision): the mapper gets the
     /// dense inliers and the geometry fitted to them. Guiding the dense matches by the decision's
@@ -206,11 +216,7 @@ impl Verifier for BuiltinVerifier {
         if fa.keypoints.len() <= n && fb.keypoints.len() <= n {
             return None;
         }
-        let focal = (
-            self.focal_override.or(exif_a),
-            self.focal_override.or(exif_b),
-        );
-        let dense = verify_features(&fa, &fb, focal, &self.cfg, seed);
+        let dense = verify_features(&fa, &fb, self.focals(exif_a, exif_b), &self.cfg, seed);
         (dense.inliers > v.inliers).then_some(dense)
     }
     fn keypoints(&self, i: usize) -> Option<Arc<Features>> {
