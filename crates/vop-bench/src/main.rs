@@ -28,7 +28,7 @@ use vop_score::gps::{spatial_neighbours, spatial_neighbours_brute};
 use vop_score::index::Index;
 use vop_score::preprocess::Layout;
 use vop_score::retrieve::{rank_query, RetrieveConfig, SearchKind};
-use vop_score::search::{BruteForce, BruteKernel, KdTree};
+use vop_score::search::{BruteForce, BruteKernel, KdTree, RadiusSearch};
 use vop_score::synthetic::{clustered_index, clustered_patches, embedder_id, images, unit_vectors};
 use vop_score::PATCHES;
 
@@ -77,6 +77,10 @@ struct HotArgs {
     /// ONNX model to time (e.g. fixtures/tiny_vit.onnx; needs ORT_DYLIB_PATH).
     #[arg(long)]
     model: Option<PathBuf>,
+    /// Only the retrieval sections (rerank, f16 conversion, all-vs-all): for side-by-side runs
+    /// of the search kernels.
+    #[arg(long)]
+    retrieval_only: bool,
 }
 
 #[derive(Debug, Args)]
@@ -323,8 +327,8 @@ fn hot(c: &HotArgs) -> Result<String> {
         md,
         "### Rerank one query (prefilter → radius search → voting)\n"
     )?;
-    writeln!(md, "| database | prefilter | blocked kernel ms/query (baseline) | GEMM ms/query (default) | blocked / GEMM | kdtree ms/query | kdtree build s | kdtree / GEMM |")?;
-    writeln!(md, "|---|---|---|---|---|---|---|---|")?;
+    writeln!(md, "| database | prefilter | blocked kernel ms/query (baseline) | f32 GEMM ms/query (default) | i16 ms/query | GEMM / i16 | blocked / GEMM | counts equal (i16 vs GEMM) | kdtree ms/query | kdtree build s | kdtree / GEMM |")?;
+    writeln!(md, "|---|---|---|---|---|---|---|---|---|---|---|")?;
     for &(n, prefilter) in &[(500usize, 20usize), (5000, 100)] {
         let index = clustered_index(n, c.dim, 1);
         let cfg = RetrieveConfig {
@@ -343,7 +347,29 @@ fn hot(c: &HotArgs) -> Result<String> {
             ms(t) / q as f64
         };
         let blocked_ms = time_brute(BruteKernel::Blocked);
-        let b_ms = time_brute(BruteKernel::Gemm);
+        let g_ms = time_brute(BruteKernel::Gemm);
+        let b_ms = time_brute(BruteKernel::Int16);
+        // The integer kernel's neighbour counts against f32's, over every timed query.
+        let (mut equal, mut total) = (0usize, 0usize);
+        let tau = 0.5;
+        for i in 0..q {
+            let query = index.patches_f32(i);
+            let shortlist: Vec<usize> =
+                vop_score::retrieve::shortlist(&index, i, prefilter, &|_| true)
+                    .into_iter()
+                    .map(|s| s.0)
+                    .collect();
+            let a =
+                BruteForce::with_kernel(&index, BruteKernel::Int16).search(&query, &shortlist, tau);
+            let g =
+                BruteForce::with_kernel(&index, BruteKernel::Gemm).search(&query, &shortlist, tau);
+            for (x, y) in a.iter().zip(&g) {
+                for (s, t) in x.iter().zip(y) {
+                    total += 1;
+                    equal += usize::from(s.count == t.count);
+                }
+            }
+        }
         let (k_ms, build_s) = if n <= 500 && KdTree::SUPPORTED_DIMS.contains(&c.dim) {
             let t = Instant::now();
             let tree = KdTree::build(&index)?;
@@ -366,11 +392,12 @@ fn hot(c: &HotArgs) -> Result<String> {
         };
         writeln!(
             md,
-            "| {n} | {prefilter} | {blocked_ms:.1} | {b_ms:.1} | {:.1}× | {} | {} | {} |",
-            blocked_ms / b_ms,
+            "| {n} | {prefilter} | {blocked_ms:.1} | {g_ms:.1} | {b_ms:.1} | {:.2}× | {:.1}× | {equal} of {total} | {} | {} | {} |",
+            g_ms / b_ms,
+            blocked_ms / g_ms,
             f(k_ms, 1),
             f(build_s, 2),
-            k_ms.map_or("–".into(), |k| format!("{:.1}×", k / b_ms))
+            k_ms.map_or("–".into(), |k| format!("{:.1}×", k / g_ms))
         )?;
     }
 
@@ -392,6 +419,52 @@ fn hot(c: &HotArgs) -> Result<String> {
     }
     let block_us = ms(t) * 1e3 / 200.0;
     writeln!(md, "\nf16 → f32 conversion of one image's patches: {conv_us:.0} µs; conversion + 256×256 similarity block: {block_us:.0} µs ({:.1} % of it is conversion).\n", 100.0 * conv_us / block_us)?;
+
+    // 2b. The similarity kernels alone, one thread: 256 query patches × 4 images (1 024 rows).
+    {
+        use vop_features::kernels::{dots_i16, PackedI16, RowsI16};
+        let mut db = vec![0f32; 4 * PATCHES * c.dim];
+        for k in 0..4 {
+            index.patches_into(k, &mut db[k * PATCHES * c.dim..(k + 1) * PATCHES * c.dim]);
+        }
+        let reps = 50usize;
+        let qm = nalgebra::DMatrix::from_row_slice(PATCHES, c.dim, &q);
+        let t = Instant::now();
+        for _ in 0..reps {
+            let dbm = nalgebra::DMatrixView::from_slice(&db, c.dim, 4 * PATCHES);
+            std::hint::black_box(&qm * dbm);
+        }
+        let gemm_us = ms(t) * 1e3 / reps as f64;
+        let mut packed = PackedI16::new();
+        packed.pack(&q, c.dim);
+        let mut rows = RowsI16::new();
+        let t = Instant::now();
+        for _ in 0..reps {
+            rows.quantise(&db, c.dim);
+            // Every tile is looked at (a visitor reading less lets the compiler drop work).
+            dots_i16(&rows, &packed, |_, _, tile| {
+                std::hint::black_box(tile);
+            });
+        }
+        let i16_us = ms(t) * 1e3 / reps as f64;
+        let macs = (PATCHES * 4 * PATCHES * c.dim) as f64;
+        // The same block through the search backends (one chunk: one thread), with the f16
+        // conversion and the fold into neighbour stats.
+        let time_search = |kernel| {
+            let brute = BruteForce::with_kernel(&index, kernel);
+            let t = Instant::now();
+            for _ in 0..reps {
+                std::hint::black_box(brute.search(&q, &[1, 2, 3, 4], 0.5));
+            }
+            ms(t) * 1e3 / reps as f64
+        };
+        let (sg, si) = (
+            time_search(BruteKernel::Gemm),
+            time_search(BruteKernel::Int16),
+        );
+        writeln!(md, "Similarity kernels alone (one thread, 256 × 1 024 × {}): f32 GEMM {gemm_us:.0} µs ({:.1} G multiply-adds/s), i16 with quantisation {i16_us:.0} µs ({:.1} G/s): {:.2}×.\n", c.dim, macs / gemm_us / 1e3, macs / i16_us / 1e3, gemm_us / i16_us)?;
+        writeln!(md, "The same block through the search backend (f16 conversion, kernel, fold into neighbour stats): f32 GEMM {sg:.0} µs, i16 {si:.0} µs: {:.2}×.\n", sg / si)?;
+    }
 
     // 3. All-vs-all retrieval.
     writeln!(md, "### All-vs-all retrieval (brute force)\n")?;
@@ -421,6 +494,10 @@ fn hot(c: &HotArgs) -> Result<String> {
             format!("{:.0} (extrapolated)", per * n as f64)
         };
         writeln!(md, "| {n} | {prefilter} | {timed} | {per:.4} | {all} |")?;
+    }
+
+    if c.retrieval_only {
+        return Ok(md);
     }
 
     // 4. RANSAC: 2000 tentative matches, 30 % inliers, from a calibrated two-camera scene.

@@ -11,7 +11,7 @@
 use crate::error::{Result, ScoreError};
 use crate::index::Index;
 use crate::PATCHES;
-use vop_features::kernels::dot;
+use vop_features::kernels::{self, dot, PackedI16, RowsI16, I16_SCALE};
 
 /// Neighbours of one query patch within one database image.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -94,10 +94,8 @@ pub fn fold_block(query: &[f32], db: &[f32], dim: usize, tau: f32, out: &mut [Ne
     }
 }
 
-/// Exhaustive scan of the shortlisted images: f16 storage is converted a chunk of images at a time
-/// and the similarities come from one matrix product per chunk (nalgebra's GEMM, which dispatches
-/// to AVX2/FMA kernels at run time), chunks in parallel with rayon. Chunking is fixed, so results
-/// do not depend on the thread count.
+/// Exhaustive scan of the shortlisted images, a chunk of images at a time, chunks in parallel with
+/// rayon. Chunking is fixed, so results do not depend on the thread count.
 pub struct BruteForce<'a> {
     index: &'a Index,
     kernel: BruteKernel,
@@ -106,9 +104,18 @@ pub struct BruteForce<'a> {
 /// How [`BruteForce`] computes the similarity block.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum BruteKernel {
-    /// Matrix product per chunk of images (the default).
+    /// f32 matrix product per chunk of images (nalgebra's GEMM, which dispatches to AVX2/FMA
+    /// kernels at run time). The default.
     #[default]
     Gemm,
+    /// 16-bit integer dot products (AVX2 `vpmaddwd` where the CPU has it), exact integer sums,
+    /// so the same values on every CPU. Similarities within the quantisation's worst-case error
+    /// of τ are recomputed in f32 ([`dot`]): every count equals the f32 decision; sums and
+    /// maxima carry the quantisation's error (at most 5·10⁻⁴ for D = 256, typically 10⁻⁵).
+    /// Not the default: on the AMD Zen 3 cores measured (no VNNI) `vpmaddwd` + `vpaddd` run at
+    /// the same 16 multiply-adds per cycle as f32 FMA, and the whole search gained only
+    /// 1.1–1.3× (docs/benchmarks.md), not enough to trade exact maxima for it.
+    Int16,
     /// The portable 4-row dot-product kernel [`fold_block`], one image at a time, sequential
     /// (kept as the benchmark baseline and as a reference for tests).
     Blocked,
@@ -121,7 +128,7 @@ const GEMM_CHUNK: usize = 4;
 impl<'a> BruteForce<'a> {
     /// A brute-force searcher over `index` with the default kernel.
     pub fn new(index: &'a Index) -> Self {
-        Self::with_kernel(index, BruteKernel::Gemm)
+        Self::with_kernel(index, BruteKernel::default())
     }
 
     /// A brute-force searcher with an explicit kernel.
@@ -154,12 +161,205 @@ impl<'a> BruteForce<'a> {
         }
         out
     }
+
+    /// One chunk with the integer kernel; falls back to f32 for rows it cannot quantise.
+    /// `scratch` holds the buffers between the chunks one thread scores.
+    fn search_i16(
+        &self,
+        scratch: &mut Scratch,
+        q: &IntQuery,
+        chunk: &[usize],
+        tau: f32,
+    ) -> QueryStats {
+        let dim = self.index.dim();
+        let rows = chunk.len() * PATCHES;
+        let Scratch {
+            buf,
+            db,
+            count,
+            sum,
+            max,
+        } = scratch;
+        buf.resize(rows * dim, 0.0);
+        for (k, &j) in chunk.iter().enumerate() {
+            self.index
+                .patches_into(j, &mut buf[k * PATCHES * dim..(k + 1) * PATCHES * dim]);
+        }
+        let buf = &buf[..rows * dim];
+        let Some(norm) = max_row_norm(buf, dim) else {
+            let qm = nalgebra::DMatrix::from_row_slice(PATCHES, dim, q.rows);
+            return self.search_gemm(&qm, chunk, tau);
+        };
+        db.quantise(buf, dim);
+        // Integer similarities above `hi` are certainly above τ, below `lo` certainly not; in
+        // between the f32 dot product decides. The margin also covers f32's own rounding.
+        let s2 = f64::from(I16_SCALE) * f64::from(I16_SCALE);
+        let margin = kernels::i16_error_bound(dim, q.norm, norm) + 1e-5 * s2;
+        let centre = f64::from(tau) * s2;
+        let lo = (centre - margin).floor().max(f64::from(i32::MIN)) as i32;
+        let hi = (centre + margin).ceil().min(f64::from(i32::MAX)) as i32;
+        // Stats per (image, query patch), one array each so that a tile row's 16 query patches
+        // update 16 neighbouring slots.
+        count.clear();
+        count.resize(rows, 0);
+        sum.clear();
+        sum.resize(rows, 0);
+        max.clear();
+        max.resize(rows, 0);
+        #[cfg(target_arch = "x86_64")]
+        let avx2 = std::arch::is_x86_feature_detected!("avx2");
+        #[cfg(not(target_arch = "x86_64"))]
+        let avx2 = false;
+        // Tiles: database rows (a few, possibly of two images) × 16 query patches.
+        kernels::dots_i16(db, &q.packed, |j0, p0, tile| {
+            for (r, t_row) in tile.iter().enumerate() {
+                let j = j0 + r;
+                let base = (j / PATCHES) * PATCHES + p0;
+                let mut slots = FoldSlots {
+                    count: &mut count[base..base + 16],
+                    sum: &mut sum[base..base + 16],
+                    max: &mut max[base..base + 16],
+                };
+                let near = fold_row(avx2, t_row, &mut slots, lo, hi);
+                let (cs, ss) = (&mut count[base..base + 16], &mut sum[base..base + 16]);
+                let ms = &mut max[base..base + 16];
+                if near {
+                    // Rare: similarities within the rounding bound of τ, decided in f32.
+                    let row = &buf[j * dim..(j + 1) * dim];
+                    for (c, &v) in t_row.iter().enumerate() {
+                        let p = p0 + c;
+                        if v >= lo && v <= hi && dot(&q.rows[p * dim..(p + 1) * dim], row) > tau {
+                            cs[c] += 1;
+                            ss[c] += i64::from(v);
+                            ms[c] = ms[c].max(v);
+                        }
+                    }
+                }
+            }
+        });
+        let scale = |v: i64| (v as f64 / s2) as f32;
+        (0..chunk.len())
+            .map(|k| {
+                std::array::from_fn(|p| {
+                    let slot = k * PATCHES + p;
+                    NeighbourStats {
+                        count: count[slot],
+                        sum: scale(sum[slot]),
+                        max: scale(i64::from(max[slot])),
+                    }
+                })
+            })
+            .collect()
+    }
+}
+
+/// The largest row norm of `rows`, or `None` above 1.25: the integer kernel is for unit rows
+/// (f16 storage leaves them within 10⁻³ of unit length), whose quantised dot products cannot
+/// overflow i32. Components then lie in [−1.25, 1.25]; those beyond ±1 would be clamped, so
+/// they are refused too.
+fn max_row_norm(rows: &[f32], dim: usize) -> Option<f32> {
+    if rows.iter().any(|x| !(-1.0..=1.0).contains(x)) {
+        return None;
+    }
+    let norm = rows
+        .chunks_exact(dim)
+        .map(|r| dot(r, r).sqrt())
+        .fold(0f32, f32::max);
+    (norm <= 1.25).then_some(norm)
+}
+
+/// Adds one tile row (one database patch against 16 query patches) to those patches' stats:
+/// similarities above `hi` count, those below `lo` do not; returns whether any lies in between
+/// (for the caller to decide in f32). With `avx2` it runs in AVX2 (the CPU must have it).
+#[inline]
+fn fold_row(avx2: bool, row: &[i32; 16], s: &mut FoldSlots<'_>, lo: i32, hi: i32) -> bool {
+    /// Branch-free over the 16 lanes (τ sits near the middle of the similarities, so each
+    /// decision is a coin flip a branch would mispredict): the compiler vectorises it.
+    // Inlined into its AVX2 twin, which is what makes that one AVX2 code; `&` instead of `&&`
+    // keeps the loop free of branches.
+    #[inline(always)]
+    #[allow(clippy::inline_always, clippy::needless_bitwise_bool)]
+    fn lanes(row: &[i32; 16], s: &mut FoldSlots<'_>, lo: i32, hi: i32) -> bool {
+        let (count, sum) = (&mut s.count[..16], &mut s.sum[..16]);
+        let max = &mut s.max[..16];
+        let mut near = false;
+        for c in 0..16 {
+            let v = row[c];
+            let k = i32::from(v > hi);
+            let kept = v & -k;
+            count[c] += k as u32;
+            sum[c] += i64::from(kept);
+            max[c] = max[c].max(kept);
+            near |= (v >= lo) & (v <= hi);
+        }
+        near
+    }
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn lanes_avx2(row: &[i32; 16], s: &mut FoldSlots<'_>, lo: i32, hi: i32) -> bool {
+        lanes(row, s, lo, hi)
+    }
+    #[cfg(target_arch = "x86_64")]
+    if avx2 {
+        // SAFETY: `avx2` is true only where the CPU has AVX2 (the caller's runtime check).
+        #[allow(unsafe_code)]
+        return unsafe { lanes_avx2(row, s, lo, hi) };
+    }
+    let _ = avx2;
+    lanes(row, s, lo, hi)
+}
+
+/// The stats of 16 consecutive (image, query patch) slots, as separate arrays.
+struct FoldSlots<'a> {
+    count: &'a mut [u32],
+    sum: &'a mut [i64],
+    max: &'a mut [i32],
+}
+
+/// Buffers of the integer kernel, kept between the chunks one thread scores (a fresh megabyte
+/// per chunk costs page faults).
+#[derive(Default)]
+struct Scratch {
+    buf: Vec<f32>,
+    db: RowsI16,
+    count: Vec<u32>,
+    sum: Vec<i64>,
+    max: Vec<i32>,
+}
+
+/// A query prepared for the integer kernel: its f32 rows (for the decisions near τ), its rows
+/// quantised and packed once for all database images, and its largest row norm.
+struct IntQuery<'q> {
+    rows: &'q [f32],
+    packed: PackedI16,
+    norm: f32,
+}
+
+impl<'q> IntQuery<'q> {
+    fn new(rows: &'q [f32], dim: usize) -> Option<Self> {
+        let norm = max_row_norm(rows, dim)?;
+        let mut packed = PackedI16::new();
+        packed.pack(rows, dim);
+        Some(IntQuery { rows, packed, norm })
+    }
 }
 
 impl RadiusSearch for BruteForce<'_> {
     fn search(&self, query: &[f32], shortlist: &[usize], tau: f32) -> QueryStats {
         let dim = self.index.dim();
         match self.kernel {
+            BruteKernel::Int16 => {
+                use rayon::prelude::*;
+                let Some(q) = IntQuery::new(query, dim) else {
+                    return BruteForce::with_kernel(self.index, BruteKernel::Gemm)
+                        .search(query, shortlist, tau);
+                };
+                let parts: Vec<QueryStats> = shortlist
+                    .par_chunks(GEMM_CHUNK)
+                    .map_init(Scratch::default, |s, c| self.search_i16(s, &q, c, tau))
+                    .collect();
+                parts.into_iter().flatten().collect()
+            }
             BruteKernel::Gemm => {
                 use rayon::prelude::*;
                 let q = nalgebra::DMatrix::from_row_slice(PATCHES, dim, query);
@@ -298,6 +498,65 @@ mod tests {
             assert_eq!(out[p].count, want.count);
             assert!((out[p].sum - want.sum).abs() < 1e-4);
         }
+    }
+
+    /// 19 images of unit rows (the integer kernel's domain), several chunks and a partial one.
+    fn unit_index(dim: usize) -> Index {
+        let embs: Vec<_> = (0..19)
+            .map(|i| {
+                let mut patches: Vec<f32> = (0..PATCHES * dim)
+                    .map(|k| ((k * 31 + i * 7) % 17) as f32 / 17.0 - 0.3)
+                    .collect();
+                patches
+                    .chunks_exact_mut(dim)
+                    .for_each(crate::embed::l2_normalise);
+                crate::embed::Embedding {
+                    patches,
+                    global: vec![i as f32, 1.0, 0.5],
+                }
+            })
+            .collect();
+        crate::index::tests::index_of(&embs, dim)
+    }
+
+    #[test]
+    fn int16_kernel_counts_what_f32_counts() {
+        // D = 33: odd (a padded component pair); 32: even.
+        for dim in [32, 33] {
+            let index = unit_index(dim);
+            let query = index.patches_f32(3);
+            let shortlist: Vec<usize> = (0..19).rev().collect();
+            let mut total = 0;
+            for tau in [0.2f32, 0.6, 0.95] {
+                let a = BruteForce::with_kernel(&index, BruteKernel::Int16)
+                    .search(&query, &shortlist, tau);
+                let b = BruteForce::with_kernel(&index, BruteKernel::Blocked)
+                    .search(&query, &shortlist, tau);
+                assert_eq!(a.len(), shortlist.len());
+                for (x, y) in a.iter().zip(&b) {
+                    for (s, t) in x.iter().zip(y) {
+                        // Counts are the f32 decisions exactly: the band around τ is settled in
+                        // f32 with the blocked kernel's summation order.
+                        assert_eq!(s.count, t.count, "D {dim} τ {tau}: {s:?} vs {t:?}");
+                        assert!((s.max - t.max).abs() < 1e-3, "{s:?} vs {t:?}");
+                        assert!((s.sum - t.sum).abs() < 1e-3 * (1.0 + t.sum.abs()));
+                        total += s.count;
+                    }
+                }
+            }
+            assert!(total > 0, "no neighbours at all, the test proves nothing");
+        }
+    }
+
+    #[test]
+    fn int16_kernel_takes_f32_for_rows_it_cannot_quantise() {
+        // The toy index's rows are not unit (norm ≈ 3): the kernel must not overflow.
+        let index = crate::index::tests::toy_index(9, 32);
+        let query = index.patches_f32(3);
+        let shortlist: Vec<usize> = (0..9).collect();
+        let a = BruteForce::with_kernel(&index, BruteKernel::Int16).search(&query, &shortlist, 0.6);
+        let b = BruteForce::with_kernel(&index, BruteKernel::Gemm).search(&query, &shortlist, 0.6);
+        assert_eq!(a, b);
     }
 
     #[test]
