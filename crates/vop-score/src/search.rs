@@ -150,13 +150,28 @@ impl<'a> BruteForce<'a> {
         // dimension is ≤ 5) mis-indexes strided views.
         let db = nalgebra::DMatrixView::from_slice(&buf, dim, rows);
         let sims = q * db; // 256 × rows: column r holds patch r's similarity to every query patch
+                           // Folded one image at a time into per-patch arrays, 256 query patches side by side:
+                           // branch-free and vectorised (τ sits near the middle of the similarities, so a branch
+                           // per similarity mispredicts half the time). Each patch's sum still adds its kept
+                           // similarities in database order (adding 0.0 for the others changes no bit), so the
+                           // stats are exactly those of `NeighbourStats::add`.
         let mut out = vec![[NeighbourStats::default(); PATCHES]; chunk.len()];
-        for (r, col) in sims.column_iter().enumerate() {
-            let stats = &mut out[r / PATCHES];
-            for (st, &s) in stats.iter_mut().zip(col.iter()) {
-                if s > tau {
-                    st.add(s);
-                }
+        let (mut count, mut sum, mut max) = ([0u32; PATCHES], [0f32; PATCHES], [0f32; PATCHES]);
+        for (k, stats) in out.iter_mut().enumerate() {
+            count.fill(0);
+            sum.fill(0.0);
+            max.fill(0.0);
+            for r in k * PATCHES..(k + 1) * PATCHES {
+                let col = sims.column(r);
+                let col: &[f32] = col.as_slice();
+                fold_column(col, tau, &mut count, &mut sum, &mut max);
+            }
+            for (p, st) in stats.iter_mut().enumerate() {
+                *st = NeighbourStats {
+                    count: count[p],
+                    sum: sum[p],
+                    max: max[p],
+                };
             }
         }
         out
@@ -250,6 +265,26 @@ impl<'a> BruteForce<'a> {
                 })
             })
             .collect()
+    }
+}
+
+/// Adds one database patch's similarities to the 256 query patches (`col`) to their stats, as
+/// [`NeighbourStats::add`] does for those above `tau`.
+#[inline]
+fn fold_column(
+    col: &[f32],
+    tau: f32,
+    count: &mut [u32; PATCHES],
+    sum: &mut [f32; PATCHES],
+    max: &mut [f32; PATCHES],
+) {
+    let col = &col[..PATCHES];
+    for p in 0..PATCHES {
+        let v = col[p];
+        let keep = v > tau;
+        count[p] += u32::from(keep);
+        sum[p] += if keep { v } else { 0.0 };
+        max[p] = if keep && v > max[p] { v } else { max[p] };
     }
 }
 
@@ -517,6 +552,42 @@ mod tests {
             })
             .collect();
         crate::index::tests::index_of(&embs, dim)
+    }
+
+    #[test]
+    fn branch_free_fold_is_bit_identical_to_neighbour_stats_add() {
+        // Similarities on both sides of τ, exact ties with τ, negative ones and a negative τ.
+        for tau in [0.5f32, -0.1, 0.0] {
+            let cols: Vec<Vec<f32>> = (0..37)
+                .map(|r| {
+                    (0..PATCHES)
+                        .map(|p| {
+                            let v = (((r * 131 + p * 71) % 997) as f32 / 997.0) * 2.0 - 1.0;
+                            if (r + p) % 29 == 0 {
+                                tau
+                            } else {
+                                v
+                            }
+                        })
+                        .collect()
+                })
+                .collect();
+            let (mut count, mut sum, mut max) = ([0u32; PATCHES], [0f32; PATCHES], [0f32; PATCHES]);
+            let mut want = [NeighbourStats::default(); PATCHES];
+            for col in &cols {
+                fold_column(col, tau, &mut count, &mut sum, &mut max);
+                for (st, &v) in want.iter_mut().zip(col) {
+                    if v > tau {
+                        st.add(v);
+                    }
+                }
+            }
+            for p in 0..PATCHES {
+                assert_eq!(count[p], want[p].count);
+                assert_eq!(sum[p].to_bits(), want[p].sum.to_bits(), "τ {tau} patch {p}");
+                assert_eq!(max[p].to_bits(), want[p].max.to_bits());
+            }
+        }
     }
 
     #[test]
