@@ -175,28 +175,39 @@ pub fn dots_portable(
     packed: &PackedI16,
     visit: &mut impl FnMut(usize, usize, &[[i32; 16]]),
 ) {
-    let blocks = packed.rows.div_ceil(I16_BLOCK);
     let mut tile = [[0i32; 16]; I16_TILE_ROWS];
+    for_each_tile(rows, packed, |i0, m, k| {
+        let block = packed.block(k);
+        for (r, t_row) in tile[..m].iter_mut().enumerate() {
+            let a = rows.row(i0 + r);
+            for (c, out) in t_row.iter_mut().enumerate() {
+                let mut s = 0i32;
+                for (t, ap) in a.chunks_exact(2).enumerate() {
+                    let o = (t * I16_BLOCK + c) * 2;
+                    s = s.wrapping_add(
+                        i32::from(ap[0]) * i32::from(block[o])
+                            + i32::from(ap[1]) * i32::from(block[o + 1]),
+                    );
+                }
+                *out = s;
+            }
+        }
+        visit(i0, k * I16_BLOCK, &tile[..m]);
+    });
+}
+
+/// The order both paths visit tiles in: each tile of up to [`I16_TILE_ROWS`] rows (a few KiB,
+/// in L1) against every packed block (the query's 256 rows: 128 KiB at D = 256, in L2);
+/// `f(i0, rows in the tile, block)`.
+#[inline(always)]
+#[allow(clippy::inline_always)] // inlined into the AVX2 path, which must stay AVX2 code
+fn for_each_tile(rows: &RowsI16, packed: &PackedI16, mut f: impl FnMut(usize, usize, usize)) {
+    let blocks = packed.rows.div_ceil(I16_BLOCK);
     let mut i0 = 0;
     while i0 < rows.rows {
         let m = (rows.rows - i0).min(I16_TILE_ROWS);
         for k in 0..blocks {
-            let block = packed.block(k);
-            for (r, t_row) in tile[..m].iter_mut().enumerate() {
-                let a = rows.row(i0 + r);
-                for (c, out) in t_row.iter_mut().enumerate() {
-                    let mut s = 0i32;
-                    for (t, ap) in a.chunks_exact(2).enumerate() {
-                        let o = (t * I16_BLOCK + c) * 2;
-                        s = s.wrapping_add(
-                            i32::from(ap[0]) * i32::from(block[o])
-                                + i32::from(ap[1]) * i32::from(block[o + 1]),
-                        );
-                    }
-                    *out = s;
-                }
-            }
-            visit(i0, k * I16_BLOCK, &tile[..m]);
+            f(i0, m, k);
         }
         i0 += m;
     }
@@ -222,30 +233,22 @@ mod avx2 {
         packed: &PackedI16,
         visit: &mut impl FnMut(usize, usize, &[[i32; 16]]),
     ) {
-        let blocks = packed.rows.div_ceil(I16_BLOCK);
         let mut tile = [[0i32; 16]; I16_TILE_ROWS];
-        // A tile of rows (a few KiB, in L1) against every packed block (the query's 256 rows:
-        // 128 KiB at D = 256, in L2).
-        let mut i0 = 0;
-        while i0 < rows.rows {
-            let m = (rows.rows - i0).min(I16_TILE_ROWS);
-            for k in 0..blocks {
-                let block = packed.block(k);
-                match m {
-                    I16_TILE_ROWS => tile_rows::<I16_TILE_ROWS>(rows, i0, block, &mut tile),
-                    // 256 rows per image: 42 tiles of 6 and one of 4 (per image, or per chunk
-                    // of four images: 170 of 6 and one of 4).
-                    4 => tile_rows::<4>(rows, i0, block, &mut tile),
-                    _ => {
-                        for r in 0..m {
-                            tile_rows::<1>(rows, i0 + r, block, &mut tile[r..]);
-                        }
+        super::for_each_tile(rows, packed, |i0, m, k| {
+            let block = packed.block(k);
+            match m {
+                I16_TILE_ROWS => tile_rows::<I16_TILE_ROWS>(rows, i0, block, &mut tile),
+                // 256 rows per image: 42 tiles of 6 and one of 4 (per chunk of four images:
+                // 170 of 6 and one of 4).
+                4 => tile_rows::<4>(rows, i0, block, &mut tile),
+                _ => {
+                    for r in 0..m {
+                        tile_rows::<1>(rows, i0 + r, block, &mut tile[r..]);
                     }
                 }
-                visit(i0, k * I16_BLOCK, &tile[..m]);
             }
-            i0 += m;
-        }
+            visit(i0, k * I16_BLOCK, &tile[..m]);
+        });
     }
 
     /// `MR` rows from `i0` against one packed block, into `tile[..MR]`.
