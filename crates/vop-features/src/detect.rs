@@ -542,6 +542,38 @@ impl Gradients<'_> {
     }
 }
 
+/// `x.floor()`, inline: the baseline x86-64 target has no SSE4.1 `roundss`, so `f32::floor` is a
+/// library call per descriptor sample. Floor is exact, so this gives the same bits (the sign of
+/// zero included) for |x| < 2²³; beyond that every f32 is an integer and the library is asked.
+#[inline]
+fn floor(x: f32) -> f32 {
+    if !(x.abs() < 8_388_608.0) {
+        return x.floor();
+    }
+    let t = x as i32 as f32; // toward zero, exact here
+    (if t > x { t - 1.0 } else { t }).copysign(x)
+}
+
+/// `a.rem_euclid(TAU)`, inline for |a| < 2·TAU (gradient angles, and their difference to an
+/// orientation): the same bits as `fmodf`, whose result `a ∓ TAU` is exact in that range
+/// (Sterbenz) and carries the sign of `a`; then the same `r + TAU` for a negative remainder.
+#[inline]
+fn wrap_tau(a: f32) -> f32 {
+    use std::f32::consts::TAU;
+    let r = if a.abs() < TAU {
+        a
+    } else if a.abs() < 2.0 * TAU {
+        (if a > 0.0 { a - TAU } else { a + TAU }).copysign(a)
+    } else {
+        return a.rem_euclid(TAU);
+    };
+    if r < 0.0 {
+        r + TAU
+    } else {
+        r
+    }
+}
+
 /// Half-size of the descriptor's sampling window for blob scale `sigma` (octave pixels).
 fn describe_radius(sigma: f32) -> i32 {
     (3.0 * sigma * std::f32::consts::SQRT_2 * 5.0 * 0.5).round() as i32
@@ -562,7 +594,7 @@ fn orientations(g: &Gradients, x: f32, y: f32, sigma: f32) -> Vec<f32> {
             }
             let (mag, ang) = g.at(xx as usize, yy as usize);
             let wgt = (-((dx * dx + dy * dy) as f32) / (2.0 * sw * sw)).exp();
-            let a = ang.rem_euclid(std::f32::consts::TAU);
+            let a = wrap_tau(ang);
             let b = ((a / std::f32::consts::TAU * 36.0) as usize).min(35);
             hist[b] += wgt * mag;
         }
@@ -614,10 +646,10 @@ fn describe(g: &Gradients, x: f32, y: f32, sigma: f32, ori: f32) -> [f32; DESC_D
                 continue;
             }
             let (mag, ang) = g.at(xx as usize, yy as usize);
-            let a = (ang - ori).rem_euclid(std::f32::consts::TAU);
+            let a = wrap_tau(ang - ori);
             let bo = a / std::f32::consts::TAU * 8.0;
             let wgt = (-(rx * rx + ry * ry) / 8.0).exp() * mag;
-            let (x0, y0, o0) = (bx.floor(), by.floor(), bo.floor());
+            let (x0, y0, o0) = (floor(bx), floor(by), floor(bo));
             let (fxr, fyr, fo) = (bx - x0, by - y0, bo - o0);
             for (iy, wy) in [(y0 as i32, 1.0 - fyr), (y0 as i32 + 1, fyr)] {
                 if !(0..4).contains(&iy) {
@@ -666,6 +698,39 @@ mod tests {
             let v = v.clamp(0.0, 255.0) as u8;
             image::Rgb([v, v, v])
         })
+    }
+
+    #[test]
+    fn inline_floor_and_angle_wrap_give_the_library_bits() {
+        let mut xs: Vec<f32> = vec![0.0, -0.0, 0.5, -0.5, 1.0, -1.0, 3.999_999_8, -3.999_999_8];
+        xs.extend([
+            8_388_607.5,
+            -8_388_607.5,
+            1e9,
+            -1e9,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+        ]);
+        let tau = std::f32::consts::TAU;
+        xs.extend([
+            tau,
+            -tau,
+            2.0 * tau,
+            -2.0 * tau,
+            tau.next_up(),
+            (-tau).next_down(),
+        ]);
+        // A dense sweep over the range descriptors use.
+        xs.extend((0..200_000).map(|i| (i as f32 - 100_000.0) * 2.5e-4 * 1.37));
+        for &x in &xs {
+            assert_eq!(floor(x).to_bits(), x.floor().to_bits(), "floor({x})");
+            assert_eq!(
+                wrap_tau(x).to_bits(),
+                x.rem_euclid(tau).to_bits(),
+                "wrap_tau({x})"
+            );
+        }
+        assert!(floor(f32::NAN).is_nan() && wrap_tau(f32::NAN).is_nan());
     }
 
     #[test]
