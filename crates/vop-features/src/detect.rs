@@ -547,7 +547,7 @@ impl Gradients<'_> {
 /// zero included) for |x| < 2²³; beyond that every f32 is an integer and the library is asked.
 #[inline]
 fn floor(x: f32) -> f32 {
-    if !(x.abs() < 8_388_608.0) {
+    if x.is_nan() || x.abs() >= 8_388_608.0 {
         return x.floor();
     }
     let t = x as i32 as f32; // toward zero, exact here
