@@ -317,11 +317,12 @@ pub fn extract(rgb: &RgbImage, cfg: &FeatureConfig) -> Features {
                 .into_par_iter()
                 .flat_map_iter(|y| {
                     let mut out = Vec::new();
-                    for x in 5..w.saturating_sub(5) {
-                        let v = d1.at(x, y);
-                        if v.abs() <= thr {
+                    let mask = row_candidates(&d1.v[y * w..(y + 1) * w], thr);
+                    for (x, &m) in mask.iter().enumerate() {
+                        if !m {
                             continue;
                         }
+                        let v = d1.at(x, y);
                         if !is_extremum(d0, d1, d2, x, y, v) {
                             continue;
                         }
@@ -407,6 +408,26 @@ pub fn extract(rgb: &RgbImage, cfg: &FeatureConfig) -> Features {
         feats.descriptors.extend_from_slice(&d);
     }
     feats
+}
+
+/// Pixels 5..w−5 of a DoG row that pass the contrast threshold and beat both horizontal
+/// neighbours: a necessary condition of [`is_extremum`] (two of its 26 comparisons, with the same
+/// strictness), computed for the whole row without branches, so the per-pixel test runs only on
+/// the few pixels that pass it. The keypoints found are the same, in the same order.
+#[allow(clippy::needless_bitwise_bool)] // `&` keeps the loop free of branches
+fn row_candidates(row: &[f32], thr: f32) -> Vec<bool> {
+    let w = row.len();
+    let mut mask = vec![false; w];
+    if w < 11 {
+        return mask;
+    }
+    let (left, mid, right) = (&row[4..w - 6], &row[5..w - 5], &row[6..w - 4]);
+    for (((m, &v), &l), &r) in mask[5..w - 5].iter_mut().zip(mid).zip(left).zip(right) {
+        let max = (v > 0.0) & (v > l) & (v > r);
+        let min = (v <= 0.0) & (v < l) & (v < r);
+        *m = (v.abs() > thr) & (max | min);
+    }
+    mask
 }
 
 fn is_extremum(d0: &Plane, d1: &Plane, d2: &Plane, x: usize, y: usize, v: f32) -> bool {
@@ -746,6 +767,35 @@ mod tests {
                 );
             }
         }
+    }
+
+    #[test]
+    fn row_candidates_keep_every_extremum_and_only_pixels_above_threshold() {
+        let base = gray_plane(&texture(), 1024).0;
+        let octaves = build_octaves(&base, 0.5);
+        let thr = 0.5 * 0.02 / SCALES as f32;
+        let (mut extrema, mut kept, mut pixels) = (0, 0, 0);
+        for oct in &octaves {
+            for s in 1..=SCALES {
+                let (d0, d1, d2) = (&oct.dog[s - 1], &oct.dog[s], &oct.dog[s + 1]);
+                for y in 5..d1.h.saturating_sub(5) {
+                    let mask = row_candidates(&d1.v[y * d1.w..(y + 1) * d1.w], thr);
+                    for (x, &m) in mask.iter().enumerate() {
+                        let inside = (5..d1.w.saturating_sub(5)).contains(&x);
+                        let v = d1.at(x, y);
+                        let full = inside && v.abs() > thr && is_extremum(d0, d1, d2, x, y, v);
+                        assert!(!full || m, "extremum at ({x}, {y}) dropped");
+                        assert!(!m || (inside && v.abs() > thr));
+                        extrema += usize::from(full);
+                        kept += usize::from(m);
+                        pixels += 1;
+                    }
+                }
+            }
+        }
+        assert!(extrema > 50, "{extrema} extrema: the test proves little");
+        // The point of the mask: most pixels never reach the 26-neighbour test.
+        assert!(kept * 4 < pixels, "{kept} of {pixels} pixels kept");
     }
 
     #[test]
