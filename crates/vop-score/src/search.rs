@@ -150,11 +150,12 @@ impl<'a> BruteForce<'a> {
         // dimension is ≤ 5) mis-indexes strided views.
         let db = nalgebra::DMatrixView::from_slice(&buf, dim, rows);
         let sims = q * db; // 256 × rows: column r holds patch r's similarity to every query patch
-                           // Folded one image at a time into per-patch arrays, 256 query patches side by side:
-                           // branch-free and vectorised (τ sits near the middle of the similarities, so a branch
-                           // per similarity mispredicts half the time). Each patch's sum still adds its kept
-                           // similarities in database order (adding 0.0 for the others changes no bit), so the
-                           // stats are exactly those of `NeighbourStats::add`.
+
+        // Folded one image at a time into per-patch arrays, 256 query patches side by side:
+        // branch-free and vectorised (τ sits near the middle of the similarities, so a branch
+        // per similarity mispredicts half the time). Each patch's sum still adds its kept
+        // similarities in database order (adding 0.0 for the others changes no bit), so the
+        // stats are exactly those of `NeighbourStats::add`.
         let mut out = vec![[NeighbourStats::default(); PATCHES]; chunk.len()];
         let (mut count, mut sum, mut max) = ([0u32; PATCHES], [0f32; PATCHES], [0f32; PATCHES]);
         for (k, stats) in out.iter_mut().enumerate() {
