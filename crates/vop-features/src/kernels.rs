@@ -19,12 +19,12 @@ pub fn dot(a: &[f32], b: &[f32]) -> f32 {
 }
 
 /// Scale of the 16-bit quantisation of unit vectors: components in [−1, 1] map to
-/// [−32767, 32767]. Dot products of quantised unit rows then stay below 2³⁰ in magnitude
-/// (Cauchy–Schwarz, also for every partial sum), so i32 accumulation is exact and needs no
-/// saturation, whatever the order of summation.
+/// [−32767, 32767]. Dot products of quantised unit rows then stay near 2³⁰ in magnitude, below
+/// 2³¹ for norms up to 1.25 (Cauchy–Schwarz, also for every partial sum), so i32 accumulation is
+/// exact and needs no saturation, whatever the order of summation.
 pub const I16_SCALE: f32 = 32767.0;
 
-/// Rows of 16 database vectors per packed block: two AVX2 registers of eight i32 sums.
+/// Rows per packed block of [`PackedI16`]: two AVX2 registers of eight i32 sums.
 pub const I16_BLOCK: usize = 16;
 
 /// Adding and subtracting 1.5·2²³ rounds an f32 below 2²² to the nearest integer (ties to

@@ -4,7 +4,7 @@
 //! turns them into visual words, and the verifier (vop-graph) matches them. Both use this crate:
 //! - [`detect`]: a DoG scale-space detector with SIFT-style 128-d descriptors, in pure Rust.
 //! - [`matching`]: mutual nearest neighbours with Lowe's ratio test ([`kernels`]: the dot product
-//!   it shares with patch search).
+//!   it shares with patch search, and patch search's opt-in 16-bit integer kernel).
 //! - [`cache`]: features on disk, keyed by image bytes and settings.
 //! - [`memo`]: features in memory between two stages of one run, keyed by name and settings.
 //! - [`colmap_db`]: COLMAP's `database.db`: its schema, keypoint/descriptor/match blobs, read and
