@@ -348,7 +348,7 @@ fn hot(c: &HotArgs) -> Result<String> {
         };
         let blocked_ms = time_brute(BruteKernel::Blocked);
         let g_ms = time_brute(BruteKernel::Gemm);
-        let b_ms = time_brute(BruteKernel::Int16);
+        let i_ms = time_brute(BruteKernel::Int16);
         // The integer kernel's neighbour counts against f32's, over every timed query.
         let (mut equal, mut total) = (0usize, 0usize);
         let tau = 0.5;
@@ -392,8 +392,8 @@ fn hot(c: &HotArgs) -> Result<String> {
         };
         writeln!(
             md,
-            "| {n} | {prefilter} | {blocked_ms:.1} | {g_ms:.1} | {b_ms:.1} | {:.2}× | {:.1}× | {equal} of {total} | {} | {} | {} |",
-            g_ms / b_ms,
+            "| {n} | {prefilter} | {blocked_ms:.1} | {g_ms:.1} | {i_ms:.1} | {:.2}× | {:.1}× | {equal} of {total} | {} | {} | {} |",
+            g_ms / i_ms,
             blocked_ms / g_ms,
             f(k_ms, 1),
             f(build_s, 2),

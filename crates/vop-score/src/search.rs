@@ -136,15 +136,21 @@ impl<'a> BruteForce<'a> {
         BruteForce { index, kernel }
     }
 
+    /// The chunk's images' patches, f32 and row-major, one image after the other into `buf`
+    /// (`chunk.len()` × 256 × D values).
+    fn load_chunk(&self, chunk: &[usize], buf: &mut [f32]) {
+        let n = PATCHES * self.index.dim();
+        for (&j, out) in chunk.iter().zip(buf.chunks_exact_mut(n)) {
+            self.index.patches_into(j, out);
+        }
+    }
+
     /// `q`: the query as an owned 256 × D matrix (contiguous, column-major).
     fn search_gemm(&self, q: &nalgebra::DMatrix<f32>, chunk: &[usize], tau: f32) -> QueryStats {
         let dim = self.index.dim();
         let rows = chunk.len() * PATCHES;
         let mut buf = vec![0f32; rows * dim];
-        for (k, &j) in chunk.iter().enumerate() {
-            self.index
-                .patches_into(j, &mut buf[k * PATCHES * dim..(k + 1) * PATCHES * dim]);
-        }
+        self.load_chunk(chunk, &mut buf);
         // Row-major database patches are a D × rows column-major matrix (column r = patch r).
         // Only contiguous operands are multiplied: nalgebra's small-matrix fallback (taken when a
         // dimension is ≤ 5) mis-indexes strided views.
@@ -197,11 +203,9 @@ impl<'a> BruteForce<'a> {
             max,
         } = scratch;
         buf.resize(rows * dim, 0.0);
-        for (k, &j) in chunk.iter().enumerate() {
-            self.index
-                .patches_into(j, &mut buf[k * PATCHES * dim..(k + 1) * PATCHES * dim]);
-        }
-        let buf = &buf[..rows * dim];
+        let buf = &mut buf[..rows * dim];
+        self.load_chunk(chunk, buf);
+        let buf = &*buf;
         let Some(norm) = max_row_norm(buf, dim) else {
             let qm = nalgebra::DMatrix::from_row_slice(PATCHES, dim, q.rows);
             return self.search_gemm(&qm, chunk, tau);
