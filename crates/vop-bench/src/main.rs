@@ -29,7 +29,9 @@ use vop_score::index::Index;
 use vop_score::preprocess::Layout;
 use vop_score::retrieve::{rank_query, RetrieveConfig, SearchKind};
 use vop_score::search::{BruteForce, BruteKernel, KdTree, RadiusSearch};
-use vop_score::synthetic::{clustered_index, clustered_patches, embedder_id, images, unit_vectors};
+use vop_score::synthetic::{
+    clustered_index, clustered_patches, embedder_id, images, sparse_clustered_index, unit_vectors,
+};
 use vop_score::PATCHES;
 
 /// vop's benchmarks.
@@ -81,6 +83,10 @@ struct HotArgs {
     /// of the search kernels.
     #[arg(long)]
     retrieval_only: bool,
+    /// A real index (`vop index` output) to time the dense and sparse kernels on, every image a
+    /// query against all others (optional).
+    #[arg(long)]
+    real_index: Option<PathBuf>,
 }
 
 #[derive(Debug, Args)]
@@ -398,6 +404,100 @@ fn hot(c: &HotArgs) -> Result<String> {
             f(k_ms, 1),
             f(build_s, 2),
             k_ms.map_or("–".into(), |k| format!("{:.1}×", k / g_ms))
+        )?;
+    }
+
+    // 1b. Sparse (bag-of-words-like) patches: the dense GEMM against the sparse kernel.
+    writeln!(
+        md,
+        "\n### Rerank one query, sparse patches (the bag-of-words embedder's kind)\n"
+    )?;
+    writeln!(md, "| database | non-zeros per patch (mean) | prefilter | f32 GEMM ms/query | sparse ms/query | GEMM / sparse | auto ms/query | counts equal (sparse vs GEMM) | top-10 lists equal |")?;
+    writeln!(md, "|---|---|---|---|---|---|---|---|---|")?;
+    let sparse_row = |md: &mut String,
+                      label: String,
+                      index: &Index,
+                      prefilter: usize,
+                      queries: &[usize],
+                      tau: f32|
+     -> Result<()> {
+        let cfg = RetrieveConfig {
+            prefilter,
+            top_k: 10,
+            epsilon: Some(tau),
+            ..Default::default()
+        };
+        let time = |kernel| {
+            let brute = BruteForce::with_kernel(index, kernel);
+            let t = Instant::now();
+            let lists: Vec<_> = queries
+                .iter()
+                .map(|&i| std::hint::black_box(rank_query(index, &brute, i, &cfg, tau, &|_| true)))
+                .collect();
+            (ms(t) / queries.len() as f64, lists)
+        };
+        let (g_ms, g_lists) = time(BruteKernel::Gemm);
+        let (s_ms, s_lists) = time(BruteKernel::Sparse);
+        let (a_ms, _) = time(BruteKernel::Auto);
+        let (mut equal, mut total, mut nnz) = (0usize, 0usize, 0f64);
+        for &i in queries {
+            let query = index.patches_f32(i);
+            nnz += vop_score::sparse::mean_nonzeros(&query, index.dim());
+            let shortlist: Vec<usize> =
+                vop_score::retrieve::shortlist(index, i, prefilter, &|_| true)
+                    .into_iter()
+                    .map(|s| s.0)
+                    .collect();
+            let a =
+                BruteForce::with_kernel(index, BruteKernel::Sparse).search(&query, &shortlist, tau);
+            let g =
+                BruteForce::with_kernel(index, BruteKernel::Gemm).search(&query, &shortlist, tau);
+            for (x, y) in a.iter().zip(&g) {
+                for (s, t) in x.iter().zip(y) {
+                    total += 1;
+                    equal += usize::from(s.count == t.count);
+                }
+            }
+        }
+        let ids = |l: &[(usize, f32)]| l.iter().map(|x| x.0).collect::<Vec<_>>();
+        let same_lists = g_lists
+            .iter()
+            .zip(&s_lists)
+            .filter(|(a, b)| ids(a) == ids(b))
+            .count();
+        writeln!(
+            md,
+            "| {label} | {:.1} | {prefilter} | {g_ms:.1} | {s_ms:.1} | {:.2}× | {a_ms:.1} | {equal} of {total} | {same_lists} of {} |",
+            nnz / queries.len() as f64,
+            g_ms / s_ms,
+            queries.len()
+        )?;
+        Ok(())
+    };
+    for &(n, prefilter) in &[(500usize, 20usize), (5000, 100)] {
+        let index = sparse_clustered_index(n, c.dim, 50, 5);
+        let queries: Vec<usize> = (0..c.queries.min(n)).collect();
+        sparse_row(
+            &mut md,
+            format!("{n} synthetic"),
+            &index,
+            prefilter,
+            &queries,
+            0.5,
+        )?;
+    }
+    if let Some(path) = &c.real_index {
+        let index = Index::open(path).with_context(|| format!("opening {}", path.display()))?;
+        let tau = vop_score::retrieve::threshold(&index, &RetrieveConfig::default());
+        let queries: Vec<usize> = (0..index.len()).collect();
+        let n = index.len();
+        sparse_row(
+            &mut md,
+            format!("{n} real ({}), τ = {tau:.3}", path.display()),
+            &index,
+            100.min(n - 1),
+            &queries,
+            tau,
         )?;
     }
 

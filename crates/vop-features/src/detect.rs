@@ -556,6 +556,7 @@ fn atan2_fast(y: f32, x: f32) -> f32 {
 
 /// Gradient magnitude and angle (radians, [`atan2_fast`]) of central differences: the one
 /// expression every gradient source uses.
+#[allow(clippy::inline_always)] // inlined into the AVX2 twin, which must stay AVX2 code
 #[inline(always)]
 fn mag_angle_of(gx: f32, gy: f32) -> (f32, f32) {
     ((gx * gx + gy * gy).sqrt(), atan2_fast(gy, gx))
@@ -569,7 +570,7 @@ fn mag_angle_of(gx: f32, gy: f32) -> (f32, f32) {
 fn gradient_row(g: &Plane, y: usize, x0: usize, mag: &mut [f32], ang: &mut [f32]) {
     let n = mag.len();
     let w = g.w;
-    let row = &g.v[y * w + x0 - 1..y * w + x0 + n + 1];
+    let row = &g.v[y * w + x0 - 1..=y * w + x0 + n];
     let up = &g.v[(y - 1) * w + x0..(y - 1) * w + x0 + n];
     let down = &g.v[(y + 1) * w + x0..(y + 1) * w + x0 + n];
     #[cfg(target_arch = "x86_64")]
@@ -590,6 +591,7 @@ fn gradient_row_avx2(row: &[f32], up: &[f32], down: &[f32], mag: &mut [f32], ang
     gradient_row_portable(row, up, down, mag, ang);
 }
 
+#[allow(clippy::inline_always)] // inlined into the AVX2 twin, which must stay AVX2 code
 #[inline(always)]
 fn gradient_row_portable(row: &[f32], up: &[f32], down: &[f32], mag: &mut [f32], ang: &mut [f32]) {
     let n = mag.len();
@@ -738,7 +740,7 @@ struct RowBins {
 }
 
 /// `floor` of a value in (−2, 9], branch-free (truncation, then one down where it rounded up).
-#[inline(always)]
+#[inline]
 fn floor_small(v: f32) -> i32 {
     let t = v as i32;
     if t as f32 > v {
@@ -769,6 +771,7 @@ fn describe_avx2(g: &Plane, x: f32, y: f32, sigma: f32, ori: f32) -> [f32; DESC_
 /// (branch-free, vectorised), then the trilinear spread into a histogram padded by one spatial
 /// bin on each side, so the spread needs no bounds tests. No fused multiply-add, so the AVX2 and
 /// portable builds give the same bits.
+#[allow(clippy::inline_always)] // inlined into the AVX2 twin, which must stay AVX2 code
 #[inline(always)]
 fn describe_portable(g: &Plane, x: f32, y: f32, sigma: f32, ori: f32) -> [f32; DESC_DIM] {
     let hist_w = 3.0 * sigma;

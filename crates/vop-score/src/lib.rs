@@ -5,7 +5,7 @@
 //! global descriptor ([`embed`]). The embeddings of a collection are stored in a versioned,
 //! checksummed, memory-mapped [`index`]. Retrieval ([`retrieve`]) shortlists database images by their
 //! global descriptors, finds every database patch within a similarity radius of each query patch
-//! ([`search`]), and lets the patches vote with TF-IDF weights ([`vote`]).
+//! ([`search`], with [`sparse`] for mostly-zero patches), and lets the patches vote with TF-IDF weights ([`vote`]).
 //!
 //! The data path is strictly one way: images (`vop-io`) → [`preprocess`] → [`embed`] → [`index`] →
 //! [`retrieve`] → [`candidates`]. The default embedder ([`bow`]) is built from the local features of
@@ -27,6 +27,7 @@ pub mod pairs_file;
 pub mod preprocess;
 pub mod retrieve;
 pub mod search;
+pub mod sparse;
 #[cfg(any(test, feature = "synthetic"))]
 pub mod synthetic;
 pub mod vote;

@@ -5,11 +5,13 @@
 //! number of neighbours, the sum of their similarities and the best one. That is all that either
 //! voting mode and the TF-IDF weights need, and it keeps memory at 12 bytes per (image, patch).
 //!
-//! Two backends with one contract: [`BruteForce`] (blocked dot products, the default: it measured
-//! faster on real embeddings, see `docs/benchmarks.md`) and [`KdTree`] (kiddo, exact).
+//! Two backends with one contract: [`BruteForce`] (dot products, the default: it measured faster
+//! on real embeddings, see `docs/benchmarks.md`; dense GEMM, or sparse queries for the
+//! bag-of-words embedder's mostly-zero patches) and [`KdTree`] (kiddo, exact).
 
 use crate::error::{Result, ScoreError};
 use crate::index::Index;
+use crate::sparse::{self, SparseSearchQuery};
 use crate::PATCHES;
 use vop_features::kernels::{self, dot, PackedI16, RowsI16, I16_SCALE};
 
@@ -104,10 +106,17 @@ pub struct BruteForce<'a> {
 /// How [`BruteForce`] computes the similarity block.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum BruteKernel {
-    /// f32 matrix product per chunk of images (nalgebra's GEMM, which dispatches to AVX2/FMA
-    /// kernels at run time). The default.
+    /// Per query: [`BruteKernel::Sparse`] when the query's patches hold at most half their
+    /// components non-zero (the bag-of-words embedder's hold a fifth; the query stands for the
+    /// database, which the same embedder made), else [`BruteKernel::Gemm`]. The default.
     #[default]
+    Auto,
+    /// f32 matrix product per chunk of images (nalgebra's GEMM, which dispatches to AVX2/FMA
+    /// kernels at run time).
     Gemm,
+    /// Each database patch's non-zero components times the query's transposed patches
+    /// ([`crate::sparse`]): multiply-adds in proportion to the database's non-zeros.
+    Sparse,
     /// 16-bit integer dot products (AVX2 `vpmaddwd` where the CPU has it), exact integer sums,
     /// so the same values on every CPU. Similarities within the quantisation's worst-case error
     /// of τ are recomputed in f32 ([`dot`]): every count equals the f32 decision; sums and
@@ -384,10 +393,36 @@ impl<'q> IntQuery<'q> {
     }
 }
 
+impl BruteForce<'_> {
+    fn search_sparse(&self, query: &[f32], shortlist: &[usize], tau: f32) -> QueryStats {
+        use rayon::prelude::*;
+        let q = SparseSearchQuery::new(query, self.index.dim());
+        let load = |j: usize, buf: &mut [f32]| self.index.patches_into(j, buf);
+        let parts: Vec<QueryStats> = shortlist
+            .par_chunks(GEMM_CHUNK)
+            .map_init(
+                || (Vec::new(), sparse::SparseRows::default()),
+                |s, c| sparse::chunk_stats(&q, c, tau, &load, s),
+            )
+            .collect();
+        parts.into_iter().flatten().collect()
+    }
+}
+
 impl RadiusSearch for BruteForce<'_> {
     fn search(&self, query: &[f32], shortlist: &[usize], tau: f32) -> QueryStats {
         let dim = self.index.dim();
         match self.kernel {
+            BruteKernel::Auto => {
+                // The query stands for the database: one embedder made both.
+                if sparse::mean_nonzeros(query, dim) <= dim as f64 / 2.0 {
+                    self.search_sparse(query, shortlist, tau)
+                } else {
+                    BruteForce::with_kernel(self.index, BruteKernel::Gemm)
+                        .search(query, shortlist, tau)
+                }
+            }
+            BruteKernel::Sparse => self.search_sparse(query, shortlist, tau),
             BruteKernel::Int16 => {
                 use rayon::prelude::*;
                 let Some(q) = IntQuery::new(query, dim) else {

@@ -86,6 +86,44 @@ pub fn clustered_index(n: usize, dim: usize, seed: u64) -> Index {
     )
 }
 
+/// Like [`clustered_index`], with patches as sparse as the bag-of-words embedder's: each of 512
+/// centres is `nnz` of the `dim` components with positive weights (the words around a patch);
+/// a patch keeps its centre's components with weights jittered by ±50 %, swaps a fifth of them
+/// for random ones, and is normalised. Non-negative, about `nnz` non-zeros per patch.
+pub fn sparse_clustered_index(n: usize, dim: usize, nnz: usize, seed: u64) -> Index {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let centres: Vec<Vec<(usize, f32)>> = (0..512)
+        .map(|_| {
+            (0..nnz)
+                .map(|_| (rng.random_range(0..dim), rng.random_range(0.1f32..1.0)))
+                .collect()
+        })
+        .collect();
+    let embs: Vec<Embedding> = (0..n)
+        .map(|_| {
+            let mut patches = vec![0f32; PATCHES * dim];
+            for row in patches.chunks_exact_mut(dim) {
+                for &(k, w) in &centres[rng.random_range(0..centres.len())] {
+                    let k = if rng.random_range(0..5) == 0 {
+                        rng.random_range(0..dim)
+                    } else {
+                        k
+                    };
+                    row[k] += w * rng.random_range(0.5f32..1.5);
+                }
+                l2_normalise(row);
+            }
+            let global = unit_vectors(&mut rng, 1, 64).remove(0);
+            Embedding { patches, global }
+        })
+        .collect();
+    index_of(
+        embedder_id("synthetic-sparse", dim, 64),
+        images(n, "s", 640, 480),
+        &embs,
+    )
+}
+
 /// An index of the given identity, images and embeddings (which must fit each other: a
 /// generator bug, so it panics).
 #[allow(clippy::panic)] // test support: a misfit is a bug in the generator, not an input error
