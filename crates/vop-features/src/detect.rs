@@ -531,7 +531,7 @@ const ATAN_COEFFS: [f32; 7] = [
 ];
 
 /// `y.atan2(x)` for finite arguments, without a library call and without branches (selects
-/// only), so the gradient planes vectorise: glibc's atan2f was the largest single cost of
+/// only), so the gradient rows vectorise: glibc's atan2f was the largest single cost of
 /// extraction (28 %). Plain multiplies and adds (no fused multiply-add), so every CPU and the
 /// vectorised loop give the same bits. Range [−π, π]; (0, 0) gives 0 as atan2 does.
 #[inline(always)]
@@ -564,9 +564,8 @@ fn mag_angle_of(gx: f32, gy: f32) -> (f32, f32) {
 
 /// Gradient magnitude and angle of level `g` at pixels `x0..x0 + mag.len()` of interior row `y`
 /// (central differences): computed per window row when a keypoint needs them, vectorised (AVX2
-/// where the CPU has it, the same expressions and bits either way). Cheap enough that no
-/// gradient planes are kept: 8 192 keypoints' windows cover the first octave seven times over,
-/// and recomputing costs less than the memory traffic of full-level planes.
+/// where the CPU has it, the same expressions and bits either way), so no full-level gradient
+/// planes (12 MB each in the first octave) are kept.
 fn gradient_row(g: &Plane, y: usize, x0: usize, mag: &mut [f32], ang: &mut [f32]) {
     let n = mag.len();
     let w = g.w;

@@ -6,7 +6,7 @@
 //! voting mode and the TF-IDF weights need, and it keeps memory at 12 bytes per (image, patch).
 //!
 //! Two backends with one contract: [`BruteForce`] (dot products, the default: it measured faster
-//! on real embeddings, see `docs/benchmarks.md`; dense GEMM, or sparse queries for the
+//! on real embeddings, see `docs/benchmarks.md`; a dense GEMM, or the sparse kernel for the
 //! bag-of-words embedder's mostly-zero patches) and [`KdTree`] (kiddo, exact).
 
 use crate::error::{Result, ScoreError};
@@ -152,6 +152,21 @@ impl<'a> BruteForce<'a> {
         for (&j, out) in chunk.iter().zip(buf.chunks_exact_mut(n)) {
             self.index.patches_into(j, out);
         }
+    }
+
+    /// The whole shortlist with the sparse kernel, a chunk of images per task.
+    fn search_sparse(&self, query: &[f32], shortlist: &[usize], tau: f32) -> QueryStats {
+        use rayon::prelude::*;
+        let q = SparseSearchQuery::new(query, self.index.dim());
+        let load = |j: usize, buf: &mut [f32]| self.index.patches_into(j, buf);
+        let parts: Vec<QueryStats> = shortlist
+            .par_chunks(GEMM_CHUNK)
+            .map_init(
+                || (Vec::new(), sparse::SparseRows::default()),
+                |s, c| sparse::chunk_stats(&q, c, tau, &load, s),
+            )
+            .collect();
+        parts.into_iter().flatten().collect()
     }
 
     /// `q`: the query as an owned 256 × D matrix (contiguous, column-major).
@@ -390,22 +405,6 @@ impl<'q> IntQuery<'q> {
         let mut packed = PackedI16::new();
         packed.pack(rows, dim);
         Some(IntQuery { rows, packed, norm })
-    }
-}
-
-impl BruteForce<'_> {
-    fn search_sparse(&self, query: &[f32], shortlist: &[usize], tau: f32) -> QueryStats {
-        use rayon::prelude::*;
-        let q = SparseSearchQuery::new(query, self.index.dim());
-        let load = |j: usize, buf: &mut [f32]| self.index.patches_into(j, buf);
-        let parts: Vec<QueryStats> = shortlist
-            .par_chunks(GEMM_CHUNK)
-            .map_init(
-                || (Vec::new(), sparse::SparseRows::default()),
-                |s, c| sparse::chunk_stats(&q, c, tau, &load, s),
-            )
-            .collect();
-        parts.into_iter().flatten().collect()
     }
 }
 
