@@ -72,18 +72,28 @@ pub fn clustered_index(n: usize, dim: usize, seed: u64) -> Index {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
     let centres = unit_vectors(&mut rng, 512, dim);
     let spread = 0.7 / (dim as f32).sqrt();
+    index_drawn("synthetic", n, dim, &mut rng, |rng| {
+        clustered_patches(rng, &centres, spread)
+    })
+}
+
+/// An index of `n` images whose patches `patches` draws, each with a random 64-d global
+/// descriptor drawn after them.
+fn index_drawn(
+    name: &str,
+    n: usize,
+    dim: usize,
+    rng: &mut rand_chacha::ChaCha8Rng,
+    mut patches: impl FnMut(&mut rand_chacha::ChaCha8Rng) -> Vec<f32>,
+) -> Index {
     let embs: Vec<Embedding> = (0..n)
         .map(|_| {
-            let patches = clustered_patches(&mut rng, &centres, spread);
-            let global = unit_vectors(&mut rng, 1, 64).remove(0);
+            let patches = patches(rng);
+            let global = unit_vectors(rng, 1, 64).remove(0);
             Embedding { patches, global }
         })
         .collect();
-    index_of(
-        embedder_id("synthetic", dim, 64),
-        images(n, "s", 640, 480),
-        &embs,
-    )
+    index_of(embedder_id(name, dim, 64), images(n, "s", 640, 480), &embs)
 }
 
 /// Like [`clustered_index`], with patches as sparse as the bag-of-words embedder's: each of 512
@@ -99,29 +109,21 @@ pub fn sparse_clustered_index(n: usize, dim: usize, nnz: usize, seed: u64) -> In
                 .collect()
         })
         .collect();
-    let embs: Vec<Embedding> = (0..n)
-        .map(|_| {
-            let mut patches = vec![0f32; PATCHES * dim];
-            for row in patches.chunks_exact_mut(dim) {
-                for &(k, w) in &centres[rng.random_range(0..centres.len())] {
-                    let k = if rng.random_range(0..5) == 0 {
-                        rng.random_range(0..dim)
-                    } else {
-                        k
-                    };
-                    row[k] += w * rng.random_range(0.5f32..1.5);
-                }
-                l2_normalise(row);
+    index_drawn("synthetic-sparse", n, dim, &mut rng, |rng| {
+        let mut patches = vec![0f32; PATCHES * dim];
+        for row in patches.chunks_exact_mut(dim) {
+            for &(k, w) in &centres[rng.random_range(0..centres.len())] {
+                let k = if rng.random_range(0..5) == 0 {
+                    rng.random_range(0..dim)
+                } else {
+                    k
+                };
+                row[k] += w * rng.random_range(0.5f32..1.5);
             }
-            let global = unit_vectors(&mut rng, 1, 64).remove(0);
-            Embedding { patches, global }
-        })
-        .collect();
-    index_of(
-        embedder_id("synthetic-sparse", dim, 64),
-        images(n, "s", 640, 480),
-        &embs,
-    )
+            l2_normalise(row);
+        }
+        patches
+    })
 }
 
 /// An index of the given identity, images and embeddings (which must fit each other: a
