@@ -322,6 +322,35 @@ fn run_scale(c: &ScaleArgs) -> Result<String> {
     Ok(md)
 }
 
+/// How many neighbour counts kernel `a` gives equal to kernel `b`'s, of all (database image,
+/// query patch) counts of `queries` against their shortlists: (equal, total).
+fn counts_agreement(
+    index: &Index,
+    queries: &[usize],
+    prefilter: usize,
+    tau: f32,
+    a: BruteKernel,
+    b: BruteKernel,
+) -> (usize, usize) {
+    let (mut equal, mut total) = (0usize, 0usize);
+    for &i in queries {
+        let query = index.patches_f32(i);
+        let shortlist: Vec<usize> = vop_score::retrieve::shortlist(index, i, prefilter, &|_| true)
+            .into_iter()
+            .map(|s| s.0)
+            .collect();
+        let sa = BruteForce::with_kernel(index, a).search(&query, &shortlist, tau);
+        let sb = BruteForce::with_kernel(index, b).search(&query, &shortlist, tau);
+        for (x, y) in sa.iter().zip(&sb) {
+            for (s, t) in x.iter().zip(y) {
+                total += 1;
+                equal += usize::from(s.count == t.count);
+            }
+        }
+    }
+    (equal, total)
+}
+
 /// The standard benchmarks.
 fn hot(c: &HotArgs) -> Result<String> {
     let mut md = String::new();
@@ -356,26 +385,15 @@ fn hot(c: &HotArgs) -> Result<String> {
         let g_ms = time_brute(BruteKernel::Gemm);
         let i_ms = time_brute(BruteKernel::Int16);
         // The integer kernel's neighbour counts against f32's, over every timed query.
-        let (mut equal, mut total) = (0usize, 0usize);
-        let tau = 0.5;
-        for i in 0..q {
-            let query = index.patches_f32(i);
-            let shortlist: Vec<usize> =
-                vop_score::retrieve::shortlist(&index, i, prefilter, &|_| true)
-                    .into_iter()
-                    .map(|s| s.0)
-                    .collect();
-            let a =
-                BruteForce::with_kernel(&index, BruteKernel::Int16).search(&query, &shortlist, tau);
-            let g =
-                BruteForce::with_kernel(&index, BruteKernel::Gemm).search(&query, &shortlist, tau);
-            for (x, y) in a.iter().zip(&g) {
-                for (s, t) in x.iter().zip(y) {
-                    total += 1;
-                    equal += usize::from(s.count == t.count);
-                }
-            }
-        }
+        let queries: Vec<usize> = (0..q).collect();
+        let (equal, total) = counts_agreement(
+            &index,
+            &queries,
+            prefilter,
+            0.5,
+            BruteKernel::Int16,
+            BruteKernel::Gemm,
+        );
         let (k_ms, build_s) = if n <= 500 && KdTree::SUPPORTED_DIMS.contains(&c.dim) {
             let t = Instant::now();
             let tree = KdTree::build(&index)?;
@@ -439,26 +457,18 @@ fn hot(c: &HotArgs) -> Result<String> {
         let (g_ms, g_lists) = time(BruteKernel::Gemm);
         let (s_ms, s_lists) = time(BruteKernel::Sparse);
         let (a_ms, _) = time(BruteKernel::Auto);
-        let (mut equal, mut total, mut nnz) = (0usize, 0usize, 0f64);
-        for &i in queries {
-            let query = index.patches_f32(i);
-            nnz += vop_score::sparse::mean_nonzeros(&query, index.dim());
-            let shortlist: Vec<usize> =
-                vop_score::retrieve::shortlist(index, i, prefilter, &|_| true)
-                    .into_iter()
-                    .map(|s| s.0)
-                    .collect();
-            let a =
-                BruteForce::with_kernel(index, BruteKernel::Sparse).search(&query, &shortlist, tau);
-            let g =
-                BruteForce::with_kernel(index, BruteKernel::Gemm).search(&query, &shortlist, tau);
-            for (x, y) in a.iter().zip(&g) {
-                for (s, t) in x.iter().zip(y) {
-                    total += 1;
-                    equal += usize::from(s.count == t.count);
-                }
-            }
-        }
+        let (equal, total) = counts_agreement(
+            index,
+            queries,
+            prefilter,
+            tau,
+            BruteKernel::Sparse,
+            BruteKernel::Gemm,
+        );
+        let nnz: f64 = queries
+            .iter()
+            .map(|&i| vop_score::sparse::mean_nonzeros(&index.patches_f32(i), index.dim()))
+            .sum();
         let ids = |l: &[(usize, f32)]| l.iter().map(|x| x.0).collect::<Vec<_>>();
         let same_lists = g_lists
             .iter()

@@ -307,13 +307,29 @@ fn fold_column(
     sum: &mut [f32; PATCHES],
     max: &mut [f32; PATCHES],
 ) {
-    let col = &col[..PATCHES];
-    for p in 0..PATCHES {
-        let v = col[p];
+    fold_kept(&col[..PATCHES], tau, count, sum, max);
+}
+
+/// Adds similarities `sims[i]` to slot i's count, sum and maximum where they exceed `tau`, as
+/// [`NeighbourStats::add`] does: branch-free over the slots (τ sits near the middle of the
+/// similarities, so a branch per similarity would mispredict half the time), so it vectorises.
+/// The dense and sparse kernels fold with it.
+#[inline]
+pub(crate) fn fold_kept(
+    sims: &[f32],
+    tau: f32,
+    count: &mut [u32],
+    sum: &mut [f32],
+    max: &mut [f32],
+) {
+    let n = sims.len();
+    let (count, sum, max) = (&mut count[..n], &mut sum[..n], &mut max[..n]);
+    for i in 0..n {
+        let v = sims[i];
         let keep = v > tau;
-        count[p] += u32::from(keep);
-        sum[p] += if keep { v } else { 0.0 };
-        max[p] = if keep && v > max[p] { v } else { max[p] };
+        count[i] += u32::from(keep);
+        sum[i] += if keep { v } else { 0.0 };
+        max[i] = if keep && v > max[i] { v } else { max[i] };
     }
 }
 

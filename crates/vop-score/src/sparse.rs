@@ -10,7 +10,7 @@
 //! rounding error of τ can fall on the other side: `docs/benchmarks.md` measures what that does to
 //! the rankings.
 
-use crate::search::{NeighbourStats, QueryStats};
+use crate::search::{fold_kept, NeighbourStats, QueryStats};
 use crate::PATCHES;
 
 /// Query patches per register block: 16 similarities in two 8-wide registers per sum; the
@@ -183,13 +183,7 @@ fn block_stats_portable(qt: &[f32], db: &SparseRows, tau: f32) -> BlockStats {
     for r in 0..db.starts.len() - 1 {
         let (a, b) = (db.starts[r], db.starts[r + 1]);
         let sims = block_sims(qt, &db.dims[a..b], &db.vals[a..b]);
-        for l in 0..BLOCK {
-            let v = sims[l];
-            let keep = v > tau;
-            count[l] += u32::from(keep);
-            sum[l] += if keep { v } else { 0.0 };
-            max[l] = if keep && v > max[l] { v } else { max[l] };
-        }
+        fold_kept(&sims, tau, &mut count, &mut sum, &mut max);
     }
     (count, sum, max)
 }
