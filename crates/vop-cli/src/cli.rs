@@ -355,6 +355,12 @@ pub struct GraphArgs {
     /// re-verifies every kept edge on all of them, for the mapper's dense matches. Default 8192.
     #[arg(long, requires = "database")]
     pub database_keypoints: Option<usize>,
+    /// Export each edge's RANSAC inliers only. By default every edge in the --database is
+    /// matched again along its epipolar lines (ratio test among the keypoints within the RANSAC
+    /// threshold of each line): several times the correspondences on wide baselines, where
+    /// COLMAP's mapper starts (measured: docs/evaluation.md, "vop alone").
+    #[arg(long, requires = "database")]
+    pub no_guided: bool,
     /// Pairs file layout.
     #[arg(long, value_enum, default_value_t = PairFormat::Colmap)]
     pub format: PairFormat,

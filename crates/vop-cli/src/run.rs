@@ -278,11 +278,14 @@ fn feeds_mapper(a: &GraphArgs) -> bool {
         || (a.verify.colmap_db.is_some() && verifier_kind(&a.verify) == VerifierKind::Colmap)
 }
 
-/// The verifier settings: the library's defaults and the flags given on top. With
-/// `database_keypoints` (`--database`), the built-in verifier extracts that many keypoints per
-/// image but decides on the usual `--max-keypoints` strongest of them, so each decision is that
-/// of a run without `--database`, and the rest give the database its dense matches.
-fn verify_config(a: &VerifierArgs, database_keypoints: Option<usize>) -> Result<VerifyConfig> {
+/// The verifier settings: the library's defaults and the flags given on top. With a `database`
+/// preset (`--database`), the built-in verifier extracts its `max_keypoints` per image but
+/// decides on the usual `--max-keypoints` strongest of them, so each decision is that of a run
+/// without `--database`, and the rest (and guided matching) give the database its dense matches.
+fn verify_config(
+    a: &VerifierArgs,
+    database: Option<&vop_export::colmap_db::MapperPreset>,
+) -> Result<VerifyConfig> {
     let mut v = VerifyConfig::default();
     v.ransac.threshold_px = a.ransac_threshold.unwrap_or(v.ransac.threshold_px);
     v.ransac.sprt = !a.no_sprt;
@@ -293,11 +296,7 @@ fn verify_config(a: &VerifierArgs, database_keypoints: Option<usize>) -> Result<
     f.upsample = !a.no_upsample;
     f.contrast_threshold = a.contrast_threshold.unwrap_or(f.contrast_threshold);
     f.max_side = a.max_side.unwrap_or(f.max_side);
-    if let Some(n) = database_keypoints {
-        let preset = vop_export::colmap_db::MapperPreset {
-            max_keypoints: n,
-            ..vop_export::colmap_db::MAPPER_PRESET
-        };
+    if let Some(preset) = database {
         v = preset.verifier(v);
     }
     v.validate()?;
@@ -445,13 +444,15 @@ fn run_graph(
         index,
     } = earlier;
     let mut cfg = builder_config(a, g.seed)?;
-    let vcfg = verify_config(
-        &a.verify,
-        a.database.as_ref().map(|_| {
-            a.database_keypoints
-                .unwrap_or(vop_export::colmap_db::MAPPER_PRESET.max_keypoints)
-        }),
-    )?;
+    let preset = a.database.as_ref().map(|_| {
+        let p = vop_export::colmap_db::MAPPER_PRESET;
+        vop_export::colmap_db::MapperPreset {
+            max_keypoints: a.database_keypoints.unwrap_or(p.max_keypoints),
+            guided: p.guided && !a.no_guided,
+            ..p
+        }
+    });
+    let vcfg = verify_config(&a.verify, preset.as_ref())?;
     for n in &cands.names {
         vop_io::names::check_name(n)?;
     }

@@ -29,6 +29,9 @@ pub struct MapperPreset {
     /// counts for the mapper, and top-k already bounds what a singleton costs: with COLMAP's
     /// features two photos' true neighbours sat at ranks 7–8 behind four failures (pipeline (d)).
     pub max_failures: usize,
+    /// Guided matching of every exported edge (`--database`): the mapper's first model needs the
+    /// wide-baseline pairs' correspondences (measured: docs/evaluation.md, "vop alone").
+    pub guided: bool,
 }
 
 /// The preset `--database` and `--colmap-db` apply where the user gave no flag.
@@ -36,16 +39,19 @@ pub const MAPPER_PRESET: MapperPreset = MapperPreset {
     max_keypoints: 8192,
     extra_edges: 3,
     max_failures: 0,
+    guided: true,
 };
 
 impl MapperPreset {
     /// `v` extracting `self.max_keypoints` per image while deciding on its own `max_keypoints`
-    /// strongest (unchanged decisions; the rest feed [`write_run`]'s dense re-verification).
+    /// strongest (unchanged decisions; the rest feed [`write_run`]'s dense re-verification), and
+    /// guided matching of the exported edges where the preset has it.
     pub fn verifier(&self, mut v: VerifyConfig) -> VerifyConfig {
         if self.max_keypoints > v.features.max_keypoints {
             v.decide_keypoints = Some(v.features.max_keypoints);
             v.features.max_keypoints = self.max_keypoints;
         }
+        v.guided_export = self.guided;
         v
     }
 

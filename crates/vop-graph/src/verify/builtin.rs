@@ -1,6 +1,6 @@
 //! The built-in verifier: vop's own features, extracted once per image and cached.
 
-use super::{verify_features, Verification, Verifier, VerifyConfig};
+use super::{guided_matches, verify_features, Verification, Verifier, VerifyConfig};
 use crate::error::{GraphError, Result, VerifyFailure};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -199,11 +199,13 @@ impl Verifier for BuiltinVerifier {
             seed,
         ))
     }
-    /// RANSAC again on all extracted keypoints (seeded like the decision): the mapper gets the
-    /// dense inliers and the geometry fitted to them. Guiding the dense matches by the decision's
-    /// F instead was measured worse: where the 2 048-keypoint consensus was a wrong F on
+    /// For the database: RANSAC again on all extracted keypoints (seeded like the decision),
+    /// kept where it finds more inliers than the decision, then guided matching along the
+    /// epipolar lines of the kept geometry ([`guided_matches`], with `guided_export`), kept
+    /// where it finds more. Guiding by the *decision's* F alone was
+    /// measured worse in an earlier round: where the 2 048-keypoint consensus was a wrong F on
     /// repetitive structure, it exported 25 wrong matches (sacre_coeur: 6 of 10 registered
-    /// against 10 of 10). Kept only when it finds more inliers than the decision.
+    /// against 10 of 10); the dense RANSAC comes first for that reason.
     fn export_verification(
         &self,
         a: usize,
@@ -211,13 +213,29 @@ impl Verifier for BuiltinVerifier {
         v: &Verification,
         seed: u64,
     ) -> Option<Verification> {
-        let n = self.cfg.decide_keypoints?;
         let ((fa, exif_a), (fb, exif_b)) = (self.cached(a).ok()?, self.cached(b).ok()?);
-        if fa.keypoints.len() <= n && fb.keypoints.len() <= n {
-            return None;
-        }
-        let dense = verify_features(&fa, &fb, self.focals(exif_a, exif_b), &self.cfg, seed);
-        (dense.inliers > v.inliers).then_some(dense)
+        let denser = self
+            .cfg
+            .decide_keypoints
+            .is_some_and(|n| fa.keypoints.len() > n || fb.keypoints.len() > n);
+        let dense = denser
+            .then(|| verify_features(&fa, &fb, self.focals(exif_a, exif_b), &self.cfg, seed))
+            .filter(|d| d.inliers > v.inliers);
+        let base = dense.as_ref().unwrap_or(v);
+        let guided = match base.f {
+            Some(f) if self.cfg.guided_export => {
+                let m = guided_matches(&fa, &fb, &f, &self.cfg);
+                (m.len() > base.inliers).then(|| Verification {
+                    inliers: m.len(),
+                    inlier_matches: m,
+                    // The pose's per-inlier angles belong to RANSAC's inliers.
+                    pose: None,
+                    ..base.clone()
+                })
+            }
+            _ => None,
+        };
+        guided.or(dense)
     }
     fn keypoints(&self, i: usize) -> Option<Arc<Features>> {
         self.features(i).ok()

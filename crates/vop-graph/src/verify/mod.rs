@@ -24,7 +24,9 @@ use crate::geometry::{calibration, essential_from_fundamental};
 use crate::pose::{normalise, pose_from_essential, TwoViewPose, PRIOR_FOCAL_FACTOR};
 use crate::ransac::{ransac, FundamentalEstimator, RansacConfig};
 use std::sync::Arc;
-use vop_features::matching::{match_descriptors, MatchConfig};
+use vop_features::matching::{
+    match_descriptors, match_descriptors_guided, EpipolarGate, MatchConfig,
+};
 use vop_features::{FeatureConfig, Features};
 
 pub use vop_features::colmap_db::config_type;
@@ -115,6 +117,10 @@ pub struct VerifyConfig {
     /// decide on all. Set by `--database`, whose mapper needs denser matches than the decision.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub decide_keypoints: Option<usize>,
+    /// Guided matching ([`guided_matches`]) of every edge exported to a database; off: export
+    /// RANSAC's inliers. Set by `--database`; the decisions never use it.
+    #[serde(default)]
+    pub guided_export: bool,
 }
 
 fn yes() -> bool {
@@ -135,6 +141,7 @@ impl Default for VerifyConfig {
             ransac: RansacConfig::default(),
             essential: true,
             decide_keypoints: None,
+            guided_export: false,
         }
     }
 }
@@ -191,6 +198,29 @@ pub fn tentative_matches(fa: &Features, fb: &Features, cfg: &VerifyConfig) -> Te
     let pa = m.iter().map(|&(i, _, _)| at(fa, i)).collect();
     let pb = m.iter().map(|&(_, j, _)| at(fb, j)).collect();
     (m, pa, pb)
+}
+
+/// Guided matching of a verified pair for COLMAP's mapper: each keypoint of a is matched among
+/// the keypoints of b within the RANSAC threshold (Sampson distance) of its epipolar line under
+/// `f` (b's points x_b with x_bᵀ F x_a ≈ 0), with the ratio test and the mutual check among those
+/// candidates only. Indices into `fa` and `fb`, sorted by index in a.
+///
+/// Why: a wide-baseline pair keeps few of its true correspondences through the unguided ratio
+/// test (60 of 8 192 keypoints on sacre_coeur's widest pairs), and those are the pairs COLMAP's
+/// mapper starts from. Its first model then holds ~40 points, a third photo must see 30 of them,
+/// and the run ended with 2 of 10 photos on 7 of 20 mapper seeds (docs/evaluation.md).
+pub fn guided_matches(
+    fa: &Features,
+    fb: &Features,
+    f: &[f64; 9],
+    cfg: &VerifyConfig,
+) -> Vec<[u32; 2]> {
+    let pos = |x: &Features| x.keypoints.iter().map(|k| [k.x, k.y]).collect::<Vec<_>>();
+    let gate = EpipolarGate::new(f, &pos(fa), &pos(fb), cfg.ransac.threshold_px);
+    match_descriptors_guided(&fa.descriptors, &fb.descriptors, &cfg.matching, &gate)
+        .into_iter()
+        .map(|(i, j, _)| [i, j])
+        .collect()
 }
 
 /// Matches and verifies two feature sets. With both focal lengths (pixels) known, RANSAC fits an
