@@ -1,8 +1,8 @@
 //! On-disk cache of the built-in verifier's features, so re-running `vop graph` / `vop pairs` with
 //! other builder settings (or after adding photos) never extracts an image twice.
 //!
-//! One file per image, named by the BLAKE3 hash of the image's bytes and the feature settings, so
-//! an edited photo or a changed setting is simply a miss. Values are stored exactly (f32), so a
+//! One file per image, named by the BLAKE3 hash of the image's bytes, the feature settings and the
+//! extractor's revision, so an edited photo, a changed setting or a new extractor is simply a miss. Values are stored exactly (f32), so a
 //! run from the cache gives byte-identical results to a run without it. Layout (little-endian):
 //! ```text
 //! "VOPFEAT\0" | u32 version | u32 0 | u64 header length | header JSON
@@ -57,6 +57,7 @@ impl FeatureCache {
         h.update(image_bytes);
         h.update(&self.settings);
         h.update(&CACHE_VERSION.to_le_bytes());
+        h.update(&crate::detect::EXTRACTOR_REVISION.to_le_bytes());
         self.dir
             .join(format!("{}.vopf", &h.finalize().to_hex()[..32]))
     }

@@ -87,6 +87,11 @@ pub struct Features {
 /// Descriptor length.
 pub const DESC_DIM: usize = 128;
 
+/// Revision of the extractor's arithmetic, part of every feature cache key: features cached by an
+/// extractor that computes other bits are misses, never mixed with new ones. Revision 2: the
+/// polynomial atan2 and separable window weights of the vectorised descriptor.
+pub const EXTRACTOR_REVISION: u32 = 2;
+
 const SCALES: usize = 3;
 const SIGMA0: f32 = 1.6;
 
@@ -307,31 +312,14 @@ pub fn extract(rgb: &RgbImage, cfg: &FeatureConfig) -> Features {
     };
     let octaves = build_octaves(&base, assumed_blur);
     let thr = 0.5 * cfg.contrast_threshold / SCALES as f32;
-    let mut kps: Vec<(Keypoint, usize, usize, f32, f32, f32)> = Vec::new(); // kp, octave, scale idx, ox, oy, σ_oct
+    let mut kps: Vec<Detection> = Vec::new();
     for (o, oct) in octaves.iter().enumerate() {
         let octave_scale = (1usize << o) as f32;
         for s in 1..=SCALES {
-            let (d0, d1, d2) = (&oct.dog[s - 1], &oct.dog[s], &oct.dog[s + 1]);
-            let (w, h) = (d1.w, d1.h);
+            let h = oct.dog[s].h;
             let found: Vec<_> = (5..h.saturating_sub(5))
                 .into_par_iter()
-                .flat_map_iter(|y| {
-                    let mut out = Vec::new();
-                    let mask = row_candidates(&d1.v[y * w..(y + 1) * w], thr);
-                    for (x, &m) in mask.iter().enumerate() {
-                        if !m {
-                            continue;
-                        }
-                        let v = d1.at(x, y);
-                        if !is_extremum(d0, d1, d2, x, y, v) {
-                            continue;
-                        }
-                        if let Some(r) = refine(oct, s, x, y, cfg) {
-                            out.push(r);
-                        }
-                    }
-                    out.into_iter()
-                })
+                .flat_map_iter(|y| extrema_in_row(oct, s, y, thr, cfg))
                 .collect();
             for (x, y, si, resp) in found {
                 let sigma_oct = SIGMA0 * 2f32.powf(si / SCALES as f32);
@@ -357,43 +345,26 @@ pub fn extract(rgb: &RgbImage, cfg: &FeatureConfig) -> Features {
             .then(a.0.y.total_cmp(&b.0.y))
     });
     kps.truncate(cfg.max_keypoints);
-    // Keypoints level by level, so each Gaussian level's gradients can be computed once when
-    // its keypoints' windows cover it several times over (dense keypoints); results go back to
-    // the strongest-first order.
-    let mut levels: std::collections::BTreeMap<(usize, usize), Vec<usize>> =
-        std::collections::BTreeMap::new();
-    for (i, k) in kps.iter().enumerate() {
-        levels.entry((k.1, k.2)).or_default().push(i);
-    }
+    // Described in the order of their level and row, so consecutive windows share the level's
+    // rows in cache (strongest-first order jumps across a 12 MB level), then put back in order.
+    let mut order: Vec<usize> = (0..kps.len()).collect();
+    order.sort_by(|&a, &b| {
+        let (ka, kb) = (&kps[a], &kps[b]);
+        (ka.1, ka.2)
+            .cmp(&(kb.1, kb.2))
+            .then(ka.4.total_cmp(&kb.4))
+            .then(ka.3.total_cmp(&kb.3))
+    });
     let mut described: Vec<Vec<(Keypoint, [f32; DESC_DIM])>> = vec![Vec::new(); kps.len()];
-    for ((o, s), idx) in levels {
-        let g = &octaves[o].gauss[s];
-        let cover: usize = idx
-            .iter()
-            .map(|&i| (2 * describe_radius(kps[i].5) as usize + 1).pow(2))
-            .sum();
-        let grads = if cover > 2 * g.w * g.h {
-            Gradients::planes(g)
-        } else {
-            Gradients::OnTheFly(g)
-        };
-        let out: Vec<Vec<(Keypoint, [f32; DESC_DIM])>> = idx
-            .par_iter()
-            .map(|&i| {
-                let (kp, _, _, x, y, sigma) = &kps[i];
-                orientations(&grads, *x, *y, *sigma)
-                    .into_iter()
-                    .map(|ori| {
-                        let mut k = *kp;
-                        k.orientation = ori;
-                        (k, describe(&grads, *x, *y, *sigma, ori))
-                    })
-                    .collect()
-            })
-            .collect();
-        for (&i, d) in idx.iter().zip(out) {
-            described[i] = d;
-        }
+    let out: Vec<_> = order
+        .par_iter()
+        .map(|&i| {
+            let (kp, o, s, x, y, sigma) = &kps[i];
+            describe_keypoint(&octaves[*o].gauss[*s], kp, *x, *y, *sigma)
+        })
+        .collect();
+    for (&i, d) in order.iter().zip(out) {
+        described[i] = d;
     }
     let mut feats = Features {
         width: rgb.width(),
@@ -410,21 +381,69 @@ pub fn extract(rgb: &RgbImage, cfg: &FeatureConfig) -> Features {
     feats
 }
 
-/// Pixels 5..w−5 of a DoG row that pass the contrast threshold and beat both horizontal
-/// neighbours: a necessary condition of [`is_extremum`] (two of its 26 comparisons, with the same
-/// strictness), computed for the whole row without branches, so the per-pixel test runs only on
-/// the few pixels that pass it. The keypoints found are the same, in the same order.
+/// A keypoint before description: keypoint, octave, scale index, x and y in octave pixels, σ in
+/// octave pixels.
+type Detection = (Keypoint, usize, usize, f32, f32, f32);
+
+/// A keypoint's orientations, each with its descriptor, from Gaussian level `g`.
+fn describe_keypoint(
+    g: &Plane,
+    kp: &Keypoint,
+    x: f32,
+    y: f32,
+    sigma: f32,
+) -> Vec<(Keypoint, [f32; DESC_DIM])> {
+    orientations(g, x, y, sigma)
+        .into_iter()
+        .map(|ori| {
+            let mut k = *kp;
+            k.orientation = ori;
+            (k, describe(g, x, y, sigma, ori))
+        })
+        .collect()
+}
+
+/// Refined extrema of DoG level `s` in row `y` (5 ≤ y < h − 5), left to right.
+#[inline(never)] // a row is the unit of work, and a named frame in profiles
+fn extrema_in_row(
+    oct: &Octave,
+    s: usize,
+    y: usize,
+    thr: f32,
+    cfg: &FeatureConfig,
+) -> Vec<(f32, f32, f32, f32)> {
+    let (d0, d1, d2) = (&oct.dog[s - 1], &oct.dog[s], &oct.dog[s + 1]);
+    let w = d1.w;
+    let rows = [y - 1, y, y + 1].map(|r| &d1.v[r * w..(r + 1) * w]);
+    let mask = row_candidates(rows, thr);
+    let mut out = Vec::new();
+    for (x, &m) in mask.iter().enumerate() {
+        if m && is_extremum(d0, d1, d2, x, y, d1.at(x, y)) {
+            out.extend(refine(oct, s, x, y, cfg));
+        }
+    }
+    out
+}
+
+/// Pixels 5..w−5 of a DoG row (`rows`: the rows above, at and below) that pass the contrast
+/// threshold and beat their four same-level horizontal and vertical neighbours: a necessary
+/// condition of [`is_extremum`] (four of its 26 comparisons, with the same strictness), computed
+/// for the whole row without branches, so the per-pixel test runs only on the few pixels that
+/// pass it. The keypoints found are the same, in the same order.
 #[allow(clippy::needless_bitwise_bool)] // `&` keeps the loop free of branches
-fn row_candidates(row: &[f32], thr: f32) -> Vec<bool> {
+fn row_candidates(rows: [&[f32]; 3], thr: f32) -> Vec<bool> {
+    let [above, row, below] = rows;
     let w = row.len();
     let mut mask = vec![false; w];
     if w < 11 {
         return mask;
     }
     let (left, mid, right) = (&row[4..w - 6], &row[5..w - 5], &row[6..w - 4]);
-    for (((m, &v), &l), &r) in mask[5..w - 5].iter_mut().zip(mid).zip(left).zip(right) {
-        let max = (v > 0.0) & (v > l) & (v > r);
-        let min = (v <= 0.0) & (v < l) & (v < r);
+    let (up, down) = (&above[5..w - 5], &below[5..w - 5]);
+    for (i, m) in mask[5..w - 5].iter_mut().enumerate() {
+        let (v, l, r, u, d) = (mid[i], left[i], right[i], up[i], down[i]);
+        let max = (v > 0.0) & (v > l) & (v > r) & (v > u) & (v > d);
+        let min = (v <= 0.0) & (v < l) & (v < r) & (v < u) & (v < d);
         *m = (v.abs() > thr) & (max | min);
     }
     mask
@@ -498,81 +517,100 @@ fn refine(
     ))
 }
 
-#[inline]
-fn grad(g: &Plane, x: usize, y: usize) -> (f32, f32) {
-    (
-        g.at(x + 1, y) - g.at(x - 1, y),
-        g.at(x, y + 1) - g.at(x, y - 1),
-    )
-}
+/// Minimax coefficients of atan(t)/t as a polynomial in t² on [0, 1] (fitted for this crate):
+/// the f32 evaluation below is within 3.3·10⁻⁷ rad of atan on [0, 1], and [`atan2_fast`] within
+/// 6·10⁻⁷ rad of atan2 (about 2.5 ulps of π), tested.
+const ATAN_COEFFS: [f32; 7] = [
+    0.999_996_1,
+    -0.333_173_7,
+    0.198_078_16,
+    -0.132_333_43,
+    0.079_623_67,
+    -0.033_604_22,
+    0.006_811_792_5,
+];
 
-/// Gradient magnitude and angle (`atan2`, radians) at interior pixel (x, y): the one expression
-/// both [`Gradients`] variants use.
-#[inline]
-fn mag_angle(g: &Plane, x: usize, y: usize) -> (f32, f32) {
-    let (gx, gy) = grad(g, x, y);
-    ((gx * gx + gy * gy).sqrt(), gy.atan2(gx))
-}
-
-/// Gradient magnitude and angle (`atan2`, radians) of a Gaussian level's interior pixels:
-/// computed per sample, or read from planes computed once for the level. The same expressions
-/// either way, so the features are identical bit for bit; planes pay off when keypoint windows
-/// overlap (8 192 keypoints cover the first octave about seven times over).
-enum Gradients<'a> {
-    OnTheFly(&'a Plane),
-    Planes {
-        w: usize,
-        h: usize,
-        mag: Vec<f32>,
-        ang: Vec<f32>,
-    },
-}
-
-impl Gradients<'_> {
-    fn planes(g: &Plane) -> Gradients<'static> {
-        let (w, h) = (g.w, g.h);
-        let mut mag = vec![0f32; w * h];
-        let mut ang = vec![0f32; w * h];
-        mag.par_chunks_mut(w)
-            .zip(ang.par_chunks_mut(w))
-            .enumerate()
-            .filter(|(y, _)| *y >= 1 && *y + 1 < h)
-            .for_each(|(y, (m, a))| {
-                for x in 1..w.saturating_sub(1) {
-                    (m[x], a[x]) = mag_angle(g, x, y);
-                }
-            });
-        Gradients::Planes { w, h, mag, ang }
+/// `y.atan2(x)` for finite arguments, without a library call and without branches (selects
+/// only), so the gradient rows vectorise: glibc's atan2f was the largest single cost of
+/// extraction (28 %). Plain multiplies and adds (no fused multiply-add), so every CPU and the
+/// vectorised loop give the same bits. Range [−π, π]; (0, 0) gives 0 as atan2 does.
+#[inline(always)]
+fn atan2_fast(y: f32, x: f32) -> f32 {
+    use std::f32::consts::{FRAC_PI_2, PI};
+    let (ax, ay) = (x.abs(), y.abs());
+    let swap = ay > ax;
+    let (num, den) = if swap { (ax, ay) } else { (ay, ax) };
+    let t = if den > 0.0 { num / den } else { 0.0 };
+    let z = t * t;
+    let c = &ATAN_COEFFS;
+    let p = (((((c[6] * z + c[5]) * z + c[4]) * z + c[3]) * z + c[2]) * z + c[1]) * z + c[0];
+    let r = p * t;
+    let r = if swap { FRAC_PI_2 - r } else { r };
+    let r = if x < 0.0 { PI - r } else { r };
+    if y < 0.0 {
+        -r
+    } else {
+        r
     }
+}
 
-    /// Width and height of the level.
-    fn size(&self) -> (usize, usize) {
-        match self {
-            Gradients::OnTheFly(g) => (g.w, g.h),
-            Gradients::Planes { w, h, .. } => (*w, *h),
+/// Gradient magnitude and angle (radians, [`atan2_fast`]) of central differences: the one
+/// expression every gradient source uses.
+#[allow(clippy::inline_always)] // inlined into the AVX2 twin, which must stay AVX2 code
+#[inline(always)]
+fn mag_angle_of(gx: f32, gy: f32) -> (f32, f32) {
+    ((gx * gx + gy * gy).sqrt(), atan2_fast(gy, gx))
+}
+
+/// Gradient magnitude and angle of level `g` at pixels `x0..x0 + mag.len()` of interior row `y`
+/// (central differences): computed per window row when a keypoint needs them, vectorised (AVX2
+/// where the CPU has it, the same expressions and bits either way), so no full-level gradient
+/// planes (12 MB each in the first octave) are kept.
+fn gradient_row(g: &Plane, y: usize, x0: usize, mag: &mut [f32], ang: &mut [f32]) {
+    let n = mag.len();
+    let w = g.w;
+    let row = &g.v[y * w + x0 - 1..=y * w + x0 + n];
+    let up = &g.v[(y - 1) * w + x0..(y - 1) * w + x0 + n];
+    let down = &g.v[(y + 1) * w + x0..(y + 1) * w + x0 + n];
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2 (checked just above), the only requirement of the call.
+        #[allow(unsafe_code)]
+        unsafe {
+            gradient_row_avx2(row, up, down, mag, ang);
         }
+        return;
     }
+    gradient_row_portable(row, up, down, mag, ang);
+}
 
-    /// (magnitude, angle) at interior pixel (x, y).
-    #[inline]
-    fn at(&self, x: usize, y: usize) -> (f32, f32) {
-        match self {
-            Gradients::OnTheFly(g) => mag_angle(g, x, y),
-            Gradients::Planes { w, mag, ang, .. } => (mag[y * w + x], ang[y * w + x]),
-        }
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn gradient_row_avx2(row: &[f32], up: &[f32], down: &[f32], mag: &mut [f32], ang: &mut [f32]) {
+    gradient_row_portable(row, up, down, mag, ang);
+}
+
+#[allow(clippy::inline_always)] // inlined into the AVX2 twin, which must stay AVX2 code
+#[inline(always)]
+fn gradient_row_portable(row: &[f32], up: &[f32], down: &[f32], mag: &mut [f32], ang: &mut [f32]) {
+    let n = mag.len();
+    let (left, right) = (&row[..n], &row[2..n + 2]);
+    let (up, down, ang) = (&up[..n], &down[..n], &mut ang[..n]);
+    for i in 0..n {
+        (mag[i], ang[i]) = mag_angle_of(right[i] - left[i], down[i] - up[i]);
     }
 }
 
-/// `x.floor()`, inline: the baseline x86-64 target has no SSE4.1 `roundss`, so `f32::floor` is a
-/// library call per descriptor sample. Floor is exact, so this gives the same bits (the sign of
-/// zero included) for |x| < 2²³; beyond that every f32 is an integer and the library is asked.
-#[inline]
-fn floor(x: f32) -> f32 {
-    if x.is_nan() || x.abs() >= 8_388_608.0 {
-        return x.floor();
-    }
-    let t = x as i32 as f32; // toward zero, exact here
-    (if t > x { t - 1.0 } else { t }).copysign(x)
+/// `exp(−d² / (2σ²))` for d = −r..=r: the Gaussian window of a keypoint is separable, so the
+/// window needs 2r + 1 exponentials instead of one per sample.
+fn gauss_table(r: i32, offset: f32, sigma: f32) -> Vec<f32> {
+    let k = 1.0 / (2.0 * sigma * sigma);
+    (-r..=r)
+        .map(|d| {
+            let f = d as f32 + offset;
+            (-(f * f) * k).exp()
+        })
+        .collect()
 }
 
 /// `a.rem_euclid(TAU)`, inline for |a| < 2·TAU (gradient angles, and their difference to an
@@ -601,23 +639,34 @@ fn describe_radius(sigma: f32) -> i32 {
 }
 
 /// Dominant orientations: peaks of a 36-bin histogram ≥ 0.8 × max (at most two).
-fn orientations(g: &Gradients, x: f32, y: f32, sigma: f32) -> Vec<f32> {
-    let (gw, gh) = g.size();
+fn orientations(g: &Plane, x: f32, y: f32, sigma: f32) -> Vec<f32> {
+    use std::f32::consts::TAU;
     let sw = 1.5 * sigma;
     let r = (3.0 * sw).round() as i32;
     let (cx, cy) = (x.round() as i32, y.round() as i32);
+    let win = gauss_table(r, 0.0, sw);
+    // The window's rows and columns inside the level's interior.
+    let (x_lo, x_hi) = ((1 - cx).max(-r), (g.w as i32 - 2 - cx).min(r));
+    let (y_lo, y_hi) = ((1 - cy).max(-r), (g.h as i32 - 2 - cy).min(r));
+    let n = (x_hi - x_lo + 1).max(0) as usize;
+    let (mut mag, mut ang) = (vec![0f32; n], vec![0f32; n]);
+    let wx = &win[(x_lo + r).max(0) as usize..][..n];
     let mut hist = [0f32; 36];
-    for dy in -r..=r {
-        for dx in -r..=r {
-            let (xx, yy) = (cx + dx, cy + dy);
-            if xx < 1 || yy < 1 || xx >= gw as i32 - 1 || yy >= gh as i32 - 1 {
-                continue;
-            }
-            let (mag, ang) = g.at(xx as usize, yy as usize);
-            let wgt = (-((dx * dx + dy * dy) as f32) / (2.0 * sw * sw)).exp();
-            let a = wrap_tau(ang);
-            let b = ((a / std::f32::consts::TAU * 36.0) as usize).min(35);
-            hist[b] += wgt * mag;
+    for dy in y_lo..=y_hi {
+        if n == 0 {
+            break;
+        }
+        gradient_row(
+            g,
+            (cy + dy) as usize,
+            (cx + x_lo) as usize,
+            &mut mag,
+            &mut ang,
+        );
+        let wy = win[(dy + r) as usize];
+        for ((&m, &a), &wxv) in mag.iter().zip(&ang).zip(wx) {
+            let b = ((wrap_tau(a) / TAU * 36.0) as usize).min(35);
+            hist[b] += wy * wxv * m;
         }
     }
     // Smooth twice with [1 1 1]/3.
@@ -637,7 +686,7 @@ fn orientations(g: &Gradients, x: f32, y: f32, sigma: f32) -> Vec<f32> {
         if c > l && c > rr && c >= 0.8 * max {
             let off = 0.5 * (l - rr) / (l - 2.0 * c + rr);
             let bin = (i as f32 + off + 0.5).rem_euclid(36.0);
-            peaks.push((c, bin / 36.0 * std::f32::consts::TAU));
+            peaks.push((c, bin / 36.0 * TAU));
         }
     }
     peaks.sort_by(|a, b| b.0.total_cmp(&a.0));
@@ -645,54 +694,218 @@ fn orientations(g: &Gradients, x: f32, y: f32, sigma: f32) -> Vec<f32> {
     peaks.into_iter().map(|p| p.1).collect()
 }
 
+/// Columns `dx` of window row `fy` (offset from the keypoint) whose rotated coordinates can fall
+/// inside the descriptor's (−2.5, 2.5)·hist_w square: `|c·fx + s·fy| < L` and
+/// `|−s·fx + c·fy| < L` bound fx to an interval. Widened by a pixel, so it only skips samples the
+/// exact test would reject; about half of the square window lies outside the rotated one.
+fn rotated_span(c: f32, s: f32, fy: f32, half: f32, x_frac: f32) -> Option<(i32, i32)> {
+    let (mut lo, mut hi) = (f32::NEG_INFINITY, f32::INFINITY);
+    // a·fx + b ∈ (−half, half)
+    for (a, b) in [(c, s * fy), (-s, c * fy)] {
+        if a.abs() < 1e-6 {
+            if b.abs() >= half {
+                return None;
+            }
+            continue;
+        }
+        let (e0, e1) = ((-half - b) / a, (half - b) / a);
+        lo = lo.max(e0.min(e1));
+        hi = hi.min(e0.max(e1));
+    }
+    if lo > hi {
+        return None;
+    }
+    // fx = dx − x_frac, with x_frac = x − round(x).
+    Some((
+        (lo + x_frac).floor() as i32 - 1,
+        (hi + x_frac).ceil() as i32 + 1,
+    ))
+}
+
+/// Per-sample bin coordinates of one descriptor row, computed for the whole row before the
+/// histogram is touched, so that part vectorises.
+#[derive(Default)]
+struct RowBins {
+    /// First of the sample's 2×2 padded spatial cells: ((y0 + 1)·6 + x0 + 1)·8.
+    cell: Vec<u32>,
+    /// Lower orientation bin, 0..=8 (8 wraps to 0).
+    o0: Vec<u32>,
+    /// Fractions toward the upper spatial and orientation bins.
+    fx: Vec<f32>,
+    fy: Vec<f32>,
+    fo: Vec<f32>,
+    /// Gaussian × magnitude weight, 0 for samples outside the rotated square.
+    wgt: Vec<f32>,
+}
+
+/// `floor` of a value in (−2, 9], branch-free (truncation, then one down where it rounded up).
+#[inline]
+fn floor_small(v: f32) -> i32 {
+    let t = v as i32;
+    if t as f32 > v {
+        t - 1
+    } else {
+        t
+    }
+}
+
 /// 4×4 spatial × 8 orientation histogram, trilinear interpolation, normalise–clip–normalise.
-fn describe(g: &Gradients, x: f32, y: f32, sigma: f32, ori: f32) -> [f32; DESC_DIM] {
-    let (gw, gh) = g.size();
+fn describe(g: &Plane, x: f32, y: f32, sigma: f32, ori: f32) -> [f32; DESC_DIM] {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2 (checked just above), the only requirement of the call.
+        #[allow(unsafe_code)]
+        return unsafe { describe_avx2(g, x, y, sigma, ori) };
+    }
+    describe_portable(g, x, y, sigma, ori)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn describe_avx2(g: &Plane, x: f32, y: f32, sigma: f32, ori: f32) -> [f32; DESC_DIM] {
+    describe_portable(g, x, y, sigma, ori)
+}
+
+/// The descriptor, in two passes per window row: bin coordinates and weights of every sample
+/// (branch-free, vectorised), then the trilinear spread into a histogram padded by one spatial
+/// bin on each side, so the spread needs no bounds tests. No fused multiply-add, so the AVX2 and
+/// portable builds give the same bits.
+#[allow(clippy::inline_always)] // inlined into the AVX2 twin, which must stay AVX2 code
+#[inline(always)]
+fn describe_portable(g: &Plane, x: f32, y: f32, sigma: f32, ori: f32) -> [f32; DESC_DIM] {
     let hist_w = 3.0 * sigma;
     let radius = describe_radius(sigma);
     let (c, s) = (ori.cos(), ori.sin());
     let (cx, cy) = (x.round() as i32, y.round() as i32);
-    let mut h = [0f32; DESC_DIM];
-    for dy in -radius..=radius {
-        for dx in -radius..=radius {
-            let (xx, yy) = (cx + dx, cy + dy);
-            if xx < 1 || yy < 1 || xx >= gw as i32 - 1 || yy >= gh as i32 - 1 {
-                continue;
-            }
-            let (fx, fy) = (xx as f32 - x, yy as f32 - y);
-            let rx = (c * fx + s * fy) / hist_w;
-            let ry = (-s * fx + c * fy) / hist_w;
-            let (bx, by) = (rx + 1.5, ry + 1.5);
-            if bx <= -1.0 || bx >= 4.0 || by <= -1.0 || by >= 4.0 {
-                continue;
-            }
-            let (mag, ang) = g.at(xx as usize, yy as usize);
-            let a = wrap_tau(ang - ori);
-            let bo = a / std::f32::consts::TAU * 8.0;
-            let wgt = (-(rx * rx + ry * ry) / 8.0).exp() * mag;
-            let (x0, y0, o0) = (floor(bx), floor(by), floor(bo));
-            let (fxr, fyr, fo) = (bx - x0, by - y0, bo - o0);
-            for (iy, wy) in [(y0 as i32, 1.0 - fyr), (y0 as i32 + 1, fyr)] {
-                if !(0..4).contains(&iy) {
-                    continue;
-                }
-                for (ix, wx) in [(x0 as i32, 1.0 - fxr), (x0 as i32 + 1, fxr)] {
-                    if !(0..4).contains(&ix) {
-                        continue;
-                    }
-                    for (io, wo) in [(o0 as i32, 1.0 - fo), (o0 as i32 + 1, fo)] {
-                        let io = io.rem_euclid(8) as usize;
-                        h[(iy as usize * 4 + ix as usize) * 8 + io] += wgt * wy * wx * wo;
-                    }
+    let (x_frac, y_frac) = (x - cx as f32, y - cy as f32);
+    // Rotation and scaling to histogram units in one: a multiply per sample, not a division.
+    let (cw, sw) = (c / hist_w, s / hist_w);
+    // exp(−(rx² + ry²)/8) with r the rotated offset in hist_w units: rotation keeps the length,
+    // so the weight is exp(−fx²/(8·hist_w²)) · exp(−fy²/(8·hist_w²)).
+    let gauss_sigma = 2.0 * hist_w;
+    let wx_tab = gauss_table(radius, -x_frac, gauss_sigma);
+    let wy_tab = gauss_table(radius, -y_frac, gauss_sigma);
+    let mut h = [0f32; 6 * 6 * 8];
+    let n_max = (2 * radius + 1) as usize;
+    let (mut mag, mut ang) = (vec![0f32; n_max], vec![0f32; n_max]);
+    let mut bins = RowBins::default();
+    let (y_lo, y_hi) = ((1 - cy).max(-radius), (g.h as i32 - 2 - cy).min(radius));
+    for dy in y_lo..=y_hi {
+        let fy = dy as f32 - y_frac;
+        let Some((span_lo, span_hi)) = rotated_span(c, s, fy, 2.5 * hist_w, x_frac) else {
+            continue;
+        };
+        let x_lo = span_lo.max(1 - cx).max(-radius);
+        let x_hi = span_hi.min(g.w as i32 - 2 - cx).min(radius);
+        if x_lo > x_hi {
+            continue;
+        }
+        let n = (x_hi - x_lo + 1) as usize;
+        let (mag, ang) = (&mut mag[..n], &mut ang[..n]);
+        gradient_row(g, (cy + dy) as usize, (cx + x_lo) as usize, mag, ang);
+        let wy = wy_tab[(dy + radius) as usize];
+        let wx = &wx_tab[(x_lo + radius) as usize..][..n];
+        row_bins(
+            &mut bins,
+            n,
+            (cw, sw, fy, x_lo as f32 - x_frac),
+            ori,
+            wy,
+            wx,
+            mag,
+            ang,
+        );
+        let RowBins {
+            cell,
+            o0,
+            fx,
+            fy,
+            fo,
+            wgt,
+        } = &bins;
+        for i in 0..n {
+            let (base, o0, wgt) = (cell[i] as usize, o0[i] as usize, wgt[i]);
+            let (o0, o1) = (o0 & 7, (o0 + 1) & 7);
+            let (fxr, fyr, fo) = (fx[i], fy[i], fo[i]);
+            for (oy, wy) in [(0, wgt * (1.0 - fyr)), (48, wgt * fyr)] {
+                for (ox, wxy) in [(0, wy * (1.0 - fxr)), (8, wy * fxr)] {
+                    let cell = &mut h[base + oy + ox..base + oy + ox + 8];
+                    cell[o0] += wxy * (1.0 - fo);
+                    cell[o1] += wxy * fo;
                 }
             }
         }
     }
-    let n = h.iter().map(|v| v * v).sum::<f32>().sqrt().max(1e-12);
-    h.iter_mut().for_each(|v| *v = (*v / n).min(0.2));
-    let n = h.iter().map(|v| v * v).sum::<f32>().sqrt().max(1e-12);
-    h.iter_mut().for_each(|v| *v /= n);
-    h
+    let mut d = [0f32; DESC_DIM];
+    for iy in 0..4 {
+        for ix in 0..4 {
+            let src = ((iy + 1) * 6 + ix + 1) * 8;
+            d[(iy * 4 + ix) * 8..(iy * 4 + ix + 1) * 8].copy_from_slice(&h[src..src + 8]);
+        }
+    }
+    let n = d.iter().map(|v| v * v).sum::<f32>().sqrt().max(1e-12);
+    d.iter_mut().for_each(|v| *v = (*v / n).min(0.2));
+    let n = d.iter().map(|v| v * v).sum::<f32>().sqrt().max(1e-12);
+    d.iter_mut().for_each(|v| *v /= n);
+    d
+}
+
+/// Pass one of a descriptor row: `rot` = (cos/hist_w, sin/hist_w, fy, fx of the first sample).
+#[allow(clippy::too_many_arguments, clippy::needless_bitwise_bool)] // `&`: no branches
+#[inline(always)]
+fn row_bins(
+    bins: &mut RowBins,
+    n: usize,
+    rot: (f32, f32, f32, f32),
+    ori: f32,
+    wy: f32,
+    wx: &[f32],
+    mag: &[f32],
+    ang: &[f32],
+) {
+    use std::f32::consts::TAU;
+    let (cw, sw, fy, fx0) = rot;
+    for v in [&mut bins.fx, &mut bins.fy, &mut bins.fo, &mut bins.wgt] {
+        v.resize(n, 0.0);
+    }
+    bins.cell.resize(n, 0);
+    bins.o0.resize(n, 0);
+    let (wx, mag, ang) = (&wx[..n], &mag[..n], &ang[..n]);
+    let RowBins {
+        cell,
+        o0,
+        fx,
+        fy: fyv,
+        fo,
+        wgt,
+    } = bins;
+    let (cell, o0, fx, fyv, fo, wgt) = (
+        &mut cell[..n],
+        &mut o0[..n],
+        &mut fx[..n],
+        &mut fyv[..n],
+        &mut fo[..n],
+        &mut wgt[..n],
+    );
+    for i in 0..n {
+        let f = fx0 + i as f32;
+        let bx = cw * f + sw * fy + 1.5;
+        let by = cw * fy - sw * f + 1.5;
+        let inside = (bx > -1.0) & (bx < 4.0) & (by > -1.0) & (by < 4.0);
+        // Outside samples get weight 0 and a harmless cell.
+        let (bx, by) = if inside { (bx, by) } else { (0.0, 0.0) };
+        let a = ang[i] - ori; // (−3π, π]
+        let a = if a < 0.0 { a + TAU } else { a };
+        let a = if a < 0.0 { a + TAU } else { a };
+        let bo = a * (8.0 / TAU);
+        let (x0, y0, q0) = (floor_small(bx), floor_small(by), floor_small(bo));
+        fx[i] = bx - x0 as f32;
+        fyv[i] = by - y0 as f32;
+        fo[i] = bo - q0 as f32;
+        cell[i] = (((y0 + 1) * 6 + x0 + 1) * 8) as u32;
+        o0[i] = q0 as u32;
+        wgt[i] = if inside { wy * wx[i] * mag[i] } else { 0.0 };
+    }
 }
 
 #[cfg(test)]
@@ -722,7 +935,7 @@ mod tests {
     }
 
     #[test]
-    fn inline_floor_and_angle_wrap_give_the_library_bits() {
+    fn inline_angle_wrap_gives_the_library_bits() {
         let mut xs: Vec<f32> = vec![0.0, -0.0, 0.5, -0.5, 1.0, -1.0, 3.999_999_8, -3.999_999_8];
         xs.extend([
             8_388_607.5,
@@ -744,29 +957,110 @@ mod tests {
         // A dense sweep over the range descriptors use.
         xs.extend((0..200_000).map(|i| (i as f32 - 100_000.0) * 2.5e-4 * 1.37));
         for &x in &xs {
-            assert_eq!(floor(x).to_bits(), x.floor().to_bits(), "floor({x})");
             assert_eq!(
                 wrap_tau(x).to_bits(),
                 x.rem_euclid(tau).to_bits(),
                 "wrap_tau({x})"
             );
         }
-        assert!(floor(f32::NAN).is_nan() && wrap_tau(f32::NAN).is_nan());
+        assert!(wrap_tau(f32::NAN).is_nan());
     }
 
     #[test]
-    fn gradient_planes_equal_per_sample_gradients() {
-        let g = gray_plane(&texture(), 1024).0;
-        let (fly, planes) = (Gradients::OnTheFly(&g), Gradients::planes(&g));
-        for y in 1..g.h - 1 {
-            for x in 1..g.w - 1 {
-                let (a, b) = (fly.at(x, y), planes.at(x, y));
-                assert_eq!(
-                    (a.0.to_bits(), a.1.to_bits()),
-                    (b.0.to_bits(), b.1.to_bits())
-                );
+    fn fast_atan2_is_within_0_6_microradians_of_atan2() {
+        let mut worst = 0f64;
+        let mut x = 0x2545_F491_4F6C_DD1Du64;
+        let mut next = || {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            (x >> 40) as f32 / (1u64 << 23) as f32 * 2.0 - 1.0
+        };
+        let mut cases: Vec<(f32, f32)> = (0..200_000).map(|_| (next(), next())).collect();
+        // Axes, diagonals, tiny and zero gradients.
+        for v in [0.0f32, 1.0, -1.0, 1e-30, -1e-30, 0.5] {
+            for u in [0.0f32, 1.0, -1.0, 1e-30, -1e-30, 0.5] {
+                cases.push((v, u));
             }
         }
+        for (y, x) in cases {
+            let (fast, want) = (atan2_fast(y, x), f64::from(y).atan2(f64::from(x)));
+            assert!((-std::f32::consts::PI..=std::f32::consts::PI).contains(&fast));
+            worst = worst.max((f64::from(fast) - want).abs());
+        }
+        assert!(worst < 6e-7, "worst error {worst:e} rad");
+        assert_eq!(atan2_fast(0.0, 0.0), 0.0);
+    }
+
+    #[test]
+    fn vectorised_gradients_and_descriptors_equal_the_portable_ones() {
+        let g = gray_plane(&texture(), 1024).0;
+        let n = g.w - 2;
+        let (mut m0, mut a0, mut m1, mut a1) =
+            (vec![0f32; n], vec![0f32; n], vec![0f32; n], vec![0f32; n]);
+        for y in [1, 17, g.h - 2] {
+            gradient_row(&g, y, 1, &mut m0, &mut a0);
+            let w = g.w;
+            let row = &g.v[y * w..(y + 1) * w];
+            let (up, down) = (
+                &g.v[(y - 1) * w + 1..y * w - 1],
+                &g.v[(y + 1) * w + 1..(y + 2) * w - 1],
+            );
+            gradient_row_portable(row, up, down, &mut m1, &mut a1);
+            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!((bits(&m0), bits(&a0)), (bits(&m1), bits(&a1)), "row {y}");
+        }
+        for (i, &(x, y, sigma)) in [
+            (60.3f32, 40.7f32, 1.9f32),
+            (160.0, 120.0, 3.5),
+            (3.2, 5.0, 2.4),
+        ]
+        .iter()
+        .enumerate()
+        {
+            let ori = i as f32 * 2.1;
+            let (a, b) = (
+                describe(&g, x, y, sigma, ori),
+                describe_portable(&g, x, y, sigma, ori),
+            );
+            assert_eq!(a.map(f32::to_bits), b.map(f32::to_bits));
+            assert!(a.iter().any(|&v| v > 0.0));
+        }
+    }
+
+    #[test]
+    fn rotated_span_keeps_every_sample_inside_the_rotated_square() {
+        let (mut inside, mut skipped) = (0, 0);
+        for k in 0..400 {
+            let ori = k as f32 * 0.0157 + if k % 50 == 0 { 0.0 } else { 1e-3 };
+            let (c, s) = (ori.cos(), ori.sin());
+            let (sigma, x_frac) = (1.6 + (k % 7) as f32 * 0.3, (k % 11) as f32 / 11.0 - 0.5);
+            let hist_w = 3.0 * sigma;
+            let (cw, sw) = (c / hist_w, s / hist_w);
+            let radius = describe_radius(sigma);
+            for dy in -radius..=radius {
+                let fy = dy as f32 - (k % 5) as f32 * 0.2;
+                let span = rotated_span(c, s, fy, 2.5 * hist_w, x_frac);
+                for dx in -radius..=radius {
+                    let f = dx as f32 - x_frac;
+                    let (bx, by) = (cw * f + sw * fy + 1.5, cw * fy - sw * f + 1.5);
+                    if bx > -1.0 && bx < 4.0 && by > -1.0 && by < 4.0 {
+                        inside += 1;
+                        assert!(
+                            span.is_some_and(|(lo, hi)| (lo..=hi).contains(&dx)),
+                            "ori {ori} dy {dy} dx {dx} outside {span:?}"
+                        );
+                    } else if span.is_none_or(|(lo, hi)| !(lo..=hi).contains(&dx)) {
+                        skipped += 1;
+                    }
+                }
+            }
+        }
+        // The point of the span: most of the outside samples are never visited.
+        assert!(
+            inside > 100_000 && skipped * 2 > inside / 2,
+            "{inside} inside, {skipped} skipped"
+        );
     }
 
     #[test]
@@ -779,7 +1073,8 @@ mod tests {
             for s in 1..=SCALES {
                 let (d0, d1, d2) = (&oct.dog[s - 1], &oct.dog[s], &oct.dog[s + 1]);
                 for y in 5..d1.h.saturating_sub(5) {
-                    let mask = row_candidates(&d1.v[y * d1.w..(y + 1) * d1.w], thr);
+                    let rows = [y - 1, y, y + 1].map(|r| &d1.v[r * d1.w..(r + 1) * d1.w]);
+                    let mask = row_candidates(rows, thr);
                     for (x, &m) in mask.iter().enumerate() {
                         let inside = (5..d1.w.saturating_sub(5)).contains(&x);
                         let v = d1.at(x, y);
@@ -795,7 +1090,7 @@ mod tests {
         }
         assert!(extrema > 50, "{extrema} extrema: the test proves little");
         // The point of the mask: most pixels never reach the 26-neighbour test.
-        assert!(kept * 4 < pixels, "{kept} of {pixels} pixels kept");
+        assert!(kept * 10 < pixels, "{kept} of {pixels} pixels kept");
     }
 
     #[test]
