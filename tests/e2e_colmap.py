@@ -10,7 +10,8 @@
    pycolmap and its mapper registers every fixture photo from it without further matching. Its
    decisions are those of a run without --database (same pairs as with the preset's
    densification and give-up rule, `--extra 3 --max-failures 0`), and its matches are denser than
-   the decisions' inliers (8 192 keypoints, guided matching: more than twice `--no-guided`'s).
+   the decisions' inliers (8 192 keypoints; each edge re-matched at ratio 0.9 under its verified
+   geometry: more matches than `--no-rematch`'s on the same edges).
 4. Forward motion (fixtures/lund_forward): vop's relative pose per edge against COLMAP's own, and the
    report's missing start pair with its mapper hint.
 5. COLMAP's features as the input (extract → `vop pairs --colmap-db` → mapper): the bag-of-words
@@ -94,20 +95,19 @@ def main():
         print(f"--database: up to {most_kp} keypoints per photo, {exported} exported matches "
               f"against {decided} decision inliers, {cams} cameras")
         assert most_kp > 2048 and exported > 1.5 * decided, (most_kp, exported, decided)
-        # Guided matching: the same edges, several times the matches (measured 20 452 against
-        # 7 208 without it).
+        # Re-matching: the same edges, more matches (measured 9 063 against 7 208 without it).
         unguided_db = os.path.join(d, "unguided.db")
         run(["pairs", IMAGES, "--out", os.path.join(d, "unguided.txt"), "--database", unguided_db,
-             "--no-guided", "--quiet"])
+             "--no-rematch", "--quiet"])
         con = sqlite3.connect(unguided_db)
         unguided = con.execute("SELECT SUM(rows), COUNT(*) FROM two_view_geometries WHERE rows > 0").fetchone()
         con.close()
         con = sqlite3.connect(vop_db)
         guided = con.execute("SELECT SUM(rows), COUNT(*) FROM two_view_geometries WHERE rows > 0").fetchone()
         con.close()
-        print(f"--database: {guided[0]} matches on {guided[1]} edges with guided matching, "
-              f"{unguided[0]} on {unguided[1]} without")
-        assert guided[1] == unguided[1] and guided[0] > 2 * unguided[0], (guided, unguided)
+        print(f"--database: {guided[0]} matches on {guided[1]} edges re-matched, "
+              f"{unguided[0]} on {unguided[1]} with --no-rematch")
+        assert guided[1] == unguided[1] and guided[0] > 1.15 * unguided[0], (guided, unguided)
         for seed in range(6):
             direct, _ = ce.mapping(vop_db, IMAGES, os.path.join(d, f"direct{seed}"), seed=seed)
             print(f"vop built-in features database, no further matching, mapper seed {seed}: "

@@ -356,11 +356,11 @@ pub struct GraphArgs {
     #[arg(long, requires = "database")]
     pub database_keypoints: Option<usize>,
     /// Export each edge's RANSAC inliers only. By default every edge in the --database is
-    /// matched again along its epipolar lines (ratio test among the keypoints within the RANSAC
-    /// threshold of each line): several times the correspondences on wide baselines, where
-    /// COLMAP's mapper starts (measured: docs/evaluation.md, "vop alone").
+    /// matched again at a looser ratio test (0.9) and the matches that fit its verified
+    /// geometry within the RANSAC threshold are exported: more correspondences on the wide
+    /// baselines where COLMAP's mapper starts (measured: docs/evaluation.md, "Re-matching").
     #[arg(long, requires = "database")]
-    pub no_guided: bool,
+    pub no_rematch: bool,
     /// Pairs file layout.
     #[arg(long, value_enum, default_value_t = PairFormat::Colmap)]
     pub format: PairFormat,

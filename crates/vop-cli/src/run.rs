@@ -281,7 +281,7 @@ fn feeds_mapper(a: &GraphArgs) -> bool {
 /// The verifier settings: the library's defaults and the flags given on top. With a `database`
 /// preset (`--database`), the built-in verifier extracts its `max_keypoints` per image but
 /// decides on the usual `--max-keypoints` strongest of them, so each decision is that of a run
-/// without `--database`, and the rest (and guided matching) give the database its dense matches.
+/// without `--database`, and the rest (and the re-matching) give the database its dense matches.
 fn verify_config(
     a: &VerifierArgs,
     database: Option<&vop_export::colmap_db::MapperPreset>,
@@ -448,7 +448,7 @@ fn run_graph(
         let p = vop_export::colmap_db::MAPPER_PRESET;
         vop_export::colmap_db::MapperPreset {
             max_keypoints: a.database_keypoints.unwrap_or(p.max_keypoints),
-            guided: p.guided && !a.no_guided,
+            export_ratio: if a.no_rematch { None } else { p.export_ratio },
             ..p
         }
     });

@@ -18,7 +18,7 @@ use vop_io::progress::Progress;
 /// (2 048 keypoints, 1 extra edge per image) vop's own database registered 53 of the 81 photos
 /// that COLMAP's extract + match registers; the drone flight lost at its weak edges (27–40
 /// inliers where COLMAP's SIFT has 200–300) and sacre_coeur's small baselines needed loops.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct MapperPreset {
     /// Keypoints per image for the built-in verifier (`--database`): as many as COLMAP's SIFT
     /// keeps on a 1 024-px photo.
@@ -29,9 +29,10 @@ pub struct MapperPreset {
     /// counts for the mapper, and top-k already bounds what a singleton costs: with COLMAP's
     /// features two photos' true neighbours sat at ranks 7–8 behind four failures (pipeline (d)).
     pub max_failures: usize,
-    /// Guided matching of every exported edge (`--database`): the mapper's first model needs the
-    /// wide-baseline pairs' correspondences (measured: docs/evaluation.md, "vop alone").
-    pub guided: bool,
+    /// Lowe ratio of the re-matching of every exported edge under its verified F (`--database`;
+    /// `None`: RANSAC's inliers): the mapper's first model needs the wide-baseline pairs'
+    /// correspondences (measured: docs/evaluation.md, "Re-matching").
+    pub export_ratio: Option<f32>,
 }
 
 /// The preset `--database` and `--colmap-db` apply where the user gave no flag.
@@ -39,19 +40,19 @@ pub const MAPPER_PRESET: MapperPreset = MapperPreset {
     max_keypoints: 8192,
     extra_edges: 3,
     max_failures: 0,
-    guided: true,
+    export_ratio: Some(0.9),
 };
 
 impl MapperPreset {
     /// `v` extracting `self.max_keypoints` per image while deciding on its own `max_keypoints`
     /// strongest (unchanged decisions; the rest feed [`write_run`]'s dense re-verification), and
-    /// guided matching of the exported edges where the preset has it.
+    /// the re-matching of the exported edges where the preset has it.
     pub fn verifier(&self, mut v: VerifyConfig) -> VerifyConfig {
         if self.max_keypoints > v.features.max_keypoints {
             v.decide_keypoints = Some(v.features.max_keypoints);
             v.features.max_keypoints = self.max_keypoints;
         }
-        v.guided_export = self.guided;
+        v.export_ratio = self.export_ratio;
         v
     }
 

@@ -20,13 +20,11 @@ pub use replay::ReplayVerifier;
 
 use crate::error::Result;
 use crate::essential::EssentialEstimator;
-use crate::geometry::{calibration, essential_from_fundamental};
+use crate::geometry::{calibration, essential_from_fundamental, sampson_sq};
 use crate::pose::{normalise, pose_from_essential, TwoViewPose, PRIOR_FOCAL_FACTOR};
 use crate::ransac::{ransac, FundamentalEstimator, RansacConfig};
 use std::sync::Arc;
-use vop_features::matching::{
-    match_descriptors, match_descriptors_guided, EpipolarGate, MatchConfig,
-};
+use vop_features::matching::{match_descriptors, MatchConfig};
 use vop_features::{FeatureConfig, Features};
 
 pub use vop_features::colmap_db::config_type;
@@ -117,10 +115,10 @@ pub struct VerifyConfig {
     /// decide on all. Set by `--database`, whose mapper needs denser matches than the decision.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub decide_keypoints: Option<usize>,
-    /// Guided matching ([`guided_matches`]) of every edge exported to a database; off: export
-    /// RANSAC's inliers. Set by `--database`; the decisions never use it.
-    #[serde(default)]
-    pub guided_export: bool,
+    /// Lowe ratio of the re-matching ([`rematch`]) of every edge exported to a database; `None`:
+    /// export RANSAC's inliers. Set by `--database`; the decisions never use it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub export_ratio: Option<f32>,
 }
 
 fn yes() -> bool {
@@ -141,7 +139,7 @@ impl Default for VerifyConfig {
             ransac: RansacConfig::default(),
             essential: true,
             decide_keypoints: None,
-            guided_export: false,
+            export_ratio: None,
         }
     }
 }
@@ -200,25 +198,37 @@ pub fn tentative_matches(fa: &Features, fb: &Features, cfg: &VerifyConfig) -> Te
     (m, pa, pb)
 }
 
-/// Guided matching of a verified pair for COLMAP's mapper: each keypoint of a is matched among
-/// the keypoints of b within the RANSAC threshold (Sampson distance) of its epipolar line under
-/// `f` (b's points x_b with x_bᵀ F x_a ≈ 0), with the ratio test and the mutual check among those
-/// candidates only. Indices into `fa` and `fb`, sorted by index in a.
+/// Re-matching of a verified pair for COLMAP's mapper: the mutual nearest neighbours of all
+/// keypoints that pass the ratio test at `ratio` (looser than the decision's) and fit the pair's
+/// verified F (x_bᵀ F x_a ≈ 0, row-major) within the RANSAC threshold (Sampson distance).
+/// Indices into `fa` and `fb`, sorted by index in a.
 ///
-/// Why: a wide-baseline pair keeps few of its true correspondences through the unguided ratio
-/// test (60 of 8 192 keypoints on sacre_coeur's widest pairs), and those are the pairs COLMAP's
-/// mapper starts from. Its first model then holds ~40 points, a third photo must see 30 of them,
-/// and the run ended with 2 of 10 photos on 7 of 20 mapper seeds (docs/evaluation.md).
-pub fn guided_matches(
+/// Why: a wide-baseline pair keeps few correspondences through the decision's ratio test (about
+/// 60 on sacre_coeur's widest pairs), and those are the pairs COLMAP's mapper starts from: its
+/// first model then holds ~40 points, a third photo must see 30 of them, and on 7 of 20 mapper
+/// seeds the run ended with 2 of 10 photos. Guided matching (the best match within each
+/// epipolar band) was tried first and measured worse: on a wrong F it still found ~280 matches,
+/// and on the ground-truth set it tripled the camera position error (docs/evaluation.md).
+pub fn rematch(
     fa: &Features,
     fb: &Features,
     f: &[f64; 9],
+    ratio: f32,
     cfg: &VerifyConfig,
 ) -> Vec<[u32; 2]> {
-    let pos = |x: &Features| x.keypoints.iter().map(|k| [k.x, k.y]).collect::<Vec<_>>();
-    let gate = EpipolarGate::new(f, &pos(fa), &pos(fb), cfg.ransac.threshold_px);
-    match_descriptors_guided(&fa.descriptors, &fb.descriptors, &cfg.matching, &gate)
+    let loose = MatchConfig {
+        ratio,
+        ..cfg.matching
+    };
+    let f = nalgebra::Matrix3::from_row_slice(f);
+    let t2 = cfg.ransac.threshold_px * cfg.ransac.threshold_px;
+    let at = |x: &Features, k: u32| {
+        let kp = x.keypoints[k as usize];
+        [f64::from(kp.x), f64::from(kp.y)]
+    };
+    match_descriptors(&fa.descriptors, &fb.descriptors, &loose)
         .into_iter()
+        .filter(|&(i, j, _)| sampson_sq(&f, at(fa, i), at(fb, j)) <= t2)
         .map(|(i, j, _)| [i, j])
         .collect()
 }
@@ -315,4 +325,96 @@ fn row_major(m: &nalgebra::Matrix3<f64>) -> [f64; 9] {
         }
     }
     o
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+    use vop_features::{Keypoint, DESC_DIM};
+
+    #[test]
+    fn rematching_adds_the_ambiguous_matches_that_fit_the_geometry_and_no_others() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let mut noise = |eps: f32| -> Vec<f32> {
+            let v: Vec<f32> = (0..DESC_DIM)
+                .map(|_| rng.random_range(-1.0f32..1.0))
+                .collect();
+            let n = v.iter().map(|x| x * x).sum::<f32>().sqrt();
+            v.iter().map(|x| eps * x / n).collect()
+        };
+        let unit = |v: Vec<f32>| -> Vec<f32> {
+            let n = v.iter().map(|x| x * x).sum::<f32>().sqrt();
+            v.iter().map(|x| x / n).collect()
+        };
+        let plus = |u: &[f32], e: Vec<f32>| unit(u.iter().zip(e).map(|(a, b)| a + b).collect());
+        let kp = |x: f32, y: f32| Keypoint {
+            x,
+            y,
+            scale: 2.0,
+            orientation: 0.0,
+            response: 1.0,
+        };
+        // Sideways motion: x_b = x_a + 50, y_b = y_a; F = [e]ₓ with e = (1, 0, 0).
+        let f = [0.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 1.0, 0.0];
+        let (mut a, mut b) = (
+            Features {
+                keypoints: Vec::new(),
+                descriptors: Vec::new(),
+                width: 1000,
+                height: 1000,
+            },
+            Features {
+                keypoints: Vec::new(),
+                descriptors: Vec::new(),
+                width: 1000,
+                height: 1000,
+            },
+        );
+        // Keypoints 0–9: distinctive true matches. 10–19: true matches with a look-alike 40 px
+        // off the epipolar line (ratio ≈ 0.85: the decision's 0.8 rejects them). 20–29: only a
+        // look-alike off the line (a distinctive wrong match).
+        for i in 0..30u16 {
+            let (x, y) = (10.0 + 20.0 * f32::from(i), 15.0 + 30.0 * f32::from(i));
+            let u = unit(noise(1.0));
+            a.keypoints.push(kp(x, y));
+            a.descriptors.extend(&u);
+            match i {
+                0..=9 => {
+                    b.keypoints.push(kp(x + 50.0, y + 0.3));
+                    b.descriptors.extend(plus(&u, noise(0.05)));
+                }
+                10..=19 => {
+                    b.keypoints.push(kp(x + 50.0, y + 0.3));
+                    b.descriptors.extend(plus(&u, noise(0.085)));
+                    b.keypoints.push(kp(x + 50.0, y + 40.0));
+                    b.descriptors.extend(plus(&u, noise(0.1)));
+                }
+                _ => {
+                    b.keypoints.push(kp(x + 50.0, y + 40.0));
+                    b.descriptors.extend(plus(&u, noise(0.05)));
+                }
+            }
+        }
+        let cfg = VerifyConfig::default();
+        let at = |m: &[[u32; 2]]| m.iter().map(|p| p[0]).collect::<Vec<_>>();
+        let decision: Vec<[u32; 2]> =
+            match_descriptors(&a.descriptors, &b.descriptors, &cfg.matching)
+                .into_iter()
+                .map(|(i, j, _)| [i, j])
+                .collect();
+        let distinctive: Vec<u32> = (0..10).chain(20..30).collect();
+        assert_eq!(at(&decision), distinctive, "the decision's ratio test");
+        let m = rematch(&a, &b, &f, 0.9, &cfg);
+        assert_eq!(at(&m), (0..20).collect::<Vec<u32>>(), "{m:?}");
+        for &[i, j] in &m {
+            let (pa, pb) = (a.keypoints[i as usize], b.keypoints[j as usize]);
+            assert!((pb.y - pa.y - 0.3).abs() < 1e-4, "{i} matched off its line");
+        }
+        // At the decision's own ratio it is the decision's matches that fit F.
+        assert_eq!(
+            at(&rematch(&a, &b, &f, 0.8, &cfg)),
+            (0..10).collect::<Vec<u32>>()
+        );
+    }
 }
