@@ -9,7 +9,7 @@ estimated focal length over the ground truth's, and the mean reprojection error 
 A variant is LABEL=BINARY[:FLAG,FLAG...], or LABEL=colmap for COLMAP's own extract (8 192 SIFT) +
 exhaustive match.
 
-    .venv/bin/python eval/database_gt.py strecha_fountain_p11 strecha_herzjesu_p25 -- \
+    .venv/bin/python eval/database_gt.py strecha_fountain_p11 strecha_herzjesu_p25 --variants \
         "rematch=target/release/vop" "no-rematch=target/release/vop:--no-rematch" colmap=colmap
 
 Writes JSON (docs/evaluation/database_gt.json by default).

@@ -112,9 +112,9 @@ def main():
             direct, _ = ce.mapping(vop_db, IMAGES, os.path.join(d, f"direct{seed}"), seed=seed)
             print(f"vop built-in features database, no further matching, mapper seed {seed}: "
                   f"{direct['registered']} registered, {direct['points3D']} points")
-            # Measured 10 of 10 on each of seeds 0-19 (one mapper thread), with either extractor.
-            # Without guided matching 13 of 20 (the previous extractor: 18 of 20), the failing
-            # seeds ending at 2 photos; 2048 keypoints and one extra edge per photo: 6, 3, 3.
+            # Measured 10 of 10 on each of seeds 0-19 (one mapper thread; eval/database_seeds.py).
+            # With --no-rematch 13 of 20 (the previous extractor: 18 of 20), the failing seeds
+            # ending at 2 photos; 2048 keypoints and one extra edge per photo: 6, 3, 3.
             assert direct["registered"] == n_images, direct
     forward_motion_geometry()
     colmap_features_pipeline()
