@@ -16,7 +16,7 @@
    report's missing start pair with its mapper hint.
 5. COLMAP's features as the input (extract → `vop pairs --colmap-db` → mapper): the bag-of-words
    embedder and the verifier read COLMAP's SIFT, the verified geometries go into the same database and
-   the mapper registers the photos with no matcher (all but at most one, see the measurement there); the same run on a folder of *empty* files with the
+   the mapper registers every photo with no matcher (the edges re-matched under their geometry); the same run on a folder of *empty* files with the
    photos' names gives the same pairs, so vop decoded and extracted nothing.
 """
 import json
@@ -139,11 +139,10 @@ def colmap_features_pipeline():
         rec, _ = ce.mapping(db, IMAGES, os.path.join(d, "m"))
         print(f"extract -> vop pairs --colmap-db -> mapper: {n_pairs} pairs, {rec['registered']} of {len(names)} "
               f"registered, {rec['points3D']} points, no matcher")
-        # Measured: 9 of 10 with the defaults, before and after the mapper preset's 3 extra edges
-        # (19 → 30 pairs; one photo keeps only 18-27-inlier edges: the relative densification
-        # floor, tuned on vop's own features, stops early on COLMAP's 4 096 SIFT); 10 of 10 with
-        # --densify-relative-floor 0 (21 pairs) or --min-inliers 30 (17 pairs), before the preset.
-        assert rec["registered"] >= len(names) - 1, rec
+        # Measured: 10 of 10 on mapper seeds 0-9 with the re-matching of each edge under its
+        # geometry (11 190 matches), 9 of 10 on each with --no-rematch (8 916: one photo keeps only
+        # 18-27-inlier edges), as before the re-matching with or without the preset's 3 extra edges.
+        assert rec["registered"] == len(names), rec
         # Empty files with the photos' names: nothing to decode, the same pairs.
         empty = os.path.join(d, "empty")
         os.makedirs(empty)

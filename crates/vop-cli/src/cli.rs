@@ -355,11 +355,12 @@ pub struct GraphArgs {
     /// re-verifies every kept edge on all of them, for the mapper's dense matches. Default 8192.
     #[arg(long, requires = "database")]
     pub database_keypoints: Option<usize>,
-    /// Export each edge's RANSAC inliers only. By default every edge in the --database is
-    /// matched again at a looser ratio test (0.9) and the matches that fit its verified
-    /// geometry within the RANSAC threshold are exported: more correspondences on the wide
-    /// baselines where COLMAP's mapper starts (measured: docs/evaluation.md, "Re-matching").
-    #[arg(long, requires = "database")]
+    /// Export each edge's RANSAC inliers only. By default every edge written for the mapper
+    /// (--database, or --colmap-db with COLMAP's verifier) is matched again at a looser ratio
+    /// test (0.9) and the matches that fit its verified geometry within the RANSAC threshold are
+    /// exported: more correspondences on the wide baselines where COLMAP's mapper starts
+    /// (measured: docs/evaluation.md, "Re-matching").
+    #[arg(long)]
     pub no_rematch: bool,
     /// Pairs file layout.
     #[arg(long, value_enum, default_value_t = PairFormat::Colmap)]

@@ -452,7 +452,11 @@ fn run_graph(
             ..p
         }
     });
-    let vcfg = verify_config(&a.verify, preset.as_ref())?;
+    let mut vcfg = verify_config(&a.verify, preset.as_ref())?;
+    // `--colmap-db` with COLMAP's verifier feeds the mapper too: the same re-matching.
+    if a.database.is_none() && feeds_mapper(a) && !a.no_rematch {
+        vcfg.export_ratio = vop_export::colmap_db::MAPPER_PRESET.export_ratio;
+    }
     for n in &cands.names {
         vop_io::names::check_name(n)?;
     }
@@ -564,7 +568,14 @@ fn run_graph(
     if let (VerifierKind::Colmap, Some(db), None) =
         (verifier_kind(&a.verify), &a.verify.colmap_db, external)
     {
-        vop_export::colmap_db::add_verified(db, &cands.names, &build)?;
+        vop_export::colmap_db::add_verified(
+            db,
+            &cands.names,
+            &build,
+            verifier.as_ref(),
+            g.seed,
+            &Bars::new(g.quiet),
+        )?;
     }
     let positions = spatial.as_ref().map(|s| s.positions.as_slice());
     let view = RunView {

@@ -82,11 +82,58 @@ pub fn two_views(build: &BuildResult) -> Vec<TwoView<'_>> {
         .collect()
 }
 
+/// Each edge's re-verification for the database ([`Verifier::export_verification`], seeded per
+/// pair from the run's `seed`; one "database matches" stage on `progress`, edges in parallel).
+fn export_verifications(
+    views: &[TwoView<'_>],
+    build: &BuildResult,
+    verifier: &dyn Verifier,
+    seed: u64,
+    progress: &dyn Progress,
+) -> Vec<Option<Verification>> {
+    progress.begin("database matches", views.len());
+    let dense = views
+        .par_iter()
+        .map(|t| {
+            let d = match build.verifications.get(&(t.a, t.b)) {
+                Some(Ok(v)) => verifier.export_verification(t.a, t.b, v, pair_seed(seed, t.a, t.b)),
+                _ => None,
+            };
+            progress.advance(1);
+            d
+        })
+        .collect();
+    progress.end();
+    dense
+}
+
+/// `views` pointing at the re-verified matches and geometry where an edge has them.
+fn use_exported<'a>(views: &mut [TwoView<'a>], dense: &'a [Option<Verification>]) {
+    for (t, d) in views.iter_mut().zip(dense) {
+        if let Some(d) = d {
+            t.matches = &d.inlier_matches;
+            t.f = d.f;
+            t.e = d.e;
+        }
+    }
+}
+
 /// Adds the graph's verified edges to an existing COLMAP database whose keypoints vop matched
-/// (the COLMAP-verifier path). One transaction; a locked database or another schema is an error
-/// and leaves the file untouched.
-pub fn add_verified(path: &Path, names: &[String], build: &BuildResult) -> Result<DbSummary> {
-    Ok(colmap_db::add_two_views(path, names, &two_views(build))?)
+/// (the COLMAP-verifier path), each re-verified for the mapper where `verifier` does that (the
+/// re-matching of `--colmap-db`). One transaction; a locked database or another schema is an
+/// error and leaves the file untouched.
+pub fn add_verified(
+    path: &Path,
+    names: &[String],
+    build: &BuildResult,
+    verifier: &dyn Verifier,
+    seed: u64,
+    progress: &dyn Progress,
+) -> Result<DbSummary> {
+    let mut views = two_views(build);
+    let dense = export_verifications(&views, build, verifier, seed, progress);
+    use_exported(&mut views, &dense);
+    Ok(colmap_db::add_two_views(path, names, &views)?)
 }
 
 /// Writes a complete COLMAP database of a run: every image with the verifier's features (its
@@ -119,26 +166,8 @@ pub fn write_run(
         });
     }
     let mut views = two_views(build);
-    progress.begin("database matches", views.len());
-    let dense: Vec<Option<Verification>> = views
-        .par_iter()
-        .map(|t| {
-            let d = match build.verifications.get(&(t.a, t.b)) {
-                Some(Ok(v)) => verifier.export_verification(t.a, t.b, v, pair_seed(seed, t.a, t.b)),
-                _ => None,
-            };
-            progress.advance(1);
-            d
-        })
-        .collect();
-    progress.end();
-    for (t, d) in views.iter_mut().zip(&dense) {
-        if let Some(d) = d {
-            t.matches = &d.inlier_matches;
-            t.f = d.f;
-            t.e = d.e;
-        }
-    }
+    let dense = export_verifications(&views, build, verifier, seed, progress);
+    use_exported(&mut views, &dense);
     let s = colmap_db::create(db, &imgs, &|i| verifier.keypoints(i), &views)?;
     tracing::info!(
         images = s.images,

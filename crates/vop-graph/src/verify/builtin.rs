@@ -1,6 +1,6 @@
 //! The built-in verifier: vop's own features, extracted once per image and cached.
 
-use super::{rematch, verify_features, Verification, Verifier, VerifyConfig};
+use super::{rematched, verify_features, Verification, Verifier, VerifyConfig};
 use crate::error::{GraphError, Result, VerifyFailure};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -201,7 +201,7 @@ impl Verifier for BuiltinVerifier {
     }
     /// For the database: RANSAC again on all extracted keypoints (seeded like the decision),
     /// kept where it finds more inliers than the decision, then the re-matching of the kept
-    /// geometry at `export_ratio` ([`rematch`]), kept where it finds more. Keeping dense matches
+    /// geometry at `export_ratio` ([`rematched`]), kept where it finds more. Keeping dense matches
     /// that fit the *decision's* F was measured worse in an earlier round: where the 2 048-keypoint
     /// consensus was a wrong F on repetitive structure, it exported 25 wrong matches (sacre_coeur:
     /// 6 of 10 registered against 10 of 10); the dense RANSAC comes first for that reason.
@@ -220,21 +220,7 @@ impl Verifier for BuiltinVerifier {
         let dense = denser
             .then(|| verify_features(&fa, &fb, self.focals(exif_a, exif_b), &self.cfg, seed))
             .filter(|d| d.inliers > v.inliers);
-        let base = dense.as_ref().unwrap_or(v);
-        let rematched = match (base.f, self.cfg.export_ratio) {
-            (Some(f), Some(ratio)) => {
-                let m = rematch(&fa, &fb, &f, ratio, &self.cfg);
-                (m.len() > base.inliers).then(|| Verification {
-                    inliers: m.len(),
-                    inlier_matches: m,
-                    // The pose's per-inlier angles belong to RANSAC's inliers.
-                    pose: None,
-                    ..base.clone()
-                })
-            }
-            _ => None,
-        };
-        rematched.or(dense)
+        rematched(&fa, &fb, dense.as_ref().unwrap_or(v), &self.cfg).or(dense)
     }
     fn keypoints(&self, i: usize) -> Option<Arc<Features>> {
         self.features(i).ok()

@@ -1,6 +1,6 @@
 //! Verification on the SIFT features COLMAP's `feature_extractor` already wrote into its database.
 
-use super::{verify_features, Verification, Verifier, VerifyConfig};
+use super::{rematched, verify_features, Verification, Verifier, VerifyConfig};
 use crate::error::{GraphError, Result};
 use std::path::Path;
 use std::sync::Arc;
@@ -37,5 +37,16 @@ impl Verifier for ColmapVerifier {
     }
     fn keypoints(&self, i: usize) -> Option<Arc<Features>> {
         self.features.get(i).cloned()
+    }
+    /// The re-matching of the decision's geometry at `export_ratio` ([`rematched`]): COLMAP's
+    /// SIFT is all there is, so no denser RANSAC comes first.
+    fn export_verification(
+        &self,
+        a: usize,
+        b: usize,
+        v: &Verification,
+        _seed: u64,
+    ) -> Option<Verification> {
+        rematched(self.features.get(a)?, self.features.get(b)?, v, &self.cfg)
     }
 }

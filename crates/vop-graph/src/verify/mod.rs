@@ -189,13 +189,15 @@ pub fn tentative_matches(fa: &Features, fb: &Features, cfg: &VerifyConfig) -> Te
     if cfg.ransac.prosac {
         m.sort_by(|x, y| x.2.total_cmp(&y.2).then(x.0.cmp(&y.0)));
     }
-    let at = |f: &Features, k: u32| {
-        let kp = f.keypoints[k as usize];
-        [f64::from(kp.x), f64::from(kp.y)]
-    };
-    let pa = m.iter().map(|&(i, _, _)| at(fa, i)).collect();
-    let pb = m.iter().map(|&(_, j, _)| at(fb, j)).collect();
+    let pa = m.iter().map(|&(i, _, _)| keypoint_xy(fa, i)).collect();
+    let pb = m.iter().map(|&(_, j, _)| keypoint_xy(fb, j)).collect();
     (m, pa, pb)
+}
+
+/// Position of keypoint `k` of `f`, pixels.
+fn keypoint_xy(f: &Features, k: u32) -> [f64; 2] {
+    let kp = f.keypoints[k as usize];
+    [f64::from(kp.x), f64::from(kp.y)]
 }
 
 /// Re-matching of a verified pair for COLMAP's mapper: the mutual nearest neighbours of all
@@ -222,15 +224,30 @@ pub fn rematch(
     };
     let f = nalgebra::Matrix3::from_row_slice(f);
     let t2 = cfg.ransac.threshold_px * cfg.ransac.threshold_px;
-    let at = |x: &Features, k: u32| {
-        let kp = x.keypoints[k as usize];
-        [f64::from(kp.x), f64::from(kp.y)]
-    };
     match_descriptors(&fa.descriptors, &fb.descriptors, &loose)
         .into_iter()
-        .filter(|&(i, j, _)| sampson_sq(&f, at(fa, i), at(fb, j)) <= t2)
+        .filter(|&(i, j, _)| sampson_sq(&f, keypoint_xy(fa, i), keypoint_xy(fb, j)) <= t2)
         .map(|(i, j, _)| [i, j])
         .collect()
+}
+
+/// `base` with [`rematch`]'s matches at `cfg.export_ratio` under its F, where that finds more
+/// than `base`'s inliers; `None` otherwise (no ratio set, no F, or no gain).
+pub fn rematched(
+    fa: &Features,
+    fb: &Features,
+    base: &Verification,
+    cfg: &VerifyConfig,
+) -> Option<Verification> {
+    let (f, ratio) = (base.f?, cfg.export_ratio?);
+    let m = rematch(fa, fb, &f, ratio, cfg);
+    (m.len() > base.inliers).then(|| Verification {
+        inliers: m.len(),
+        inlier_matches: m,
+        // The pose's per-inlier angles belong to RANSAC's inliers.
+        pose: None,
+        ..base.clone()
+    })
 }
 
 /// Matches and verifies two feature sets. With both focal lengths (pixels) known, RANSAC fits an
