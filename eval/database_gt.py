@@ -15,9 +15,7 @@ exhaustive match.
 Writes JSON (docs/evaluation/database_gt.json by default).
 """
 import argparse
-import json
 import os
-import shutil
 import sqlite3
 import subprocess
 import sys
@@ -77,10 +75,7 @@ def main():
                     f"position {x['position_error']:.4f}, focal/gt {x['focal_over_gt']:.3f}, "
                     f"reprojection {x['reproj_error_px']:.2f} px" for x in seeds), flush=True)
         res["sets"][setname] = {"photos": len(os.listdir(images)), "variants": rows}
-    tmp = a.out + ".tmp"
-    with open(tmp, "w") as f:
-        json.dump(res, f, indent=1)
-    os.replace(tmp, a.out)
+    ce.write_json(a.out, res)
 
 
 if __name__ == "__main__":

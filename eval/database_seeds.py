@@ -14,7 +14,6 @@ A variant is LABEL=BINARY[:FLAGS], FLAGS separated by commas, e.g.
 Writes JSON (docs/evaluation/database_seeds.json by default) and prints one line per variant.
 """
 import argparse
-import json
 import os
 import sqlite3
 import subprocess
@@ -98,11 +97,7 @@ def main():
             lines.append(summary(label, rows, n) + f"; {matches(db)['inlier_matches']} matches")
             print(lines[-1], flush=True)
     res["summary"] = lines
-    os.makedirs(os.path.dirname(os.path.abspath(a.out)), exist_ok=True)
-    tmp = a.out + ".tmp"
-    with open(tmp, "w") as f:
-        json.dump(res, f, indent=1)
-    os.replace(tmp, a.out)
+    ce.write_json(a.out, res)
 
 
 if __name__ == "__main__":

@@ -107,6 +107,16 @@ def mapping(db, images, out_dir, seed=0, threads=1, options=None):
             "points3D": best["points3D"], "reproj_error": best["reproj_error"]}, recs
 
 
+def write_json(path, obj):
+    """Writes `obj` as JSON to `path` atomically (temporary file, then rename), creating its folder."""
+    import json
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    tmp = path + ".tmp"
+    with open(tmp, "w") as f:
+        json.dump(obj, f, indent=1)
+    os.replace(tmp, path)
+
+
 def read_gt(path, rename=None):
     """gt_cameras.txt → {name: (R 3x3, t 3)} with x_cam = R X + t."""
     gt = {}
