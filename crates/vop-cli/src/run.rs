@@ -448,15 +448,17 @@ fn run_graph(
         let p = vop_export::colmap_db::MAPPER_PRESET;
         vop_export::colmap_db::MapperPreset {
             max_keypoints: a.database_keypoints.unwrap_or(p.max_keypoints),
-            export_ratio: if a.no_rematch { None } else { p.export_ratio },
             ..p
         }
     });
     let mut vcfg = verify_config(&a.verify, preset.as_ref())?;
-    // `--colmap-db` with COLMAP's verifier feeds the mapper too: the same re-matching.
-    if a.database.is_none() && feeds_mapper(a) && !a.no_rematch {
-        vcfg.export_ratio = vop_export::colmap_db::MAPPER_PRESET.export_ratio;
-    }
+    // Every database written for the mapper (`--database`, `--colmap-db` with COLMAP's
+    // verifier) gets the preset's re-matching unless `--no-rematch`.
+    vcfg.export_ratio = if feeds_mapper(a) && !a.no_rematch {
+        vop_export::colmap_db::MAPPER_PRESET.export_ratio
+    } else {
+        None
+    };
     for n in &cands.names {
         vop_io::names::check_name(n)?;
     }
