@@ -430,8 +430,8 @@ fn hot(c: &HotArgs) -> Result<String> {
         md,
         "\n### Rerank one query, sparse patches (the bag-of-words embedder's kind)\n"
     )?;
-    writeln!(md, "| database | non-zeros per patch (mean) | prefilter | f32 GEMM ms/query | sparse ms/query | GEMM / sparse | auto ms/query | counts equal (sparse vs GEMM) | top-10 lists equal |")?;
-    writeln!(md, "|---|---|---|---|---|---|---|---|---|")?;
+    writeln!(md, "| database | non-zeros per patch (mean) | pair union per patch | prefilter | f32 GEMM ms/query | sparse ms/query | GEMM / sparse | auto ms/query | counts equal (sparse vs GEMM) | top-10 lists equal |")?;
+    writeln!(md, "|---|---|---|---|---|---|---|---|---|---|")?;
     let sparse_row = |md: &mut String,
                       label: String,
                       index: &Index,
@@ -469,6 +469,15 @@ fn hot(c: &HotArgs) -> Result<String> {
             .iter()
             .map(|&i| vop_score::sparse::mean_nonzeros(&index.patches_f32(i), index.dim()))
             .sum();
+        // Entries of each image's pairs (the union of two neighbours' non-zeros), per patch.
+        let (mut groups, mut buf) = (vop_score::sparse::SparseGroups::default(), Vec::new());
+        let union: f64 = queries
+            .iter()
+            .map(|&i| {
+                index.sparse_groups_into(i, &mut groups, &mut buf);
+                groups.entries() as f64 / PATCHES as f64
+            })
+            .sum();
         let ids = |l: &[(usize, f32)]| l.iter().map(|x| x.0).collect::<Vec<_>>();
         let same_lists = g_lists
             .iter()
@@ -477,8 +486,9 @@ fn hot(c: &HotArgs) -> Result<String> {
             .count();
         writeln!(
             md,
-            "| {label} | {:.1} | {prefilter} | {g_ms:.1} | {s_ms:.1} | {:.2}× | {a_ms:.1} | {equal} of {total} | {same_lists} of {} |",
+            "| {label} | {:.1} | {:.1} | {prefilter} | {g_ms:.1} | {s_ms:.1} | {:.2}× | {a_ms:.1} | {equal} of {total} | {same_lists} of {} |",
             nnz / queries.len() as f64,
+            union / queries.len() as f64,
             g_ms / s_ms,
             queries.len()
         )?;

@@ -1,11 +1,17 @@
 //! The embedding index: one versioned, checksummed file holding every image's name, size, patch
-//! embeddings (f16) and global descriptor (f32), plus the embedder identity.
+//! embeddings (f16) and global descriptor (f32), plus the embedder identity, and for images whose
+//! patches are mostly zeros (the bag-of-words embedder's) the same patches in the sparse form the
+//! search reads ([`crate::sparse::encode_block`]).
 //!
 //! Layout (all integers little-endian, see `docs/formats.md`):
 //! ```text
 //! "VOPINDEX" | u32 format version | u32 0 | u64 header length | header JSON | zero pad to 16
-//! patches: N × 256 × D f16 | globals: N × G f32 | BLAKE3 of all preceding bytes (32 bytes)
+//! patches: N × 256 × D f16 | globals: N × G f32 | zero pad to 16
+//! sparse blocks (each a multiple of 16 bytes; none for a dense image)
+//! sparse offsets: (N + 1) × u64, block i = [off[i], off[i + 1]) of the blocks
+//! BLAKE3 of all preceding bytes (32 bytes)
 //! ```
+//! Version 1 files (no sparse section: it ends after the globals) are still read.
 //! The file is memory-mapped for reading; embeddings are used in place, never copied whole.
 
 use crate::embed::{Embedder, EmbedderId, Embedding};
@@ -22,8 +28,10 @@ use vop_io::image_io::{load_image, ImageEntry, DEFAULT_MAX_ALLOC_BYTES};
 
 /// File magic.
 pub const MAGIC: &[u8; 8] = b"VOPINDEX";
-/// Current binary format version.
-pub const FORMAT_VERSION: u32 = 1;
+/// Current binary format version (the one written).
+pub const FORMAT_VERSION: u32 = 2;
+/// The first version with the sparse section; version 1 files are read without it.
+const SPARSE_SINCE: u32 = 2;
 const CHECKSUM_LEN: usize = 32;
 /// Index files larger than this many bytes do not keep read pages resident: after an
 /// image's patches are converted, its pages are released (they are re-read from the page cache
@@ -125,12 +133,15 @@ enum Store {
         map: memmap2::Mmap,
         patches: std::ops::Range<usize>,
         globals: std::ops::Range<usize>,
+        /// Byte range of the sparse blocks (empty in a version 1 file).
+        sparse: std::ops::Range<usize>,
         /// Hand read pages back to the kernel after use (large indexes, see [`RELEASE_ABOVE`]).
         release: bool,
     },
     Owned {
         patches: Vec<f16>,
         globals: Vec<f32>,
+        sparse: Vec<u8>,
     },
 }
 
@@ -138,6 +149,9 @@ enum Store {
 pub struct Index {
     header: IndexHeader,
     store: Store,
+    /// N + 1 offsets into the sparse blocks: image i's is `[off[i], off[i + 1])`, empty for a
+    /// dense image (and for every image of a version 1 file).
+    sparse_offsets: Vec<u64>,
 }
 
 impl std::fmt::Debug for Index {
@@ -164,7 +178,8 @@ impl Index {
             )));
         }
         let (d, g) = (embedder.dim, embedder.global_dim);
-        let mut patches = Vec::with_capacity(embeddings.len() * PATCHES * d);
+        let per = PATCHES * d;
+        let mut patches = Vec::with_capacity(embeddings.len() * per);
         let mut globals = Vec::with_capacity(embeddings.len() * g);
         for (e, img) in embeddings.iter().zip(&images) {
             if e.patches.len() != PATCHES * d || e.global.len() != g {
@@ -182,6 +197,11 @@ impl Index {
             patches[start..].convert_from_f32_slice(&e.patches);
             globals.extend_from_slice(&e.global);
         }
+        let blocks: Vec<Option<Vec<u8>>> = patches
+            .par_chunks(per.max(1))
+            .map(|p| crate::sparse::encode_block(p, d))
+            .collect();
+        let (sparse, sparse_offsets) = concat_blocks(&blocks);
         Ok(Index {
             header: IndexHeader {
                 format: "vop-index".into(),
@@ -193,13 +213,23 @@ impl Index {
                 map_weights: None,
                 imported: None,
             },
-            store: Store::Owned { patches, globals },
+            store: Store::Owned {
+                patches,
+                globals,
+                sparse,
+            },
+            sparse_offsets,
         })
     }
 
     /// Marks the embeddings as imported from a file (stored as given, see [`ImportedFrom`]).
+    /// Imported patches are normalised when read, so they get no sparse blocks.
     pub fn with_imported(mut self, from: ImportedFrom) -> Self {
         self.header.imported = Some(from);
+        if let Store::Owned { sparse, .. } = &mut self.store {
+            sparse.clear();
+        }
+        self.sparse_offsets.fill(0);
         self
     }
 
@@ -298,6 +328,58 @@ impl Index {
         }
     }
 
+    /// Image `i`'s sparse block (empty when it has none).
+    fn sparse_block(&self, i: usize) -> &[u8] {
+        let (a, b) = (
+            self.sparse_offsets[i] as usize,
+            self.sparse_offsets[i + 1] as usize,
+        );
+        match &self.store {
+            Store::Mapped { map, sparse, .. } => &map[sparse.start + a..sparse.start + b],
+            Store::Owned { sparse, .. } => &sparse[a..b],
+        }
+    }
+
+    /// Whether image `i` has its patches stored in sparse form.
+    pub fn has_sparse(&self, i: usize) -> bool {
+        self.sparse_offsets[i] != self.sparse_offsets[i + 1]
+    }
+
+    /// Image `i`'s patches in pairs for the sparse search: read from its stored block, or
+    /// paired from its dense patches (converted into `buf`) when it has none. Both give the same
+    /// groups.
+    pub fn sparse_groups_into(
+        &self,
+        i: usize,
+        groups: &mut crate::sparse::SparseGroups,
+        buf: &mut Vec<f32>,
+    ) {
+        if self.header.imported.is_none()
+            && self.has_sparse(i)
+            && groups.fill_from_block(self.sparse_block(i), self.dim())
+        {
+            if let Store::Mapped {
+                map,
+                sparse,
+                release: true,
+                ..
+            } = &self.store
+            {
+                let (a, b) = (
+                    self.sparse_offsets[i] as usize,
+                    self.sparse_offsets[i + 1] as usize,
+                );
+                let start = (sparse.start + a).saturating_sub(FAULT_AROUND);
+                let end = (sparse.start + b + FAULT_AROUND).min(sparse.end);
+                release_pages(map, start, end - start);
+            }
+            return;
+        }
+        buf.resize(PATCHES * self.dim(), 0.0);
+        self.patches_into(i, buf);
+        groups.fill(buf, self.dim());
+    }
+
     /// Image `i`'s patches as a new f32 vector.
     pub fn patches_f32(&self, i: usize) -> Vec<f32> {
         let mut v = vec![0f32; PATCHES * self.dim()];
@@ -353,8 +435,10 @@ impl Index {
                 map,
                 patches: layout.patches,
                 globals: layout.globals,
+                sparse: layout.sparse,
                 release,
             },
+            sparse_offsets: layout.sparse_offsets,
         })
     }
 
@@ -401,49 +485,89 @@ fn file_prefix(json: &[u8]) -> Vec<u8> {
     prefix
 }
 
+/// The blocks one after the other, and the N + 1 offsets of each.
+fn concat_blocks(blocks: &[Option<Vec<u8>>]) -> (Vec<u8>, Vec<u64>) {
+    let mut bytes = Vec::new();
+    let mut offsets = vec![0u64];
+    for b in blocks {
+        bytes.extend_from_slice(b.as_deref().unwrap_or_default());
+        offsets.push(bytes.len() as u64);
+    }
+    (bytes, offsets)
+}
+
 /// Writes an index file from a header and one image's f16 patches at a time, so an index larger
-/// than memory can be written (the BLAKE3 checksum is computed on the fly). Atomic like every
-/// vop output. `patches` must yield `header.images.len()` items of 256 × D values, `globals` as
-/// many global descriptors.
+/// than memory can be written (the BLAKE3 checksum is computed on the fly; the sparse blocks,
+/// which follow the globals, wait in a temporary file beside `path`). Atomic like every vop
+/// output. `patches` must yield `header.images.len()` items of 256 × D values, `globals` as many
+/// global descriptors. The file gets the current format version whatever `header` says.
 pub fn write_streaming(
     path: &Path,
     header: &IndexHeader,
     patches: impl Iterator<Item = Result<Vec<f16>>>,
     globals: impl Iterator<Item = Vec<f32>>,
 ) -> Result<()> {
-    let json = serde_json::to_vec(header)
+    use std::io::{Read, Seek, Write};
+    let header = IndexHeader {
+        version: FORMAT_VERSION,
+        ..header.clone()
+    };
+    let json = serde_json::to_vec(&header)
         .map_err(|e| ScoreError::Internal(format!("cannot serialise index header: {e}")))?;
-    let (n, per, g) = (
+    let (n, dim, g) = (
         header.images.len(),
-        PATCHES * header.embedder.dim,
+        header.embedder.dim,
         header.embedder.global_dim,
     );
+    let per = PATCHES * dim;
+    // Imported patches are normalised when read: a block of the stored values would differ.
+    let sparse_ok = header.imported.is_none();
+    let dir = match path.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p,
+        _ => Path::new("."),
+    };
     let mut failure = None;
     let r = write_atomic(path, |w| {
+        let mut spill = vop_io::atomic::temp_file_for(path, dir, ".vop-sparse-", "")?;
+        let mut offsets = vec![0u64];
         let mut hasher = blake3::Hasher::new();
         let mut put = |w: &mut dyn std::io::Write, bytes: &[u8]| -> std::io::Result<()> {
             hasher.update(bytes);
             w.write_all(bytes)
         };
-        put(w, &file_prefix(&json))?;
+        let prefix = file_prefix(&json);
+        put(w, &prefix)?;
         let mut count = 0;
-        for p in patches {
-            let p = match p {
-                Ok(p) if p.len() == per => p,
-                Ok(p) => {
-                    failure = Some(ScoreError::Invalid(format!(
-                        "image {count}: {} patch values, expected {per}",
-                        p.len()
-                    )));
-                    return Err(std::io::Error::other("bad embedding"));
+        {
+            let mut sw = std::io::BufWriter::new(spill.as_file_mut());
+            let mut spilled = 0u64;
+            for p in patches {
+                let p = match p {
+                    Ok(p) if p.len() == per => p,
+                    Ok(p) => {
+                        failure = Some(ScoreError::Invalid(format!(
+                            "image {count}: {} patch values, expected {per}",
+                            p.len()
+                        )));
+                        return Err(std::io::Error::other("bad embedding"));
+                    }
+                    Err(e) => {
+                        failure = Some(e);
+                        return Err(std::io::Error::other("embedding failed"));
+                    }
+                };
+                put(w, bytemuck::cast_slice(&p))?;
+                if let Some(b) = sparse_ok
+                    .then(|| crate::sparse::encode_block(&p, dim))
+                    .flatten()
+                {
+                    sw.write_all(&b)?;
+                    spilled += b.len() as u64;
                 }
-                Err(e) => {
-                    failure = Some(e);
-                    return Err(std::io::Error::other("embedding failed"));
-                }
-            };
-            put(w, bytemuck::cast_slice(&p))?;
-            count += 1;
+                offsets.push(spilled);
+                count += 1;
+            }
+            sw.flush()?;
         }
         let mut gcount = 0;
         for v in globals {
@@ -463,6 +587,24 @@ pub fn write_streaming(
             )));
             return Err(std::io::Error::other("count mismatch"));
         }
+        // Every count matched, so this is where the globals end.
+        let written = prefix.len() + n * (2 * per + 4 * g);
+        put(
+            w,
+            &[0u8; ALIGN][..written.next_multiple_of(ALIGN) - written],
+        )?;
+        let file = spill.as_file_mut();
+        file.seek(std::io::SeekFrom::Start(0))?;
+        let mut chunk = vec![0u8; 1 << 20];
+        loop {
+            let k = file.read(&mut chunk)?;
+            if k == 0 {
+                break;
+            }
+            put(w, &chunk[..k])?;
+        }
+        let table: Vec<u8> = offsets.iter().flat_map(|o| o.to_le_bytes()).collect();
+        put(w, &table)?;
         w.write_all(hasher.finalize().as_bytes())
     });
     match (r, failure) {
@@ -489,6 +631,10 @@ pub struct Layout {
     pub patches: std::ops::Range<usize>,
     /// Byte range of the f32 global descriptors.
     pub globals: std::ops::Range<usize>,
+    /// Byte range of the sparse blocks (empty for a version 1 file).
+    pub sparse: std::ops::Range<usize>,
+    /// N + 1 offsets of each image's block into `sparse`.
+    pub sparse_offsets: Vec<u64>,
 }
 
 /// Validates the bytes of an index file (magic, version, checksum, header, section sizes and
@@ -508,9 +654,9 @@ fn validate_with(path: &Path, map: &[u8], done: &dyn Fn(usize, usize)) -> Result
         return Err(bad("not a vop index (bad magic)"));
     }
     let version = u32::from_le_bytes(map[8..12].try_into().map_err(|_| bad("header"))?);
-    if version != FORMAT_VERSION {
+    if !(1..=FORMAT_VERSION).contains(&version) {
         return Err(bad(&format!(
-            "format version {version}, this vop reads {FORMAT_VERSION}; re-run `vop index`"
+            "format version {version}, this vop reads 1 to {FORMAT_VERSION}; re-run `vop index`"
         )));
     }
     let body_len = map.len() - CHECKSUM_LEN;
@@ -531,7 +677,7 @@ fn validate_with(path: &Path, map: &[u8], done: &dyn Fn(usize, usize)) -> Result
     }
     let header: IndexHeader =
         serde_json::from_slice(&map[24..24 + hlen]).map_err(|e| bad(&format!("header: {e}")))?;
-    if header.format != "vop-index" || header.version != FORMAT_VERSION {
+    if header.format != "vop-index" || header.version != version {
         return Err(bad("header format/version mismatch"));
     }
     let n = header.images.len();
@@ -550,11 +696,46 @@ fn validate_with(path: &Path, map: &[u8], done: &dyn Fn(usize, usize)) -> Result
         .checked_mul(4)
         .and_then(|x| x.checked_mul(n))
         .ok_or_else(overflow)?;
-    if pstart.checked_add(plen).and_then(|x| x.checked_add(glen)) != Some(body_len) {
-        return Err(bad("data size does not match the header"));
-    }
+    let gend = pstart
+        .checked_add(plen)
+        .and_then(|x| x.checked_add(glen))
+        .ok_or_else(overflow)?;
+    let (sparse, sparse_offsets) = if version < SPARSE_SINCE {
+        if gend != body_len {
+            return Err(bad("data size does not match the header"));
+        }
+        (body_len..body_len, vec![0; n + 1])
+    } else {
+        let sstart = gend.div_ceil(ALIGN) * ALIGN;
+        let tlen = n.checked_add(1).and_then(|x| x.checked_mul(8));
+        let tstart = tlen
+            .and_then(|t| body_len.checked_sub(t))
+            .filter(|&t| t >= sstart)
+            .ok_or_else(|| bad("data size does not match the header"))?;
+        let offsets: Vec<u64> = map[tstart..body_len]
+            .chunks_exact(8)
+            .map(|c| u64::from_le_bytes(c.try_into().unwrap_or_default()))
+            .collect();
+        let section = (tstart - sstart) as u64;
+        if offsets[0] != 0
+            || offsets.windows(2).any(|w| w[0] > w[1])
+            || offsets.iter().any(|o| o % ALIGN as u64 != 0)
+            || offsets[n] != section
+        {
+            return Err(bad("sparse offsets do not fit the sparse section"));
+        }
+        for (i, w) in offsets.windows(2).enumerate() {
+            if w[0] != w[1] {
+                let block = &map[sstart + w[0] as usize..sstart + w[1] as usize];
+                crate::sparse::check_block(block, header.embedder.dim)
+                    .map_err(|e| bad(&format!("sparse block of {}: {e}", header.images[i].name)))?;
+            }
+        }
+        done(sstart, tstart - sstart);
+        (sstart..tstart, offsets)
+    };
     let patches = pstart..pstart + plen;
-    let globals = pstart + plen..body_len;
+    let globals = pstart + plen..gend;
     if bytemuck::try_cast_slice::<u8, f16>(&map[patches.clone()]).is_err()
         || bytemuck::try_cast_slice::<u8, f32>(&map[globals.clone()]).is_err()
     {
@@ -564,6 +745,8 @@ fn validate_with(path: &Path, map: &[u8], done: &dyn Fn(usize, usize)) -> Result
         header,
         patches,
         globals,
+        sparse,
+        sparse_offsets,
     })
 }
 
@@ -759,6 +942,137 @@ pub(crate) mod tests {
         assert!(e.to_string().contains("3 images"), "{e}");
         assert!(!c.exists());
         assert_eq!(std::fs::read_dir(d.path()).unwrap().count(), 2);
+    }
+
+    /// A bag-of-words-like index: 256 patches of 6 non-zeros in 32.
+    fn sparse_toy(n: usize) -> Index {
+        let dim = 32;
+        let embs: Vec<_> = (0..n)
+            .map(|i| Embedding {
+                patches: (0..PATCHES * dim)
+                    .map(|k| {
+                        if (k * 7 + i * 3) % 11 < 2 {
+                            ((k + i) % 5 + 1) as f32 / 5.0
+                        } else {
+                            0.0
+                        }
+                    })
+                    .collect(),
+                global: vec![i as f32, 1.0, 0.5],
+            })
+            .collect();
+        index_of(&embs, dim)
+    }
+
+    fn groups(idx: &Index, i: usize) -> crate::sparse::SparseGroups {
+        let (mut g, mut buf) = (crate::sparse::SparseGroups::default(), Vec::new());
+        idx.sparse_groups_into(i, &mut g, &mut buf);
+        g
+    }
+
+    fn paired_from_dense(idx: &Index, i: usize) -> crate::sparse::SparseGroups {
+        let mut g = crate::sparse::SparseGroups::default();
+        g.fill(&idx.patches_f32(i), idx.dim());
+        g
+    }
+
+    #[test]
+    fn sparse_blocks_are_written_read_and_equal_the_dense_pairing() {
+        let idx = sparse_toy(3);
+        assert!((0..3).all(|i| idx.has_sparse(i)));
+        // Dense patches get none.
+        assert!(!toy_index(2, 8).has_sparse(0));
+        let d = tempfile::tempdir().unwrap();
+        let p = d.path().join("s.vopi");
+        idx.write(&p).unwrap();
+        let back = Index::open(&p).unwrap();
+        for i in 0..3 {
+            assert!(back.has_sparse(i));
+            assert_eq!(groups(&back, i), paired_from_dense(&idx, i));
+            assert_eq!(groups(&idx, i), paired_from_dense(&idx, i));
+            assert_eq!(back.patches_f16(i), idx.patches_f16(i));
+        }
+        // Imported patches are normalised when read: no blocks, the dense pairing instead.
+        let imp = sparse_toy(2).with_imported(ImportedFrom {
+            file: "x.npz".into(),
+            blake3: "0".into(),
+        });
+        assert!(!imp.has_sparse(0));
+        let q = d.path().join("i.vopi");
+        imp.write(&q).unwrap();
+        let back = Index::open(&q).unwrap();
+        assert!(!back.has_sparse(1));
+        assert_eq!(groups(&back, 1), paired_from_dense(&imp, 1));
+    }
+
+    /// The bytes of a version 1 file of `idx` (no sparse section).
+    fn version1_bytes(idx: &Index) -> Vec<u8> {
+        let mut header = idx.header().clone();
+        header.version = 1;
+        let mut body = file_prefix(&serde_json::to_vec(&header).unwrap());
+        body[8..12].copy_from_slice(&1u32.to_le_bytes());
+        body.extend_from_slice(bytemuck::cast_slice(idx.all_patches()));
+        body.extend_from_slice(bytemuck::cast_slice(idx.all_globals()));
+        let hash = blake3::hash(&body);
+        body.extend_from_slice(hash.as_bytes());
+        body
+    }
+
+    #[test]
+    fn version_1_files_are_read_without_blocks_and_rewritten_as_the_current_version() {
+        let idx = sparse_toy(2);
+        let d = tempfile::tempdir().unwrap();
+        let p = d.path().join("v1.vopi");
+        std::fs::write(&p, version1_bytes(&idx)).unwrap();
+        let back = Index::open(&p).unwrap();
+        assert_eq!(back.header().version, 1);
+        assert!(!back.has_sparse(0));
+        assert_eq!(groups(&back, 0), paired_from_dense(&idx, 0));
+        let q = d.path().join("v2.vopi");
+        back.write(&q).unwrap();
+        let again = Index::open(&q).unwrap();
+        assert_eq!(again.header().version, FORMAT_VERSION);
+        assert!(again.has_sparse(0));
+        assert_eq!(std::fs::read(&q).unwrap(), {
+            idx.write(&p).unwrap();
+            std::fs::read(&p).unwrap()
+        });
+    }
+
+    /// A malformed sparse section behind a *valid* checksum: refused, naming the image.
+    #[test]
+    fn malformed_sparse_sections_are_refused() {
+        let idx = sparse_toy(2);
+        let d = tempfile::tempdir().unwrap();
+        let p = d.path().join("s.vopi");
+        idx.write(&p).unwrap();
+        let good = std::fs::read(&p).unwrap();
+        let body = good.len() - CHECKSUM_LEN;
+        let table = body - 3 * 8;
+        let reseal = |mut b: Vec<u8>| {
+            b.truncate(body);
+            let hash = blake3::hash(&b);
+            b.extend_from_slice(hash.as_bytes());
+            b
+        };
+        // A component index of image 1 beyond D.
+        let layout = validate(&p, &good).unwrap();
+        let second = layout.sparse.start + layout.sparse_offsets[1] as usize;
+        let mut bad_dim = good.clone();
+        let dims_at = second + 4 * (crate::sparse::GROUPS + 1);
+        bad_dim[dims_at..dims_at + 2].copy_from_slice(&999u16.to_le_bytes());
+        let e = validate(&p, &reseal(bad_dim)).unwrap_err().to_string();
+        assert!(e.contains("img1.jpg") && e.contains("beyond D"), "{e}");
+        // Offsets that leave the section.
+        let mut bad_off = good.clone();
+        bad_off[table + 8..table + 16].copy_from_slice(&(1u64 << 40).to_le_bytes());
+        let e = validate(&p, &reseal(bad_off)).unwrap_err().to_string();
+        assert!(e.contains("sparse offsets"), "{e}");
+        // A table cut short (and sealed again).
+        let mut short = good[..table + 8].to_vec();
+        let hash = blake3::hash(&short);
+        short.extend_from_slice(hash.as_bytes());
+        assert!(validate(&p, &short).is_err());
     }
 
     #[test]

@@ -158,11 +158,13 @@ impl<'a> BruteForce<'a> {
     fn search_sparse(&self, query: &[f32], shortlist: &[usize], tau: f32) -> QueryStats {
         use rayon::prelude::*;
         let q = SparseSearchQuery::new(query, self.index.dim());
-        let load = |j: usize, buf: &mut [f32]| self.index.patches_into(j, buf);
+        let load = |j: usize, groups: &mut sparse::SparseGroups, buf: &mut Vec<f32>| {
+            self.index.sparse_groups_into(j, groups, buf);
+        };
         let parts: Vec<QueryStats> = shortlist
             .par_chunks(GEMM_CHUNK)
             .map_init(
-                || (Vec::new(), sparse::SparseRows::default()),
+                || (Vec::new(), sparse::SparseGroups::default()),
                 |s, c| sparse::chunk_stats(&q, c, tau, &load, s),
             )
             .collect();

@@ -99,7 +99,10 @@ fn index_drawn(
 /// Like [`clustered_index`], with patches as sparse as the bag-of-words embedder's: each of 512
 /// centres is `nnz` of the `dim` components with positive weights (the words around a patch);
 /// a patch keeps its centre's components with weights jittered by ±50 %, swaps a fifth of them
-/// for random ones, and is normalised. Non-negative, about `nnz` non-zeros per patch.
+/// for random ones, and is normalised. Non-negative, about `nnz` non-zeros per patch. As on real
+/// photos, neighbouring patches see mostly the same words: a patch takes the previous patch's
+/// centre three times in four (then a pair's union holds about 1.3 × `nnz` components, as on the
+/// mixed folder's real index: `vop-bench hot` prints both).
 pub fn sparse_clustered_index(n: usize, dim: usize, nnz: usize, seed: u64) -> Index {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
     let centres: Vec<Vec<(usize, f32)>> = (0..512)
@@ -111,8 +114,12 @@ pub fn sparse_clustered_index(n: usize, dim: usize, nnz: usize, seed: u64) -> In
         .collect();
     index_drawn("synthetic-sparse", n, dim, &mut rng, |rng| {
         let mut patches = vec![0f32; PATCHES * dim];
+        let mut centre = rng.random_range(0..centres.len());
         for row in patches.chunks_exact_mut(dim) {
-            for &(k, w) in &centres[rng.random_range(0..centres.len())] {
+            if rng.random_range(0..4) == 0 {
+                centre = rng.random_range(0..centres.len());
+            }
+            for &(k, w) in &centres[centre] {
                 let k = if rng.random_range(0..5) == 0 {
                     rng.random_range(0..dim)
                 } else {
