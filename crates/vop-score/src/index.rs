@@ -719,7 +719,7 @@ fn validate_with(path: &Path, map: &[u8], done: &dyn Fn(usize, usize)) -> Result
         let section = (tstart - sstart) as u64;
         if offsets[0] != 0
             || offsets.windows(2).any(|w| w[0] > w[1])
-            || offsets.iter().any(|o| o % ALIGN as u64 != 0)
+            || offsets.iter().any(|o| !o.is_multiple_of(ALIGN as u64))
             || offsets[n] != section
         {
             return Err(bad("sparse offsets do not fit the sparse section"));

@@ -34,7 +34,7 @@ const REGS: usize = BLOCK / 8;
 /// Database patches per group: pairs (the AVX2 kernel is written for two; three measured slower,
 /// their twelve accumulators leave too few registers).
 pub const GROUP: usize = 2;
-const _: () = assert!(GROUP == 2 && PATCHES % GROUP == 0);
+const _: () = assert!(GROUP == 2 && PATCHES.is_multiple_of(GROUP));
 /// Groups per image.
 pub const GROUPS: usize = PATCHES / GROUP;
 
