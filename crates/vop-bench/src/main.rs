@@ -494,12 +494,21 @@ fn hot(c: &HotArgs) -> Result<String> {
         )?;
         Ok(())
     };
-    for &(n, prefilter) in &[(500usize, 20usize), (5000, 100)] {
-        let index = sparse_clustered_index(n, c.dim, 50, 5);
+    for &(n, prefilter, share) in &[
+        (500usize, 20usize, true),
+        (5000, 100, false),
+        (5000, 100, true),
+    ] {
+        let index = sparse_clustered_index(n, c.dim, 50, share, 5);
         let queries: Vec<usize> = (0..c.queries.min(n)).collect();
+        let kind = if share {
+            "neighbours share words"
+        } else {
+            "independent patches"
+        };
         sparse_row(
             &mut md,
-            format!("{n} synthetic"),
+            format!("{n} synthetic, {kind}"),
             &index,
             prefilter,
             &queries,

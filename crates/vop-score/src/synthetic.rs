@@ -99,11 +99,19 @@ fn index_drawn(
 /// Like [`clustered_index`], with patches as sparse as the bag-of-words embedder's: each of 512
 /// centres is `nnz` of the `dim` components with positive weights (the words around a patch);
 /// a patch keeps its centre's components with weights jittered by ±50 %, swaps a fifth of them
-/// for random ones, and is normalised. Non-negative, about `nnz` non-zeros per patch. As on real
-/// photos, neighbouring patches see mostly the same words: a patch takes the previous patch's
-/// centre three times in four (then a pair's union holds about 1.3 × `nnz` components, as on the
-/// mixed folder's real index: `vop-bench hot` prints both).
-pub fn sparse_clustered_index(n: usize, dim: usize, nnz: usize, seed: u64) -> Index {
+/// for random ones, and is normalised. Non-negative, about `nnz` non-zeros per patch. With
+/// `neighbours_share`, as on real photos, neighbouring patches see mostly the same words: a patch
+/// takes the previous patch's centre three times in four (a pair's union then holds about
+/// 1.4 × `nnz` components, the mixed folder's real index 1.25 ×: `vop-bench hot` prints both);
+/// without, every patch draws its own centre (about 1.8 × `nnz`, the worst case for the pairs
+/// of [`crate::sparse`]).
+pub fn sparse_clustered_index(
+    n: usize,
+    dim: usize,
+    nnz: usize,
+    neighbours_share: bool,
+    seed: u64,
+) -> Index {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
     let centres: Vec<Vec<(usize, f32)>> = (0..512)
         .map(|_| {
@@ -114,9 +122,9 @@ pub fn sparse_clustered_index(n: usize, dim: usize, nnz: usize, seed: u64) -> In
         .collect();
     index_drawn("synthetic-sparse", n, dim, &mut rng, |rng| {
         let mut patches = vec![0f32; PATCHES * dim];
-        let mut centre = rng.random_range(0..centres.len());
+        let mut centre = usize::MAX;
         for row in patches.chunks_exact_mut(dim) {
-            if rng.random_range(0..4) == 0 {
+            if !neighbours_share || centre == usize::MAX || rng.random_range(0..4) == 0 {
                 centre = rng.random_range(0..centres.len());
             }
             for &(k, w) in &centres[centre] {
