@@ -12,5 +12,6 @@ fuzz_target!(|data: &[u8]| {
     if let Ok(layout) = vop_score::index::validate(path, &fixed) {
         // Whatever validated must be addressable.
         assert!(layout.patches.end <= fixed.len() && layout.globals.end <= fixed.len());
+        assert!(layout.sparse.end <= fixed.len());
     }
 });

@@ -528,6 +528,38 @@ fn hot(c: &HotArgs) -> Result<String> {
             &queries,
             tau,
         )?;
+        // The sparse kernel alone, one thread: reading an image's pairs, and scoring one query
+        // against them (query 0 against every other image, five passes, the fastest kept).
+        use vop_score::sparse::{image_stats, SparseGroups, SparseSearchQuery};
+        let q = SparseSearchQuery::new(&index.patches_f32(0), index.dim());
+        let (mut g, mut buf) = (SparseGroups::default(), Vec::new());
+        let groups: Vec<SparseGroups> = (1..n)
+            .map(|j| {
+                index.sparse_groups_into(j, &mut g, &mut buf);
+                g.clone()
+            })
+            .collect();
+        let (mut load_us, mut kernel_us) = (f64::MAX, f64::MAX);
+        for _ in 0..5 {
+            let t = Instant::now();
+            for j in 1..n {
+                index.sparse_groups_into(j, &mut g, &mut buf);
+                std::hint::black_box(&g);
+            }
+            load_us = load_us.min(ms(t) * 1e3 / (n - 1) as f64);
+            let t = Instant::now();
+            for g in &groups {
+                std::hint::black_box(image_stats(&q, g, tau));
+            }
+            kernel_us = kernel_us.min(ms(t) * 1e3 / (n - 1) as f64);
+        }
+        let stored = (0..n).filter(|&i| index.has_sparse(i)).count();
+        writeln!(
+            md,
+            "\nThe sparse kernel alone on the real index, one thread, per database image: reading its \
+             pairs {load_us:.1} µs ({stored} of {n} images have them stored), scoring one query \
+             against them {kernel_us:.1} µs."
+        )?;
     }
 
     // 2. f16 storage conversion vs the dot products it feeds.

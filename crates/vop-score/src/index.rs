@@ -1075,6 +1075,51 @@ pub(crate) mod tests {
         assert!(validate(&p, &short).is_err());
     }
 
+    /// Seeded byte flips anywhere in a sparse index, sealed with a valid checksum: every one is
+    /// refused or opens, and every image of an opened one is read, paired and scored without a
+    /// panic.
+    #[test]
+    fn flipped_bytes_behind_a_valid_checksum_never_panic() {
+        use rand::{Rng, SeedableRng};
+        let idx = sparse_toy(2);
+        let d = tempfile::tempdir().unwrap();
+        let p = d.path().join("f.vopi");
+        idx.write(&p).unwrap();
+        let good = std::fs::read(&p).unwrap();
+        let body = good.len() - CHECKSUM_LEN;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let (mut opened, mut refused) = (0, 0);
+        for _ in 0..300 {
+            let mut b = good[..body].to_vec();
+            // Flips in the sparse section and table (the last quarter) more often than elsewhere.
+            let at = if rng.random_range(0..2) == 0 {
+                rng.random_range(body * 3 / 4..body)
+            } else {
+                rng.random_range(0..body)
+            };
+            b[at] ^= 1 << rng.random_range(0..8);
+            let hash = blake3::hash(&b);
+            b.extend_from_slice(hash.as_bytes());
+            std::fs::write(&p, &b).unwrap();
+            match Index::open(&p) {
+                Ok(back) => {
+                    opened += 1;
+                    // Scored too: the kernel's loads trust the pairs' component indices (checked
+                    // by a debug assertion in test builds).
+                    let q = crate::sparse::SparseSearchQuery::new(&idx.patches_f32(0), idx.dim());
+                    for i in 0..back.len() {
+                        let _ = crate::sparse::image_stats(&q, &groups(&back, i), 0.1);
+                    }
+                }
+                Err(_) => refused += 1,
+            }
+        }
+        assert!(
+            opened > 0 && refused > 0,
+            "{opened} opened, {refused} refused"
+        );
+    }
+
     #[test]
     fn released_pages_read_back_identically() {
         let idx = toy_index(4, 64);

@@ -114,8 +114,9 @@ pub enum BruteKernel {
     /// f32 matrix product per chunk of images (nalgebra's GEMM, which dispatches to AVX2/FMA
     /// kernels at run time).
     Gemm,
-    /// Each database patch's non-zero components times the query's transposed patches
-    /// ([`crate::sparse`]): multiply-adds in proportion to the database's non-zeros.
+    /// Each pair of neighbouring database patches' non-zero components times the query's
+    /// transposed patches ([`crate::sparse`]): multiply-adds in proportion to the pairs' non-zeros,
+    /// read from the index where it stores them.
     Sparse,
     /// 16-bit integer dot products (AVX2 `vpmaddwd` where the CPU has it), exact integer sums,
     /// so the same values on every CPU. Similarities within the quantisation's worst-case error
