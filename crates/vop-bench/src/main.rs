@@ -560,6 +560,43 @@ fn hot(c: &HotArgs) -> Result<String> {
              pairs {load_us:.1} µs ({stored} of {n} images have them stored), scoring one query \
              against them {kernel_us:.1} µs."
         )?;
+        // All-vs-all retrieval at 5 000 images of real embeddings: the real images repeated
+        // (unique names), 200 evenly spread queries through `retrieve`, the queries in parallel
+        // as `vop retrieve` runs them, prefilter 100 at the real index's τ.
+        let reps = 5000usize.div_ceil(n);
+        let embs: Vec<vop_score::Embedding> = (0..n * reps)
+            .map(|i| vop_score::Embedding {
+                patches: index.patches_f32(i % n),
+                global: index.global(i % n).to_vec(),
+            })
+            .collect();
+        let big = Index::from_embeddings(
+            index.embedder().clone(),
+            images(n * reps, "r", 640, 480),
+            &embs,
+        )?;
+        drop(embs);
+        let cfg = RetrieveConfig {
+            prefilter: 100,
+            top_k: 10,
+            epsilon: Some(tau),
+            ..Default::default()
+        };
+        let qs: Vec<usize> = (0..200).map(|i| i * big.len() / 200).collect();
+        let t = Instant::now();
+        std::hint::black_box(vop_score::retrieve::retrieve(
+            &big,
+            &cfg,
+            Some(&qs),
+            &|| {},
+        )?);
+        writeln!(
+            md,
+            "\nAll-vs-all retrieval over {} images of real embeddings (the {n} above, each {reps} times), \
+             prefilter 100, τ = {tau:.3}, 200 queries in parallel: {:.2} ms per query.",
+            big.len(),
+            ms(t) / qs.len() as f64
+        )?;
     }
 
     // 2. f16 storage conversion vs the dot products it feeds.

@@ -281,9 +281,10 @@ fn quantile(mut v: Vec<f32>, q: f32) -> f32 {
     if v.is_empty() {
         return 0.0;
     }
-    v.sort_by(f32::total_cmp);
     let k = ((v.len() - 1) as f32 * q.clamp(0.0, 1.0)).round() as usize;
-    v[k]
+    // The k-th in the total order, as a full sort would place it, in linear time (6.5 million
+    // similarities for the ε estimate).
+    *v.select_nth_unstable_by(k, f32::total_cmp).1
 }
 
 /// Estimates the similarity threshold τ from 100 seeded random samples, rounded to 0.1.
@@ -324,32 +325,42 @@ fn sampled_quantile(index: &Index, within: bool, q: f32, seed: u64) -> f32 {
     }
     let dim = index.dim();
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-    let mut sims = Vec::with_capacity(EPSILON_SAMPLES * PATCHES * PATCHES);
-    for _ in 0..EPSILON_SAMPLES {
-        let a = rng.random_range(0..n);
-        let b = if within {
-            a
-        } else {
-            let b = rng.random_range(0..n - 1);
-            if b >= a {
-                b + 1
+    let draws: Vec<(usize, usize)> = (0..EPSILON_SAMPLES)
+        .map(|_| {
+            let a = rng.random_range(0..n);
+            let b = if within {
+                a
             } else {
-                b
-            }
-        };
-        let (pa, pb) = (index.patches_f32(a), index.patches_f32(b));
-        for p in 0..PATCHES {
-            for r in 0..PATCHES {
-                if a == b && p == r {
-                    continue;
+                let b = rng.random_range(0..n - 1);
+                if b >= a {
+                    b + 1
+                } else {
+                    b
                 }
-                sims.push(dot(
-                    &pa[p * dim..(p + 1) * dim],
-                    &pb[r * dim..(r + 1) * dim],
-                ));
+            };
+            (a, b)
+        })
+        .collect();
+    // The samples in parallel: the same dot products in any order give the same quantile.
+    let sims: Vec<f32> = draws
+        .par_iter()
+        .flat_map_iter(|&(a, b)| {
+            let (pa, pb) = (index.patches_f32(a), index.patches_f32(b));
+            let mut sims = Vec::with_capacity(PATCHES * PATCHES);
+            for p in 0..PATCHES {
+                for r in 0..PATCHES {
+                    if a == b && p == r {
+                        continue;
+                    }
+                    sims.push(dot(
+                        &pa[p * dim..(p + 1) * dim],
+                        &pb[r * dim..(r + 1) * dim],
+                    ));
+                }
             }
-        }
-    }
+            sims
+        })
+        .collect();
     (quantile(sims, q) * 10.0).round() / 10.0
 }
 
