@@ -29,6 +29,7 @@ use vop_score::index::Index;
 use vop_score::preprocess::Layout;
 use vop_score::retrieve::{rank_query, RetrieveConfig, SearchKind};
 use vop_score::search::{BruteForce, BruteKernel, KdTree, RadiusSearch};
+use vop_score::sparse::{image_stats, SparseGroups, SparseSearchQuery};
 use vop_score::synthetic::{
     clustered_index, clustered_patches, embedder_id, images, sparse_clustered_index, unit_vectors,
 };
@@ -530,7 +531,6 @@ fn hot(c: &HotArgs) -> Result<String> {
         )?;
         // The sparse kernel alone, one thread: reading an image's pairs, and scoring one query
         // against them (query 0 against every other image, five passes, the fastest kept).
-        use vop_score::sparse::{image_stats, SparseGroups, SparseSearchQuery};
         let q = SparseSearchQuery::new(&index.patches_f32(0), index.dim());
         let (mut g, mut buf) = (SparseGroups::default(), Vec::new());
         let groups: Vec<SparseGroups> = (1..n)
