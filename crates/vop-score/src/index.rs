@@ -1005,6 +1005,21 @@ pub(crate) mod tests {
         assert_eq!(groups(&back, 1), paired_from_dense(&imp, 1));
     }
 
+    /// `body` with its BLAKE3 trailer appended: a file that passes the checksum, whatever it holds.
+    fn sealed(mut body: Vec<u8>) -> Vec<u8> {
+        let hash = blake3::hash(&body);
+        body.extend_from_slice(hash.as_bytes());
+        body
+    }
+
+    /// `sparse_toy(2)` written to `dir/name`: its path and its bytes.
+    fn sparse_file(dir: &Path, name: &str) -> (std::path::PathBuf, Vec<u8>) {
+        let p = dir.join(name);
+        sparse_toy(2).write(&p).unwrap();
+        let bytes = std::fs::read(&p).unwrap();
+        (p, bytes)
+    }
+
     /// The bytes of a version 1 file of `idx` (no sparse section).
     fn version1_bytes(idx: &Index) -> Vec<u8> {
         let mut header = idx.header().clone();
@@ -1013,9 +1028,7 @@ pub(crate) mod tests {
         body[8..12].copy_from_slice(&1u32.to_le_bytes());
         body.extend_from_slice(bytemuck::cast_slice(idx.all_patches()));
         body.extend_from_slice(bytemuck::cast_slice(idx.all_globals()));
-        let hash = blake3::hash(&body);
-        body.extend_from_slice(hash.as_bytes());
-        body
+        sealed(body)
     }
 
     #[test]
@@ -1042,19 +1055,11 @@ pub(crate) mod tests {
     /// A malformed sparse section behind a *valid* checksum: refused, naming the image.
     #[test]
     fn malformed_sparse_sections_are_refused() {
-        let idx = sparse_toy(2);
         let d = tempfile::tempdir().unwrap();
-        let p = d.path().join("s.vopi");
-        idx.write(&p).unwrap();
-        let good = std::fs::read(&p).unwrap();
+        let (p, good) = sparse_file(d.path(), "s.vopi");
         let body = good.len() - CHECKSUM_LEN;
         let table = body - 3 * 8;
-        let reseal = |mut b: Vec<u8>| {
-            b.truncate(body);
-            let hash = blake3::hash(&b);
-            b.extend_from_slice(hash.as_bytes());
-            b
-        };
+        let reseal = |b: Vec<u8>| sealed(b[..body].to_vec());
         // A component index of image 1 beyond D.
         let layout = validate(&p, &good).unwrap();
         let second = layout.sparse.start + layout.sparse_offsets[1] as usize;
@@ -1069,10 +1074,7 @@ pub(crate) mod tests {
         let e = validate(&p, &reseal(bad_off)).unwrap_err().to_string();
         assert!(e.contains("sparse offsets"), "{e}");
         // A table cut short (and sealed again).
-        let mut short = good[..table + 8].to_vec();
-        let hash = blake3::hash(&short);
-        short.extend_from_slice(hash.as_bytes());
-        assert!(validate(&p, &short).is_err());
+        assert!(validate(&p, &sealed(good[..table + 8].to_vec())).is_err());
     }
 
     /// Seeded byte flips anywhere in a sparse index, sealed with a valid checksum: every one is
@@ -1083,9 +1085,7 @@ pub(crate) mod tests {
         use rand::{Rng, SeedableRng};
         let idx = sparse_toy(2);
         let d = tempfile::tempdir().unwrap();
-        let p = d.path().join("f.vopi");
-        idx.write(&p).unwrap();
-        let good = std::fs::read(&p).unwrap();
+        let (p, good) = sparse_file(d.path(), "f.vopi");
         let body = good.len() - CHECKSUM_LEN;
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
         let (mut opened, mut refused) = (0, 0);
@@ -1098,9 +1098,7 @@ pub(crate) mod tests {
                 rng.random_range(0..body)
             };
             b[at] ^= 1 << rng.random_range(0..8);
-            let hash = blake3::hash(&b);
-            b.extend_from_slice(hash.as_bytes());
-            std::fs::write(&p, &b).unwrap();
+            std::fs::write(&p, sealed(b)).unwrap();
             match Index::open(&p) {
                 Ok(back) => {
                     opened += 1;
