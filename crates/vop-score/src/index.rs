@@ -197,9 +197,9 @@ impl Index {
             patches[start..].convert_from_f32_slice(&e.patches);
             globals.extend_from_slice(&e.global);
         }
-        let blocks: Vec<Option<Vec<u8>>> = patches
-            .par_chunks(per.max(1))
-            .map(|p| crate::sparse::encode_block(p, d))
+        let blocks: Vec<Option<Vec<u8>>> = (0..images.len())
+            .into_par_iter()
+            .map(|i| crate::sparse::encode_block(&patches[i * per..(i + 1) * per], d))
             .collect();
         let (sparse, sparse_offsets) = concat_blocks(&blocks);
         Ok(Index {
