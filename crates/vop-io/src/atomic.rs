@@ -13,10 +13,7 @@ pub fn write_atomic<F>(path: &Path, fill: F) -> Result<()>
 where
     F: FnOnce(&mut dyn Write) -> std::io::Result<()>,
 {
-    let dir = match path.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p,
-        _ => Path::new("."),
-    };
+    let dir = parent_dir(path);
     let mut tmp = temp_file_for(path, dir, ".vop-tmp-", "").map_err(|e| IoError::write(path, e))?;
     {
         let mut w = std::io::BufWriter::new(tmp.as_file_mut());
@@ -29,6 +26,15 @@ where
     tmp.persist(path)
         .map_err(|e| IoError::write(path, e.error))?;
     Ok(())
+}
+
+/// The directory `path` lies in (`.` for a bare file name), where its temporary files go: a
+/// rename is atomic only within one file system.
+pub fn parent_dir(path: &Path) -> &Path {
+    match path.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p,
+        _ => Path::new("."),
+    }
 }
 
 /// A temporary file in `dir` that will replace `target`: created with the target's permissions

@@ -522,13 +522,14 @@ pub fn write_streaming(
     let per = PATCHES * dim;
     // Imported patches are normalised when read: a block of the stored values would differ.
     let sparse_ok = header.imported.is_none();
-    let dir = match path.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p,
-        _ => Path::new("."),
-    };
     let mut failure = None;
     let r = write_atomic(path, |w| {
-        let mut spill = vop_io::atomic::temp_file_for(path, dir, ".vop-sparse-", "")?;
+        let mut spill = vop_io::atomic::temp_file_for(
+            path,
+            vop_io::atomic::parent_dir(path),
+            ".vop-sparse-",
+            "",
+        )?;
         let mut offsets = vec![0u64];
         let mut hasher = blake3::Hasher::new();
         let mut put = |w: &mut dyn std::io::Write, bytes: &[u8]| -> std::io::Result<()> {
