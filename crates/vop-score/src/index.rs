@@ -319,24 +319,26 @@ impl Index {
             ..
         } = &self.store
         {
-            // The kernel maps up to 64 KiB around each faulting page ("fault-around"), so the
-            // neighbours' pages are released too, or they would pile up as the run goes on.
             let n = PATCHES * self.dim() * 2;
-            let start = (patches.start + i * n).saturating_sub(FAULT_AROUND);
-            let end = (patches.start + (i + 1) * n + FAULT_AROUND).min(patches.end);
-            release_pages(map, start, end - start);
+            release_around(
+                map,
+                patches.start + i * n..patches.start + (i + 1) * n,
+                patches,
+            );
         }
+    }
+
+    /// Byte range of image `i`'s sparse block within the sparse blocks (empty when it has none).
+    fn sparse_range(&self, i: usize) -> std::ops::Range<usize> {
+        self.sparse_offsets[i] as usize..self.sparse_offsets[i + 1] as usize
     }
 
     /// Image `i`'s sparse block (empty when it has none).
     fn sparse_block(&self, i: usize) -> &[u8] {
-        let (a, b) = (
-            self.sparse_offsets[i] as usize,
-            self.sparse_offsets[i + 1] as usize,
-        );
+        let r = self.sparse_range(i);
         match &self.store {
-            Store::Mapped { map, sparse, .. } => &map[sparse.start + a..sparse.start + b],
-            Store::Owned { sparse, .. } => &sparse[a..b],
+            Store::Mapped { map, sparse, .. } => &map[sparse.start + r.start..sparse.start + r.end],
+            Store::Owned { sparse, .. } => &sparse[r],
         }
     }
 
@@ -365,13 +367,8 @@ impl Index {
                 ..
             } = &self.store
             {
-                let (a, b) = (
-                    self.sparse_offsets[i] as usize,
-                    self.sparse_offsets[i + 1] as usize,
-                );
-                let start = (sparse.start + a).saturating_sub(FAULT_AROUND);
-                let end = (sparse.start + b + FAULT_AROUND).min(sparse.end);
-                release_pages(map, start, end - start);
+                let r = self.sparse_range(i);
+                release_around(map, sparse.start + r.start..sparse.start + r.end, sparse);
             }
             return;
         }
@@ -612,6 +609,19 @@ pub fn write_streaming(
         (_, Some(e)) => Err(e),
         (r, None) => Ok(r?),
     }
+}
+
+/// Releases the pages of `bytes` and of up to [`FAULT_AROUND`] on either side (not past the end
+/// of `section`): the kernel maps up to 64 KiB around each faulting page ("fault-around"), so the
+/// neighbours' pages are released too, or they would pile up as the run goes on.
+fn release_around(
+    map: &memmap2::Mmap,
+    bytes: std::ops::Range<usize>,
+    section: &std::ops::Range<usize>,
+) {
+    let start = bytes.start.saturating_sub(FAULT_AROUND);
+    let end = (bytes.end + FAULT_AROUND).min(section.end);
+    release_pages(map, start, end - start);
 }
 
 #[allow(unsafe_code)]
