@@ -141,13 +141,22 @@ impl SparseGroups {
         }
     }
 
-    /// Refills from a block stored by [`encode_block`]. False (and nothing usable) when the block
-    /// is malformed for `dim` ([`check_block`]).
+    /// Refills from a block stored by [`encode_block`]. False (and nothing usable) when the
+    /// block's starts are out of order or a component is beyond `dim`: what the kernel's unchecked
+    /// loads rely on, checked on every read (a few µs). The order of components within a pair
+    /// changes no bound, only which bits the sums get: [`check_block`] checks it, as the index
+    /// reader does for every block once at open.
     pub fn fill_from_block(&mut self, block: &[u8], dim: usize) -> bool {
         let Some((starts, dims, vals)) = split_block(block) else {
             return false;
         };
-        if check_parts(starts, dims, dim).is_err() {
+        // `max` over u16 vectorises; the starts are 129 values.
+        let beyond = dims
+            .iter()
+            .copied()
+            .max()
+            .is_some_and(|k| usize::from(k) >= dim);
+        if beyond || starts[0] != 0 || starts.windows(2).any(|w| w[0] > w[1]) {
             return false;
         }
         self.dim = dim;
@@ -646,6 +655,17 @@ mod tests {
         assert!(check_block(&swapped, dim).is_err());
         assert!(!g.fill_from_block(&swapped, dim));
         assert!(g.fill_from_block(&block, dim));
+        // Two components of the first pair swapped: refused at open, read as they are (no bound
+        // depends on the order).
+        let (head, m) = (4 * (GROUPS + 1), g.starts[1]);
+        assert!(m >= 2, "the test needs a pair of two components");
+        let mut unordered = block.clone();
+        unordered.copy_within(head..head + 2, head + 2 * m - 2);
+        unordered[head..head + 2].copy_from_slice(&block[head + 2 * m - 2..head + 2 * m]);
+        assert!(check_block(&unordered, dim).is_err());
+        assert!(g.fill_from_block(&unordered, dim));
+        let last = u16::from_le_bytes([block[head + 2 * m - 2], block[head + 2 * m - 1]]);
+        assert_eq!(g.dims[0], u32::from(last));
     }
 
     #[test]
