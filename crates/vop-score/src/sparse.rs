@@ -156,7 +156,7 @@ impl SparseGroups {
             .copied()
             .max()
             .is_some_and(|k| usize::from(k) >= dim);
-        if beyond || starts[0] != 0 || starts.windows(2).any(|w| w[0] > w[1]) {
+        if beyond || !starts_in_order(starts) {
             return false;
         }
         self.dim = dim;
@@ -228,9 +228,15 @@ fn split_block(block: &[u8]) -> Option<(&[u32], &[u16], &[f16])> {
     Some((starts, dims, vals))
 }
 
+/// Starts from 0, never decreasing: with the last start equal to the entry count (which
+/// [`split_block`] checks), every pair's range lies inside the block.
+fn starts_in_order(starts: &[u32]) -> bool {
+    starts[0] == 0 && starts.windows(2).all(|w| w[0] <= w[1])
+}
+
 /// Starts from 0, never decreasing; each pair's components strictly increasing and below `dim`.
 fn check_parts(starts: &[u32], dims: &[u16], dim: usize) -> Result<(), &'static str> {
-    if starts[0] != 0 || starts.windows(2).any(|w| w[0] > w[1]) {
+    if !starts_in_order(starts) {
         return Err("pair starts out of order");
     }
     for w in starts.windows(2) {
