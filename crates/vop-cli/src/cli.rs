@@ -293,6 +293,16 @@ pub struct GraphArgs {
     /// they had many (0 = absolute floor only). Default 2; 0 with --paper.
     #[arg(long)]
     pub densify_relative_floor: Option<f64>,
+    /// Weak scenes (no initial pair at COLMAP's default start criteria, or a median edge below
+    /// --weak-inliers inliers) get this many more growth-densification edges per image, after the
+    /// initial-pair search: the slack COLMAP's mapper needs there, not spent on strong scenes
+    /// (0 = off). Default 1 (measured: docs/evaluation.md, "No scene lost"); 0 with --paper.
+    #[arg(long)]
+    pub weak_extra: Option<usize>,
+    /// A scene whose selected edges hold a median below this many inliers is weak (--weak-extra).
+    /// Default 100.
+    #[arg(long)]
+    pub weak_inliers: Option<usize>,
     /// Give up on a query after this many consecutive failed RANSACs (0 = never). Default 4 (0 with --database or --colmap-db: every photo attached counts for the mapper); 0 with --paper.
     #[arg(long)]
     pub max_failures: Option<usize>,

@@ -105,6 +105,16 @@ pub struct BuilderConfig {
     /// (absolute floor only). Default 0.
     #[serde(default)]
     pub densify_relative_floor: f64,
+    /// Weak scenes (no initial pair at COLMAP's default criteria, or a median edge below
+    /// `weak_inliers` inliers) get this many more densification edges per image, after the
+    /// initial-pair search: the mapper's slack is spent where a scene is weak, not on strong
+    /// scenes. 0 = off. Default 0 (`vop`: see [`BuilderConfig::recommended`]).
+    #[serde(default)]
+    pub weak_extra: usize,
+    /// A scene whose selected edges' median inlier count is below this is weak (see
+    /// `weak_extra`). Default 0 (`vop`: see [`BuilderConfig::recommended`]).
+    #[serde(default)]
+    pub weak_inliers: usize,
     /// Give up on a query after this many consecutive failures; 0 = never. Default 0.
     pub max_failures: usize,
     /// Bridge rule applies when both components have at least this many images; 0 = off.
@@ -135,6 +145,8 @@ impl Default for BuilderConfig {
             densify: Densify::Growth,
             densify_min_inliers: 0,
             densify_relative_floor: 0.0,
+            weak_extra: 0,
+            weak_inliers: 0,
             max_failures: 0,
             bridge_min_size: 0,
             bridge_min_inliers: 0,
@@ -160,8 +172,9 @@ impl BuilderConfig {
     /// measurement in docs/evaluation.md: more than 15 inliers (fewer admitted false pairs on the
     /// mixed folder), one extra edge per image in growth order plus more while its edges hold fewer
     /// than 200 inliers (at most twice its strongest edge), give up on a query after 4 consecutive
-    /// failures, a bridge between two components of 5 or more images needs 40 inliers, and every
-    /// scene gets a start pair for COLMAP's mapper.
+    /// failures, a bridge between two components of 5 or more images needs 40 inliers, every
+    /// scene gets a start pair for COLMAP's mapper, and a weak scene (no start pair at COLMAP's
+    /// default criteria, or a median edge under 100 inliers) one more edge per image.
     pub fn recommended(seed: u64) -> Self {
         BuilderConfig {
             seed,
@@ -169,6 +182,8 @@ impl BuilderConfig {
             extra: 1,
             densify_min_inliers: 200,
             densify_relative_floor: 2.0,
+            weak_extra: 1,
+            weak_inliers: 100,
             max_failures: 4,
             bridge_min_size: 5,
             bridge_min_inliers: 40,
@@ -581,7 +596,8 @@ fn build_into(
     if cfg.extra > 0 {
         match cfg.densify {
             Densify::Growth | Densify::Angle => {
-                densify_growth(cands, verifier, cfg, &mut uf, &mut cache, res)?;
+                let all = |_: usize| Some(cfg.extra);
+                densify_growth(cands, verifier, cfg, &all, &mut uf, &mut cache, res)?;
             }
             Densify::Rank => densify(cands, verifier, cfg, &mut uf, &mut cache, res)?,
         }
@@ -595,6 +611,13 @@ fn build_into(
     res.stats.max_component = comps.first().map_or(0, std::vec::Vec::len);
     if let Some(ic) = &cfg.init_pair {
         ensure_initial_pairs(cands, verifier, cfg, ic, &comps, &mut cache, res)?;
+    }
+    if cfg.weak_extra > 0 && cfg.densify != Densify::Rank {
+        let weak = weak_images(n, cfg, &comps, res);
+        if weak.iter().any(|&w| w) {
+            let want = |x: usize| weak[x].then_some(cfg.extra + cfg.weak_extra);
+            densify_growth(cands, verifier, cfg, &want, &mut uf, &mut cache, res)?;
+        }
     }
     res.components = comps;
     res.verifications = cache;
@@ -725,6 +748,45 @@ fn ensure_initial_pairs(
     Ok(())
 }
 
+/// Images of weak scenes ([`BuilderConfig::weak_extra`]): a component of ≥ 2 images whose
+/// initial pair needs COLMAP's relaxed criteria or has none (recorded by the initial-pair search;
+/// without the search, unknown, so not weak on that count), or whose selected edges' median
+/// inliers fall below `weak_inliers`. Both say the mapper will have little to start and grow from.
+fn weak_images(
+    n: usize,
+    cfg: &BuilderConfig,
+    comps: &[Vec<usize>],
+    res: &BuildResult,
+) -> Vec<bool> {
+    let mut weak = vec![false; n];
+    let mut comp_of = vec![usize::MAX; n];
+    for (c, members) in comps.iter().enumerate() {
+        for &v in members {
+            comp_of[v] = c;
+        }
+    }
+    let mut inliers: Vec<Vec<usize>> = vec![Vec::new(); comps.len()];
+    for e in res.edges() {
+        inliers[comp_of[e.a]].push(e.inliers);
+    }
+    for (c, members) in comps.iter().enumerate().filter(|(_, m)| m.len() >= 2) {
+        let init = res.inits.iter().find(|i| i.first_image == members[0]);
+        let no_strict_start = init.is_some_and(|i| i.relaxation != Some(0));
+        let mut edge_inliers = std::mem::take(&mut inliers[c]);
+        edge_inliers.sort_unstable();
+        let median = edge_inliers
+            .get(edge_inliers.len() / 2)
+            .copied()
+            .unwrap_or(0);
+        if no_strict_start || median < cfg.weak_inliers {
+            for &v in members {
+                weak[v] = true;
+            }
+        }
+    }
+    weak
+}
+
 /// Each image's position in the growth order of its component, `None` for singletons: Prim over
 /// the spanning-forest edges, most inliers first, starting at the lower end of the component's
 /// strongest edge (an incremental mapper starts from a well-matched pair and adds the image that
@@ -772,6 +834,7 @@ fn densify_growth(
     cands: &CandidateList,
     verifier: &dyn Verifier,
     cfg: &BuilderConfig,
+    extra_of: &dyn Fn(usize) -> Option<usize>,
     uf: &mut UnionFind<usize>,
     cache: &mut Cache,
     res: &mut BuildResult,
@@ -780,7 +843,7 @@ fn densify_growth(
     let pos = growth_order(n, &res.tree_edges);
     let earlier = |x: usize, d: usize| matches!((pos[x], pos[d]), (Some(px), Some(pd)) if pd < px);
     let later_of = |(a, b): (usize, usize)| if earlier(a, b) { a } else { b };
-    let mut have: HashSet<(usize, usize)> = res.tree_edges.iter().map(|e| (e.a, e.b)).collect();
+    let mut have: HashSet<(usize, usize)> = res.edges().map(|e| (e.a, e.b)).collect();
     // Partners before each image, best rank over both directions first.
     let mut partners: Vec<Vec<(usize, usize)>> = vec![Vec::new(); n];
     for c in &cands.pairs {
@@ -813,7 +876,8 @@ fn densify_growth(
     let mut back_inl = vec![0usize; n];
     // Strongest verified edge of each image (either direction): what the image can give.
     let mut best = vec![0usize; n];
-    for e in &res.tree_edges {
+    // Every edge so far counts (a second pass for weak scenes sees the first pass's edges).
+    for e in res.edges() {
         let later = later_of((e.a, e.b));
         back[later] += 1;
         back_inl[later] += e.inliers;
@@ -831,9 +895,10 @@ fn densify_growth(
             }
         })
         .collect();
-    let max_tries = (cfg.extra + usize::from(cfg.densify_min_inliers > 0)) * DENSIFY_TRIES_PER_EDGE;
-    let wants = |x: usize, back: &[usize], inl: &[usize]| {
-        back[x] > 0 && (back[x] < 1 + cfg.extra || inl[x] < floor[x])
+    let max_tries =
+        |extra: usize| (extra + usize::from(cfg.densify_min_inliers > 0)) * DENSIFY_TRIES_PER_EDGE;
+    let wants = |x: usize, extra: usize, back: &[usize], inl: &[usize]| {
+        back[x] > 0 && (back[x] < 1 + extra || inl[x] < floor[x])
     };
     // A pair the builder already verified (possibly speculatively) counts as a try like any
     // other, so the decisions do not depend on the builder's window.
@@ -841,7 +906,10 @@ fn densify_growth(
     loop {
         let mut wave = Vec::new();
         for x in 0..n {
-            if wants(x, &back, &back_inl) && next[x] < max_tries.min(partners[x].len()) {
+            let Some(extra) = extra_of(x) else { continue };
+            if wants(x, extra, &back, &back_inl)
+                && next[x] < max_tries(extra).min(partners[x].len())
+            {
                 wave.push(key(x, partners[x][next[x]].1));
                 next[x] += 1;
             }
@@ -919,7 +987,7 @@ fn densify(
 ) -> Result<(), Pending> {
     let n = cands.names.len();
     let by_query = by_query(cands);
-    let mut have: HashSet<(usize, usize)> = res.tree_edges.iter().map(|e| (e.a, e.b)).collect();
+    let mut have: HashSet<(usize, usize)> = res.edges().map(|e| (e.a, e.b)).collect();
     let mut added = vec![0usize; n];
     let max_rank = by_query.iter().map(std::vec::Vec::len).max().unwrap_or(0);
     for r in 0..max_rank {
@@ -1098,6 +1166,58 @@ mod tests {
                 "no edge across scenes"
             );
         }
+    }
+
+    #[test]
+    fn weak_scenes_get_more_edges_and_strong_ones_none() {
+        // Scene A = {0..4}, every pair 300 inliers (strong); scene B = {5..9}, every pair 40
+        // (median below weak_inliers). Candidates: every pair of a scene, by image distance.
+        let mut pairs = Vec::new();
+        let mut known = Vec::new();
+        for base in [0, 5] {
+            for q in base..base + 5 {
+                for (r, d) in (base..base + 5).filter(|&d| d != q).enumerate() {
+                    pairs.push((q, d, r + 1));
+                }
+                for d in q + 1..base + 5 {
+                    known.push(((q, d), if base == 0 { 300 } else { 40 }));
+                }
+            }
+        }
+        let cands = list(10, &pairs);
+        let v = replay(&known);
+        let mut cfg = BuilderConfig::paper(0);
+        cfg.extra = 1;
+        let plain = build(&cands, &v, &cfg);
+        cfg.weak_extra = 1;
+        cfg.weak_inliers = 100;
+        let weak = build(&cands, &v, &cfg);
+        let in_scene =
+            |r: &BuildResult, lo: usize| r.edges().filter(|e| (lo..lo + 5).contains(&e.a)).count();
+        assert_eq!(
+            in_scene(&weak, 0),
+            in_scene(&plain, 0),
+            "the strong scene gains nothing"
+        );
+        assert!(
+            in_scene(&weak, 5) > in_scene(&plain, 5),
+            "weak {} vs plain {}",
+            in_scene(&weak, 5),
+            in_scene(&plain, 5)
+        );
+        // Each weak image after the first two of its growth order now has 3 earlier partners.
+        let pos = growth_order(10, &weak.tree_edges);
+        for x in 5..10 {
+            let back = weak
+                .edges()
+                .filter(|e| {
+                    (e.a == x || e.b == x) && pos[if e.a == x { e.b } else { e.a }] < pos[x]
+                })
+                .count();
+            let p = pos[x].unwrap() - pos[5..10].iter().flatten().min().unwrap();
+            assert_eq!(back, p.min(3), "image {x}");
+        }
+        assert_eq!(weak.components, plain.components);
     }
 
     #[test]

@@ -12,7 +12,8 @@ the same defaults, byte-identical outputs for the same seed. Errors raise :class
 one-line message the CLI prints. Arrays are numpy: :func:`load_index` gives a collection's patch and
 global embeddings, :func:`retrieve` returns candidate scores as arrays, and
 :func:`pairs_from_overlap` ranks embeddings of your own model. :mod:`vop.ray` runs the stages as Ray
-tasks over a cluster.
+tasks over a cluster. :func:`reconstruct` goes on to COLMAP models (pycolmap), mapping every
+component and closing the loop with the mapper where it leaves photos out.
 """
 
 from __future__ import annotations
@@ -46,6 +47,8 @@ __all__ = [
     "load_candidates",
     "pairs_from_overlap",
     "read_pairs",
+    "reconstruct",
+    "ReconstructResult",
 ]
 __version__ = _native.__version__
 
@@ -343,3 +346,6 @@ def pairs_from_overlap(
     c = _candidates(_native.retrieve_arrays(list(names), patches, glob, _retrieval_options(num_matched, seed, options)))
     _native.write_pairs(os.fspath(output), c.names, list(zip(c.query.tolist(), c.db.tolist())), format)
     return c
+
+
+from .closed_loop import ReconstructResult, reconstruct  # noqa: E402  (uses the functions above)

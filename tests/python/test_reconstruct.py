@@ -1,0 +1,98 @@
+"""vop.reconstruct: the closed loop's choices on hand-made graphs, and the whole pipeline with the
+real consumer (pycolmap) on the bundled photos."""
+
+import json
+import shutil
+
+import pytest
+
+import vop
+from vop import closed_loop as rc
+
+
+def test_ties_prefer_candidates_then_transitive_partners():
+    # x is unregistered; a, b, c registered; q an unregistered verified partner of x.
+    registered = {"a", "b", "c"}
+    component = {"a", "b", "c", "q", "x"}
+    cands = {"x": [("b", 1), ("q", 2), ("a", 5)]}
+    verified = {"x": {"q": 40}, "q": {"x": 40, "c": 300, "a": 20}, "a": {"q": 20}, "c": {"q": 300}}
+    matched = {("b", "x"), ("q", "x")}  # x–b was matched already (and failed)
+    ties = rc._ties("x", registered, cands, verified, matched, component)
+    # a: its own candidate (rank 5) first; then c through q (path strength min(40, 300) = 40);
+    # a again through q is not repeated; b is already matched.
+    assert ties == [("a", "x"), ("c", "x")]
+
+
+def test_ties_stay_inside_the_component():
+    ties = rc._ties("x", {"a", "z"}, {"x": [("z", 1), ("a", 2)]}, {}, set(), {"a", "x"})
+    assert ties == [("a", "x")]
+
+
+def test_starts_take_two_hop_pairs_strongest_first():
+    comp = rc._Component(["a", "b", "c", "d"], None, (100, 16.0, 0.95))
+    verified = {"b": {"a": 50, "c": 200, "d": 30}, "a": {"b": 50}, "c": {"b": 200}, "d": {"b": 30}}
+    starts = rc._starts(comp, {}, verified, matched={("a", "b"), ("b", "c"), ("b", "d")})
+    # Through b: a–c (min 50), a–d (30), c–d (30); strongest first, then by name.
+    assert starts == [("a", "c"), ("a", "d"), ("c", "d")]
+
+
+def test_components_take_the_initial_pair_and_its_relaxation():
+    report = {
+        "scenes": [{"size": 3, "images": ["a", "b", "c"]}, {"size": 2, "images": ["d", "e"]},
+                   {"size": 1, "images": ["f"]}],
+        "initial_pairs": [
+            {"first_image": "a", "pair": ["a", "c"], "relaxation": 2, "mapper_hint": None},
+            {"first_image": "d", "pair": None, "relaxation": None,
+             "mapper_hint": {"start_pair": ["d", "e"], "init_min_num_inliers": 30,
+                             "init_min_tri_angle": 1.5, "init_max_forward_motion": 1.0}},
+        ],
+    }
+    comps = rc._components(report)
+    assert [c.images for c in comps] == [["a", "b", "c"], ["d", "e"]]
+    assert comps[0].init_pair == ("a", "c") and comps[0].thresholds == (50, 8.0, 0.95)
+    assert comps[1].init_pair is None and comps[1].thresholds == (30, 1.5, 1.0)
+
+
+def test_matcher_is_checked(tmp_path, fixtures):
+    with pytest.raises(ValueError, match="matcher"):
+        vop.reconstruct(fixtures / "fountain", tmp_path, matcher="exhaustive")
+
+
+@pytest.mark.parametrize("matcher", ["colmap", "vop"])
+def test_reconstruct_registers_the_fountain_in_colmaps_layout(tmp_path, fixtures, matcher):
+    pycolmap = pytest.importorskip("pycolmap")
+    # One thread: COLMAP's mapper is reproducible for a seed only then.
+    res = vop.reconstruct(fixtures / "fountain", tmp_path / "out", seed=0, threads=1, matcher=matcher,
+                          max_features=2048)
+    assert res.registered == 11, res.rounds
+    model = pycolmap.Reconstruction(str(tmp_path / "out" / "sparse" / "0"))
+    assert model.num_reg_images() == 11
+    summary = json.loads((tmp_path / "out" / "reconstruct.json").read_text())
+    assert summary["format"] == "vop-reconstruct" and summary["version"] == 1
+    # The loop stays within the bound; vop's own pairs may exceed it (the --database preset's loops).
+    assert summary["matched_pairs"] <= max(summary["budget"], summary["vop_pairs"])
+    assert summary["components"][0]["registered"] == 11
+    pairs = vop.read_pairs(tmp_path / "out" / "pairs.txt")
+    assert len(pairs) == summary["matched_pairs"]
+
+
+def test_the_loop_registers_what_a_bare_forest_leaves_out(tmp_path, fixtures):
+    """The spanning forest alone (no loops, no initial pair) of the forward-moving street: the
+    mapper cannot hold every photo on it; the loop's rounds add pairs only for what is missing,
+    never a pair twice, within the budget, and register more than the first mapping."""
+    pytest.importorskip("pycolmap")
+    images = tmp_path / "images"
+    shutil.copytree(fixtures / "lund_forward", images)
+    res = vop.reconstruct(images, tmp_path / "out", seed=0, threads=1, max_features=4096,
+                          select="verified", no_init_pair=True, extra=0)
+    summary = json.loads((tmp_path / "out" / "reconstruct.json").read_text())
+    first = sum(c["registered"] for c in summary["components"]) if not res.rounds else res.rounds[0]["registered_before"]
+    assert res.rounds, f"the forest alone registered everything: {summary['components']}"
+    seen = {tuple(sorted(p)) for p in vop.read_pairs(tmp_path / "out" / "vop" / "pairs.txt")}
+    for r in res.rounds:
+        pairs = {tuple(p) for p in r["pairs"]}
+        assert not pairs & seen, "a pair matched twice"
+        seen |= pairs
+        assert r["registered_after"] >= r["registered_before"]
+    assert summary["matched_pairs"] <= summary["budget"]
+    assert res.registered > first, res.rounds
