@@ -16,8 +16,8 @@ method starts from a copy of it. Two-view RANSAC is seeded with the mapper seed;
 - reconstruct: `vop.reconstruct(IMAGES, OUT, seed=S, database=copy of base.db)`: vop's pairs, the
   mapper per component from vop's initial pair, then the closed loop.
 
-Registered = distinct photos in any model; per scene = the most photos of that scene in one model
-(a photo counted once, in its scene's best model). Results: docs/evaluation/no_scene_lost.json
+Registered = the sum over scenes of the most photos of that scene in one model (for one set: its
+largest model; a photo in a second model counts as lost); `registered_any_model` counts every model. Results: docs/evaluation/no_scene_lost.json
 (every run) and no_scene_lost.md (the table). Runs already in the JSON are kept (resume).
 """
 import argparse
@@ -66,7 +66,8 @@ def summarize(recs, scene_of, seconds, pairs, n_images, extra=None):
     for m in models:
         for s in {scene_of[i] for i in m}:
             per_scene[s] = max(per_scene.get(s, 0), sum(1 for i in m if scene_of[i] == s))
-    row = {"registered": len({i for m in models for i in m}), "models": [len(m) for m in models],
+    row = {"registered": sum(per_scene.values()), "registered_any_model": len({i for m in models for i in m}),
+           "models": [len(m) for m in models],
            "per_scene": per_scene, "mixed_models": sum(len({scene_of[i] for i in m}) > 1 for m in models),
            "pairs": pairs, "pairs_per_image": round(pairs / n_images, 3), "seconds": round(seconds, 1)}
     row.update(extra or {})

@@ -18,9 +18,9 @@ def test_ties_prefer_candidates_then_transitive_partners():
     verified = {"x": {"q": 40}, "q": {"x": 40, "c": 300, "a": 20}, "a": {"q": 20}, "c": {"q": 300}}
     matched = {("b", "x"), ("q", "x")}  # x–b was matched already (and failed)
     ties = rc._ties("x", registered, cands, verified, matched, component)
-    # a: its own candidate (rank 5) first; then c through q (path strength min(40, 300) = 40);
-    # a again through q is not repeated; b is already matched.
-    assert ties == [("a", "x"), ("c", "x")]
+    # Transitive first: c through q (path strength min(40, 300) = 40), then a through q (20);
+    # then candidates: a is not repeated, b is already matched.
+    assert ties == [("c", "x"), ("a", "x")]
 
 
 def test_ties_stay_inside_the_component():

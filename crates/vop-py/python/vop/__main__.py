@@ -22,7 +22,7 @@ def _reconstruct(argv: list[str]) -> int:
     ap.add_argument("--threads", type=int, default=2, help="threads (the mapper is reproducible on 1 only)")
     ap.add_argument("--database", help="a COLMAP database that already holds the photos' features")
     ap.add_argument("--max-features", type=int, default=8192, help="SIFT features per photo")
-    ap.add_argument("--max-rounds", type=int, default=4, help="rounds of the closed loop")
+    ap.add_argument("--max-rounds", type=int, default=6, help="rounds of the closed loop")
     ap.add_argument("--pairs-per-round", type=int, default=2, help="new pairs per unregistered photo and round")
     ap.add_argument("--max-pairs-per-image", type=float, default=3.0, help="bound on all matched pairs / photos")
     ap.add_argument("-v", "--verbose", action="store_true", help="log each component and round")

@@ -6,15 +6,22 @@ photos out, or a whole scene, and which ones changes with its seed. :func:`recon
 component of vop's graph on its own, started from vop's initial pair, then asks the mapper what it
 left out and matches, for exactly those photos, the next pairs that tie them to what is registered:
 
-1. **lower-ranked candidates** of the photo whose partner is registered;
-2. **transitive candidates**: registered photos that share a verified pair with one of the photo's
-   own verified partners (one hop further along the scene, so a wider baseline too);
+1. **transitive candidates**: registered photos that share a verified pair with one of the photo's
+   own verified partners (evidence of overlap, and one hop further along the scene, so a wider
+   baseline too);
+2. **lower-ranked candidates** of the photo whose partner is registered;
 3. for a component with no model at all, the 2-hop pairs of its strongest verified pairs (wider
-   baselines for a start), and the mapper's start thresholds relaxed as vop's report advises.
+   baselines for a start), and the mapper's start thresholds relaxed one step.
 
 After each round the mapper continues from the existing model (``incremental_mapping`` with an input
-reconstruction). It stops when a round registers nothing new, after ``max_rounds`` rounds, or when
-the matched pairs reach ``max_pairs_per_image`` × photos: the bound on what the loop may spend.
+reconstruction). A component the loop cannot grow with pairs (a round added nothing, or no pair is
+left to try) gets the mapper's registration and triangulation thresholds relaxed once
+(``_RELAXED``) and is mapped again, continued and from scratch, keeping the larger model: what
+stalls a forward-moving street is points under 1.5° and poses under 30 inliers, not a missing pair.
+A relaxed component that still misses photos is mapped again each round (continued, and from
+scratch with a seed derived from the round's) until it fails to grow twice in a row. The loop stops
+then, after ``max_rounds`` rounds, and spends pairs only while the matched pairs stay within
+``max_pairs_per_image`` × photos.
 
 Needs ``pycolmap`` (``pip install pycolmap``); COLMAP's two-view RANSAC and mapper are seeded from
 ``seed``. With more than one thread COLMAP's mapper is not reproducible run to run (its own
@@ -45,6 +52,20 @@ _BAD_CONFIGS = {0, 1, 7}
 _MIN_TIE_INLIERS = 15
 # COLMAP's relaxation steps of its start criteria (inliers, angle): vop's `relaxation` indexes them.
 _RELAXATION = [(100, 16.0), (50, 16.0), (50, 8.0), (25, 8.0), (25, 4.0)]
+# Rounds without growth after which a relaxed component is left as it is.
+_PATIENCE = 2
+
+
+def _round_seed(seed: int, r: int) -> int:
+    """The mapper seed of round `r`'s fresh start (round 0 is `seed` itself)."""
+    return (seed * 1_000_003 + r * 7_919) % (2**31 - 1)
+
+
+# The mapper's registration and triangulation for a component the loop could not grow (COLMAP's
+# defaults: 30 inliers, ratio 0.25, 1.5°, 1.5°). Measured on opensfm_lund (forward motion): the
+# defaults stall at the same photo whatever pairs are added; these register the street.
+_RELAXED = {"abs_pose_min_num_inliers": 15, "abs_pose_min_inlier_ratio": 0.1,
+            "filter_min_tri_angle": 0.5, "triangulation_min_angle": 0.5}
 
 
 @dataclass
@@ -158,6 +179,12 @@ class _Component:
     thresholds: tuple[int, float, float]  # init_min_num_inliers, init_min_tri_angle, init_max_forward_motion
     models: list[Any] = field(default_factory=list)
     model_dir: Optional[Path] = None
+    # The mapper's registration and triangulation thresholds relaxed (once, after a stall).
+    relaxed: bool = False
+    # The last round did not grow this component's model.
+    stalled: bool = False
+    # Rounds in a row, since the relaxation, that did not grow it.
+    no_growth: int = 0
 
     def registered(self) -> set[str]:
         if not self.models:
@@ -194,6 +221,11 @@ def _mapper_options(pycolmap, comp: _Component, ids: dict[str, int], seed: int, 
     opts.image_names = list(comp.images)
     m = opts.mapper
     m.init_min_num_inliers, m.init_min_tri_angle, m.init_max_forward_motion = comp.thresholds
+    if comp.relaxed:
+        m.abs_pose_min_num_inliers = _RELAXED["abs_pose_min_num_inliers"]
+        m.abs_pose_min_inlier_ratio = _RELAXED["abs_pose_min_inlier_ratio"]
+        m.filter_min_tri_angle = _RELAXED["filter_min_tri_angle"]
+        opts.triangulation.min_angle = _RELAXED["triangulation_min_angle"]
     if use_pair and comp.init_pair is not None:
         opts.init_image_id1 = ids[comp.init_pair[0]]
         opts.init_image_id2 = ids[comp.init_pair[1]]
@@ -222,8 +254,8 @@ def _map(pycolmap, db: Path, images: Path, out: Path, comp: _Component, ids, see
 
 def _ties(img: str, registered: set[str], cands, verified: dict[str, dict[str, int]],
           matched: set[tuple[str, str]], component: set[str]) -> list[tuple[str, str]]:
-    """Pairs to match that tie `img` to registered photos, best first: its lower-ranked candidates
-    among them, then transitive partners (registered photos verified with one of its own partners)."""
+    """Pairs to match that tie `img` to registered photos, best first: transitive partners
+    (registered photos verified with one of its own partners), then its lower-ranked candidates."""
     seen, out = set(), []
 
     def add(p):
@@ -232,10 +264,9 @@ def _ties(img: str, registered: set[str], cands, verified: dict[str, dict[str, i
             seen.add(key)
             out.append(key)
 
-    for p, _rank in cands.get(img, []):
-        if p in registered:
-            add(p)
-    # Transitive: score a registered photo by the inliers of the path img - q - p (the weaker hop).
+    # Transitive first: a registered photo verified with one of img's own verified partners, by
+    # the inliers of the path img - q - p (its weaker hop). That is evidence of overlap; a
+    # lower-ranked candidate has only the ranking's.
     score: dict[str, int] = {}
     for q, n1 in verified.get(img, {}).items():
         for p, n2 in verified.get(q, {}).items():
@@ -243,6 +274,9 @@ def _ties(img: str, registered: set[str], cands, verified: dict[str, dict[str, i
                 score[p] = max(score.get(p, 0), min(n1, n2))
     for p in sorted(score, key=lambda p: (-score[p], p)):
         add(p)
+    for p, _rank in cands.get(img, []):
+        if p in registered:
+            add(p)
     return out
 
 
@@ -279,7 +313,7 @@ def reconstruct(
     database: Optional[PathLike] = None,
     max_features: int = 8192,
     top_k: int = 10,
-    max_rounds: int = 4,
+    max_rounds: int = 6,
     pairs_per_round: int = 2,
     max_pairs_per_image: float = 3.0,
     quiet: bool = True,
@@ -353,11 +387,13 @@ def reconstruct(
                 verified.setdefault(b, {})[a] = n
         room = budget - len(matched)
         wanted: dict[int, list[tuple[str, str]]] = {}
+        incomplete = []
         for k, comp in enumerate(comps):
             reg = comp.registered()
             missing = [i for i in comp.images if i not in reg]
             if not missing:
                 continue
+            incomplete.append(k)
             if len(reg) < 2:
                 new = _starts(comp, cands, verified, matched)[: pairs_per_round * max(1, len(comp.images) // 2)]
             else:
@@ -367,6 +403,8 @@ def reconstruct(
                             if p not in new][:pairs_per_round]
             if new:
                 wanted[k] = new
+        if not incomplete:
+            break
         # Within the bound: the same share of each component's wish list, round-robin.
         chosen: list[tuple[str, str]] = []
         queues = {k: list(v) for k, v in wanted.items()}
@@ -377,43 +415,63 @@ def reconstruct(
                     if p not in chosen:
                         chosen.append(p)
                         room -= 1
-        if not chosen:
+        chosen_set = set(chosen)
+        gets_pairs = {k for k in wanted if chosen_set.intersection(wanted[k])}
+        # A component the last round could not grow (or that no pair can help) relaxes the
+        # mapper's registration and triangulation once: what stalls a forward-moving or
+        # small-baseline scene is not a missing pair but points below 1.5° and poses below 30
+        # inliers.
+        relax = {k for k in incomplete if not comps[k].relaxed and (k not in gets_pairs or comps[k].stalled)}
+        # A relaxed component that still misses photos is mapped again (continued, and from
+        # scratch with a seed derived from the round's) until it fails to grow `_PATIENCE` rounds
+        # in a row: COLMAP's start and growth order are random, and a stalled model often grows
+        # from another start.
+        retry = {k for k in incomplete if comps[k].relaxed and comps[k].no_growth < _PATIENCE}
+        if not chosen and not relax and not retry:
             break
         before = sum(len(c.registered()) for c in comps)
-        round_pairs = work / f"round_{r}_pairs.txt"
-        _write_pairs(round_pairs, chosen)
-        _match(pycolmap, db, round_pairs, seed, threads)
-        chosen_set = set(chosen)
+        if chosen:
+            round_pairs = work / f"round_{r}_pairs.txt"
+            _write_pairs(round_pairs, chosen)
+            _match(pycolmap, db, round_pairs, seed, threads)
         per_comp = []
-        for k, comp in enumerate(comps):
-            if k not in wanted or not chosen_set.intersection(wanted[k]):
-                continue
+        for k in sorted(gets_pairs | relax | retry):
+            comp = comps[k]
+            if k in relax:
+                comp.relaxed = True
             prev = len(comp.registered())
             new_dir = work / f"component_{k}" / f"round_{r}"
+            candidates = []
             if comp.models and prev >= 2:
                 inp = work / f"component_{k}" / f"input_{r}"
                 shutil.rmtree(inp, ignore_errors=True)
                 inp.mkdir(parents=True)
                 comp.models[0].write(str(inp))
-                models = _map(pycolmap, db, images, new_dir, comp, ids, seed, threads, input_dir=inp)
+                cont = _map(pycolmap, db, images, new_dir, comp, ids, seed, threads, input_dir=inp)
                 # The continued model first; the other models of the earlier run stay candidates.
-                models = sorted(models + comp.models[1:], key=lambda m: -m.num_reg_images())
+                candidates.append(sorted(cont + comp.models[1:], key=lambda m: -m.num_reg_images()))
             else:
                 # No model yet: the new pairs offer wider baselines, and the start criteria relax
                 # one step (COLMAP's own relaxation never admits forward motion).
                 inl, angle, _fwd = comp.thresholds
                 comp.thresholds = (max(_MIN_TIE_INLIERS, inl // 2), max(1.0, angle / 2), 1.0)
-                models = _map(pycolmap, db, images, new_dir, comp, ids, seed, threads)
-            if models and (not comp.models or models[0].num_reg_images() >= comp.models[0].num_reg_images()):
-                comp.models = models
-            per_comp.append({"component": k, "size": len(comp.images), "pairs_added": len(chosen_set.intersection(wanted[k])),
+            if comp.relaxed or not candidates:
+                # From scratch as well: a model that stalled may grow further from another start.
+                candidates.append(_map(pycolmap, db, images, work / f"component_{k}" / f"round_{r}_scratch",
+                                       comp, ids, _round_seed(seed, r), threads))
+            for models in candidates:
+                if models and (not comp.models or models[0].num_reg_images() > comp.models[0].num_reg_images()):
+                    comp.models = models
+            comp.stalled = len(comp.registered()) <= prev
+            comp.no_growth = comp.no_growth + 1 if comp.stalled and comp.relaxed else 0
+            per_comp.append({"component": k, "size": len(comp.images),
+                             "pairs_added": len(chosen_set.intersection(wanted.get(k, []))),
+                             "relaxed": k in relax,
                              "registered_before": prev, "registered_after": len(comp.registered())})
         after = sum(len(c.registered()) for c in comps)
         rounds.append({"round": r, "pairs_added": len(chosen), "pairs": [list(p) for p in chosen],
                        "registered_before": before, "registered_after": after, "components": per_comp})
-        log.info("round %d: %d pairs, %d → %d registered", r, len(chosen), before, after)
-        if after <= before:
-            break
+        log.info("round %d: %d pairs, %d relaxed, %d → %d registered", r, len(chosen), len(relax), before, after)
 
     # 4. The models in COLMAP's layout, largest first; every pair matched.
     models = sorted((m for c in comps for m in c.models if m.num_reg_images() > 0),
@@ -432,7 +490,7 @@ def reconstruct(
         "images": n_images, "matched_pairs": len(geo), "vop_pairs": len(res.pairs), "budget": budget,
         "components": [{"size": len(c.images), "registered": len(c.registered()),
                         "models": [m.num_reg_images() for m in c.models],
-                        "init_pair": list(c.init_pair) if c.init_pair else None,
+                        "init_pair": list(c.init_pair) if c.init_pair else None, "relaxed": c.relaxed,
                         "thresholds": list(c.thresholds)} for c in comps],
         "rounds": rounds,
     }
