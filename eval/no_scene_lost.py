@@ -184,6 +184,8 @@ def table(results, seeds):
             if not any(rows):
                 continue
             ppi = sorted({r["pairs_per_image"] for r in rows if r})
+            if method == "exhaustive":  # every pair, whatever the merged mixed database holds
+                ppi = [(results[label]["_images"] - 1) / 2]
             ppi_s = f"{ppi[0]:.2f}" if len(ppi) == 1 else f"{ppi[0]:.2f}–{ppi[-1]:.2f}"
             cells = " / ".join(str(r["registered"]) if r else "–" for r in rows)
             scenes = ""
@@ -222,7 +224,7 @@ def main():
         mapping = json.load(open(os.path.join(work, "mapping.json")))
         res = results.setdefault(label, {})
         res["_images"] = len(scene_of)
-        for method in a.methods.split(","):
+        for method in [m for m in a.methods.split(",") if m]:
             for s in seeds:
                 key = f"{method}_s{s}"
                 if key in res and not a.redo:

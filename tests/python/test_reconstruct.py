@@ -96,3 +96,14 @@ def test_the_loop_registers_what_a_bare_forest_leaves_out(tmp_path, fixtures):
         assert r["registered_after"] >= r["registered_before"]
     assert summary["matched_pairs"] <= summary["budget"]
     assert res.registered > first, res.rounds
+
+
+def test_the_command_line_twin_explains_itself_and_refuses_bad_input(tmp_path):
+    import subprocess
+    import sys
+    help_text = subprocess.run([sys.executable, "-m", "vop", "reconstruct", "--help"], capture_output=True,
+                               text=True, check=True).stdout
+    assert "--matcher" in help_text and "--max-pairs-per-image" in help_text
+    bad = subprocess.run([sys.executable, "-m", "vop", "reconstruct", str(tmp_path / "nothing"), str(tmp_path / "out")],
+                         capture_output=True, text=True)
+    assert bad.returncode == 1 and "error:" in bad.stderr and "nothing" in bad.stderr, bad.stderr
