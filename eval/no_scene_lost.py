@@ -74,30 +74,6 @@ def summarize(recs, scene_of, seconds, pairs, n_images, extra=None):
     return row
 
 
-def mapper_run(db, images, out, seed, threads):
-    opts = ce.pycolmap.IncrementalPipelineOptions()
-    shutil.rmtree(out, ignore_errors=True)
-    os.makedirs(out)
-    opts.num_threads = threads
-    opts.random_seed = seed
-    return ce.pycolmap.incremental_mapping(db, images, out, options=opts)
-
-
-def match(db, pairs_file, seed, threads):
-    mopts = ce.pycolmap.FeatureMatchingOptions()
-    mopts.num_threads = threads
-    vopts = ce.pycolmap.TwoViewGeometryOptions()
-    vopts.ransac.random_seed = seed
-    if pairs_file is None:
-        ce.pycolmap.match_exhaustive(db, matching_options=mopts, verification_options=vopts,
-                                     device=ce.pycolmap.Device.cpu)
-    else:
-        popts = ce.pycolmap.ImportedPairingOptions()
-        popts.match_list_path = pairs_file
-        ce.pycolmap.match_image_pairs(db, matching_options=mopts, pairing_options=popts,
-                                      verification_options=vopts, device=ce.pycolmap.Device.cpu)
-
-
 def merged_exhaustive(work, mapping, data_work):
     """The mixed folder's exhaustive matches as the union of every set's own exhaustive matches
     (the same SIFT: COLMAP's extraction is deterministic, checked per image by keypoint count).
@@ -132,7 +108,7 @@ def matched_db(work, name, pairs_file, threads):
     out = os.path.join(work, f"{name}.db")
     if not os.path.exists(out):
         shutil.copy(os.path.join(work, "base.db"), out + ".tmp")
-        match(out + ".tmp", pairs_file, 0, threads)
+        ce.match(out + ".tmp", pairs_file, threads=threads)
         os.replace(out + ".tmp", out)
     return out
 
@@ -170,7 +146,7 @@ def run_method(method, work, images, base, scene_of, seed, threads, mapping=None
         src = matched_db(work, method, pf, threads)
     shutil.copy(src, db)
     pairs = ce.matched_pair_count(db)
-    recs = mapper_run(db, images, os.path.join(d, "sparse"), seed, threads)
+    _, recs = ce.mapping(db, images, os.path.join(d, "sparse"), seed=seed, threads=threads)
     return summarize(recs, scene_of, time.time() - t, pairs, n)
 
 
