@@ -143,9 +143,12 @@ def _geometries(db: Path) -> dict[tuple[str, str], int]:
 
 
 def _write_pairs(path: Path, pairs) -> None:
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text("".join(f"{a} {b}\n" for a, b in pairs))
-    os.replace(tmp, path)
+    """`pairs` (name tuples) as a COLMAP pairs file, through vop's own atomic writer."""
+    from . import _native  # noqa: PLC0415
+
+    names = sorted({n for p in pairs for n in p})
+    at = {n: i for i, n in enumerate(names)}
+    _native.write_pairs(str(path), names, [(at[a], at[b]) for a, b in pairs], "colmap")
 
 
 def _match(pycolmap, db: Path, pairs_file: Path, seed: int, threads: int) -> None:
@@ -161,14 +164,15 @@ def _match(pycolmap, db: Path, pairs_file: Path, seed: int, threads: int) -> Non
 
 def _read_candidates(path: Path) -> dict[str, list[tuple[str, int]]]:
     """{image: [(partner, rank)]}, both directions of every ranked candidate, best rank first."""
+    from . import load_candidates  # noqa: PLC0415
+
+    c = load_candidates(path)
     out: dict[str, dict[str, int]] = {}
-    for line in path.read_text().splitlines():
-        if not line.strip() or line.startswith("#"):
-            continue
-        q, d, _score, rank = line.split()[:4]
+    for q, d, rank in zip(c.query.tolist(), c.db.tolist(), c.rank.tolist()):
+        q, d = c.names[q], c.names[d]
         for x, y in ((q, d), (d, q)):
             row = out.setdefault(x, {})
-            row[y] = min(row.get(y, 1 << 30), int(rank))
+            row[y] = min(row.get(y, rank), rank)
     return {k: sorted(v.items(), key=lambda t: (t[1], t[0])) for k, v in out.items()}
 
 
@@ -178,7 +182,6 @@ class _Component:
     init_pair: Optional[tuple[str, str]]
     thresholds: tuple[int, float, float]  # init_min_num_inliers, init_min_tri_angle, init_max_forward_motion
     models: list[Any] = field(default_factory=list)
-    model_dir: Optional[Path] = None
     # The mapper's registration and triangulation thresholds relaxed (once, after a stall).
     relaxed: bool = False
     # The last round did not grow this component's model.
@@ -371,8 +374,7 @@ def reconstruct(
     # 2. The mapper per component.
     comps = _components(report)
     for k, comp in enumerate(comps):
-        comp.model_dir = work / f"component_{k}" / "round_0"
-        comp.models = _map(pycolmap, db, images, comp.model_dir, comp, ids, seed, threads)
+        comp.models = _map(pycolmap, db, images, work / f"component_{k}" / "round_0", comp, ids, seed, threads)
         log.info("component %d: %d of %d registered", k, len(comp.registered()), len(comp.images))
 
     # 3. Close the loop.
