@@ -93,8 +93,10 @@ class ReconstructResult:
 
     @property
     def registered(self) -> int:
-        """Distinct photos registered in any model."""
-        return len({img.name for r in self.reconstructions for img in r.images.values() if img.has_pose})
+        """Photos registered, each component counted in its largest model: a photo only in a
+        second model is lost for the user (the measure the loop's rounds report)."""
+        placed = [{img.name for img in r.images.values() if img.has_pose} for r in self.reconstructions]
+        return sum(max((len(p & set(c)) for p in placed), default=0) for c in self.components)
 
 
 def _pycolmap():
