@@ -167,7 +167,8 @@ def table(results, seeds):
             scenes = ""
             if label == "mixed":
                 short = {s: s.split("_", 1)[1] for s in SETS}
-                scenes = "; ".join(", ".join(f"{short[k]} {v}" for k, v in sorted(r["per_scene"].items())) for r in rows if r)
+                per = [", ".join(f"{short[k]} {r['per_scene'].get(k, 0)}" for k in SETS) for r in rows if r]
+                scenes = f"{per[0]} (every seed)" if len(set(per)) == 1 else "; ".join(f"s{i}: {p}" for i, p in enumerate(per))
             lines.append(f"| {label} ({results[label]['_images']}) | {method} | {ppi_s} | {cells} | {scenes} |")
     return "\n".join(lines) + "\n"
 
