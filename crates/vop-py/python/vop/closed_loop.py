@@ -14,8 +14,9 @@ left out and matches, for exactly those photos, the next pairs that tie them to 
    baselines for a start), and the mapper's start thresholds relaxed one step.
 
 After each round the mapper continues from the existing model (``incremental_mapping`` with an input
-reconstruction). A component the loop cannot grow with pairs (a round added nothing, or no pair is
-left to try) gets the mapper's registration and triangulation thresholds relaxed once
+reconstruction). A component the loop cannot grow with pairs (a round added nothing, no pair is
+left to try, or its first model is a start of two photos that never grew) gets the mapper's start,
+registration and triangulation thresholds relaxed once
 (``_RELAXED``) and is mapped again, continued and from scratch, keeping the larger model: what
 stalls a forward-moving street is points under 1.5° and poses under 30 inliers, not a missing pair.
 A relaxed component that still misses photos is mapped again each round (continued, and from
@@ -54,6 +55,12 @@ _MIN_TIE_INLIERS = 15
 _RELAXATION = [(100, 16.0), (50, 16.0), (50, 8.0), (25, 8.0), (25, 4.0)]
 # Rounds without growth after which a relaxed component is left as it is.
 _PATIENCE = 2
+
+
+def _relaxed_start(thresholds: tuple[int, float, float]) -> tuple[int, float, float]:
+    """The start criteria one step looser: half the inliers and angle, forward motion admitted."""
+    inl, angle, _fwd = thresholds
+    return (max(_MIN_TIE_INLIERS, inl // 2), max(1.0, angle / 2), 1.0)
 
 
 def _round_seed(seed: int, r: int) -> int:
@@ -377,6 +384,8 @@ def reconstruct(
     comps = _components(report)
     for k, comp in enumerate(comps):
         comp.models = _map(pycolmap, db, images, work / f"component_{k}" / "round_0", comp, ids, seed, threads)
+        # A start that did not grow (two photos of more) has stalled already: relax in round 1.
+        comp.stalled = len(comp.registered()) <= 2 < len(comp.images)
         log.info("component %d: %d of %d registered", k, len(comp.registered()), len(comp.images))
 
     # 3. Close the loop.
@@ -442,7 +451,10 @@ def reconstruct(
         for k in sorted(gets_pairs | relax | retry):
             comp = comps[k]
             if k in relax:
+                # The start criteria relax with the registration: a scene that stalled may need a
+                # start along the optical axis (COLMAP's own relaxation never admits one).
                 comp.relaxed = True
+                comp.thresholds = _relaxed_start(comp.thresholds)
             prev = len(comp.registered())
             new_dir = work / f"component_{k}" / f"round_{r}"
             candidates = []
@@ -457,8 +469,7 @@ def reconstruct(
             else:
                 # No model yet: the new pairs offer wider baselines, and the start criteria relax
                 # one step (COLMAP's own relaxation never admits forward motion).
-                inl, angle, _fwd = comp.thresholds
-                comp.thresholds = (max(_MIN_TIE_INLIERS, inl // 2), max(1.0, angle / 2), 1.0)
+                comp.thresholds = _relaxed_start(comp.thresholds)
             if comp.relaxed or not candidates:
                 # From scratch as well: a model that stalled may grow further from another start.
                 candidates.append(_map(pycolmap, db, images, work / f"component_{k}" / f"round_{r}_scratch",
