@@ -20,7 +20,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let dir = PathBuf::from(args.get(1).map_or("fixtures/sacre_coeur", String::as_str));
     let out = PathBuf::from(args.get(2).map_or("out", String::as_str));
     std::fs::create_dir_all(&out)?;
-    let memo = Arc::new(FeatureMemo::new(false));
+    let memo = Arc::new(FeatureMemo::new());
     let index = index_folder(
         &dir,
         &IndexOptions::default(),

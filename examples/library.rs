@@ -21,8 +21,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let seed = 0;
 
     // 1. Images → 256 patch embeddings + a global descriptor each (the default bag-of-words
-    //    embedder, its vocabulary learned from the folder), keeping the features for step 3.
-    let memo = Arc::new(FeatureMemo::new(true));
+    //    embedder, its vocabulary learned from the folder), extracting the verifier's features
+    //    for step 3 in the same pass.
+    let memo = Arc::new(FeatureMemo::handing_over(VerifyConfig::default().features));
     let opts = IndexOptions {
         seed,
         ..Default::default()

@@ -7,6 +7,7 @@
 //! cargo run --release -p vop-bench -- hot --images fixtures/sacre_coeur --model fixtures/tiny_vit.onnx
 //! cargo run --release -p vop-bench -- scale --scale 1000,5000,20000 --queries 200
 //! cargo run --release -p vop-bench -- spatial
+//! cargo run --release -p vop-bench -- extract --images ../shared/data/opensfm_lund/images
 //! ```
 
 use anyhow::{Context, Result};
@@ -52,13 +53,18 @@ enum What {
     Scale(ScaleArgs),
     /// Spatial-neighbour search on photo positions: kiddo's k-d tree against brute force.
     Spatial(OutArgs),
+    /// Per-photo feature work on real photos, one core: two passes against one, words, embedding.
+    Extract(extract::ExtractArgs),
 }
 
+mod extract;
+
+/// Where a benchmark writes its markdown.
 #[derive(Debug, Args)]
-struct OutArgs {
+pub struct OutArgs {
     /// Markdown file to write the results to (printed to stdout as well).
     #[arg(long)]
-    out: Option<PathBuf>,
+    pub out: Option<PathBuf>,
 }
 
 #[derive(Debug, Args)]
@@ -114,6 +120,7 @@ fn main() -> Result<()> {
         What::Hot(a) => (hot(a)?, &a.out),
         What::Scale(a) => (run_scale(a)?, &a.out),
         What::Spatial(a) => (spatial()?, a),
+        What::Extract(a) => (extract::run(a)?, &a.out),
     };
     print!("{md}");
     if let Some(p) = &out.out {

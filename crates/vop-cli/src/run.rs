@@ -280,6 +280,17 @@ fn feeds_mapper(a: &GraphArgs) -> bool {
         || (a.verify.colmap_db.is_some() && verifier_kind(&a.verify) == VerifierKind::Colmap)
 }
 
+/// The mapper preset of `--database`.
+fn mapper_preset(a: &GraphArgs) -> Option<vop_export::colmap_db::MapperPreset> {
+    a.database.as_ref().map(|_| {
+        let p = vop_export::colmap_db::MAPPER_PRESET;
+        vop_export::colmap_db::MapperPreset {
+            max_keypoints: a.database_keypoints.unwrap_or(p.max_keypoints),
+            ..p
+        }
+    })
+}
+
 /// The verifier settings: the library's defaults and the flags given on top. With a `database`
 /// preset (`--database`), the built-in verifier extracts its `max_keypoints` per image but
 /// decides on the usual `--max-keypoints` strongest of them, so each decision is that of a run
@@ -446,14 +457,7 @@ fn run_graph(
         index,
     } = earlier;
     let mut cfg = builder_config(a, g.seed)?;
-    let preset = a.database.as_ref().map(|_| {
-        let p = vop_export::colmap_db::MAPPER_PRESET;
-        vop_export::colmap_db::MapperPreset {
-            max_keypoints: a.database_keypoints.unwrap_or(p.max_keypoints),
-            ..p
-        }
-    });
-    let mut vcfg = verify_config(&a.verify, preset.as_ref())?;
+    let mut vcfg = verify_config(&a.verify, mapper_preset(a).as_ref())?;
     // Every database written for the mapper (`--database`, `--colmap-db` with COLMAP's
     // verifier) gets the preset's re-matching unless `--no-rematch`.
     vcfg.export_ratio = if feeds_mapper(a) && !a.no_rematch {
@@ -836,8 +840,14 @@ fn cmd_features(c: &FeaturesCmd, g: &GlobalArgs) -> Result<()> {
 }
 
 fn cmd_pairs(c: &PairsCmd, g: &GlobalArgs) -> Result<()> {
-    // The bag-of-words index extracts features the verifier can use: keep them for it.
-    let memo = Arc::new(FeatureMemo::new(true));
+    // The bag-of-words index extracts the built-in verifier's features in the same pass as its
+    // own and hands them over.
+    let memo = Arc::new(match verifier_kind(&c.graph.verify) {
+        VerifierKind::Builtin => FeatureMemo::handing_over(
+            verify_config(&c.graph.verify, mapper_preset(&c.graph).as_ref())?.features,
+        ),
+        _ => FeatureMemo::new(),
+    });
     let bars = Bars::new(g.quiet);
     let mut opts = index_options(&c.embed, g)?;
     // COLMAP's features as the input: the embedder reads them too (nothing is extracted).

@@ -89,8 +89,9 @@ pub const DESC_DIM: usize = 128;
 
 /// Revision of the extractor's arithmetic, part of every feature cache key: features cached by an
 /// extractor that computes other bits are misses, never mixed with new ones. Revision 2: the
-/// polynomial atan2 and separable window weights of the vectorised descriptor.
-pub const EXTRACTOR_REVISION: u32 = 2;
+/// polynomial atan2 and separable window weights of the vectorised descriptor. Revision 3: the
+/// upsampled pyramid's octaves ≥ 0 are the image's own pyramid ([`extract_many`]).
+pub const EXTRACTOR_REVISION: u32 = 3;
 
 const SCALES: usize = 3;
 const SIGMA0: f32 = 1.6;
@@ -170,13 +171,29 @@ fn taps_into_avx2(row: &mut [f32], k: &[f32], srcs: &[&[f32]]) {
     taps_into_portable(row, k, srcs);
 }
 
-/// Blocks of 16 outputs held in registers across all taps: one store per block instead of one
-/// load and store per tap.
+/// Blocks of outputs held in registers across all taps: one store per block instead of one load
+/// and store per tap. Blocks of 64 (eight AVX2 registers) keep eight independent sums in flight,
+/// so the adds' latency is hidden (blocks of 16 waited on it: two sums per three cycles); the
+/// row's rest goes in blocks of 8, then one by one. Every output is the same tap-order sum.
+#[allow(clippy::inline_always)] // inlined into the AVX2 twin, which must stay AVX2 code
 #[inline(always)]
 fn taps_into_portable(row: &mut [f32], k: &[f32], srcs: &[&[f32]]) {
-    const B: usize = 16;
+    let mut x = taps_blocks::<64>(row, k, srcs, 0);
+    x = taps_blocks::<8>(row, k, srcs, x);
+    for (o, xx) in row[x..].iter_mut().zip(x..) {
+        let mut a = 0f32;
+        for (&kv, s) in k.iter().zip(srcs) {
+            a += kv * s[xx];
+        }
+        *o = a;
+    }
+}
+
+/// [`taps_into_portable`]'s blocks of `B` outputs from `x`; returns where they end.
+#[allow(clippy::inline_always)] // as above
+#[inline(always)]
+fn taps_blocks<const B: usize>(row: &mut [f32], k: &[f32], srcs: &[&[f32]], mut x: usize) -> usize {
     let w = row.len();
-    let mut x = 0;
     while x + B <= w {
         let mut acc = [0f32; B];
         for (&kv, s) in k.iter().zip(srcs) {
@@ -188,13 +205,7 @@ fn taps_into_portable(row: &mut [f32], k: &[f32], srcs: &[&[f32]]) {
         row[x..x + B].copy_from_slice(&acc);
         x += B;
     }
-    for (o, xx) in row[x..].iter_mut().zip(x..) {
-        let mut a = 0f32;
-        for (&kv, s) in k.iter().zip(srcs) {
-            a += kv * s[xx];
-        }
-        *o = a;
-    }
+    x
 }
 
 fn downsample(p: &Plane) -> Plane {
@@ -275,7 +286,8 @@ fn upsample(p: &Plane) -> Plane {
 }
 
 /// `assumed_blur`: blur already in `base` (0.5 for a camera image, 1.0 after 2× upsampling).
-fn build_octaves(base: &Plane, assumed_blur: f32) -> Vec<Octave> {
+/// With `one`, only the first octave (the upsampled octave −1 of [`extract_many`]).
+fn build_octaves(base: &Plane, assumed_blur: f32, one: bool) -> Vec<Octave> {
     let k = 2f32.powf(1.0 / SCALES as f32);
     let mut octaves = Vec::new();
     let mut first = blur(base, (SIGMA0 * SIGMA0 - assumed_blur * assumed_blur).sqrt());
@@ -295,31 +307,80 @@ fn build_octaves(base: &Plane, assumed_blur: f32) -> Vec<Octave> {
                 v: g[1].v.iter().zip(&g[0].v).map(|(a, b)| a - b).collect(),
             })
             .collect();
-        let next_first = downsample(&gauss[SCALES]);
+        let next_first = if one {
+            None
+        } else {
+            Some(downsample(&gauss[SCALES]))
+        };
         octaves.push(Octave { gauss, dog });
-        first = next_first;
+        match next_first {
+            Some(f) => first = f,
+            None => break,
+        }
     }
     octaves
 }
 
 /// Detects and describes features in `rgb`.
 pub fn extract(rgb: &RgbImage, cfg: &FeatureConfig) -> Features {
-    let (plane, plane_to_orig) = gray_plane(rgb, cfg.max_side);
-    let (base, assumed_blur, scale_to_orig) = if cfg.upsample && plane.w >= 2 && plane.h >= 2 {
-        (upsample(&plane), 1.0, plane_to_orig / 2.0)
-    } else {
-        (plane, 0.5, plane_to_orig)
+    extract_many(rgb, std::slice::from_ref(cfg))
+        .pop()
+        .unwrap_or_default()
+}
+
+/// Whether [`extract_many`] computes `a` and `b` from one pyramid: they may differ only in
+/// `upsample` and `max_keypoints`.
+fn shares_pyramid(a: &FeatureConfig, b: &FeatureConfig) -> bool {
+    a.max_side == b.max_side
+        && a.contrast_threshold == b.contrast_threshold
+        && a.edge_threshold == b.edge_threshold
+}
+
+/// The features of `rgb` for each of `cfgs`, from one pass where they allow it: one pyramid per
+/// photo feeds both the bag-of-words embedder (own resolution) and the verifier (upsampled).
+///
+/// Why that is exact, not an approximation: the upsampled pyramid is the image's own pyramid
+/// (octaves 0, 1, …, built from the photo at its resolution) plus one octave −1 built from the 2×
+/// bilinear upsampling. A setting without `upsample` keeps the strongest detections of octaves
+/// ≥ 0, one with it the strongest of all; a keypoint that both keep is described once, with the
+/// same bits in both. So the own-resolution features are those [`extract`] gives alone, and the
+/// verifier's are too (it is the same function of the pyramid). Settings that differ in anything
+/// but `upsample` and `max_keypoints` are extracted separately.
+pub fn extract_many(rgb: &RgbImage, cfgs: &[FeatureConfig]) -> Vec<Features> {
+    let Some(first) = cfgs.first() else {
+        return Vec::new();
     };
-    let octaves = build_octaves(&base, assumed_blur);
-    let thr = 0.5 * cfg.contrast_threshold / SCALES as f32;
+    if !cfgs.iter().all(|c| shares_pyramid(first, c)) {
+        return cfgs
+            .iter()
+            .flat_map(|c| extract_many(rgb, std::slice::from_ref(c)))
+            .collect();
+    }
+    let (plane, plane_to_orig) = gray_plane(rgb, first.max_side);
+    let can_upsample = plane.w >= 2 && plane.h >= 2;
+    let upsampled = (can_upsample && cfgs.iter().any(|c| c.upsample))
+        .then(|| build_octaves(&upsample(&plane), 1.0, true));
+    let own = build_octaves(&plane, 0.5, false);
+    // (octave number, octave, octave-to-base scale 2^o, base-to-original scale): octave −1 is
+    // the upsampled one, its base the 2× plane.
+    let mut pyramid: Vec<(i32, &Octave, f32, f32)> = Vec::new();
+    if let Some(u) = &upsampled {
+        pyramid.extend(u.iter().map(|o| (-1, o, 1.0, plane_to_orig / 2.0)));
+    }
+    pyramid.extend(
+        own.iter()
+            .enumerate()
+            .map(|(o, oct)| (o as i32, oct, (1usize << o) as f32, plane_to_orig)),
+    );
+    // Thresholds are the same for all settings (`shares_pyramid`).
+    let thr = 0.5 * first.contrast_threshold / SCALES as f32;
     let mut kps: Vec<Detection> = Vec::new();
-    for (o, oct) in octaves.iter().enumerate() {
-        let octave_scale = (1usize << o) as f32;
+    for (p, &(_, oct, octave_scale, scale_to_orig)) in pyramid.iter().enumerate() {
         for s in 1..=SCALES {
             let h = oct.dog[s].h;
             let found: Vec<_> = (5..h.saturating_sub(5))
                 .into_par_iter()
-                .flat_map_iter(|y| extrema_in_row(oct, s, y, thr, cfg))
+                .flat_map_iter(|y| extrema_in_row(oct, s, y, thr, first))
                 .collect();
             for (x, y, si, resp) in found {
                 let sigma_oct = SIGMA0 * 2f32.powf(si / SCALES as f32);
@@ -333,7 +394,7 @@ pub fn extract(rgb: &RgbImage, cfg: &FeatureConfig) -> Features {
                     orientation: 0.0,
                     response: resp,
                 };
-                kps.push((kp, o, s, x, y, sigma_oct));
+                kps.push((kp, p, s, x, y, sigma_oct));
             }
         }
     }
@@ -344,10 +405,22 @@ pub fn extract(rgb: &RgbImage, cfg: &FeatureConfig) -> Features {
             .then(a.0.x.total_cmp(&b.0.x))
             .then(a.0.y.total_cmp(&b.0.y))
     });
-    kps.truncate(cfg.max_keypoints);
+    // Each setting's detections: the strongest of the octaves it sees.
+    let chosen: Vec<Vec<usize>> = cfgs
+        .iter()
+        .map(|c| {
+            let all = c.upsample && can_upsample;
+            (0..kps.len())
+                .filter(|&i| all || pyramid[kps[i].1].0 >= 0)
+                .take(c.max_keypoints)
+                .collect()
+        })
+        .collect();
+    let mut wanted = vec![false; kps.len()];
+    chosen.iter().flatten().for_each(|&i| wanted[i] = true);
     // Described in the order of their level and row, so consecutive windows share the level's
     // rows in cache (strongest-first order jumps across a 12 MB level), then put back in order.
-    let mut order: Vec<usize> = (0..kps.len()).collect();
+    let mut order: Vec<usize> = (0..kps.len()).filter(|&i| wanted[i]).collect();
     order.sort_by(|&a, &b| {
         let (ka, kb) = (&kps[a], &kps[b]);
         (ka.1, ka.2)
@@ -359,30 +432,35 @@ pub fn extract(rgb: &RgbImage, cfg: &FeatureConfig) -> Features {
     let out: Vec<_> = order
         .par_iter()
         .map(|&i| {
-            let (kp, o, s, x, y, sigma) = &kps[i];
-            describe_keypoint(&octaves[*o].gauss[*s], kp, *x, *y, *sigma)
+            let (kp, p, s, x, y, sigma) = &kps[i];
+            describe_keypoint(&pyramid[*p].1.gauss[*s], kp, *x, *y, *sigma)
         })
         .collect();
     for (&i, d) in order.iter().zip(out) {
         described[i] = d;
     }
-    let mut feats = Features {
-        width: rgb.width(),
-        height: rgb.height(),
-        ..Default::default()
-    };
-    for (k, d) in described.into_iter().flatten() {
-        if feats.keypoints.len() >= cfg.max_keypoints {
-            break;
-        }
-        feats.keypoints.push(k);
-        feats.descriptors.extend_from_slice(&d);
-    }
-    feats
+    cfgs.iter()
+        .zip(&chosen)
+        .map(|(c, chosen)| {
+            let mut feats = Features {
+                width: rgb.width(),
+                height: rgb.height(),
+                ..Default::default()
+            };
+            for (k, d) in chosen.iter().flat_map(|&i| &described[i]) {
+                if feats.keypoints.len() >= c.max_keypoints {
+                    break;
+                }
+                feats.keypoints.push(*k);
+                feats.descriptors.extend_from_slice(d);
+            }
+            feats
+        })
+        .collect()
 }
 
-/// A keypoint before description: keypoint, octave, scale index, x and y in octave pixels, σ in
-/// octave pixels.
+/// A keypoint before description: keypoint, position in the pyramid, scale index, x and y in
+/// octave pixels, σ in octave pixels.
 type Detection = (Keypoint, usize, usize, f32, f32, f32);
 
 /// A keypoint's orientations, each with its descriptor, from Gaussian level `g`.
@@ -412,58 +490,142 @@ fn extrema_in_row(
     thr: f32,
     cfg: &FeatureConfig,
 ) -> Vec<(f32, f32, f32, f32)> {
-    let (d0, d1, d2) = (&oct.dog[s - 1], &oct.dog[s], &oct.dog[s + 1]);
-    let w = d1.w;
-    let rows = [y - 1, y, y + 1].map(|r| &d1.v[r * w..(r + 1) * w]);
-    let mask = row_candidates(rows, thr);
+    let w = oct.dog[s].w;
+    let rows = [s - 1, s, s + 1].map(|l| {
+        let d = &oct.dog[l].v;
+        [y - 1, y, y + 1].map(|r| &d[r * w..(r + 1) * w])
+    });
     let mut out = Vec::new();
-    for (x, &m) in mask.iter().enumerate() {
-        if m && is_extremum(d0, d1, d2, x, y, d1.at(x, y)) {
-            out.extend(refine(oct, s, x, y, cfg));
-        }
+    for x in row_extrema(rows, thr) {
+        out.extend(refine(oct, s, x, y, cfg));
     }
     out
 }
 
-/// Pixels 5..w−5 of a DoG row (`rows`: the rows above, at and below) that pass the contrast
-/// threshold and beat their four same-level horizontal and vertical neighbours: a necessary
-/// condition of [`is_extremum`] (four of its 26 comparisons, with the same strictness), computed
-/// for the whole row without branches, so the per-pixel test runs only on the few pixels that
-/// pass it. The keypoints found are the same, in the same order.
-#[allow(clippy::needless_bitwise_bool)] // `&` keeps the loop free of branches
-fn row_candidates(rows: [&[f32]; 3], thr: f32) -> Vec<bool> {
-    let [above, row, below] = rows;
-    let w = row.len();
-    let mut mask = vec![false; w];
-    if w < 11 {
-        return mask;
+/// Pixels 5..w−5 of a DoG row that pass the contrast threshold and are extrema among their 26
+/// neighbours (`rows[level][dy]`: the levels below, at and above, the rows above, at and below).
+/// A maximum (v > 0) must beat every neighbour strictly, a minimum (v ≤ 0) too: against the
+/// neighbours' maximum or minimum, which for finite values is the same as 26 comparisons, computed
+/// for the whole row without branches (AVX2 where the CPU has it; only comparisons, so the same
+/// pixels on every path).
+fn row_extrema(rows: [[&[f32]; 3]; 3], thr: f32) -> Vec<usize> {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2 (checked just above), the only requirement of the call.
+        #[allow(unsafe_code)]
+        return unsafe { row_extrema_avx2(rows, thr) };
     }
-    let (left, mid, right) = (&row[4..w - 6], &row[5..w - 5], &row[6..w - 4]);
-    let (up, down) = (&above[5..w - 5], &below[5..w - 5]);
-    for (i, m) in mask[5..w - 5].iter_mut().enumerate() {
-        let (v, l, r, u, d) = (mid[i], left[i], right[i], up[i], down[i]);
-        let max = (v > 0.0) & (v > l) & (v > r) & (v > u) & (v > d);
-        let min = (v <= 0.0) & (v < l) & (v < r) & (v < u) & (v < d);
-        *m = (v.abs() > thr) & (max | min);
-    }
-    mask
+    row_extrema_portable(rows, thr)
 }
 
-fn is_extremum(d0: &Plane, d1: &Plane, d2: &Plane, x: usize, y: usize, v: f32) -> bool {
-    // Same-level neighbours first: they are the most correlated with v, so most candidates fail
-    // there after a comparison or two. The answer does not depend on the order.
-    let beaten = |u: f32| if v > 0.0 { u >= v } else { u <= v };
-    for yy in y - 1..=y + 1 {
-        for xx in x - 1..=x + 1 {
-            if (xx != x || yy != y) && beaten(d1.at(xx, yy)) {
-                return false;
+/// The 26 neighbour rows of interior pixel i (`srcs[j][i]`) and the pixels themselves, each cut
+/// to the n = w − 10 interior pixels.
+fn neighbour_rows<'a>(rows: &[[&'a [f32]; 3]; 3]) -> ([&'a [f32]; 26], &'a [f32]) {
+    let n = rows[1][1].len() - 10;
+    let mut srcs: [&[f32]; 26] = [&[]; 26];
+    let mut j = 0;
+    for (l, level) in rows.iter().enumerate() {
+        for (dy, row) in level.iter().enumerate() {
+            for dx in 0..3 {
+                if (l, dy, dx) != (1, 1, 1) {
+                    srcs[j] = &row[4 + dx..4 + dx + n];
+                    j += 1;
+                }
             }
         }
     }
-    for p in [d0, d2] {
+    (srcs, &rows[1][1][5..5 + n])
+}
+
+/// Eight pixels at a time in registers: the 26 neighbours' maximum and minimum (`max_ps(u, h)`
+/// is `u > h ? u : h`, so a NaN neighbour is skipped as the comparisons skip it), then the
+/// tests as bit masks; the rest of the row by the portable code.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn row_extrema_avx2(rows: [[&[f32]; 3]; 3], thr: f32) -> Vec<usize> {
+    use std::arch::x86_64::{
+        _mm256_and_ps, _mm256_castsi256_ps, _mm256_cmp_ps, _mm256_loadu_ps, _mm256_max_ps,
+        _mm256_min_ps, _mm256_movemask_ps, _mm256_or_ps, _mm256_set1_epi32, _mm256_set1_ps,
+        _mm256_setzero_ps, _CMP_GT_OQ, _CMP_LE_OQ, _CMP_LT_OQ,
+    };
+    let w = rows[1][1].len();
+    if w < 11 {
+        return Vec::new();
+    }
+    let (srcs, mid) = neighbour_rows(&rows);
+    let n = mid.len();
+    let mut found = Vec::new();
+    let (zero, tv) = (_mm256_setzero_ps(), _mm256_set1_ps(thr));
+    let abs_mask = _mm256_castsi256_ps(_mm256_set1_epi32(0x7fff_ffff));
+    let mut x = 0;
+    while x + 8 <= n {
+        let (mut hi, mut lo) = (_mm256_set1_ps(f32::MIN), _mm256_set1_ps(f32::MAX));
+        for s in &srcs {
+            // SAFETY: every neighbour row has n values and x + 8 ≤ n; loadu needs no alignment.
+            #[allow(unsafe_code)]
+            let u = unsafe { _mm256_loadu_ps(s.as_ptr().add(x)) };
+            hi = _mm256_max_ps(u, hi);
+            lo = _mm256_min_ps(u, lo);
+        }
+        // SAFETY: as above, `mid` has n values.
+        #[allow(unsafe_code)]
+        let v = unsafe { _mm256_loadu_ps(mid.as_ptr().add(x)) };
+        let max = _mm256_and_ps(
+            _mm256_cmp_ps::<_CMP_GT_OQ>(v, zero),
+            _mm256_cmp_ps::<_CMP_GT_OQ>(v, hi),
+        );
+        let min = _mm256_and_ps(
+            _mm256_cmp_ps::<_CMP_LE_OQ>(v, zero),
+            _mm256_cmp_ps::<_CMP_LT_OQ>(v, lo),
+        );
+        let strong = _mm256_cmp_ps::<_CMP_GT_OQ>(_mm256_and_ps(v, abs_mask), tv);
+        let mut bits = _mm256_movemask_ps(_mm256_and_ps(strong, _mm256_or_ps(max, min))) as u32;
+        while bits != 0 {
+            found.push(x + bits.trailing_zeros() as usize + 5);
+            bits &= bits - 1;
+        }
+        x += 8;
+    }
+    found.extend(extrema_from(&srcs, mid, thr, x).into_iter().map(|i| i + 5));
+    found
+}
+
+fn row_extrema_portable(rows: [[&[f32]; 3]; 3], thr: f32) -> Vec<usize> {
+    if rows[1][1].len() < 11 {
+        return Vec::new();
+    }
+    let (srcs, mid) = neighbour_rows(&rows);
+    extrema_from(&srcs, mid, thr, 0)
+        .into_iter()
+        .map(|i| i + 5)
+        .collect()
+}
+
+/// Interior pixels from `x0` on that are extrema (indices into `mid`), one pixel at a time.
+#[allow(clippy::needless_bitwise_bool)] // `&`: the same tests as the vector code
+fn extrema_from(srcs: &[&[f32]; 26], mid: &[f32], thr: f32, x0: usize) -> Vec<usize> {
+    (x0..mid.len())
+        .filter(|&i| {
+            let (hi, lo) = srcs.iter().fold((f32::MIN, f32::MAX), |(h, l), s| {
+                let u = s[i];
+                (if u > h { u } else { h }, if u < l { u } else { l })
+            });
+            let v = mid[i];
+            let max = (v > 0.0) & (v > hi);
+            let min = (v <= 0.0) & (v < lo);
+            (v.abs() > thr) & (max | min)
+        })
+        .collect()
+}
+
+/// The 26-neighbour test, one pixel at a time: the reference [`row_extrema`] is tested against.
+#[cfg(test)]
+fn is_extremum(d0: &Plane, d1: &Plane, d2: &Plane, x: usize, y: usize, v: f32) -> bool {
+    let beaten = |u: f32| if v > 0.0 { u >= v } else { u <= v };
+    for (p, centre) in [(d0, false), (d1, true), (d2, false)] {
         for yy in y - 1..=y + 1 {
             for xx in x - 1..=x + 1 {
-                if beaten(p.at(xx, yy)) {
+                if !(centre && xx == x && yy == y) && beaten(p.at(xx, yy)) {
                     return false;
                 }
             }
@@ -1064,33 +1226,32 @@ mod tests {
     }
 
     #[test]
-    fn row_candidates_keep_every_extremum_and_only_pixels_above_threshold() {
+    fn row_extrema_are_the_26_neighbour_extrema_above_threshold() {
         let base = gray_plane(&texture(), 1024).0;
-        let octaves = build_octaves(&base, 0.5);
+        let octaves = build_octaves(&base, 0.5, false);
         let thr = 0.5 * 0.02 / SCALES as f32;
-        let (mut extrema, mut kept, mut pixels) = (0, 0, 0);
+        let mut extrema = 0;
         for oct in &octaves {
             for s in 1..=SCALES {
                 let (d0, d1, d2) = (&oct.dog[s - 1], &oct.dog[s], &oct.dog[s + 1]);
+                let w = d1.w;
                 for y in 5..d1.h.saturating_sub(5) {
-                    let rows = [y - 1, y, y + 1].map(|r| &d1.v[r * d1.w..(r + 1) * d1.w]);
-                    let mask = row_candidates(rows, thr);
-                    for (x, &m) in mask.iter().enumerate() {
-                        let inside = (5..d1.w.saturating_sub(5)).contains(&x);
-                        let v = d1.at(x, y);
-                        let full = inside && v.abs() > thr && is_extremum(d0, d1, d2, x, y, v);
-                        assert!(!full || m, "extremum at ({x}, {y}) dropped");
-                        assert!(!m || (inside && v.abs() > thr));
-                        extrema += usize::from(full);
-                        kept += usize::from(m);
-                        pixels += 1;
-                    }
+                    let rows =
+                        [d0, d1, d2].map(|d| [y - 1, y, y + 1].map(|r| &d.v[r * w..(r + 1) * w]));
+                    let fast = row_extrema(rows, thr);
+                    assert_eq!(fast, row_extrema_portable(rows, thr));
+                    let slow: Vec<usize> = (5..w.saturating_sub(5))
+                        .filter(|&x| {
+                            let v = d1.at(x, y);
+                            v.abs() > thr && is_extremum(d0, d1, d2, x, y, v)
+                        })
+                        .collect();
+                    assert_eq!(fast, slow, "row {y} of level {s}");
+                    extrema += slow.len();
                 }
             }
         }
         assert!(extrema > 50, "{extrema} extrema: the test proves little");
-        // The point of the mask: most pixels never reach the 26-neighbour test.
-        assert!(kept * 10 < pixels, "{kept} of {pixels} pixels kept");
     }
 
     #[test]
@@ -1183,6 +1344,48 @@ mod tests {
             let n: f32 = d.iter().map(|v| v * v).sum();
             assert!((n - 1.0).abs() < 1e-3);
         }
+    }
+
+    #[test]
+    fn one_pass_gives_each_setting_what_it_gives_alone() {
+        let img = texture();
+        let own = FeatureConfig::default();
+        let up = FeatureConfig {
+            upsample: true,
+            max_keypoints: 700,
+            ..own
+        };
+        let both = extract_many(&img, &[own, up]);
+        for (cfg, f) in [own, up].iter().zip(&both) {
+            let alone = extract(&img, cfg);
+            assert!(!alone.keypoints.is_empty());
+            assert_eq!(f.keypoints, alone.keypoints, "{cfg:?}");
+            assert_eq!(f.descriptors, alone.descriptors, "{cfg:?}");
+        }
+        // The upsampled setting sees octave −1 (small scales the own one cannot have) and shares
+        // the own one's keypoints of octaves ≥ 0.
+        let min_own = both[0]
+            .keypoints
+            .iter()
+            .map(|k| k.scale)
+            .fold(f32::MAX, f32::min);
+        assert!(both[1].keypoints.iter().any(|k| k.scale < min_own));
+        let shared = both[1]
+            .keypoints
+            .iter()
+            .filter(|k| both[0].keypoints.contains(k))
+            .count();
+        assert!(
+            shared > 0,
+            "no keypoint of octaves ≥ 0 in the upsampled set"
+        );
+        // Settings that cannot share a pyramid are extracted one by one.
+        let other = FeatureConfig {
+            contrast_threshold: 0.04,
+            ..own
+        };
+        let apart = extract_many(&img, &[own, other]);
+        assert_eq!(apart[1].keypoints, extract(&img, &other).keypoints);
     }
 
     #[test]

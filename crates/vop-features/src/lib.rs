@@ -18,6 +18,8 @@ pub mod kernels;
 pub mod matching;
 pub mod memo;
 
-pub use detect::{extract, FeatureConfig, Features, Keypoint, DESC_DIM, EXTRACTOR_REVISION};
+pub use detect::{
+    extract, extract_many, FeatureConfig, Features, Keypoint, DESC_DIM, EXTRACTOR_REVISION,
+};
 pub use error::FeatureError;
 pub use memo::FeatureMemo;

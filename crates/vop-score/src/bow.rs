@@ -22,7 +22,7 @@ use rand::seq::SliceRandom;
 use rand::SeedableRng;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
-use vop_features::{extract, FeatureConfig, FeatureMemo, Features, DESC_DIM};
+use vop_features::{extract, extract_many, FeatureConfig, FeatureMemo, Features, DESC_DIM};
 
 /// Default number of visual words.
 pub const DEFAULT_WORDS: usize = 1024;
@@ -389,12 +389,16 @@ impl Embedder for BowEmbedder {
         let Some(memo) = &self.memo else {
             return Ok(self.embed_features(&extract(rgb, &self.features)));
         };
-        let f = memo
-            .fetch(name, &self.features)
-            .unwrap_or_else(|| std::sync::Arc::new(extract(rgb, &self.features)));
-        if memo.keeps() {
-            memo.put(name, &self.features, f.clone());
-        }
+        let f = if let Some(f) = memo.take(name, &self.features) {
+            if memo.hand_over() == Some(&self.features) {
+                memo.put(name, &self.features, f.clone());
+            }
+            f
+        } else {
+            // One pass for this embedder and the later stage (the verifier).
+            let cfgs = memo.wanted(&self.features);
+            memo.put_pass(name, &cfgs, extract_many(rgb, &cfgs))
+        };
         Ok(self.embed_features(&f))
     }
 }

@@ -194,8 +194,14 @@ fn bow_embedder(
             let r = load_image(&e.path, DEFAULT_MAX_ALLOC_BYTES).ok();
             progress.advance(1);
             r.map(|img| {
-                let f = Arc::new(vop_features::extract(&img.rgb, &cfg));
+                // One pass for the embedder and whatever the memo hands over later.
+                let cfgs = memo.wanted(&cfg);
+                let mut feats = vop_features::extract_many(&img.rgb, &cfgs).into_iter();
+                let f = Arc::new(feats.next().unwrap_or_default());
                 memo.put(&e.name, &cfg, f.clone());
+                for (c, g) in cfgs[1..].iter().zip(feats) {
+                    memo.put(&e.name, c, Arc::new(g));
+                }
                 f
             })
         })
@@ -421,7 +427,7 @@ pub fn learn_vocabulary(
         None,
         opts.seed,
         opts.bow_features,
-        Arc::new(FeatureMemo::new(false)),
+        Arc::new(FeatureMemo::new()),
         progress,
     )?;
     Ok(e.vocabulary().clone())
@@ -517,7 +523,7 @@ pub fn index_to_file(
         opts,
         existing.as_ref(),
         Some(&partial),
-        Arc::new(FeatureMemo::new(false)),
+        Arc::new(FeatureMemo::new()),
         progress,
     )?;
     if let Some(sample) = opts.map_weights {

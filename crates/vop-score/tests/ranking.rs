@@ -105,7 +105,7 @@ fn bag_of_words_ranks_the_shifted_crop_first_and_the_other_scene_last() {
     let cfg = BowEmbedder::feature_config();
     let feats: Vec<_> = imgs.iter().map(|i| Arc::new(extract(i, &cfg))).collect();
     // Handed to the embedding pass by name, as `vop index` does, instead of extracting twice.
-    let memo = Arc::new(FeatureMemo::new(false));
+    let memo = Arc::new(FeatureMemo::new());
     for (i, f) in feats.iter().enumerate() {
         memo.put(&format!("i{i}"), &cfg, f.clone());
     }

@@ -86,7 +86,7 @@ impl BuiltinVerifier {
     ) -> usize {
         let mut handed = 0;
         for (i, n) in names.iter().enumerate() {
-            if let (Some(f), Some(fp)) = (memo.fetch(n, &self.cfg.features), focal(n)) {
+            if let (Some(f), Some(fp)) = (memo.take(n, &self.cfg.features), focal(n)) {
                 handed += usize::from(self.preload(i, f, fp));
             }
         }
