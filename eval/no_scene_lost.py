@@ -114,6 +114,9 @@ def matched_db(work, name, pairs_file, threads):
 
 
 VARIANTS = {"pairs": []}
+# Another vop binary for a plain-pairs variant (`--bin LABEL=PATH`: method pairs-LABEL), to put
+# two builds side by side on the same extraction and seeds.
+BINS = {}
 
 
 def run_method(method, work, images, base, scene_of, seed, threads, mapping=None):
@@ -138,7 +141,7 @@ def run_method(method, work, images, base, scene_of, seed, threads, mapping=None
     else:
         pf = os.path.join(work, f"{method}.txt")
         if not os.path.exists(pf):
-            r = subprocess.run([VOP, "-q", "--seed", "0", "--threads", str(threads), "pairs", images, "--out", pf + ".tmp",
+            r = subprocess.run([BINS.get(method, VOP), "-q", "--seed", "0", "--threads", str(threads), "pairs", images, "--out", pf + ".tmp",
                                 *VARIANTS[method]], capture_output=True, text=True)
             if r.returncode != 0:
                 raise RuntimeError(r.stderr)
@@ -185,7 +188,13 @@ def main():
     ap.add_argument("--out", default=os.path.join(OUT, "no_scene_lost"))
     ap.add_argument("--variant", action="append", default=[],
                     help="a plain-pairs variant LABEL=FLAGS (vop pairs flags), run as method pairs-LABEL")
+    ap.add_argument("--bin", action="append", default=[],
+                    help="a plain-pairs variant LABEL=PATH: another vop binary, run as method pairs-LABEL")
     a = ap.parse_args()
+    for v in a.bin:
+        label, path = v.split("=", 1)
+        VARIANTS[f"pairs-{label}"] = []
+        BINS[f"pairs-{label}"] = os.path.abspath(path)
     for v in a.variant:
         label, flags = v.split("=", 1)
         VARIANTS[f"pairs-{label}"] = flags.split()

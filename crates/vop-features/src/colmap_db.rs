@@ -479,11 +479,21 @@ pub fn decode_features(
             let o = (r * cols + c) * 4;
             f32::from_le_bytes([kp[o], kp[o + 1], kp[o + 2], kp[o + 3]])
         };
+        // COLMAP's keypoint rows: x y, x y scale orientation, or x y a11 a12 a21 a22 (the
+        // affine shape, whose scale is the mean length of its columns, as COLMAP computes it).
+        let (scale, orientation) = match cols {
+            4 => (at(2), at(3)),
+            6 => (
+                0.5 * (at(2).hypot(at(4)) + at(3).hypot(at(5))),
+                at(4).atan2(at(2)),
+            ),
+            _ => (1.0, 0.0),
+        };
         f.keypoints.push(Keypoint {
             x: at(0),
             y: at(1),
-            scale: 1.0,
-            orientation: 0.0,
+            scale,
+            orientation,
             response: 0.0,
         });
         let d = &desc[r * DESC_DIM..(r + 1) * DESC_DIM];

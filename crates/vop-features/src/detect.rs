@@ -120,34 +120,81 @@ fn gaussian_kernel(sigma: f32) -> Vec<f32> {
     k
 }
 
+/// Rows per band of [`blur_and_dog`]: bands are the unit of parallel work, each recomputing the
+/// 2r horizontal rows its neighbours also need.
+const BLUR_BAND: usize = 64;
+
 fn blur(p: &Plane, sigma: f32) -> Plane {
+    blur_and_dog(p, sigma, false).0
+}
+
+/// The Gaussian blur of `p` and, with `dog`, the difference `blur − p` (the next DoG level),
+/// computed row by row while both rows are in cache.
+///
+/// Horizontal pass over a row padded with its edge values, then the vertical pass: both are
+/// "output = Σ_tap k[tap] · shifted source row", summed tap by tap in the same order as a
+/// per-pixel loop (bit-identical results), in register-sized blocks of the row. The horizontal
+/// rows live in a ring of 2r + 1 rows instead of a whole intermediate plane, with a row stride
+/// padded off the power of two: the vertical taps of a 2048-pixel plane's rows, 8 KB apart, all
+/// fell into the same L1 cache sets.
+fn blur_and_dog(p: &Plane, sigma: f32, dog: bool) -> (Plane, Option<Plane>) {
     let k = gaussian_kernel(sigma);
     let r = k.len() / 2;
     let (w, h) = (p.w, p.h);
-    // Horizontal pass over a row padded with its edge values, then the vertical pass: both are
-    // "output = Σ_tap k[tap] · shifted source row", summed tap by tap in the same order as a
-    // per-pixel loop (bit-identical results), in register-sized blocks of the row.
-    let mut tmp = vec![0f32; w * h];
-    tmp.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
-        let src = &p.v[y * w..(y + 1) * w];
-        let mut padded = Vec::with_capacity(w + 2 * r);
-        padded.extend(std::iter::repeat_n(src[0], r));
-        padded.extend_from_slice(src);
-        padded.extend(std::iter::repeat_n(src[w - 1], r));
-        let srcs: Vec<&[f32]> = (0..k.len()).map(|i| &padded[i..i + w]).collect();
-        taps_into(row, &k, &srcs);
-    });
+    let stride = w + 16;
     let mut out = vec![0f32; w * h];
-    out.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
-        let srcs: Vec<&[f32]> = (0..k.len())
-            .map(|i| {
-                let yy = (y + i).saturating_sub(r).min(h - 1);
-                &tmp[yy * w..(yy + 1) * w]
-            })
-            .collect();
-        taps_into(row, &k, &srcs);
-    });
-    Plane { w, h, v: out }
+    let mut diff = if dog { vec![0f32; w * h] } else { Vec::new() };
+    let band = BLUR_BAND * w;
+    let work = |(b, (chunk, dchunk)): (usize, (&mut [f32], &mut [f32]))| {
+        let y0 = b * BLUR_BAND;
+        let mut ring = vec![0f32; stride * k.len()];
+        let mut padded = Vec::with_capacity(w + 2 * r);
+        // Horizontal row of source row t (clamped to the plane) into its ring slot.
+        let mut horizontal = |t: isize, ring: &mut [f32]| {
+            let yy = t.clamp(0, h as isize - 1) as usize;
+            let src = &p.v[yy * w..(yy + 1) * w];
+            padded.clear();
+            padded.extend(std::iter::repeat_n(src[0], r));
+            padded.extend_from_slice(src);
+            padded.extend(std::iter::repeat_n(src[w - 1], r));
+            let srcs: Vec<&[f32]> = (0..k.len()).map(|i| &padded[i..i + w]).collect();
+            let slot = (t + r as isize).rem_euclid(k.len() as isize) as usize;
+            taps_into(&mut ring[slot * stride..slot * stride + w], &k, &srcs);
+        };
+        for t in y0 as isize - r as isize..y0 as isize + r as isize {
+            horizontal(t, &mut ring);
+        }
+        for (j, row) in chunk.chunks_mut(w).enumerate() {
+            let y = y0 + j;
+            horizontal((y + r) as isize, &mut ring);
+            let srcs: Vec<&[f32]> = (0..k.len())
+                .map(|i| {
+                    let slot = (y + i) % k.len(); // t = y − r + i, slot (t + r) mod (2r + 1)
+                    &ring[slot * stride..slot * stride + w]
+                })
+                .collect();
+            taps_into(row, &k, &srcs);
+            if dog {
+                let prev = &p.v[y * w..(y + 1) * w];
+                for ((d, &a), &b) in dchunk[j * w..(j + 1) * w].iter_mut().zip(&*row).zip(prev) {
+                    *d = a - b;
+                }
+            }
+        }
+    };
+    if dog {
+        out.par_chunks_mut(band)
+            .zip(diff.par_chunks_mut(band))
+            .enumerate()
+            .for_each(work);
+    } else {
+        out.par_chunks_mut(band)
+            .map(|c| (c, &mut [][..]))
+            .enumerate()
+            .for_each(work);
+    }
+    let dog = dog.then_some(Plane { w, h, v: diff });
+    (Plane { w, h, v: out }, dog)
 }
 
 /// `row[x] = Σ_i k[i] · srcs[i][x]`, summed in tap order from 0, with AVX2 where the CPU has it.
@@ -292,21 +339,15 @@ fn build_octaves(base: &Plane, assumed_blur: f32, one: bool) -> Vec<Octave> {
     let mut octaves = Vec::new();
     let mut first = blur(base, (SIGMA0 * SIGMA0 - assumed_blur * assumed_blur).sqrt());
     while first.w >= 24 && first.h >= 24 {
-        let mut gauss = vec![first.clone()];
+        let mut gauss = vec![first];
+        let mut dog = Vec::with_capacity(SCALES + 2);
         for s in 1..SCALES + 3 {
             let prev = SIGMA0 * k.powi(s as i32 - 1);
             let inc = ((prev * k).powi(2) - prev * prev).sqrt();
-            let next = blur(&gauss[s - 1], inc);
+            let (next, d) = blur_and_dog(&gauss[s - 1], inc, true);
             gauss.push(next);
+            dog.extend(d);
         }
-        let dog = gauss
-            .windows(2)
-            .map(|g| Plane {
-                w: g[0].w,
-                h: g[0].h,
-                v: g[1].v.iter().zip(&g[0].v).map(|(a, b)| a - b).collect(),
-            })
-            .collect();
         let next_first = if one {
             None
         } else {
@@ -989,11 +1030,19 @@ fn describe_portable(g: &Plane, x: f32, y: f32, sigma: f32, ori: f32) -> [f32; D
             let (base, o0, wgt) = (cell[i] as usize, o0[i] as usize, wgt[i]);
             let (o0, o1) = (o0 & 7, (o0 + 1) & 7);
             let (fxr, fyr, fo) = (fx[i], fy[i], fo[i]);
+            // The sample's two orientation bins as one 8-wide vector, added to four cells: four
+            // vector adds instead of eight scattered ones. The other lanes add wxy · 0 = +0, which
+            // leaves a sum of non-negative terms unchanged, so the bits are those of the scalar
+            // spread.
+            let mut ov = [0f32; 8];
+            ov[o0] = 1.0 - fo;
+            ov[o1] = fo;
             for (oy, wy) in [(0, wgt * (1.0 - fyr)), (48, wgt * fyr)] {
                 for (ox, wxy) in [(0, wy * (1.0 - fxr)), (8, wy * fxr)] {
-                    let cell = &mut h[base + oy + ox..base + oy + ox + 8];
-                    cell[o0] += wxy * (1.0 - fo);
-                    cell[o1] += wxy * fo;
+                    let at = base + oy + ox;
+                    for (c, &o) in h[at..at + 8].iter_mut().zip(&ov) {
+                        *c += wxy * o;
+                    }
                 }
             }
         }

@@ -121,12 +121,17 @@ pub fn fold(w: usize) -> usize {
 
 /// Index of the most similar word for every descriptor of `descs` (one matrix product per block of
 /// descriptors: nalgebra's GEMM). Empty when there are no words.
+///
+/// The product is words × descriptors, so each descriptor's k similarities are one contiguous
+/// column and its best word a vectorised scan (a row of the descriptors × words product was a
+/// strided walk that cost about as much as the product).
 pub fn assign(words: &[f32], descs: &[f32]) -> Vec<usize> {
     let (k, n) = (words.len() / DESC_DIM, descs.len() / DESC_DIM);
     if k == 0 {
         return Vec::new();
     }
-    let wm = nalgebra::DMatrixView::from_slice(words, DESC_DIM, k); // column w = word w
+    // Row w = word w, as a column-major k × 128 matrix.
+    let wt = nalgebra::DMatrixView::from_slice(words, DESC_DIM, k).transpose();
     let mut out = Vec::with_capacity(n);
     for start in (0..n).step_by(ASSIGN_BLOCK) {
         let rows = ASSIGN_BLOCK.min(n - start);
@@ -137,19 +142,30 @@ pub fn assign(words: &[f32], descs: &[f32]) -> Vec<usize> {
             rows,
             &descs[start * DESC_DIM..(start + rows) * DESC_DIM],
         );
-        let sims = dm.transpose() * wm; // rows × k
-        for r in 0..rows {
-            let row = sims.row(r);
-            let mut best = (f32::MIN, 0);
-            for (w, &s) in row.iter().enumerate() {
-                if s > best.0 {
-                    best = (s, w);
-                }
-            }
-            out.push(best.1);
-        }
+        let sims = &wt * dm; // k × rows, column j = descriptor start + j
+        out.extend(sims.as_slice().chunks_exact(k).map(first_max));
     }
     out
+}
+
+/// Position of the first largest value (NaNs never win; 0 when there is none): the largest value
+/// in eight lanes, then the first position holding it, which is what a strict `>` scan from the
+/// left finds.
+fn first_max(s: &[f32]) -> usize {
+    let mut lanes = [f32::MIN; 8];
+    let mut blocks = s.chunks_exact(8);
+    for b in &mut blocks {
+        for (l, &v) in lanes.iter_mut().zip(b) {
+            *l = l.max(v);
+        }
+    }
+    let m = blocks
+        .remainder()
+        .iter()
+        .fold(lanes.iter().copied().fold(f32::MIN, f32::max), |a, &v| {
+            a.max(v)
+        });
+    s.iter().position(|&v| v == m).unwrap_or(0)
 }
 
 impl Vocabulary {
@@ -453,6 +469,32 @@ mod tests {
             }
         }
         assert!(assign(&[], &unit_rows(4, &mut rng)).is_empty());
+    }
+
+    #[test]
+    fn first_max_is_the_strict_left_to_right_scan() {
+        let scan = |s: &[f32]| {
+            let mut best = (f32::MIN, 0);
+            for (i, &v) in s.iter().enumerate() {
+                if v > best.0 {
+                    best = (v, i);
+                }
+            }
+            best.1
+        };
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        for n in [1, 7, 8, 9, 31, 1024] {
+            // Few distinct values: ties everywhere, in and across the eight lanes.
+            let s: Vec<f32> = (0..n)
+                .map(|_| f32::from(rng.random_range(0u8..4)))
+                .collect();
+            assert_eq!(first_max(&s), scan(&s), "{s:?}");
+            let mut with_nan = s.clone();
+            with_nan[n / 2] = f32::NAN;
+            assert_eq!(first_max(&with_nan), scan(&with_nan));
+        }
+        assert_eq!(first_max(&[f32::NAN, f32::NAN]), 0);
+        assert_eq!(first_max(&[]), 0);
     }
 
     #[test]

@@ -1,6 +1,6 @@
 //! The built-in verifier: vop's own features, extracted once per image and cached.
 
-use super::{rematched, verify_features, Verification, Verifier, VerifyConfig};
+use super::{dense_export, verify_features, Verification, Verifier, VerifyConfig};
 use crate::error::{GraphError, Result, VerifyFailure};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -199,12 +199,8 @@ impl Verifier for BuiltinVerifier {
             seed,
         ))
     }
-    /// For the database: RANSAC again on all extracted keypoints (seeded like the decision),
-    /// kept where it finds more inliers than the decision, then the re-matching of the kept
-    /// geometry at `export_ratio` ([`rematched`]), kept where it finds more. Keeping dense matches
-    /// that fit the *decision's* F was measured worse in an earlier round: where the 2 048-keypoint
-    /// consensus was a wrong F on repetitive structure, it exported 25 wrong matches (sacre_coeur:
-    /// 6 of 10 registered against 10 of 10); the dense RANSAC comes first for that reason.
+    /// For the database: [`dense_export`] on all extracted keypoints when the decision used the
+    /// strongest `decide_keypoints` of them (a prefix, so the decision's matches index both).
     fn export_verification(
         &self,
         a: usize,
@@ -217,10 +213,15 @@ impl Verifier for BuiltinVerifier {
             .cfg
             .decide_keypoints
             .is_some_and(|n| fa.keypoints.len() > n || fb.keypoints.len() > n);
-        let dense = denser
-            .then(|| verify_features(&fa, &fb, self.focals(exif_a, exif_b), &self.cfg, seed))
-            .filter(|d| d.inliers > v.inliers);
-        rematched(&fa, &fb, dense.as_ref().unwrap_or(v), &self.cfg).or(dense)
+        dense_export(
+            &fa,
+            &fb,
+            self.focals(exif_a, exif_b),
+            v,
+            &self.cfg,
+            seed,
+            denser,
+        )
     }
     fn keypoints(&self, i: usize) -> Option<Arc<Features>> {
         self.features(i).ok()

@@ -250,6 +250,29 @@ pub fn rematched(
     })
 }
 
+/// What a database gets for a kept edge whose decision `v` ran on a subset of the keypoints:
+/// RANSAC again on all of `fa` and `fb` (seeded like the decision) when `denser`, kept where it
+/// finds more inliers than the decision, then the re-matching of the kept geometry at
+/// `export_ratio` ([`rematched`]), kept where it finds more. Keeping dense matches that fit the
+/// *decision's* F was measured worse in an earlier round: where the 2 048-keypoint consensus was a
+/// wrong F on repetitive structure, it exported 25 wrong matches (sacre_coeur: 6 of 10 registered
+/// against 10 of 10); the dense RANSAC comes first for that reason. `v`'s matches must index `fa`
+/// and `fb`.
+pub fn dense_export(
+    fa: &Features,
+    fb: &Features,
+    focal: (Option<f64>, Option<f64>),
+    v: &Verification,
+    cfg: &VerifyConfig,
+    seed: u64,
+    denser: bool,
+) -> Option<Verification> {
+    let dense = denser
+        .then(|| verify_features(fa, fb, focal, cfg, seed))
+        .filter(|d| d.inliers > v.inliers);
+    rematched(fa, fb, dense.as_ref().unwrap_or(v), cfg).or(dense)
+}
+
 /// Matches and verifies two feature sets. With both focal lengths (pixels) known, RANSAC fits an
 /// essential matrix with the 5-point solver; otherwise a fundamental matrix with 7 points.
 pub fn verify_features(
