@@ -87,6 +87,17 @@ fn run_on_one_core(c: &ExtractArgs) -> Result<String> {
     let (kp_own, kp_up) = both.iter().fold((0, 0), |(a, b), f| {
         (a + f[0].keypoints.len(), b + f[1].keypoints.len())
     });
+    // The verifier's keypoints of octaves ≥ 0 are the own-resolution ones it shares (same
+    // position, scale and orientation); the rest are octave −1's small scales.
+    let shared: usize = both
+        .iter()
+        .map(|f| {
+            f[1].keypoints
+                .iter()
+                .filter(|k| f[0].keypoints.contains(k))
+                .count()
+        })
+        .sum();
     let vocab = vop_score::bow::Vocabulary::learn(&own_feats, vop_score::bow::DEFAULT_WORDS, 0);
     let k = vocab.len();
     let words_t = timed(r, n, || {
@@ -149,6 +160,7 @@ fn run_on_one_core(c: &ExtractArgs) -> Result<String> {
         "| bag-of-words embedding (words included) | {:.2} | {:.2} |",
         embed_t.0, embed_t.1
     )?;
-    writeln!(md, "\nOne pass / two passes: {:.2} (fastest runs). Own-resolution features of the one pass equal those extracted alone: {same}. Vocabulary of {k} words learned from these photos' features: {learn_ms:.0} ms (once per collection).", one_t.0 / (own_t.0 + up_t.0))?;
+    writeln!(md, "\nOne pass / two passes: {:.2} (fastest runs). Own-resolution features of the one pass equal those extracted alone: {same}. Of the verifier's {} keypoints per photo, {:.0} % come from octave −1 (the 2× upsampled octave) and {:.0} % are own-resolution keypoints; the own-resolution set keeps {} per photo. Vocabulary of {k} words learned from these photos' features: {learn_ms:.0} ms (once per collection).",
+        one_t.0 / (own_t.0 + up_t.0), kp_up / n, 100.0 * (kp_up - shared) as f64 / kp_up.max(1) as f64, 100.0 * shared as f64 / kp_up.max(1) as f64, kp_own / n)?;
     Ok(md)
 }

@@ -101,9 +101,10 @@ pub struct EmbedArgs {
     /// Images per ONNX inference batch.
     #[arg(long, default_value_t = 8)]
     pub batch_size: usize,
-    /// Which local features the bag-of-words embedder reads: `own` (at the image's resolution, a
-    /// third of the verifier's cost) or `verifier` (the verifier's upsampled ones: `vop pairs`
-    /// extracts each photo once for both; measured in docs/evaluation.md).
+    /// Which local features the bag-of-words embedder reads: `own` (at the image's resolution: the
+    /// octaves ≥ 0 of the verifier's pyramid, so `vop pairs` extracts each photo once for both) or
+    /// `verifier` (the verifier's upsampled ones, octave −1 included; measured in
+    /// docs/evaluation.md).
     #[arg(long, value_enum, default_value_t = BowFeatures::Own)]
     pub bow_features: BowFeatures,
     /// Refuse image names that differ only in case (they collide on case-insensitive file systems).

@@ -1,5 +1,7 @@
 //! The bag-of-visual-words embedder: patch embeddings from the local features that verification
-//! extracts anyway (same detector, same settings, so `vop pairs` extracts them once for both). A
+//! extracts anyway (same detector: `vop pairs` takes both from one pyramid per photo,
+//! [`vop_features::extract_many`], the embedder's own-resolution set and the verifier's upsampled
+//! one). A
 //! vocabulary of 1 024 SIFT-like words is learned from the collection itself (seeded spherical
 //! k-means); each of the 256 patches is described by the IDF-weighted histogram of the words of the
 //! keypoints around it (Gaussian weights over a 3×3-patch neighbourhood), square-rooted, folded into
@@ -53,11 +55,13 @@ pub struct Vocabulary {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum BowFeatures {
-    /// Its own, at the image's resolution (a third of the verifier's cost; what every retrieval
-    /// figure of docs/evaluation.md was measured with).
+    /// Its own, at the image's resolution: the octaves ≥ 0 of the verifier's pyramid, so `vop
+    /// pairs` extracts both in one pass (what every retrieval figure of docs/evaluation.md was
+    /// measured with).
     #[default]
     Own,
-    /// The verifier's upsampled features: `vop pairs` extracts each photo once for both.
+    /// The verifier's upsampled features, octave −1 included (its small scales cost ranking
+    /// quality: docs/evaluation.md).
     Verifier,
 }
 
@@ -292,7 +296,7 @@ pub struct BowEmbedder {
 
 impl BowEmbedder {
     /// Feature settings: [`FeatureConfig::default`] (not upsampled: the vocabulary and every
-    /// retrieval figure were measured with these, and they cost a third of the verifier's).
+    /// retrieval figure were measured with these; `vop pairs` gets them in the verifier's pass).
     pub fn feature_config() -> FeatureConfig {
         BowFeatures::Own.config()
     }
