@@ -628,11 +628,10 @@ fn shared_features_are_extracted_once_and_vocabularies_keep_their_kind() {
         "verifier",
     ]);
     assert_eq!(handed(&shared), n, "every photo extracted once, for both");
+    // The default: the embedder's own-resolution features and the verifier's upsampled ones
+    // come from one pass per photo, and the verifier extracts nothing again.
     let own = ok(&["-v", "pairs", &set, "--out", &p("o.txt")]);
-    assert!(
-        handed(&own) < n,
-        "own features: the verifier extracts again"
-    );
+    assert_eq!(handed(&own), n, "own features: one pass for both");
     ok(&[
         "vocab",
         &set,

@@ -120,6 +120,64 @@ fn gaussian_kernel(sigma: f32) -> Vec<f32> {
     k
 }
 
+/// Level buffers reused from one photo to the next on the same thread.
+///
+/// A 1024-px photo's pyramid is about 190 MB of levels; allocated fresh for every photo they cost
+/// a memset (calloc of reused heap memory) or page faults (fresh mappings), about 30 ms per photo.
+/// Every value of a level is written before it is read, so a reused buffer needs no clearing: a
+/// buffer of the right length is taken as it is. [`release`](scratch::release) empties the
+/// calling thread's pool (the stages that extract call it on every worker when they end).
+pub mod scratch {
+    use std::cell::RefCell;
+
+    /// At most this many buffers are kept per thread: the upsampled octave's 11 levels and the
+    /// next three octaves' (the smaller ones cost little to allocate).
+    const KEEP: usize = 44;
+
+    thread_local! {
+        static POOL: RefCell<Vec<Vec<f32>>> = const { RefCell::new(Vec::new()) };
+    }
+
+    /// A buffer of `n` values whose every value the caller overwrites before reading it.
+    pub(crate) fn plane(n: usize) -> Vec<f32> {
+        POOL.with_borrow_mut(|pool| {
+            let at = pool
+                .iter()
+                .position(|v| v.len() == n)
+                .or_else(|| pool.iter().position(|v| v.capacity() >= n));
+            at.map(|i| {
+                let mut v = pool.swap_remove(i);
+                // Same length: nothing written. Otherwise the new tail is zeroed once.
+                v.resize(n, 0.0);
+                v
+            })
+        })
+        .unwrap_or_else(|| vec![0f32; n])
+    }
+
+    /// Gives buffers back to the calling thread's pool.
+    pub(crate) fn recycle(buffers: impl Iterator<Item = Vec<f32>>) {
+        POOL.with_borrow_mut(|pool| {
+            for b in buffers {
+                if pool.len() < KEEP && b.capacity() > 0 {
+                    pool.push(b);
+                }
+            }
+        });
+    }
+
+    /// Frees the calling thread's pool.
+    pub fn release() {
+        POOL.with_borrow_mut(Vec::clear);
+    }
+
+    /// Frees the pool of the calling thread and of every thread of the current rayon pool.
+    pub fn release_all() {
+        release();
+        rayon::broadcast(|_| release());
+    }
+}
+
 /// Rows per band of [`blur_and_dog`]: bands are the unit of parallel work, each recomputing the
 /// 2r horizontal rows its neighbours also need.
 const BLUR_BAND: usize = 64;
@@ -142,8 +200,12 @@ fn blur_and_dog(p: &Plane, sigma: f32, dog: bool) -> (Plane, Option<Plane>) {
     let r = k.len() / 2;
     let (w, h) = (p.w, p.h);
     let stride = w + 16;
-    let mut out = vec![0f32; w * h];
-    let mut diff = if dog { vec![0f32; w * h] } else { Vec::new() };
+    let mut out = scratch::plane(w * h);
+    let mut diff = if dog {
+        scratch::plane(w * h)
+    } else {
+        Vec::new()
+    };
     let band = BLUR_BAND * w;
     let work = |(b, (chunk, dchunk)): (usize, (&mut [f32], &mut [f32]))| {
         let y0 = b * BLUR_BAND;
@@ -479,6 +541,11 @@ pub fn extract_many(rgb: &RgbImage, cfgs: &[FeatureConfig]) -> Vec<Features> {
         .collect();
     for (&i, d) in order.iter().zip(out) {
         described[i] = d;
+    }
+    drop(pyramid);
+    // The largest levels first: the pool keeps a bounded number.
+    for oct in upsampled.into_iter().flatten().chain(own) {
+        scratch::recycle(oct.gauss.into_iter().chain(oct.dog).map(|p| p.v));
     }
     cfgs.iter()
         .zip(&chosen)
@@ -1026,26 +1093,7 @@ fn describe_portable(g: &Plane, x: f32, y: f32, sigma: f32, ori: f32) -> [f32; D
             fo,
             wgt,
         } = &bins;
-        for i in 0..n {
-            let (base, o0, wgt) = (cell[i] as usize, o0[i] as usize, wgt[i]);
-            let (o0, o1) = (o0 & 7, (o0 + 1) & 7);
-            let (fxr, fyr, fo) = (fx[i], fy[i], fo[i]);
-            // The sample's two orientation bins as one 8-wide vector, added to four cells: four
-            // vector adds instead of eight scattered ones. The other lanes add wxy · 0 = +0, which
-            // leaves a sum of non-negative terms unchanged, so the bits are those of the scalar
-            // spread.
-            let mut ov = [0f32; 8];
-            ov[o0] = 1.0 - fo;
-            ov[o1] = fo;
-            for (oy, wy) in [(0, wgt * (1.0 - fyr)), (48, wgt * fyr)] {
-                for (ox, wxy) in [(0, wy * (1.0 - fxr)), (8, wy * fxr)] {
-                    let at = base + oy + ox;
-                    for (c, &o) in h[at..at + 8].iter_mut().zip(&ov) {
-                        *c += wxy * o;
-                    }
-                }
-            }
-        }
+        spread_row(&mut h, n, cell, o0, fx, fy, fo, wgt);
     }
     let mut d = [0f32; DESC_DIM];
     for iy in 0..4 {
@@ -1059,6 +1107,64 @@ fn describe_portable(g: &Plane, x: f32, y: f32, sigma: f32, ori: f32) -> [f32; D
     let n = d.iter().map(|v| v * v).sum::<f32>().sqrt().max(1e-12);
     d.iter_mut().for_each(|v| *v /= n);
     d
+}
+
+/// Pass two of a descriptor row: the trilinear spread of its `n` samples into the padded
+/// histogram `h`.
+///
+/// Each sample's two orientation bins form one 8-wide vector, added to its four spatial cells:
+/// four vector adds instead of eight scattered ones; the other lanes add wxy · 0 = +0, which
+/// leaves a sum of non-negative terms unchanged. The four cells of the current sample stay in
+/// registers while consecutive samples share them (most do: a cell is 3σ pixels wide) and are
+/// stored back when the cell changes, so each cell receives the same adds in the same order as
+/// a scalar spread (the same bits) without a store-to-load round trip per sample.
+#[allow(clippy::too_many_arguments, clippy::inline_always)] // inlined into the AVX2 twin
+#[inline(always)]
+fn spread_row(
+    h: &mut [f32; 6 * 6 * 8],
+    n: usize,
+    cell: &[u32],
+    o0: &[u32],
+    fx: &[f32],
+    fy: &[f32],
+    fo: &[f32],
+    wgt: &[f32],
+) {
+    const OFFSETS: [usize; 4] = [0, 8, 48, 56];
+    let mut cur = usize::MAX;
+    let mut acc = [[0f32; 8]; 4];
+    let store = |h: &mut [f32; 6 * 6 * 8], at: usize, acc: &[[f32; 8]; 4]| {
+        for (a, o) in acc.iter().zip(OFFSETS) {
+            h[at + o..at + o + 8].copy_from_slice(a);
+        }
+    };
+    for i in 0..n {
+        let (base, o0, wgt) = (cell[i] as usize, o0[i] as usize, wgt[i]);
+        if base != cur {
+            if cur != usize::MAX {
+                store(h, cur, &acc);
+            }
+            for (a, o) in acc.iter_mut().zip(OFFSETS) {
+                a.copy_from_slice(&h[base + o..base + o + 8]);
+            }
+            cur = base;
+        }
+        let (o0, o1) = (o0 & 7, (o0 + 1) & 7);
+        let (fxr, fyr, fo) = (fx[i], fy[i], fo[i]);
+        let mut ov = [0f32; 8];
+        ov[o0] = 1.0 - fo;
+        ov[o1] = fo;
+        let (w0, w1) = (wgt * (1.0 - fyr), wgt * fyr);
+        let w = [w0 * (1.0 - fxr), w0 * fxr, w1 * (1.0 - fxr), w1 * fxr];
+        for (a, &wxy) in acc.iter_mut().zip(&w) {
+            for (c, &o) in a.iter_mut().zip(&ov) {
+                *c += wxy * o;
+            }
+        }
+    }
+    if cur != usize::MAX {
+        store(h, cur, &acc);
+    }
 }
 
 /// Pass one of a descriptor row: `rot` = (cos/hist_w, sin/hist_w, fy, fx of the first sample).

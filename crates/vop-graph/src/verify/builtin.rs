@@ -185,6 +185,7 @@ impl BuiltinVerifier {
             let _ = self.cached(i);
             progress();
         });
+        vop_features::detect::scratch::release_all();
     }
 }
 
