@@ -304,11 +304,6 @@ pub struct GraphArgs {
     /// Default 100.
     #[arg(long)]
     pub weak_inliers: Option<usize>,
-    /// A scene of fewer than this many photos is weak (--weak-extra): COLMAP's mapper drops models
-    /// of fewer than 10 images, so such a scene is lost when a photo or two fail to register.
-    /// Default 15; 0 = off.
-    #[arg(long)]
-    pub weak_size: Option<usize>,
     /// Give up on a query after this many consecutive failed RANSACs (0 = never). Default 4 (0 with --database or --colmap-db: every photo attached counts for the mapper); 0 with --paper.
     #[arg(long)]
     pub max_failures: Option<usize>,

@@ -115,12 +115,6 @@ pub struct BuilderConfig {
     /// `weak_extra`). Default 0 (`vop`: see [`BuilderConfig::recommended`]).
     #[serde(default)]
     pub weak_inliers: usize,
-    /// A scene of fewer than this many images is weak (see `weak_extra`): COLMAP's mapper drops a
-    /// model of fewer than `min_model_size` (10) images, so a scene just above that size loses
-    /// every photo when one or two fail to register. Default 0 (`vop`: see
-    /// [`BuilderConfig::recommended`]).
-    #[serde(default)]
-    pub weak_size: usize,
     /// Give up on a query after this many consecutive failures; 0 = never. Default 0.
     pub max_failures: usize,
     /// Bridge rule applies when both components have at least this many images; 0 = off.
@@ -153,7 +147,6 @@ impl Default for BuilderConfig {
             densify_relative_floor: 0.0,
             weak_extra: 0,
             weak_inliers: 0,
-            weak_size: 0,
             max_failures: 0,
             bridge_min_size: 0,
             bridge_min_inliers: 0,
@@ -191,7 +184,6 @@ impl BuilderConfig {
             densify_relative_floor: 2.0,
             weak_extra: 1,
             weak_inliers: 100,
-            weak_size: WEAK_SIZE,
             max_failures: 4,
             bridge_min_size: 5,
             bridge_min_inliers: 40,
@@ -756,16 +748,10 @@ fn ensure_initial_pairs(
     Ok(())
 }
 
-/// [`BuilderConfig::recommended`]'s `weak_size`: COLMAP's `min_model_size` (10) plus 5. Measured:
-/// on the mixed folder, sacre_coeur's 10 photos were lost on 3 of 6 runs of one mapper seed
-/// when one of its 25 edges went missing (docs/evaluation.md, "One feature pass per photo").
-pub const WEAK_SIZE: usize = 15;
-
 /// Images of weak scenes ([`BuilderConfig::weak_extra`]): a component of ≥ 2 images whose
 /// initial pair needs COLMAP's relaxed criteria or has none (recorded by the initial-pair search;
 /// without the search, unknown, so not weak on that count), or whose selected edges' median
-/// inliers fall below `weak_inliers`, or that has fewer than `weak_size` images. All say the mapper
-/// will have little to start and grow from, or little to lose.
+/// inliers fall below `weak_inliers`. Both say the mapper will have little to start and grow from.
 fn weak_images(
     n: usize,
     cfg: &BuilderConfig,
@@ -792,7 +778,7 @@ fn weak_images(
             .get(edge_inliers.len() / 2)
             .copied()
             .unwrap_or(0);
-        if no_strict_start || median < cfg.weak_inliers || members.len() < cfg.weak_size {
+        if no_strict_start || median < cfg.weak_inliers {
             for &v in members {
                 weak[v] = true;
             }
@@ -1232,16 +1218,6 @@ mod tests {
             assert_eq!(back, p.min(3), "image {x}");
         }
         assert_eq!(weak.components, plain.components);
-        // A strong scene below `weak_size` images is weak too: scene A (5 images) gains edges
-        // with a size bar of 6, none with a bar of 5.
-        cfg.weak_size = 6;
-        let small = build(&cands, &v, &cfg);
-        assert!(
-            in_scene(&small, 0) > in_scene(&plain, 0),
-            "small strong scene"
-        );
-        cfg.weak_size = 5;
-        assert_eq!(in_scene(&build(&cands, &v, &cfg), 0), in_scene(&plain, 0));
     }
 
     #[test]
