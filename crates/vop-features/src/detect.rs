@@ -176,6 +176,15 @@ pub mod scratch {
         release();
         rayon::broadcast(|_| release());
     }
+
+    /// Calls [`release_all`] when dropped: held by a stage that extracts, whichever way it ends.
+    pub struct ReleaseOnDrop;
+
+    impl Drop for ReleaseOnDrop {
+        fn drop(&mut self) {
+            release_all();
+        }
+    }
 }
 
 /// Rows per band of [`blur_and_dog`]: bands are the unit of parallel work, each recomputing the
@@ -410,15 +419,10 @@ fn build_octaves(base: &Plane, assumed_blur: f32, one: bool) -> Vec<Octave> {
             gauss.push(next);
             dog.extend(d);
         }
-        let next_first = if one {
-            None
-        } else {
-            Some(downsample(&gauss[SCALES]))
-        };
+        first = downsample(&gauss[SCALES]);
         octaves.push(Octave { gauss, dog });
-        match next_first {
-            Some(f) => first = f,
-            None => break,
+        if one {
+            break;
         }
     }
     octaves
@@ -617,13 +621,23 @@ fn extrema_in_row(
 /// for the whole row without branches (AVX2 where the CPU has it; only comparisons, so the same
 /// pixels on every path).
 fn row_extrema(rows: [[&[f32]; 3]; 3], thr: f32) -> Vec<usize> {
+    if rows[1][1].len() < 11 {
+        return Vec::new();
+    }
+    let (srcs, mid) = neighbour_rows(&rows);
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
+    let found = if std::arch::is_x86_feature_detected!("avx2") {
         // SAFETY: the CPU has AVX2 (checked just above), the only requirement of the call.
         #[allow(unsafe_code)]
-        return unsafe { row_extrema_avx2(rows, thr) };
-    }
-    row_extrema_portable(rows, thr)
+        unsafe {
+            extrema_avx2(&srcs, mid, thr)
+        }
+    } else {
+        extrema_from(&srcs, mid, thr, 0)
+    };
+    #[cfg(not(target_arch = "x86_64"))]
+    let found = extrema_from(&srcs, mid, thr, 0);
+    found.into_iter().map(|i| i + 5).collect()
 }
 
 /// The 26 neighbour rows of interior pixel i (`srcs[j][i]`) and the pixels themselves, each cut
@@ -645,22 +659,17 @@ fn neighbour_rows<'a>(rows: &[[&'a [f32]; 3]; 3]) -> ([&'a [f32]; 26], &'a [f32]
     (srcs, &rows[1][1][5..5 + n])
 }
 
-/// Eight pixels at a time in registers: the 26 neighbours' maximum and minimum (`max_ps(u, h)`
-/// is `u > h ? u : h`, so a NaN neighbour is skipped as the comparisons skip it), then the
-/// tests as bit masks; the rest of the row by the portable code.
+/// [`extrema_from`] eight pixels at a time in registers: the 26 neighbours' maximum and minimum
+/// (`max_ps(u, h)` is `u > h ? u : h`, so a NaN neighbour is skipped as the comparisons skip
+/// it), then the tests as bit masks; the rest of the row one pixel at a time.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-fn row_extrema_avx2(rows: [[&[f32]; 3]; 3], thr: f32) -> Vec<usize> {
+fn extrema_avx2(srcs: &[&[f32]; 26], mid: &[f32], thr: f32) -> Vec<usize> {
     use std::arch::x86_64::{
         _mm256_and_ps, _mm256_castsi256_ps, _mm256_cmp_ps, _mm256_loadu_ps, _mm256_max_ps,
         _mm256_min_ps, _mm256_movemask_ps, _mm256_or_ps, _mm256_set1_epi32, _mm256_set1_ps,
         _mm256_setzero_ps, _CMP_GT_OQ, _CMP_LE_OQ, _CMP_LT_OQ,
     };
-    let w = rows[1][1].len();
-    if w < 11 {
-        return Vec::new();
-    }
-    let (srcs, mid) = neighbour_rows(&rows);
     let n = mid.len();
     let mut found = Vec::new();
     let (zero, tv) = (_mm256_setzero_ps(), _mm256_set1_ps(thr));
@@ -668,7 +677,7 @@ fn row_extrema_avx2(rows: [[&[f32]; 3]; 3], thr: f32) -> Vec<usize> {
     let mut x = 0;
     while x + 8 <= n {
         let (mut hi, mut lo) = (_mm256_set1_ps(f32::MIN), _mm256_set1_ps(f32::MAX));
-        for s in &srcs {
+        for s in srcs {
             // SAFETY: every neighbour row has n values and x + 8 ≤ n; loadu needs no alignment.
             #[allow(unsafe_code)]
             let u = unsafe { _mm256_loadu_ps(s.as_ptr().add(x)) };
@@ -689,24 +698,13 @@ fn row_extrema_avx2(rows: [[&[f32]; 3]; 3], thr: f32) -> Vec<usize> {
         let strong = _mm256_cmp_ps::<_CMP_GT_OQ>(_mm256_and_ps(v, abs_mask), tv);
         let mut bits = _mm256_movemask_ps(_mm256_and_ps(strong, _mm256_or_ps(max, min))) as u32;
         while bits != 0 {
-            found.push(x + bits.trailing_zeros() as usize + 5);
+            found.push(x + bits.trailing_zeros() as usize);
             bits &= bits - 1;
         }
         x += 8;
     }
-    found.extend(extrema_from(&srcs, mid, thr, x).into_iter().map(|i| i + 5));
+    found.extend(extrema_from(srcs, mid, thr, x));
     found
-}
-
-fn row_extrema_portable(rows: [[&[f32]; 3]; 3], thr: f32) -> Vec<usize> {
-    if rows[1][1].len() < 11 {
-        return Vec::new();
-    }
-    let (srcs, mid) = neighbour_rows(&rows);
-    extrema_from(&srcs, mid, thr, 0)
-        .into_iter()
-        .map(|i| i + 5)
-        .collect()
 }
 
 /// Interior pixels from `x0` on that are extrema (indices into `mid`), one pixel at a time.
@@ -1394,7 +1392,12 @@ mod tests {
                     let rows =
                         [d0, d1, d2].map(|d| [y - 1, y, y + 1].map(|r| &d.v[r * w..(r + 1) * w]));
                     let fast = row_extrema(rows, thr);
-                    assert_eq!(fast, row_extrema_portable(rows, thr));
+                    let (srcs, mid) = neighbour_rows(&rows);
+                    let portable: Vec<usize> = extrema_from(&srcs, mid, thr, 0)
+                        .into_iter()
+                        .map(|i| i + 5)
+                        .collect();
+                    assert_eq!(fast, portable);
                     let slow: Vec<usize> = (5..w.saturating_sub(5))
                         .filter(|&x| {
                             let v = d1.at(x, y);

@@ -36,11 +36,6 @@ impl FeatureMemo {
         }
     }
 
-    /// The settings a later stage wants, if any.
-    pub fn hand_over(&self) -> Option<&FeatureConfig> {
-        self.hand_over.as_ref()
-    }
-
     /// What a stage extracting with `cfg` should extract in its pass: `cfg`, then the later
     /// stage's settings where they differ.
     pub fn wanted(&self, cfg: &FeatureConfig) -> Vec<FeatureConfig> {
@@ -89,6 +84,16 @@ impl FeatureMemo {
         let (_, f) = list.swap_remove(at);
         if list.is_empty() {
             m.remove(name);
+        }
+        Some(f)
+    }
+
+    /// The features of `name` with `cfg` for a stage that uses them now: taken out, or left in
+    /// place when the later stage wants the same settings.
+    pub fn use_now(&self, name: &str, cfg: &FeatureConfig) -> Option<Arc<Features>> {
+        let f = self.take(name, cfg)?;
+        if self.hand_over.as_ref() == Some(cfg) {
+            self.put(name, cfg, f.clone());
         }
         Some(f)
     }
@@ -156,7 +161,18 @@ mod tests {
         let cfgs = same.wanted(&own);
         assert_eq!(cfgs, vec![own]);
         same.put_pass("b.jpg", &cfgs, vec![feats(3)]);
-        assert_eq!(same.take("b.jpg", &own).map(|f| f.width), Some(3));
+        assert_eq!(same.use_now("b.jpg", &own).map(|f| f.width), Some(3));
+        assert_eq!(
+            same.take("b.jpg", &own).map(|f| f.width),
+            Some(3),
+            "kept by use_now"
+        );
+        memo.put("c.jpg", &own, Arc::new(feats(5)));
+        assert!(memo.use_now("c.jpg", &own).is_some());
+        assert!(
+            memo.take("c.jpg", &own).is_none(),
+            "not wanted later: taken out"
+        );
         // Nothing handed over: a plain memo keeps nothing of a pass.
         let plain = FeatureMemo::new();
         plain.put_pass("c.jpg", &plain.wanted(&own), vec![feats(4)]);

@@ -409,16 +409,11 @@ impl Embedder for BowEmbedder {
         let Some(memo) = &self.memo else {
             return Ok(self.embed_features(&extract(rgb, &self.features)));
         };
-        let f = if let Some(f) = memo.take(name, &self.features) {
-            if memo.hand_over() == Some(&self.features) {
-                memo.put(name, &self.features, f.clone());
-            }
-            f
-        } else {
+        let f = memo.use_now(name, &self.features).unwrap_or_else(|| {
             // One pass for this embedder and the later stage (the verifier).
             let cfgs = memo.wanted(&self.features);
             memo.put_pass(name, &cfgs, extract_many(rgb, &cfgs))
-        };
+        });
         Ok(self.embed_features(&f))
     }
 }

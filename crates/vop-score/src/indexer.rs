@@ -224,20 +224,8 @@ pub fn index_folder(
     memo: Arc<FeatureMemo>,
     progress: &dyn Progress,
 ) -> Result<Indexed> {
-    let r = index_folder_pass(dir, opts, existing, checkpoint, memo, progress);
-    // The extractor's level buffers are kept per thread for the next photo; the pass is over.
-    vop_features::detect::scratch::release_all();
-    r
-}
-
-fn index_folder_pass(
-    dir: &Path,
-    opts: &IndexOptions,
-    existing: Option<&Index>,
-    checkpoint: Option<&Path>,
-    memo: Arc<FeatureMemo>,
-    progress: &dyn Progress,
-) -> Result<Indexed> {
+    // The extractor's level buffers are kept per thread for the next photo until the pass ends.
+    let _release = vop_features::detect::scratch::ReleaseOnDrop;
     if let EmbedderChoice::Imported { file } = &opts.embedder {
         if existing.is_some() {
             return Err(ScoreError::Invalid(
