@@ -147,9 +147,14 @@ def colmap_features_pipeline():
         for n in names:
             open(os.path.join(empty, n), "wb").close()
         pairs2 = os.path.join(d, "pairs2.txt")
-        run(["pairs", empty, "--colmap-db", copy, "--out", pairs2, "--quiet"])
+        # No memory for COLMAP's features either: each is read from the database whenever needed.
+        run(["pairs", empty, "--colmap-db", copy, "--out", pairs2, "--quiet", "--feature-memory", "0"])
         assert open(pairs2).read() == open(pairs).read(), "a run on empty files must give the same pairs"
-        print("extract -> vop pairs --colmap-db: same pairs from empty files (vop decoded nothing)")
+        rows = lambda path, table: sqlite3.connect(path).execute(f"SELECT * FROM {table} ORDER BY pair_id").fetchall()
+        for table in ("matches", "two_view_geometries"):
+            assert rows(copy, table) == rows(db, table), f"{table} differ with --feature-memory 0"
+        print("extract -> vop pairs --colmap-db: same pairs and database rows from empty files (vop decoded "
+              "nothing) with no feature memory")
 
 
 def colmap_pose(db, a, b):

@@ -4,8 +4,8 @@
 
 use clap::{Args, Parser, Subcommand};
 use vop_pipeline::requests::{
-    FeaturesRequest, GraphRequest, IndexRequest, MergeRequest, PairsRequest, RetrieveRequest,
-    VerifyRequest, VocabRequest,
+    FeaturesRequest, GraphRequest, IndexRequest, MergeRequest, PairsRequest, PositionsRequest,
+    RetrieveRequest, VerifyRequest, VocabRequest,
 };
 
 /// vop — choose which image pairs an SfM pipeline should match.
@@ -60,6 +60,9 @@ pub enum Command {
     Verify(VerifyRequest),
     /// Extract the verifier's features of IMAGE_DIR (or one shard of it) into a feature cache.
     Features(FeaturesRequest),
+    /// Read the candidates' photo positions (EXIF GPS or --pose-prior) once into a file for
+    /// `vop graph --positions` (the planning rounds of a sharded run).
+    Positions(PositionsRequest),
 }
 
 #[cfg(test)]

@@ -2,6 +2,7 @@
 
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use std::sync::Mutex;
+use std::time::Instant;
 use vop_io::{Progress, Skipped};
 
 /// A bar of `len` steps titled `what`.
@@ -23,11 +24,31 @@ pub fn bar(len: usize, what: &str, quiet: bool) -> ProgressBar {
     pb
 }
 
+/// A stage under way: its bar, name and start.
+struct Stage {
+    bar: ProgressBar,
+    name: &'static str,
+    start: Instant,
+}
+
+impl Stage {
+    /// Clears the bar and logs how long the stage took (`-v`: each stage's time).
+    fn finish(self) {
+        self.bar.finish_and_clear();
+        tracing::info!(
+            "stage {}: {} steps in {:.2} s",
+            self.name,
+            self.bar.position(),
+            self.start.elapsed().as_secs_f64()
+        );
+    }
+}
+
 /// The libraries' progress hook as one bar per stage; notes go to stderr unless quiet, skipped
 /// files always (they are one-line errors about the user's files).
 pub struct Bars {
     quiet: bool,
-    current: Mutex<Option<ProgressBar>>,
+    current: Mutex<Option<Stage>>,
 }
 
 impl Bars {
@@ -39,7 +60,7 @@ impl Bars {
         }
     }
 
-    fn with(&self, f: impl FnOnce(&mut Option<ProgressBar>)) {
+    fn with(&self, f: impl FnOnce(&mut Option<Stage>)) {
         f(&mut self
             .current
             .lock()
@@ -51,23 +72,27 @@ impl Progress for Bars {
     fn begin(&self, stage: &'static str, len: usize) {
         let quiet = self.quiet;
         self.with(|c| {
-            if let Some(pb) = c.take() {
-                pb.finish_and_clear();
+            if let Some(s) = c.take() {
+                s.finish();
             }
-            *c = Some(bar(len, stage, quiet));
+            *c = Some(Stage {
+                bar: bar(len, stage, quiet),
+                name: stage,
+                start: Instant::now(),
+            });
         });
     }
     fn advance(&self, n: usize) {
         self.with(|c| {
-            if let Some(pb) = c {
-                pb.inc(n as u64);
+            if let Some(s) = c {
+                s.bar.inc(n as u64);
             }
         });
     }
     fn end(&self) {
         self.with(|c| {
-            if let Some(pb) = c.take() {
-                pb.finish_and_clear();
+            if let Some(s) = c.take() {
+                s.finish();
             }
         });
     }

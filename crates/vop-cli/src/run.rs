@@ -56,6 +56,15 @@ pub fn run(cli: &Cli) -> Result<()> {
                 r.out.display()
             ));
         }
+        Command::Positions(r) => {
+            let o = vop_pipeline::positions(r)?;
+            say(format!(
+                "{} of {} photos have a position → {}",
+                o.with_position,
+                o.photos,
+                r.out.display()
+            ));
+        }
         Command::Graph(r) => graph_summary(&vop_pipeline::graph(r, run)?, g.quiet),
         Command::Pairs(r) => graph_summary(&vop_pipeline::pairs(r, run)?.graph, g.quiet),
         Command::Verify(r) => {

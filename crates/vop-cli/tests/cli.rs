@@ -1079,3 +1079,119 @@ fn map_weights_are_stored_by_index_and_used_or_refused_by_retrieve() {
     assert!(String::from_utf8_lossy(&o.stderr).contains("--map-weights"));
     assert!(!Path::new(&p("x.txt")).exists());
 }
+
+#[test]
+fn a_feature_budget_and_positions_read_once_change_nothing_but_the_cost() {
+    let d = tempfile::tempdir().unwrap();
+    let set = fixture("drone_gps");
+    let p = |n: &str| d.path().join(n).display().to_string();
+    let spill = d.path().join("spill");
+    std::fs::create_dir(&spill).unwrap();
+    let run = |tag: &str, extra: &[&str]| {
+        let mut args = vec![
+            "pairs".to_string(),
+            set.clone(),
+            "--out".into(),
+            p(&format!("{tag}.txt")),
+            "--report".into(),
+            p(&format!("{tag}.json")),
+            "--save-geometry".into(),
+            p(&format!("{tag}.geom")),
+            "--save-candidates".into(),
+            p(&format!("{tag}.cand")),
+            "-v".into(),
+        ];
+        args.extend(extra.iter().map(ToString::to_string));
+        let o = ok(&args);
+        let bytes =
+            ["txt", "json", "geom"].map(|e| std::fs::read(p(&format!("{tag}.{e}"))).unwrap());
+        (bytes, String::from_utf8_lossy(&o.stderr).into_owned())
+    };
+    let (whole, log) = run("whole", &[]);
+    assert!(
+        !log.contains("spilled"),
+        "the default budget holds 18 photos: {log}"
+    );
+    // No memory at all for features: each is written once and read back whenever needed.
+    let (bounded, log) = run(
+        "bounded",
+        &[
+            "--feature-memory",
+            "0",
+            "--spill-dir",
+            spill.to_str().unwrap(),
+        ],
+    );
+    assert!(log.contains("images spilled"), "{log}");
+    assert!(whole == bounded, "a budget changed the outputs");
+    assert_eq!(
+        std::fs::read_dir(&spill).unwrap().count(),
+        0,
+        "the spill folder goes with the run"
+    );
+
+    // Positions read once into a file give the graph the run's positions (the drones' EXIF GPS).
+    let cands = p("whole.cand");
+    ok(&[
+        "positions",
+        &cands,
+        "--images",
+        &set,
+        "--out",
+        &p("pos.json"),
+    ]);
+    let pos: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(p("pos.json")).unwrap()).unwrap();
+    assert_eq!(pos["format"], "vop-positions");
+    assert!(pos["photos"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .all(|x| x["source"] == "exif"));
+    let graph = |tag: &str, extra: &[&str]| {
+        let mut args = vec![
+            "graph".to_string(),
+            cands.clone(),
+            "--images".into(),
+            set.clone(),
+            "--out".into(),
+            p(&format!("{tag}.txt")),
+            "--report".into(),
+            p(&format!("{tag}.json")),
+            "-q".into(),
+        ];
+        args.extend(extra.iter().map(ToString::to_string));
+        ok(&args);
+        [
+            std::fs::read(p(&format!("{tag}.txt"))).unwrap(),
+            std::fs::read(p(&format!("{tag}.json"))).unwrap(),
+        ]
+    };
+    let from_photos = graph("g_photos", &[]);
+    let from_file = graph("g_file", &["--positions", &p("pos.json")]);
+    assert!(
+        from_photos == from_file,
+        "positions from the file changed the graph"
+    );
+    let report: serde_json::Value = serde_json::from_slice(&from_file[1]).unwrap();
+    assert!(report["spatial"].is_object(), "positions were used");
+    // A positions file of other photos is refused, naming it.
+    std::fs::write(
+        p("pos_bad.json"),
+        b"{\"format\": \"vop-positions\", \"version\": 1, \"photos\": []}",
+    )
+    .unwrap();
+    refused(
+        &[
+            "graph",
+            &cands,
+            "--images",
+            &set,
+            "--out",
+            &p("x.txt"),
+            "--positions",
+            &p("pos_bad.json"),
+        ],
+        "pos_bad.json",
+    );
+}

@@ -85,7 +85,7 @@ impl FeatureCache {
     }
 }
 
-fn encode(f: &Features, focal_px: Option<f64>) -> Vec<u8> {
+pub(crate) fn encode(f: &Features, focal_px: Option<f64>) -> Vec<u8> {
     let header = Header {
         format: "vop-features".into(),
         version: CACHE_VERSION,

@@ -212,51 +212,106 @@ pub struct TwoView<'a> {
 /// Keypoints and descriptors of `names` from the COLMAP database at `db`, in the order given,
 /// with each image's size from the cameras table.
 pub fn read_features(db: &Path, names: &[String]) -> Result<Vec<Features>> {
-    let err = |r: String| read_err(db, r);
-    let conn =
-        rusqlite::Connection::open_with_flags(db, rusqlite::OpenFlags::SQLITE_OPEN_READ_ONLY)
-            .map_err(|e| err(e.to_string()))?;
-    let mut ids = HashMap::new();
-    {
-        // Image sizes from the cameras table: the relative pose of an F-only pair uses
-        // COLMAP's prior focal length, which needs them.
-        let mut st = conn
-            .prepare(
-                "SELECT images.image_id, images.name, cameras.width, cameras.height \
-                     FROM images LEFT JOIN cameras ON images.camera_id = cameras.camera_id",
-            )
-            .map_err(|e| err(format!("not a COLMAP database ({e})")))?;
-        let rows = st
-            .query_map([], |r| {
-                Ok((
-                    r.get::<_, i64>(0)?,
-                    r.get::<_, String>(1)?,
-                    r.get::<_, Option<i64>>(2)?.unwrap_or(0),
-                    r.get::<_, Option<i64>>(3)?.unwrap_or(0),
-                ))
-            })
-            .map_err(|e| err(e.to_string()))?;
-        for row in rows {
-            let (id, name, w, h) = row.map_err(|e| err(e.to_string()))?;
-            let size = |v: i64| u32::try_from(v).unwrap_or(0);
-            ids.insert(name, (id, size(w), size(h)));
+    let r = FeatureReader::open(db, names)?;
+    (0..names.len()).map(|i| r.read(i)).collect()
+}
+
+/// Reads the features of named images from a COLMAP database one image at a time, so that a
+/// caller holds only those it needs (8 192 SIFT features are 4.3 MB as f32).
+#[derive(Debug)]
+pub struct FeatureReader {
+    path: std::path::PathBuf,
+    conn: std::sync::Mutex<Connection>,
+    /// Image id, width and height of each name, in the order given.
+    images: Vec<(i64, u32, u32)>,
+    names: Vec<String>,
+}
+
+impl FeatureReader {
+    /// Opens `db` read-only and finds every one of `names` in it (an image missing from the
+    /// database is an error now, not at its first read).
+    pub fn open(db: &Path, names: &[String]) -> Result<Self> {
+        let err = |r: String| read_err(db, r);
+        let conn =
+            rusqlite::Connection::open_with_flags(db, rusqlite::OpenFlags::SQLITE_OPEN_READ_ONLY)
+                .map_err(|e| err(e.to_string()))?;
+        let mut ids = HashMap::new();
+        {
+            // Image sizes from the cameras table: the relative pose of an F-only pair uses
+            // COLMAP's prior focal length, which needs them.
+            let mut st = conn
+                .prepare(
+                    "SELECT images.image_id, images.name, cameras.width, cameras.height \
+                         FROM images LEFT JOIN cameras ON images.camera_id = cameras.camera_id",
+                )
+                .map_err(|e| err(format!("not a COLMAP database ({e})")))?;
+            let rows = st
+                .query_map([], |r| {
+                    Ok((
+                        r.get::<_, i64>(0)?,
+                        r.get::<_, String>(1)?,
+                        r.get::<_, Option<i64>>(2)?.unwrap_or(0),
+                        r.get::<_, Option<i64>>(3)?.unwrap_or(0),
+                    ))
+                })
+                .map_err(|e| err(e.to_string()))?;
+            for row in rows {
+                let (id, name, w, h) = row.map_err(|e| err(e.to_string()))?;
+                let size = |v: i64| u32::try_from(v).unwrap_or(0);
+                ids.insert(name, (id, size(w), size(h)));
+            }
         }
+        let images = names
+            .iter()
+            .map(|name| {
+                ids.get(name)
+                    .copied()
+                    .ok_or_else(|| err(format!("image {name} is not in the database")))
+            })
+            .collect::<Result<_>>()?;
+        Ok(FeatureReader {
+            path: db.to_path_buf(),
+            conn: std::sync::Mutex::new(conn),
+            images,
+            names: names.to_vec(),
+        })
     }
-    let mut features = Vec::with_capacity(names.len());
-    for name in names {
-        let (id, width, height) = *ids
-            .get(name)
-            .ok_or_else(|| err(format!("image {name} is not in the database")))?;
-        let (rows, cols, kp) = read_blob(&conn, "keypoints", id)
-            .map_err(|e| err(format!("keypoints of {name}: {e}")))?;
-        let (drows, dcols, desc) = read_blob(&conn, "descriptors", id)
-            .map_err(|e| err(format!("descriptors of {name}: {e}")))?;
+
+    /// Number of images.
+    pub fn len(&self) -> usize {
+        self.images.len()
+    }
+
+    /// True when no image was named.
+    pub fn is_empty(&self) -> bool {
+        self.images.is_empty()
+    }
+
+    /// The features of image `i` (of the names given), read now.
+    pub fn read(&self, i: usize) -> Result<Features> {
+        let err = |r: String| read_err(&self.path, r);
+        let (&(id, width, height), name) = self
+            .images
+            .get(i)
+            .zip(self.names.get(i))
+            .ok_or_else(|| err(format!("no image {i}")))?;
+        let ((rows, cols, kp), (drows, dcols, desc)) = {
+            let conn = self
+                .conn
+                .lock()
+                .unwrap_or_else(std::sync::PoisonError::into_inner);
+            (
+                read_blob(&conn, "keypoints", id)
+                    .map_err(|e| err(format!("keypoints of {name}: {e}")))?,
+                read_blob(&conn, "descriptors", id)
+                    .map_err(|e| err(format!("descriptors of {name}: {e}")))?,
+            )
+        };
         let mut f = decode_features(rows, cols, &kp, drows, dcols, &desc)
             .map_err(|r| err(format!("{name}: {r}")))?;
         (f.width, f.height) = (width, height);
-        features.push(f);
+        Ok(f)
     }
-    Ok(features)
 }
 
 /// Adds verified two-view geometries to an existing COLMAP database whose keypoints they index

@@ -7,6 +7,7 @@
 //!   it shares with patch search, and patch search's opt-in 16-bit integer kernel).
 //! - [`cache`]: features on disk, keyed by image bytes and settings.
 //! - [`memo`]: features in memory between two stages of one run, keyed by name and settings.
+//! - [`spill`]: the run's memory budget for features, and the folder that takes what exceeds it.
 //! - [`colmap_db`]: COLMAP's `database.db`: its schema, keypoint/descriptor/match blobs, read and
 //!   written side by side.
 
@@ -17,9 +18,11 @@ pub mod error;
 pub mod kernels;
 pub mod matching;
 pub mod memo;
+pub mod spill;
 
 pub use detect::{
     extract, extract_many, FeatureConfig, Features, Keypoint, DESC_DIM, EXTRACTOR_REVISION,
 };
 pub use error::FeatureError;
 pub use memo::FeatureMemo;
+pub use spill::{Budget, Spill};

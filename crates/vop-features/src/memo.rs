@@ -6,19 +6,30 @@
 //!
 //! Entries are keyed by image name *and* feature settings: a stage asks for the settings it
 //! needs and gets nothing when the features were made differently, so no caller compares settings.
-//! Every entry is taken out once used.
+//! Every entry is taken out once used. With a [`Spill`] ([`FeatureMemo::with_spill`]) the
+//! handed-over features stay within its budget: past it they wait on disk.
 
 use crate::detect::{FeatureConfig, Features};
+use crate::spill::{feature_bytes, Spill};
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex, MutexGuard};
 
-type Entries = HashMap<String, Vec<(FeatureConfig, Arc<Features>)>>;
+/// Where one entry's features are.
+#[derive(Debug)]
+enum Held {
+    Memory(Arc<Features>),
+    /// In the spill folder, under the image's name.
+    Spilled,
+}
+
+type Entries = HashMap<String, Vec<(FeatureConfig, Held)>>;
 
 /// A thread-safe map from image name and settings to the features extracted for them.
 #[derive(Debug, Default)]
 pub struct FeatureMemo {
     map: Mutex<Entries>,
     hand_over: Option<FeatureConfig>,
+    spill: Option<Arc<Spill>>,
 }
 
 impl FeatureMemo {
@@ -31,9 +42,15 @@ impl FeatureMemo {
     /// verifier of `vop pairs`).
     pub fn handing_over(later: FeatureConfig) -> Self {
         FeatureMemo {
-            map: Mutex::default(),
             hand_over: Some(later),
+            ..Self::default()
         }
+    }
+
+    /// Keeps the handed-over features within `spill`'s budget, writing the rest there.
+    pub fn with_spill(mut self, spill: Arc<Spill>) -> Self {
+        self.spill = Some(spill);
+        self
     }
 
     /// What a stage extracting with `cfg` should extract in its pass: `cfg`, then the later
@@ -44,12 +61,41 @@ impl FeatureMemo {
         v
     }
 
+    /// The spill that bounds the handed-over features, when `cfg` is theirs.
+    fn spill_for(&self, cfg: &FeatureConfig) -> Option<&Spill> {
+        self.spill
+            .as_deref()
+            .filter(|_| self.hand_over.as_ref() == Some(cfg))
+    }
+
+    /// Gives back the budget of an entry leaving the memo.
+    fn release(&self, cfg: &FeatureConfig, held: &Held) {
+        if let (Some(s), Held::Memory(f)) = (self.spill_for(cfg), held) {
+            s.budget().give_back(feature_bytes(f));
+        }
+    }
+
     /// Stores the features of `name`, extracted with `cfg` (replacing earlier ones with `cfg`).
     pub fn put(&self, name: &str, cfg: &FeatureConfig, f: Arc<Features>) {
+        let held = match self.spill_for(cfg) {
+            Some(s) if !s.budget().try_take(feature_bytes(&f)) => match s.write(name, &f, None) {
+                Ok(()) => Held::Spilled,
+                Err(e) => {
+                    // Kept in memory: a full disk costs memory, not the run.
+                    tracing::warn!("{name}: features not spilled: {e}");
+                    s.budget().take(feature_bytes(&f));
+                    Held::Memory(f)
+                }
+            },
+            _ => Held::Memory(f),
+        };
         let mut m = self.lock();
         let list = m.entry(name.to_string()).or_default();
-        list.retain(|(c, _)| c != cfg);
-        list.push((*cfg, f));
+        if let Some(at) = list.iter().position(|(c, _)| c == cfg) {
+            let (c, old) = list.swap_remove(at);
+            self.release(&c, &old);
+        }
+        list.push((*cfg, held));
     }
 
     /// Stores what one pass extracted for `name` with [`FeatureMemo::wanted`]`(cfg)`, except the
@@ -76,16 +122,37 @@ impl FeatureMemo {
     }
 
     /// Takes out the features of `name` if they were extracted with exactly `cfg`; `None` for
-    /// another image or other settings.
+    /// another image or other settings (or spilled features that cannot be read back: logged,
+    /// and the caller extracts them again).
     pub fn take(&self, name: &str, cfg: &FeatureConfig) -> Option<Arc<Features>> {
-        let mut m = self.lock();
-        let list = m.get_mut(name)?;
-        let at = list.iter().position(|(c, _)| c == cfg)?;
-        let (_, f) = list.swap_remove(at);
-        if list.is_empty() {
-            m.remove(name);
+        let held = {
+            let mut m = self.lock();
+            let list = m.get_mut(name)?;
+            let at = list.iter().position(|(c, _)| c == cfg)?;
+            let (_, held) = list.swap_remove(at);
+            if list.is_empty() {
+                m.remove(name);
+            }
+            held
+        };
+        self.release(cfg, &held);
+        match held {
+            Held::Memory(f) => Some(f),
+            Held::Spilled => match self.spill.as_ref()?.read(name)? {
+                Ok((f, _)) => Some(Arc::new(f)),
+                Err(e) => {
+                    tracing::warn!("{name}: spilled features lost, extracting again: {e}");
+                    None
+                }
+            },
         }
-        Some(f)
+    }
+
+    /// True when the memo holds features of `name` made with `cfg`.
+    pub fn has(&self, name: &str, cfg: &FeatureConfig) -> bool {
+        self.lock()
+            .get(name)
+            .is_some_and(|l| l.iter().any(|(c, _)| c == cfg))
     }
 
     /// The features of `name` with `cfg` for a stage that uses them now: taken out, or left in
@@ -98,9 +165,18 @@ impl FeatureMemo {
         Some(f)
     }
 
-    /// Number of entries held.
+    /// Number of entries held (in memory or spilled).
     pub fn len(&self) -> usize {
         self.lock().values().map(Vec::len).sum()
+    }
+
+    /// Number of entries that wait in the spill folder.
+    pub fn spilled(&self) -> usize {
+        self.lock()
+            .values()
+            .flatten()
+            .filter(|(_, h)| matches!(h, Held::Spilled))
+            .count()
     }
 
     /// True when nothing is held.
@@ -177,5 +253,50 @@ mod tests {
         let plain = FeatureMemo::new();
         plain.put_pass("c.jpg", &plain.wanted(&own), vec![feats(4)]);
         assert!(plain.is_empty());
+    }
+
+    #[test]
+    fn past_the_budget_hand_overs_wait_on_disk_and_come_back_exactly() {
+        use crate::spill::{bytes_for_keypoints, Budget};
+        use crate::{Keypoint, DESC_DIM};
+        let own = FeatureConfig::default();
+        let up = FeatureConfig {
+            upsample: true,
+            ..own
+        };
+        let feats = |n: usize| Features {
+            keypoints: vec![
+                Keypoint {
+                    x: 1.0,
+                    y: 2.0,
+                    scale: 3.0,
+                    orientation: 0.0,
+                    response: 1.0,
+                };
+                n
+            ],
+            descriptors: (0..n * DESC_DIM).map(|i| i as f32 * 0.5).collect(),
+            width: n as u32,
+            height: 1,
+        };
+        let parent = tempfile::tempdir().unwrap();
+        let budget = Arc::new(Budget::new(bytes_for_keypoints(3)));
+        let spill = Arc::new(Spill::new(Some(parent.path()), budget.clone()));
+        let memo = FeatureMemo::handing_over(up).with_spill(spill.clone());
+        memo.put("a.jpg", &up, Arc::new(feats(2)));
+        memo.put("b.jpg", &up, Arc::new(feats(2)));
+        memo.put("big.jpg", &own, Arc::new(feats(50)));
+        assert_eq!(memo.spilled(), 1, "b does not fit beside a");
+        assert!(spill.holds("b.jpg") && !spill.holds("a.jpg"));
+        assert!(
+            !spill.holds("big.jpg"),
+            "the embedder's own features are not bounded"
+        );
+        assert_eq!(budget.held(), bytes_for_keypoints(2));
+        let b = memo.take("b.jpg", &up).unwrap();
+        assert_eq!(b.descriptors, feats(2).descriptors);
+        assert_eq!(memo.take("a.jpg", &up).map(|f| f.width), Some(2));
+        assert_eq!(budget.held(), 0, "taken out: the budget is free again");
+        assert!(memo.has("big.jpg", &own) && !memo.has("big.jpg", &up));
     }
 }

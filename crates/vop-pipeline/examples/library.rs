@@ -44,9 +44,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
 
     // 3. Candidates → verified pose graph: RANSAC only where an edge joins two components.
     let paths = candidates.names.iter().map(|n| dir.join(n)).collect();
-    let verifier = BuiltinVerifier::open(paths, None, VerifyConfig::default())?;
     let focal = |n: &str| index.position(n).map(|i| index.images()[i].focal_px);
-    verifier.preload_memo(&candidates.names, &memo, &focal);
+    let (verifier, _) = BuiltinVerifier::open(paths, None, VerifyConfig::default())?.with_memo(
+        &candidates.names,
+        memo,
+        &focal,
+    );
     let graph = build(&candidates, &verifier, &BuilderConfig::recommended(seed));
 
     // 4. Graph → COLMAP pairs file (forest + densification edges).

@@ -6,9 +6,9 @@
 use crate::error::{check_cancelled, usage, Result};
 use crate::presets::{builder_config, graph_verify_config, verifier_kind, verifier_record};
 use crate::recording::{record_growth, RunView};
-use crate::requests::GraphRequest;
+use crate::requests::{GraphRequest, PositionsRequest};
 use crate::settings::GraphSettings;
-use crate::verification::{open_verifier, Preloaded, Ticking};
+use crate::verification::{open_verifier, FeatureSources, Preloaded, Ticking};
 use crate::Run;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -164,9 +164,9 @@ fn spatial(
     if a.gps == GpsMode::Off {
         return Ok(None);
     }
-    let prior = match &a.pose_prior {
-        Some(p) => Some(vop_score::gps::read_pose_prior_file(p)?),
-        None => None,
+    let pos = match &a.positions {
+        Some(f) => vop_score::gps::read_positions(f, &cands.names)?,
+        None => found_positions(&cands.names, images, a.pose_prior.as_deref())?,
     };
     let d = SpatialConfig::default();
     let cfg = SpatialConfig {
@@ -174,12 +174,44 @@ fn spatial(
         radius_factor: a.gps_radius_factor.unwrap_or(d.radius_factor),
     };
     cfg.validate()?;
-    Ok(vop_score::gps::spatial_prior(
-        cands,
-        images,
-        prior.as_ref(),
-        &cfg,
-    ))
+    Ok(vop_score::gps::spatial_prior_from(cands, pos, &cfg))
+}
+
+/// The positions of `names` under `images`: EXIF GPS, or the pose-prior file where given.
+fn found_positions(
+    names: &[String],
+    images: &Path,
+    pose_prior: Option<&Path>,
+) -> Result<vop_score::gps::Positions> {
+    let prior = match pose_prior {
+        Some(p) => Some(vop_score::gps::read_pose_prior_file(p)?),
+        None => None,
+    };
+    Ok(vop_score::gps::positions(images, names, prior.as_ref()))
+}
+
+/// What `vop positions` wrote.
+#[derive(Debug, Clone, Copy)]
+pub struct PositionsOutcome {
+    /// Photos in the candidates.
+    pub photos: usize,
+    /// Of which have a position.
+    pub with_position: usize,
+}
+
+/// `vop positions`: the positions of the candidates' photos (EXIF GPS or `--pose-prior`), read
+/// once into a file for `vop graph --positions`.
+pub fn positions(req: &PositionsRequest) -> Result<PositionsOutcome> {
+    let cands = CandidateList::read(&req.candidates)?;
+    for n in &cands.names {
+        vop_io::names::check_name(n)?;
+    }
+    let pos = found_positions(&cands.names, &req.images, req.pose_prior.as_deref())?;
+    vop_score::gps::write_positions(&req.out, &cands.names, &pos)?;
+    Ok(PositionsOutcome {
+        photos: cands.names.len(),
+        with_position: pos.local.iter().filter(|p| p.is_some()).count(),
+    })
 }
 
 /// The graph stage: builds the graph of `cands` (photos under `images`) and writes every
@@ -218,7 +250,7 @@ pub(crate) fn build_and_write(
                 &cands.names,
                 &paths,
                 vcfg,
-                preloaded,
+                FeatureSources { preloaded, out },
                 false,
                 run.progress,
             )?,

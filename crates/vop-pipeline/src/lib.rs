@@ -22,13 +22,13 @@ pub mod settings;
 pub mod verification;
 
 pub use error::{PipelineError, Result};
-pub use graph::{graph, GraphOutcome};
+pub use graph::{graph, positions, GraphOutcome, PositionsOutcome};
 pub use index::{index, merge, vocab, IndexOutcome, MergeOutcome};
 pub use pairs::{pairs, PairsOutcome};
 pub use presets::{MapperPreset, MAPPER_PRESET};
 pub use requests::{
-    FeaturesRequest, GraphRequest, IndexRequest, MergeRequest, PairsRequest, RetrieveRequest,
-    VerifyRequest, VocabRequest,
+    FeaturesRequest, GraphRequest, IndexRequest, MergeRequest, PairsRequest, PositionsRequest,
+    RetrieveRequest, VerifyRequest, VocabRequest,
 };
 pub use retrieval::{retrieve, RetrieveOutcome};
 pub use verification::{features, verify, FeaturesOutcome, VerifyOutcome};

@@ -5,7 +5,7 @@ use crate::error::{check_cancelled, Result};
 use crate::graph::{build_and_write, Earlier, GraphOutcome};
 use crate::presets::{database_preset, index_options, verifier_kind, verify_config};
 use crate::requests::PairsRequest;
-use crate::verification::Preloaded;
+use crate::verification::{spill_for, Preloaded};
 use crate::Run;
 use std::sync::Arc;
 use vop_features::FeatureMemo;
@@ -27,10 +27,13 @@ pub struct PairsOutcome {
 pub fn pairs(req: &PairsRequest, run: Run) -> Result<PairsOutcome> {
     // The bag-of-words index extracts the built-in verifier's features in the same pass as its
     // own and hands them over.
+    // They wait within the run's feature budget (`--feature-memory`), the rest on disk.
+    let spill = spill_for(&req.graph.verify, &req.out);
     let memo = Arc::new(match verifier_kind(&req.graph.verify) {
         VerifierKind::Builtin => FeatureMemo::handing_over(
             verify_config(&req.graph.verify, database_preset(&req.graph).as_ref())?.features,
-        ),
+        )
+        .with_spill(spill.clone()),
         _ => FeatureMemo::new(),
     });
     let mut opts = index_options(&req.embed, run.seed)?;
@@ -63,13 +66,19 @@ pub fn pairs(req: &PairsRequest, run: Run) -> Result<PairsOutcome> {
             index.len()
         ));
     }
+    // Only the recording reads the embeddings after retrieval: without one the index (≈ 160 kB
+    // per photo) is freed before the verifier's features take its place.
+    let focal: std::collections::HashMap<String, Option<f64>> = index
+        .images()
+        .iter()
+        .map(|i| (i.name.clone(), i.focal_px))
+        .collect();
+    let images = index.len();
+    let index = req.graph.records().then_some(index);
     let preloaded = Preloaded {
-        memo: &memo,
-        focal: index
-            .images()
-            .iter()
-            .map(|i| (i.name.as_str(), i.focal_px))
-            .collect(),
+        memo,
+        spill,
+        focal: focal.iter().map(|(n, f)| (n.as_str(), *f)).collect(),
     };
     let graph = build_and_write(
         &cands,
@@ -80,13 +89,13 @@ pub fn pairs(req: &PairsRequest, run: Run) -> Result<PairsOutcome> {
         Earlier {
             skipped: indexed.skipped,
             preloaded: Some(preloaded),
-            index: Some(&index),
+            index: index.as_ref(),
             given: None,
         },
         None,
     )?;
     Ok(PairsOutcome {
-        images: index.len(),
+        images,
         skipped,
         graph,
     })

@@ -22,7 +22,7 @@ pub(crate) struct RunView<'a> {
 /// Without the `rerun` feature a recording asked for is a usage error.
 #[cfg(not(feature = "rerun"))]
 pub(crate) fn record_growth(a: &GraphSettings, _: &RunView) -> Result<()> {
-    if a.rerun.is_some() || a.rerun_spawn || a.rerun_connect.is_some() {
+    if a.records() {
         return Err(crate::error::usage(
             "this vop was built without the `rerun` feature",
         ));

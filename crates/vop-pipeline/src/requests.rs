@@ -181,6 +181,25 @@ pub struct FeaturesRequest {
     pub verify: VerifierSettings,
 }
 
+/// `vop positions`: the candidates' photo positions, read once into a file for `vop graph
+/// --positions`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::Args))]
+pub struct PositionsRequest {
+    /// Candidates file (its photos, in its order).
+    pub candidates: PathBuf,
+    /// Folder the candidates' image names are relative to.
+    #[cfg_attr(feature = "clap", arg(long))]
+    pub images: PathBuf,
+    /// Positions file to write (JSON, docs/formats.md).
+    #[cfg_attr(feature = "clap", arg(long))]
+    pub out: PathBuf,
+    /// Positions from a CSV file instead of EXIF (as `vop graph --pose-prior`).
+    #[cfg_attr(feature = "clap", arg(long))]
+    #[serde(default)]
+    pub pose_prior: Option<PathBuf>,
+}
+
 /// `vop pairs`: index, retrieve and graph in one go, images → pairs file.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[cfg_attr(feature = "clap", derive(clap::Args))]

@@ -227,6 +227,11 @@ pub struct GraphSettings {
     /// columns; `#` comments; a header line starting with `name`).
     #[cfg_attr(feature = "clap", arg(long))]
     pub pose_prior: Option<PathBuf>,
+    /// Positions that `vop positions` wrote for these candidates, instead of reading them from the
+    /// photos (and --pose-prior) again: every planning round of a sharded run reads this file
+    /// only. Same result.
+    #[cfg_attr(feature = "clap", arg(long, value_name = "FILE"))]
+    pub positions: Option<PathBuf>,
     /// Spatial neighbours per photo. Default 6.
     #[cfg_attr(feature = "clap", arg(long))]
     pub gps_k: Option<usize>,
@@ -318,6 +323,13 @@ pub struct GraphSettings {
     pub rerun_connect: Option<String>,
 }
 
+impl GraphSettings {
+    /// True when the run is recorded for the rerun viewer (a file, a spawned or a connected one).
+    pub fn records(&self) -> bool {
+        self.rerun.is_some() || self.rerun_spawn || self.rerun_connect.is_some()
+    }
+}
+
 impl Default for GraphSettings {
     fn default() -> Self {
         GraphSettings {
@@ -337,6 +349,7 @@ impl Default for GraphSettings {
             bridge_min_inliers: None,
             gps: GpsMode::Auto,
             pose_prior: None,
+            positions: None,
             gps_k: None,
             gps_radius_factor: None,
             no_init_pair: false,
@@ -418,4 +431,12 @@ pub struct VerifierSettings {
     /// pixels. Default 1024.
     #[cfg_attr(feature = "clap", arg(long))]
     pub max_side: Option<u32>,
+    /// Memory for the verifier's features, in MiB. Default 512. Past it features wait on disk
+    /// (--spill-dir) and are read back when needed: results are the same for any value.
+    #[cfg_attr(feature = "clap", arg(long, value_name = "MIB"))]
+    pub feature_memory: Option<u64>,
+    /// Folder for features past --feature-memory (a `.vop-spill-*` folder inside it, removed at
+    /// the end of the run). Default: the output file's folder.
+    #[cfg_attr(feature = "clap", arg(long, value_name = "DIR"))]
+    pub spill_dir: Option<PathBuf>,
 }

@@ -8,10 +8,11 @@ use crate::requests::{check_shard, FeaturesRequest, VerifyRequest};
 use crate::settings::VerifierSettings;
 use crate::Run;
 use std::collections::HashMap;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use vop_features::cache::FeatureCache;
-use vop_features::FeatureMemo;
+use vop_features::spill::bytes_for_keypoints;
+use vop_features::{Budget, FeatureMemo, Spill};
 use vop_graph::verified_file::Recorded;
 use vop_graph::verify::{
     pair_seed, BuiltinVerifier, ColmapVerifier, ReplayVerifier, Verification, Verifier,
@@ -21,10 +22,34 @@ use vop_io::Progress;
 use vop_score::candidates::CandidateList;
 
 /// Features an earlier stage of the same run extracted (the memo hands out only those made with
-/// the verifier's settings), with each image's EXIF focal length.
+/// the verifier's settings), with each image's EXIF focal length and the spill that bounds them.
 pub(crate) struct Preloaded<'a> {
-    pub memo: &'a FeatureMemo,
+    pub memo: Arc<FeatureMemo>,
     pub focal: HashMap<&'a str, Option<f64>>,
+    pub spill: Arc<Spill>,
+}
+
+/// What a verifier is fed from besides the photos, and where its features wait past the budget.
+pub(crate) struct FeatureSources<'a> {
+    /// Features an earlier stage of the same run handed over.
+    pub preloaded: Option<Preloaded<'a>>,
+    /// The run's output file: the spill folder goes beside it unless `--spill-dir` is given.
+    pub out: &'a Path,
+}
+
+/// Default of `--feature-memory`, MiB.
+pub const DEFAULT_FEATURE_MEMORY_MIB: u64 = 512;
+
+/// The spill that bounds a run's verifier features (`--feature-memory`), made inside
+/// `--spill-dir` or else the folder of `out`, the run's output file.
+pub(crate) fn spill_for(a: &VerifierSettings, out: &Path) -> Arc<Spill> {
+    let mib = a.feature_memory.unwrap_or(DEFAULT_FEATURE_MEMORY_MIB);
+    let limit = usize::try_from(mib.saturating_mul(1 << 20)).unwrap_or(usize::MAX);
+    let parent = a
+        .spill_dir
+        .clone()
+        .unwrap_or_else(|| vop_io::atomic::parent_dir(out).to_path_buf());
+    Arc::new(Spill::new(Some(&parent), Arc::new(Budget::new(limit))))
 }
 
 /// Opens the verifier; the built-in one extracts every image's features now unless `lazy`.
@@ -33,18 +58,33 @@ pub(crate) fn open_verifier(
     names: &[String],
     paths: &[PathBuf],
     vcfg: VerifyConfig,
-    preloaded: Option<Preloaded>,
+    sources: FeatureSources,
     lazy: bool,
     progress: &dyn Progress,
 ) -> Result<Box<dyn Verifier>> {
+    let FeatureSources { preloaded, out } = sources;
     Ok(match verifier_kind(a) {
         VerifierKind::Builtin => {
             let mut v = BuiltinVerifier::open(paths.to_vec(), a.focal, vcfg)?;
             if let Some(dir) = &a.feature_cache {
                 v = v.with_disk_cache(FeatureCache::new(dir, &vcfg.features)?);
             }
+            let spill = preloaded
+                .as_ref()
+                .map_or_else(|| spill_for(a, out), |p| p.spill.clone());
+            // Bounded only where all of them might not fit: otherwise nothing is written twice.
+            let most = vcfg.features.max_keypoints + vcfg.decide_keypoints.unwrap_or(0);
+            if paths.len().saturating_mul(bytes_for_keypoints(most)) > spill.budget().limit() {
+                // The disk cache holds every image's features already: nothing to spill.
+                v = if a.feature_cache.is_some() {
+                    v.with_budget(spill.budget().clone())
+                } else {
+                    v.with_spill(spill)
+                };
+            }
             if let Some(p) = preloaded {
-                let handed = v.preload_memo(names, p.memo, &|n| p.focal.get(n).copied());
+                let handed;
+                (v, handed) = v.with_memo(names, p.memo, &|n| p.focal.get(n).copied());
                 tracing::info!("features: {handed} images handed over from the index stage");
             }
             if !lazy {
@@ -66,7 +106,12 @@ pub(crate) fn open_verifier(
                 .colmap_db
                 .as_ref()
                 .ok_or_else(|| usage("--verifier colmap needs --colmap-db DATABASE"))?;
-            Box::new(ColmapVerifier::open(db, names, vcfg)?)
+            let budget = preloaded
+                .as_ref()
+                .map_or_else(|| spill_for(a, out), |p| p.spill.clone())
+                .budget()
+                .clone();
+            Box::new(ColmapVerifier::open(db, names, vcfg)?.with_budget(budget))
         }
         VerifierKind::Replay => {
             let f = a
@@ -146,7 +191,10 @@ pub fn verify(req: &VerifyRequest, run: Run) -> Result<VerifyOutcome> {
         &cands.names,
         &paths,
         vcfg,
-        None,
+        FeatureSources {
+            preloaded: None,
+            out: &req.out,
+        },
         true,
         run.progress,
     )?;
@@ -212,13 +260,15 @@ pub fn features(req: &FeaturesRequest, run: Run) -> Result<FeaturesOutcome> {
     let names: Vec<String> = images.iter().map(|e| e.name.clone()).collect();
     let paths: Vec<PathBuf> = images.into_iter().map(|e| e.path).collect();
     let vcfg = verify_config(&req.verify, None)?;
+    // Every image's features go to the cache; none needs to stay in memory.
     let v = BuiltinVerifier::open(paths.clone(), req.verify.focal, vcfg)?
-        .with_disk_cache(FeatureCache::new(cache_dir, &vcfg.features)?);
+        .with_disk_cache(FeatureCache::new(cache_dir, &vcfg.features)?)
+        .with_budget(Arc::new(Budget::new(0)));
     run.progress.begin("features", paths.len());
     v.warm_up(&|| run.progress.advance(1));
     run.progress.end();
     let skipped = (0..names.len())
-        .filter_map(|i| v.features(i).err().map(|e| format!("{}: {e}", names[i])))
+        .filter_map(|i| v.failure(i).map(|e| format!("{}: {}", names[i], e.message)))
         .collect();
     Ok(FeaturesOutcome {
         images: names.len(),

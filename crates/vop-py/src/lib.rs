@@ -288,6 +288,7 @@ enum Request {
     Pairs(vop_pipeline::PairsRequest),
     Verify(vop_pipeline::VerifyRequest),
     Features(vop_pipeline::FeaturesRequest),
+    Positions(vop_pipeline::PositionsRequest),
 }
 
 impl Request {
@@ -303,6 +304,7 @@ impl Request {
             "pairs" => Request::Pairs(from_json(&what, &v)?),
             "verify" => Request::Verify(from_json(&what, &v)?),
             "features" => Request::Features(from_json(&what, &v)?),
+            "positions" => Request::Positions(from_json(&what, &v)?),
             _ => return Err(format!("no command {command:?}")),
         })
     }
@@ -321,6 +323,7 @@ impl Request {
             Request::Graph(r) => planned(vop_pipeline::graph(r, run)?),
             Request::Pairs(r) => planned(vop_pipeline::pairs(r, run)?.graph),
             Request::Verify(r) => vop_pipeline::verify(r, run).map(|_| None)?,
+            Request::Positions(r) => vop_pipeline::positions(r).map(|_| None)?,
             Request::Features(r) => {
                 let o = vop_pipeline::features(r, run)?;
                 for f in &o.skipped {

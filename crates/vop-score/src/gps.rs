@@ -211,7 +211,7 @@ pub fn spatial_neighbours_brute(
 }
 
 /// Where each photo's position came from.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum PositionSource {
     /// EXIF GPS tags.
@@ -457,8 +457,8 @@ pub struct SpatialReport {
     pub positions: Vec<PhotoPosition>,
 }
 
-/// One photo's position in the report.
-#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+/// One photo's position in the report and in a positions file.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct PhotoPosition {
     /// Image name.
     pub name: String,
@@ -480,6 +480,97 @@ pub fn read_pose_prior_file(path: &std::path::Path) -> Result<HashMap<String, [f
     read_pose_prior(&text, &path.display().to_string())
 }
 
+/// Version of the positions file (`vop positions`).
+pub const POSITIONS_VERSION: u32 = 1;
+
+/// A positions file: what [`positions`] found for a run's photos, so that the builder's planning
+/// rounds of a sharded run read no photo (docs/formats.md).
+#[derive(serde::Serialize, serde::Deserialize)]
+struct PositionsFile {
+    format: String,
+    version: u32,
+    photos: Vec<PhotoPosition>,
+}
+
+/// Writes the positions of `names` atomically to `path` (JSON; values exact).
+pub fn write_positions(path: &std::path::Path, names: &[String], pos: &Positions) -> Result<()> {
+    let file = PositionsFile {
+        format: "vop-positions".into(),
+        version: POSITIONS_VERSION,
+        photos: photo_positions(names, pos),
+    };
+    let text = serde_json::to_string_pretty(&file)
+        .map_err(|e| ScoreError::Invalid(format!("{}: {e}", path.display())))?;
+    vop_io::atomic::write_string_atomic(path, &(text + "\n"))?;
+    Ok(())
+}
+
+/// Reads the positions of `names` from a file [`write_positions`] wrote for exactly these photos
+/// (their local frame depends on all of them): another set of names is an error.
+pub fn read_positions(path: &std::path::Path, names: &[String]) -> Result<Positions> {
+    let bad = |why: String| ScoreError::Invalid(format!("{}: {why}", path.display()));
+    let text = std::fs::read_to_string(path).map_err(|e| ScoreError::read(path, e))?;
+    let f: PositionsFile =
+        serde_json::from_str(&text).map_err(|e| bad(format!("not a positions file ({e})")))?;
+    if f.format != "vop-positions" || f.version != POSITIONS_VERSION {
+        return Err(bad(format!(
+            "format {} version {}, expected vop-positions version {POSITIONS_VERSION}",
+            f.format, f.version
+        )));
+    }
+    let mut by_name: HashMap<&str, &PhotoPosition> = HashMap::new();
+    for p in &f.photos {
+        if by_name.insert(p.name.as_str(), p).is_some() {
+            return Err(bad(format!("photo {} is listed twice", p.name)));
+        }
+    }
+    if by_name.len() != names.len() {
+        return Err(bad(format!(
+            "written for {} photos, this run has {}: write it again for these candidates",
+            by_name.len(),
+            names.len()
+        )));
+    }
+    let mut pos = Positions::default();
+    for n in names {
+        let p = by_name.get(n.as_str()).ok_or_else(|| {
+            bad(format!(
+                "photo {n} is not in it: write it again for these candidates"
+            ))
+        })?;
+        pos.local.push(p.enu);
+        pos.source.push(p.source);
+        pos.geo.push(match (p.lat_deg, p.lon_deg, p.alt_m) {
+            (Some(lat_deg), Some(lon_deg), Some(alt_m)) => Some(GeoPosition {
+                lat_deg,
+                lon_deg,
+                alt_m,
+            }),
+            _ => None,
+        });
+    }
+    Ok(pos)
+}
+
+/// Each photo's position as the report and the positions file list it.
+fn photo_positions(names: &[String], pos: &Positions) -> Vec<PhotoPosition> {
+    names
+        .iter()
+        .enumerate()
+        .map(|(i, name)| {
+            let geo = pos.geo[i];
+            PhotoPosition {
+                name: name.clone(),
+                enu: pos.local[i],
+                source: pos.source[i],
+                lat_deg: geo.map(|g| g.lat_deg),
+                lon_deg: geo.map(|g| g.lon_deg),
+                alt_m: geo.map(|g| g.alt_m),
+            }
+        })
+        .collect()
+}
+
 /// Photo positions of the images `cands.names` under `root` (EXIF GPS, or `prior` where given)
 /// fused into the candidates. `None` when fewer than two photos have a position.
 pub fn spatial_prior(
@@ -488,7 +579,15 @@ pub fn spatial_prior(
     prior: Option<&HashMap<String, [f64; 3]>>,
     cfg: &SpatialConfig,
 ) -> Option<SpatialPrior> {
-    let pos = positions(root, &cands.names, prior);
+    spatial_prior_from(cands, positions(root, &cands.names, prior), cfg)
+}
+
+/// [`spatial_prior`] from positions found earlier ([`positions`], [`read_positions`]).
+pub fn spatial_prior_from(
+    cands: &crate::candidates::CandidateList,
+    pos: Positions,
+    cfg: &SpatialConfig,
+) -> Option<SpatialPrior> {
     if pos.local.iter().filter(|p| p.is_some()).count() < 2 {
         return None;
     }
@@ -502,19 +601,7 @@ pub fn spatial_prior(
         stats.from_space,
         stats.from_both
     );
-    let positions = (0..cands.names.len())
-        .map(|i| {
-            let geo = pos.geo[i];
-            PhotoPosition {
-                name: cands.names[i].clone(),
-                enu: pos.local[i],
-                source: pos.source[i],
-                lat_deg: geo.map(|g| g.lat_deg),
-                lon_deg: geo.map(|g| g.lon_deg),
-                alt_m: geo.map(|g| g.alt_m),
-            }
-        })
-        .collect();
+    let positions = photo_positions(&cands.names, &pos);
     let report = SpatialReport {
         config: *cfg,
         stats: stats.clone(),

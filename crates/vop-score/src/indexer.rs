@@ -291,15 +291,18 @@ pub fn index_folder(
         plain_embedder(&opts.embedder)?
     };
     let mut skipped: Vec<Skipped> = skipped_in(&found);
-    let (mut images, mut embeddings) = (Vec::new(), Vec::new());
+    let id = embedder.id();
+    // Each image's embedding is kept as the index stores it (f16 patches) from the moment it is
+    // made: its f32 form is 2× that, 256 kB per photo for the bag of words.
+    let (mut images, mut rows) = (Vec::new(), Vec::new());
     let mut todo = found.images;
     if let Some(old) = existing {
-        old.check_same_embedder(&embedder.id())?;
+        old.check_same_embedder(&id)?;
         todo.retain(|e| old.position(&e.name).is_none());
         for i in 0..old.len() {
             images.push(old.images()[i].clone());
-            embeddings.push(Embedding {
-                patches: old.patches_f32(i),
+            rows.push(Row {
+                patches: old.patches_f16(i).to_vec(),
                 global: old.global(i).to_vec(),
             });
         }
@@ -310,20 +313,19 @@ pub fn index_folder(
         .checkpoint_every
         .unwrap_or((todo.len() / 20).max(32))
         .max(1);
-    let (mut new_images, mut new_embeddings, mut bad) = (Vec::new(), Vec::new(), Vec::new());
+    let mut bad = Vec::new();
     for chunk in todo.chunks(every) {
         if progress.cancelled() {
             return Err(ScoreError::Cancelled);
         }
         let (i, e, b) = embed_images(embedder.as_ref(), chunk, &|n| progress.advance(n))?;
-        new_images.extend(i);
-        new_embeddings.extend(e);
+        images.extend(i);
+        rows.extend(e.into_iter().map(Row::from));
         bad.extend(b);
         if let Some(cp) = checkpoint {
-            if new_images.len() < todo.len() {
-                let imgs: Vec<_> = images.iter().chain(&new_images).cloned().collect();
-                let embs: Vec<_> = embeddings.iter().chain(&new_embeddings).cloned().collect();
-                Index::from_embeddings(embedder.id(), imgs, &embs)?
+            if images.len() - kept < todo.len() {
+                let order: Vec<usize> = (0..images.len()).collect();
+                index_of_rows(id.clone(), &images, &order, rows.clone())?
                     .with_vocabulary(vocabulary.clone())
                     .write(cp)?;
             }
@@ -339,12 +341,8 @@ pub fn index_folder(
     for s in &skipped {
         progress.skipped(s);
     }
-    images.extend(new_images);
-    embeddings.extend(new_embeddings);
     let mut order: Vec<usize> = (0..images.len()).collect();
     order.sort_by(|&x, &y| images[x].name.cmp(&images[y].name));
-    let images: Vec<_> = order.iter().map(|&i| images[i].clone()).collect();
-    let embeddings: Vec<_> = order.iter().map(|&i| embeddings[i].clone()).collect();
     // A shard may hold a single image; a whole collection needs two.
     if images.len() < if opts.shard.is_some() { 1 } else { 2 } {
         return Err(ScoreError::TooFewImages {
@@ -353,13 +351,60 @@ pub fn index_folder(
             skipped: skipped.len(),
         });
     }
-    let index =
-        Index::from_embeddings(embedder.id(), images, &embeddings)?.with_vocabulary(vocabulary);
+    let index = index_of_rows(id, &images, &order, rows)?.with_vocabulary(vocabulary);
     Ok(Indexed {
         index,
         skipped,
         kept,
     })
+}
+
+/// One image's embedding as the index stores it.
+#[derive(Clone)]
+struct Row {
+    patches: Vec<half::f16>,
+    global: Vec<f32>,
+}
+
+impl From<Embedding> for Row {
+    fn from(e: Embedding) -> Self {
+        let mut patches = vec![half::f16::ZERO; e.patches.len()];
+        half::slice::HalfFloatSliceExt::convert_from_f32_slice(&mut patches[..], &e.patches);
+        Row {
+            patches,
+            global: e.global,
+        }
+    }
+}
+
+/// The index of `images[order[k]]`, k = 0, 1, …: each row is moved into the index's storage
+/// and freed, so the rows and the index are never both whole in memory.
+fn index_of_rows(
+    id: crate::EmbedderId,
+    images: &[crate::index::IndexedImage],
+    order: &[usize],
+    mut rows: Vec<Row>,
+) -> Result<Index> {
+    let per = crate::PATCHES * id.dim;
+    let mut patches = Vec::with_capacity(order.len() * per);
+    let mut globals = Vec::with_capacity(order.len() * id.global_dim);
+    for &i in order {
+        let r = std::mem::take(&mut rows[i].patches);
+        if r.len() != per || rows[i].global.len() != id.global_dim {
+            return Err(ScoreError::Invalid(format!(
+                "{}: embedding has {} patch values and {} global values, expected {per} and {}",
+                images[i].name,
+                r.len(),
+                rows[i].global.len(),
+                id.global_dim
+            )));
+        }
+        patches.extend_from_slice(&r);
+        globals.extend_from_slice(&rows[i].global);
+    }
+    drop(rows);
+    let images = order.iter().map(|&i| images[i].clone()).collect();
+    Index::from_f16_parts(id, images, patches, globals)
 }
 
 /// The bag-of-words index of the images under `dir` from the keypoints and descriptors COLMAP
@@ -374,33 +419,47 @@ fn index_from_colmap(
     use rayon::prelude::*;
     let found = discover(dir, opts)?;
     let names: Vec<String> = found.images.iter().map(|e| e.name.clone()).collect();
-    progress.begin("COLMAP features", names.len());
-    let feats =
-        vop_features::colmap_db::read_features(db, &names).map_err(|e| ScoreError::Import {
-            path: db.display().to_string(),
-            reason: e.to_string(),
-        })?;
-    progress.end();
-    let sample = vocab_sample(feats.iter().collect(), opts.seed);
-    let vocab = Vocabulary::learn(&sample, DEFAULT_WORDS, opts.seed);
-    let bow = BowEmbedder::new(vocab)?;
-    progress.begin("embed", feats.len());
-    let embeddings: Vec<Embedding> = feats
-        .par_iter()
-        .map(|f| {
-            let e = bow.embed_features(f);
-            progress.advance(1);
-            e
-        })
-        .collect();
-    progress.end();
-    let images = names
+    let import = |e: vop_features::FeatureError| ScoreError::Import {
+        path: db.display().to_string(),
+        reason: e.to_string(),
+    };
+    // One photo at a time (8 192 SIFT features are 4.3 MB): the vocabulary's sample, then each
+    // photo's words.
+    let reader = vop_features::colmap_db::FeatureReader::open(db, &names).map_err(import)?;
+    let picked = vocab_sample((0..names.len()).collect(), opts.seed);
+    progress.begin("COLMAP features", picked.len());
+    let sample = picked
         .iter()
-        .zip(&feats)
-        .map(|(n, f)| crate::index::IndexedImage {
+        .map(|&i| {
+            let f = reader.read(i);
+            progress.advance(1);
+            f
+        })
+        .collect::<std::result::Result<Vec<_>, _>>()
+        .map_err(import)?;
+    progress.end();
+    let vocab = Vocabulary::learn(&sample, DEFAULT_WORDS, opts.seed);
+    drop(sample);
+    let bow = BowEmbedder::new(vocab)?;
+    progress.begin("embed", names.len());
+    let embedded = (0..names.len())
+        .into_par_iter()
+        .map(|i| {
+            let f = reader.read(i)?;
+            progress.advance(1);
+            Ok(((f.width, f.height), Row::from(bow.embed_features(&f))))
+        })
+        .collect::<std::result::Result<Vec<_>, vop_features::FeatureError>>()
+        .map_err(import)?;
+    progress.end();
+    let (sizes, rows): (Vec<(u32, u32)>, Vec<Row>) = embedded.into_iter().unzip();
+    let images: Vec<_> = names
+        .iter()
+        .zip(&sizes)
+        .map(|(n, &(width, height))| crate::index::IndexedImage {
             name: n.clone(),
-            width: f.width,
-            height: f.height,
+            width,
+            height,
             focal_px: None,
         })
         .collect();
@@ -408,14 +467,15 @@ fn index_from_colmap(
     for s in &skipped {
         progress.skipped(s);
     }
-    if feats.len() < 2 {
+    if names.len() < 2 {
         return Err(ScoreError::TooFewImages {
             path: dir.display().to_string(),
-            found: feats.len(),
+            found: names.len(),
             skipped: skipped.len(),
         });
     }
-    let index = Index::from_embeddings(bow.id(), images, &embeddings)?
+    let order: Vec<usize> = (0..images.len()).collect();
+    let index = index_of_rows(bow.id(), &images, &order, rows)?
         .with_vocabulary(Some(bow.vocabulary().clone()));
     Ok(Indexed {
         index,

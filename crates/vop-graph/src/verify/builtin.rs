@@ -1,17 +1,26 @@
 //! The built-in verifier: vop's own features, extracted once per image and cached.
 
+use super::recent::Recent;
 use super::{dense_export, verify_features, Verification, Verifier, VerifyConfig};
 use crate::error::{GraphError, Result, VerifyFailure};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Arc, OnceLock};
 use vop_features::cache::FeatureCache;
-use vop_features::{extract, FeatureMemo, Features};
+use vop_features::spill::feature_bytes;
+use vop_features::{extract, Budget, FeatureMemo, Features, Spill};
 use vop_io::image_io::{decode_image, DEFAULT_MAX_ALLOC_BYTES};
 use vop_io::IoError;
 
-/// Features of one image and its EXIF focal length (pixels), or why the image could not be read.
-type Cached = std::result::Result<(Arc<Features>, Option<f64>), VerifyFailure>;
+/// Each image, once its features were first obtained: its EXIF focal length (pixels), or why the
+/// image could not be read.
+type State = std::result::Result<Option<f64>, VerifyFailure>;
+
+/// One image's features in memory: all of them and the decision's prefix.
+struct Held {
+    all: Arc<Features>,
+    decide: Arc<Features>,
+}
 
 /// The strongest `n` keypoints of `f` (a prefix: the detector orders them by response), or `f`
 /// itself when it has no more.
@@ -27,14 +36,31 @@ fn strongest(f: &Arc<Features>, n: Option<usize>) -> Arc<Features> {
     }
 }
 
-/// The built-in verifier: features extracted once per image (lazily, thread-safe) and cached.
+/// The EXIF focal length (pixels) an earlier stage read from a photo: `Exif(None)` when the
+/// photo has none.
+#[derive(Clone, Copy)]
+struct Exif(Option<f64>);
+
+/// Features an earlier stage of the same run left in a [`FeatureMemo`], taken on first use.
+struct Handed {
+    memo: Arc<FeatureMemo>,
+    /// Each image's EXIF focal as that stage read it; `None` where it read no such image.
+    focal: Vec<Option<Exif>>,
+}
+
+/// The built-in verifier: features extracted once per image (lazily, thread-safe). Held in
+/// memory, all of them or, with a [`Spill`], the most recently used within its budget.
 pub struct BuiltinVerifier {
     paths: Vec<PathBuf>,
+    /// Each image's key in the memo and the spill: its name when a memo hands features over,
+    /// else its path.
+    keys: Vec<String>,
     focal_override: Option<f64>,
     cfg: VerifyConfig,
-    cache: Vec<OnceLock<Cached>>,
-    /// The decision's prefix of each image's features (`cfg.decide_keypoints`).
-    decide: Vec<OnceLock<Arc<Features>>>,
+    state: Vec<OnceLock<State>>,
+    held: Recent<Held>,
+    spill: Option<Arc<Spill>>,
+    handed: Option<Handed>,
     disk: Option<FeatureCache>,
     disk_hits: AtomicUsize,
 }
@@ -43,14 +69,15 @@ impl BuiltinVerifier {
     /// A verifier over `paths` (builder positions). Focal lengths come from EXIF unless
     /// `focal_override` (pixels) is given for all images.
     pub fn new(paths: Vec<PathBuf>, focal_override: Option<f64>, cfg: VerifyConfig) -> Self {
-        let cache = (0..paths.len()).map(|_| OnceLock::new()).collect();
-        let decide = (0..paths.len()).map(|_| OnceLock::new()).collect();
         BuiltinVerifier {
+            keys: paths.iter().map(|p| p.display().to_string()).collect(),
+            state: (0..paths.len()).map(|_| OnceLock::new()).collect(),
             paths,
             focal_override,
             cfg,
-            cache,
-            decide,
+            held: Recent::new(None),
+            spill: None,
+            handed: None,
             disk: None,
             disk_hits: AtomicUsize::new(0),
         }
@@ -75,22 +102,43 @@ impl BuiltinVerifier {
         Ok(Self::new(paths, focal_override, cfg))
     }
 
-    /// Takes over the features of `names[i]` that an earlier stage of the same run left in
-    /// `memo`, where they were extracted with exactly this verifier's settings (the memo only
-    /// hands those out), with each image's EXIF focal length from `focal`. Returns how many.
-    pub fn preload_memo(
-        &self,
+    /// Takes the features of `names[i]` that an earlier stage of the same run left in `memo`
+    /// (it hands out only those extracted with exactly this verifier's settings) when image `i`
+    /// is first verified, with its EXIF focal length from `focal`. Returns the verifier and how
+    /// many images the memo has features for.
+    pub fn with_memo(
+        mut self,
         names: &[String],
-        memo: &FeatureMemo,
+        memo: Arc<FeatureMemo>,
         focal: &dyn Fn(&str) -> Option<Option<f64>>,
-    ) -> usize {
-        let mut handed = 0;
-        for (i, n) in names.iter().enumerate() {
-            if let (Some(f), Some(fp)) = (memo.take(n, &self.cfg.features), focal(n)) {
-                handed += usize::from(self.preload(i, f, fp));
-            }
-        }
-        handed
+    ) -> (Self, usize) {
+        let n = self.paths.len().min(names.len());
+        let handed = names[..n]
+            .iter()
+            .filter(|k| memo.has(k, &self.cfg.features))
+            .count();
+        self.keys[..n].clone_from_slice(&names[..n]);
+        self.handed = Some(Handed {
+            focal: names[..n].iter().map(|k| focal(k).map(Exif)).collect(),
+            memo,
+        });
+        (self, handed)
+    }
+
+    /// Holds features within `spill`'s budget: the least recently used are dropped and read
+    /// back from `spill` (where every image's features are written once) when needed again.
+    pub fn with_spill(mut self, spill: Arc<Spill>) -> Self {
+        self.held = Recent::new(Some(spill.budget().clone()));
+        self.spill = Some(spill);
+        self
+    }
+
+    /// Holds features within `budget`, with no spill: the least recently used are read again
+    /// from the disk cache ([`Self::with_disk_cache`], which holds them all) or extracted again.
+    pub fn with_budget(mut self, budget: Arc<Budget>) -> Self {
+        self.held = Recent::new(Some(budget));
+        self.spill = None;
+        self
     }
 
     /// Also keeps features in `cache` on disk: read from there when present, written after
@@ -100,69 +148,109 @@ impl BuiltinVerifier {
         self
     }
 
-    /// Hands over features of image `i` that were extracted earlier in the same run with this
-    /// verifier's settings (and writes them to the disk cache, if one is set). Returns false, and
-    /// changes nothing, when image `i` already has features or is out of range.
-    pub fn preload(&self, i: usize, f: Arc<Features>, focal_px: Option<f64>) -> bool {
-        let Some(slot) = self.cache.get(i) else {
-            return false;
-        };
-        if slot.get().is_some() {
-            return false;
-        }
-        if let Some(d) = &self.disk {
-            let path = &self.paths[i];
-            match std::fs::read(path) {
-                Ok(bytes) if !d.path_for(&bytes).exists() => {
-                    if let Err(e) = d.store(&bytes, &f, focal_px) {
-                        tracing::warn!("{}: features not cached: {e}", path.display());
-                    }
-                }
-                _ => {}
-            }
-        }
-        slot.set(Ok((f, focal_px))).is_ok()
-    }
-
     /// Images whose features came from the disk cache so far.
     pub fn disk_hits(&self) -> usize {
         self.disk_hits.load(Ordering::Relaxed)
     }
 
-    fn load(&self, i: usize) -> Result<(Arc<Features>, Option<f64>)> {
+    /// Features of image `i` from the disk cache or the detector.
+    fn load(&self, i: usize) -> Result<(Features, Option<f64>)> {
         let path = &self.paths[i];
         let bytes = std::fs::read(path).map_err(|e| IoError::read(path, e))?;
         if let Some((f, focal)) = self.disk.as_ref().and_then(|d| d.load(&bytes)) {
             self.disk_hits.fetch_add(1, Ordering::Relaxed);
-            return Ok((Arc::new(f), focal));
+            return Ok((f, focal));
         }
         let img = decode_image(path, &bytes, DEFAULT_MAX_ALLOC_BYTES)?;
         let f = extract(&img.rgb, &self.cfg.features);
-        if let Some(Err(e)) = self
-            .disk
-            .as_ref()
-            .map(|d| d.store(&bytes, &f, img.focal_px))
-        {
-            tracing::warn!("{}: features not cached: {e}", path.display());
-        }
-        Ok((Arc::new(f), img.focal_px))
+        self.store_on_disk(i, &bytes, &f, img.focal_px);
+        Ok((f, img.focal_px))
     }
 
-    fn cached(&self, i: usize) -> Result<(Arc<Features>, Option<f64>)> {
+    fn store_on_disk(&self, i: usize, bytes: &[u8], f: &Features, focal_px: Option<f64>) {
+        if let Some(Err(e)) = self.disk.as_ref().map(|d| d.store(bytes, f, focal_px)) {
+            tracing::warn!("{}: features not cached: {e}", self.paths[i].display());
+        }
+    }
+
+    /// Features of image `i` the first time they are needed: handed over by the memo (and then
+    /// written to the disk cache, if one is set), else [`Self::load`].
+    fn obtain(&self, i: usize) -> Result<(Arc<Features>, Option<f64>)> {
+        if let Some(h) = &self.handed {
+            let handed = match h.focal.get(i) {
+                Some(Some(Exif(focal))) => h
+                    .memo
+                    .take(&self.keys[i], &self.cfg.features)
+                    .map(|f| (f, focal)),
+                _ => None,
+            };
+            if let Some((f, focal)) = handed {
+                if let Some(d) = &self.disk {
+                    match std::fs::read(&self.paths[i]) {
+                        Ok(bytes) if !d.path_for(&bytes).exists() => {
+                            self.store_on_disk(i, &bytes, &f, *focal);
+                        }
+                        _ => {}
+                    }
+                }
+                return Ok((f, *focal));
+            }
+        }
+        self.load(i).map(|(f, focal)| (Arc::new(f), focal))
+    }
+
+    /// Holds `f` as image `i`'s features (written to the spill first, when there is one).
+    fn hold(&self, i: usize, f: Arc<Features>, focal_px: Option<f64>) -> Arc<Held> {
+        if let Some(s) = &self.spill {
+            if let Err(e) = s.write(&self.keys[i], &f, focal_px) {
+                tracing::warn!("{}: features not spilled: {e}", self.paths[i].display());
+            }
+        }
+        let decide = strongest(&f, self.cfg.decide_keypoints);
+        let mut bytes = feature_bytes(&f);
+        if !Arc::ptr_eq(&decide, &f) {
+            bytes += feature_bytes(&decide);
+        }
+        self.held
+            .insert(i, Arc::new(Held { all: f, decide }), bytes)
+    }
+
+    /// Image `i`'s EXIF focal length, obtaining its features the first time.
+    fn state(&self, i: usize) -> Result<(Option<f64>, Option<Arc<Held>>)> {
         let slot = self
-            .cache
+            .state
             .get(i)
             .ok_or_else(|| GraphError::Invalid(format!("image position {i} out of range")))?;
-        slot.get_or_init(|| self.load(i).map_err(|e| VerifyFailure::from(&e)))
+        let mut first = None;
+        let focal = slot
+            .get_or_init(|| match self.obtain(i) {
+                Ok((f, focal)) => {
+                    first = Some(self.hold(i, f, focal));
+                    Ok(focal)
+                }
+                Err(e) => Err(VerifyFailure::from(&e)),
+            })
             .clone()
-            .map_err(GraphError::Verify)
+            .map_err(GraphError::Verify)?;
+        Ok((focal, first))
     }
 
-    /// The features the decision of image `i` uses (all, or the strongest `decide_keypoints`).
-    fn deciding(&self, i: usize) -> Result<(Arc<Features>, Option<f64>)> {
-        let (f, focal) = self.cached(i)?;
-        let d = self.decide[i].get_or_init(|| strongest(&f, self.cfg.decide_keypoints));
-        Ok((d.clone(), focal))
+    /// Image `i`'s features and EXIF focal: held, or read back after eviction.
+    fn cached(&self, i: usize) -> Result<(Arc<Held>, Option<f64>)> {
+        let (focal, first) = self.state(i)?;
+        if let Some(h) = first.or_else(|| self.held.get(i)) {
+            return Ok((h, focal));
+        }
+        let back = match self.spill.as_ref().and_then(|s| s.read(&self.keys[i])) {
+            Some(Ok((f, _))) => Arc::new(f),
+            other => {
+                if let Some(Err(e)) = other {
+                    tracing::warn!("{e}; extracting again");
+                }
+                Arc::new(self.load(i)?.0)
+            }
+        };
+        Ok((self.hold(i, back, focal), focal))
     }
 
     /// The focal lengths a pair is verified with: `--focal` for all, else each image's EXIF.
@@ -175,14 +263,19 @@ impl BuiltinVerifier {
 
     /// Features of image `i`, extracted on first use.
     pub fn features(&self, i: usize) -> Result<Arc<Features>> {
-        self.cached(i).map(|c| c.0)
+        self.cached(i).map(|c| c.0.all.clone())
+    }
+
+    /// Why image `i` could not be read, once its features were asked for; `None` otherwise.
+    pub fn failure(&self, i: usize) -> Option<VerifyFailure> {
+        self.state.get(i)?.get()?.clone().err()
     }
 
     /// Extracts the features of every image now (in parallel), e.g. to time extraction.
     pub fn warm_up(&self, progress: &(dyn Fn() + Sync)) {
         use rayon::prelude::*;
         (0..self.paths.len()).into_par_iter().for_each(|i| {
-            let _ = self.cached(i);
+            let _ = self.state(i);
             progress();
         });
         vop_features::detect::scratch::release_all();
@@ -191,10 +284,10 @@ impl BuiltinVerifier {
 
 impl Verifier for BuiltinVerifier {
     fn verify(&self, a: usize, b: usize, seed: u64) -> Result<Verification> {
-        let ((fa, exif_a), (fb, exif_b)) = (self.deciding(a)?, self.deciding(b)?);
+        let ((ha, exif_a), (hb, exif_b)) = (self.cached(a)?, self.cached(b)?);
         Ok(verify_features(
-            &fa,
-            &fb,
+            &ha.decide,
+            &hb.decide,
             self.focals(exif_a, exif_b),
             &self.cfg,
             seed,
@@ -209,14 +302,15 @@ impl Verifier for BuiltinVerifier {
         v: &Verification,
         seed: u64,
     ) -> Option<Verification> {
-        let ((fa, exif_a), (fb, exif_b)) = (self.cached(a).ok()?, self.cached(b).ok()?);
+        let ((ha, exif_a), (hb, exif_b)) = (self.cached(a).ok()?, self.cached(b).ok()?);
+        let (fa, fb) = (&ha.all, &hb.all);
         let denser = self
             .cfg
             .decide_keypoints
             .is_some_and(|n| fa.keypoints.len() > n || fb.keypoints.len() > n);
         dense_export(
-            &fa,
-            &fb,
+            fa,
+            fb,
             self.focals(exif_a, exif_b),
             v,
             &self.cfg,
@@ -228,6 +322,6 @@ impl Verifier for BuiltinVerifier {
         self.features(i).ok()
     }
     fn exif_focal_px(&self, i: usize) -> Option<f64> {
-        self.cached(i).ok().and_then(|c| c.1)
+        self.state(i).ok().and_then(|c| c.0)
     }
 }

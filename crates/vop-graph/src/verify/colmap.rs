@@ -7,11 +7,14 @@
 //! and larger scales are what COLMAP itself keeps when a photo has more than its
 //! `max_num_features`. Only the edges that are exported are matched densely ([`dense_export`]).
 
+use super::recent::Recent;
 use super::{dense_export, verify_features, Verification, Verifier, VerifyConfig};
 use crate::error::{GraphError, Result};
 use std::path::Path;
 use std::sync::Arc;
-use vop_features::{Features, DESC_DIM};
+use vop_features::colmap_db::FeatureReader;
+use vop_features::spill::feature_bytes;
+use vop_features::{Budget, Features, DESC_DIM};
 
 /// One photo's COLMAP features and the subset its decisions use.
 struct Photo {
@@ -60,21 +63,55 @@ fn largest_scales(f: &Arc<Features>, n: usize) -> Photo {
     }
 }
 
+/// Where a [`ColmapVerifier`]'s photos come from.
+enum Source {
+    /// Every photo in memory (features another tool extracted).
+    Memory(Vec<Arc<Photo>>),
+    /// Read from COLMAP's database when needed.
+    Database(Box<FromDatabase>),
+}
+
+/// COLMAP's database and the recently used photos read from it (within a budget when one is set).
+struct FromDatabase {
+    reader: FeatureReader,
+    held: Recent<Photo>,
+}
+
 /// Verifies with the SIFT features that COLMAP's `feature_extractor` wrote into `database.db`.
 pub struct ColmapVerifier {
-    photos: Vec<Photo>,
+    source: Source,
     cfg: VerifyConfig,
 }
 
+/// Bytes a photo takes in memory.
+fn photo_bytes(p: &Photo) -> usize {
+    let mut b = feature_bytes(&p.all) + p.index.len() * 4;
+    if !Arc::ptr_eq(&p.all, &p.decide) {
+        b += feature_bytes(&p.decide);
+    }
+    b
+}
+
 impl ColmapVerifier {
-    /// Loads keypoints and descriptors of `names` (builder order) from the database at `db`.
+    /// Reads keypoints and descriptors of `names` (builder order) from the database at `db`
+    /// when first needed (every name must be in it).
     pub fn open(db: &Path, names: &[String], cfg: VerifyConfig) -> Result<Self> {
-        let n = cfg.decide_keypoints.unwrap_or(cfg.features.max_keypoints);
-        let photos = vop_features::colmap_db::read_features(db, names)?
-            .into_iter()
-            .map(|f| largest_scales(&Arc::new(f), n))
-            .collect();
-        Ok(ColmapVerifier { photos, cfg })
+        Ok(ColmapVerifier {
+            source: Source::Database(Box::new(FromDatabase {
+                reader: FeatureReader::open(db, names)?,
+                held: Recent::new(None),
+            })),
+            cfg,
+        })
+    }
+
+    /// Holds the database's features within `budget`: the least recently used are read again
+    /// when needed.
+    pub fn with_budget(mut self, budget: Arc<Budget>) -> Self {
+        if let Source::Database(d) = &mut self.source {
+            d.held = Recent::new(Some(budget));
+        }
+        self
     }
 
     /// Verifies with features another tool extracted (hloc's local-feature files, say): one
@@ -82,7 +119,7 @@ impl ColmapVerifier {
     /// convention. Decisions use the `decide_keypoints` of largest `scale` (give a detector score
     /// there when the tool has no scale), as for COLMAP's own.
     pub fn from_features(features: Vec<Features>, cfg: VerifyConfig) -> Result<Self> {
-        let n = cfg.decide_keypoints.unwrap_or(cfg.features.max_keypoints);
+        let n = decide_count(&cfg);
         let mut photos = Vec::with_capacity(features.len());
         for (i, f) in features.into_iter().enumerate() {
             if f.descriptors.len() != f.keypoints.len() * DESC_DIM {
@@ -92,16 +129,35 @@ impl ColmapVerifier {
                     f.keypoints.len()
                 )));
             }
-            photos.push(largest_scales(&Arc::new(f), n));
+            photos.push(Arc::new(largest_scales(&Arc::new(f), n)));
         }
-        Ok(ColmapVerifier { photos, cfg })
+        Ok(ColmapVerifier {
+            source: Source::Memory(photos),
+            cfg,
+        })
     }
 
-    fn photo(&self, i: usize) -> Result<&Photo> {
-        self.photos
-            .get(i)
-            .ok_or_else(|| GraphError::Invalid(format!("no image {i}")))
+    fn photo(&self, i: usize) -> Result<Arc<Photo>> {
+        match &self.source {
+            Source::Memory(p) => p
+                .get(i)
+                .cloned()
+                .ok_or_else(|| GraphError::Invalid(format!("no image {i}"))),
+            Source::Database(d) => {
+                if let Some(p) = d.held.get(i) {
+                    return Ok(p);
+                }
+                let p = largest_scales(&Arc::new(d.reader.read(i)?), decide_count(&self.cfg));
+                let bytes = photo_bytes(&p);
+                Ok(d.held.insert(i, Arc::new(p), bytes))
+            }
+        }
     }
+}
+
+/// How many keypoints a decision uses.
+fn decide_count(cfg: &VerifyConfig) -> usize {
+    cfg.decide_keypoints.unwrap_or(cfg.features.max_keypoints)
 }
 
 impl Verifier for ColmapVerifier {
@@ -110,7 +166,7 @@ impl Verifier for ColmapVerifier {
         let mut v = verify_features(&pa.decide, &pb.decide, (None, None), &self.cfg, seed);
         // Matches in COLMAP's keypoint numbering, which the database and the viewer use.
         for m in &mut v.inlier_matches {
-            for (k, p) in m.iter_mut().zip([pa, pb]) {
+            for (k, p) in m.iter_mut().zip([&pa, &pb]) {
                 if let Some(&i) = p.index.get(*k as usize) {
                     *k = i;
                 }
@@ -119,7 +175,7 @@ impl Verifier for ColmapVerifier {
         Ok(v)
     }
     fn keypoints(&self, i: usize) -> Option<Arc<Features>> {
-        self.photos.get(i).map(|p| p.all.clone())
+        self.photo(i).ok().map(|p| p.all.clone())
     }
     /// [`dense_export`] on all of COLMAP's keypoints when a decision used a subset; the
     /// re-matching alone otherwise.
@@ -130,7 +186,7 @@ impl Verifier for ColmapVerifier {
         v: &Verification,
         seed: u64,
     ) -> Option<Verification> {
-        let (pa, pb) = (self.photos.get(a)?, self.photos.get(b)?);
+        let (pa, pb) = (self.photo(a).ok()?, self.photo(b).ok()?);
         let denser = !(pa.index.is_empty() && pb.index.is_empty());
         dense_export(&pa.all, &pb.all, (None, None), v, &self.cfg, seed, denser)
     }

@@ -10,6 +10,7 @@
 
 mod builtin;
 mod colmap;
+mod recent;
 mod recorded;
 mod replay;
 pub mod verified_file;

@@ -44,6 +44,7 @@ __all__ = [
     "retrieve",
     "build_graph",
     "verify",
+    "positions",
     "load_index",
     "load_candidates",
     "pairs_from_overlap",
@@ -299,6 +300,24 @@ def verify(
     file (``vop verify``); ``feature_cache="dir/"`` shares features between machines."""
     request = {"candidates": candidates, "images": image_dir, "pairs": pairs_file, "out": output, "shard": shard, **options}
     _call("verify", request, seed=seed, threads=threads, quiet=quiet, logger=logger, progress=progress)
+    return Path(output)
+
+
+def positions(
+    candidates: PathLike,
+    image_dir: PathLike,
+    output: PathLike,
+    *,
+    pose_prior: Optional[PathLike] = None,
+    threads: int = 0,
+    quiet: bool = True,
+    logger: Optional[logging.Logger] = None,
+    progress: Optional[Callable[..., Any]] = None,
+) -> Path:
+    """Reads the candidates' photo positions (EXIF GPS, or ``pose_prior``'s CSV) once into a file
+    (``vop positions``) for :func:`build_graph` ``positions=``: planning rounds then read no photo."""
+    request = {"candidates": candidates, "images": image_dir, "out": output, "pose_prior": pose_prior}
+    _call("positions", request, threads=threads, quiet=quiet, logger=logger, progress=progress)
     return Path(output)
 
 

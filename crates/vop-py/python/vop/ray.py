@@ -196,6 +196,15 @@ def pairs(
         photos = sum(1 for line in open(candidates) if line.startswith("# image "))
         window = max(256, 2 * photos)
     graph_flags.setdefault("window", window)
+    # Photo positions read once (one task), not by every planning round: the rounds read this file.
+    if graph_flags.get("gps", "auto") != "off" and "positions" not in graph_flags:
+        tag = hashlib.blake2b(Path(candidates).read_bytes(), digest_size=6).hexdigest()
+        positions = os.fspath(work / f"positions_{tag}.json")
+        request = {"candidates": candidates, "images": images, "out": positions}
+        if graph_flags.get("pose_prior") is not None:
+            request["pose_prior"] = graph_flags["pose_prior"]
+        wait([task("positions", "positions", request)], "positions")
+        graph_flags["positions"] = positions
     verified = work / "verified"
     for round_no in range(10_000):
         plan = work / "plans" / f"round_{round_no}.txt"
