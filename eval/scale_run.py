@@ -80,7 +80,9 @@ def run(vop, n, threads, memory, seed=0, tag="run"):
     index = os.path.join(out, "index.vopi")
     cmd = ["/usr/bin/time", "-f", "TIME %e %U %S %M", vop, "-v", "--threads", str(threads),
            "--seed", str(seed), "pairs", os.path.join(d, "images"), "--out", pairs,
-           "--report", report, "--save-index", index]
+           "--report", report, "--save-index", index,
+           "--save-candidates", os.path.join(out, "candidates.txt"),
+           "--save-geometry", os.path.join(out, "geometry.txt")]
     if memory is not None:
         cmd += ["--feature-memory", str(memory)]
     print(" ".join(cmd), flush=True)

@@ -1110,7 +1110,7 @@ fn a_feature_budget_and_positions_read_once_change_nothing_but_the_cost() {
     let (whole, log) = run("whole", &[]);
     assert!(
         !log.contains("spilled"),
-        "the default budget holds 18 photos: {log}"
+        "the default budget holds 4 photos: {log}"
     );
     // No memory at all for features: each is written once and read back whenever needed.
     let (bounded, log) = run(

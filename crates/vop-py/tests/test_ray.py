@@ -36,6 +36,23 @@ def test_ray_pairs_equal_the_single_process_run(cluster, single, tmp_path, fixtu
     assert r.components and r.stats["ransac_runs"] > 0
 
 
+def test_positions_are_read_once_and_give_the_single_process_pairs(cluster, tmp_path, fixtures):
+    # The drones' EXIF GPS makes spatial candidates: one task reads them, every round reads its file.
+    single = tmp_path / "single.txt"
+    vop.pairs(fixtures / "drone_gps", single, seed=2)
+    work = tmp_path / "work"
+    vop.ray.pairs(fixtures / "drone_gps", tmp_path / "pairs.txt", workdir=work, seed=2, shards=2,
+                  report=tmp_path / "r.json")
+    assert (tmp_path / "pairs.txt").read_bytes() == single.read_bytes()
+    assert [f.name.split(".")[0] for f in (work / "tasks").glob("positions.*.done")] == ["positions"]
+    files = list(work.glob("positions_*.json"))
+    assert len(files) == 1
+    import json
+    photos = json.loads(files[0].read_text())["photos"]
+    assert len(photos) == 4 and all(p["source"] == "exif" for p in photos)
+    assert "spatial" in json.loads((tmp_path / "r.json").read_text()), "positions were used"
+
+
 def test_a_killed_worker_is_retried_and_the_run_finishes(cluster, single, tmp_path, fixtures):
     tasks = tmp_path / "work" / "tasks"
     killed = {}

@@ -292,19 +292,19 @@ pub fn index_folder(
     };
     let mut skipped: Vec<Skipped> = skipped_in(&found);
     let id = embedder.id();
-    // Each image's embedding is kept as the index stores it (f16 patches) from the moment it is
-    // made: its f32 form is 2× that, 256 kB per photo for the bag of words.
-    let (mut images, mut rows) = (Vec::new(), Vec::new());
     let mut todo = found.images;
+    let mut images = Vec::new();
     if let Some(old) = existing {
         old.check_same_embedder(&id)?;
         todo.retain(|e| old.position(&e.name).is_none());
+    }
+    // Embeddings go straight into the index's storage (f16 patches, reserved once): their f32
+    // form is 2× that (256 kB per photo for the bag of words) and a growing buffer 1.5–2×.
+    let mut rows = Rows::with_capacity(&id, existing.map_or(0, Index::len) + todo.len());
+    if let Some(old) = existing {
         for i in 0..old.len() {
             images.push(old.images()[i].clone());
-            rows.push(Row {
-                patches: old.patches_f16(i).to_vec(),
-                global: old.global(i).to_vec(),
-            });
+            rows.push_f16(old.patches_f16(i), old.global(i));
         }
     }
     let kept = images.len();
@@ -319,13 +319,15 @@ pub fn index_folder(
             return Err(ScoreError::Cancelled);
         }
         let (i, e, b) = embed_images(embedder.as_ref(), chunk, &|n| progress.advance(n))?;
+        for (img, emb) in i.iter().zip(&e) {
+            rows.push(&id, img, emb)?;
+        }
         images.extend(i);
-        rows.extend(e.into_iter().map(Row::from));
         bad.extend(b);
         if let Some(cp) = checkpoint {
             if images.len() - kept < todo.len() {
-                let order: Vec<usize> = (0..images.len()).collect();
-                index_of_rows(id.clone(), &images, &order, rows.clone())?
+                rows.clone()
+                    .into_index(id.clone(), images.clone())?
                     .with_vocabulary(vocabulary.clone())
                     .write(cp)?;
             }
@@ -341,8 +343,6 @@ pub fn index_folder(
     for s in &skipped {
         progress.skipped(s);
     }
-    let mut order: Vec<usize> = (0..images.len()).collect();
-    order.sort_by(|&x, &y| images[x].name.cmp(&images[y].name));
     // A shard may hold a single image; a whole collection needs two.
     if images.len() < if opts.shard.is_some() { 1 } else { 2 } {
         return Err(ScoreError::TooFewImages {
@@ -351,7 +351,14 @@ pub fn index_folder(
             skipped: skipped.len(),
         });
     }
-    let index = index_of_rows(id, &images, &order, rows)?.with_vocabulary(vocabulary);
+    // Discovery sorts by name, so only an append interleaves old and new images.
+    let mut order: Vec<usize> = (0..images.len()).collect();
+    order.sort_by(|&x, &y| images[x].name.cmp(&images[y].name));
+    if order.iter().enumerate().any(|(k, &i)| k != i) {
+        rows = rows.permuted(&id, &order);
+        images = order.iter().map(|&i| images[i].clone()).collect();
+    }
+    let index = rows.into_index(id, images)?.with_vocabulary(vocabulary);
     Ok(Indexed {
         index,
         skipped,
@@ -359,52 +366,73 @@ pub fn index_folder(
     })
 }
 
-/// One image's embedding as the index stores it.
+/// Embeddings as the index stores them: N × 256 × D f16 patches and N × G f32 globals.
 #[derive(Clone)]
-struct Row {
+struct Rows {
     patches: Vec<half::f16>,
-    global: Vec<f32>,
+    globals: Vec<f32>,
 }
 
-impl From<Embedding> for Row {
-    fn from(e: Embedding) -> Self {
-        let mut patches = vec![half::f16::ZERO; e.patches.len()];
-        half::slice::HalfFloatSliceExt::convert_from_f32_slice(&mut patches[..], &e.patches);
-        Row {
-            patches,
-            global: e.global,
+impl Rows {
+    fn with_capacity(id: &crate::EmbedderId, n: usize) -> Self {
+        Rows {
+            patches: Vec::with_capacity(n * crate::PATCHES * id.dim),
+            globals: Vec::with_capacity(n * id.global_dim),
         }
     }
-}
 
-/// The index of `images[order[k]]`, k = 0, 1, …: each row is moved into the index's storage
-/// and freed, so the rows and the index are never both whole in memory.
-fn index_of_rows(
-    id: crate::EmbedderId,
-    images: &[crate::index::IndexedImage],
-    order: &[usize],
-    mut rows: Vec<Row>,
-) -> Result<Index> {
-    let per = crate::PATCHES * id.dim;
-    let mut patches = Vec::with_capacity(order.len() * per);
-    let mut globals = Vec::with_capacity(order.len() * id.global_dim);
-    for &i in order {
-        let r = std::mem::take(&mut rows[i].patches);
-        if r.len() != per || rows[i].global.len() != id.global_dim {
+    fn push_f16(&mut self, patches: &[half::f16], global: &[f32]) {
+        self.patches.extend_from_slice(patches);
+        self.globals.extend_from_slice(global);
+    }
+
+    /// Appends one image's embedding, checked against the embedder's sizes.
+    fn push(
+        &mut self,
+        id: &crate::EmbedderId,
+        img: &crate::index::IndexedImage,
+        e: &Embedding,
+    ) -> Result<()> {
+        let per = crate::PATCHES * id.dim;
+        if e.patches.len() != per || e.global.len() != id.global_dim {
             return Err(ScoreError::Invalid(format!(
                 "{}: embedding has {} patch values and {} global values, expected {per} and {}",
-                images[i].name,
-                r.len(),
-                rows[i].global.len(),
+                img.name,
+                e.patches.len(),
+                e.global.len(),
                 id.global_dim
             )));
         }
-        patches.extend_from_slice(&r);
-        globals.extend_from_slice(&rows[i].global);
+        let start = self.patches.len();
+        self.patches.resize(start + per, half::f16::ZERO);
+        half::slice::HalfFloatSliceExt::convert_from_f32_slice(
+            &mut self.patches[start..],
+            &e.patches,
+        );
+        self.globals.extend_from_slice(&e.global);
+        Ok(())
     }
-    drop(rows);
-    let images = order.iter().map(|&i| images[i].clone()).collect();
-    Index::from_f16_parts(id, images, patches, globals)
+
+    /// The rows of images `order[0]`, `order[1]`, ….
+    fn permuted(self, id: &crate::EmbedderId, order: &[usize]) -> Self {
+        let (per, g) = (crate::PATCHES * id.dim, id.global_dim);
+        let mut out = Rows::with_capacity(id, order.len());
+        for &i in order {
+            out.push_f16(
+                &self.patches[i * per..(i + 1) * per],
+                &self.globals[i * g..(i + 1) * g],
+            );
+        }
+        out
+    }
+
+    fn into_index(
+        self,
+        id: crate::EmbedderId,
+        images: Vec<crate::index::IndexedImage>,
+    ) -> Result<Index> {
+        Index::from_f16_parts(id, images, self.patches, self.globals)
+    }
 }
 
 /// The bag-of-words index of the images under `dir` from the keypoints and descriptors COLMAP
@@ -441,41 +469,47 @@ fn index_from_colmap(
     let vocab = Vocabulary::learn(&sample, DEFAULT_WORDS, opts.seed);
     drop(sample);
     let bow = BowEmbedder::new(vocab)?;
-    progress.begin("embed", names.len());
-    let embedded = (0..names.len())
-        .into_par_iter()
-        .map(|i| {
-            let f = reader.read(i)?;
-            progress.advance(1);
-            Ok(((f.width, f.height), Row::from(bow.embed_features(&f))))
-        })
-        .collect::<std::result::Result<Vec<_>, vop_features::FeatureError>>()
-        .map_err(import)?;
-    progress.end();
-    let (sizes, rows): (Vec<(u32, u32)>, Vec<Row>) = embedded.into_iter().unzip();
-    let images: Vec<_> = names
-        .iter()
-        .zip(&sizes)
-        .map(|(n, &(width, height))| crate::index::IndexedImage {
-            name: n.clone(),
-            width,
-            height,
-            focal_px: None,
-        })
-        .collect();
-    let skipped: Vec<Skipped> = skipped_in(&found);
-    for s in &skipped {
-        progress.skipped(s);
-    }
     if names.len() < 2 {
         return Err(ScoreError::TooFewImages {
             path: dir.display().to_string(),
             found: names.len(),
-            skipped: skipped.len(),
+            skipped: found.skipped.len(),
         });
     }
-    let order: Vec<usize> = (0..images.len()).collect();
-    let index = index_of_rows(bow.id(), &images, &order, rows)?
+    let id = bow.id();
+    let mut rows = Rows::with_capacity(&id, names.len());
+    let mut images = Vec::with_capacity(names.len());
+    progress.begin("embed", names.len());
+    // A chunk at a time in parallel, so that only a chunk's embeddings are ever in f32.
+    let all: Vec<usize> = (0..names.len()).collect();
+    for chunk in all.chunks(64 * rayon::current_num_threads().max(1)) {
+        let embedded = chunk
+            .par_iter()
+            .map(|&i| {
+                let f = reader.read(i)?;
+                progress.advance(1);
+                Ok((f.width, f.height, bow.embed_features(&f)))
+            })
+            .collect::<std::result::Result<Vec<_>, vop_features::FeatureError>>()
+            .map_err(import)?;
+        for (&i, (width, height, e)) in chunk.iter().zip(embedded) {
+            let img = crate::index::IndexedImage {
+                name: names[i].clone(),
+                width,
+                height,
+                focal_px: None,
+            };
+            rows.push(&id, &img, &e)?;
+            images.push(img);
+        }
+    }
+    progress.end();
+    let skipped: Vec<Skipped> = skipped_in(&found);
+    for s in &skipped {
+        progress.skipped(s);
+    }
+    let index = rows
+        .into_index(id, images)?
         .with_vocabulary(Some(bow.vocabulary().clone()));
     Ok(Indexed {
         index,
