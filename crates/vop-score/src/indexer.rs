@@ -334,6 +334,9 @@ pub fn index_folder(
         }
     }
     progress.end();
+    // The extractor's level buffers (≈ 0.4 GB per thread at 1024 px) are not needed to build the
+    // index: freed now, not after it.
+    vop_features::detect::scratch::release_all();
     for s in bad {
         skipped.push(Skipped {
             name: dir.join(&s.name).display().to_string(),
