@@ -1087,22 +1087,24 @@ fn a_feature_budget_and_positions_read_once_change_nothing_but_the_cost() {
     let p = |n: &str| d.path().join(n).display().to_string();
     let spill = d.path().join("spill");
     std::fs::create_dir(&spill).unwrap();
+    // `vop ARGS… EXTRA…` with the outputs named TAG.EXT in the test's folder.
+    let line = |args: &[&str], tag: &str, outs: &[(&str, &str)], extra: &[&str]| {
+        let mut v: Vec<String> = args.iter().map(ToString::to_string).collect();
+        for (flag, ext) in outs {
+            v.push((*flag).to_string());
+            v.push(p(&format!("{tag}.{ext}")));
+        }
+        v.extend(extra.iter().map(ToString::to_string));
+        v
+    };
     let run = |tag: &str, extra: &[&str]| {
-        let mut args = vec![
-            "pairs".to_string(),
-            set.clone(),
-            "--out".into(),
-            p(&format!("{tag}.txt")),
-            "--report".into(),
-            p(&format!("{tag}.json")),
-            "--save-geometry".into(),
-            p(&format!("{tag}.geom")),
-            "--save-candidates".into(),
-            p(&format!("{tag}.cand")),
-            "-v".into(),
+        let outs = [
+            ("--out", "txt"),
+            ("--report", "json"),
+            ("--save-geometry", "geom"),
+            ("--save-candidates", "cand"),
         ];
-        args.extend(extra.iter().map(ToString::to_string));
-        let o = ok(&args);
+        let o = ok(&line(&["pairs", &set, "-v"], tag, &outs, extra));
         let bytes =
             ["txt", "json", "geom"].map(|e| std::fs::read(p(&format!("{tag}.{e}"))).unwrap());
         (bytes, String::from_utf8_lossy(&o.stderr).into_owned())
@@ -1149,19 +1151,13 @@ fn a_feature_budget_and_positions_read_once_change_nothing_but_the_cost() {
         .iter()
         .all(|x| x["source"] == "exif"));
     let graph = |tag: &str, extra: &[&str]| {
-        let mut args = vec![
-            "graph".to_string(),
-            cands.clone(),
-            "--images".into(),
-            set.clone(),
-            "--out".into(),
-            p(&format!("{tag}.txt")),
-            "--report".into(),
-            p(&format!("{tag}.json")),
-            "-q".into(),
-        ];
-        args.extend(extra.iter().map(ToString::to_string));
-        ok(&args);
+        let outs = [("--out", "txt"), ("--report", "json")];
+        ok(&line(
+            &["graph", &cands, "--images", &set, "-q"],
+            tag,
+            &outs,
+            extra,
+        ));
         [
             std::fs::read(p(&format!("{tag}.txt"))).unwrap(),
             std::fs::read(p(&format!("{tag}.json"))).unwrap(),
