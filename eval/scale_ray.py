@@ -1,0 +1,94 @@
+#!/usr/bin/env python3
+"""`vop.ray.pairs` on the generated collection, on a local Ray cluster (docs/scale.md, issue 39):
+each stage's wall time, the builder's rounds, planning's share of verification, and whether the
+pairs file equals the one-process run's (eval.scale_run's, same seed).
+
+    .venv/bin/python -m eval.scale_ray --sizes 1000 [--cpus 2] [--out docs/evaluation/scale_ray.json]
+
+Planning is the driver's `vop graph --verified … --plan` calls, timed one by one; verification is
+each round's wall time from its first task's start to its last task's end. A stage's time is the
+span of its tasks' start and done markers (the driver's `tasks/` folder).
+"""
+import argparse
+import glob
+import json
+import os
+import shutil
+import time
+
+from eval.common import WORK, write_json
+
+
+def spans(tasks_dir):
+    """Task name → (start, end), from the `NAME.PID.started` / `.done` markers."""
+    out = {}
+    for f in glob.glob(os.path.join(tasks_dir, "*.done")):
+        name, pid = os.path.basename(f).split(".")[:2]
+        start = float(open(os.path.join(tasks_dir, f"{name}.{pid}.started")).read())
+        end = float(open(f).read())
+        out[name] = (start, end)
+    return out
+
+
+def stage(sp, prefix):
+    picked = [v for k, v in sp.items() if k.startswith(prefix)]
+    return round(max(e for _, e in picked) - min(s for s, _ in picked), 2) if picked else None
+
+
+def run(n, cpus):
+    import ray
+    import vop
+    import vop.ray
+
+    d = os.path.join(WORK, "scale", f"v{n}")
+    work = os.path.join(d, "ray")
+    shutil.rmtree(work, ignore_errors=True)
+    plans = []
+    inner = vop.ray.build_graph
+
+    def timed(*a, **k):
+        t = time.perf_counter()
+        r = inner(*a, **k)
+        plans.append(time.perf_counter() - t)
+        return r
+
+    vop.ray.build_graph = timed
+    ray.init(num_cpus=cpus, include_dashboard=False, log_to_driver=False, configure_logging=False)
+    try:
+        t = time.perf_counter()
+        r = vop.ray.pairs(os.path.join(d, "images"), os.path.join(work, "pairs.txt"), workdir=work, seed=0)
+        total = time.perf_counter() - t
+    finally:
+        ray.shutdown()
+        vop.ray.build_graph = inner
+    sp = spans(os.path.join(work, "tasks"))
+    rounds = sorted({k.split("-")[1] for k in sp if k.startswith("verify-")})
+    verification = sum(stage(sp, f"verify-{tag}-") for tag in rounds)
+    same = open(os.path.join(work, "pairs.txt"), "rb").read() == open(
+        os.path.join(d, "run", "pairs.txt"), "rb").read()
+    row = {
+        "views": n, "cpus": cpus, "wall_s": round(total, 1), "wall_s_per_view": round(total / n, 4),
+        "stages_s": {s: stage(sp, p) for s, p in [("vocabulary", "vocab"), ("index and features", ("index-", "features-")),
+                                                  ("merge index", "merge-index"), ("retrieve", "retrieve-"),
+                                                  ("positions", "positions")]},
+        "rounds": len(rounds), "verification_s": round(verification, 1),
+        "planning_s": round(sum(plans), 2), "planning_calls": len(plans),
+        "planning_share": round(sum(plans) / verification, 3) if verification else None,
+        "ransacs": r.stats["ransac_runs"], "same_pairs_as_one_process": same,
+    }
+    print(json.dumps(row), flush=True)
+    return row
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--sizes", default="1000")
+    p.add_argument("--cpus", type=int, default=2)
+    p.add_argument("--out", default="docs/evaluation/scale_ray.json")
+    a = p.parse_args()
+    rows = [run(n, a.cpus) for n in map(int, a.sizes.split(","))]
+    write_json(a.out, {"command": f"python -m eval.scale_ray --sizes {a.sizes} --cpus {a.cpus}", "runs": rows})
+
+
+if __name__ == "__main__":
+    main()
