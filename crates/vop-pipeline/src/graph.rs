@@ -56,7 +56,7 @@ pub(crate) struct Earlier<'a> {
     /// Files they passed over (for the report).
     pub skipped: Vec<Skipped>,
     /// Features they extracted.
-    pub preloaded: Option<Preloaded<'a>>,
+    pub preloaded: Option<Preloaded>,
     /// The index (for the recording's heat maps).
     pub index: Option<&'a Index>,
     /// A verifier the caller built, and what the report says of it.

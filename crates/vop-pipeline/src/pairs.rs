@@ -26,8 +26,8 @@ pub struct PairsOutcome {
 /// `vop pairs`: the whole pipeline on `req.image_dir`.
 pub fn pairs(req: &PairsRequest, run: Run) -> Result<PairsOutcome> {
     // The bag-of-words index extracts the built-in verifier's features in the same pass as its
-    // own and hands them over.
-    // They wait within the run's feature budget (`--feature-memory`), the rest on disk.
+    // own and hands them over, within the run's feature budget (`--feature-memory`; the rest
+    // waits on disk).
     let spill = spill_for(&req.graph.verify, &req.out);
     let memo = Arc::new(match verifier_kind(&req.graph.verify) {
         VerifierKind::Builtin => FeatureMemo::handing_over(
@@ -68,18 +68,14 @@ pub fn pairs(req: &PairsRequest, run: Run) -> Result<PairsOutcome> {
     }
     // Only the recording reads the embeddings after retrieval: without one the index (≈ 160 kB
     // per photo) is freed before the verifier's features take its place.
-    let focal: std::collections::HashMap<String, Option<f64>> = index
+    let focal = index
         .images()
         .iter()
         .map(|i| (i.name.clone(), i.focal_px))
         .collect();
     let images = index.len();
     let index = req.graph.records().then_some(index);
-    let preloaded = Preloaded {
-        memo,
-        spill,
-        focal: focal.iter().map(|(n, f)| (n.as_str(), *f)).collect(),
-    };
+    let preloaded = Preloaded { memo, focal, spill };
     let graph = build_and_write(
         &cands,
         &req.image_dir,

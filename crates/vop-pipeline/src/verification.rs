@@ -23,16 +23,16 @@ use vop_score::candidates::CandidateList;
 
 /// Features an earlier stage of the same run extracted (the memo hands out only those made with
 /// the verifier's settings), with each image's EXIF focal length and the spill that bounds them.
-pub(crate) struct Preloaded<'a> {
+pub(crate) struct Preloaded {
     pub memo: Arc<FeatureMemo>,
-    pub focal: HashMap<&'a str, Option<f64>>,
+    pub focal: HashMap<String, Option<f64>>,
     pub spill: Arc<Spill>,
 }
 
 /// What a verifier is fed from besides the photos, and where its features wait past the budget.
 pub(crate) struct FeatureSources<'a> {
     /// Features an earlier stage of the same run handed over.
-    pub preloaded: Option<Preloaded<'a>>,
+    pub preloaded: Option<Preloaded>,
     /// The run's output file: the spill folder goes beside it unless `--spill-dir` is given.
     pub out: &'a Path,
 }
@@ -63,15 +63,16 @@ pub(crate) fn open_verifier(
     progress: &dyn Progress,
 ) -> Result<Box<dyn Verifier>> {
     let FeatureSources { preloaded, out } = sources;
+    // One budget for the run: the one the memo was given, else a new one.
+    let spill = preloaded
+        .as_ref()
+        .map_or_else(|| spill_for(a, out), |p| p.spill.clone());
     Ok(match verifier_kind(a) {
         VerifierKind::Builtin => {
             let mut v = BuiltinVerifier::open(paths.to_vec(), a.focal, vcfg)?;
             if let Some(dir) = &a.feature_cache {
                 v = v.with_disk_cache(FeatureCache::new(dir, &vcfg.features)?);
             }
-            let spill = preloaded
-                .as_ref()
-                .map_or_else(|| spill_for(a, out), |p| p.spill.clone());
             // Bounded only where all of them might not fit: otherwise nothing is written twice.
             let most = vcfg.features.max_keypoints + vcfg.decide_keypoints.unwrap_or(0);
             if paths.len().saturating_mul(bytes_for_keypoints(most)) > spill.budget().limit() {
@@ -106,12 +107,7 @@ pub(crate) fn open_verifier(
                 .colmap_db
                 .as_ref()
                 .ok_or_else(|| usage("--verifier colmap needs --colmap-db DATABASE"))?;
-            let budget = preloaded
-                .as_ref()
-                .map_or_else(|| spill_for(a, out), |p| p.spill.clone())
-                .budget()
-                .clone();
-            Box::new(ColmapVerifier::open(db, names, vcfg)?.with_budget(budget))
+            Box::new(ColmapVerifier::open(db, names, vcfg)?.with_budget(spill.budget().clone()))
         }
         VerifierKind::Replay => {
             let f = a

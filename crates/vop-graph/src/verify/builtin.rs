@@ -1,13 +1,12 @@
 //! The built-in verifier: vop's own features, extracted once per image and cached.
 
-use super::recent::Recent;
+use super::recent::{held_bytes, Recent};
 use super::{dense_export, verify_features, Verification, Verifier, VerifyConfig};
 use crate::error::{GraphError, Result, VerifyFailure};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Arc, OnceLock};
 use vop_features::cache::FeatureCache;
-use vop_features::spill::feature_bytes;
 use vop_features::{extract, Budget, FeatureMemo, Features, Spill};
 use vop_io::image_io::{decode_image, DEFAULT_MAX_ALLOC_BYTES};
 use vop_io::IoError;
@@ -207,10 +206,7 @@ impl BuiltinVerifier {
             }
         }
         let decide = strongest(&f, self.cfg.decide_keypoints);
-        let mut bytes = feature_bytes(&f);
-        if !Arc::ptr_eq(&decide, &f) {
-            bytes += feature_bytes(&decide);
-        }
+        let bytes = held_bytes(&f, &decide);
         self.held
             .insert(i, Arc::new(Held { all: f, decide }), bytes)
     }

@@ -7,13 +7,12 @@
 //! and larger scales are what COLMAP itself keeps when a photo has more than its
 //! `max_num_features`. Only the edges that are exported are matched densely ([`dense_export`]).
 
-use super::recent::Recent;
+use super::recent::{held_bytes, Recent};
 use super::{dense_export, verify_features, Verification, Verifier, VerifyConfig};
 use crate::error::{GraphError, Result};
 use std::path::Path;
 use std::sync::Arc;
 use vop_features::colmap_db::FeatureReader;
-use vop_features::spill::feature_bytes;
 use vop_features::{Budget, Features, DESC_DIM};
 
 /// One photo's COLMAP features and the subset its decisions use.
@@ -85,11 +84,7 @@ pub struct ColmapVerifier {
 
 /// Bytes a photo takes in memory.
 fn photo_bytes(p: &Photo) -> usize {
-    let mut b = feature_bytes(&p.all) + p.index.len() * 4;
-    if !Arc::ptr_eq(&p.all, &p.decide) {
-        b += feature_bytes(&p.decide);
-    }
-    b
+    held_bytes(&p.all, &p.decide) + p.index.len() * 4
 }
 
 impl ColmapVerifier {

@@ -6,7 +6,17 @@
 
 use std::collections::{BTreeMap, HashMap};
 use std::sync::{Arc, Mutex, MutexGuard};
-use vop_features::Budget;
+use vop_features::spill::feature_bytes;
+use vop_features::{Budget, Features};
+
+/// Bytes of an image's features and its decision's subset, counted once when they are the same.
+pub(crate) fn held_bytes(all: &Arc<Features>, decide: &Arc<Features>) -> usize {
+    let mut b = feature_bytes(all);
+    if !Arc::ptr_eq(all, decide) {
+        b += feature_bytes(decide);
+    }
+    b
+}
 
 struct Entry<V> {
     value: Arc<V>,
