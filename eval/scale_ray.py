@@ -3,9 +3,10 @@
 each stage's wall time, the builder's rounds, planning's share of verification, and whether the
 pairs file equals the one-process run's (eval.scale_run's, same seed).
 
-    .venv/bin/python -m eval.scale_ray --sizes 1000 [--cpus 2] [--out docs/evaluation/scale_ray.json]
+    .venv/bin/python -m eval.scale_ray --sizes 1000 [--cpus 2] [--planner both] [--out docs/evaluation/scale_ray.json]
 
-Planning is the driver's `vop graph --verified … --plan` calls, timed one by one; verification is
+Planning is the driver's `vop.Planner.step` calls (or, with `--planner stateless`, its
+`vop graph --verified … --plan` calls, as before the planner), timed one by one; verification is
 each round's wall time from its first task's start to its last task's end. A stage's time is the
 span of its tasks' start and done markers (the driver's `tasks/` folder).
 """
@@ -35,7 +36,22 @@ def stage(sp, prefix):
     return round(max(e for _, e in picked) - min(s for s, _ in picked), 2) if picked else None
 
 
-def run(n, cpus):
+class Stateless:
+    """The planning protocol before `vop.Planner`: one `vop graph --verified … --plan` per round,
+    which re-reads every record and replays the builder (the baseline, in the same script)."""
+
+    def __init__(self, candidates, images, output, *, verified, seed, report, **flags):
+        self.args = (candidates, images, output)
+        self.kw = dict(verified=verified, seed=seed, report=report, **flags)
+
+    def step(self, plan):
+        import vop
+
+        r = vop.build_graph(*self.args, plan=plan, **self.kw)
+        return r if r is not None else len(vop.read_pairs(plan))
+
+
+def run(n, cpus, planner):
     import ray
     import vop
     import vop.ray
@@ -44,15 +60,17 @@ def run(n, cpus):
     work = os.path.join(d, "ray")
     shutil.rmtree(work, ignore_errors=True)
     plans = []
-    inner = vop.ray.build_graph
+    inner = vop.ray.Planner
+    base = Stateless if planner == "stateless" else inner
 
-    def timed(*a, **k):
-        t = time.perf_counter()
-        r = inner(*a, **k)
-        plans.append(time.perf_counter() - t)
-        return r
+    class Timed(base):
+        def step(self, plan):
+            t = time.perf_counter()
+            r = super().step(plan)
+            plans.append(time.perf_counter() - t)
+            return r
 
-    vop.ray.build_graph = timed
+    vop.ray.Planner = Timed
     ray.init(num_cpus=cpus, include_dashboard=False, log_to_driver=False, configure_logging=False)
     try:
         t = time.perf_counter()
@@ -60,14 +78,14 @@ def run(n, cpus):
         total = time.perf_counter() - t
     finally:
         ray.shutdown()
-        vop.ray.build_graph = inner
+        vop.ray.Planner = inner
     sp = spans(os.path.join(work, "tasks"))
     rounds = sorted({k.split("-")[1] for k in sp if k.startswith("verify-")})
     verification = sum(stage(sp, f"verify-{tag}-") for tag in rounds)
     same = open(os.path.join(work, "pairs.txt"), "rb").read() == open(
         os.path.join(d, "run", "pairs.txt"), "rb").read()
     row = {
-        "views": n, "cpus": cpus, "wall_s": round(total, 1), "wall_s_per_view": round(total / n, 4),
+        "views": n, "cpus": cpus, "planner": planner, "wall_s": round(total, 1), "wall_s_per_view": round(total / n, 4),
         "stages_s": {s: stage(sp, p) for s, p in [("vocabulary", "vocab"), ("index and features", ("index-", "features-")),
                                                   ("merge index", "merge-index"), ("retrieve", "retrieve-"),
                                                   ("positions", "positions")]},
@@ -85,9 +103,13 @@ def main():
     p.add_argument("--sizes", default="1000")
     p.add_argument("--cpus", type=int, default=2)
     p.add_argument("--out", default="docs/evaluation/scale_ray.json")
+    p.add_argument("--planner", choices=["kept", "stateless", "both"], default="both",
+                   help="vop.Planner (kept between rounds), one build_graph per round, or both in turn")
     a = p.parse_args()
-    rows = [run(n, a.cpus) for n in map(int, a.sizes.split(","))]
-    write_json(a.out, {"command": f"python -m eval.scale_ray --sizes {a.sizes} --cpus {a.cpus}", "runs": rows})
+    planners = ["stateless", "kept"] if a.planner == "both" else [a.planner]
+    rows = [run(n, a.cpus, k) for n in map(int, a.sizes.split(",")) for k in planners]
+    write_json(a.out, {"command": f"python -m eval.scale_ray --sizes {a.sizes} --cpus {a.cpus} --planner {a.planner}",
+                       "runs": rows})
 
 
 if __name__ == "__main__":

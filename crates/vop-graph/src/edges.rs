@@ -3,7 +3,6 @@
 
 use crate::error::{GraphError, VerifyFailure};
 use crate::verify::{pair_seed, Verification, Verifier};
-use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, HashSet};
 use vop_score::candidates::CandidateList;
@@ -52,10 +51,11 @@ pub(crate) fn verify_uncached(
         .into_iter()
         .filter(|k| !cache.contains_key(k) && seen.insert(*k))
         .collect();
-    let results: Vec<_> = todo
-        .par_iter()
-        .map(|&(a, b)| verifier.verify(a, b, pair_seed(seed, a, b)))
-        .collect::<Vec<_>>();
+    let asked: Vec<(usize, usize, u64)> = todo
+        .iter()
+        .map(|&(a, b)| (a, b, pair_seed(seed, a, b)))
+        .collect();
+    let results = verifier.verify_batch(&asked);
     let pending: Vec<(usize, usize)> = todo
         .iter()
         .zip(&results)

@@ -11,7 +11,7 @@ use crate::settings::GraphSettings;
 use crate::verification::{open_verifier, FeatureSources, Preloaded, Ticking};
 use crate::Run;
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 use vop_export::report::Report;
 use vop_features::colmap_db::DbSummary;
 use vop_graph::builder::BuildResult;
@@ -63,10 +63,19 @@ pub(crate) struct Earlier<'a> {
     pub given: Option<(Box<dyn Verifier>, vop_graph::verify::VerifierRecord)>,
 }
 
-/// Verifications made elsewhere (`--verified`), and where the pairs still needed go.
-pub(crate) struct External<'a> {
-    verified: &'a [PathBuf],
-    plan: Option<&'a Path>,
+/// Verifications made elsewhere.
+pub(crate) enum External<'a> {
+    /// `--verified` files, read now; the pairs still needed go to `plan`.
+    Files {
+        verified: &'a [PathBuf],
+        plan: Option<&'a Path>,
+    },
+    /// A [`crate::planner::Planner`]'s verifier, which hands each window it lacks to the planner
+    /// and waits; `records` says, once the build is done, which verifier made them.
+    Asked {
+        verifier: Box<dyn Verifier>,
+        records: Arc<Mutex<RecordedVerifier>>,
+    },
 }
 
 /// `vop graph` with a verifier the caller built (features from another tool, hloc's local-feature
@@ -93,7 +102,7 @@ pub fn graph_with_verifier(
 }
 
 /// The request's candidates, refused below two images.
-fn read_candidates(req: &GraphRequest) -> Result<CandidateList> {
+pub(crate) fn read_candidates(req: &GraphRequest) -> Result<CandidateList> {
     let cands = CandidateList::read(&req.candidates)?;
     if cands.names.len() < 2 {
         return Err(vop_score::ScoreError::Candidates {
@@ -121,7 +130,7 @@ pub fn graph(req: &GraphRequest, run: Run) -> Result<GraphOutcome> {
         index: index.as_ref(),
         ..Earlier::default()
     };
-    let external = (!req.verified.is_empty()).then(|| External {
+    let external = (!req.verified.is_empty()).then(|| External::Files {
         verified: &req.verified,
         plan: req.plan.as_deref(),
     });
@@ -132,12 +141,12 @@ pub fn graph(req: &GraphRequest, run: Run) -> Result<GraphOutcome> {
         &req.graph,
         run,
         earlier,
-        external.as_ref(),
+        external,
     )
 }
 
 /// The `--verified` arguments as files: a folder stands for its `*.jsonl` files, sorted.
-fn verified_files(args: &[PathBuf]) -> Result<Vec<PathBuf>> {
+pub(crate) fn verified_files(args: &[PathBuf]) -> Result<Vec<PathBuf>> {
     let mut files = Vec::new();
     for p in args {
         if p.is_dir() {
@@ -223,7 +232,7 @@ pub(crate) fn build_and_write(
     a: &GraphSettings,
     run: Run,
     earlier: Earlier,
-    external: Option<&External>,
+    external: Option<External>,
 ) -> Result<GraphOutcome> {
     let Earlier {
         skipped,
@@ -242,7 +251,13 @@ pub(crate) fn build_and_write(
     if let Some(s) = &spatial {
         cfg.bridge_exempt = Arc::new(s.neighbours.iter().copied().collect());
     }
-    let (verifier, record): (Box<dyn Verifier>, _) = match (external, given) {
+    let files = match &external {
+        Some(External::Files { plan, .. }) => Some(*plan),
+        _ => None,
+    };
+    let in_process = external.is_none();
+    let mut asked = None;
+    let (verifier, mut record): (Box<dyn Verifier>, _) = match (external, given) {
         (None, Some(given)) => given,
         (None, None) => (
             open_verifier(
@@ -256,13 +271,13 @@ pub(crate) fn build_and_write(
             )?,
             verifier_record(&a.verify, &vcfg),
         ),
-        (Some(x), _) => {
-            if a.database.is_some() {
-                return Err(usage(
-                    "--database needs the features: write it from an in-process run, not --verified",
-                ));
-            }
-            let r = RecordedVerifier::read(&verified_files(x.verified)?, &cands.names)?;
+        (Some(_), _) if a.database.is_some() => {
+            return Err(usage(
+                "--database needs the features: write it from an in-process run, not --verified",
+            ));
+        }
+        (Some(External::Files { verified, .. }), _) => {
+            let r = RecordedVerifier::read(&verified_files(verified)?, &cands.names)?;
             r.check_seed(run.seed, &cands.names)?;
             let record = r
                 .settings()
@@ -270,22 +285,40 @@ pub(crate) fn build_and_write(
                 .unwrap_or_else(|| verifier_record(&a.verify, &vcfg));
             (Box::new(r), record)
         }
+        (Some(External::Asked { verifier, records }), _) => {
+            asked = Some(records);
+            (verifier, verifier_record(&a.verify, &vcfg))
+        }
     };
     check_cancelled(run.progress)?;
     run.progress.begin("ransac", cands.pairs.len());
-    let build = vop_graph::build(
-        cands,
-        &Ticking {
-            inner: verifier.as_ref(),
-            progress: run.progress,
-        },
-        &cfg,
-    );
+    let build = if asked.is_some() {
+        // Its windows go to the planner whole; ticking would split them into single pairs.
+        vop_graph::build(cands, verifier.as_ref(), &cfg)
+    } else {
+        vop_graph::build(
+            cands,
+            &Ticking {
+                inner: verifier.as_ref(),
+                progress: run.progress,
+            },
+            &cfg,
+        )
+    };
     run.progress.end();
     check_cancelled(run.progress)?;
-    if let Some(x) = external {
+    if let Some(records) = &asked {
+        if !build.pending.is_empty() {
+            // The planner went away before the graph was complete.
+            return Err(crate::PipelineError::Cancelled);
+        }
+        if let Some(s) = crate::planner::lock(records).settings() {
+            record = *s;
+        }
+    }
+    if let Some(plan) = files {
         let todo = &build.pending;
-        if let Some(plan) = x.plan {
+        if let Some(plan) = plan {
             vop_score::pairs_file::write(
                 plan,
                 &cands.names,
@@ -294,7 +327,7 @@ pub(crate) fn build_and_write(
             )?;
         }
         if !todo.is_empty() {
-            let Some(plan) = x.plan else {
+            let Some(plan) = plan else {
                 return Err(usage(format!(
                     "{} pairs still need verifying: give --plan FILE to have them listed",
                     todo.len()
@@ -365,8 +398,8 @@ pub(crate) fn build_and_write(
         )?;
         database = Some((db.clone(), s));
     }
-    if let (VerifierKind::Colmap, Some(db), None) =
-        (verifier_kind(&a.verify), &a.verify.colmap_db, external)
+    if let (VerifierKind::Colmap, Some(db), true) =
+        (verifier_kind(&a.verify), &a.verify.colmap_db, in_process)
     {
         vop_export::colmap_db::add_verified(
             db,

@@ -14,6 +14,7 @@ pub mod error;
 pub mod graph;
 pub mod index;
 pub mod pairs;
+pub mod planner;
 pub mod presets;
 mod recording;
 pub mod requests;
@@ -25,6 +26,7 @@ pub use error::{PipelineError, Result};
 pub use graph::{graph, positions, GraphOutcome, PositionsOutcome};
 pub use index::{index, merge, vocab, IndexOutcome, MergeOutcome};
 pub use pairs::{pairs, PairsOutcome};
+pub use planner::Planner;
 pub use presets::{MapperPreset, MAPPER_PRESET};
 pub use requests::{
     FeaturesRequest, GraphRequest, IndexRequest, MergeRequest, PairsRequest, PositionsRequest,

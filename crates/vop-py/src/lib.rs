@@ -278,6 +278,50 @@ fn run(
     }
 }
 
+/// A `graph` request with `verified` that stays between rounds (`vop_pipeline::Planner`): the
+/// builder runs once in a thread of its own and each `step` reads only the verified files it has
+/// not read, so a round costs the builder's work in it, not a replay of every record.
+#[pyclass(module = "vop._native", name = "Planner")]
+struct PyPlanner {
+    inner: Mutex<vop_pipeline::Planner>,
+}
+
+#[pymethods]
+impl PyPlanner {
+    /// Starts the builder on a `graph` request (a JSON object of its field names, with
+    /// `verified`); nothing is read from the verified folders before the first step.
+    #[new]
+    #[pyo3(signature = (request, seed=0))]
+    fn new(py: Python<'_>, request: &str, seed: u64) -> PyResult<Self> {
+        let value: serde_json::Value = serde_json::from_str(request)
+            .map_err(|e| vop_error(py, 1, format!("vop.Planner: {e}")))?;
+        let req: vop_pipeline::GraphRequest =
+            vop_pipeline::requests::from_json("vop.Planner", &value)
+                .map_err(|m| vop_error(py, 1, m))?;
+        let inner = vop_pipeline::Planner::start(&req, seed).map_err(|e| pipeline_error(py, &e))?;
+        Ok(PyPlanner {
+            inner: Mutex::new(inner),
+        })
+    }
+
+    /// Reads the new verified files and lets the builder go on, the GIL released: returns the
+    /// number of pairs written to `plan` for the next round, or None once every output is written.
+    fn step(&self, py: Python<'_>, plan: &str) -> PyResult<Option<usize>> {
+        let plan = std::path::PathBuf::from(plan);
+        let r = py.detach(|| lock(&self.inner).step(&plan));
+        match r {
+            Ok(vop_pipeline::GraphOutcome::Planned { pending, .. }) => Ok(Some(pending)),
+            Ok(vop_pipeline::GraphOutcome::Built(_)) => Ok(None),
+            Err(e) => Err(pipeline_error(py, &e)),
+        }
+    }
+
+    /// Verified pairs read so far.
+    fn records(&self) -> usize {
+        lock(&self.inner).records()
+    }
+}
+
 /// One of the pipeline's requests, by command name.
 enum Request {
     Index(vop_pipeline::IndexRequest),
@@ -662,6 +706,7 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("VopError", m.py().get_type::<VopError>())?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     m.add_function(wrap_pyfunction!(run, m)?)?;
+    m.add_class::<PyPlanner>()?;
     m.add_function(wrap_pyfunction!(read_candidates, m)?)?;
     m.add_function(wrap_pyfunction!(read_index, m)?)?;
     m.add_function(wrap_pyfunction!(retrieve_arrays, m)?)?;

@@ -50,6 +50,25 @@ def test_stages_with_arrays(tmp_path, fixtures, vop_bin):
     assert ov.name_pairs() == c.name_pairs()
 
 
+def test_the_planner_gives_the_in_process_pairs_reading_each_record_once(tmp_path, fixtures):
+    images = fixtures / "fountain"
+    direct = vop.pairs(images, tmp_path / "direct.txt", seed=1, save_candidates=tmp_path / "c.txt")
+    (tmp_path / "v").mkdir()
+    planner = vop.Planner(tmp_path / "c.txt", images, tmp_path / "kept.txt", verified=[tmp_path / "v"], seed=1)
+    rounds, asked = 0, 0
+    while isinstance(todo := planner.step(tmp_path / "plan.txt"), int):
+        assert todo == len(vop.read_pairs(tmp_path / "plan.txt")) > 0
+        assert planner.records == asked, "every record read, each once"
+        vop.verify(tmp_path / "c.txt", images, tmp_path / "plan.txt", tmp_path / "v" / f"r{rounds}.jsonl", seed=1)
+        rounds, asked = rounds + 1, asked + todo
+        assert rounds < 40
+    assert not isinstance(todo, int) and rounds >= 2
+    assert todo.pairs == direct.pairs and todo.components == direct.components
+    assert (tmp_path / "kept.txt").read_bytes() == (tmp_path / "direct.txt").read_bytes()
+    with pytest.raises(vop.VopError, match="finished"):
+        planner.step(tmp_path / "plan.txt")
+
+
 def test_own_embeddings_as_arrays_rank_the_planted_overlap_first(tmp_path):
     # Six "images" whose patches are random unit vectors; image k+1 shares half of image k's
     # patches (overlap), so each image's best candidate is a neighbour in the chain. Random

@@ -77,6 +77,17 @@ impl Verification {
 pub trait Verifier: Send + Sync {
     /// Verifies images `a` and `b` (positions in the builder's image list).
     fn verify(&self, a: usize, b: usize, seed: u64) -> Result<Verification>;
+    /// Verifies a window of pairs `(a, b, seed)`, results in the same order. The builder asks a
+    /// window at a time through this, so a verifier that answers from elsewhere (a planner that
+    /// hands the window to a cluster) sees each round whole. Default: [`Verifier::verify`] on
+    /// every pair in parallel.
+    fn verify_batch(&self, pairs: &[(usize, usize, u64)]) -> Vec<Result<Verification>> {
+        use rayon::prelude::*;
+        pairs
+            .par_iter()
+            .map(|&(a, b, seed)| self.verify(a, b, seed))
+            .collect()
+    }
     /// Keypoints of image `i` (x, y in pixels), for exporters; empty when not applicable.
     fn keypoints(&self, _i: usize) -> Option<Arc<Features>> {
         None

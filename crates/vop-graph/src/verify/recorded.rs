@@ -47,23 +47,25 @@ impl RecordedVerifier {
     /// Checks that every record was made with this run's seed (`vop verify --seed` and the same
     /// candidates file): its pair seeds are [`super::pair_seed`] of `seed` and the positions.
     pub fn check_seed(&self, seed: u64, names: &[String]) -> Result<()> {
-        let mut wrong: Vec<&(usize, usize)> = self
-            .records
-            .iter()
-            .filter(|(k, r)| r.seed != super::pair_seed(seed, k.0, k.1))
-            .map(|(k, _)| k)
-            .collect();
-        wrong.sort_unstable();
-        match wrong.first() {
-            None => Ok(()),
-            Some(&&(a, b)) => Err(GraphError::Invalid(format!(
-                "{} recorded verifications (first: {} {}) were made with another --seed or \
-                 another candidates file than this run",
-                wrong.len(),
-                names[a],
-                names[b]
-            ))),
-        }
+        check_seeds(&self.records, seed, names, "")
+    }
+
+    /// [`RecordedVerifier::add`] after checking the file's seeds as [`RecordedVerifier::check_seed`]
+    /// does: a file made with another seed adds nothing.
+    pub fn add_checked(
+        &mut self,
+        file: VerifiedFile,
+        origin: &str,
+        seed: u64,
+        names: &[String],
+    ) -> Result<()> {
+        check_seeds(&file.records, seed, names, &format!("{origin}: "))?;
+        self.add(file, origin)
+    }
+
+    /// Whether the pair (lo, hi) is recorded.
+    pub fn has(&self, a: usize, b: usize) -> bool {
+        self.records.contains_key(&(a, b))
     }
 
     /// The settings of the verifier that made the records (`None` without files).
@@ -96,5 +98,30 @@ impl Verifier for RecordedVerifier {
             )));
         }
         r.result.clone().map_err(GraphError::Verify)
+    }
+}
+
+/// Refuses `records` when any was made with another seed than `seed` (`origin` heads the error).
+fn check_seeds(
+    records: &HashMap<(usize, usize), Recorded>,
+    seed: u64,
+    names: &[String],
+    origin: &str,
+) -> Result<()> {
+    let mut wrong: Vec<&(usize, usize)> = records
+        .iter()
+        .filter(|(k, r)| r.seed != super::pair_seed(seed, k.0, k.1))
+        .map(|(k, _)| k)
+        .collect();
+    wrong.sort_unstable();
+    match wrong.first() {
+        None => Ok(()),
+        Some(&&(a, b)) => Err(GraphError::Invalid(format!(
+            "{origin}{} recorded verifications (first: {} {}) were made with another --seed or \
+             another candidates file than this run",
+            wrong.len(),
+            names[a],
+            names[b]
+        ))),
     }
 }

@@ -43,6 +43,7 @@ __all__ = [
     "merge",
     "retrieve",
     "build_graph",
+    "Planner",
     "verify",
     "positions",
     "load_index",
@@ -108,18 +109,29 @@ class PairsResult:
         return self.report["stats"]
 
 
+def _report_files(request: dict, report: Optional[PathLike], tmp: str) -> tuple[Path, Path]:
+    """Where a graph-building request writes its report and scene labels (in ``tmp`` unless given)."""
+    rep = Path(report) if report is not None else Path(tmp) / "report.json"
+    labels = Path(request["scenes"]) if request.get("scenes") is not None else Path(tmp) / "scenes.csv"
+    return rep, labels
+
+
+def _result(output: Path, rep: Path, labels: Path) -> PairsResult:
+    """A finished graph's result, from its pairs file, report and scene labels."""
+    data = json.loads(rep.read_text())
+    rows = [line.split(",", 1) for line in labels.read_text().splitlines()[1:] if line]
+    scenes = {name: (label or None) for name, label in rows}
+    comps = [s["images"] for s in data.get("scenes", [])] + [[s] for s in data.get("singletons", [])]
+    return PairsResult(output=output, pairs=read_pairs(output), components=comps, report=data, scenes=scenes)
+
+
 def _with_report(command: str, request: dict, report: Optional[PathLike], output: Path, **run: Any) -> Optional[PairsResult]:
     """Runs a graph-building request with a report; None when it stops at pairs still to verify."""
     with tempfile.TemporaryDirectory(prefix="vop-") as tmp:
-        rep = Path(report) if report is not None else Path(tmp) / "report.json"
-        labels = Path(request["scenes"]) if request.get("scenes") is not None else Path(tmp) / "scenes.csv"
+        rep, labels = _report_files(request, report, tmp)
         if _call(command, {**request, "report": rep, "scenes": labels}, **run) is not None:
             return None
-        data = json.loads(rep.read_text())
-        rows = [line.split(",", 1) for line in labels.read_text().splitlines()[1:] if line]
-        scenes = {name: (label or None) for name, label in rows}
-    comps = [s["images"] for s in data.get("scenes", [])] + [[s] for s in data.get("singletons", [])]
-    return PairsResult(output=output, pairs=read_pairs(output), components=comps, report=data, scenes=scenes)
+        return _result(output, rep, labels)
 
 
 def pairs(
@@ -280,6 +292,57 @@ def build_graph(
             raise ValueError("verified= needs plan= (where the pairs still to verify go)")
         request.update(verified=list(verified), plan=plan)
     return _with_report("graph", request, report, out, seed=seed, threads=threads, quiet=quiet, logger=logger, progress=progress)
+
+
+class Planner:
+    """:func:`build_graph` with ``verified`` that stays between rounds, for a scheduler's driver.
+
+    The builder runs once, in a thread of its own, and waits at each window of pairs nobody has
+    verified; :meth:`step` reads only the verified files it has not read before (every file of
+    the ``verified`` folders on the first step, so a restarted driver resumes) and lets it go on.
+    The rounds, their plans and the outputs are exactly those of calling :func:`build_graph` once
+    per round, which re-reads every record and replays the builder each time::
+
+        planner = vop.Planner("candidates.txt", "images/", "pairs.txt", verified=["verified/"])
+        while isinstance(todo := planner.step("plan.txt"), int):
+            ...  # verify plan.txt into verified/ (vop.verify, anywhere)
+        result = todo  # a PairsResult
+    """
+
+    def __init__(
+        self,
+        candidates: PathLike,
+        image_dir: PathLike,
+        output: PathLike = "pairs.txt",
+        *,
+        verified: Sequence[PathLike],
+        seed: int = 0,
+        report: Optional[PathLike] = None,
+        **options: Any,
+    ) -> None:
+        self.output = Path(output)
+        self._tmp = tempfile.TemporaryDirectory(prefix="vop-planner-")
+        request = {"candidates": candidates, "images": image_dir, "out": self.output, "verified": list(verified), **options}
+        self._report, self._labels = _report_files(request, report, self._tmp.name)
+        request.update(report=self._report, scenes=self._labels)
+        fields = {k: _value(v) for k, v in request.items() if v is not None}
+        self._native = _native.Planner(json.dumps(fields), int(seed))
+
+    def step(self, plan: PathLike) -> Union[int, PairsResult]:
+        """The number of pairs the next round needs, written to ``plan`` (``vop graph --plan``'s
+        format), or, once nothing is missing, the :class:`PairsResult` of the written outputs."""
+        pending = self._native.step(os.fspath(plan))
+        if pending is not None:
+            return pending
+        try:
+            return _result(self.output, self._report, self._labels)
+        finally:
+            self._tmp.cleanup()
+
+    @property
+    def records(self) -> int:
+        """Verified pairs read so far."""
+        return self._native.records()
 
 
 def verify(

@@ -21,6 +21,16 @@ def run(command: str, request: str, seed: int = 0, threads: int = 0, quiet: bool
     ``progress`` (a tqdm-like factory). Returns the pairs still to verify when a graph with
     ``verified`` stops at a round that needs more, else None."""
 
+class Planner:
+    """A ``graph`` request with ``verified`` that stays between rounds: the builder runs once, and
+    each step reads only the verified files not read before."""
+
+    def __init__(self, request: str, seed: int = 0) -> None: ...
+    def step(self, plan: str) -> Optional[int]:
+        """Pairs written to ``plan`` for the next round, or None once every output is written."""
+    def records(self) -> int:
+        """Verified pairs read so far."""
+
 def read_candidates(
     path: str,
 ) -> tuple[list[str], npt.NDArray[np.int64], npt.NDArray[np.int64], npt.NDArray[np.float32], npt.NDArray[np.int64], str]:

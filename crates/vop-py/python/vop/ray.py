@@ -6,9 +6,9 @@
 
 The stages are the engine-agnostic ones of the CLI (docs/scale.md), each task one ``vop`` request:
 ``vop vocab`` once → ``vop index --shard i/n`` and ``vop features --shard i/n`` in parallel →
-``vop merge`` → ``vop retrieve --queries i/n`` → ``vop merge`` → builder rounds: the driver runs
-``vop graph --verified … --plan …`` (cheap: no image work) and the tasks ``vop verify --shard i/m``
-the pairs it asks for, until nothing is missing. Every task writes one file atomically and is
+``vop merge`` → ``vop retrieve --queries i/n`` → ``vop merge`` → builder rounds: the driver's :class:`vop.Planner` (``vop graph --verified … --plan
+…`` kept between rounds: no image work, each record read once) lists the pairs a round needs and
+the tasks ``vop verify --shard i/m`` verify them, until nothing is missing. Every task writes one file atomically and is
 deterministic, so a task that Ray retries after its worker died (``max_retries``) writes the same
 bytes, and the pairs are exactly those of :func:`vop.pairs` with the same seed.
 
@@ -32,7 +32,7 @@ import time
 from pathlib import Path
 from typing import Any, Callable, Mapping, Optional
 
-from . import PairsResult, VopError, _call, build_graph
+from . import PairsResult, Planner, VopError, _call
 
 __all__ = ["pairs"]
 
@@ -189,8 +189,9 @@ def pairs(
     candidates = os.fspath(work / "candidates.txt")
     wait([task("merge-candidates", "merge", {"shards": slices, "out": candidates})], "merge candidates")
     # 4. Builder rounds: the driver plans (no image work), the tasks verify.
-    # One round per window: a wide window means few rounds (each re-reads every recorded result)
-    # at the price of some speculative RANSACs. The pairs do not depend on it.
+    # One round per window: a wide window means few rounds (each a set of tasks to start, each
+    # loading its photos' features) at the price of some speculative RANSACs. The pairs do not
+    # depend on it.
     graph_flags = dict(graph_options or {})
     if window is None:
         photos = sum(1 for line in open(candidates) if line.startswith("# image "))
@@ -206,14 +207,14 @@ def pairs(
         wait([task("positions", "positions", request)], "positions")
         graph_flags["positions"] = positions
     verified = work / "verified"
+    # One planner for every round: it reads each verified file once and keeps the builder's state,
+    # so a round costs the builder's work in it (a restarted driver's planner reads what is there).
+    planner = Planner(candidates, images, output, verified=[verified], seed=seed, report=report, **graph_flags)
     for round_no in range(10_000):
         plan = work / "plans" / f"round_{round_no}.txt"
-        result = build_graph(
-            candidates, images, output, verified=[verified], plan=plan, seed=seed, report=report, **graph_flags
-        )
-        if result is not None:
-            return result
-        todo = len(plan.read_text().splitlines())
+        todo = planner.step(plan)
+        if not isinstance(todo, int):
+            return todo
         parts = min(m, todo)
         # Named by the plan's content: a rerun that plans the same pairs finds these outputs.
         tag = hashlib.blake2b(plan.read_bytes(), digest_size=6).hexdigest()
