@@ -529,6 +529,55 @@ fn verification_rounds_run_elsewhere_give_the_in_process_outputs() {
         std::fs::read(p("direct.json")).unwrap(),
         std::fs::read(p("ext.txt.json")).unwrap()
     );
+    // The same rounds from one process (`--each-round`): the builder kept between rounds, the
+    // command verifying each plan, the same outputs.
+    let kept = p("kept");
+    std::fs::create_dir(&kept).unwrap();
+    let verify_each = format!(
+        "for s in 0 1; do '{vop}' -q verify '{cands}' --images '{set}' --pairs \"$VOP_PLAN\" \
+         --seed 3 --feature-cache '{cache}' --shard $s/2 --out '{kept}'/r${{VOP_ROUND}}_$s.jsonl \
+         || exit 1; done; echo \"$VOP_PENDING\" >> '{kept}'/pending.log",
+        vop = env!("CARGO_BIN_EXE_vop"),
+    );
+    let each = |out: &str, command: &str| {
+        vop(&[
+            "graph",
+            &cands,
+            "--images",
+            &set,
+            "--out",
+            &p(out),
+            "--report",
+            &p(&format!("{out}.json")),
+            "--verified",
+            &kept,
+            "--plan",
+            &p("kept_plan.txt"),
+            "--each-round",
+            command,
+            "--seed",
+            "3",
+        ])
+    };
+    let o = each("kept.txt", &verify_each);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let log = std::fs::read_to_string(format!("{kept}/pending.log")).unwrap();
+    assert_eq!(log.lines().count(), rounds, "one command per round");
+    assert_eq!(std::fs::read_to_string(p("kept_plan.txt")).unwrap(), "");
+    for (a, b) in [("direct.txt", "kept.txt"), ("direct.json", "kept.txt.json")] {
+        assert_eq!(std::fs::read(p(a)).unwrap(), std::fs::read(p(b)).unwrap(), "{b}");
+    }
+    // A round whose command fails stops the run (exit 2, naming the round), writing no pairs.
+    let fresh = p("fresh");
+    std::fs::create_dir(&fresh).unwrap();
+    let o = vop(&[
+        "graph", &cands, "--images", &set, "--out", &p("never.txt"), "--verified", &fresh,
+        "--plan", &p("fresh_plan.txt"), "--each-round", "exit 7", "--seed", "3",
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("round 0: `exit 7` exit status: 7"), "{err}");
+    assert!(!Path::new(&p("never.txt")).exists());
     // Results made with another seed are refused, not silently used.
     refused(
         &[

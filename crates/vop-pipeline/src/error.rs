@@ -29,6 +29,16 @@ pub enum PipelineError {
     /// The caller asked the call to stop (`Progress::cancelled`); nothing was written.
     #[error("cancelled")]
     Cancelled,
+    /// A `--each-round` command did not succeed.
+    #[error("round {round}: `{command}` {status}")]
+    RoundCommand {
+        /// The round (0, 1, …).
+        round: usize,
+        /// The command.
+        command: String,
+        /// How it ended ("exited with status 1", "could not start: …").
+        status: String,
+    },
     /// The thread pool of `threads` could not be set up.
     #[error("cannot set up {threads} threads: {reason}")]
     Threads {
@@ -66,6 +76,7 @@ impl PipelineError {
             PipelineError::Score(e) => e.kind(),
             PipelineError::Graph(e) => e.kind(),
             PipelineError::Export(e) => e.kind(),
+            PipelineError::RoundCommand { .. } => ErrorKind::External,
             PipelineError::Threads { .. } => ErrorKind::Internal,
             PipelineError::Cancelled => ErrorKind::Cancelled,
         }

@@ -118,10 +118,13 @@ pub(crate) fn read_candidates(req: &GraphRequest) -> Result<CandidateList> {
 /// `vop graph`: verifies the candidates of `req.candidates` into a pose graph and writes its
 /// pairs (and the report, geometry, database, recording asked for).
 pub fn graph(req: &GraphRequest, run: Run) -> Result<GraphOutcome> {
-    let cands = read_candidates(req)?;
     if req.plan.is_some() && req.verified.is_empty() {
         return Err(usage("--plan needs --verified"));
     }
+    if let Some(command) = &req.each_round {
+        return crate::planner::each_round(req, command, run);
+    }
+    let cands = read_candidates(req)?;
     let index = match &req.index {
         Some(p) => Some(crate::index::open(p)?),
         None => None,

@@ -193,6 +193,15 @@ impl Planner {
                     let _ = t.join();
                 }
                 self.outcome = Some(Err(crate::error::usage("the planner has finished")));
+                if outcome.is_ok() {
+                    // An empty plan once complete, as `vop graph --plan` writes it.
+                    vop_score::pairs_file::write(
+                        plan,
+                        &self.names,
+                        &[],
+                        vop_score::pairs_file::PairFormat::Colmap,
+                    )?;
+                }
                 outcome
             }
             Err(_) => {
@@ -226,6 +235,43 @@ impl Planner {
             self.read.insert(f);
         }
         Ok(())
+    }
+}
+
+/// `vop graph --verified … --plan FILE --each-round CMD`: every round from one process, CMD run
+/// through `sh -c` after each plan is written (VOP_PLAN, VOP_ROUND, VOP_PENDING in its
+/// environment) to verify it into the verified folder.
+pub(crate) fn each_round(req: &GraphRequest, command: &str, run: Run) -> Result<GraphOutcome> {
+    let Some(plan) = req.plan.as_deref() else {
+        return Err(crate::error::usage("--each-round needs --plan"));
+    };
+    let mut planner = Planner::start(req, run.seed)?;
+    let mut round = 0;
+    loop {
+        crate::error::check_cancelled(run.progress)?;
+        let pending = match planner.step(plan)? {
+            GraphOutcome::Planned { pending, .. } => pending,
+            built => return Ok(built),
+        };
+        run.progress
+            .note(&format!("round {round}: {pending} pairs to verify"));
+        let failed = |status: String| PipelineError::RoundCommand {
+            round,
+            command: command.to_string(),
+            status,
+        };
+        let status = std::process::Command::new("sh")
+            .arg("-c")
+            .arg(command)
+            .env("VOP_PLAN", plan)
+            .env("VOP_ROUND", round.to_string())
+            .env("VOP_PENDING", pending.to_string())
+            .status()
+            .map_err(|e| failed(format!("could not start: {e}")))?;
+        if !status.success() {
+            return Err(failed(status.to_string()));
+        }
+        round += 1;
     }
 }
 

@@ -134,6 +134,14 @@ pub struct GraphRequest {
     #[cfg_attr(feature = "clap", arg(long, requires = "verified"))]
     #[serde(default)]
     pub plan: Option<PathBuf>,
+    /// With --verified and --plan: run every round from here, the builder kept in memory between
+    /// them (each record read once, no replay): after writing each plan, run CMD through `sh -c`
+    /// with VOP_PLAN (the plan), VOP_ROUND (0, 1, …) and VOP_PENDING (its pairs) set, to verify
+    /// the plan into the --verified folder (say an `sbatch --wait` array of `vop verify` shards);
+    /// then go on until the graph is complete. A command that fails stops the run.
+    #[cfg_attr(feature = "clap", arg(long, requires = "plan", value_name = "CMD"))]
+    #[serde(default)]
+    pub each_round: Option<String>,
     /// How the graph is built and what is written.
     #[cfg_attr(feature = "clap", command(flatten))]
     #[serde(flatten)]
