@@ -1,7 +1,8 @@
 #!/usr/bin/env python3
 """`vop.ray.pairs` on the generated collection, on a local Ray cluster (docs/scale.md, issue 39):
 each stage's wall time, the builder's rounds, planning's share of verification, and whether the
-pairs file equals the one-process run's (eval.scale_run's, same seed).
+pairs file equals the one-process run's (eval.scale_run's, same seed). With `--planner both` the
+second run reuses the first's stages (Ray's resume) and runs only the builder rounds again.
 
     .venv/bin/python -m eval.scale_ray --sizes 1000 [--cpus 2] [--planner both] [--out docs/evaluation/scale_ray.json]
 
@@ -51,14 +52,22 @@ class Stateless:
         return r if r is not None else len(vop.read_pairs(plan))
 
 
-def run(n, cpus, planner):
+def run(n, cpus, planner, reuse=False, window=None):
+    """One `vop.ray.pairs` run; with `reuse`, only the builder rounds run again (the driver skips
+    the finished vocabulary, index, feature and retrieval tasks of the run before)."""
     import ray
     import vop
     import vop.ray
 
     d = os.path.join(WORK, "scale", f"v{n}")
     work = os.path.join(d, "ray")
-    shutil.rmtree(work, ignore_errors=True)
+    if reuse:
+        for sub in ("verified", "plans"):
+            shutil.rmtree(os.path.join(work, sub), ignore_errors=True)
+        for f in glob.glob(os.path.join(work, "tasks", "verify-*")):
+            os.remove(f)
+    else:
+        shutil.rmtree(work, ignore_errors=True)
     plans = []
     inner = vop.ray.Planner
     base = Stateless if planner == "stateless" else inner
@@ -74,7 +83,8 @@ def run(n, cpus, planner):
     ray.init(num_cpus=cpus, include_dashboard=False, log_to_driver=False, configure_logging=False)
     try:
         t = time.perf_counter()
-        r = vop.ray.pairs(os.path.join(d, "images"), os.path.join(work, "pairs.txt"), workdir=work, seed=0)
+        r = vop.ray.pairs(os.path.join(d, "images"), os.path.join(work, "pairs.txt"), workdir=work, seed=0,
+                          window=window)
         total = time.perf_counter() - t
     finally:
         ray.shutdown()
@@ -85,7 +95,8 @@ def run(n, cpus, planner):
     same = open(os.path.join(work, "pairs.txt"), "rb").read() == open(
         os.path.join(d, "run", "pairs.txt"), "rb").read()
     row = {
-        "views": n, "cpus": cpus, "planner": planner, "wall_s": round(total, 1), "wall_s_per_view": round(total / n, 4),
+        "views": n, "cpus": cpus, "planner": planner, "window": window or max(256, 2 * n), "wall_s": round(total, 1), "wall_s_per_view": round(total / n, 4),
+        "stages_reused": reuse,
         "stages_s": {s: stage(sp, p) for s, p in [("vocabulary", "vocab"), ("index and features", ("index-", "features-")),
                                                   ("merge index", "merge-index"), ("retrieve", "retrieve-"),
                                                   ("positions", "positions")]},
@@ -105,11 +116,23 @@ def main():
     p.add_argument("--out", default="docs/evaluation/scale_ray.json")
     p.add_argument("--planner", choices=["kept", "stateless", "both"], default="both",
                    help="vop.Planner (kept between rounds), one build_graph per round, or both in turn")
+    p.add_argument("--windows", default="",
+                   help="then the planner again with each of these --window values (rounds only)")
     a = p.parse_args()
-    planners = ["stateless", "kept"] if a.planner == "both" else [a.planner]
-    rows = [run(n, a.cpus, k) for n in map(int, a.sizes.split(",")) for k in planners]
-    write_json(a.out, {"command": f"python -m eval.scale_ray --sizes {a.sizes} --cpus {a.cpus} --planner {a.planner}",
-                       "runs": rows})
+    todo = [(k, None) for k in (["stateless", "kept"] if a.planner == "both" else [a.planner])]
+    todo += [("kept", int(w)) for w in a.windows.split(",") if w]
+    command = f"python -m eval.scale_ray --sizes {a.sizes} --cpus {a.cpus} --planner {a.planner}" + (
+        f" --windows {a.windows}" if a.windows else "")
+    # Rows of other sizes, planners or windows already in the file stay (one invocation per size).
+    old = json.load(open(a.out)) if os.path.exists(a.out) else {}
+    runs = old.get("runs", [])
+    for n in map(int, a.sizes.split(",")):
+        for i, (k, w) in enumerate(todo):
+            row = {**run(n, a.cpus, k, reuse=i > 0, window=w), "command": command}
+            key = (n, k, row["window"])
+            runs = [r for r in runs if (r["views"], r.get("planner"), r.get("window", max(256, 2 * r["views"]))) != key]
+            runs = sorted(runs + [row], key=lambda r: (r["views"], r.get("planner", ""), r.get("window", 0)))
+            write_json(a.out, {**old, "runs": runs})
 
 
 if __name__ == "__main__":

@@ -3,7 +3,7 @@
 disk, pairs and RANSACs per photo, and the components against the construction's truth.
 
     .venv/bin/python -m eval.scale_run --vop target/release/vop --sizes 1000,3000,10000 \\
-        [--threads 2] [--feature-memory 1024] [--out docs/evaluation/scale_run.json]
+        [--threads 2] [--feature-memory 1024] [--colmap-db] [--out docs/evaluation/scale_run.json]
 
 Each size's collection is made by eval.scale_collection (seed 0) under eval/work/scale/ unless it
 is there. One run per size: `/usr/bin/time` gives wall, user + system CPU seconds and the peak
@@ -71,10 +71,32 @@ def truth_check(truth, report):
     }
 
 
-def run(vop, n, threads, memory, seed=0, tag="run"):
+def colmap_db(d, n, threads):
+    """A copy of the views' COLMAP database (pycolmap SIFT, 8 192 features, as the shared sets'),
+    extracted once into `d/colmap.db`; returns the copy and the extraction's wall seconds (None
+    when it was there)."""
+    import shutil
+
+    from eval.common import extract
+
+    db, took = os.path.join(d, "colmap.db"), None
+    if not os.path.exists(db):
+        took = extract(db + ".part", os.path.join(d, "images"), max_features=8192, threads=threads)
+        os.replace(db + ".part", db)
+        print(f"extracted {n} views in {took:.0f} s", flush=True)
+    run_db = os.path.join(d, "colmap-run.db")
+    shutil.copyfile(db, run_db)
+    return run_db, took
+
+
+def run(vop, n, threads, memory, seed=0, tag="run", colmap=False):
     d, truth = collection(n, seed)
     out = os.path.join(d, tag)
     os.makedirs(out, exist_ok=True)
+    extra, extraction = [], None
+    if colmap:
+        db, extraction = colmap_db(d, n, threads)
+        extra = ["--colmap-db", db]
     pairs = os.path.join(out, "pairs.txt")
     report = os.path.join(out, "report.json")
     index = os.path.join(out, "index.vopi")
@@ -82,7 +104,7 @@ def run(vop, n, threads, memory, seed=0, tag="run"):
            "--seed", str(seed), "pairs", os.path.join(d, "images"), "--out", pairs,
            "--report", report, "--save-index", index,
            "--save-candidates", os.path.join(out, "candidates.txt"),
-           "--save-geometry", os.path.join(out, "geometry.txt")]
+           "--save-geometry", os.path.join(out, "geometry.txt")] + extra
     if memory is not None:
         cmd += ["--feature-memory", str(memory)]
     print(" ".join(cmd), flush=True)
@@ -102,6 +124,8 @@ def run(vop, n, threads, memory, seed=0, tag="run"):
     cpu = float(user) + float(sys_)
     row = {
         "views": n,
+        "path": "--colmap-db" if colmap else "vop pairs",
+        "colmap_extraction_s": round(extraction, 1) if extraction else None,
         "threads": threads,
         "feature_memory_mib": memory,
         "wall_s": float(wall),
@@ -135,12 +159,20 @@ def main():
     p.add_argument("--feature-memory", type=int, default=None,
                    help="MiB (default: vop's own default)")
     p.add_argument("--tag", default="run", help="each size's run folder (beside its images)")
+    p.add_argument("--colmap-db", action="store_true",
+                   help="the --colmap-db path: pycolmap's SIFT of the views (extracted once, 8 192 "
+                        "features, --threads threads) instead of vop's features")
     p.add_argument("--out", default="docs/evaluation/scale_run.json")
     a = p.parse_args()
-    rows = []
+    # Rows of other sizes or paths already in the file stay.
+    old = json.load(open(a.out)) if os.path.exists(a.out) else {}
+    rows = old.get("runs", [])
     for n in map(int, a.sizes.split(",")):
-        rows.append(run(a.vop, n, a.threads, a.feature_memory, tag=a.tag))
-        write_json(a.out, {"command": "python -m eval.scale_run", "vop": a.vop, "runs": rows})
+        row = {**run(a.vop, n, a.threads, a.feature_memory, tag=a.tag, colmap=a.colmap_db), "vop": a.vop}
+        key = (row["views"], row["path"])
+        rows = [r for r in rows if (r["views"], r.get("path", "vop pairs")) != key] + [row]
+        rows.sort(key=lambda r: (r.get("path", "vop pairs"), r["views"]))
+        write_json(a.out, {**old, "runs": rows})
 
 
 if __name__ == "__main__":
