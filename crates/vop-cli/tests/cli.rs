@@ -470,8 +470,9 @@ fn verification_rounds_run_elsewhere_give_the_in_process_outputs() {
         "--shard",
         "1/2",
     ]);
-    let graph = |out: &str| {
-        ok(&[
+    let graph_args = |out: &str, verified: &str, plan: &str| -> Vec<String> {
+        let report = p(&format!("{out}.json"));
+        [
             "graph",
             &cands,
             "--images",
@@ -479,15 +480,18 @@ fn verification_rounds_run_elsewhere_give_the_in_process_outputs() {
             "--out",
             &p(out),
             "--report",
-            &p(&format!("{out}.json")),
+            &report,
             "--verified",
-            &parts,
+            verified,
             "--plan",
-            &todo,
+            plan,
             "--seed",
             "3",
-        ])
+        ]
+        .map(String::from)
+        .to_vec()
     };
+    let graph = |out: &str| ok(&graph_args(out, &parts, &todo));
     let mut rounds = 0;
     loop {
         graph("ext.txt");
@@ -539,41 +543,26 @@ fn verification_rounds_run_elsewhere_give_the_in_process_outputs() {
          || exit 1; done; echo \"$VOP_PENDING\" >> '{kept}'/pending.log",
         vop = env!("CARGO_BIN_EXE_vop"),
     );
-    let each = |out: &str, command: &str| {
-        vop(&[
-            "graph",
-            &cands,
-            "--images",
-            &set,
-            "--out",
-            &p(out),
-            "--report",
-            &p(&format!("{out}.json")),
-            "--verified",
-            &kept,
-            "--plan",
-            &p("kept_plan.txt"),
-            "--each-round",
-            command,
-            "--seed",
-            "3",
-        ])
-    };
-    let o = each("kept.txt", &verify_each);
+    let mut args = graph_args("kept.txt", &kept, &p("kept_plan.txt"));
+    args.extend(["--each-round".to_string(), verify_each]);
+    let o = vop(&args);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let log = std::fs::read_to_string(format!("{kept}/pending.log")).unwrap();
     assert_eq!(log.lines().count(), rounds, "one command per round");
     assert_eq!(std::fs::read_to_string(p("kept_plan.txt")).unwrap(), "");
     for (a, b) in [("direct.txt", "kept.txt"), ("direct.json", "kept.txt.json")] {
-        assert_eq!(std::fs::read(p(a)).unwrap(), std::fs::read(p(b)).unwrap(), "{b}");
+        assert_eq!(
+            std::fs::read(p(a)).unwrap(),
+            std::fs::read(p(b)).unwrap(),
+            "{b}"
+        );
     }
     // A round whose command fails stops the run (exit 2, naming the round), writing no pairs.
     let fresh = p("fresh");
     std::fs::create_dir(&fresh).unwrap();
-    let o = vop(&[
-        "graph", &cands, "--images", &set, "--out", &p("never.txt"), "--verified", &fresh,
-        "--plan", &p("fresh_plan.txt"), "--each-round", "exit 7", "--seed", "3",
-    ]);
+    let mut args = graph_args("never.txt", &fresh, &p("fresh_plan.txt"));
+    args.extend(["--each-round".to_string(), "exit 7".to_string()]);
+    let o = vop(&args);
     let err = String::from_utf8_lossy(&o.stderr);
     assert_eq!(o.status.code(), Some(2), "{err}");
     assert!(err.contains("round 0: `exit 7` exit status: 7"), "{err}");

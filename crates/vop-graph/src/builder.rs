@@ -231,10 +231,27 @@ fn build_into(
     Ok(())
 }
 
+/// One component's initial-pair search in progress.
+struct Search {
+    comp: usize,
+    edges: Vec<(usize, usize)>,
+    in_selected: Option<((usize, usize), usize)>,
+    todo: Vec<((usize, usize), InitSource)>,
+    /// Waves of `todo` taken so far.
+    waves: usize,
+    /// Pairs the search examined, and where each came from.
+    examined: Vec<((usize, usize), InitSource)>,
+    ransacs: usize,
+    done: bool,
+}
+
 /// The initial-pair search ([`crate::init_pair`]) over every component of ≥ 2 images. A
-/// component's search reads only its own edges and candidates, so components are independent.
-/// The search stops at the first pair that meets the default criteria; otherwise, after its
-/// budget, the best pair at the lowest relaxation step COLMAP would reach is used.
+/// component's search reads only its own edges and candidates, so components are independent:
+/// their waves are verified together, one window for all (a sharded run then needs as many
+/// rounds as the longest search, not the sum over components), and each component decides as if
+/// it searched alone. A search stops at the first pair that meets the default criteria;
+/// otherwise, after its budget, the best pair at the lowest relaxation step COLMAP would reach is
+/// used.
 fn ensure_initial_pairs(
     cands: &CandidateList,
     verifier: &dyn Verifier,
@@ -247,18 +264,15 @@ fn ensure_initial_pairs(
     let crit = &ic.criteria;
     let by_query = by_query(cands);
     let by_query = &by_query;
-    for comp in comps.iter().filter(|c| c.len() >= 2) {
+    let strict = |found: Option<((usize, usize), usize)>| found.is_some_and(|f| f.1 == 0);
+    let all: Vec<GraphEdge> = res.edges().copied().collect();
+    let mut searches: Vec<Search> = Vec::new();
+    for (ci, comp) in comps.iter().enumerate().filter(|(_, c)| c.len() >= 2) {
         let members: HashSet<usize> = comp.iter().copied().collect();
-        let all: Vec<GraphEdge> = res.edges().copied().collect();
         let edges = component_edges(&all, &members);
-        let strict = |found: Option<((usize, usize), usize)>| found.is_some_and(|f| f.1 == 0);
-        // Pairs the search examined, and where each came from. A pair verified earlier in the
-        // run costs no RANSAC but counts against the budget like any other, so the outcome does
-        // not depend on what the builder's window verified speculatively.
-        let mut examined: Vec<((usize, usize), InitSource)> = Vec::new();
-        let mut ransacs = 0;
         // Verifications of the selected edges do not change during the search.
         let in_selected = best_qualifying(crit, cache, edges.iter().copied());
+        let mut todo = Vec::new();
         if !strict(in_selected) {
             // Ranking candidates inside the component, rank waves over its queries.
             let depth = comp.iter().map(|&q| by_query[q].len()).max().unwrap_or(0);
@@ -271,27 +285,72 @@ fn ensure_initial_pairs(
                 .map(|(q, d)| key(q, d))
                 .collect();
             let estimates = transitive_estimates(&edges, cache, ic.max_track_len);
-            let todo = search_candidates(ic, &estimates, &ranking, &edges);
-            for wave in todo.chunks(ic.wave.max(1)) {
-                if examined.len() >= ic.max_ransacs {
-                    break;
-                }
-                let wave = &wave[..wave.len().min(ic.max_ransacs - examined.len())];
-                for &(k, src) in wave {
-                    let src = if cache.contains_key(&k) {
-                        InitSource::Verified
-                    } else {
-                        src
-                    };
-                    examined.push((k, src));
-                }
-                ransacs +=
-                    verify_uncached(verifier, cache, wave.iter().map(|w| w.0), cfg.seed)?.len();
-                if strict(best_qualifying(crit, cache, wave.iter().map(|w| w.0))) {
-                    break;
-                }
+            todo = search_candidates(ic, &estimates, &ranking, &edges);
+        }
+        let done = todo.is_empty();
+        searches.push(Search {
+            comp: ci,
+            edges,
+            in_selected,
+            todo,
+            waves: 0,
+            examined: Vec::new(),
+            ransacs: 0,
+            done,
+        });
+    }
+    let width = ic.wave.max(1);
+    while searches.iter().any(|s| !s.done) {
+        // Each open search's next wave; all of them verified in one window.
+        let mut waves: Vec<(usize, Vec<(usize, usize)>)> = Vec::new();
+        for (i, s) in searches.iter_mut().enumerate().filter(|(_, s)| !s.done) {
+            let from = s.waves * width;
+            if s.examined.len() >= ic.max_ransacs || from >= s.todo.len() {
+                s.done = true;
+                continue;
+            }
+            let wave = &s.todo[from..(from + width).min(s.todo.len())];
+            let wave = &wave[..wave.len().min(ic.max_ransacs - s.examined.len())];
+            s.waves += 1;
+            // A pair verified earlier in the run costs no RANSAC but counts against the budget
+            // like any other, so the outcome does not depend on what was verified speculatively.
+            for &(k, src) in wave {
+                let src = if cache.contains_key(&k) {
+                    InitSource::Verified
+                } else {
+                    src
+                };
+                s.examined.push((k, src));
+            }
+            let keys: Vec<(usize, usize)> = wave.iter().map(|w| w.0).collect();
+            s.ransacs += keys
+                .iter()
+                .filter(|k| !cache.contains_key(k))
+                .collect::<HashSet<_>>()
+                .len();
+            waves.push((i, keys));
+        }
+        if waves.is_empty() {
+            break;
+        }
+        let union: Vec<(usize, usize)> = waves.iter().flat_map(|w| w.1.iter().copied()).collect();
+        verify_uncached(verifier, cache, union, cfg.seed)?;
+        for (i, keys) in &waves {
+            if strict(best_qualifying(crit, cache, keys.iter().copied())) {
+                searches[*i].done = true;
             }
         }
+    }
+    for search in searches {
+        let Search {
+            comp,
+            edges,
+            in_selected,
+            examined,
+            ransacs,
+            ..
+        } = search;
+        let comp = &comps[comp];
         res.stats.init_ransacs += ransacs;
         // The best start among the selected edges, unless an examined pair is at a lower step.
         let in_search = best_qualifying(crit, cache, examined.iter().map(|e| e.0));
@@ -413,6 +472,97 @@ mod tests {
         .with_geometry((0, 2), 0.3, 0.5)
         .with_geometry((0, 3), 20.0, 0.6);
         (list(6, &pairs), v)
+    }
+
+    /// Counts the windows a build hands its verifier (what a sharded run's rounds are).
+    struct Windows<'a> {
+        inner: &'a dyn Verifier,
+        calls: std::sync::atomic::AtomicUsize,
+    }
+
+    impl Verifier for Windows<'_> {
+        fn verify(&self, a: usize, b: usize, seed: u64) -> crate::error::Result<Verification> {
+            self.inner.verify(a, b, seed)
+        }
+        fn verify_batch(
+            &self,
+            pairs: &[(usize, usize, u64)],
+        ) -> Vec<crate::error::Result<Verification>> {
+            if !pairs.is_empty() {
+                self.calls
+                    .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            }
+            pairs
+                .iter()
+                .map(|&(a, b, s)| self.inner.verify(a, b, s))
+                .collect()
+        }
+    }
+
+    /// `copies` disjoint copies of scene A of [`start_search_scene`] (a forward-motion chain whose
+    /// start is found by searching its candidates), searched one pair per wave.
+    fn searches(copies: usize) -> (usize, Vec<ComponentInit>, usize) {
+        let mut pairs = Vec::new();
+        let mut counts = Vec::new();
+        for c in 0..copies {
+            let o = 4 * c;
+            pairs.extend([
+                (o, o + 1, 1),
+                (o + 1, o + 2, 1),
+                (o + 2, o + 3, 1),
+                (o, o + 2, 2),
+                (o, o + 3, 3),
+            ]);
+            counts.extend([
+                ((o, o + 1), 300),
+                ((o + 1, o + 2), 300),
+                ((o + 2, o + 3), 300),
+                ((o, o + 2), 400),
+                ((o, o + 3), 150),
+            ]);
+        }
+        let mut v = replay(&counts);
+        for c in 0..copies {
+            let o = 4 * c;
+            v = v
+                .with_geometry((o, o + 1), 2.0, 0.99)
+                .with_geometry((o + 1, o + 2), 2.0, 0.99)
+                .with_geometry((o + 2, o + 3), 2.0, 0.99)
+                .with_geometry((o, o + 2), 0.3, 0.5)
+                .with_geometry((o, o + 3), 20.0, 0.6);
+        }
+        let mut cfg = BuilderConfig::recommended(9);
+        // The chains come from rank 1 alone and nothing densifies them, so the search verifies
+        // the other candidates itself, one window per wave.
+        (cfg.window, cfg.max_rank, cfg.extra, cfg.weak_extra) = (1000, Some(1), 0, 0);
+        cfg.init_pair = Some(InitPairConfig {
+            wave: 1,
+            ..InitPairConfig::default()
+        });
+        let w = Windows {
+            inner: &v,
+            calls: 0.into(),
+        };
+        let r = build(&list(4 * copies, &pairs), &w, &cfg);
+        (w.calls.into_inner(), r.inits, r.stats.init_ransacs)
+    }
+
+    #[test]
+    fn the_start_searches_of_all_components_share_their_windows() {
+        let (one, inits, ransacs) = searches(1);
+        assert_eq!(inits[0].pair, Some((0, 3)));
+        assert!(ransacs >= 2, "a search of several waves: {ransacs}");
+        let (three, inits3, ransacs3) = searches(3);
+        assert_eq!(ransacs3, 3 * ransacs, "each component searches as if alone");
+        for (c, init) in inits3.iter().enumerate() {
+            let o = 4 * c;
+            assert_eq!(init.pair, Some((o, o + 3)), "component {c}");
+            assert_eq!(
+                (init.ransacs, init.relaxation),
+                (inits[0].ransacs, inits[0].relaxation)
+            );
+        }
+        assert_eq!(one, three, "the windows do not grow with the components");
     }
 
     #[test]

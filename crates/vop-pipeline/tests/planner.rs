@@ -3,7 +3,9 @@
 
 use serde_json::json;
 use std::path::{Path, PathBuf};
-use vop_pipeline::requests::{from_json, FeaturesRequest, GraphRequest, PairsRequest, VerifyRequest};
+use vop_pipeline::requests::{
+    from_json, FeaturesRequest, GraphRequest, PairsRequest, VerifyRequest,
+};
 use vop_pipeline::{GraphOutcome, Planner, Run};
 
 const SEED: u64 = 3;
@@ -37,21 +39,26 @@ fn verify_round(cands: &Path, images: &Path, plan: &Path, cache: &Path, dir: &Pa
     }
 }
 
+/// The in-process run of `set` in `d` (pairs `direct.txt`, report `direct.json`, candidates
+/// `c.txt`) and its verifier features in the cache `features/`: what every round verifies from.
+fn in_process(d: &Path, set: &str) -> (PathBuf, PathBuf, PathBuf) {
+    let images = fixture(set);
+    let (cands, cache) = (d.join("c.txt"), d.join("features"));
+    let direct: PairsRequest = request(json!({
+        "image_dir": images, "out": d.join("direct.txt"), "report": d.join("direct.json"),
+        "save_candidates": cands,
+    }));
+    vop_pipeline::pairs(&direct, run()).unwrap();
+    let features: FeaturesRequest = request(json!({"image_dir": images, "feature_cache": cache}));
+    vop_pipeline::features(&features, run()).unwrap();
+    (images, cands, cache)
+}
+
 #[test]
 fn the_planner_asks_the_stateless_rounds_and_writes_the_in_process_outputs() {
     let d = tempfile::tempdir().unwrap();
     let p = |n: &str| d.path().join(n);
-    let images = fixture("sacre_coeur");
-    let cands = p("c.txt");
-    let direct: PairsRequest = request(json!({
-        "image_dir": images, "out": p("direct.txt"), "report": p("direct.json"),
-        "save_candidates": cands,
-    }));
-    vop_pipeline::pairs(&direct, run()).unwrap();
-    let cache = p("features");
-    let features: FeaturesRequest =
-        request(json!({"image_dir": images, "feature_cache": cache}));
-    vop_pipeline::features(&features, run()).unwrap();
+    let (images, cands, cache) = in_process(d.path(), "sacre_coeur");
 
     // Stateless rounds into `stateless/`, the planner into `kept/`: each round's plans must agree.
     for dir in ["stateless", "kept"] {
@@ -69,7 +76,10 @@ fn the_planner_asks_the_stateless_rounds_and_writes_the_in_process_outputs() {
         let stateless = vop_pipeline::graph(&graph("stateless", "stateless.txt"), run()).unwrap();
         let kept = planner.step(&p("kept.plan")).unwrap();
         match (&stateless, &kept) {
-            (GraphOutcome::Planned { pending: a, .. }, GraphOutcome::Planned { pending: b, .. }) => {
+            (
+                GraphOutcome::Planned { pending: a, .. },
+                GraphOutcome::Planned { pending: b, .. },
+            ) => {
                 assert_eq!(a, b, "round {rounds}");
                 assert_eq!(
                     std::fs::read(p("stateless.plan")).unwrap(),
@@ -80,9 +90,19 @@ fn the_planner_asks_the_stateless_rounds_and_writes_the_in_process_outputs() {
             (GraphOutcome::Built(_), GraphOutcome::Built(_)) => break,
             _ => panic!("round {rounds}: one finished, the other did not"),
         }
-        assert!(!p("kept.txt").exists(), "no pairs file before the graph is complete");
+        assert!(
+            !p("kept.txt").exists(),
+            "no pairs file before the graph is complete"
+        );
         let tag = format!("r{rounds}");
-        verify_round(&cands, &images, &p("stateless.plan"), &cache, &p("stateless"), &tag);
+        verify_round(
+            &cands,
+            &images,
+            &p("stateless.plan"),
+            &cache,
+            &p("stateless"),
+            &tag,
+        );
         verify_round(&cands, &images, &p("kept.plan"), &cache, &p("kept"), &tag);
         rounds += 1;
         assert!(rounds < 40, "rounds end");
@@ -109,18 +129,7 @@ fn the_planner_asks_the_stateless_rounds_and_writes_the_in_process_outputs() {
 fn a_restarted_planner_asks_only_what_is_missing() {
     let d = tempfile::tempdir().unwrap();
     let p = |n: &str| d.path().join(n);
-    let images = fixture("fountain");
-    let cands = p("c.txt");
-    let direct: PairsRequest = request(json!({
-        "image_dir": images, "out": p("direct.txt"), "save_candidates": cands,
-    }));
-    vop_pipeline::pairs(&direct, run()).unwrap();
-    let cache = p("features");
-    vop_pipeline::features(
-        &request(json!({"image_dir": images, "feature_cache": cache})),
-        run(),
-    )
-    .unwrap();
+    let (images, cands, cache) = in_process(d.path(), "fountain");
     std::fs::create_dir(p("v")).unwrap();
     let req: GraphRequest = request(json!({
         "candidates": cands, "images": images, "out": p("out.txt"), "verified": [p("v")],
@@ -132,7 +141,10 @@ fn a_restarted_planner_asks_only_what_is_missing() {
     assert!(pending > 0);
     verify_round(&cands, &images, &p("plan0"), &cache, &p("v"), "r0");
     drop(first);
-    assert!(!p("out.txt").exists(), "a planner dropped mid-build writes nothing");
+    assert!(
+        !p("out.txt").exists(),
+        "a planner dropped mid-build writes nothing"
+    );
     let mut again = Planner::start(&req, SEED).unwrap();
     match again.step(&p("plan1")).unwrap() {
         GraphOutcome::Planned { .. } => {
@@ -148,5 +160,8 @@ fn a_restarted_planner_asks_only_what_is_missing() {
     // Records made with another seed are refused, naming the file.
     let mut other = Planner::start(&req, SEED + 1).unwrap();
     let err = other.step(&p("plan2")).unwrap_err().to_string();
-    assert!(err.contains("r0_") && err.contains("another --seed"), "{err}");
+    assert!(
+        err.contains("r0_") && err.contains("another --seed"),
+        "{err}"
+    );
 }
