@@ -116,21 +116,26 @@ def main():
     p.add_argument("--out", default="docs/evaluation/scale_ray.json")
     p.add_argument("--planner", choices=["kept", "stateless", "both"], default="both",
                    help="vop.Planner (kept between rounds), one build_graph per round, or both in turn")
+    p.add_argument("--label", default="", help="a name for the build measured (rows with another label stay)")
+    p.add_argument("--reuse", action="store_true",
+                   help="keep the stages of the last run in the work folder: run the builder rounds only")
     p.add_argument("--windows", default="",
                    help="then the planner again with each of these --window values (rounds only)")
     a = p.parse_args()
     todo = [(k, None) for k in (["stateless", "kept"] if a.planner == "both" else [a.planner])]
     todo += [("kept", int(w)) for w in a.windows.split(",") if w]
     command = f"python -m eval.scale_ray --sizes {a.sizes} --cpus {a.cpus} --planner {a.planner}" + (
-        f" --windows {a.windows}" if a.windows else "")
+        f" --windows {a.windows}" if a.windows else "") + (" --reuse" if a.reuse else "") + (
+        f" --label {a.label}" if a.label else "")
     # Rows of other sizes, planners or windows already in the file stay (one invocation per size).
     old = json.load(open(a.out)) if os.path.exists(a.out) else {}
     runs = old.get("runs", [])
     for n in map(int, a.sizes.split(",")):
         for i, (k, w) in enumerate(todo):
-            row = {**run(n, a.cpus, k, reuse=i > 0, window=w), "command": command}
-            key = (n, k, row["window"])
-            runs = [r for r in runs if (r["views"], r.get("planner"), r.get("window", max(256, 2 * r["views"]))) != key]
+            row = {**run(n, a.cpus, k, reuse=i > 0 or a.reuse, window=w), "command": command, "label": a.label}
+            key = (n, k, row["window"], a.label)
+            runs = [r for r in runs if (r["views"], r.get("planner"), r.get("window", max(256, 2 * r["views"])),
+                                        r.get("label", "")) != key]
             runs = sorted(runs + [row], key=lambda r: (r["views"], r.get("planner", ""), r.get("window", 0)))
             write_json(a.out, {**old, "runs": runs})
 

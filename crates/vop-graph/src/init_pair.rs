@@ -19,6 +19,7 @@
 
 use crate::edges::{verified, Cache, GraphEdge};
 use crate::pose::{median, InitCriteria};
+use crate::verify::Verification;
 use petgraph::unionfind::UnionFind;
 use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, HashMap, HashSet, VecDeque};
@@ -177,78 +178,104 @@ pub fn transitive_estimates(
     cache: &Cache,
     max_len: usize,
 ) -> BTreeMap<(usize, usize), TransitiveEstimate> {
-    let mut obs: HashMap<(usize, u32), usize> = HashMap::new();
-    let id = |k: (usize, u32), obs: &mut HashMap<(usize, u32), usize>| {
-        let n = obs.len();
-        *obs.entry(k).or_insert(n)
-    };
-    // (observation, observation, angle) of every inlier of every edge.
-    let mut links: Vec<(usize, usize, f32)> = Vec::new();
     let direct: HashSet<(usize, usize)> = edges.iter().copied().collect();
-    for &(a, b) in edges {
-        let Some(v) = verified(cache, (a, b)) else {
-            continue;
-        };
-        let angles = v.pose.as_ref().map(|p| &p.point_angles_deg);
-        for (j, m) in v.inlier_matches.iter().enumerate() {
-            let angle = angles.and_then(|x| x.get(j)).copied().unwrap_or(0.0);
-            let (oa, ob) = (id((a, m[0]), &mut obs), id((b, m[1]), &mut obs));
-            links.push((oa, ob, angle));
+    let with: Vec<(usize, usize, &Verification)> = edges
+        .iter()
+        .filter_map(|&(a, b)| verified(cache, (a, b)).map(|v| (a, b, v)))
+        .collect();
+    // Observations (image, keypoint) get dense ids: each image a run of ids up to its largest
+    // matched keypoint, so no observation is hashed (this runs once per component and round).
+    let mut span: BTreeMap<usize, usize> = BTreeMap::new();
+    for &(a, b, v) in &with {
+        for m in &v.inlier_matches {
+            let ea = span.entry(a).or_default();
+            *ea = (*ea).max(m[0] as usize + 1);
+            let eb = span.entry(b).or_default();
+            *eb = (*eb).max(m[1] as usize + 1);
         }
     }
-    let mut image_of = vec![0usize; obs.len()];
-    for (&(img, _), &o) in &obs {
-        image_of[o] = img;
+    let mut base: HashMap<usize, usize> = HashMap::with_capacity(span.len());
+    let mut image_of: Vec<usize> = Vec::new();
+    for (&img, &len) in &span {
+        base.insert(img, image_of.len());
+        image_of.resize(image_of.len() + len, img);
     }
-    let mut uf = UnionFind::<usize>::new(obs.len());
+    // (observation, observation, angle) of every inlier of every edge.
+    let mut links: Vec<(usize, usize, f32)> = Vec::new();
+    for &(a, b, v) in &with {
+        let angles = v.pose.as_ref().map(|p| &p.point_angles_deg);
+        // An edge without inlier matches (a replayed count) links nothing.
+        let (Some(&ba), Some(&bb)) = (base.get(&a), base.get(&b)) else {
+            continue;
+        };
+        for (j, m) in v.inlier_matches.iter().enumerate() {
+            let angle = angles.and_then(|x| x.get(j)).copied().unwrap_or(0.0);
+            links.push((ba + m[0] as usize, bb + m[1] as usize, angle));
+        }
+    }
+    let mut uf = UnionFind::<usize>::new(image_of.len());
     for &(x, y, _) in &links {
         uf.union(x, y);
     }
-    let mut tracks: HashMap<usize, Vec<usize>> = HashMap::new();
-    for (k, &(x, _, _)) in links.iter().enumerate() {
-        tracks.entry(uf.find(x)).or_default().push(k);
-    }
+    // Links grouped by track, each track's links in their order.
+    let mut order: Vec<(usize, usize)> = links
+        .iter()
+        .enumerate()
+        .map(|(k, &(x, _, _))| (uf.find(x), k))
+        .collect();
+    order.sort_unstable();
     let mut sums: BTreeMap<(usize, usize), Vec<f64>> = BTreeMap::new();
-    let mut roots: Vec<usize> = tracks.keys().copied().collect();
-    roots.sort_unstable();
-    for root in roots {
-        let link_ids = &tracks[&root];
-        let mut adj: BTreeMap<usize, Vec<(usize, f32)>> = BTreeMap::new();
-        for &k in link_ids {
-            let (x, y, ang) = links[k];
-            adj.entry(x).or_default().push((y, ang));
-            adj.entry(y).or_default().push((x, ang));
+    let (mut members, mut images, mut adj): (Vec<usize>, Vec<usize>, Vec<Vec<(usize, f32)>>) =
+        (Vec::new(), Vec::new(), Vec::new());
+    for track in order.chunk_by(|p, q| p.0 == q.0) {
+        members.clear();
+        for &(_, k) in track {
+            members.extend([links[k].0, links[k].1]);
         }
-        let members: Vec<usize> = adj.keys().copied().collect();
+        members.sort_unstable();
+        members.dedup();
         if members.len() < 3 || members.len() > max_len {
             continue;
         }
-        let images: HashSet<usize> = members.iter().map(|&o| image_of[o]).collect();
+        images.clear();
+        images.extend(members.iter().map(|&o| image_of[o]));
+        images.sort_unstable();
+        images.dedup();
         if images.len() != members.len() {
             continue; // an inconsistent track: two keypoints of one image
         }
-        for &src in &members {
+        // Neighbours of each member (by position in `members`), in link order.
+        let at = |o: usize| members.binary_search(&o).unwrap_or(0);
+        adj.iter_mut().for_each(Vec::clear);
+        adj.resize(members.len(), Vec::new());
+        for &(_, k) in track {
+            let (x, y, ang) = links[k];
+            let (i, j) = (at(x), at(y));
+            adj[i].push((j, ang));
+            adj[j].push((i, ang));
+        }
+        for src in 0..members.len() {
             // Breadth-first by hops, summing the angles along the (first) path found.
-            let mut seen: HashMap<usize, f64> = HashMap::from([(src, 0.0)]);
+            let mut seen: Vec<Option<f64>> = vec![None; members.len()];
+            seen[src] = Some(0.0);
             let mut queue = VecDeque::from([src]);
             while let Some(u) = queue.pop_front() {
-                let base = seen[&u];
-                for &(w, ang) in &adj[&u] {
-                    if let std::collections::hash_map::Entry::Vacant(e) = seen.entry(w) {
-                        e.insert(base + f64::from(ang));
+                let base = seen[u].unwrap_or(0.0);
+                for &(w, ang) in &adj[u] {
+                    if seen[w].is_none() {
+                        seen[w] = Some(base + f64::from(ang));
                         queue.push_back(w);
                     }
                 }
             }
-            let (ia, mut list) = (image_of[src], Vec::new());
-            for (&dst, &sum) in &seen {
-                let ib = image_of[dst];
+            let ia = image_of[members[src]];
+            for (dst, sum) in seen.iter().enumerate() {
+                let (ib, Some(sum)) = (image_of[members[dst]], *sum) else {
+                    continue;
+                };
                 if ia < ib && !direct.contains(&(ia, ib)) {
-                    list.push(((ia, ib), sum));
+                    sums.entry((ia, ib)).or_default().push(sum);
                 }
-            }
-            for (k, sum) in list {
-                sums.entry(k).or_default().push(sum);
             }
         }
     }
@@ -367,6 +394,152 @@ mod tests {
             }),
             ..Default::default()
         }
+    }
+
+    /// The estimates as first written (every observation hashed), the reference of the dense ids.
+    #[allow(clippy::items_after_statements)]
+    fn hashed_reference(
+        edges: &[(usize, usize)],
+        cache: &Cache,
+        max_len: usize,
+    ) -> BTreeMap<(usize, usize), TransitiveEstimate> {
+        let mut obs: HashMap<(usize, u32), usize> = HashMap::new();
+        let id = |k: (usize, u32), obs: &mut HashMap<(usize, u32), usize>| {
+            let n = obs.len();
+            *obs.entry(k).or_insert(n)
+        };
+        // (observation, observation, angle) of every inlier of every edge.
+        let mut links: Vec<(usize, usize, f32)> = Vec::new();
+        let direct: HashSet<(usize, usize)> = edges.iter().copied().collect();
+        for &(a, b) in edges {
+            let Some(v) = crate::edges::verified(cache, (a, b)) else {
+                continue;
+            };
+            let angles = v.pose.as_ref().map(|p| &p.point_angles_deg);
+            for (j, m) in v.inlier_matches.iter().enumerate() {
+                let angle = angles.and_then(|x| x.get(j)).copied().unwrap_or(0.0);
+                let (oa, ob) = (id((a, m[0]), &mut obs), id((b, m[1]), &mut obs));
+                links.push((oa, ob, angle));
+            }
+        }
+        let mut image_of = vec![0usize; obs.len()];
+        for (&(img, _), &o) in &obs {
+            image_of[o] = img;
+        }
+        let mut uf = UnionFind::<usize>::new(obs.len());
+        for &(x, y, _) in &links {
+            uf.union(x, y);
+        }
+        let mut tracks: HashMap<usize, Vec<usize>> = HashMap::new();
+        for (k, &(x, _, _)) in links.iter().enumerate() {
+            tracks.entry(uf.find(x)).or_default().push(k);
+        }
+        let mut sums: BTreeMap<(usize, usize), Vec<f64>> = BTreeMap::new();
+        let mut roots: Vec<usize> = tracks.keys().copied().collect();
+        roots.sort_unstable();
+        for root in roots {
+            let link_ids = &tracks[&root];
+            let mut adj: BTreeMap<usize, Vec<(usize, f32)>> = BTreeMap::new();
+            for &k in link_ids {
+                let (x, y, ang) = links[k];
+                adj.entry(x).or_default().push((y, ang));
+                adj.entry(y).or_default().push((x, ang));
+            }
+            let members: Vec<usize> = adj.keys().copied().collect();
+            if members.len() < 3 || members.len() > max_len {
+                continue;
+            }
+            let images: HashSet<usize> = members.iter().map(|&o| image_of[o]).collect();
+            if images.len() != members.len() {
+                continue; // an inconsistent track: two keypoints of one image
+            }
+            for &src in &members {
+                // Breadth-first by hops, summing the angles along the (first) path found.
+                let mut seen: HashMap<usize, f64> = HashMap::from([(src, 0.0)]);
+                let mut queue = VecDeque::from([src]);
+                while let Some(u) = queue.pop_front() {
+                    let base = seen[&u];
+                    for &(w, ang) in &adj[&u] {
+                        if let std::collections::hash_map::Entry::Vacant(e) = seen.entry(w) {
+                            e.insert(base + f64::from(ang));
+                            queue.push_back(w);
+                        }
+                    }
+                }
+                let (ia, mut list) = (image_of[src], Vec::new());
+                for (&dst, &sum) in &seen {
+                    let ib = image_of[dst];
+                    if ia < ib && !direct.contains(&(ia, ib)) {
+                        list.push(((ia, ib), sum));
+                    }
+                }
+                for (k, sum) in list {
+                    sums.entry(k).or_default().push(sum);
+                }
+            }
+        }
+        sums.into_iter()
+            .map(|(k, mut v)| {
+                let shared_tracks = v.len();
+                (
+                    k,
+                    TransitiveEstimate {
+                        shared_tracks,
+                        angle_deg: median(&mut v),
+                    },
+                )
+            })
+            .collect()
+    }
+
+    #[test]
+    fn dense_observation_ids_give_the_hashed_estimates() {
+        use rand::{Rng, SeedableRng};
+        let mut estimated = 0;
+        for seed in 0..20u64 {
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+            let images = rng.random_range(3..9usize);
+            // Points seen by a few images each (keypoint = point), plus stray matches that
+            // join tracks wrongly (two keypoints of one image in a track).
+            let seen: Vec<Vec<bool>> = (0..40)
+                .map(|_| (0..images).map(|_| rng.random_bool(0.4)).collect())
+                .collect();
+            let mut cache = Cache::new();
+            let mut edges = Vec::new();
+            for a in 0..images {
+                for b in a + 1..images {
+                    let mut m: Vec<[u32; 2]> = (0..40u32)
+                        .filter(|&p| seen[p as usize][a] && seen[p as usize][b])
+                        .filter(|_| rng.random_bool(0.8))
+                        .map(|p| [p, p])
+                        .collect();
+                    for _ in 0..rng.random_range(0..3) {
+                        m.push([rng.random_range(0..60u32), rng.random_range(0..60u32)]);
+                    }
+                    if !m.is_empty() {
+                        let angle = rng.random_range(0.0..10.0f32);
+                        cache.insert((a, b), Ok(verified(&m, angle, m.len(), 5.0)));
+                        edges.push((a, b));
+                    }
+                }
+            }
+            // Some edges stay out of the selection: pairs to estimate.
+            let selected: Vec<(usize, usize)> = edges
+                .iter()
+                .copied()
+                .filter(|_| rng.random_bool(0.7))
+                .collect();
+            for max_len in [3, 6, 100] {
+                let dense = transitive_estimates(&selected, &cache, max_len);
+                assert_eq!(
+                    dense,
+                    hashed_reference(&selected, &cache, max_len),
+                    "seed {seed}, max_len {max_len}"
+                );
+                estimated += dense.len();
+            }
+        }
+        assert!(estimated > 50, "the cases estimate pairs: {estimated}");
     }
 
     #[test]
