@@ -225,8 +225,8 @@ pub fn transitive_estimates(
         .collect();
     order.sort_unstable();
     let mut sums: BTreeMap<(usize, usize), Vec<f64>> = BTreeMap::new();
-    let (mut members, mut images, mut adj): (Vec<usize>, Vec<usize>, Vec<Vec<(usize, f32)>>) =
-        (Vec::new(), Vec::new(), Vec::new());
+    let (mut members, mut images) = (Vec::<usize>::new(), Vec::<usize>::new());
+    let mut adj: Vec<Vec<(usize, f32)>> = Vec::new();
     for track in order.chunk_by(|p, q| p.0 == q.0) {
         members.clear();
         for &(_, k) in track {

@@ -251,7 +251,7 @@ pub(crate) fn each_round(req: &GraphRequest, command: &str, run: Run) -> Result<
         crate::error::check_cancelled(run.progress)?;
         let pending = match planner.step(plan)? {
             GraphOutcome::Planned { pending, .. } => pending,
-            built => return Ok(built),
+            built @ GraphOutcome::Built(_) => return Ok(built),
         };
         run.progress
             .note(&format!("round {round}: {pending} pairs to verify"));

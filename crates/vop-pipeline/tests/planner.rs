@@ -1,6 +1,9 @@
 //! The persistent planner against the stateless `vop graph --verified … --plan …` rounds and the
 //! in-process run, on a real fixture: the same plan in every round, the same outputs at the end.
 
+// Test helpers may unwrap, as the tests themselves do (clippy.toml): a panic fails the test.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
 use serde_json::json;
 use std::path::{Path, PathBuf};
 use vop_pipeline::requests::{
@@ -24,14 +27,14 @@ fn run() -> Run<'static> {
     }
 }
 
-fn request<T: serde::de::DeserializeOwned + serde::Serialize>(v: serde_json::Value) -> T {
-    from_json("test", &v).unwrap()
+fn request<T: serde::de::DeserializeOwned + serde::Serialize>(v: &serde_json::Value) -> T {
+    from_json("test", v).unwrap()
 }
 
 /// Verifies `plan` in two shards into `dir` (what any scheduler does with a round).
 fn verify_round(cands: &Path, images: &Path, plan: &Path, cache: &Path, dir: &Path, tag: &str) {
     for s in 0..2 {
-        let req: VerifyRequest = request(json!({
+        let req: VerifyRequest = request(&json!({
             "candidates": cands, "images": images, "pairs": plan, "shard": [s, 2],
             "feature_cache": cache, "out": dir.join(format!("{tag}_{s}.jsonl")),
         }));
@@ -44,12 +47,12 @@ fn verify_round(cands: &Path, images: &Path, plan: &Path, cache: &Path, dir: &Pa
 fn in_process(d: &Path, set: &str) -> (PathBuf, PathBuf, PathBuf) {
     let images = fixture(set);
     let (cands, cache) = (d.join("c.txt"), d.join("features"));
-    let direct: PairsRequest = request(json!({
+    let direct: PairsRequest = request(&json!({
         "image_dir": images, "out": d.join("direct.txt"), "report": d.join("direct.json"),
         "save_candidates": cands,
     }));
     vop_pipeline::pairs(&direct, run()).unwrap();
-    let features: FeaturesRequest = request(json!({"image_dir": images, "feature_cache": cache}));
+    let features: FeaturesRequest = request(&json!({"image_dir": images, "feature_cache": cache}));
     vop_pipeline::features(&features, run()).unwrap();
     (images, cands, cache)
 }
@@ -65,7 +68,7 @@ fn the_planner_asks_the_stateless_rounds_and_writes_the_in_process_outputs() {
         std::fs::create_dir(p(dir)).unwrap();
     }
     let graph = |dir: &str, out: &str| -> GraphRequest {
-        request(json!({
+        request(&json!({
             "candidates": cands, "images": images, "out": p(out), "report": p(&format!("{out}.json")),
             "verified": [p(dir)], "plan": p(&format!("{dir}.plan")),
         }))
@@ -131,7 +134,7 @@ fn a_restarted_planner_asks_only_what_is_missing() {
     let p = |n: &str| d.path().join(n);
     let (images, cands, cache) = in_process(d.path(), "fountain");
     std::fs::create_dir(p("v")).unwrap();
-    let req: GraphRequest = request(json!({
+    let req: GraphRequest = request(&json!({
         "candidates": cands, "images": images, "out": p("out.txt"), "verified": [p("v")],
     }));
     let mut first = Planner::start(&req, SEED).unwrap();
