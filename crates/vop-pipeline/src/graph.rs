@@ -70,7 +70,7 @@ pub(crate) enum External<'a> {
         verified: &'a [PathBuf],
         plan: Option<&'a Path>,
     },
-    /// A [`crate::planner::Planner`]'s verifier, which hands each window it lacks to the planner
+    /// A persistent planner's verifier, which hands each window it lacks to the planner
     /// and waits; `records` says, once the build is done, which verifier made them.
     Asked {
         verifier: Box<dyn Verifier>,
@@ -115,14 +115,17 @@ pub(crate) fn read_candidates(req: &GraphRequest) -> Result<CandidateList> {
     Ok(cands)
 }
 
-/// `vop graph`: verifies the candidates of `req.candidates` into a pose graph and writes its
-/// pairs (and the report, geometry, database, recording asked for).
+/// `vop graph` without `--each-round` (which [`crate::graph`] hands to the planner): verifies the
+/// candidates of `req.candidates` into a pose graph and writes its pairs (and the report,
+/// geometry, database, recording asked for).
 pub fn graph(req: &GraphRequest, run: Run) -> Result<GraphOutcome> {
     if req.plan.is_some() && req.verified.is_empty() {
         return Err(usage("--plan needs --verified"));
     }
-    if let Some(command) = &req.each_round {
-        return crate::planner::each_round(req, command, run);
+    if req.each_round.is_some() {
+        return Err(usage(
+            "--each-round runs through vop_pipeline::graph, not graph::graph",
+        ));
     }
     let cands = read_candidates(req)?;
     let index = match &req.index {
@@ -315,7 +318,11 @@ pub(crate) fn build_and_write(
             // The planner went away before the graph was complete.
             return Err(crate::PipelineError::Cancelled);
         }
-        if let Some(s) = crate::planner::lock(records).settings() {
+        if let Some(s) = records
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
+            .settings()
+        {
             record = *s;
         }
     }

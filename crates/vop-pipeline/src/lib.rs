@@ -23,7 +23,7 @@ pub mod settings;
 pub mod verification;
 
 pub use error::{PipelineError, Result};
-pub use graph::{graph, positions, GraphOutcome, PositionsOutcome};
+pub use graph::{positions, GraphOutcome, PositionsOutcome};
 pub use index::{index, merge, vocab, IndexOutcome, MergeOutcome};
 pub use pairs::{pairs, PairsOutcome};
 pub use planner::Planner;
@@ -36,6 +36,16 @@ pub use retrieval::{retrieve, RetrieveOutcome};
 pub use verification::{features, verify, FeaturesOutcome, VerifyOutcome};
 
 use vop_io::Progress;
+
+/// `vop graph`: candidates verified into a pose graph, its pairs and every output asked for
+/// written ([`graph::graph`]); with `--each-round`, every verification round run from here by the
+/// persistent planner ([`planner`]).
+pub fn graph(req: &GraphRequest, run: Run) -> Result<GraphOutcome> {
+    match &req.each_round {
+        Some(command) => planner::each_round(req, command, run),
+        _ => graph::graph(req, run),
+    }
+}
 
 /// What every request runs with: the seed of every random choice and where progress goes.
 #[derive(Clone, Copy)]
