@@ -279,6 +279,13 @@ pub fn transitive_estimates(
             }
         }
     }
+    estimates_of(sums)
+}
+
+/// Each pair's estimate from its tracks' summed angles.
+fn estimates_of(
+    sums: BTreeMap<(usize, usize), Vec<f64>>,
+) -> BTreeMap<(usize, usize), TransitiveEstimate> {
     sums.into_iter()
         .map(|(k, mut v)| {
             let shared_tracks = v.len();
@@ -478,18 +485,7 @@ mod tests {
                 }
             }
         }
-        sums.into_iter()
-            .map(|(k, mut v)| {
-                let shared_tracks = v.len();
-                (
-                    k,
-                    TransitiveEstimate {
-                        shared_tracks,
-                        angle_deg: median(&mut v),
-                    },
-                )
-            })
-            .collect()
+        estimates_of(sums)
     }
 
     #[test]
