@@ -118,14 +118,9 @@ pub(crate) fn read_candidates(req: &GraphRequest) -> Result<CandidateList> {
 /// `vop graph` without `--each-round` (which [`crate::graph`] hands to the planner): verifies the
 /// candidates of `req.candidates` into a pose graph and writes its pairs (and the report,
 /// geometry, database, recording asked for).
-pub fn graph(req: &GraphRequest, run: Run) -> Result<GraphOutcome> {
+pub(crate) fn graph(req: &GraphRequest, run: Run) -> Result<GraphOutcome> {
     if req.plan.is_some() && req.verified.is_empty() {
         return Err(usage("--plan needs --verified"));
-    }
-    if req.each_round.is_some() {
-        return Err(usage(
-            "--each-round runs through vop_pipeline::graph, not graph::graph",
-        ));
     }
     let cands = read_candidates(req)?;
     let index = match &req.index {

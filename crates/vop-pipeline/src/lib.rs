@@ -38,7 +38,7 @@ pub use verification::{features, verify, FeaturesOutcome, VerifyOutcome};
 use vop_io::Progress;
 
 /// `vop graph`: candidates verified into a pose graph, its pairs and every output asked for
-/// written ([`graph::graph`]); with `--each-round`, every verification round run from here by the
+/// written (module [`graph`]); with `--each-round`, every verification round run from here by the
 /// persistent planner ([`planner`]).
 pub fn graph(req: &GraphRequest, run: Run) -> Result<GraphOutcome> {
     match &req.each_round {

@@ -91,8 +91,8 @@ pub struct Planner {
     /// Whether the builder waits for an answer (it asked, or has not started, and the planner
     /// has not answered).
     waiting: bool,
+    /// The builder; `None` once it ended (the planner has finished).
     thread: Option<JoinHandle<()>>,
-    outcome: Option<Result<GraphOutcome>>,
 }
 
 impl Planner {
@@ -156,7 +156,6 @@ impl Planner {
             answer,
             waiting: true,
             thread: Some(thread),
-            outcome: None,
         })
     }
 
@@ -165,7 +164,7 @@ impl Planner {
     /// format of `vop graph --plan`) or at its end ([`GraphOutcome::Built`], every output
     /// written). After the end, or an error, every further step returns the same error.
     pub fn step(&mut self, plan: &Path) -> Result<GraphOutcome> {
-        if self.outcome.is_some() || self.thread.is_none() {
+        if self.thread.is_none() {
             return Err(crate::error::usage("the planner has finished"));
         }
         self.read_new()?;
@@ -177,12 +176,7 @@ impl Planner {
         match self.events.recv() {
             Ok(Event::Ask(todo)) => {
                 self.waiting = true;
-                vop_score::pairs_file::write(
-                    plan,
-                    &self.names,
-                    &todo,
-                    vop_score::pairs_file::PairFormat::Colmap,
-                )?;
+                self.write_plan(plan, &todo)?;
                 Ok(GraphOutcome::Planned {
                     pending: todo.len(),
                     plan: plan.to_path_buf(),
@@ -192,15 +186,9 @@ impl Planner {
                 if let Some(t) = self.thread.take() {
                     let _ = t.join();
                 }
-                self.outcome = Some(Err(crate::error::usage("the planner has finished")));
                 if outcome.is_ok() {
                     // An empty plan once complete, as `vop graph --plan` writes it.
-                    vop_score::pairs_file::write(
-                        plan,
-                        &self.names,
-                        &[],
-                        vop_score::pairs_file::PairFormat::Colmap,
-                    )?;
+                    self.write_plan(plan, &[])?;
                 }
                 outcome
             }
@@ -211,6 +199,13 @@ impl Planner {
                 ))
             }
         }
+    }
+
+    /// `pairs` (builder positions) as a `vop graph --plan` file.
+    fn write_plan(&self, plan: &Path, pairs: &[(usize, usize)]) -> Result<()> {
+        let format = vop_score::pairs_file::PairFormat::Colmap;
+        vop_score::pairs_file::write(plan, &self.names, pairs, format)?;
+        Ok(())
     }
 
     /// Verified pairs read so far.
@@ -279,10 +274,8 @@ impl Drop for Planner {
     /// Stops the builder: it is answered nothing more, so it ends as pending and writes nothing.
     fn drop(&mut self) {
         if let Some(t) = self.thread.take() {
-            let (closed, _) = channel();
-            self.answer = closed;
-            // Unblock a builder waiting for an answer: a closed channel ends its wait.
-            drop(std::mem::replace(&mut self.events, channel().1));
+            // Closing the answer channel ends the builder's wait (or its next one).
+            self.answer = channel().0;
             let _ = t.join();
         }
     }
