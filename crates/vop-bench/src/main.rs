@@ -35,10 +35,13 @@ enum What {
     Spatial(OutArgs),
     /// Per-photo feature work on real photos, one core: two passes against one, words, embedding.
     Extract(extract::ExtractArgs),
+    /// Descriptor nearest neighbours at 2 048² and 8 192²: the fused pass against nalgebra's GEMM.
+    Matching(matching::MatchingArgs),
 }
 
 mod builder;
 mod extract;
+mod matching;
 mod photos;
 mod retrieval;
 mod scale;
@@ -107,6 +110,7 @@ fn main() -> Result<()> {
         What::Scale(a) => (scale::run_scale(a)?, &a.out),
         What::Spatial(a) => (spatial::spatial()?, a),
         What::Extract(a) => (extract::run(a)?, &a.out),
+        What::Matching(a) => (matching::run(a)?, &a.out),
     };
     print!("{md}");
     if let Some(p) = &out.out {

@@ -2,6 +2,8 @@
 
 use crate::detect::DESC_DIM;
 
+mod fused;
+
 /// Matching settings.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct MatchConfig {
@@ -23,6 +25,10 @@ impl Default for MatchConfig {
 /// Rows of `a` per matrix product (256 × 2 048 similarities = 2 MB).
 const MATCH_BLOCK: usize = 256;
 
+/// nalgebra multiplies a matrix with a dimension up to this without matrixmultiply (by
+/// matrix-vector products, other rounding).
+const SMALL_DIM: usize = 5;
+
 /// Tentative matches `(index in a, index in b)` between two sets of unit descriptors, with their
 /// ratio (lower = more distinctive), sorted by index in a.
 pub fn match_descriptors(a: &[f32], b: &[f32], cfg: &MatchConfig) -> Vec<(u32, u32, f32)> {
@@ -42,62 +48,100 @@ pub struct Nearest {
 
 impl Nearest {
     /// The nearest neighbours of `a`'s descriptors in `b` and of `b`'s in `a`.
+    ///
+    /// With AVX2 and FMA, one fused pass ([`fused`]): each 6 × 16 tile of similarities updates the
+    /// bests while it is still in registers, so the similarity matrix is never written (the scan
+    /// of the written product and nalgebra's packing were 29 % of `--colmap-db`). The bits are
+    /// [`Nearest::of_gemm`]'s: every similarity is the same FMA chain over the 128 components
+    /// from zero (matrixmultiply's FMA kernels'), and the bests are merged with the same strict
+    /// comparisons. Rows that nalgebra multiplies without matrixmultiply (a last block of
+    /// ≤ 5 rows, or ≤ 5 columns) still go through it, for the same reason.
     pub fn of(a: &[f32], b: &[f32]) -> Self {
         let (na, nb) = (a.len() / DESC_DIM, b.len() / DESC_DIM);
         if na == 0 || nb < 2 {
             return Nearest::default();
         }
-        // Best two similarities per row of a; best per column of b (for the mutual check). The
-        // similarities come from one matrix product per block of rows of a (nalgebra's GEMM,
-        // AVX2/FMA at run time): 2 048 × 2 048 descriptors are 0.5 G multiply-adds per pair.
-        // Row bests as three flat arrays and a branch-free update per column: the compiler turns
-        // the scan into vector compares and selects (it was 44 % of a run with 8 192 keypoints
-        // when written as branches). Same strict `>` as the reference, so the same (first)
-        // index wins ties.
-        let mut best1 = vec![f32::MIN; na];
-        let mut best2 = vec![f32::MIN; na];
-        let mut best_j = vec![0u32; na];
-        let mut col_best = vec![(f32::MIN, 0u32); nb];
-        let bt = nalgebra::DMatrixView::from_slice(b, DESC_DIM, nb); // column j = descriptor j of b
-        for start in (0..na).step_by(MATCH_BLOCK) {
-            let rows = MATCH_BLOCK.min(na - start);
-            let blk = &a[start * DESC_DIM..(start + rows) * DESC_DIM];
-            // Both operands contiguous column-major: nalgebra's small-matrix fallback (used when
-            // a dimension is ≤ 5) mis-indexes strided views, so no row-major view is multiplied.
-            let am = nalgebra::DMatrix::from_row_slice(rows, DESC_DIM, blk);
-            let sims = am * bt; // rows × nb, column-major
-            let (b1, b2, bj) = (
-                &mut best1[start..start + rows],
-                &mut best2[start..start + rows],
-                &mut best_j[start..start + rows],
-            );
-            for (j, col) in sims.as_slice().chunks_exact(rows).enumerate() {
-                let ju = j as u32;
-                for (((&s, o1), o2), oj) in col
-                    .iter()
-                    .zip(b1.iter_mut())
-                    .zip(b2.iter_mut())
-                    .zip(bj.iter_mut())
-                {
-                    let gt1 = s > *o1;
-                    let second = if s > *o2 { s } else { *o2 };
-                    *o2 = if gt1 { *o1 } else { second };
-                    *oj = if gt1 { ju } else { *oj };
-                    *o1 = if gt1 { s } else { *o1 };
-                }
-                let m = column_max(col);
-                let cb = &mut col_best[j];
-                if m > cb.0 {
-                    let r = col.iter().position(|&s| s == m).unwrap_or(0);
-                    *cb = (m, (start + r) as u32);
-                }
-            }
+        let mut nn = Nearest::empty(na, nb);
+        let tail = na % MATCH_BLOCK;
+        let fusable = if tail > 0 && tail <= SMALL_DIM {
+            na - tail
+        } else {
+            na
+        };
+        let done = if nb > SMALL_DIM {
+            fused::rows(a, b, fusable, &mut nn)
+        } else {
+            0
+        };
+        for start in (done..na).step_by(MATCH_BLOCK) {
+            nn.gemm_block(a, b, start);
         }
+        nn
+    }
+
+    /// The same bests from nalgebra's GEMM, block by block: the path on CPUs without AVX2 and
+    /// FMA, and the baseline `vop-bench hot` times [`Nearest::of`] against.
+    pub fn of_gemm(a: &[f32], b: &[f32]) -> Self {
+        let (na, nb) = (a.len() / DESC_DIM, b.len() / DESC_DIM);
+        if na == 0 || nb < 2 {
+            return Nearest::default();
+        }
+        let mut nn = Nearest::empty(na, nb);
+        for start in (0..na).step_by(MATCH_BLOCK) {
+            nn.gemm_block(a, b, start);
+        }
+        nn
+    }
+
+    fn empty(na: usize, nb: usize) -> Self {
         Nearest {
-            best1,
-            best2,
-            best_j,
-            col_best,
+            best1: vec![f32::MIN; na],
+            best2: vec![f32::MIN; na],
+            best_j: vec![0u32; na],
+            col_best: vec![(f32::MIN, 0u32); nb],
+        }
+    }
+
+    /// Rows `start..start + MATCH_BLOCK` (at most) of `a` against all of `b`: best two
+    /// similarities per row of a, best per column of b (for the mutual check), from one matrix
+    /// product (nalgebra's GEMM, AVX2/FMA at run time). Row bests as three flat arrays and a
+    /// branch-free update per column: the compiler turns the scan into vector compares and
+    /// selects (it was 44 % of a run with 8 192 keypoints when written as branches). Same strict
+    /// `>` as the reference, so the same (first) index wins ties.
+    fn gemm_block(&mut self, a: &[f32], b: &[f32], start: usize) {
+        let (na, nb) = (a.len() / DESC_DIM, b.len() / DESC_DIM);
+        let bt = nalgebra::DMatrixView::from_slice(b, DESC_DIM, nb); // column j = descriptor j of b
+        let rows = MATCH_BLOCK.min(na - start);
+        let blk = &a[start * DESC_DIM..(start + rows) * DESC_DIM];
+        // Both operands contiguous column-major: nalgebra's small-matrix fallback (used when
+        // a dimension is ≤ 5) mis-indexes strided views, so no row-major view is multiplied.
+        let am = nalgebra::DMatrix::from_row_slice(rows, DESC_DIM, blk);
+        let sims = am * bt; // rows × nb, column-major
+        let (b1, b2, bj) = (
+            &mut self.best1[start..start + rows],
+            &mut self.best2[start..start + rows],
+            &mut self.best_j[start..start + rows],
+        );
+        for (j, col) in sims.as_slice().chunks_exact(rows).enumerate() {
+            let ju = j as u32;
+            for (((&s, o1), o2), oj) in col
+                .iter()
+                .zip(b1.iter_mut())
+                .zip(b2.iter_mut())
+                .zip(bj.iter_mut())
+            {
+                let gt1 = s > *o1;
+                let second = if s > *o2 { s } else { *o2 };
+                *o2 = if gt1 { *o1 } else { second };
+                *oj = if gt1 { ju } else { *oj };
+                *o1 = if gt1 { s } else { *o1 };
+            }
+            let m = column_max(col);
+            let cb = &mut self.col_best[j];
+            if m > cb.0 {
+                let r = col.iter().position(|&s| s == m).unwrap_or(0);
+                *cb = (m, (start + r) as u32);
+            }
         }
     }
 
@@ -258,6 +302,58 @@ mod tests {
         for (x, y) in fast.iter().zip(&slow) {
             assert_eq!((x.0, x.1), (y.0, y.1));
             assert!((x.2 - y.2).abs() < 1e-3);
+        }
+    }
+
+    #[test]
+    fn the_fused_pass_keeps_the_gemm_bits() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        let mut desc = |n: usize| -> Vec<f32> {
+            (0..n)
+                .flat_map(|_| {
+                    let mut v: Vec<f32> =
+                        (0..DESC_DIM).map(|_| rng.random_range(0.0..1.0)).collect();
+                    let s = v.iter().map(|x| x * x).sum::<f32>().sqrt();
+                    v.iter_mut().for_each(|x| *x /= s);
+                    v
+                })
+                .collect()
+        };
+        // Tails of a past 256-row blocks (≤ 5 rows: nalgebra's own path; more: the fused one),
+        // b with ≤ 5 columns, partial panels and chunks, and repeated descriptors (ties).
+        for (na, nb) in [
+            (7, 3),
+            (300, 5),
+            (261, 600),
+            (262, 17),
+            (512, 513),
+            (1031, 2050),
+        ] {
+            let a = desc(na);
+            let mut b = desc(nb);
+            for j in (0..nb).step_by(3) {
+                let i = (j * 7) % na;
+                b[j * DESC_DIM..(j + 1) * DESC_DIM]
+                    .copy_from_slice(&a[i * DESC_DIM..(i + 1) * DESC_DIM]);
+            }
+            if nb > 10 {
+                // The same column twice: equal similarities in one row, the first must win.
+                let (x, y) = b.split_at_mut(9 * DESC_DIM);
+                y[..DESC_DIM].copy_from_slice(&x[..DESC_DIM]);
+            }
+            let (f, g) = (Nearest::of(&a, &b), Nearest::of_gemm(&a, &b));
+            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&f.best1), bits(&g.best1), "{na} × {nb}: best");
+            assert_eq!(bits(&f.best2), bits(&g.best2), "{na} × {nb}: second");
+            assert_eq!(f.best_j, g.best_j, "{na} × {nb}: best's column");
+            let cols = |n: &Nearest| {
+                n.col_best
+                    .iter()
+                    .map(|c| (c.0.to_bits(), c.1))
+                    .collect::<Vec<_>>()
+            };
+            assert_eq!(cols(&f), cols(&g), "{na} × {nb}: column bests");
         }
     }
 

@@ -1,0 +1,219 @@
+//! [`Nearest`]'s bests in one fused pass: AVX2 + FMA tiles of 6 descriptors of a × 16 of b,
+//! each tile's similarities folded into the bests while in registers.
+//!
+//! Why the bits equal nalgebra's: each similarity is `fma(a_k, b_k, acc)` over k = 0..128 from
+//! zero, which is what matrixmultiply's FMA (and AVX-512) kernels compute for k ≤ their 256-deep
+//! blocks. The bests are then the same folds: each of the 16 lanes of a row sees its columns in
+//! ascending order with the scalar path's strict `>`, and the lanes merge into the row's maximum
+//! (lowest index among equals) and the multiset's second largest, which is what one left-to-right
+//! scan keeps. The column bests take rows in ascending order, strict `>` again.
+
+use super::Nearest;
+use crate::detect::DESC_DIM;
+
+/// Columns of b per packed panel: two AVX2 registers.
+const PANEL: usize = 16;
+
+/// Rows of a per tile: 6 × 2 accumulators, 2 panel registers and a broadcast are 15 of the 16
+/// registers.
+const TILE_ROWS: usize = 6;
+
+/// Panels per chunk of b that every tile of a walks before the next chunk: 32 × 16 columns ×
+/// 128 components × 4 bytes = 256 KiB, half a Zen 3 core's L2.
+const CHUNK_PANELS: usize = 32;
+
+/// Rows `0..rows` of `a` against all of `b` into `nn` (rows' bests and the column bests); the
+/// number of rows done: `rows`, or 0 where the CPU lacks AVX2 or FMA (the caller's GEMM path then
+/// does them).
+pub(super) fn rows(a: &[f32], b: &[f32], rows: usize, nn: &mut Nearest) -> usize {
+    #[cfg(target_arch = "x86_64")]
+    if rows > 0
+        && std::arch::is_x86_feature_detected!("avx2")
+        && std::arch::is_x86_feature_detected!("fma")
+    {
+        let packed = pack(b);
+        // SAFETY: the CPU has AVX2 and FMA (checked just above), the only requirement.
+        #[allow(unsafe_code)]
+        unsafe {
+            avx2::nearest(&a[..rows * DESC_DIM], &packed, b.len() / DESC_DIM, nn);
+        }
+        return rows;
+    }
+    let _ = (a, b, nn);
+    0
+}
+
+/// `b`'s descriptors in panels of [`PANEL`]: panel p holds component k of its 16 descriptors
+/// contiguously at `(p · 128 + k) · 16`, so one load gives 8 columns' component k. The last
+/// panel is padded with zeros (those columns are masked out of every best).
+fn pack(b: &[f32]) -> Vec<f32> {
+    let nb = b.len() / DESC_DIM;
+    let mut packed = vec![0f32; nb.div_ceil(PANEL) * DESC_DIM * PANEL];
+    for (j, d) in b.chunks_exact(DESC_DIM).enumerate() {
+        let panel = &mut packed[(j / PANEL) * DESC_DIM * PANEL..];
+        for (k, &x) in d.iter().enumerate() {
+            panel[k * PANEL + j % PANEL] = x;
+        }
+    }
+    packed
+}
+
+/// Each row's 16 lane bests merged: the maximum with its lowest column index, and the second
+/// largest value of all the lanes' kept values (two per lane).
+fn merge_lanes(b1: &[f32], b2: &[f32], bj: &[i32]) -> (f32, f32, u32) {
+    let (mut g1, mut g2, mut gj) = (f32::MIN, f32::MIN, 0u32);
+    for ((&x, &y), &j) in b1.iter().zip(b2).zip(bj) {
+        let j = j as u32;
+        if x > g1 {
+            g2 = g1;
+            g1 = x;
+            gj = j;
+        } else {
+            if x > g2 {
+                g2 = x;
+            }
+            if x == g1 && j < gj {
+                gj = j;
+            }
+        }
+        if y > g2 {
+            g2 = y;
+        }
+    }
+    (g1, g2, gj)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[allow(unsafe_code)]
+// Every access through the cast pointers is an unaligned load or store.
+#[allow(clippy::cast_ptr_alignment)]
+mod avx2 {
+    use super::{merge_lanes, Nearest, CHUNK_PANELS, DESC_DIM, PANEL, TILE_ROWS};
+    use std::arch::x86_64::{
+        __m256, __m256i, _mm256_blendv_ps, _mm256_broadcast_ss, _mm256_castps_si256,
+        _mm256_castsi256_ps, _mm256_cmp_ps, _mm256_cmpgt_epi32, _mm256_fmadd_ps, _mm256_loadu_ps,
+        _mm256_loadu_si256, _mm256_set1_epi32, _mm256_set1_ps, _mm256_setr_epi32,
+        _mm256_setzero_ps, _mm256_storeu_ps, _mm256_storeu_si256, _CMP_GT_OQ,
+    };
+
+    /// The per-lane state of every row and column while the tiles run.
+    struct Lanes {
+        /// Per row of a, 16 lanes each: best, second best, best's column.
+        b1: Vec<f32>,
+        b2: Vec<f32>,
+        bj: Vec<i32>,
+        /// Per (padded) column of b: best similarity and its row.
+        cv: Vec<f32>,
+        ci: Vec<i32>,
+    }
+
+    /// # Safety
+    /// The CPU must have AVX2 and FMA; `packed` is [`super::pack`] of `nb` descriptors.
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) unsafe fn nearest(a: &[f32], packed: &[f32], nb: usize, nn: &mut Nearest) {
+        let na = a.len() / DESC_DIM;
+        let panels = nb.div_ceil(PANEL);
+        assert!(packed.len() >= panels * DESC_DIM * PANEL);
+        assert!(nn.best1.len() >= na && nn.col_best.len() >= nb);
+        let mut st = Lanes {
+            b1: vec![f32::MIN; na * PANEL],
+            b2: vec![f32::MIN; na * PANEL],
+            bj: vec![0; na * PANEL],
+            cv: vec![f32::MIN; panels * PANEL],
+            ci: vec![0; panels * PANEL],
+        };
+        for c0 in (0..panels).step_by(CHUNK_PANELS) {
+            let c1 = (c0 + CHUNK_PANELS).min(panels);
+            let mut i0 = 0;
+            while i0 < na {
+                let m = (na - i0).min(TILE_ROWS);
+                for p in c0..c1 {
+                    match m {
+                        6 => tile::<6>(a, packed, nb, i0, p, &mut st),
+                        5 => tile::<5>(a, packed, nb, i0, p, &mut st),
+                        4 => tile::<4>(a, packed, nb, i0, p, &mut st),
+                        3 => tile::<3>(a, packed, nb, i0, p, &mut st),
+                        2 => tile::<2>(a, packed, nb, i0, p, &mut st),
+                        _ => tile::<1>(a, packed, nb, i0, p, &mut st),
+                    }
+                }
+                i0 += m;
+            }
+        }
+        for i in 0..na {
+            let l = i * PANEL..(i + 1) * PANEL;
+            let (g1, g2, gj) = merge_lanes(&st.b1[l.clone()], &st.b2[l.clone()], &st.bj[l]);
+            nn.best1[i] = g1;
+            nn.best2[i] = g2;
+            nn.best_j[i] = gj;
+        }
+        for (j, cb) in nn.col_best[..nb].iter_mut().enumerate() {
+            *cb = (st.cv[j], st.ci[j] as u32);
+        }
+    }
+
+    /// Rows `i0..i0 + R` of a against panel `p`: 16 × R similarities, folded into the lanes.
+    #[target_feature(enable = "avx2,fma")]
+    #[inline]
+    unsafe fn tile<const R: usize>(
+        a: &[f32],
+        packed: &[f32],
+        nb: usize,
+        i0: usize,
+        p: usize,
+        st: &mut Lanes,
+    ) {
+        assert!((i0 + R) * DESC_DIM <= a.len());
+        assert!((p + 1) * DESC_DIM * PANEL <= packed.len());
+        assert!((i0 + R) * PANEL <= st.b1.len() && (p + 1) * PANEL <= st.cv.len());
+        let ap = a.as_ptr().add(i0 * DESC_DIM);
+        let bp = packed.as_ptr().add(p * DESC_DIM * PANEL);
+        let mut acc = [[_mm256_setzero_ps(); 2]; R];
+        for k in 0..DESC_DIM {
+            // SAFETY: k < 128 and the asserts above bound every offset.
+            let v0 = _mm256_loadu_ps(bp.add(k * PANEL));
+            let v1 = _mm256_loadu_ps(bp.add(k * PANEL + 8));
+            for (r, acc_r) in acc.iter_mut().enumerate() {
+                let x = _mm256_broadcast_ss(&*ap.add(r * DESC_DIM + k));
+                acc_r[0] = _mm256_fmadd_ps(x, v0, acc_r[0]);
+                acc_r[1] = _mm256_fmadd_ps(x, v1, acc_r[1]);
+            }
+        }
+        let j0 = p * PANEL;
+        let min = _mm256_set1_ps(f32::MIN);
+        for h in 0..2 {
+            let jh = (j0 + 8 * h) as i32;
+            let cols =
+                _mm256_setr_epi32(jh, jh + 1, jh + 2, jh + 3, jh + 4, jh + 5, jh + 6, jh + 7);
+            // Padding columns (j ≥ nb) take no part: their similarities become f32::MIN, which
+            // no strict comparison lets in.
+            let valid = _mm256_castsi256_ps(_mm256_cmpgt_epi32(_mm256_set1_epi32(nb as i32), cols));
+            let cvp = st.cv.as_mut_ptr().add(j0 + 8 * h);
+            let cip = st.ci.as_mut_ptr().add(j0 + 8 * h).cast::<__m256i>();
+            let mut cv = _mm256_loadu_ps(cvp);
+            let mut ci = _mm256_castsi256_ps(_mm256_loadu_si256(cip));
+            for (r, acc_r) in acc.iter().enumerate() {
+                let s: __m256 = _mm256_blendv_ps(min, acc_r[h], valid);
+                let o = (i0 + r) * PANEL + 8 * h;
+                let (p1, p2) = (st.b1.as_mut_ptr().add(o), st.b2.as_mut_ptr().add(o));
+                let pj = st.bj.as_mut_ptr().add(o).cast::<__m256i>();
+                let (o1, o2) = (_mm256_loadu_ps(p1), _mm256_loadu_ps(p2));
+                let oj = _mm256_castsi256_ps(_mm256_loadu_si256(pj));
+                let gt1 = _mm256_cmp_ps::<_CMP_GT_OQ>(s, o1);
+                let gt2 = _mm256_cmp_ps::<_CMP_GT_OQ>(s, o2);
+                let second = _mm256_blendv_ps(o2, s, gt2);
+                _mm256_storeu_ps(p2, _mm256_blendv_ps(second, o1, gt1));
+                _mm256_storeu_ps(p1, _mm256_blendv_ps(o1, s, gt1));
+                let nj = _mm256_blendv_ps(oj, _mm256_castsi256_ps(cols), gt1);
+                _mm256_storeu_si256(pj, _mm256_castps_si256(nj));
+                // The column bests, rows in ascending order.
+                let gc = _mm256_cmp_ps::<_CMP_GT_OQ>(s, cv);
+                cv = _mm256_blendv_ps(cv, s, gc);
+                let row = _mm256_castsi256_ps(_mm256_set1_epi32((i0 + r) as i32));
+                ci = _mm256_blendv_ps(ci, row, gc);
+            }
+            _mm256_storeu_ps(cvp, cv);
+            _mm256_storeu_si256(cip, _mm256_castps_si256(ci));
+        }
+    }
+}
