@@ -53,13 +53,13 @@ pub fn run(c: &MatchingArgs) -> Result<String> {
     writeln!(md, "Descriptor nearest neighbours (best two per row, best per column), one thread, fastest of {} alternated runs:\n", c.repeats)?;
     writeln!(
         md,
-        "| descriptors | nalgebra GEMM + scan ms | fused ms | ratio | GFLOP/s fused | matches |"
+        "| descriptors | nalgebra GEMM + scan ms | fused f32 ms | ratio | GFLOP/s fused | matches | 16-bit quantised ms | ratio to GEMM | its matches (same as f32) |"
     )?;
-    writeln!(md, "|---|---|---|---|---|---|")?;
+    writeln!(md, "|---|---|---|---|---|---|---|---|---|")?;
     for &n in &c.sizes {
         let (a, b) = sets(n, 7);
-        let (mut gemm, mut fused) = (f64::INFINITY, f64::INFINITY);
-        let (mut g, mut f) = (Nearest::default(), Nearest::default());
+        let (mut gemm, mut fused, mut quant) = (f64::INFINITY, f64::INFINITY, f64::INFINITY);
+        let (mut g, mut f, mut q) = (Nearest::default(), Nearest::default(), Nearest::default());
         for _ in 0..c.repeats.max(1) {
             let t = Instant::now();
             g = Nearest::of_gemm(&a, &b);
@@ -67,6 +67,9 @@ pub fn run(c: &MatchingArgs) -> Result<String> {
             let t = Instant::now();
             f = Nearest::of(&a, &b);
             fused = fused.min(ms(t));
+            let t = Instant::now();
+            q = Nearest::of_quantised(&a, &b);
+            quant = quant.min(ms(t));
         }
         let cfg = MatchConfig::default();
         let (mg, mf) = (g.matches(&cfg), f.matches(&cfg));
@@ -78,13 +81,20 @@ pub fn run(c: &MatchingArgs) -> Result<String> {
                     .all(|(x, y)| (x.0, x.1, x.2.to_bits()) == (y.0, y.1, y.2.to_bits())),
             "{n} × {n}: the fused pass's matches differ from the GEMM's"
         );
+        let mq = q.matches(&cfg);
+        let same = mq
+            .iter()
+            .filter(|x| mf.binary_search_by_key(&(x.0, x.1), |y| (y.0, y.1)).is_ok())
+            .count();
         let flop = 2.0 * (n * n * 128) as f64;
         writeln!(
             md,
-            "| {n} × {n} | {gemm:.1} | {fused:.1} | {:.2} | {:.1} | {} (same bits) |",
+            "| {n} × {n} | {gemm:.1} | {fused:.1} | {:.2} | {:.1} | {} (same bits) | {quant:.1} | {:.2} | {} ({same}) |",
             fused / gemm,
             flop / (fused * 1e6),
-            mf.len()
+            mf.len(),
+            quant / gemm,
+            mq.len()
         )?;
     }
     Ok(md)

@@ -99,7 +99,8 @@ impl RowsI16 {
         self.rows
     }
 
-    fn row(&self, i: usize) -> &[i16] {
+    /// Row `i`'s components (padded to an even count).
+    pub(crate) fn row(&self, i: usize) -> &[i16] {
         &self.data[i * self.pairs * 2..(i + 1) * self.pairs * 2]
     }
 }
@@ -133,7 +134,8 @@ impl PackedI16 {
         self.rows
     }
 
-    fn block(&self, b: usize) -> &[i16] {
+    /// Block `b`: component pair t of its row r at `(t · 16 + r) · 2`.
+    pub(crate) fn block(&self, b: usize) -> &[i16] {
         let n = self.pairs * I16_BLOCK * 2;
         &self.data[b * n..(b + 1) * n]
     }

@@ -79,6 +79,25 @@ impl Nearest {
         nn
     }
 
+    /// The nearest neighbours from descriptors quantised to 16 bits: exact integer dot products
+    /// (AVX2's `vpmaddwd`: 16 multiply-adds per instruction, twice an f32 FMA), then one
+    /// conversion and scale per similarity, so every CPU gives the same bits.
+    ///
+    /// For the dense matchings of an exported edge (8 192 × 8 192 descriptors: `--colmap-db` and
+    /// `--database` spend most of their time there, at the f32 FMA limit with [`Nearest::of`]).
+    /// Each similarity is within about 3·10⁻⁴ of the f32 one (the bound of
+    /// [`crate::kernels::i16_error_bound`], typically 10⁻⁵), so only near-ties can change;
+    /// decisions stay on [`Nearest::of`].
+    pub fn of_quantised(a: &[f32], b: &[f32]) -> Self {
+        let (na, nb) = (a.len() / DESC_DIM, b.len() / DESC_DIM);
+        if na == 0 || nb < 2 {
+            return Nearest::default();
+        }
+        let mut nn = Nearest::empty(na, nb);
+        fused::rows_i16(a, b, &mut nn);
+        nn
+    }
+
     /// The same bests from nalgebra's GEMM, block by block: the path on CPUs without AVX2 and
     /// FMA, and the baseline `vop-bench hot` times [`Nearest::of`] against.
     pub fn of_gemm(a: &[f32], b: &[f32]) -> Self {
@@ -354,6 +373,64 @@ mod tests {
                     .collect::<Vec<_>>()
             };
             assert_eq!(cols(&f), cols(&g), "{na} × {nb}: column bests");
+        }
+    }
+
+    #[test]
+    fn quantised_nearest_is_the_same_on_every_path_and_close_to_f32() {
+        use crate::kernels::{PackedI16, RowsI16};
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(12);
+        let mut desc = |n: usize| -> Vec<f32> {
+            (0..n)
+                .flat_map(|_| {
+                    let mut v: Vec<f32> =
+                        (0..DESC_DIM).map(|_| rng.random_range(0.0..1.0)).collect();
+                    let s = v.iter().map(|x| x * x).sum::<f32>().sqrt();
+                    v.iter_mut().for_each(|x| *x /= s);
+                    v
+                })
+                .collect()
+        };
+        for (na, nb) in [(1, 2), (7, 3), (300, 37), (1031, 600)] {
+            let a = desc(na);
+            let mut b = desc(nb);
+            // Copies (ties and true matches) in every third column.
+            for j in (0..nb).step_by(3) {
+                let i = (j * 7) % na;
+                b[j * DESC_DIM..(j + 1) * DESC_DIM]
+                    .copy_from_slice(&a[i * DESC_DIM..(i + 1) * DESC_DIM]);
+            }
+            let fast = Nearest::of_quantised(&a, &b);
+            let (mut qa, mut qb) = (RowsI16::new(), PackedI16::new());
+            qa.quantise(&a, DESC_DIM);
+            qb.pack(&b, DESC_DIM);
+            let mut slow = Nearest::empty(na, nb);
+            fused::rows_i16_portable(&qa, &qb, &mut slow);
+            let bits = |n: &Nearest| {
+                (
+                    n.best1.iter().map(|x| x.to_bits()).collect::<Vec<_>>(),
+                    n.best2.iter().map(|x| x.to_bits()).collect::<Vec<_>>(),
+                    n.best_j.clone(),
+                    n.col_best
+                        .iter()
+                        .map(|c| (c.0.to_bits(), c.1))
+                        .collect::<Vec<_>>(),
+                )
+            };
+            assert_eq!(bits(&fast), bits(&slow), "{na} × {nb}");
+            let f32_nn = Nearest::of(&a, &b);
+            for (x, y) in fast.best1.iter().zip(&f32_nn.best1) {
+                assert!((x - y).abs() < 3e-4, "{na} × {nb}: {x} against {y}");
+            }
+            let cfg = MatchConfig::default();
+            let (q, f) = (fast.matches(&cfg), f32_nn.matches(&cfg));
+            let key = |m: &[(u32, u32, f32)]| m.iter().map(|x| (x.0, x.1)).collect::<Vec<_>>();
+            assert_eq!(
+                key(&q),
+                key(&f),
+                "{na} × {nb}: the copies match back either way"
+            );
         }
     }
 

@@ -10,6 +10,9 @@
 
 use super::Nearest;
 use crate::detect::DESC_DIM;
+use crate::kernels::{PackedI16, RowsI16, I16_BLOCK, I16_SCALE};
+
+const _: () = assert!(I16_BLOCK == PANEL, "a packed block is one panel");
 
 /// Columns of b per packed panel: two AVX2 registers.
 const PANEL: usize = 16;
@@ -41,6 +44,64 @@ pub(super) fn rows(a: &[f32], b: &[f32], rows: usize, nn: &mut Nearest) -> usize
     }
     let _ = (a, b, nn);
     0
+}
+
+/// Component pairs of a descriptor (16-bit components, two per i32 lane).
+const PAIRS: usize = DESC_DIM / 2;
+
+/// Quantised dot products to similarities: 1 / 32767².
+const INV_SCALE2: f32 = 1.0 / (I16_SCALE * I16_SCALE);
+
+/// `nn` from `a` and `b` quantised to 16 bits ([`crate::kernels::quantise_i16`]): exact integer
+/// dot products, each converted to f32 and scaled once, so every CPU and both paths give the
+/// same bits. AVX2's `vpmaddwd` where the CPU has it, else the portable fold.
+pub(super) fn rows_i16(a: &[f32], b: &[f32], nn: &mut Nearest) {
+    let (mut qa, mut qb) = (RowsI16::new(), PackedI16::new());
+    qa.quantise(a, DESC_DIM);
+    qb.pack(b, DESC_DIM);
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+        // SAFETY: the CPU has AVX2 and FMA (checked just above), the only requirement.
+        #[allow(unsafe_code)]
+        unsafe {
+            avx2::nearest_i16(&qa, &qb, nn);
+        }
+        return;
+    }
+    rows_i16_portable(&qa, &qb, nn);
+}
+
+/// [`rows_i16`] one dot product at a time, folded in plain order (the reference the AVX2 path is
+/// tested against).
+pub(super) fn rows_i16_portable(a: &RowsI16, b: &PackedI16, nn: &mut Nearest) {
+    for j in 0..b.rows() {
+        let block = b.block(j / PANEL);
+        let lane = j % PANEL;
+        for i in 0..a.rows() {
+            let row = a.row(i);
+            let mut dot = 0i32;
+            for t in 0..PAIRS {
+                let o = (t * PANEL + lane) * 2;
+                dot = dot.wrapping_add(
+                    i32::from(row[2 * t]) * i32::from(block[o])
+                        + i32::from(row[2 * t + 1]) * i32::from(block[o + 1]),
+                );
+            }
+            let s = dot as f32 * INV_SCALE2;
+            let (o1, o2) = (nn.best1[i], nn.best2[i]);
+            let second = if s > o2 { s } else { o2 };
+            if s > o1 {
+                nn.best2[i] = o1;
+                nn.best1[i] = s;
+                nn.best_j[i] = j as u32;
+            } else {
+                nn.best2[i] = second;
+            }
+            if s > nn.col_best[j].0 {
+                nn.col_best[j] = (s, i as u32);
+            }
+        }
+    }
 }
 
 /// `b`'s descriptors in panels of [`PANEL`]: panel p holds component k of its 16 descriptors
@@ -88,12 +149,16 @@ fn merge_lanes(b1: &[f32], b2: &[f32], bj: &[i32]) -> (f32, f32, u32) {
 // Every access through the cast pointers is an unaligned load or store.
 #[allow(clippy::cast_ptr_alignment)]
 mod avx2 {
-    use super::{merge_lanes, Nearest, CHUNK_PANELS, DESC_DIM, PANEL, TILE_ROWS};
+    use super::{
+        merge_lanes, Nearest, PackedI16, RowsI16, CHUNK_PANELS, DESC_DIM, INV_SCALE2, PAIRS, PANEL,
+        TILE_ROWS,
+    };
     use std::arch::x86_64::{
-        __m256, __m256i, _mm256_blendv_ps, _mm256_broadcast_ss, _mm256_castps_si256,
-        _mm256_castsi256_ps, _mm256_cmp_ps, _mm256_cmpgt_epi32, _mm256_fmadd_ps, _mm256_loadu_ps,
-        _mm256_loadu_si256, _mm256_set1_epi32, _mm256_set1_ps, _mm256_setr_epi32,
-        _mm256_setzero_ps, _mm256_storeu_ps, _mm256_storeu_si256, _CMP_GT_OQ,
+        __m256, __m256i, _mm256_add_epi32, _mm256_blendv_ps, _mm256_broadcast_ss,
+        _mm256_castps_si256, _mm256_castsi256_ps, _mm256_cmp_ps, _mm256_cmpgt_epi32,
+        _mm256_cvtepi32_ps, _mm256_fmadd_ps, _mm256_loadu_ps, _mm256_loadu_si256,
+        _mm256_madd_epi16, _mm256_mul_ps, _mm256_set1_epi32, _mm256_set1_ps, _mm256_setr_epi32,
+        _mm256_setzero_ps, _mm256_setzero_si256, _mm256_storeu_ps, _mm256_storeu_si256, _CMP_GT_OQ,
     };
 
     /// The per-lane state of every row and column while the tiles run.
@@ -107,6 +172,61 @@ mod avx2 {
         ci: Vec<i32>,
     }
 
+    impl Lanes {
+        fn new(na: usize, panels: usize) -> Self {
+            Lanes {
+                b1: vec![f32::MIN; na * PANEL],
+                b2: vec![f32::MIN; na * PANEL],
+                bj: vec![0; na * PANEL],
+                cv: vec![f32::MIN; panels * PANEL],
+                ci: vec![0; panels * PANEL],
+            }
+        }
+
+        /// The lanes merged into `nn`'s first `na` rows and `nb` columns.
+        fn finish(self, na: usize, nb: usize, nn: &mut Nearest) {
+            for i in 0..na {
+                let l = i * PANEL..(i + 1) * PANEL;
+                let (g1, g2, gj) =
+                    merge_lanes(&self.b1[l.clone()], &self.b2[l.clone()], &self.bj[l]);
+                nn.best1[i] = g1;
+                nn.best2[i] = g2;
+                nn.best_j[i] = gj;
+            }
+            for (j, cb) in nn.col_best[..nb].iter_mut().enumerate() {
+                *cb = (self.cv[j], self.ci[j] as u32);
+            }
+        }
+    }
+
+    /// Every tile of `na` rows × `panels` panels through `$tile::<R>($a, $b, nb, i0, p, st)`:
+    /// chunks of [`CHUNK_PANELS`] panels (in L2), within each every group of [`TILE_ROWS`]
+    /// rows, within each the chunk's panels in ascending order.
+    macro_rules! tiles {
+        ($tile:ident, $a:expr, $b:expr, $na:expr, $nb:expr, $st:expr) => {{
+            let (na, nb) = ($na, $nb);
+            let panels = nb.div_ceil(PANEL);
+            for c0 in (0..panels).step_by(CHUNK_PANELS) {
+                let c1 = (c0 + CHUNK_PANELS).min(panels);
+                let mut i0 = 0;
+                while i0 < na {
+                    let m = (na - i0).min(TILE_ROWS);
+                    for p in c0..c1 {
+                        match m {
+                            6 => $tile::<6>($a, $b, nb, i0, p, $st),
+                            5 => $tile::<5>($a, $b, nb, i0, p, $st),
+                            4 => $tile::<4>($a, $b, nb, i0, p, $st),
+                            3 => $tile::<3>($a, $b, nb, i0, p, $st),
+                            2 => $tile::<2>($a, $b, nb, i0, p, $st),
+                            _ => $tile::<1>($a, $b, nb, i0, p, $st),
+                        }
+                    }
+                    i0 += m;
+                }
+            }
+        }};
+    }
+
     /// # Safety
     /// The CPU must have AVX2 and FMA; `packed` is [`super::pack`] of `nb` descriptors.
     #[target_feature(enable = "avx2,fma")]
@@ -115,41 +235,20 @@ mod avx2 {
         let panels = nb.div_ceil(PANEL);
         assert!(packed.len() >= panels * DESC_DIM * PANEL);
         assert!(nn.best1.len() >= na && nn.col_best.len() >= nb);
-        let mut st = Lanes {
-            b1: vec![f32::MIN; na * PANEL],
-            b2: vec![f32::MIN; na * PANEL],
-            bj: vec![0; na * PANEL],
-            cv: vec![f32::MIN; panels * PANEL],
-            ci: vec![0; panels * PANEL],
-        };
-        for c0 in (0..panels).step_by(CHUNK_PANELS) {
-            let c1 = (c0 + CHUNK_PANELS).min(panels);
-            let mut i0 = 0;
-            while i0 < na {
-                let m = (na - i0).min(TILE_ROWS);
-                for p in c0..c1 {
-                    match m {
-                        6 => tile::<6>(a, packed, nb, i0, p, &mut st),
-                        5 => tile::<5>(a, packed, nb, i0, p, &mut st),
-                        4 => tile::<4>(a, packed, nb, i0, p, &mut st),
-                        3 => tile::<3>(a, packed, nb, i0, p, &mut st),
-                        2 => tile::<2>(a, packed, nb, i0, p, &mut st),
-                        _ => tile::<1>(a, packed, nb, i0, p, &mut st),
-                    }
-                }
-                i0 += m;
-            }
-        }
-        for i in 0..na {
-            let l = i * PANEL..(i + 1) * PANEL;
-            let (g1, g2, gj) = merge_lanes(&st.b1[l.clone()], &st.b2[l.clone()], &st.bj[l]);
-            nn.best1[i] = g1;
-            nn.best2[i] = g2;
-            nn.best_j[i] = gj;
-        }
-        for (j, cb) in nn.col_best[..nb].iter_mut().enumerate() {
-            *cb = (st.cv[j], st.ci[j] as u32);
-        }
+        let mut st = Lanes::new(na, panels);
+        tiles!(tile, a, packed, na, nb, &mut st);
+        st.finish(na, nb, nn);
+    }
+
+    /// # Safety
+    /// The CPU must have AVX2 and FMA; `a` and `b` hold 128-component rows.
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) unsafe fn nearest_i16(a: &RowsI16, b: &PackedI16, nn: &mut Nearest) {
+        let (na, nb) = (a.rows(), b.rows());
+        assert!(nn.best1.len() >= na && nn.col_best.len() >= nb);
+        let mut st = Lanes::new(na, nb.div_ceil(PANEL));
+        tiles!(tile_i16, a, b, na, nb, &mut st);
+        st.finish(na, nb, nn);
     }
 
     /// Rows `i0..i0 + R` of a against panel `p`: 16 × R similarities, folded into the lanes.
@@ -165,7 +264,6 @@ mod avx2 {
     ) {
         assert!((i0 + R) * DESC_DIM <= a.len());
         assert!((p + 1) * DESC_DIM * PANEL <= packed.len());
-        assert!((i0 + R) * PANEL <= st.b1.len() && (p + 1) * PANEL <= st.cv.len());
         let ap = a.as_ptr().add(i0 * DESC_DIM);
         let bp = packed.as_ptr().add(p * DESC_DIM * PANEL);
         let mut acc = [[_mm256_setzero_ps(); 2]; R];
@@ -179,6 +277,60 @@ mod avx2 {
                 acc_r[1] = _mm256_fmadd_ps(x, v1, acc_r[1]);
             }
         }
+        fold(&acc, nb, i0, p, st);
+    }
+
+    /// Quantised rows `i0..i0 + R` against packed block `p`: exact i32 dot products, scaled to
+    /// similarities (one conversion and one multiply, as the portable path), folded into the lanes.
+    #[target_feature(enable = "avx2,fma")]
+    #[inline]
+    unsafe fn tile_i16<const R: usize>(
+        a: &RowsI16,
+        packed: &PackedI16,
+        nb: usize,
+        i0: usize,
+        p: usize,
+        st: &mut Lanes,
+    ) {
+        let block = packed.block(p);
+        assert!(block.len() >= PAIRS * PANEL * 2);
+        let rows: [&[i16]; R] = std::array::from_fn(|r| a.row(i0 + r));
+        assert!(rows.iter().all(|r| r.len() >= PAIRS * 2));
+        let bp = block.as_ptr();
+        let mut acc = [[_mm256_setzero_si256(); 2]; R];
+        for t in 0..PAIRS {
+            // SAFETY: t < 64 and the asserts above bound every offset.
+            let v0 = _mm256_loadu_si256(bp.add(t * PANEL * 2).cast::<__m256i>());
+            let v1 = _mm256_loadu_si256(bp.add(t * PANEL * 2 + 16).cast::<__m256i>());
+            for (row, acc_r) in rows.iter().zip(acc.iter_mut()) {
+                // Component pair t as one i32 (little-endian: component 2t in the low half).
+                let av = _mm256_set1_epi32(row.as_ptr().add(2 * t).cast::<i32>().read_unaligned());
+                acc_r[0] = _mm256_add_epi32(acc_r[0], _mm256_madd_epi16(av, v0));
+                acc_r[1] = _mm256_add_epi32(acc_r[1], _mm256_madd_epi16(av, v1));
+            }
+        }
+        let scale = _mm256_set1_ps(INV_SCALE2);
+        let sims: [[__m256; 2]; R] = std::array::from_fn(|r| {
+            [
+                _mm256_mul_ps(_mm256_cvtepi32_ps(acc[r][0]), scale),
+                _mm256_mul_ps(_mm256_cvtepi32_ps(acc[r][1]), scale),
+            ]
+        });
+        fold(&sims, nb, i0, p, st);
+    }
+
+    /// One tile's similarities (rows `i0..i0 + R`, columns of panel `p`) into the row lanes and
+    /// the column bests.
+    #[target_feature(enable = "avx2,fma")]
+    #[inline]
+    unsafe fn fold<const R: usize>(
+        acc: &[[__m256; 2]; R],
+        nb: usize,
+        i0: usize,
+        p: usize,
+        st: &mut Lanes,
+    ) {
+        assert!((i0 + R) * PANEL <= st.b1.len() && (p + 1) * PANEL <= st.cv.len());
         let j0 = p * PANEL;
         let min = _mm256_set1_ps(f32::MIN);
         for h in 0..2 {
@@ -188,6 +340,7 @@ mod avx2 {
             // Padding columns (j ≥ nb) take no part: their similarities become f32::MIN, which
             // no strict comparison lets in.
             let valid = _mm256_castsi256_ps(_mm256_cmpgt_epi32(_mm256_set1_epi32(nb as i32), cols));
+            // SAFETY: the assert above bounds the lane and column offsets.
             let cvp = st.cv.as_mut_ptr().add(j0 + 8 * h);
             let cip = st.ci.as_mut_ptr().add(j0 + 8 * h).cast::<__m256i>();
             let mut cv = _mm256_loadu_ps(cvp);

@@ -334,9 +334,11 @@ pub fn dense_export(
     denser: bool,
 ) -> Option<Verification> {
     // One nearest-neighbour pass serves the dense RANSAC and the re-matching: the all-keypoint
-    // matrix product was the path's cost, twice.
+    // matrix product was the path's cost, twice. On 16-bit descriptors (exact integer products,
+    // twice the f32 rate): this product is most of `--colmap-db`'s and `--database`'s work, and
+    // the decisions, which choose the pairs, stay on f32.
     let nn = (denser || cfg.export_ratio.is_some())
-        .then(|| Nearest::of(&fa.descriptors, &fb.descriptors));
+        .then(|| Nearest::of_quantised(&fa.descriptors, &fb.descriptors));
     let dense = match (&nn, denser) {
         (Some(nn), true) => Some(verify_from(nn, fa, fb, focal, cfg, seed)),
         _ => None,
