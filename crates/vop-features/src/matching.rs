@@ -164,6 +164,11 @@ impl Nearest {
         }
     }
 
+    /// Each row of a's most similar row of b (the first among equals).
+    pub fn best(&self) -> &[u32] {
+        &self.best_j
+    }
+
     /// The matches passing `cfg`'s ratio test (and mutual check), with their ratios, by index
     /// in a.
     pub fn matches(&self, cfg: &MatchConfig) -> Vec<(u32, u32, f32)> {

@@ -24,6 +24,7 @@ use rand::seq::SliceRandom;
 use rand::SeedableRng;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
+use vop_features::matching::Nearest;
 use vop_features::{extract, extract_many, FeatureConfig, FeatureMemo, Features, DESC_DIM};
 
 /// Default number of visual words.
@@ -34,8 +35,6 @@ pub const DIM: usize = 256;
 const KMEANS_SAMPLE: usize = 30_000;
 /// Lloyd iterations of the k-means.
 const KMEANS_ITERS: usize = 8;
-/// Rows per matrix product when assigning descriptors to words.
-const ASSIGN_BLOCK: usize = 256;
 
 /// Visual words and their inverse document frequencies.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -123,53 +122,34 @@ pub fn fold(w: usize) -> usize {
     ((w as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 48) as usize % DIM
 }
 
-/// Index of the most similar word for every descriptor of `descs` (one matrix product per block of
-/// descriptors: nalgebra's GEMM). Empty when there are no words.
+/// Index of the most similar word for every descriptor of `descs` (the first among equals; 0 when
+/// there is none). Empty when there are no words.
 ///
-/// The product is words × descriptors, so each descriptor's k similarities are one contiguous
-/// column and its best word a vectorised scan (a row of the descriptors × words product was a
-/// strided walk that cost about as much as the product).
+/// The descriptors' nearest words by [`Nearest::of`]: one fused pass (AVX2 + FMA) that keeps each
+/// descriptor's best while the similarities are in registers, with the bits of the
+/// words × descriptors GEMM and first-max scan it replaced (tested against it below).
 pub fn assign(words: &[f32], descs: &[f32]) -> Vec<usize> {
     let (k, n) = (words.len() / DESC_DIM, descs.len() / DESC_DIM);
-    if k == 0 {
-        return Vec::new();
+    match k {
+        0 => Vec::new(),
+        1 => vec![0; n],
+        _ => Nearest::of(descs, words)
+            .best()
+            .iter()
+            .map(|&w| w as usize)
+            .collect(),
     }
-    // Row w = word w, as a column-major k × 128 matrix.
-    let wt = nalgebra::DMatrixView::from_slice(words, DESC_DIM, k).transpose();
-    let mut out = Vec::with_capacity(n);
-    for start in (0..n).step_by(ASSIGN_BLOCK) {
-        let rows = ASSIGN_BLOCK.min(n - start);
-        // Contiguous column-major operands only: nalgebra's small-matrix fallback (a dimension
-        // ≤ 5) mis-indexes strided views.
-        let dm = nalgebra::DMatrix::from_column_slice(
-            DESC_DIM,
-            rows,
-            &descs[start * DESC_DIM..(start + rows) * DESC_DIM],
-        );
-        let sims = &wt * dm; // k × rows, column j = descriptor start + j
-        out.extend(sims.as_slice().chunks_exact(k).map(first_max));
-    }
-    out
 }
 
-/// Position of the first largest value (NaNs never win; 0 when there is none): the largest value
-/// in eight lanes, then the first position holding it, which is what a strict `>` scan from the
-/// left finds.
-fn first_max(s: &[f32]) -> usize {
-    let mut lanes = [f32::MIN; 8];
-    let mut blocks = s.chunks_exact(8);
-    for b in &mut blocks {
-        for (l, &v) in lanes.iter_mut().zip(b) {
-            *l = l.max(v);
-        }
-    }
-    let m = blocks
-        .remainder()
-        .iter()
-        .fold(lanes.iter().copied().fold(f32::MIN, f32::max), |a, &v| {
-            a.max(v)
-        });
-    s.iter().position(|&v| v == m).unwrap_or(0)
+/// [`assign`] on all threads, in chunks of whole 256-descriptor blocks (so each chunk's rows fall
+/// into the blocks they would fall into in one call: the same bits): k-means' assignment of
+/// its 30 000-descriptor sample, which ran on one thread.
+fn assign_parallel(words: &[f32], descs: &[f32]) -> Vec<usize> {
+    const CHUNK: usize = 16 * 256 * DESC_DIM;
+    descs
+        .par_chunks(CHUNK)
+        .flat_map_iter(|c| assign(words, c))
+        .collect()
 }
 
 impl Vocabulary {
@@ -224,7 +204,7 @@ impl Vocabulary {
         let flat: Vec<f32> = sample.iter().flat_map(|d| d.iter().copied()).collect();
         let mut words: Vec<f32> = flat[..k * DESC_DIM].to_vec();
         for _ in 0..KMEANS_ITERS {
-            let assigned = assign(&words, &flat);
+            let assigned = assign_parallel(&words, &flat);
             let mut sums = vec![0f32; k * DESC_DIM];
             let mut counts = vec![0usize; k];
             for (d, &w) in sample.iter().zip(&assigned) {
@@ -448,6 +428,81 @@ mod tests {
             width: 1600,
             height: 1600,
         }
+    }
+
+    /// Rows per matrix product when assigning descriptors to words.
+    const ASSIGN_BLOCK: usize = 256;
+
+    /// The assignment before the fused pass, the reference [`assign`] keeps the bits of: index of the most similar word for every descriptor of `descs` (one matrix product per block of
+    /// descriptors: nalgebra's GEMM). Empty when there are no words.
+    ///
+    /// The product is words × descriptors, so each descriptor's k similarities are one contiguous
+    /// column and its best word a vectorised scan (a row of the descriptors × words product was a
+    /// strided walk that cost about as much as the product).
+    fn assign_gemm(words: &[f32], descs: &[f32]) -> Vec<usize> {
+        let (k, n) = (words.len() / DESC_DIM, descs.len() / DESC_DIM);
+        if k == 0 {
+            return Vec::new();
+        }
+        // Row w = word w, as a column-major k × 128 matrix.
+        let wt = nalgebra::DMatrixView::from_slice(words, DESC_DIM, k).transpose();
+        let mut out = Vec::with_capacity(n);
+        for start in (0..n).step_by(ASSIGN_BLOCK) {
+            let rows = ASSIGN_BLOCK.min(n - start);
+            // Contiguous column-major operands only: nalgebra's small-matrix fallback (a dimension
+            // ≤ 5) mis-indexes strided views.
+            let dm = nalgebra::DMatrix::from_column_slice(
+                DESC_DIM,
+                rows,
+                &descs[start * DESC_DIM..(start + rows) * DESC_DIM],
+            );
+            let sims = &wt * dm; // k × rows, column j = descriptor start + j
+            out.extend(sims.as_slice().chunks_exact(k).map(first_max));
+        }
+        out
+    }
+
+    /// Position of the first largest value (NaNs never win; 0 when there is none): the largest value
+    /// in eight lanes, then the first position holding it, which is what a strict `>` scan from the
+    /// left finds.
+    fn first_max(s: &[f32]) -> usize {
+        let mut lanes = [f32::MIN; 8];
+        let mut blocks = s.chunks_exact(8);
+        for b in &mut blocks {
+            for (l, &v) in lanes.iter_mut().zip(b) {
+                *l = l.max(v);
+            }
+        }
+        let m = blocks
+            .remainder()
+            .iter()
+            .fold(lanes.iter().copied().fold(f32::MIN, f32::max), |a, &v| {
+                a.max(v)
+            });
+        s.iter().position(|&v| v == m).unwrap_or(0)
+    }
+
+    #[test]
+    fn the_fused_assignment_keeps_the_gemm_bits() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(8);
+        // Word counts below and above nalgebra's small-matrix threshold; descriptor counts with
+        // a last block of ≤ 5 rows and of more; repeated words (ties).
+        for (k, n) in [(2, 7), (5, 300), (6, 261), (40, 262), (1024, 4100)] {
+            let mut words = unit_rows(k, &mut rng);
+            if k > 3 {
+                let (x, y) = words.split_at_mut(3 * DESC_DIM);
+                y[..DESC_DIM].copy_from_slice(&x[..DESC_DIM]);
+            }
+            let mut descs = unit_rows(n, &mut rng);
+            descs[..DESC_DIM].copy_from_slice(&words[..DESC_DIM]);
+            assert_eq!(
+                assign(&words, &descs),
+                assign_gemm(&words, &descs),
+                "{k} × {n}"
+            );
+        }
+        let (words, descs) = (unit_rows(300, &mut rng), unit_rows(70_000, &mut rng));
+        assert_eq!(assign_parallel(&words, &descs), assign_gemm(&words, &descs));
     }
 
     #[test]
