@@ -487,6 +487,55 @@ mod tests {
     }
 
     #[test]
+    fn strip_blur_is_bit_identical_to_the_per_pixel_sums() {
+        // The per-pixel definition: horizontal taps over the edge-clamped row, then vertical taps
+        // over the edge-clamped column of horizontal values, each summed in tap order from 0.
+        let reference = |p: &Plane, sigma: f32| -> (Vec<f32>, Vec<f32>) {
+            let k = gaussian_kernel(sigma);
+            let r = (k.len() / 2) as isize;
+            let (w, h) = (p.w as isize, p.h as isize);
+            let at =
+                |x: isize, y: isize| p.at(x.clamp(0, w - 1) as usize, y.clamp(0, h - 1) as usize);
+            let mut horiz = vec![0f32; (w * h) as usize];
+            for y in 0..h {
+                for x in 0..w {
+                    let mut a = 0f32;
+                    for (i, &kv) in k.iter().enumerate() {
+                        a += kv * at(x + i as isize - r, y);
+                    }
+                    horiz[(y * w + x) as usize] = a;
+                }
+            }
+            let mut blurred = vec![0f32; (w * h) as usize];
+            for y in 0..h {
+                for x in 0..w {
+                    let mut a = 0f32;
+                    for (i, &kv) in k.iter().enumerate() {
+                        let yy = (y + i as isize - r).clamp(0, h - 1);
+                        a += kv * horiz[(yy * w + x) as usize];
+                    }
+                    blurred[(y * w + x) as usize] = a;
+                }
+            }
+            let dog = blurred.iter().zip(&p.v).map(|(a, b)| a - b).collect();
+            (blurred, dog)
+        };
+        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        // Wider than a strip with a partial last strip, exactly one strip, narrower than the
+        // kernel; bands of 64 rows and a partial one.
+        for (w, h, sigma) in [(600, 150, 1.6f32), (256, 70, 3.1), (9, 5, 2.0)] {
+            let v: Vec<f32> = (0..w * h)
+                .map(|i| ((i * 7919 + i / w * 31) % 1009) as f32 / 1009.0)
+                .collect();
+            let p = Plane { w, h, v };
+            let (got, dog) = blur_and_dog(&p, sigma, true);
+            let (want, want_dog) = reference(&p, sigma);
+            assert_eq!(bits(&got.v), bits(&want), "{w} × {h}, σ {sigma}");
+            assert_eq!(bits(&dog.map(|d| d.v).unwrap_or_default()), bits(&want_dog));
+        }
+    }
+
+    #[test]
     fn separable_upsampling_is_bit_identical_to_the_direct_formula() {
         for (w, h) in [(7usize, 5usize), (1, 3), (32, 17)] {
             let p = Plane {
