@@ -487,7 +487,7 @@ mod tests {
     }
 
     #[test]
-    fn strip_blur_is_bit_identical_to_the_per_pixel_sums() {
+    fn blur_is_bit_identical_to_the_per_pixel_sums() {
         // The per-pixel definition: horizontal taps over the edge-clamped row, then vertical taps
         // over the edge-clamped column of horizontal values, each summed in tap order from 0.
         let reference = |p: &Plane, sigma: f32| -> (Vec<f32>, Vec<f32>) {
@@ -521,8 +521,8 @@ mod tests {
             (blurred, dog)
         };
         let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
-        // Wider than a strip with a partial last strip, exactly one strip, narrower than the
-        // kernel; bands of 64 rows and a partial one.
+        // Wider than the blocks of 64 with a partial block, exactly four blocks, narrower than
+        // the kernel; bands of 64 rows and a partial one.
         for (w, h, sigma) in [(600, 150, 1.6f32), (256, 70, 3.1), (9, 5, 2.0)] {
             let v: Vec<f32> = (0..w * h)
                 .map(|i| ((i * 7919 + i / w * 31) % 1009) as f32 / 1009.0)

@@ -107,24 +107,20 @@ pub(crate) fn blur(p: &Plane, sigma: f32) -> Plane {
     blur_and_dog(p, sigma, false).0
 }
 
-/// Columns per strip of [`blur_and_dog`]'s vertical pass: the ring of up to 21 horizontal rows of a
-/// 256-column strip is 21 KiB, inside a 32 KiB L1 cache.
-pub(crate) const BLUR_STRIP: usize = 256;
-
 /// The Gaussian blur of `p` and, with `dog`, the difference `blur − p` (the next DoG level),
 /// computed row by row while both rows are in cache.
 ///
 /// Horizontal pass over a row padded with its edge values, then the vertical pass: both are
 /// "output = Σ_tap k[tap] · shifted source row", summed tap by tap in the same order as a
 /// per-pixel loop (bit-identical results), in register-sized blocks of the row. The horizontal
-/// rows live in a ring of 2r + 1 rows instead of a whole intermediate plane, and each band of rows
-/// is done in strips of [`BLUR_STRIP`] columns, so the vertical taps read their ring rows from
-/// L1: whole rows of the 2 048-px upsampled octave made a 170 KiB ring, and the vertical pass
-/// waited on L2. The strips change which outputs are computed together, never an output's sum.
+/// rows live in a ring of 2r + 1 rows instead of a whole intermediate plane, with a row stride
+/// padded off the power of two: the vertical taps of a 2048-pixel plane's rows, 8 KB apart, all
+/// fell into the same L1 cache sets.
 pub(crate) fn blur_and_dog(p: &Plane, sigma: f32, dog: bool) -> (Plane, Option<Plane>) {
     let k = gaussian_kernel(sigma);
     let r = k.len() / 2;
     let (w, h) = (p.w, p.h);
+    let stride = w + 16;
     let mut out = scratch::plane(w * h);
     let mut diff = if dog {
         scratch::plane(w * h)
@@ -134,47 +130,37 @@ pub(crate) fn blur_and_dog(p: &Plane, sigma: f32, dog: bool) -> (Plane, Option<P
     let band = BLUR_BAND * w;
     let work = |(b, (chunk, dchunk)): (usize, (&mut [f32], &mut [f32]))| {
         let y0 = b * BLUR_BAND;
-        let rows = chunk.len() / w;
-        // Ring rows padded off the power of two, so that they fall into different cache sets.
-        let stride = BLUR_STRIP.min(w) + 16;
         let mut ring = vec![0f32; stride * k.len()];
-        let mut padded = Vec::with_capacity(BLUR_STRIP + 2 * r);
-        for x0 in (0..w).step_by(BLUR_STRIP) {
-            let n = BLUR_STRIP.min(w - x0);
-            // Horizontal row of source row t (clamped to the plane), columns x0..x0 + n, into its
-            // ring slot: the padded row's values x0 − r ..= x0 + n − 1 + r, edges repeated.
-            let mut horizontal = |t: isize, ring: &mut [f32]| {
-                let yy = t.clamp(0, h as isize - 1) as usize;
-                let src = &p.v[yy * w..(yy + 1) * w];
-                padded.clear();
-                padded.extend(
-                    (x0 as isize - r as isize..(x0 + n + r) as isize)
-                        .map(|c| src[c.clamp(0, w as isize - 1) as usize]),
-                );
-                let srcs: Vec<&[f32]> = (0..k.len()).map(|i| &padded[i..i + n]).collect();
-                let slot = (t + r as isize).rem_euclid(k.len() as isize) as usize;
-                taps_into(&mut ring[slot * stride..slot * stride + n], &k, &srcs);
-            };
-            for t in y0 as isize - r as isize..y0 as isize + r as isize {
-                horizontal(t, &mut ring);
-            }
-            for j in 0..rows {
-                let y = y0 + j;
-                horizontal((y + r) as isize, &mut ring);
-                let srcs: Vec<&[f32]> = (0..k.len())
-                    .map(|i| {
-                        let slot = (y + i) % k.len(); // t = y − r + i, slot (t + r) mod (2r + 1)
-                        &ring[slot * stride..slot * stride + n]
-                    })
-                    .collect();
-                let row = &mut chunk[j * w + x0..j * w + x0 + n];
-                taps_into(row, &k, &srcs);
-                if dog {
-                    let prev = &p.v[y * w + x0..y * w + x0 + n];
-                    let d = &mut dchunk[j * w + x0..j * w + x0 + n];
-                    for ((d, &a), &b) in d.iter_mut().zip(&*row).zip(prev) {
-                        *d = a - b;
-                    }
+        let mut padded = Vec::with_capacity(w + 2 * r);
+        // Horizontal row of source row t (clamped to the plane) into its ring slot.
+        let mut horizontal = |t: isize, ring: &mut [f32]| {
+            let yy = t.clamp(0, h as isize - 1) as usize;
+            let src = &p.v[yy * w..(yy + 1) * w];
+            padded.clear();
+            padded.extend(std::iter::repeat_n(src[0], r));
+            padded.extend_from_slice(src);
+            padded.extend(std::iter::repeat_n(src[w - 1], r));
+            let srcs: Vec<&[f32]> = (0..k.len()).map(|i| &padded[i..i + w]).collect();
+            let slot = (t + r as isize).rem_euclid(k.len() as isize) as usize;
+            taps_into(&mut ring[slot * stride..slot * stride + w], &k, &srcs);
+        };
+        for t in y0 as isize - r as isize..y0 as isize + r as isize {
+            horizontal(t, &mut ring);
+        }
+        for (j, row) in chunk.chunks_mut(w).enumerate() {
+            let y = y0 + j;
+            horizontal((y + r) as isize, &mut ring);
+            let srcs: Vec<&[f32]> = (0..k.len())
+                .map(|i| {
+                    let slot = (y + i) % k.len(); // t = y − r + i, slot (t + r) mod (2r + 1)
+                    &ring[slot * stride..slot * stride + w]
+                })
+                .collect();
+            taps_into(row, &k, &srcs);
+            if dog {
+                let prev = &p.v[y * w..(y + 1) * w];
+                for ((d, &a), &b) in dchunk[j * w..(j + 1) * w].iter_mut().zip(&*row).zip(prev) {
+                    *d = a - b;
                 }
             }
         }
