@@ -33,6 +33,10 @@ pub struct MapperPreset {
     /// `None`: RANSAC's inliers): the mapper's first model needs the wide-baseline pairs'
     /// correspondences (measured: docs/evaluation.md, "Re-matching").
     pub export_ratio: Option<f32>,
+    /// Subset decisions with at least this many inliers, up to the builder's threshold, are
+    /// decided again on all keypoints ([`VerifyConfig::dense_retry`]); below it are RANSAC's
+    /// chance consensus sets (7–9 on a 7-point sample: 226 of the 274 failures of pipeline (d)).
+    pub dense_retry_from: usize,
 }
 
 /// The preset `--database` and `--colmap-db` apply where the user gave no flag.
@@ -41,6 +45,7 @@ pub const MAPPER_PRESET: MapperPreset = MapperPreset {
     extra_edges: 3,
     max_failures: 0,
     export_ratio: Some(0.9),
+    dense_retry_from: 10,
 };
 
 impl MapperPreset {
@@ -201,6 +206,11 @@ pub fn graph_verify_config(a: &GraphSettings) -> Result<VerifyConfig> {
     } else {
         None
     };
+    if feeds_mapper(a) && !a.paper {
+        let threshold = builder_config(a, 0)?.min_inliers;
+        v.dense_retry = (MAPPER_PRESET.dense_retry_from <= threshold)
+            .then_some((MAPPER_PRESET.dense_retry_from, threshold));
+    }
     Ok(v)
 }
 

@@ -8,7 +8,7 @@
 //! `max_num_features`. Only the edges that are exported are matched densely ([`dense_export`]).
 
 use super::recent::{held_bytes, Recent};
-use super::{dense_export, verify_features, Verification, Verifier, VerifyConfig};
+use super::{dense_export, retry_densely, verify_features, Verification, Verifier, VerifyConfig};
 use crate::error::{GraphError, Result};
 use std::path::Path;
 use std::sync::Arc;
@@ -158,7 +158,17 @@ fn decide_count(cfg: &VerifyConfig) -> usize {
 impl Verifier for ColmapVerifier {
     fn verify(&self, a: usize, b: usize, seed: u64) -> Result<Verification> {
         let (pa, pb) = (self.photo(a)?, self.photo(b)?);
-        let mut v = verify_features(&pa.decide, &pb.decide, (None, None), &self.cfg, seed);
+        let v = verify_features(&pa.decide, &pb.decide, (None, None), &self.cfg, seed);
+        let subset = !(pa.index.is_empty() && pb.index.is_empty());
+        let mut v = if subset {
+            match retry_densely(&pa.all, &pb.all, (None, None), v, &self.cfg, seed) {
+                // Already in COLMAP's numbering.
+                Ok(dense) => return Ok(dense),
+                Err(v) => v,
+            }
+        } else {
+            v
+        };
         // Matches in COLMAP's keypoint numbering, which the database and the viewer use.
         for m in &mut v.inlier_matches {
             for (k, p) in m.iter_mut().zip([&pa, &pb]) {

@@ -142,6 +142,14 @@ pub struct VerifyConfig {
     /// export RANSAC's inliers. Set by `--database`; the decisions never use it.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub export_ratio: Option<f32>,
+    /// A decision on the `decide_keypoints` subset whose inlier count falls in this band
+    /// (inclusive) is decided again on all keypoints, and the dense result is kept where it has
+    /// more inliers: a near miss on the subset is where a photo is lost (pipeline (d): palm 0042's
+    /// only plausible candidate held 15 inliers on COLMAP's 2 048 largest scales, one short, and
+    /// the mapper lost the photo on every seed). Below the band are RANSAC's chance consensus sets.
+    /// `None`: never. Set by the mapper preset (`--database`, `--colmap-db`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub dense_retry: Option<(usize, usize)>,
 }
 
 fn yes() -> bool {
@@ -163,6 +171,7 @@ impl Default for VerifyConfig {
             essential: true,
             decide_keypoints: None,
             export_ratio: None,
+            dense_retry: None,
         }
     }
 }
@@ -347,6 +356,31 @@ pub fn dense_export(
     rematched_from(nn.as_ref(), fa, fb, dense.as_ref().unwrap_or(v), cfg).or(dense)
 }
 
+/// `v`, a decision on subsets of `fa` and `fb`, or the decision on all their keypoints where `v`'s
+/// inliers fall in `cfg.dense_retry`'s band and the dense RANSAC (seeded like `v`) finds more.
+/// `Ok` holds the dense decision (its matches index `fa` and `fb`), `Err` gives `v` back.
+pub fn retry_densely(
+    fa: &Features,
+    fb: &Features,
+    focal: (Option<f64>, Option<f64>),
+    v: Verification,
+    cfg: &VerifyConfig,
+    seed: u64,
+) -> std::result::Result<Verification, Verification> {
+    match cfg.dense_retry {
+        Some((lo, hi)) if (lo..=hi).contains(&v.inliers) => {
+            let nn = Nearest::of_quantised(&fa.descriptors, &fb.descriptors);
+            let dense = verify_from(&nn, fa, fb, focal, cfg, seed);
+            if dense.inliers > v.inliers {
+                Ok(dense)
+            } else {
+                Err(v)
+            }
+        }
+        _ => Err(v),
+    }
+}
+
 /// Matches and verifies two feature sets. With both focal lengths (pixels) known, RANSAC fits an
 /// essential matrix with the 5-point solver; otherwise a fundamental matrix with 7 points.
 pub fn verify_features(
@@ -466,6 +500,78 @@ mod tests {
     use rand::{Rng, SeedableRng};
     use vop_features::matching::match_descriptors;
     use vop_features::{Keypoint, DESC_DIM};
+
+    #[test]
+    fn a_near_miss_on_the_subset_is_decided_again_on_all_keypoints() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let mut unit = || -> Vec<f32> {
+            let v: Vec<f32> = (0..DESC_DIM)
+                .map(|_| rng.random_range(0.0f32..1.0))
+                .collect();
+            let n = v.iter().map(|x| x * x).sum::<f32>().sqrt();
+            v.iter().map(|x| x / n).collect()
+        };
+        let feats = |pts: &[(f32, f32)], descs: &[Vec<f32>]| Features {
+            keypoints: pts
+                .iter()
+                .map(|&(x, y)| Keypoint {
+                    x,
+                    y,
+                    scale: 2.0,
+                    orientation: 0.0,
+                    response: 1.0,
+                })
+                .collect(),
+            descriptors: descs.concat(),
+            width: 1000,
+            height: 1000,
+        };
+        // 80 correspondences of a general motion (a rotation about the vertical axis and a
+        // sideways step, pinhole f = 800), scattered in depth; the first 12 are the subset.
+        let project = |x: f64, y: f64, z: f64| {
+            (
+                (500.0 + 800.0 * x / z) as f32,
+                (500.0 + 800.0 * y / z) as f32,
+            )
+        };
+        let (mut pa, mut pb, mut da) = (Vec::new(), Vec::new(), Vec::new());
+        for i in 0..80u32 {
+            let h = i.wrapping_mul(2_654_435_761);
+            let (x, y, z) = (
+                f64::from(h % 1000) / 1000.0 - 0.5,
+                f64::from((h >> 10) % 1000) / 1000.0 - 0.5,
+                2.0 + f64::from((h >> 20) % 1000) / 250.0,
+            );
+            let (c, s) = (0.1f64.cos(), 0.1f64.sin());
+            let (xb, zb) = (c * x + s * z - 0.3, -s * x + c * z);
+            pa.push(project(x, y, z));
+            pb.push(project(xb, y, zb));
+            da.push(unit());
+        }
+        let (fa, fb) = (feats(&pa, &da), feats(&pb, &da));
+        let (sa, sb) = (feats(&pa[..12], &da[..12]), feats(&pb[..12], &da[..12]));
+        let mut cfg = VerifyConfig::default();
+        let v = verify_features(&sa, &sb, (None, None), &cfg, 1);
+        assert!(
+            (10..=15).contains(&v.inliers),
+            "the subset decides on {}",
+            v.inliers
+        );
+        assert!(
+            retry_densely(&fa, &fb, (None, None), v.clone(), &cfg, 1).is_err(),
+            "off by default"
+        );
+        cfg.dense_retry = Some((10, 15));
+        let dense = retry_densely(&fa, &fb, (None, None), v.clone(), &cfg, 1).expect("retried");
+        assert!(dense.inliers >= 70, "{} dense inliers", dense.inliers);
+        cfg.dense_retry = Some((16, 20));
+        let kept = retry_densely(&fa, &fb, (None, None), v.clone(), &cfg, 1);
+        assert_eq!(
+            kept.map_err(|v| v.inliers),
+            Err(v.inliers),
+            "outside the band"
+        );
+    }
 
     #[test]
     fn rematching_adds_the_ambiguous_matches_that_fit_the_geometry_and_no_others() {
