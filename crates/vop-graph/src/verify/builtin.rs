@@ -289,7 +289,7 @@ impl Verifier for BuiltinVerifier {
             return Ok(v);
         }
         // The decision's keypoints are a prefix of all: its indices hold in both.
-        Ok(retry_densely(&ha.all, &hb.all, focals, v, &self.cfg, seed).unwrap_or_else(|v| v))
+        Ok(retry_densely(&ha.all, &hb.all, focals, &v, &self.cfg, seed).unwrap_or(v))
     }
     /// For the database: [`dense_export`] on all extracted keypoints when the decision used the
     /// strongest `decide_keypoints` of them (a prefix, so the decision's matches index both).

@@ -160,15 +160,13 @@ impl Verifier for ColmapVerifier {
         let (pa, pb) = (self.photo(a)?, self.photo(b)?);
         let v = verify_features(&pa.decide, &pb.decide, (None, None), &self.cfg, seed);
         let subset = !(pa.index.is_empty() && pb.index.is_empty());
-        let mut v = if subset {
-            match retry_densely(&pa.all, &pb.all, (None, None), v, &self.cfg, seed) {
-                // Already in COLMAP's numbering.
-                Ok(dense) => return Ok(dense),
-                Err(v) => v,
+        if subset {
+            if let Some(dense) = retry_densely(&pa.all, &pb.all, (None, None), &v, &self.cfg, seed)
+            {
+                return Ok(dense); // already in COLMAP's numbering
             }
-        } else {
-            v
-        };
+        }
+        let mut v = v;
         // Matches in COLMAP's keypoint numbering, which the database and the viewer use.
         for m in &mut v.inlier_matches {
             for (k, p) in m.iter_mut().zip([&pa, &pb]) {

@@ -356,29 +356,23 @@ pub fn dense_export(
     rematched_from(nn.as_ref(), fa, fb, dense.as_ref().unwrap_or(v), cfg).or(dense)
 }
 
-/// `v`, a decision on subsets of `fa` and `fb`, or the decision on all their keypoints where `v`'s
-/// inliers fall in `cfg.dense_retry`'s band and the dense RANSAC (seeded like `v`) finds more.
-/// `Ok` holds the dense decision (its matches index `fa` and `fb`), `Err` gives `v` back.
+/// The decision on all of `fa`'s and `fb`'s keypoints, where `v` (a decision on subsets of them)
+/// has inliers in `cfg.dense_retry`'s band and the dense RANSAC (seeded like `v`) finds more;
+/// its matches index `fa` and `fb`. `None`: keep `v`.
 pub fn retry_densely(
     fa: &Features,
     fb: &Features,
     focal: (Option<f64>, Option<f64>),
-    v: Verification,
+    v: &Verification,
     cfg: &VerifyConfig,
     seed: u64,
-) -> std::result::Result<Verification, Verification> {
-    match cfg.dense_retry {
-        Some((lo, hi)) if (lo..=hi).contains(&v.inliers) => {
-            let nn = Nearest::of_quantised(&fa.descriptors, &fb.descriptors);
-            let dense = verify_from(&nn, fa, fb, focal, cfg, seed);
-            if dense.inliers > v.inliers {
-                Ok(dense)
-            } else {
-                Err(v)
-            }
-        }
-        _ => Err(v),
+) -> Option<Verification> {
+    let (lo, hi) = cfg.dense_retry?;
+    if !(lo..=hi).contains(&v.inliers) {
+        return None;
     }
+    let nn = Nearest::of_quantised(&fa.descriptors, &fb.descriptors);
+    Some(verify_from(&nn, fa, fb, focal, cfg, seed)).filter(|d| d.inliers > v.inliers)
 }
 
 /// Matches and verifies two feature sets. With both focal lengths (pixels) known, RANSAC fits an
@@ -558,17 +552,15 @@ mod tests {
             v.inliers
         );
         assert!(
-            retry_densely(&fa, &fb, (None, None), v.clone(), &cfg, 1).is_err(),
+            retry_densely(&fa, &fb, (None, None), &v, &cfg, 1).is_none(),
             "off by default"
         );
         cfg.dense_retry = Some((10, 15));
-        let dense = retry_densely(&fa, &fb, (None, None), v.clone(), &cfg, 1).expect("retried");
+        let dense = retry_densely(&fa, &fb, (None, None), &v, &cfg, 1).expect("retried");
         assert!(dense.inliers >= 70, "{} dense inliers", dense.inliers);
         cfg.dense_retry = Some((16, 20));
-        let kept = retry_densely(&fa, &fb, (None, None), v.clone(), &cfg, 1);
-        assert_eq!(
-            kept.map_err(|v| v.inliers),
-            Err(v.inliers),
+        assert!(
+            retry_densely(&fa, &fb, (None, None), &v, &cfg, 1).is_none(),
             "outside the band"
         );
     }
