@@ -295,19 +295,9 @@ mod tests {
 
     #[test]
     fn gemm_matching_equals_the_reference_on_random_descriptors() {
-        use rand::{Rng, SeedableRng};
+        use rand::SeedableRng;
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
-        let mut desc = |n: usize| -> Vec<f32> {
-            (0..n)
-                .flat_map(|_| {
-                    let mut v: Vec<f32> =
-                        (0..DESC_DIM).map(|_| rng.random_range(0.0..1.0)).collect();
-                    let s = v.iter().map(|x| x * x).sum::<f32>().sqrt();
-                    v.iter_mut().for_each(|x| *x /= s);
-                    v
-                })
-                .collect()
-        };
+        let mut desc = |n: usize| random_units(n, &mut rng);
         // 300 rows: one full block of 256 and a partial one.
         let a = desc(300);
         let mut b = desc(200);
@@ -331,19 +321,9 @@ mod tests {
 
     #[test]
     fn the_fused_pass_keeps_the_gemm_bits() {
-        use rand::{Rng, SeedableRng};
+        use rand::SeedableRng;
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
-        let mut desc = |n: usize| -> Vec<f32> {
-            (0..n)
-                .flat_map(|_| {
-                    let mut v: Vec<f32> =
-                        (0..DESC_DIM).map(|_| rng.random_range(0.0..1.0)).collect();
-                    let s = v.iter().map(|x| x * x).sum::<f32>().sqrt();
-                    v.iter_mut().for_each(|x| *x /= s);
-                    v
-                })
-                .collect()
-        };
+        let mut desc = |n: usize| random_units(n, &mut rng);
         // Tails of a past 256-row blocks (≤ 5 rows: nalgebra's own path; more: the fused one),
         // b with ≤ 5 columns, partial panels and chunks, and repeated descriptors (ties).
         for (na, nb) in [
@@ -384,19 +364,9 @@ mod tests {
     #[test]
     fn quantised_nearest_is_the_same_on_every_path_and_close_to_f32() {
         use crate::kernels::{PackedI16, RowsI16};
-        use rand::{Rng, SeedableRng};
+        use rand::SeedableRng;
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(12);
-        let mut desc = |n: usize| -> Vec<f32> {
-            (0..n)
-                .flat_map(|_| {
-                    let mut v: Vec<f32> =
-                        (0..DESC_DIM).map(|_| rng.random_range(0.0..1.0)).collect();
-                    let s = v.iter().map(|x| x * x).sum::<f32>().sqrt();
-                    v.iter_mut().for_each(|x| *x /= s);
-                    v
-                })
-                .collect()
-        };
+        let mut desc = |n: usize| random_units(n, &mut rng);
         for (na, nb) in [(1, 2), (7, 3), (300, 37), (1031, 600)] {
             let a = desc(na);
             let mut b = desc(nb);
@@ -437,6 +407,18 @@ mod tests {
                 "{na} × {nb}: the copies match back either way"
             );
         }
+    }
+
+    /// `n` unit descriptors with components uniform in [0, 1) before normalisation.
+    fn random_units(n: usize, rng: &mut impl rand::Rng) -> Vec<f32> {
+        (0..n)
+            .flat_map(|_| {
+                let mut v: Vec<f32> = (0..DESC_DIM).map(|_| rng.random_range(0.0..1.0)).collect();
+                let s = v.iter().map(|x| x * x).sum::<f32>().sqrt();
+                v.iter_mut().for_each(|x| *x /= s);
+                v
+            })
+            .collect()
     }
 
     fn unit(seed: usize) -> Vec<f32> {

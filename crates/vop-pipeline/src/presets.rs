@@ -33,8 +33,9 @@ pub struct MapperPreset {
     /// `None`: RANSAC's inliers): the mapper's first model needs the wide-baseline pairs'
     /// correspondences (measured: docs/evaluation.md, "Re-matching").
     pub export_ratio: Option<f32>,
-    /// Subset decisions with at least this many inliers, up to the builder's threshold, are
-    /// decided again on all keypoints ([`VerifyConfig::dense_retry`]); below it are RANSAC's
+    /// Subset decisions on COLMAP's features (`--colmap-db`) with at least this many inliers, up
+    /// to the builder's threshold, are decided again on all keypoints
+    /// ([`VerifyConfig::dense_retry`]); below it are RANSAC's
     /// chance consensus sets (7–9 on a 7-point sample: 226 of the 274 failures of pipeline (d)).
     pub dense_retry_from: usize,
 }
@@ -158,8 +159,12 @@ pub fn builder_config(a: &GraphSettings, seed: u64) -> Result<BuilderConfig> {
 /// Whether the run writes geometries for COLMAP's mapper (`--database`, or `--colmap-db` with
 /// COLMAP's verifier): then [`MAPPER_PRESET`] fills the settings not given.
 pub fn feeds_mapper(a: &GraphSettings) -> bool {
-    a.database.is_some()
-        || (a.verify.colmap_db.is_some() && verifier_kind(&a.verify) == VerifierKind::Colmap)
+    a.database.is_some() || colmap_verifies(&a.verify)
+}
+
+/// Whether the run verifies on the features of `--colmap-db` (COLMAP's verifier).
+fn colmap_verifies(a: &VerifierSettings) -> bool {
+    a.colmap_db.is_some() && verifier_kind(a) == VerifierKind::Colmap
 }
 
 /// The mapper preset of `--database` (with `--database-keypoints`), if the run writes one.
@@ -206,7 +211,9 @@ pub fn graph_verify_config(a: &GraphSettings) -> Result<VerifyConfig> {
     } else {
         None
     };
-    if feeds_mapper(a) && !a.paper {
+    // COLMAP's features only: with `--database` every decision stays that of a run without it
+    // (the same pairs file either way), which the built-in verifier's database path promises.
+    if colmap_verifies(&a.verify) && !a.paper {
         let threshold = builder_config(a, 0)?.min_inliers;
         v.dense_retry = (MAPPER_PRESET.dense_retry_from <= threshold)
             .then_some((MAPPER_PRESET.dense_retry_from, threshold));
@@ -228,5 +235,37 @@ pub fn verifier_record(a: &VerifierSettings, config: &VerifyConfig) -> VerifierR
     VerifierRecord {
         kind: verifier_kind(a),
         config: *config,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+
+    #[test]
+    fn only_colmaps_features_are_decided_again_densely() {
+        let plain = GraphSettings::default();
+        assert_eq!(graph_verify_config(&plain).unwrap().dense_retry, None);
+        let mut colmap = GraphSettings::default();
+        colmap.verify.colmap_db = Some("c.db".into());
+        let v = graph_verify_config(&colmap).unwrap();
+        let threshold = builder_config(&colmap, 0).unwrap().min_inliers;
+        assert_eq!(
+            v.dense_retry,
+            Some((MAPPER_PRESET.dense_retry_from, threshold))
+        );
+        colmap.min_inliers = Some(30);
+        assert_eq!(
+            graph_verify_config(&colmap).unwrap().dense_retry,
+            Some((MAPPER_PRESET.dense_retry_from, 30)),
+            "the band ends at the builder's threshold"
+        );
+        // `--database`: the decisions stay those of a run without it.
+        let database = GraphSettings {
+            database: Some("v.db".into()),
+            ..GraphSettings::default()
+        };
+        assert_eq!(graph_verify_config(&database).unwrap().dense_retry, None);
     }
 }

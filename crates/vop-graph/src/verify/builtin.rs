@@ -1,7 +1,7 @@
 //! The built-in verifier: vop's own features, extracted once per image and cached.
 
 use super::recent::{held_bytes, Recent};
-use super::{dense_export, retry_densely, verify_features, Verification, Verifier, VerifyConfig};
+use super::{dense_export, verify_features, Verification, Verifier, VerifyConfig};
 use crate::error::{GraphError, Result, VerifyFailure};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -281,15 +281,13 @@ impl BuiltinVerifier {
 impl Verifier for BuiltinVerifier {
     fn verify(&self, a: usize, b: usize, seed: u64) -> Result<Verification> {
         let ((ha, exif_a), (hb, exif_b)) = (self.cached(a)?, self.cached(b)?);
-        let focals = self.focals(exif_a, exif_b);
-        let v = verify_features(&ha.decide, &hb.decide, focals, &self.cfg, seed);
-        let subset = ha.decide.keypoints.len() < ha.all.keypoints.len()
-            || hb.decide.keypoints.len() < hb.all.keypoints.len();
-        if !subset {
-            return Ok(v);
-        }
-        // The decision's keypoints are a prefix of all: its indices hold in both.
-        Ok(retry_densely(&ha.all, &hb.all, focals, &v, &self.cfg, seed).unwrap_or(v))
+        Ok(verify_features(
+            &ha.decide,
+            &hb.decide,
+            self.focals(exif_a, exif_b),
+            &self.cfg,
+            seed,
+        ))
     }
     /// For the database: [`dense_export`] on all extracted keypoints when the decision used the
     /// strongest `decide_keypoints` of them (a prefix, so the decision's matches index both).

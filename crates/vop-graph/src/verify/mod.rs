@@ -147,7 +147,8 @@ pub struct VerifyConfig {
     /// more inliers: a near miss on the subset is where a photo is lost (pipeline (d): palm 0042's
     /// only plausible candidate held 15 inliers on COLMAP's 2 048 largest scales, one short, and
     /// the mapper lost the photo on every seed). Below the band are RANSAC's chance consensus sets.
-    /// `None`: never. Set by the mapper preset (`--database`, `--colmap-db`).
+    /// `None`: never. Set by the mapper preset of `--colmap-db` (not `--database`, whose decisions
+    /// stay those of a run without it).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub dense_retry: Option<(usize, usize)>,
 }
@@ -344,7 +345,7 @@ pub fn dense_export(
 ) -> Option<Verification> {
     // One nearest-neighbour pass serves the dense RANSAC and the re-matching: the all-keypoint
     // matrix product was the path's cost, twice. On 16-bit descriptors (exact integer products,
-    // twice the f32 rate): this product is most of `--colmap-db`'s and `--database`'s work, and
+    // 1.4× the fused f32 pass): this product is most of `--colmap-db`'s and `--database`'s work, and
     // the decisions, which choose the pairs, stay on f32.
     let nn = (denser || cfg.export_ratio.is_some())
         .then(|| Nearest::of_quantised(&fa.descriptors, &fb.descriptors));
