@@ -336,28 +336,14 @@ mod tests {
         ] {
             let a = desc(na);
             let mut b = desc(nb);
-            for j in (0..nb).step_by(3) {
-                let i = (j * 7) % na;
-                b[j * DESC_DIM..(j + 1) * DESC_DIM]
-                    .copy_from_slice(&a[i * DESC_DIM..(i + 1) * DESC_DIM]);
-            }
+            plant_copies(&a, &mut b);
             if nb > 10 {
                 // The same column twice: equal similarities in one row, the first must win.
                 let (x, y) = b.split_at_mut(9 * DESC_DIM);
                 y[..DESC_DIM].copy_from_slice(&x[..DESC_DIM]);
             }
             let (f, g) = (Nearest::of(&a, &b), Nearest::of_gemm(&a, &b));
-            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
-            assert_eq!(bits(&f.best1), bits(&g.best1), "{na} × {nb}: best");
-            assert_eq!(bits(&f.best2), bits(&g.best2), "{na} × {nb}: second");
-            assert_eq!(f.best_j, g.best_j, "{na} × {nb}: best's column");
-            let cols = |n: &Nearest| {
-                n.col_best
-                    .iter()
-                    .map(|c| (c.0.to_bits(), c.1))
-                    .collect::<Vec<_>>()
-            };
-            assert_eq!(cols(&f), cols(&g), "{na} × {nb}: column bests");
+            assert_eq!(bits(&f), bits(&g), "{na} × {nb}");
         }
     }
 
@@ -371,28 +357,13 @@ mod tests {
             let a = desc(na);
             let mut b = desc(nb);
             // Copies (ties and true matches) in every third column.
-            for j in (0..nb).step_by(3) {
-                let i = (j * 7) % na;
-                b[j * DESC_DIM..(j + 1) * DESC_DIM]
-                    .copy_from_slice(&a[i * DESC_DIM..(i + 1) * DESC_DIM]);
-            }
+            plant_copies(&a, &mut b);
             let fast = Nearest::of_quantised(&a, &b);
             let (mut qa, mut qb) = (RowsI16::new(), PackedI16::new());
             qa.quantise(&a, DESC_DIM);
             qb.pack(&b, DESC_DIM);
             let mut slow = Nearest::empty(na, nb);
             fused::rows_i16_portable(&qa, &qb, &mut slow);
-            let bits = |n: &Nearest| {
-                (
-                    n.best1.iter().map(|x| x.to_bits()).collect::<Vec<_>>(),
-                    n.best2.iter().map(|x| x.to_bits()).collect::<Vec<_>>(),
-                    n.best_j.clone(),
-                    n.col_best
-                        .iter()
-                        .map(|c| (c.0.to_bits(), c.1))
-                        .collect::<Vec<_>>(),
-                )
-            };
             assert_eq!(bits(&fast), bits(&slow), "{na} × {nb}");
             let f32_nn = Nearest::of(&a, &b);
             for (x, y) in fast.best1.iter().zip(&f32_nn.best1) {
@@ -407,6 +378,28 @@ mod tests {
                 "{na} × {nb}: the copies match back either way"
             );
         }
+    }
+
+    /// Copies of a's rows into every third row of b (true matches, and ties where a row is
+    /// copied twice).
+    fn plant_copies(a: &[f32], b: &mut [f32]) {
+        let (na, nb) = (a.len() / DESC_DIM, b.len() / DESC_DIM);
+        for j in (0..nb).step_by(3) {
+            let i = (j * 7) % na;
+            b[j * DESC_DIM..(j + 1) * DESC_DIM]
+                .copy_from_slice(&a[i * DESC_DIM..(i + 1) * DESC_DIM]);
+        }
+    }
+
+    /// Everything a [`Nearest`] holds, as bits.
+    #[allow(clippy::type_complexity)]
+    fn bits(n: &Nearest) -> (Vec<u32>, Vec<u32>, Vec<u32>, Vec<(u32, u32)>) {
+        (
+            n.best1.iter().map(|x| x.to_bits()).collect(),
+            n.best2.iter().map(|x| x.to_bits()).collect(),
+            n.best_j.clone(),
+            n.col_best.iter().map(|c| (c.0.to_bits(), c.1)).collect(),
+        )
     }
 
     /// `n` unit descriptors with components uniform in [0, 1) before normalisation.
