@@ -3,7 +3,8 @@
 the same mapper seeds, on every shared set and the mixed folder (issue 33).
 
     .venv/bin/python -m eval.no_scene_lost [--sets a,b|all] [--mixed] [--seeds 5]
-                                            [--methods exhaustive,pairs,reconstruct] [--threads 2]
+                                            [--methods exhaustive,pairs,colmap-db,database,reconstruct]
+                                            [--threads 2]
 
 Protocol (docs/evaluation.md, "No scene lost"): every set is copied with shuffled names (seed 1234,
 as eval/run.py), COLMAP SIFT is extracted once (8 192 features, 2 threads) into `base.db`; each
@@ -13,6 +14,11 @@ method starts from a copy of it. Two-view RANSAC is seeded with the mapper seed;
 - exhaustive: `match_exhaustive`, then `incremental_mapping` (defaults).
 - pairs: `vop pairs IMAGES --seed 0` (defaults), `match_image_pairs` of that file, then the mapper
   with COLMAP's defaults: what a `vop pairs` + `colmap matches_importer` + `colmap mapper` user gets.
+- colmap-db: `vop pairs IMAGES --seed 0 --colmap-db COPY` on a copy of base.db: vop decides on
+  COLMAP's own SIFT and writes the verified geometries itself (no COLMAP matching), then the mapper
+  with COLMAP's defaults: pipeline (d) of docs/benchmarks.md.
+- database: `vop pairs IMAGES --seed 0 --database NEW`: vop's own features and matches in a new
+  database (base.db unused), then the mapper with COLMAP's defaults: pipeline (e).
 - reconstruct: `vop.reconstruct(IMAGES, OUT, seed=S, database=copy of base.db)`: vop's pairs, the
   mapper per component from vop's initial pair, then the closed loop.
 
@@ -110,7 +116,29 @@ def matched_db(work, name, pairs_file, threads):
     return out
 
 
+def vop_db(work, method, images, base, threads):
+    """`work/method.db`: the database `vop pairs` writes for a DB_METHODS method (seed 0); made once
+    and shared by the mapper seeds, as the exhaustive and plain-pairs matches are."""
+    out = os.path.join(work, f"{method}.db")
+    if not os.path.exists(out):
+        flag, from_base = DB_METHODS[method]
+        tmp = out + ".tmp"
+        if os.path.exists(tmp):
+            os.remove(tmp)
+        if from_base:
+            shutil.copy(base, tmp)
+        r = subprocess.run([VOP, "-q", "--seed", "0", "--threads", str(threads), "pairs", images,
+                            "--out", os.path.join(work, f"{method}.txt"), flag, tmp], capture_output=True, text=True)
+        if r.returncode != 0:
+            raise RuntimeError(r.stderr)
+        os.replace(tmp, out)
+    return out
+
+
 VARIANTS = {"pairs": []}
+# Methods whose vop run writes the database the mapper reads: the flag that names it, and whether it
+# starts from a copy of base.db (COLMAP's SIFT) or from nothing (vop's own features).
+DB_METHODS = {"colmap-db": ("--colmap-db", True), "database": ("--database", False)}
 # Another vop binary for a plain-pairs variant (`--bin LABEL=PATH`: method pairs-LABEL), to put
 # two builds side by side on the same extraction and seeds.
 BINS = {}
@@ -135,6 +163,8 @@ def run_method(method, work, images, base, scene_of, seed, threads, mapping=None
         if os.path.basename(work) == "mixed" and not os.path.exists(os.path.join(work, "exhaustive.db")):
             merged_exhaustive(work, mapping, os.path.dirname(work))
         src = matched_db(work, "exhaustive", None, threads)
+    elif method in DB_METHODS:
+        src = vop_db(work, method, images, base, threads)
     else:
         pf = os.path.join(work, f"{method}.txt")
         if not os.path.exists(pf):

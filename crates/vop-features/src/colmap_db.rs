@@ -347,6 +347,22 @@ pub fn add_two_views(path: &Path, names: &[String], views: &[TwoView]) -> Result
         write_geometry(&tx, ids[v.a], ids[v.b], v).map_err(|e| db_err(path, e))?;
     }
     tx.commit().map_err(|e| db_err(path, e))?;
+    // COLMAP's databases are in WAL mode: the commit lands in `DB-wal`, and the last connection
+    // to close folds it back only if it may write. The `--colmap-db` reader (read-only) outlives
+    // this one, so without a checkpoint every geometry stayed in the WAL file after vop exited
+    // and a copy of the database file alone had none of them. Folded in here; a reader that holds
+    // a snapshot makes it incomplete, which leaves the data committed, in the WAL.
+    let (busy, _, _): (i64, i64, i64) = conn
+        .query_row("PRAGMA wal_checkpoint(TRUNCATE)", [], |r| {
+            Ok((r.get(0)?, r.get(1)?, r.get(2)?))
+        })
+        .map_err(|e| db_err(path, e))?;
+    if busy != 0 {
+        tracing::warn!(
+            "{}: another process holds the database; the geometries are committed in its -wal file",
+            path.display()
+        );
+    }
     Ok(DbSummary {
         images: 0,
         geometries: views.len(),
@@ -605,6 +621,44 @@ mod tests {
             .to_string();
         assert!(e.contains("db.db"), "{e}");
         c.execute_batch("ROLLBACK").unwrap();
+    }
+
+    #[test]
+    fn geometries_reach_the_database_file_while_a_reader_is_open() {
+        // COLMAP writes its databases in WAL mode; `--colmap-db` keeps its read-only feature
+        // connection open while the geometries are written.
+        let d = tempfile::tempdir().unwrap();
+        let p = d.path().join("colmap.db");
+        let c = Connection::open(&p).unwrap();
+        c.execute_batch("PRAGMA journal_mode=WAL;").unwrap();
+        c.execute_batch(SCHEMA).unwrap();
+        c.execute("INSERT INTO cameras VALUES (1, 2, 10, 10, NULL, 0)", [])
+            .unwrap();
+        for (id, name) in [(1, "a.jpg"), (2, "b.jpg")] {
+            c.execute("INSERT INTO images VALUES (?1, ?2, 1)", params![id, name])
+                .unwrap();
+        }
+        drop(c);
+        let names = ["a.jpg".to_string(), "b.jpg".to_string()];
+        let reader = FeatureReader::open(&p, &names).unwrap();
+        let matches = [[0u32, 1u32], [2, 3]];
+        let view = TwoView {
+            a: 0,
+            b: 1,
+            matches: &matches,
+            f: Some([0.0, 0.0, 0.1, 0.0, 0.0, -0.2, -0.1, 0.2, 1.0]),
+            e: None,
+        };
+        add_two_views(&p, &names, &[view]).unwrap();
+        drop(reader);
+        // What a user copying the database file (and not its -wal) gets.
+        let copy = d.path().join("copy.db");
+        std::fs::copy(&p, &copy).unwrap();
+        let c = Connection::open(&copy).unwrap();
+        let n: i64 = c
+            .query_row("SELECT COUNT(*) FROM two_view_geometries", [], |r| r.get(0))
+            .unwrap();
+        assert_eq!(n, 1, "the geometry is in the database file itself");
     }
 
     #[test]
