@@ -345,6 +345,17 @@ pub(crate) fn describe_portable(
     d
 }
 
+/// Row `o` is 1 at lane `o`, 0 elsewhere.
+static ONE_HOT: [[f32; 8]; 8] = {
+    let mut t = [[0f32; 8]; 8];
+    let mut o = 0;
+    while o < 8 {
+        t[o][o] = 1.0;
+        o += 1;
+    }
+    t
+};
+
 /// Pass two of a descriptor row: the trilinear spread of its `n` samples into the padded
 /// histogram `h`.
 ///
@@ -387,9 +398,12 @@ pub(crate) fn spread_row(
         }
         let (o0, o1) = (o0 & 7, (o0 + 1) & 7);
         let (fxr, fyr, fo) = (fx[i], fy[i], fo[i]);
-        let mut ov = [0f32; 8];
-        ov[o0] = 1.0 - fo;
-        ov[o1] = fo;
+        // From one-hot rows in a table, so the vector stays in a register: two scalar stores
+        // into a zeroed stack array, read back as one vector, missed store forwarding on every
+        // sample (44 % of the descriptor's time in `perf annotate`). The same values: the
+        // other lane of each row adds 0 · f = +0.
+        let (h0, h1) = (&ONE_HOT[o0], &ONE_HOT[o1]);
+        let ov: [f32; 8] = std::array::from_fn(|l| h0[l] * (1.0 - fo) + h1[l] * fo);
         let (w0, w1) = (wgt * (1.0 - fyr), wgt * fyr);
         let w = [w0 * (1.0 - fxr), w0 * fxr, w1 * (1.0 - fxr), w1 * fxr];
         for (a, &wxy) in acc.iter_mut().zip(&w) {
