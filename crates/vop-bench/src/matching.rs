@@ -8,7 +8,7 @@ use std::time::Instant;
 use anyhow::{ensure, Result};
 use clap::Args;
 use rand::{Rng, SeedableRng};
-use vop_features::matching::{MatchConfig, Nearest};
+use vop_features::matching::{I16Kernel, MatchConfig, Nearest};
 
 use crate::{ms, OutArgs};
 
@@ -53,14 +53,22 @@ pub fn run(c: &MatchingArgs) -> Result<String> {
     writeln!(md, "Descriptor nearest neighbours (best two per row, best per column), one thread, fastest of {} alternated runs:\n", c.repeats)?;
     writeln!(
         md,
-        "| descriptors | nalgebra GEMM + scan ms | fused f32 ms | ratio | GFLOP/s fused | matches | 16-bit quantised ms | ratio to GEMM | its matches (same as f32) |"
+        "| descriptors | nalgebra GEMM + scan ms | fused f32 ms | ratio | GFLOP/s fused | matches | 16-bit quantised ms | ratio to GEMM | its matches (same as f32) | 16-bit kernels, each (same bits) |"
     )?;
-    writeln!(md, "|---|---|---|---|---|---|---|---|---|")?;
+    writeln!(md, "|---|---|---|---|---|---|---|---|---|---|")?;
+    let kernels = I16Kernel::available();
     for &n in &c.sizes {
         let (a, b) = sets(n, 7);
         let (mut gemm, mut fused, mut quant) = (f64::INFINITY, f64::INFINITY, f64::INFINITY);
         let (mut g, mut f, mut q) = (Nearest::default(), Nearest::default(), Nearest::default());
+        let mut each = vec![f64::INFINITY; kernels.len()];
+        let mut each_nn = vec![Nearest::default(); kernels.len()];
         for _ in 0..c.repeats.max(1) {
+            for ((k, t_k), nn) in kernels.iter().zip(&mut each).zip(&mut each_nn) {
+                let t = Instant::now();
+                *nn = Nearest::of_quantised_on(*k, &a, &b);
+                *t_k = t_k.min(ms(t));
+            }
             let t = Instant::now();
             g = Nearest::of_gemm(&a, &b);
             gemm = gemm.min(ms(t));
@@ -86,10 +94,26 @@ pub fn run(c: &MatchingArgs) -> Result<String> {
             .iter()
             .filter(|x| mf.binary_search_by_key(&(x.0, x.1), |y| (y.0, y.1)).is_ok())
             .count();
+        let mq_bits = |nn: &Nearest| {
+            nn.matches(&cfg)
+                .iter()
+                .map(|x| (x.0, x.1, x.2.to_bits()))
+                .collect::<Vec<_>>()
+        };
+        ensure!(
+            each_nn.iter().all(|nn| mq_bits(nn) == mq_bits(&q)),
+            "{n} × {n}: the 16-bit kernels' matches differ"
+        );
+        let kernels_md = kernels
+            .iter()
+            .zip(&each)
+            .map(|(k, t)| format!("{k:?} {t:.1} ms"))
+            .collect::<Vec<_>>()
+            .join(", ");
         let flop = 2.0 * (n * n * 128) as f64;
         writeln!(
             md,
-            "| {n} × {n} | {gemm:.1} | {fused:.1} | {:.2} | {:.1} | {} (same bits) | {quant:.1} | {:.2} | {} ({same}) |",
+            "| {n} × {n} | {gemm:.1} | {fused:.1} | {:.2} | {:.1} | {} (same bits) | {quant:.1} | {:.2} | {} ({same}) | {kernels_md} |",
             fused / gemm,
             flop / (fused * 1e6),
             mf.len(),

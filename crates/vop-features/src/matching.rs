@@ -4,6 +4,9 @@ use crate::detect::DESC_DIM;
 
 mod fused;
 
+use crate::kernels::{PackedI16, RowsI16};
+pub use fused::I16Kernel;
+
 /// Matching settings.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct MatchConfig {
@@ -89,12 +92,21 @@ impl Nearest {
     /// [`crate::kernels::i16_error_bound`], typically 10⁻⁵), so only near-ties can change;
     /// decisions stay on [`Nearest::of`].
     pub fn of_quantised(a: &[f32], b: &[f32]) -> Self {
+        Nearest::of_quantised_on(I16Kernel::available()[0], a, b)
+    }
+
+    /// [`Nearest::of_quantised`] through one `kernel` of [`I16Kernel::available`] (benchmarks
+    /// and tests put them side by side; every one gives the same bits).
+    pub fn of_quantised_on(kernel: I16Kernel, a: &[f32], b: &[f32]) -> Self {
         let (na, nb) = (a.len() / DESC_DIM, b.len() / DESC_DIM);
         if na == 0 || nb < 2 {
             return Nearest::default();
         }
         let mut nn = Nearest::empty(na, nb);
-        fused::rows_i16(a, b, &mut nn);
+        let (mut qa, mut qb) = (RowsI16::new(), PackedI16::new());
+        qa.quantise(a, DESC_DIM);
+        qb.pack(b, DESC_DIM);
+        fused::rows_i16_on(kernel, &qa, &qb, &mut nn);
         nn
     }
 
@@ -365,6 +377,11 @@ mod tests {
             let mut slow = Nearest::empty(na, nb);
             fused::rows_i16_portable(&qa, &qb, &mut slow);
             assert_eq!(bits(&fast), bits(&slow), "{na} × {nb}");
+            // Every kernel this CPU runs, not only the one `of_quantised` picks.
+            for k in I16Kernel::available() {
+                let nn = Nearest::of_quantised_on(k, &a, &b);
+                assert_eq!(bits(&nn), bits(&slow), "{k:?}: {na} × {nb}");
+            }
             let f32_nn = Nearest::of(&a, &b);
             for (x, y) in fast.best1.iter().zip(&f32_nn.best1) {
                 assert!((x - y).abs() < 3e-4, "{na} × {nb}: {x} against {y}");

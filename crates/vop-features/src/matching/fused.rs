@@ -52,26 +52,60 @@ const PAIRS: usize = DESC_DIM / 2;
 /// Quantised dot products to similarities: 1 / 32767².
 const INV_SCALE2: f32 = 1.0 / (I16_SCALE * I16_SCALE);
 
-/// `nn` from `a` and `b` quantised to 16 bits ([`crate::kernels::quantise_i16`]): exact integer
-/// dot products, each converted to f32 and scaled once, so every CPU and both paths give the
-/// same bits. AVX2's `vpmaddwd` where the CPU has it, else the portable fold.
-pub(super) fn rows_i16(a: &[f32], b: &[f32], nn: &mut Nearest) {
-    let (mut qa, mut qb) = (RowsI16::new(), PackedI16::new());
-    qa.quantise(a, DESC_DIM);
-    qb.pack(b, DESC_DIM);
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
-        // SAFETY: the CPU has AVX2 and FMA (checked just above), the only requirement.
-        #[allow(unsafe_code)]
-        unsafe {
-            avx2::nearest_i16(&qa, &qb, nn);
-        }
-        return;
-    }
-    rows_i16_portable(&qa, &qb, nn);
+/// The kernels of [`Nearest::of_quantised`]: every one gives the same bits (exact integer dot
+/// products, each converted and scaled once).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum I16Kernel {
+    /// 16 columns per register and `vpdpwssd`'s fused multiply-add of component pairs: about
+    /// twice the AVX2 path where the CPU runs 512-bit vectors at full width (Zen 4/5, Intel
+    /// servers).
+    Avx512Vnni,
+    /// `vpmaddwd` then `vpaddd`, 8 columns per register.
+    Avx2,
+    /// One dot product at a time.
+    Portable,
 }
 
-/// [`rows_i16`] one dot product at a time, folded in plain order (the reference the AVX2 path is
+impl I16Kernel {
+    /// The paths this CPU runs, fastest first.
+    pub fn available() -> Vec<I16Kernel> {
+        let mut v = Vec::new();
+        #[cfg(target_arch = "x86_64")]
+        {
+            use std::arch::is_x86_feature_detected as has;
+            let avx2 = has!("avx2") && has!("fma");
+            if avx2 && has!("avx512f") && has!("avx512vnni") {
+                v.push(I16Kernel::Avx512Vnni);
+            }
+            if avx2 {
+                v.push(I16Kernel::Avx2);
+            }
+        }
+        v.push(I16Kernel::Portable);
+        v
+    }
+}
+
+/// `nn` from the quantised operands through `path`, which must be one of
+/// [`I16Kernel::available`].
+pub(super) fn rows_i16_on(path: I16Kernel, qa: &RowsI16, qb: &PackedI16, nn: &mut Nearest) {
+    assert!(
+        I16Kernel::available().contains(&path),
+        "{path:?} on this CPU"
+    );
+    match path {
+        // SAFETY: `available` checked the CPU features each path needs.
+        #[cfg(target_arch = "x86_64")]
+        #[allow(unsafe_code)]
+        I16Kernel::Avx512Vnni => unsafe { avx512::nearest_i16(qa, qb, nn) },
+        #[cfg(target_arch = "x86_64")]
+        #[allow(unsafe_code)]
+        I16Kernel::Avx2 => unsafe { avx2::nearest_i16(qa, qb, nn) },
+        _ => rows_i16_portable(qa, qb, nn),
+    }
+}
+
+/// [`Nearest::of_quantised`] one dot product at a time, folded in plain order (the reference the AVX2 path is
 /// tested against).
 pub(super) fn rows_i16_portable(a: &RowsI16, b: &PackedI16, nn: &mut Nearest) {
     for j in 0..b.rows() {
@@ -145,6 +179,35 @@ fn merge_lanes(b1: &[f32], b2: &[f32], bj: &[i32]) -> (f32, f32, u32) {
 }
 
 #[cfg(target_arch = "x86_64")]
+/// Every tile of `na` rows × `panels` panels through `$tile::<R>($a, $b, nb, i0, p, st)`:
+/// chunks of [`CHUNK_PANELS`] panels (in L2), within each every group of [`TILE_ROWS`]
+/// rows, within each the chunk's panels in ascending order.
+macro_rules! tiles {
+    ($tile:ident, $a:expr, $b:expr, $na:expr, $nb:expr, $st:expr) => {{
+        let (na, nb) = ($na, $nb);
+        let panels = nb.div_ceil(PANEL);
+        for c0 in (0..panels).step_by(CHUNK_PANELS) {
+            let c1 = (c0 + CHUNK_PANELS).min(panels);
+            let mut i0 = 0;
+            while i0 < na {
+                let m = (na - i0).min(TILE_ROWS);
+                for p in c0..c1 {
+                    match m {
+                        6 => $tile::<6>($a, $b, nb, i0, p, $st),
+                        5 => $tile::<5>($a, $b, nb, i0, p, $st),
+                        4 => $tile::<4>($a, $b, nb, i0, p, $st),
+                        3 => $tile::<3>($a, $b, nb, i0, p, $st),
+                        2 => $tile::<2>($a, $b, nb, i0, p, $st),
+                        _ => $tile::<1>($a, $b, nb, i0, p, $st),
+                    }
+                }
+                i0 += m;
+            }
+        }
+    }};
+}
+
+#[cfg(target_arch = "x86_64")]
 #[allow(unsafe_code)]
 // Every access through the cast pointers is an unaligned load or store.
 #[allow(clippy::cast_ptr_alignment)]
@@ -162,7 +225,7 @@ mod avx2 {
     };
 
     /// The per-lane state of every row and column while the tiles run.
-    struct Lanes {
+    pub(super) struct Lanes {
         /// Per row of a, 16 lanes each: best, second best, best's column.
         b1: Vec<f32>,
         b2: Vec<f32>,
@@ -173,7 +236,7 @@ mod avx2 {
     }
 
     impl Lanes {
-        fn new(na: usize, panels: usize) -> Self {
+        pub(super) fn new(na: usize, panels: usize) -> Self {
             Lanes {
                 b1: vec![f32::MIN; na * PANEL],
                 b2: vec![f32::MIN; na * PANEL],
@@ -184,7 +247,7 @@ mod avx2 {
         }
 
         /// The lanes merged into `nn`'s first `na` rows and `nb` columns.
-        fn finish(self, na: usize, nb: usize, nn: &mut Nearest) {
+        pub(super) fn finish(self, na: usize, nb: usize, nn: &mut Nearest) {
             for i in 0..na {
                 let l = i * PANEL..(i + 1) * PANEL;
                 let (g1, g2, gj) =
@@ -197,34 +260,6 @@ mod avx2 {
                 *cb = (self.cv[j], self.ci[j] as u32);
             }
         }
-    }
-
-    /// Every tile of `na` rows × `panels` panels through `$tile::<R>($a, $b, nb, i0, p, st)`:
-    /// chunks of [`CHUNK_PANELS`] panels (in L2), within each every group of [`TILE_ROWS`]
-    /// rows, within each the chunk's panels in ascending order.
-    macro_rules! tiles {
-        ($tile:ident, $a:expr, $b:expr, $na:expr, $nb:expr, $st:expr) => {{
-            let (na, nb) = ($na, $nb);
-            let panels = nb.div_ceil(PANEL);
-            for c0 in (0..panels).step_by(CHUNK_PANELS) {
-                let c1 = (c0 + CHUNK_PANELS).min(panels);
-                let mut i0 = 0;
-                while i0 < na {
-                    let m = (na - i0).min(TILE_ROWS);
-                    for p in c0..c1 {
-                        match m {
-                            6 => $tile::<6>($a, $b, nb, i0, p, $st),
-                            5 => $tile::<5>($a, $b, nb, i0, p, $st),
-                            4 => $tile::<4>($a, $b, nb, i0, p, $st),
-                            3 => $tile::<3>($a, $b, nb, i0, p, $st),
-                            2 => $tile::<2>($a, $b, nb, i0, p, $st),
-                            _ => $tile::<1>($a, $b, nb, i0, p, $st),
-                        }
-                    }
-                    i0 += m;
-                }
-            }
-        }};
     }
 
     /// # Safety
@@ -323,7 +358,7 @@ mod avx2 {
     /// the column bests.
     #[target_feature(enable = "avx2,fma")]
     #[inline]
-    unsafe fn fold<const R: usize>(
+    pub(super) unsafe fn fold<const R: usize>(
         acc: &[[__m256; 2]; R],
         nb: usize,
         i0: usize,
@@ -368,5 +403,69 @@ mod avx2 {
             _mm256_storeu_ps(cvp, cv);
             _mm256_storeu_si256(cip, _mm256_castps_si256(ci));
         }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[allow(unsafe_code)]
+// Every access through the cast pointers is an unaligned load.
+#[allow(clippy::cast_ptr_alignment)]
+mod avx512 {
+    use super::avx2::{fold, Lanes};
+    use super::{Nearest, PackedI16, RowsI16, CHUNK_PANELS, INV_SCALE2, PAIRS, PANEL, TILE_ROWS};
+    use std::arch::x86_64::{
+        __m256, __m512i, _mm256_castpd_ps, _mm512_castps512_ps256, _mm512_castps_pd,
+        _mm512_cvtepi32_ps, _mm512_dpwssd_epi32, _mm512_extractf64x4_pd, _mm512_loadu_si512,
+        _mm512_mul_ps, _mm512_set1_epi32, _mm512_set1_ps, _mm512_setzero_si512,
+    };
+
+    /// # Safety
+    /// The CPU must have AVX2, FMA, AVX-512F and AVX-512 VNNI.
+    #[target_feature(enable = "avx2,fma,avx512f,avx512vnni")]
+    pub(super) unsafe fn nearest_i16(a: &RowsI16, b: &PackedI16, nn: &mut Nearest) {
+        let (na, nb) = (a.rows(), b.rows());
+        assert!(nn.best1.len() >= na && nn.col_best.len() >= nb);
+        let mut st = Lanes::new(na, nb.div_ceil(PANEL));
+        tiles!(tile_i16, a, b, na, nb, &mut st);
+        st.finish(na, nb, nn);
+    }
+
+    /// The AVX2 tile's integers with one 512-bit register per row: a panel's 16 columns of a
+    /// component pair are one load, and `vpdpwssd` adds both products to the lane as
+    /// `vpmaddwd` + `vpaddd` do (wrapping i32, the same value). The halves then go through the
+    /// AVX2 fold, so the bests are folded exactly as there.
+    #[target_feature(enable = "avx2,fma,avx512f,avx512vnni")]
+    #[inline]
+    unsafe fn tile_i16<const R: usize>(
+        a: &RowsI16,
+        packed: &PackedI16,
+        nb: usize,
+        i0: usize,
+        p: usize,
+        st: &mut Lanes,
+    ) {
+        let block = packed.block(p);
+        assert!(block.len() >= PAIRS * PANEL * 2);
+        let rows: [&[i16]; R] = std::array::from_fn(|r| a.row(i0 + r));
+        assert!(rows.iter().all(|r| r.len() >= PAIRS * 2));
+        let bp = block.as_ptr();
+        let mut acc = [_mm512_setzero_si512(); R];
+        for t in 0..PAIRS {
+            // SAFETY: t < 64 and the asserts above bound every offset.
+            let v = _mm512_loadu_si512(bp.add(t * PANEL * 2).cast::<__m512i>());
+            for (row, acc_r) in rows.iter().zip(acc.iter_mut()) {
+                let av = _mm512_set1_epi32(row.as_ptr().add(2 * t).cast::<i32>().read_unaligned());
+                *acc_r = _mm512_dpwssd_epi32(*acc_r, av, v);
+            }
+        }
+        let scale = _mm512_set1_ps(INV_SCALE2);
+        let sims: [[__m256; 2]; R] = std::array::from_fn(|r| {
+            let s = _mm512_mul_ps(_mm512_cvtepi32_ps(acc[r]), scale);
+            [
+                _mm512_castps512_ps256(s),
+                _mm256_castpd_ps(_mm512_extractf64x4_pd::<1>(_mm512_castps_pd(s))),
+            ]
+        });
+        fold(&sims, nb, i0, p, st);
     }
 }
