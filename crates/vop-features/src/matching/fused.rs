@@ -425,8 +425,37 @@ mod avx512 {
     pub(super) unsafe fn nearest_i16(a: &RowsI16, b: &PackedI16, nn: &mut Nearest) {
         let (na, nb) = (a.rows(), b.rows());
         assert!(nn.best1.len() >= na && nn.col_best.len() >= nb);
-        let mut st = Lanes::new(na, nb.div_ceil(PANEL));
-        tiles!(tile_i16, a, b, na, nb, &mut st);
+        let panels = nb.div_ceil(PANEL);
+        let mut st = Lanes::new(na, panels);
+        // The order of `tiles!`, two panels per tile where a chunk has them: each b load then
+        // serves twice the rows' broadcasts (the broadcasts, loads too, bounded one panel).
+        for c0 in (0..panels).step_by(CHUNK_PANELS) {
+            let c1 = (c0 + CHUNK_PANELS).min(panels);
+            let mut i0 = 0;
+            while i0 < na {
+                let m = (na - i0).min(TILE_ROWS);
+                let mut p = c0;
+                while p < c1 {
+                    let w = (c1 - p).min(2);
+                    match (m, w) {
+                        (6, 2) => tile_i16::<6, 2>(a, b, nb, i0, p, &mut st),
+                        (5, 2) => tile_i16::<5, 2>(a, b, nb, i0, p, &mut st),
+                        (4, 2) => tile_i16::<4, 2>(a, b, nb, i0, p, &mut st),
+                        (3, 2) => tile_i16::<3, 2>(a, b, nb, i0, p, &mut st),
+                        (2, 2) => tile_i16::<2, 2>(a, b, nb, i0, p, &mut st),
+                        (_, 2) => tile_i16::<1, 2>(a, b, nb, i0, p, &mut st),
+                        (6, _) => tile_i16::<6, 1>(a, b, nb, i0, p, &mut st),
+                        (5, _) => tile_i16::<5, 1>(a, b, nb, i0, p, &mut st),
+                        (4, _) => tile_i16::<4, 1>(a, b, nb, i0, p, &mut st),
+                        (3, _) => tile_i16::<3, 1>(a, b, nb, i0, p, &mut st),
+                        (2, _) => tile_i16::<2, 1>(a, b, nb, i0, p, &mut st),
+                        _ => tile_i16::<1, 1>(a, b, nb, i0, p, &mut st),
+                    }
+                    p += w;
+                }
+                i0 += m;
+            }
+        }
         st.finish(na, nb, nn);
     }
 
@@ -436,7 +465,7 @@ mod avx512 {
     /// AVX2 fold, so the bests are folded exactly as there.
     #[target_feature(enable = "avx2,fma,avx512f,avx512vnni")]
     #[inline]
-    unsafe fn tile_i16<const R: usize>(
+    unsafe fn tile_i16<const R: usize, const W: usize>(
         a: &RowsI16,
         packed: &PackedI16,
         nb: usize,
@@ -444,28 +473,33 @@ mod avx512 {
         p: usize,
         st: &mut Lanes,
     ) {
-        let block = packed.block(p);
-        assert!(block.len() >= PAIRS * PANEL * 2);
+        let blocks: [&[i16]; W] = std::array::from_fn(|w| packed.block(p + w));
+        assert!(blocks.iter().all(|b| b.len() >= PAIRS * PANEL * 2));
         let rows: [&[i16]; R] = std::array::from_fn(|r| a.row(i0 + r));
         assert!(rows.iter().all(|r| r.len() >= PAIRS * 2));
-        let bp = block.as_ptr();
-        let mut acc = [_mm512_setzero_si512(); R];
+        let mut acc = [[_mm512_setzero_si512(); W]; R];
         for t in 0..PAIRS {
             // SAFETY: t < 64 and the asserts above bound every offset.
-            let v = _mm512_loadu_si512(bp.add(t * PANEL * 2).cast::<__m512i>());
+            let v: [__m512i; W] = std::array::from_fn(|w| {
+                _mm512_loadu_si512(blocks[w].as_ptr().add(t * PANEL * 2).cast::<__m512i>())
+            });
             for (row, acc_r) in rows.iter().zip(acc.iter_mut()) {
                 let av = _mm512_set1_epi32(row.as_ptr().add(2 * t).cast::<i32>().read_unaligned());
-                *acc_r = _mm512_dpwssd_epi32(*acc_r, av, v);
+                for (acc_rw, &vw) in acc_r.iter_mut().zip(&v) {
+                    *acc_rw = _mm512_dpwssd_epi32(*acc_rw, av, vw);
+                }
             }
         }
         let scale = _mm512_set1_ps(INV_SCALE2);
-        let sims: [[__m256; 2]; R] = std::array::from_fn(|r| {
-            let s = _mm512_mul_ps(_mm512_cvtepi32_ps(acc[r]), scale);
-            [
-                _mm512_castps512_ps256(s),
-                _mm256_castpd_ps(_mm512_extractf64x4_pd::<1>(_mm512_castps_pd(s))),
-            ]
-        });
-        fold(&sims, nb, i0, p, st);
+        for w in 0..W {
+            let sims: [[__m256; 2]; R] = std::array::from_fn(|r| {
+                let s = _mm512_mul_ps(_mm512_cvtepi32_ps(acc[r][w]), scale);
+                [
+                    _mm512_castps512_ps256(s),
+                    _mm256_castpd_ps(_mm512_extractf64x4_pd::<1>(_mm512_castps_pd(s))),
+                ]
+            });
+            fold(&sims, nb, i0, p + w, st);
+        }
     }
 }
