@@ -491,6 +491,7 @@ mod avx512 {
             }
         }
         let scale = _mm512_set1_ps(INV_SCALE2);
+        #[allow(clippy::needless_range_loop)] // w picks the panel in every row's accumulators
         for w in 0..W {
             let sims: [[__m256; 2]; R] = std::array::from_fn(|r| {
                 let s = _mm512_mul_ps(_mm512_cvtepi32_ps(acc[r][w]), scale);
