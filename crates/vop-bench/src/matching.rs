@@ -8,7 +8,7 @@ use std::time::Instant;
 use anyhow::{ensure, Result};
 use clap::Args;
 use rand::{Rng, SeedableRng};
-use vop_features::matching::{I16Kernel, MatchConfig, Nearest};
+use vop_features::matching::{F32Kernel, I16Kernel, MatchConfig, Nearest};
 
 use crate::{ms, OutArgs};
 
@@ -53,17 +53,25 @@ pub fn run(c: &MatchingArgs) -> Result<String> {
     writeln!(md, "Descriptor nearest neighbours (best two per row, best per column), one thread, fastest of {} alternated runs:\n", c.repeats)?;
     writeln!(
         md,
-        "| descriptors | nalgebra GEMM + scan ms | fused f32 ms | ratio | GFLOP/s fused | matches | 16-bit quantised ms | ratio to GEMM | its matches (same as f32) | 16-bit kernels, each (same bits) |"
+        "| descriptors | nalgebra GEMM + scan ms | fused f32 ms | ratio | GFLOP/s fused | matches | 16-bit quantised ms | ratio to GEMM | its matches (same as f32) | fused f32 kernels, each (same bits) | 16-bit kernels, each (same bits) |"
     )?;
-    writeln!(md, "|---|---|---|---|---|---|---|---|---|---|")?;
+    writeln!(md, "|---|---|---|---|---|---|---|---|---|---|---|")?;
     let kernels = I16Kernel::available();
+    let f32_kernels = F32Kernel::available();
     for &n in &c.sizes {
         let (a, b) = sets(n, 7);
         let (mut gemm, mut fused, mut quant) = (f64::INFINITY, f64::INFINITY, f64::INFINITY);
         let (mut g, mut f, mut q) = (Nearest::default(), Nearest::default(), Nearest::default());
         let mut each = vec![f64::INFINITY; kernels.len()];
         let mut each_nn = vec![Nearest::default(); kernels.len()];
+        let mut each_f = vec![f64::INFINITY; f32_kernels.len()];
+        let mut each_f_nn = vec![Nearest::default(); f32_kernels.len()];
         for _ in 0..c.repeats.max(1) {
+            for ((k, t_k), nn) in f32_kernels.iter().zip(&mut each_f).zip(&mut each_f_nn) {
+                let t = Instant::now();
+                *nn = Nearest::of_on(*k, &a, &b);
+                *t_k = t_k.min(ms(t));
+            }
             for ((k, t_k), nn) in kernels.iter().zip(&mut each).zip(&mut each_nn) {
                 let t = Instant::now();
                 *nn = Nearest::of_quantised_on(*k, &a, &b);
@@ -104,6 +112,16 @@ pub fn run(c: &MatchingArgs) -> Result<String> {
             each_nn.iter().all(|nn| mq_bits(nn) == mq_bits(&q)),
             "{n} × {n}: the 16-bit kernels' matches differ"
         );
+        ensure!(
+            each_f_nn.iter().all(|nn| mq_bits(nn) == mq_bits(&f)),
+            "{n} × {n}: the fused f32 kernels' matches differ"
+        );
+        let f32_md = f32_kernels
+            .iter()
+            .zip(&each_f)
+            .map(|(k, t)| format!("{k:?} {t:.1} ms"))
+            .collect::<Vec<_>>()
+            .join(", ");
         let kernels_md = kernels
             .iter()
             .zip(&each)
@@ -113,7 +131,7 @@ pub fn run(c: &MatchingArgs) -> Result<String> {
         let flop = 2.0 * (n * n * 128) as f64;
         writeln!(
             md,
-            "| {n} × {n} | {gemm:.1} | {fused:.1} | {:.2} | {:.1} | {} (same bits) | {quant:.1} | {:.2} | {} ({same}) | {kernels_md} |",
+            "| {n} × {n} | {gemm:.1} | {fused:.1} | {:.2} | {:.1} | {} (same bits) | {quant:.1} | {:.2} | {} ({same}) | {f32_md} | {kernels_md} |",
             fused / gemm,
             flop / (fused * 1e6),
             mf.len(),

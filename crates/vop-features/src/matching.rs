@@ -5,7 +5,7 @@ use crate::detect::DESC_DIM;
 mod fused;
 
 use crate::kernels::{PackedI16, RowsI16};
-pub use fused::I16Kernel;
+pub use fused::{F32Kernel, I16Kernel};
 
 /// Matching settings.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -52,7 +52,8 @@ pub struct Nearest {
 impl Nearest {
     /// The nearest neighbours of `a`'s descriptors in `b` and of `b`'s in `a`.
     ///
-    /// With AVX2 and FMA, one fused pass ([`fused`]): each 6 × 16 tile of similarities updates the
+    /// With AVX2 and FMA, one fused pass ([`fused`], AVX-512 tiles where the CPU has them): each
+    /// tile of similarities updates the
     /// bests while it is still in registers, so the similarity matrix is never written (the scan
     /// of the written product and nalgebra's packing were 29 % of `--colmap-db`). The bits are
     /// [`Nearest::of_gemm`]'s: every similarity is the same FMA chain over the 128 components
@@ -60,6 +61,16 @@ impl Nearest {
     /// comparisons. Rows that nalgebra multiplies without matrixmultiply (a last block of
     /// ≤ 5 rows, or ≤ 5 columns) still go through it, for the same reason.
     pub fn of(a: &[f32], b: &[f32]) -> Self {
+        Nearest::of_with(F32Kernel::available().first().copied(), a, b)
+    }
+
+    /// [`Nearest::of`] through one fused `kernel` of [`F32Kernel::available`] (benchmarks and
+    /// tests put them side by side; every one gives the same bits).
+    pub fn of_on(kernel: F32Kernel, a: &[f32], b: &[f32]) -> Self {
+        Nearest::of_with(Some(kernel), a, b)
+    }
+
+    fn of_with(kernel: Option<F32Kernel>, a: &[f32], b: &[f32]) -> Self {
         let (na, nb) = (a.len() / DESC_DIM, b.len() / DESC_DIM);
         if na == 0 || nb < 2 {
             return Nearest::default();
@@ -71,10 +82,12 @@ impl Nearest {
         } else {
             na
         };
-        let done = if nb > SMALL_DIM {
-            fused::rows(a, b, fusable, &mut nn)
-        } else {
-            0
+        let done = match kernel {
+            Some(k) if nb > SMALL_DIM && fusable > 0 => {
+                fused::rows_on(k, a, b, fusable, &mut nn);
+                fusable
+            }
+            _ => 0,
         };
         for start in (done..na).step_by(MATCH_BLOCK) {
             nn.gemm_block(a, b, start);
@@ -356,6 +369,14 @@ mod tests {
             }
             let (f, g) = (Nearest::of(&a, &b), Nearest::of_gemm(&a, &b));
             assert_eq!(bits(&f), bits(&g), "{na} × {nb}");
+            // Every fused kernel this CPU runs, not only the one `of` picks.
+            for k in F32Kernel::available() {
+                assert_eq!(
+                    bits(&Nearest::of_on(k, &a, &b)),
+                    bits(&g),
+                    "{k:?}: {na} × {nb}"
+                );
+            }
         }
     }
 

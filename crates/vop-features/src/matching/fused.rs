@@ -1,5 +1,5 @@
-//! [`Nearest`]'s bests in one fused pass: AVX2 + FMA tiles of 6 descriptors of a × 16 of b,
-//! each tile's similarities folded into the bests while in registers.
+//! [`Nearest`]'s bests in one fused pass: AVX2 + FMA tiles of 6 descriptors of a × 16 of b (or
+//! AVX-512 tiles of 6 × 32), each tile's similarities folded into the bests while in registers.
 //!
 //! Why the bits equal nalgebra's: each similarity is `fma(a_k, b_k, acc)` over k = 0..128 from
 //! zero, which is what matrixmultiply's FMA (and AVX-512) kernels compute for k ≤ their 256-deep
@@ -25,25 +25,55 @@ const TILE_ROWS: usize = 6;
 /// 128 components × 4 bytes = 256 KiB, half a Zen 3 core's L2.
 const CHUNK_PANELS: usize = 32;
 
-/// Rows `0..rows` of `a` against all of `b` into `nn` (rows' bests and the column bests); the
-/// number of rows done: `rows`, or 0 where the CPU lacks AVX2 or FMA (the caller's GEMM path then
-/// does them).
-pub(super) fn rows(a: &[f32], b: &[f32], rows: usize, nn: &mut Nearest) -> usize {
+/// The fused f32 kernels of [`Nearest::of`]: every one gives the GEMM's bits.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum F32Kernel {
+    /// Tiles of 6 × 32 similarities in 512-bit registers: twice the FMAs per instruction where
+    /// the CPU runs AVX-512 at full width.
+    Avx512,
+    /// Tiles of 6 × 16 in 256-bit registers.
+    Avx2,
+}
+
+impl F32Kernel {
+    /// The kernels this CPU runs, fastest first; none without AVX2 and FMA (then nalgebra's GEMM
+    /// does every row).
+    pub fn available() -> Vec<F32Kernel> {
+        let mut v = Vec::new();
+        #[cfg(target_arch = "x86_64")]
+        {
+            use std::arch::is_x86_feature_detected as has;
+            if has!("avx2") && has!("fma") {
+                if has!("avx512f") {
+                    v.push(F32Kernel::Avx512);
+                }
+                v.push(F32Kernel::Avx2);
+            }
+        }
+        v
+    }
+}
+
+/// Rows `0..rows` of `a` against all of `b` into `nn` through `kernel`, which must be one of
+/// [`F32Kernel::available`].
+pub(super) fn rows_on(kernel: F32Kernel, a: &[f32], b: &[f32], rows: usize, nn: &mut Nearest) {
+    assert!(
+        F32Kernel::available().contains(&kernel),
+        "{kernel:?} on this CPU"
+    );
     #[cfg(target_arch = "x86_64")]
-    if rows > 0
-        && std::arch::is_x86_feature_detected!("avx2")
-        && std::arch::is_x86_feature_detected!("fma")
     {
         let packed = pack(b);
-        // SAFETY: the CPU has AVX2 and FMA (checked just above), the only requirement.
+        let (a, nb) = (&a[..rows * DESC_DIM], b.len() / DESC_DIM);
+        // SAFETY: `available` checked the CPU features each kernel needs.
         #[allow(unsafe_code)]
-        unsafe {
-            avx2::nearest(&a[..rows * DESC_DIM], &packed, b.len() / DESC_DIM, nn);
+        match kernel {
+            F32Kernel::Avx512 => unsafe { avx512::nearest(a, &packed, nb, nn) },
+            F32Kernel::Avx2 => unsafe { avx2::nearest(a, &packed, nb, nn) },
         }
-        return rows;
     }
-    let _ = (a, b, nn);
-    0
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = (a, b, rows, nn);
 }
 
 /// Component pairs of a descriptor (16-bit components, two per i32 lane).
@@ -412,12 +442,110 @@ mod avx2 {
 #[allow(clippy::cast_ptr_alignment)]
 mod avx512 {
     use super::avx2::{fold, Lanes};
-    use super::{Nearest, PackedI16, RowsI16, CHUNK_PANELS, INV_SCALE2, PAIRS, PANEL, TILE_ROWS};
-    use std::arch::x86_64::{
-        __m256, __m512i, _mm256_castpd_ps, _mm512_castps512_ps256, _mm512_castps_pd,
-        _mm512_cvtepi32_ps, _mm512_dpwssd_epi32, _mm512_extractf64x4_pd, _mm512_loadu_si512,
-        _mm512_mul_ps, _mm512_set1_epi32, _mm512_set1_ps, _mm512_setzero_si512,
+    use super::{
+        Nearest, PackedI16, RowsI16, CHUNK_PANELS, DESC_DIM, INV_SCALE2, PAIRS, PANEL, TILE_ROWS,
     };
+    use std::arch::x86_64::{
+        __m256, __m512, __m512i, _mm256_castpd_ps, _mm512_castps512_ps256, _mm512_castps_pd,
+        _mm512_cvtepi32_ps, _mm512_dpwssd_epi32, _mm512_extractf64x4_pd, _mm512_fmadd_ps,
+        _mm512_loadu_ps, _mm512_loadu_si512, _mm512_mul_ps, _mm512_set1_epi32, _mm512_set1_ps,
+        _mm512_setzero_ps, _mm512_setzero_si512,
+    };
+
+    /// The order of `tiles!`, two panels per tile where a chunk has them: each b load then
+    /// serves twice the rows' broadcasts. `$tile::<R, W>($a, $b, nb, i0, p, st)` for W panels
+    /// from p.
+    macro_rules! wide_tiles {
+        ($tile:ident, $a:expr, $b:expr, $na:expr, $nb:expr, $st:expr) => {{
+            let (na, nb) = ($na, $nb);
+            let panels = nb.div_ceil(PANEL);
+            for c0 in (0..panels).step_by(CHUNK_PANELS) {
+                let c1 = (c0 + CHUNK_PANELS).min(panels);
+                let mut i0 = 0;
+                while i0 < na {
+                    let m = (na - i0).min(TILE_ROWS);
+                    let mut p = c0;
+                    while p < c1 {
+                        let w = (c1 - p).min(2);
+                        match (m, w) {
+                            (6, 2) => $tile::<6, 2>($a, $b, nb, i0, p, $st),
+                            (5, 2) => $tile::<5, 2>($a, $b, nb, i0, p, $st),
+                            (4, 2) => $tile::<4, 2>($a, $b, nb, i0, p, $st),
+                            (3, 2) => $tile::<3, 2>($a, $b, nb, i0, p, $st),
+                            (2, 2) => $tile::<2, 2>($a, $b, nb, i0, p, $st),
+                            (_, 2) => $tile::<1, 2>($a, $b, nb, i0, p, $st),
+                            (6, _) => $tile::<6, 1>($a, $b, nb, i0, p, $st),
+                            (5, _) => $tile::<5, 1>($a, $b, nb, i0, p, $st),
+                            (4, _) => $tile::<4, 1>($a, $b, nb, i0, p, $st),
+                            (3, _) => $tile::<3, 1>($a, $b, nb, i0, p, $st),
+                            (2, _) => $tile::<2, 1>($a, $b, nb, i0, p, $st),
+                            _ => $tile::<1, 1>($a, $b, nb, i0, p, $st),
+                        }
+                        p += w;
+                    }
+                    i0 += m;
+                }
+            }
+        }};
+    }
+
+    /// The 512-bit halves of `s` as the two 256-bit registers the AVX2 fold takes.
+    #[target_feature(enable = "avx2,fma,avx512f")]
+    #[inline]
+    unsafe fn halves(s: __m512) -> [__m256; 2] {
+        [
+            _mm512_castps512_ps256(s),
+            _mm256_castpd_ps(_mm512_extractf64x4_pd::<1>(_mm512_castps_pd(s))),
+        ]
+    }
+
+    /// # Safety
+    /// The CPU must have AVX2, FMA and AVX-512F; `packed` is [`super::pack`] of `nb` descriptors.
+    #[target_feature(enable = "avx2,fma,avx512f")]
+    pub(super) unsafe fn nearest(a: &[f32], packed: &[f32], nb: usize, nn: &mut Nearest) {
+        let na = a.len() / DESC_DIM;
+        let panels = nb.div_ceil(PANEL);
+        assert!(packed.len() >= panels * DESC_DIM * PANEL);
+        assert!(nn.best1.len() >= na && nn.col_best.len() >= nb);
+        let mut st = Lanes::new(na, panels);
+        wide_tiles!(tile, a, packed, na, nb, &mut st);
+        st.finish(na, nb, nn);
+    }
+
+    /// The AVX2 tile with 16 columns per register, two panels wide: each lane is the same
+    /// `fma(a_k, b_k, acc)` chain over k from zero, so the same bits; folded by the AVX2 fold.
+    #[target_feature(enable = "avx2,fma,avx512f")]
+    #[inline]
+    unsafe fn tile<const R: usize, const W: usize>(
+        a: &[f32],
+        packed: &[f32],
+        nb: usize,
+        i0: usize,
+        p: usize,
+        st: &mut Lanes,
+    ) {
+        assert!((i0 + R) * DESC_DIM <= a.len());
+        assert!((p + W) * DESC_DIM * PANEL <= packed.len());
+        let ap = a.as_ptr().add(i0 * DESC_DIM);
+        let bp: [*const f32; W] =
+            std::array::from_fn(|w| packed.as_ptr().add((p + w) * DESC_DIM * PANEL));
+        let mut acc = [[_mm512_setzero_ps(); W]; R];
+        for k in 0..DESC_DIM {
+            // SAFETY: k < 128 and the asserts above bound every offset.
+            let v: [__m512; W] = std::array::from_fn(|w| _mm512_loadu_ps(bp[w].add(k * PANEL)));
+            for (r, acc_r) in acc.iter_mut().enumerate() {
+                let x = _mm512_set1_ps(*ap.add(r * DESC_DIM + k));
+                for (acc_rw, &vw) in acc_r.iter_mut().zip(&v) {
+                    *acc_rw = _mm512_fmadd_ps(x, vw, *acc_rw);
+                }
+            }
+        }
+        #[allow(clippy::needless_range_loop)] // w picks the panel in every row's accumulators
+        for w in 0..W {
+            let sims: [[__m256; 2]; R] = std::array::from_fn(|r| halves(acc[r][w]));
+            fold(&sims, nb, i0, p + w, st);
+        }
+    }
 
     /// # Safety
     /// The CPU must have AVX2, FMA, AVX-512F and AVX-512 VNNI.
@@ -425,37 +553,8 @@ mod avx512 {
     pub(super) unsafe fn nearest_i16(a: &RowsI16, b: &PackedI16, nn: &mut Nearest) {
         let (na, nb) = (a.rows(), b.rows());
         assert!(nn.best1.len() >= na && nn.col_best.len() >= nb);
-        let panels = nb.div_ceil(PANEL);
-        let mut st = Lanes::new(na, panels);
-        // The order of `tiles!`, two panels per tile where a chunk has them: each b load then
-        // serves twice the rows' broadcasts (the broadcasts, loads too, bounded one panel).
-        for c0 in (0..panels).step_by(CHUNK_PANELS) {
-            let c1 = (c0 + CHUNK_PANELS).min(panels);
-            let mut i0 = 0;
-            while i0 < na {
-                let m = (na - i0).min(TILE_ROWS);
-                let mut p = c0;
-                while p < c1 {
-                    let w = (c1 - p).min(2);
-                    match (m, w) {
-                        (6, 2) => tile_i16::<6, 2>(a, b, nb, i0, p, &mut st),
-                        (5, 2) => tile_i16::<5, 2>(a, b, nb, i0, p, &mut st),
-                        (4, 2) => tile_i16::<4, 2>(a, b, nb, i0, p, &mut st),
-                        (3, 2) => tile_i16::<3, 2>(a, b, nb, i0, p, &mut st),
-                        (2, 2) => tile_i16::<2, 2>(a, b, nb, i0, p, &mut st),
-                        (_, 2) => tile_i16::<1, 2>(a, b, nb, i0, p, &mut st),
-                        (6, _) => tile_i16::<6, 1>(a, b, nb, i0, p, &mut st),
-                        (5, _) => tile_i16::<5, 1>(a, b, nb, i0, p, &mut st),
-                        (4, _) => tile_i16::<4, 1>(a, b, nb, i0, p, &mut st),
-                        (3, _) => tile_i16::<3, 1>(a, b, nb, i0, p, &mut st),
-                        (2, _) => tile_i16::<2, 1>(a, b, nb, i0, p, &mut st),
-                        _ => tile_i16::<1, 1>(a, b, nb, i0, p, &mut st),
-                    }
-                    p += w;
-                }
-                i0 += m;
-            }
-        }
+        let mut st = Lanes::new(na, nb.div_ceil(PANEL));
+        wide_tiles!(tile_i16, a, b, na, nb, &mut st);
         st.finish(na, nb, nn);
     }
 
@@ -494,11 +593,7 @@ mod avx512 {
         #[allow(clippy::needless_range_loop)] // w picks the panel in every row's accumulators
         for w in 0..W {
             let sims: [[__m256; 2]; R] = std::array::from_fn(|r| {
-                let s = _mm512_mul_ps(_mm512_cvtepi32_ps(acc[r][w]), scale);
-                [
-                    _mm512_castps512_ps256(s),
-                    _mm256_castpd_ps(_mm512_extractf64x4_pd::<1>(_mm512_castps_pd(s))),
-                ]
+                halves(_mm512_mul_ps(_mm512_cvtepi32_ps(acc[r][w]), scale))
             });
             fold(&sims, nb, i0, p + w, st);
         }
