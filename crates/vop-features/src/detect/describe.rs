@@ -61,6 +61,15 @@ pub(crate) fn gradient_row(g: &Plane, y: usize, x0: usize, mag: &mut [f32], ang:
     let up = &g.v[(y - 1) * w + x0..(y - 1) * w + x0 + n];
     let down = &g.v[(y + 1) * w + x0..(y + 1) * w + x0 + n];
     #[cfg(target_arch = "x86_64")]
+    if super::has_avx512() {
+        // SAFETY: the CPU has the AVX-512 subsets (checked just above), the only requirement.
+        #[allow(unsafe_code)]
+        unsafe {
+            gradient_row_avx512(row, up, down, mag, ang);
+        }
+        return;
+    }
+    #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx2") {
         // SAFETY: the CPU has AVX2 (checked just above), the only requirement of the call.
         #[allow(unsafe_code)]
@@ -69,6 +78,19 @@ pub(crate) fn gradient_row(g: &Plane, y: usize, x0: usize, mag: &mut [f32], ang:
         }
         return;
     }
+    gradient_row_portable(row, up, down, mag, ang);
+}
+
+/// [`gradient_row_portable`] compiled for AVX-512 (16 lanes; elementwise, so the same bits).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,avx512f,avx512bw,avx512dq,avx512vl")]
+pub(crate) fn gradient_row_avx512(
+    row: &[f32],
+    up: &[f32],
+    down: &[f32],
+    mag: &mut [f32],
+    ang: &mut [f32],
+) {
     gradient_row_portable(row, up, down, mag, ang);
 }
 
@@ -252,11 +274,25 @@ pub(crate) fn floor_small(v: f32) -> i32 {
 /// 4×4 spatial × 8 orientation histogram, trilinear interpolation, normalise–clip–normalise.
 pub(crate) fn describe(g: &Plane, x: f32, y: f32, sigma: f32, ori: f32) -> [f32; DESC_DIM] {
     #[cfg(target_arch = "x86_64")]
+    if super::has_avx512() {
+        // SAFETY: the CPU has the AVX-512 subsets (checked just above), the only requirement.
+        #[allow(unsafe_code)]
+        return unsafe { describe_avx512(g, x, y, sigma, ori) };
+    }
+    #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx2") {
         // SAFETY: the CPU has AVX2 (checked just above), the only requirement of the call.
         #[allow(unsafe_code)]
         return unsafe { describe_avx2(g, x, y, sigma, ori) };
     }
+    describe_portable(g, x, y, sigma, ori)
+}
+
+/// [`describe_portable`] compiled for AVX-512 (no fused multiply-add, no reordered sums: the
+/// same bits).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,avx512f,avx512bw,avx512dq,avx512vl")]
+pub(crate) fn describe_avx512(g: &Plane, x: f32, y: f32, sigma: f32, ori: f32) -> [f32; DESC_DIM] {
     describe_portable(g, x, y, sigma, ori)
 }
 

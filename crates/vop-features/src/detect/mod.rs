@@ -246,6 +246,13 @@ pub fn extract_many(rgb: &RgbImage, cfgs: &[FeatureConfig]) -> Vec<Features> {
         .collect()
 }
 
+/// Whether the CPU has the AVX-512 subsets the detector's 16-lane twins are compiled for.
+#[cfg(target_arch = "x86_64")]
+pub(crate) fn has_avx512() -> bool {
+    use std::arch::is_x86_feature_detected as has;
+    has!("avx512f") && has!("avx512bw") && has!("avx512dq") && has!("avx512vl")
+}
+
 /// A keypoint before description: keypoint, position in the pyramid, scale index, x and y in
 /// octave pixels, σ in octave pixels.
 type Detection = (Keypoint, usize, usize, f32, f32, f32);
@@ -388,6 +395,76 @@ mod tests {
             );
             assert_eq!(a.map(f32::to_bits), b.map(f32::to_bits));
             assert!(a.iter().any(|&v| v > 0.0));
+            // Every twin this CPU runs, not only the one `describe` picks.
+            #[cfg(target_arch = "x86_64")]
+            #[allow(unsafe_code)]
+            {
+                if std::arch::is_x86_feature_detected!("avx2") {
+                    // SAFETY: AVX2 checked just above.
+                    let c = unsafe { describe_avx2(&g, x, y, sigma, ori) };
+                    assert_eq!(c.map(f32::to_bits), b.map(f32::to_bits), "AVX2");
+                }
+                if super::has_avx512() {
+                    // SAFETY: the AVX-512 subsets checked just above.
+                    let c = unsafe { describe_avx512(&g, x, y, sigma, ori) };
+                    assert_eq!(c.map(f32::to_bits), b.map(f32::to_bits), "AVX-512");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn every_blur_and_gradient_twin_gives_the_portable_bits() {
+        let g = gray_plane(&texture(), 1024).0;
+        let w = g.w;
+        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        // Rows of odd lengths (blocks of 64 and 8 and the one-by-one rest), 7 and 13 taps.
+        for (n, taps) in [(g.w, 7), (203, 13), (9, 7)] {
+            let k = gaussian_kernel(taps as f32 / 6.0);
+            let k = &k[..taps.min(k.len())];
+            let srcs: Vec<&[f32]> = (0..k.len()).map(|i| &g.v[(i + 3) * w..][..n]).collect();
+            let mut want = vec![0f32; n];
+            taps_into_portable(&mut want, k, &srcs);
+            let (mut m1, mut a1) = (vec![0f32; n - 2], vec![0f32; n - 2]);
+            let (row, up, down) = (
+                &g.v[5 * w..][..n],
+                &g.v[4 * w + 1..][..n - 2],
+                &g.v[6 * w + 1..][..n - 2],
+            );
+            gradient_row_portable(row, up, down, &mut m1, &mut a1);
+            #[cfg(target_arch = "x86_64")]
+            #[allow(unsafe_code)]
+            {
+                let (mut got, mut m0, mut a0) =
+                    (vec![0f32; n], vec![0f32; n - 2], vec![0f32; n - 2]);
+                if std::arch::is_x86_feature_detected!("avx2") {
+                    // SAFETY: AVX2 checked just above.
+                    unsafe {
+                        taps_into_avx2(&mut got, k, &srcs);
+                        gradient_row_avx2(row, up, down, &mut m0, &mut a0);
+                    }
+                    assert_eq!(bits(&got), bits(&want), "AVX2 blur, {n} × {taps}");
+                    assert_eq!(
+                        (bits(&m0), bits(&a0)),
+                        (bits(&m1), bits(&a1)),
+                        "AVX2 gradients"
+                    );
+                }
+                if super::has_avx512() {
+                    // SAFETY: the AVX-512 subsets checked just above.
+                    unsafe {
+                        taps_into_avx512(&mut got, k, &srcs);
+                        gradient_row_avx512(row, up, down, &mut m0, &mut a0);
+                    }
+                    assert_eq!(bits(&got), bits(&want), "AVX-512 blur, {n} × {taps}");
+                    assert_eq!(
+                        (bits(&m0), bits(&a0)),
+                        (bits(&m1), bits(&a1)),
+                        "AVX-512 gradients"
+                    );
+                }
+            }
+            assert!(want.iter().any(|&v| v > 0.0));
         }
     }
 

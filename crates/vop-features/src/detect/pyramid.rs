@@ -184,6 +184,15 @@ pub(crate) fn blur_and_dog(p: &Plane, sigma: f32, dog: bool) -> (Plane, Option<P
 /// No fused multiply-add on either path, so both give the same bits.
 pub(crate) fn taps_into(row: &mut [f32], k: &[f32], srcs: &[&[f32]]) {
     #[cfg(target_arch = "x86_64")]
+    if super::has_avx512() {
+        // SAFETY: the CPU has the AVX-512 subsets (checked just above), the only requirement.
+        #[allow(unsafe_code)]
+        unsafe {
+            taps_into_avx512(row, k, srcs);
+        }
+        return;
+    }
+    #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx2") {
         // SAFETY: the CPU has AVX2 (checked just above), the only requirement of the call.
         #[allow(unsafe_code)]
@@ -192,6 +201,13 @@ pub(crate) fn taps_into(row: &mut [f32], k: &[f32], srcs: &[&[f32]]) {
         }
         return;
     }
+    taps_into_portable(row, k, srcs);
+}
+
+/// [`taps_into_portable`] compiled for AVX-512 (the same tap-order sums: the same bits).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,avx512f,avx512bw,avx512dq,avx512vl")]
+pub(crate) fn taps_into_avx512(row: &mut [f32], k: &[f32], srcs: &[&[f32]]) {
     taps_into_portable(row, k, srcs);
 }
 
