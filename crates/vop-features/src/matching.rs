@@ -53,8 +53,8 @@ impl Nearest {
     /// The nearest neighbours of `a`'s descriptors in `b` and of `b`'s in `a`.
     ///
     /// With AVX2 and FMA, one fused pass ([`fused`], AVX-512 tiles where the CPU has them): each
-    /// tile of similarities updates the
-    /// bests while it is still in registers, so the similarity matrix is never written (the scan
+    /// tile of similarities updates the bests while it is still in registers, so the similarity
+    /// matrix is never written (the scan
     /// of the written product and nalgebra's packing were 29 % of `--colmap-db`). The bits are
     /// [`Nearest::of_gemm`]'s: every similarity is the same FMA chain over the 128 components
     /// from zero (matrixmultiply's FMA kernels'), and the bests are merged with the same strict
@@ -96,7 +96,7 @@ impl Nearest {
     }
 
     /// The nearest neighbours from descriptors quantised to 16 bits: exact integer dot products
-    /// (AVX2's `vpmaddwd`: 16 multiply-adds per instruction, twice an f32 FMA), then one
+    /// (AVX2's `vpmaddwd`, or AVX-512 VNNI's `vpdpwssd` where the CPU has it), then one
     /// conversion and scale per similarity, so every CPU gives the same bits.
     ///
     /// For the dense matchings of an exported edge (8 192 × 8 192 descriptors: `--colmap-db` and
