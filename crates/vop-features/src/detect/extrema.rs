@@ -39,7 +39,13 @@ pub(crate) fn row_extrema(rows: [[&[f32]; 3]; 3], thr: f32) -> Vec<usize> {
     }
     let (srcs, mid) = neighbour_rows(&rows);
     #[cfg(target_arch = "x86_64")]
-    let found = if std::arch::is_x86_feature_detected!("avx2") {
+    let found = if super::has_avx512() {
+        // SAFETY: the CPU has the AVX-512 subsets (checked just above), the only requirement.
+        #[allow(unsafe_code)]
+        unsafe {
+            extrema_avx512(&srcs, mid, thr)
+        }
+    } else if std::arch::is_x86_feature_detected!("avx2") {
         // SAFETY: the CPU has AVX2 (checked just above), the only requirement of the call.
         #[allow(unsafe_code)]
         unsafe {
@@ -117,6 +123,53 @@ pub(crate) fn extrema_avx2(srcs: &[&[f32]; 26], mid: &[f32], thr: f32) -> Vec<us
         x += 8;
     }
     found.extend(extrema_from(srcs, mid, thr, x));
+    found
+}
+
+/// [`extrema_avx2`] sixteen pixels at a time: the same max/min (`max_ps` skips a NaN neighbour
+/// the same way) and tests, as mask registers; the rest of the row through the AVX2 path.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,avx512f,avx512bw,avx512dq,avx512vl")]
+pub(crate) fn extrema_avx512(srcs: &[&[f32]; 26], mid: &[f32], thr: f32) -> Vec<usize> {
+    use std::arch::x86_64::{
+        _mm512_abs_ps, _mm512_cmp_ps_mask, _mm512_loadu_ps, _mm512_max_ps, _mm512_min_ps,
+        _mm512_set1_ps, _mm512_setzero_ps, _CMP_GT_OQ, _CMP_LE_OQ, _CMP_LT_OQ,
+    };
+    let n = mid.len();
+    let mut found = Vec::new();
+    let (zero, tv) = (_mm512_setzero_ps(), _mm512_set1_ps(thr));
+    let mut x = 0;
+    while x + 16 <= n {
+        let (mut hi, mut lo) = (_mm512_set1_ps(f32::MIN), _mm512_set1_ps(f32::MAX));
+        for s in srcs {
+            // SAFETY: every neighbour row has n values and x + 16 ≤ n; loadu needs no alignment.
+            #[allow(unsafe_code)]
+            let u = unsafe { _mm512_loadu_ps(s.as_ptr().add(x)) };
+            hi = _mm512_max_ps(u, hi);
+            lo = _mm512_min_ps(u, lo);
+        }
+        // SAFETY: as above, `mid` has n values.
+        #[allow(unsafe_code)]
+        let v = unsafe { _mm512_loadu_ps(mid.as_ptr().add(x)) };
+        let max =
+            _mm512_cmp_ps_mask::<_CMP_GT_OQ>(v, zero) & _mm512_cmp_ps_mask::<_CMP_GT_OQ>(v, hi);
+        let min =
+            _mm512_cmp_ps_mask::<_CMP_LE_OQ>(v, zero) & _mm512_cmp_ps_mask::<_CMP_LT_OQ>(v, lo);
+        let strong = _mm512_cmp_ps_mask::<_CMP_GT_OQ>(_mm512_abs_ps(v), tv);
+        let mut bits = u32::from(strong & (max | min));
+        while bits != 0 {
+            found.push(x + bits.trailing_zeros() as usize);
+            bits &= bits - 1;
+        }
+        x += 16;
+    }
+    // The rest (under 16 pixels) as the AVX2 path does it, from x on.
+    let tail: [&[f32]; 26] = std::array::from_fn(|j| &srcs[j][x..]);
+    found.extend(
+        extrema_avx2(&tail, &mid[x..], thr)
+            .into_iter()
+            .map(|i| i + x),
+    );
     found
 }
 

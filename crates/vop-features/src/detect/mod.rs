@@ -523,6 +523,23 @@ mod tests {
                         .map(|i| i + 5)
                         .collect();
                     assert_eq!(fast, portable);
+                    // Every vector path this CPU runs, not only the one `row_extrema` picks.
+                    #[cfg(target_arch = "x86_64")]
+                    #[allow(unsafe_code)]
+                    {
+                        let plus5 =
+                            |v: Vec<usize>| v.into_iter().map(|i| i + 5).collect::<Vec<_>>();
+                        if std::arch::is_x86_feature_detected!("avx2") {
+                            // SAFETY: AVX2 checked just above.
+                            let v = unsafe { extrema_avx2(&srcs, mid, thr) };
+                            assert_eq!(plus5(v), portable, "AVX2");
+                        }
+                        if super::has_avx512() {
+                            // SAFETY: the AVX-512 subsets checked just above.
+                            let v = unsafe { extrema_avx512(&srcs, mid, thr) };
+                            assert_eq!(plus5(v), portable, "AVX-512");
+                        }
+                    }
                     let slow: Vec<usize> = (5..w.saturating_sub(5))
                         .filter(|&x| {
                             let v = d1.at(x, y);
