@@ -116,18 +116,10 @@ pub fn run(c: &MatchingArgs) -> Result<String> {
             each_f_nn.iter().all(|nn| mq_bits(nn) == mq_bits(&f)),
             "{n} × {n}: the fused f32 kernels' matches differ"
         );
-        let f32_md = f32_kernels
-            .iter()
-            .zip(&each_f)
-            .map(|(k, t)| format!("{k:?} {t:.1} ms"))
-            .collect::<Vec<_>>()
-            .join(", ");
-        let kernels_md = kernels
-            .iter()
-            .zip(&each)
-            .map(|(k, t)| format!("{k:?} {t:.1} ms"))
-            .collect::<Vec<_>>()
-            .join(", ");
+        let (f32_md, kernels_md) = (
+            kernel_cells(&f32_kernels, &each_f),
+            kernel_cells(&kernels, &each),
+        );
         let flop = 2.0 * (n * n * 128) as f64;
         writeln!(
             md,
@@ -140,4 +132,14 @@ pub fn run(c: &MatchingArgs) -> Result<String> {
         )?;
     }
     Ok(md)
+}
+
+/// "Kernel t ms, …" for one table cell.
+fn kernel_cells<K: std::fmt::Debug>(kernels: &[K], ms: &[f64]) -> String {
+    kernels
+        .iter()
+        .zip(ms)
+        .map(|(k, t)| format!("{k:?} {t:.1} ms"))
+        .collect::<Vec<_>>()
+        .join(", ")
 }

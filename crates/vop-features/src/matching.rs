@@ -61,7 +61,7 @@ impl Nearest {
     /// comparisons. Rows that nalgebra multiplies without matrixmultiply (a last block of
     /// ≤ 5 rows, or ≤ 5 columns) still go through it, for the same reason.
     pub fn of(a: &[f32], b: &[f32]) -> Self {
-        Nearest::of_with(F32Kernel::available().first().copied(), a, b)
+        Nearest::of_with(F32Kernel::best(), a, b)
     }
 
     /// [`Nearest::of`] through one fused `kernel` of [`F32Kernel::available`] (benchmarks and
@@ -105,7 +105,7 @@ impl Nearest {
     /// [`crate::kernels::i16_error_bound`], typically 10⁻⁵), so only near-ties can change;
     /// decisions stay on [`Nearest::of`].
     pub fn of_quantised(a: &[f32], b: &[f32]) -> Self {
-        Nearest::of_quantised_on(I16Kernel::available()[0], a, b)
+        Nearest::of_quantised_on(I16Kernel::best(), a, b)
     }
 
     /// [`Nearest::of_quantised`] through one `kernel` of [`I16Kernel::available`] (benchmarks

@@ -39,33 +39,46 @@ impl F32Kernel {
     /// The kernels this CPU runs, fastest first; none without AVX2 and FMA (then nalgebra's GEMM
     /// does every row).
     pub fn available() -> Vec<F32Kernel> {
-        let mut v = Vec::new();
+        Self::ALL.into_iter().filter(|k| k.runs_here()).collect()
+    }
+
+    /// The fastest kernel this CPU runs, without collecting them: [`Nearest::of`] asks on
+    /// every call.
+    pub(super) fn best() -> Option<F32Kernel> {
+        Self::ALL.into_iter().find(|k| k.runs_here())
+    }
+
+    const ALL: [F32Kernel; 2] = [F32Kernel::Avx512, F32Kernel::Avx2];
+
+    /// Whether this CPU has the features the kernel needs (detection is cached by std).
+    fn runs_here(self) -> bool {
         #[cfg(target_arch = "x86_64")]
         {
             use std::arch::is_x86_feature_detected as has;
-            if has!("avx2") && has!("fma") {
-                if has!("avx512f") {
-                    v.push(F32Kernel::Avx512);
+            has!("avx2")
+                && has!("fma")
+                && match self {
+                    F32Kernel::Avx512 => has!("avx512f"),
+                    F32Kernel::Avx2 => true,
                 }
-                v.push(F32Kernel::Avx2);
-            }
         }
-        v
+        #[cfg(not(target_arch = "x86_64"))]
+        {
+            let _ = self;
+            false
+        }
     }
 }
 
 /// Rows `0..rows` of `a` against all of `b` into `nn` through `kernel`, which must be one of
 /// [`F32Kernel::available`].
 pub(super) fn rows_on(kernel: F32Kernel, a: &[f32], b: &[f32], rows: usize, nn: &mut Nearest) {
-    assert!(
-        F32Kernel::available().contains(&kernel),
-        "{kernel:?} on this CPU"
-    );
+    assert!(kernel.runs_here(), "{kernel:?} on this CPU");
     #[cfg(target_arch = "x86_64")]
     {
         let packed = pack(b);
         let (a, nb) = (&a[..rows * DESC_DIM], b.len() / DESC_DIM);
-        // SAFETY: `available` checked the CPU features each kernel needs.
+        // SAFETY: `runs_here` checked the CPU features each kernel needs.
         #[allow(unsafe_code)]
         match kernel {
             F32Kernel::Avx512 => unsafe { avx512::nearest(a, &packed, nb, nn) },
@@ -99,32 +112,44 @@ pub enum I16Kernel {
 impl I16Kernel {
     /// The paths this CPU runs, fastest first.
     pub fn available() -> Vec<I16Kernel> {
-        let mut v = Vec::new();
+        Self::ALL.into_iter().filter(|k| k.runs_here()).collect()
+    }
+
+    /// The fastest path this CPU runs (the portable one at worst), without collecting them.
+    pub(super) fn best() -> I16Kernel {
+        Self::ALL
+            .into_iter()
+            .find(|k| k.runs_here())
+            .unwrap_or(I16Kernel::Portable)
+    }
+
+    const ALL: [I16Kernel; 3] = [I16Kernel::Avx512Vnni, I16Kernel::Avx2, I16Kernel::Portable];
+
+    /// Whether this CPU has the features the path needs (detection is cached by std).
+    fn runs_here(self) -> bool {
         #[cfg(target_arch = "x86_64")]
         {
             use std::arch::is_x86_feature_detected as has;
             let avx2 = has!("avx2") && has!("fma");
-            if avx2 && has!("avx512f") && has!("avx512vnni") {
-                v.push(I16Kernel::Avx512Vnni);
-            }
-            if avx2 {
-                v.push(I16Kernel::Avx2);
+            match self {
+                I16Kernel::Avx512Vnni => avx2 && has!("avx512f") && has!("avx512vnni"),
+                I16Kernel::Avx2 => avx2,
+                I16Kernel::Portable => true,
             }
         }
-        v.push(I16Kernel::Portable);
-        v
+        #[cfg(not(target_arch = "x86_64"))]
+        {
+            self == I16Kernel::Portable
+        }
     }
 }
 
 /// `nn` from the quantised operands through `path`, which must be one of
 /// [`I16Kernel::available`].
 pub(super) fn rows_i16_on(path: I16Kernel, qa: &RowsI16, qb: &PackedI16, nn: &mut Nearest) {
-    assert!(
-        I16Kernel::available().contains(&path),
-        "{path:?} on this CPU"
-    );
+    assert!(path.runs_here(), "{path:?} on this CPU");
     match path {
-        // SAFETY: `available` checked the CPU features each path needs.
+        // SAFETY: `runs_here` checked the CPU features each path needs.
         #[cfg(target_arch = "x86_64")]
         #[allow(unsafe_code)]
         I16Kernel::Avx512Vnni => unsafe { avx512::nearest_i16(qa, qb, nn) },
