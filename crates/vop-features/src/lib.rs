@@ -15,6 +15,7 @@ pub mod cache;
 pub mod colmap_db;
 pub mod detect;
 pub mod error;
+pub mod heap;
 pub mod kernels;
 pub mod matching;
 pub mod memo;

@@ -28,11 +28,16 @@ pub fn bytes_for_keypoints(keypoints: usize) -> usize {
     keypoints * (std::mem::size_of::<Keypoint>() + DESC_DIM * std::mem::size_of::<f32>())
 }
 
+/// The least given back between two releases of the allocator's free pages.
+const RELEASE_AT_LEAST: usize = 16 << 20;
+
 /// Memory that features may take, shared by everyone who holds them in one run.
 #[derive(Debug)]
 pub struct Budget {
     limit: usize,
     held: AtomicUsize,
+    /// Bytes given back since the allocator last returned its free pages ([`crate::heap`]).
+    since_release: AtomicUsize,
 }
 
 impl Budget {
@@ -41,6 +46,7 @@ impl Budget {
         Budget {
             limit,
             held: AtomicUsize::new(0),
+            since_release: AtomicUsize::new(0),
         }
     }
 
@@ -58,13 +64,21 @@ impl Budget {
         self.held.fetch_add(bytes, Ordering::AcqRel);
     }
 
-    /// Gives back `bytes` taken earlier.
+    /// Gives back `bytes` taken earlier. After each quarter of the limit (at least 16 MiB) given
+    /// back, the allocator returns its free pages, so that what the budget frees leaves the
+    /// resident set ([`crate::heap`]).
     pub fn give_back(&self, bytes: usize) {
         let _ = self
             .held
             .fetch_update(Ordering::AcqRel, Ordering::Acquire, |h| {
                 Some(h.saturating_sub(bytes))
             });
+        let every = (self.limit / 4).max(RELEASE_AT_LEAST);
+        let before = self.since_release.fetch_add(bytes, Ordering::AcqRel);
+        if before < every && before + bytes >= every {
+            self.since_release.store(0, Ordering::Release);
+            crate::heap::release_freed();
+        }
     }
 
     /// True while more than the limit is held.
