@@ -8,7 +8,7 @@ use std::time::Instant;
 use anyhow::{ensure, Result};
 use clap::Args;
 use rand::{Rng, SeedableRng};
-use vop_features::matching::{F32Kernel, I16Kernel, MatchConfig, Nearest, U8Kernel};
+use vop_features::matching::{F32Kernel, I16Kernel, MatchConfig, Nearest};
 
 use crate::{ms, OutArgs};
 
@@ -53,23 +53,13 @@ pub fn run(c: &MatchingArgs) -> Result<String> {
     writeln!(md, "Descriptor nearest neighbours (best two per row, best per column), one thread, fastest of {} alternated runs:\n", c.repeats)?;
     writeln!(
         md,
-        "| descriptors | nalgebra GEMM + scan ms | fused f32 ms | ratio | GFLOP/s fused | matches | 16-bit quantised ms | ratio to GEMM | its matches (same as f32) | fused f32 kernels, each (same bits) | 16-bit kernels, each (same bits) | 8-bit (COLMAP's bytes) kernels, each (same bits) | their matches (same as f32) |"
+        "| descriptors | nalgebra GEMM + scan ms | fused f32 ms | ratio | GFLOP/s fused | matches | 16-bit quantised ms | ratio to GEMM | its matches (same as f32) | fused f32 kernels, each (same bits) | 16-bit kernels, each (same bits) |"
     )?;
-    writeln!(md, "|---|---|---|---|---|---|---|---|---|---|---|---|---|")?;
-    let u8_kernels = U8Kernel::available();
+    writeln!(md, "|---|---|---|---|---|---|---|---|---|---|---|")?;
     let kernels = I16Kernel::available();
     let f32_kernels = F32Kernel::available();
     for &n in &c.sizes {
         let (a, b) = sets(n, 7);
-        // The same descriptors as COLMAP stores them: unit vectors × 512 in bytes.
-        let bytes = |v: &[f32]| -> Vec<u8> {
-            v.iter()
-                .map(|x| (x * 512.0).round().min(255.0) as u8)
-                .collect()
-        };
-        let (a8, b8) = (bytes(&a), bytes(&b));
-        let mut each_u8 = vec![f64::INFINITY; u8_kernels.len()];
-        let mut each_u8_nn = vec![Nearest::default(); u8_kernels.len()];
         let (mut gemm, mut fused, mut quant) = (f64::INFINITY, f64::INFINITY, f64::INFINITY);
         let (mut g, mut f, mut q) = (Nearest::default(), Nearest::default(), Nearest::default());
         let mut each = vec![f64::INFINITY; kernels.len()];
@@ -85,11 +75,6 @@ pub fn run(c: &MatchingArgs) -> Result<String> {
             for ((k, t_k), nn) in kernels.iter().zip(&mut each).zip(&mut each_nn) {
                 let t = Instant::now();
                 *nn = Nearest::of_quantised_on(*k, &a, &b);
-                *t_k = t_k.min(ms(t));
-            }
-            for ((k, t_k), nn) in u8_kernels.iter().zip(&mut each_u8).zip(&mut each_u8_nn) {
-                let t = Instant::now();
-                *nn = Nearest::of_u8_on(*k, &a8, &b8);
                 *t_k = t_k.min(ms(t));
             }
             let t = Instant::now();
@@ -131,32 +116,19 @@ pub fn run(c: &MatchingArgs) -> Result<String> {
             each_f_nn.iter().all(|nn| mq_bits(nn) == mq_bits(&f)),
             "{n} × {n}: the fused f32 kernels' matches differ"
         );
-        ensure!(
-            each_u8_nn
-                .iter()
-                .all(|nn| mq_bits(nn) == mq_bits(&each_u8_nn[0])),
-            "{n} × {n}: the 8-bit kernels' matches differ"
-        );
-        let m8 = each_u8_nn[0].matches(&cfg);
-        let same8 = m8
-            .iter()
-            .filter(|x| mf.binary_search_by_key(&(x.0, x.1), |y| (y.0, y.1)).is_ok())
-            .count();
-        let (f32_md, kernels_md, u8_md) = (
+        let (f32_md, kernels_md) = (
             kernel_cells(&f32_kernels, &each_f),
             kernel_cells(&kernels, &each),
-            kernel_cells(&u8_kernels, &each_u8),
         );
         let flop = 2.0 * (n * n * 128) as f64;
         writeln!(
             md,
-            "| {n} × {n} | {gemm:.1} | {fused:.1} | {:.2} | {:.1} | {} (same bits) | {quant:.1} | {:.2} | {} ({same}) | {f32_md} | {kernels_md} | {u8_md} | {} ({same8}) |",
+            "| {n} × {n} | {gemm:.1} | {fused:.1} | {:.2} | {:.1} | {} (same bits) | {quant:.1} | {:.2} | {} ({same}) | {f32_md} | {kernels_md} |",
             fused / gemm,
             flop / (fused * 1e6),
             mf.len(),
             quant / gemm,
-            mq.len(),
-            m8.len()
+            mq.len()
         )?;
     }
     Ok(md)

@@ -289,13 +289,6 @@ impl FeatureReader {
 
     /// The features of image `i` (of the names given), read now.
     pub fn read(&self, i: usize) -> Result<Features> {
-        self.read_with_bytes(i).map(|(f, _)| f)
-    }
-
-    /// [`FeatureReader::read`] and the descriptors as the database stores them (128 bytes per
-    /// keypoint, in the keypoints' order), whose exact integer products
-    /// [`crate::matching::Nearest::of_u8`] matches on.
-    pub fn read_with_bytes(&self, i: usize) -> Result<(Features, Vec<u8>)> {
         let err = |r: String| read_err(&self.path, r);
         let (&(id, width, height), name) = self
             .images
@@ -317,7 +310,7 @@ impl FeatureReader {
         let mut f = decode_features(rows, cols, &kp, drows, dcols, &desc)
             .map_err(|r| err(format!("{name}: {r}")))?;
         (f.width, f.height) = (width, height);
-        Ok((f, desc))
+        Ok(f)
     }
 }
 

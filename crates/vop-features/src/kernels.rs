@@ -94,24 +94,6 @@ impl RowsI16 {
         }
     }
 
-    /// `rows` of 8-bit components (row-major, `dim` columns) as they are: COLMAP's descriptors,
-    /// whose exact products the 16-bit kernels compute as well as the 8-bit ones.
-    pub fn widen(&mut self, rows: &[u8], dim: usize) {
-        let pairs = pairs_of(dim);
-        self.rows = rows.len() / dim;
-        self.pairs = pairs;
-        self.data.clear();
-        self.data.resize(self.rows * pairs * 2, 0);
-        for (row, out) in rows
-            .chunks_exact(dim)
-            .zip(self.data.chunks_exact_mut(pairs * 2))
-        {
-            for (o, &x) in out.iter_mut().zip(row) {
-                *o = i16::from(x);
-            }
-        }
-    }
-
     /// Number of rows.
     pub fn rows(&self) -> usize {
         self.rows
@@ -131,15 +113,6 @@ impl PackedI16 {
 
     /// Quantises and packs `rows` (row-major, `dim` columns, components in [−1, 1]).
     pub fn pack(&mut self, rows: &[f32], dim: usize) {
-        self.pack_with(rows, dim, quantise_i16);
-    }
-
-    /// Packs `rows` of 8-bit components as they are ([`RowsI16::widen`]).
-    pub fn pack_widened(&mut self, rows: &[u8], dim: usize) {
-        self.pack_with(rows, dim, i16::from);
-    }
-
-    fn pack_with<T: Copy>(&mut self, rows: &[T], dim: usize, q: impl Fn(T) -> i16) {
         let pairs = pairs_of(dim);
         let n = rows.len() / dim;
         let blocks = n.div_ceil(I16_BLOCK);
@@ -151,7 +124,7 @@ impl PackedI16 {
             let block = &mut self.data[(r / I16_BLOCK) * pairs * I16_BLOCK * 2..];
             let lane = r % I16_BLOCK;
             for (k, &x) in row.iter().enumerate() {
-                block[((k / 2) * I16_BLOCK + lane) * 2 + k % 2] = q(x);
+                block[((k / 2) * I16_BLOCK + lane) * 2 + k % 2] = quantise_i16(x);
             }
         }
     }
@@ -164,87 +137,6 @@ impl PackedI16 {
     /// Block `b`: component pair t of its row r at `(t · 16 + r) · 2`.
     pub(crate) fn block(&self, b: usize) -> &[i16] {
         let n = self.pairs * I16_BLOCK * 2;
-        &self.data[b * n..(b + 1) * n]
-    }
-}
-
-/// 128-component rows of unsigned 8-bit values for AVX-512 VNNI's `vpdpbusd`, which multiplies
-/// four unsigned bytes of one operand by four signed bytes of the other: the rows stay unsigned
-/// (the broadcast operand), the packed side is stored as `v − 128` ([`PackedS8`]), and each row
-/// keeps `128 · Σ v`, which restores `a · b = a · (b − 128) + 128 · Σ a` exactly.
-#[derive(Debug, Clone, Default)]
-pub struct RowsU8 {
-    rows: usize,
-    data: Vec<u8>,
-    shift: Vec<i32>,
-}
-
-impl RowsU8 {
-    /// `rows` (row-major, 128 columns each).
-    pub fn new(rows: &[u8]) -> Self {
-        RowsU8 {
-            rows: rows.len() / U8_DIM,
-            data: rows[..rows.len() / U8_DIM * U8_DIM].to_vec(),
-            shift: rows
-                .chunks_exact(U8_DIM)
-                .map(|r| 128 * r.iter().map(|&v| i32::from(v)).sum::<i32>())
-                .collect(),
-        }
-    }
-
-    /// Number of rows.
-    pub fn rows(&self) -> usize {
-        self.rows
-    }
-
-    /// Row `i`'s 128 values.
-    pub(crate) fn row(&self, i: usize) -> &[u8] {
-        &self.data[i * U8_DIM..(i + 1) * U8_DIM]
-    }
-
-    /// `128 · Σ v` of row `i`.
-    pub(crate) fn shift(&self, i: usize) -> i32 {
-        self.shift[i]
-    }
-}
-
-/// Components of a [`RowsU8`] / [`PackedS8`] row.
-pub const U8_DIM: usize = 128;
-
-/// 128-component rows of unsigned 8-bit values packed as `v − 128` (signed) in blocks of
-/// [`I16_BLOCK`] rows, four components at a time: row r's components 4t..4t + 4 at
-/// `(t · 16 + r) · 4`, so one 512-bit load gives four components of 16 rows. The last block is
-/// padded with rows of −128 (value 0).
-#[derive(Debug, Clone, Default)]
-pub struct PackedS8 {
-    rows: usize,
-    data: Vec<i8>,
-}
-
-impl PackedS8 {
-    /// Packs `rows` (row-major, 128 columns each).
-    pub fn new(rows: &[u8]) -> Self {
-        let n = rows.len() / U8_DIM;
-        let per = U8_DIM * I16_BLOCK;
-        let mut data = vec![i8::MIN; n.div_ceil(I16_BLOCK) * per];
-        for (r, row) in rows.chunks_exact(U8_DIM).enumerate() {
-            let block = &mut data[(r / I16_BLOCK) * per..];
-            let lane = r % I16_BLOCK;
-            for (k, &v) in row.iter().enumerate() {
-                block[((k / 4) * I16_BLOCK + lane) * 4 + k % 4] = (i16::from(v) - 128) as i8;
-            }
-        }
-        PackedS8 { rows: n, data }
-    }
-
-    /// Number of rows (without the padding).
-    pub fn rows(&self) -> usize {
-        self.rows
-    }
-
-    /// Block `b`: components 4t..4t + 4 of its row r at `(t · 16 + r) · 4`.
-    pub(crate) fn block(&self, b: usize) -> &[i8] {
-        let n = U8_DIM * I16_BLOCK;
         &self.data[b * n..(b + 1) * n]
     }
 }

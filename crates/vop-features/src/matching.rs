@@ -5,7 +5,7 @@ use crate::detect::DESC_DIM;
 mod fused;
 
 use crate::kernels::{PackedI16, RowsI16};
-pub use fused::{F32Kernel, I16Kernel, U8Kernel};
+pub use fused::{F32Kernel, I16Kernel};
 
 /// Matching settings.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -119,32 +119,7 @@ impl Nearest {
         let (mut qa, mut qb) = (RowsI16::new(), PackedI16::new());
         qa.quantise(a, DESC_DIM);
         qb.pack(b, DESC_DIM);
-        fused::rows_i16_on(kernel, &qa, &qb, fused::Scale::quantised(), &mut nn);
-        nn
-    }
-
-    /// The nearest neighbours of 8-bit descriptors (COLMAP's, as its database stores them: 128
-    /// bytes per row), each similarity the cosine of the two stored vectors: the exact integer
-    /// product, converted once and multiplied by the two inverse norms. AVX-512 VNNI's
-    /// `vpdpbusd` takes four byte products per lane where [`Nearest::of_quantised`] takes two;
-    /// elsewhere the bytes go through the 16-bit kernels, with the same integers and bits.
-    ///
-    /// The similarities differ from those of the normalised f32 rows by their rounding alone
-    /// (about 10⁻⁷, against the 16-bit quantisation's 10⁻⁵), so only exact near-ties can match
-    /// differently.
-    pub fn of_u8(a: &[u8], b: &[u8]) -> Self {
-        Nearest::of_u8_on(U8Kernel::best(), a, b)
-    }
-
-    /// [`Nearest::of_u8`] through one `kernel` of [`U8Kernel::available`] (benchmarks and tests
-    /// put them side by side; every one gives the same bits).
-    pub fn of_u8_on(kernel: U8Kernel, a: &[u8], b: &[u8]) -> Self {
-        let (na, nb) = (a.len() / DESC_DIM, b.len() / DESC_DIM);
-        if na == 0 || nb < 2 {
-            return Nearest::default();
-        }
-        let mut nn = Nearest::empty(na, nb);
-        fused::rows_u8_on(kernel, &a[..na * DESC_DIM], &b[..nb * DESC_DIM], &mut nn);
+        fused::rows_i16_on(kernel, &qa, &qb, &mut nn);
         nn
     }
 
@@ -421,7 +396,7 @@ mod tests {
             qa.quantise(&a, DESC_DIM);
             qb.pack(&b, DESC_DIM);
             let mut slow = Nearest::empty(na, nb);
-            fused::rows_i16_portable(&qa, &qb, &fused::Scale::quantised(), &mut slow);
+            fused::rows_i16_portable(&qa, &qb, &mut slow);
             assert_eq!(bits(&fast), bits(&slow), "{na} × {nb}");
             // Every kernel this CPU runs, not only the one `of_quantised` picks.
             for k in I16Kernel::available() {
@@ -445,74 +420,6 @@ mod tests {
 
     /// Copies of a's rows into every third row of b (true matches, and ties where a row is
     /// copied twice).
-    #[test]
-    fn byte_descriptors_give_the_same_bits_on_every_kernel_and_the_cosines() {
-        use rand::SeedableRng;
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(13);
-        // COLMAP-like rows: unit SIFT vectors × 512, and a few saturated and all-zero ones.
-        let mut desc = |n: usize| -> Vec<u8> {
-            let mut v: Vec<u8> = random_units(n, &mut rng)
-                .iter()
-                .map(|x| (x.abs() * 512.0).round().min(255.0) as u8)
-                .collect();
-            if n > 3 {
-                v[..DESC_DIM].fill(255);
-                v[2 * DESC_DIM..3 * DESC_DIM].fill(0);
-            }
-            v
-        };
-        for (na, nb) in [(1, 2), (7, 3), (300, 37), (262, 600), (1031, 1030)] {
-            let a = desc(na);
-            let mut b = desc(nb);
-            // Copies of a's rows in every third column (true matches, and ties where a row
-            // repeats), and one column twice.
-            for (j, col) in b.chunks_exact_mut(DESC_DIM).enumerate() {
-                if j % 3 == 1 && j / 3 < na {
-                    col.copy_from_slice(&a[(j / 3) * DESC_DIM..(j / 3 + 1) * DESC_DIM]);
-                }
-            }
-            if nb > 10 {
-                let (x, y) = b.split_at_mut(9 * DESC_DIM);
-                y[..DESC_DIM].copy_from_slice(&x[..DESC_DIM]);
-            }
-            let reference = Nearest::of_u8_on(U8Kernel::Widened(I16Kernel::Portable), &a, &b);
-            for k in U8Kernel::available() {
-                assert_eq!(
-                    bits(&Nearest::of_u8_on(k, &a, &b)),
-                    bits(&reference),
-                    "{k:?}: {na} × {nb}"
-                );
-            }
-            // The cosines of the rows as the f32 path normalises them.
-            let unit = |v: &[u8]| -> Vec<f32> {
-                v.chunks_exact(DESC_DIM)
-                    .flat_map(|r| {
-                        let n = r.iter().map(|&x| f32::from(x).powi(2)).sum::<f32>().sqrt();
-                        r.iter().map(move |&x| f32::from(x) / n.max(1e-6))
-                    })
-                    .collect()
-            };
-            let f = Nearest::of(&unit(&a), &unit(&b));
-            for (x, y) in reference.best1.iter().zip(&f.best1) {
-                assert!((x - y).abs() < 1e-5, "{na} × {nb}: {x} against {y}");
-            }
-            // The same matches, but for the synthetic extremes (rows 0 and 2: exact ties at a
-            // similarity of 1, which each path rounds its own way).
-            let cfg = MatchConfig::default();
-            let key = |m: &[(u32, u32, f32)]| {
-                m.iter()
-                    .filter(|x| na <= 3 || (x.0 != 0 && x.0 != 2))
-                    .map(|x| (x.0, x.1))
-                    .collect::<Vec<_>>()
-            };
-            assert_eq!(
-                key(&reference.matches(&cfg)),
-                key(&f.matches(&cfg)),
-                "{na} × {nb}"
-            );
-        }
-    }
-
     fn plant_copies(a: &[f32], b: &mut [f32]) {
         let (na, nb) = (a.len() / DESC_DIM, b.len() / DESC_DIM);
         for j in (0..nb).step_by(3) {

@@ -10,7 +10,7 @@
 
 use super::Nearest;
 use crate::detect::DESC_DIM;
-use crate::kernels::{PackedI16, PackedS8, RowsI16, RowsU8, I16_BLOCK, I16_SCALE, U8_DIM};
+use crate::kernels::{PackedI16, RowsI16, I16_BLOCK, I16_SCALE};
 
 const _: () = assert!(I16_BLOCK == PANEL, "a packed block is one panel");
 
@@ -144,136 +144,25 @@ impl I16Kernel {
     }
 }
 
-/// How the kernels' exact integer dot products become similarities.
-#[derive(Debug, Clone)]
-pub(super) enum Scale {
-    /// Every product times one factor: the 16-bit quantisation's 1 / 32767².
-    Uniform(f32),
-    /// `(dot · rows[i]) · cols[j]`: the inverse norms of 8-bit rows and columns (COLMAP's
-    /// descriptors as stored), so that each similarity is the cosine of the two vectors. `cols`
-    /// is padded with zeros to whole panels.
-    Norms { rows: Vec<f32>, cols: Vec<f32> },
-}
-
-impl Scale {
-    /// The quantised path's: 1 / 32767².
-    pub(super) fn quantised() -> Self {
-        Scale::Uniform(INV_SCALE2)
-    }
-
-    /// The cosines of 8-bit rows `a` and `b` (128 components each).
-    pub(super) fn norms(a: &[u8], b: &[u8]) -> Self {
-        let inv = |rows: &[u8]| -> Vec<f32> {
-            rows.chunks_exact(U8_DIM)
-                .map(|r| {
-                    let sq: u32 = r.iter().map(|&v| u32::from(v) * u32::from(v)).sum();
-                    1.0 / (sq as f32).sqrt().max(1e-6)
-                })
-                .collect()
-        };
-        let mut cols = inv(b);
-        cols.resize(cols.len().div_ceil(PANEL) * PANEL, 0.0);
-        Scale::Norms { rows: inv(a), cols }
-    }
-
-    /// Similarity of the product `dot` of row `i` and column `j`: one conversion, then the
-    /// multiplies in this order on every path.
-    #[inline]
-    fn of(&self, dot: i32, i: usize, j: usize) -> f32 {
-        match self {
-            Scale::Uniform(c) => dot as f32 * c,
-            Scale::Norms { rows, cols } => dot as f32 * rows[i] * cols[j],
-        }
-    }
-}
-
 /// `nn` from the quantised operands through `path`, which must be one of
 /// [`I16Kernel::available`].
-pub(super) fn rows_i16_on(
-    path: I16Kernel,
-    qa: &RowsI16,
-    qb: &PackedI16,
-    scale: Scale,
-    nn: &mut Nearest,
-) {
+pub(super) fn rows_i16_on(path: I16Kernel, qa: &RowsI16, qb: &PackedI16, nn: &mut Nearest) {
     assert!(path.runs_here(), "{path:?} on this CPU");
     match path {
         // SAFETY: `runs_here` checked the CPU features each path needs.
         #[cfg(target_arch = "x86_64")]
         #[allow(unsafe_code)]
-        I16Kernel::Avx512Vnni => unsafe { avx512::nearest_i16(qa, qb, scale, nn) },
+        I16Kernel::Avx512Vnni => unsafe { avx512::nearest_i16(qa, qb, nn) },
         #[cfg(target_arch = "x86_64")]
         #[allow(unsafe_code)]
-        I16Kernel::Avx2 => unsafe { avx2::nearest_i16(qa, qb, scale, nn) },
-        _ => rows_i16_portable(qa, qb, &scale, nn),
-    }
-}
-
-/// The kernels of [`Nearest::of_u8`]: every one gives the same bits (the same exact integer
-/// dot products, scaled by [`Scale::Norms`] in one order).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum U8Kernel {
-    /// AVX-512 VNNI's `vpdpbusd`: four byte products per 32-bit lane, twice `vpdpwssd`'s.
-    Avx512Vnni,
-    /// The bytes widened to 16 bits, through a 16-bit kernel.
-    Widened(I16Kernel),
-}
-
-impl U8Kernel {
-    /// The paths this CPU runs, fastest first.
-    pub fn available() -> Vec<U8Kernel> {
-        let mut v: Vec<U8Kernel> = U8Kernel::Avx512Vnni
-            .runs_here()
-            .then_some(U8Kernel::Avx512Vnni)
-            .into_iter()
-            .collect();
-        v.extend(I16Kernel::available().into_iter().map(U8Kernel::Widened));
-        v
-    }
-
-    /// The fastest path this CPU runs.
-    pub(super) fn best() -> U8Kernel {
-        if U8Kernel::Avx512Vnni.runs_here() {
-            U8Kernel::Avx512Vnni
-        } else {
-            U8Kernel::Widened(I16Kernel::best())
-        }
-    }
-
-    fn runs_here(self) -> bool {
-        match self {
-            U8Kernel::Avx512Vnni => I16Kernel::Avx512Vnni.runs_here(),
-            U8Kernel::Widened(k) => k.runs_here(),
-        }
-    }
-}
-
-/// `nn` of 8-bit rows `a` against `b` (128 components each) through `kernel`, which must be one
-/// of [`U8Kernel::available`].
-pub(super) fn rows_u8_on(kernel: U8Kernel, a: &[u8], b: &[u8], nn: &mut Nearest) {
-    assert!(kernel.runs_here(), "{kernel:?} on this CPU");
-    let scale = Scale::norms(a, b);
-    match kernel {
-        #[cfg(target_arch = "x86_64")]
-        // SAFETY: `runs_here` checked the CPU features the kernel needs.
-        #[allow(unsafe_code)]
-        U8Kernel::Avx512Vnni => unsafe {
-            avx512::nearest_u8(&RowsU8::new(a), &PackedS8::new(b), scale, nn);
-        },
-        U8Kernel::Widened(k) => {
-            let (mut qa, mut qb) = (RowsI16::new(), PackedI16::new());
-            qa.widen(a, U8_DIM);
-            qb.pack_widened(b, U8_DIM);
-            rows_i16_on(k, &qa, &qb, scale, nn);
-        }
-        #[cfg(not(target_arch = "x86_64"))]
-        U8Kernel::Avx512Vnni => unreachable!("runs_here is false off x86-64"),
+        I16Kernel::Avx2 => unsafe { avx2::nearest_i16(qa, qb, nn) },
+        _ => rows_i16_portable(qa, qb, nn),
     }
 }
 
 /// [`Nearest::of_quantised`] one dot product at a time, folded in plain order (the reference the AVX2 path is
 /// tested against).
-pub(super) fn rows_i16_portable(a: &RowsI16, b: &PackedI16, scale: &Scale, nn: &mut Nearest) {
+pub(super) fn rows_i16_portable(a: &RowsI16, b: &PackedI16, nn: &mut Nearest) {
     for j in 0..b.rows() {
         let block = b.block(j / PANEL);
         let lane = j % PANEL;
@@ -287,7 +176,7 @@ pub(super) fn rows_i16_portable(a: &RowsI16, b: &PackedI16, scale: &Scale, nn: &
                         + i32::from(row[2 * t + 1]) * i32::from(block[o + 1]),
                 );
             }
-            let s = scale.of(dot, i, j);
+            let s = dot as f32 * INV_SCALE2;
             let (o1, o2) = (nn.best1[i], nn.best2[i]);
             let second = if s > o2 { s } else { o2 };
             if s > o1 {
@@ -379,7 +268,7 @@ macro_rules! tiles {
 #[allow(clippy::cast_ptr_alignment)]
 mod avx2 {
     use super::{
-        merge_lanes, Nearest, PackedI16, RowsI16, Scale, CHUNK_PANELS, DESC_DIM, PAIRS, PANEL,
+        merge_lanes, Nearest, PackedI16, RowsI16, CHUNK_PANELS, DESC_DIM, INV_SCALE2, PAIRS, PANEL,
         TILE_ROWS,
     };
     use std::arch::x86_64::{
@@ -393,66 +282,22 @@ mod avx2 {
     /// The per-lane state of every row and column while the tiles run.
     pub(super) struct Lanes {
         /// Per row of a, 16 lanes each: best, second best, best's column.
-        pub(super) b1: Vec<f32>,
-        pub(super) b2: Vec<f32>,
-        pub(super) bj: Vec<i32>,
+        b1: Vec<f32>,
+        b2: Vec<f32>,
+        bj: Vec<i32>,
         /// Per (padded) column of b: best similarity and its row.
-        pub(super) cv: Vec<f32>,
-        pub(super) ci: Vec<i32>,
-        /// How integer tiles' products become similarities (unused by the f32 tiles).
-        pub(super) scale: Scale,
+        cv: Vec<f32>,
+        ci: Vec<i32>,
     }
 
     impl Lanes {
-        pub(super) fn new(na: usize, panels: usize, scale: Scale) -> Self {
-            if let Scale::Norms { rows, cols } = &scale {
-                assert!(rows.len() >= na && cols.len() >= panels * PANEL);
-            }
+        pub(super) fn new(na: usize, panels: usize) -> Self {
             Lanes {
                 b1: vec![f32::MIN; na * PANEL],
                 b2: vec![f32::MIN; na * PANEL],
                 bj: vec![0; na * PANEL],
                 cv: vec![f32::MIN; panels * PANEL],
                 ci: vec![0; panels * PANEL],
-                scale,
-            }
-        }
-
-        /// The similarities of integer products `dots[r]` (rows `i0 + r`, the 16 columns of
-        /// panel `p`): [`Scale::of`]'s conversion and multiplies, in its order.
-        #[target_feature(enable = "avx2,fma")]
-        #[inline]
-        pub(super) unsafe fn similarities<const R: usize>(
-            &self,
-            dots: &[[__m256i; 2]; R],
-            i0: usize,
-            p: usize,
-        ) -> [[__m256; 2]; R] {
-            match &self.scale {
-                Scale::Uniform(c) => {
-                    let scale = _mm256_set1_ps(*c);
-                    std::array::from_fn(|r| {
-                        [
-                            _mm256_mul_ps(_mm256_cvtepi32_ps(dots[r][0]), scale),
-                            _mm256_mul_ps(_mm256_cvtepi32_ps(dots[r][1]), scale),
-                        ]
-                    })
-                }
-                Scale::Norms { rows, cols } => {
-                    let j0 = p * PANEL;
-                    assert!(i0 + R <= rows.len() && j0 + PANEL <= cols.len());
-                    // SAFETY: the assert above bounds both loads.
-                    let c = [
-                        _mm256_loadu_ps(cols.as_ptr().add(j0)),
-                        _mm256_loadu_ps(cols.as_ptr().add(j0 + 8)),
-                    ];
-                    std::array::from_fn(|r| {
-                        let ri = _mm256_set1_ps(rows[i0 + r]);
-                        std::array::from_fn(|h| {
-                            _mm256_mul_ps(_mm256_mul_ps(_mm256_cvtepi32_ps(dots[r][h]), ri), c[h])
-                        })
-                    })
-                }
             }
         }
 
@@ -480,7 +325,7 @@ mod avx2 {
         let panels = nb.div_ceil(PANEL);
         assert!(packed.len() >= panels * DESC_DIM * PANEL);
         assert!(nn.best1.len() >= na && nn.col_best.len() >= nb);
-        let mut st = Lanes::new(na, panels, Scale::Uniform(1.0));
+        let mut st = Lanes::new(na, panels);
         tiles!(tile, a, packed, na, nb, &mut st);
         st.finish(na, nb, nn);
     }
@@ -488,10 +333,10 @@ mod avx2 {
     /// # Safety
     /// The CPU must have AVX2 and FMA; `a` and `b` hold 128-component rows.
     #[target_feature(enable = "avx2,fma")]
-    pub(super) unsafe fn nearest_i16(a: &RowsI16, b: &PackedI16, scale: Scale, nn: &mut Nearest) {
+    pub(super) unsafe fn nearest_i16(a: &RowsI16, b: &PackedI16, nn: &mut Nearest) {
         let (na, nb) = (a.rows(), b.rows());
         assert!(nn.best1.len() >= na && nn.col_best.len() >= nb);
-        let mut st = Lanes::new(na, nb.div_ceil(PANEL), scale);
+        let mut st = Lanes::new(na, nb.div_ceil(PANEL));
         tiles!(tile_i16, a, b, na, nb, &mut st);
         st.finish(na, nb, nn);
     }
@@ -554,7 +399,13 @@ mod avx2 {
                 acc_r[1] = _mm256_add_epi32(acc_r[1], _mm256_madd_epi16(av, v1));
             }
         }
-        let sims = st.similarities(&acc, i0, p);
+        let scale = _mm256_set1_ps(INV_SCALE2);
+        let sims: [[__m256; 2]; R] = std::array::from_fn(|r| {
+            [
+                _mm256_mul_ps(_mm256_cvtepi32_ps(acc[r][0]), scale),
+                _mm256_mul_ps(_mm256_cvtepi32_ps(acc[r][1]), scale),
+            ]
+        });
         fold(&sims, nb, i0, p, st);
     }
 
@@ -615,17 +466,15 @@ mod avx2 {
 // Every access through the cast pointers is an unaligned load.
 #[allow(clippy::cast_ptr_alignment)]
 mod avx512 {
-    use super::avx2::Lanes;
+    use super::avx2::{fold, Lanes};
     use super::{
-        Nearest, PackedI16, PackedS8, RowsI16, RowsU8, Scale, CHUNK_PANELS, DESC_DIM, PAIRS, PANEL,
-        TILE_ROWS, U8_DIM,
+        Nearest, PackedI16, RowsI16, CHUNK_PANELS, DESC_DIM, INV_SCALE2, PAIRS, PANEL, TILE_ROWS,
     };
     use std::arch::x86_64::{
-        __m512, __m512i, _mm512_add_epi32, _mm512_castps_si512, _mm512_castsi512_ps,
-        _mm512_cmp_ps_mask, _mm512_cvtepi32_ps, _mm512_dpbusd_epi32, _mm512_dpwssd_epi32,
-        _mm512_fmadd_ps, _mm512_loadu_ps, _mm512_loadu_si512, _mm512_mask_blend_ps, _mm512_mul_ps,
-        _mm512_set1_epi32, _mm512_set1_ps, _mm512_setr_epi32, _mm512_setzero_ps,
-        _mm512_setzero_si512, _mm512_storeu_ps, _mm512_storeu_si512, _CMP_GT_OQ,
+        __m256, __m512, __m512i, _mm256_castpd_ps, _mm512_castps512_ps256, _mm512_castps_pd,
+        _mm512_cvtepi32_ps, _mm512_dpwssd_epi32, _mm512_extractf64x4_pd, _mm512_fmadd_ps,
+        _mm512_loadu_ps, _mm512_loadu_si512, _mm512_mul_ps, _mm512_set1_epi32, _mm512_set1_ps,
+        _mm512_setzero_ps, _mm512_setzero_si512,
     };
 
     /// The order of `tiles!`, two panels per tile where a chunk has them: each b load then
@@ -665,60 +514,14 @@ mod avx512 {
         }};
     }
 
-    /// The AVX2 fold with a panel's 16 columns in one register and mask compares: every lane
-    /// takes the same strict comparisons and selections in the same order (rows ascending within
-    /// a panel, panels ascending), so the lanes and column bests end with the same bits, in half
-    /// the instructions. Padding columns (j ≥ nb) are masked out as there.
+    /// The 512-bit halves of `s` as the two 256-bit registers the AVX2 fold takes.
     #[target_feature(enable = "avx2,fma,avx512f")]
     #[inline]
-    unsafe fn fold<const R: usize>(
-        sims: &[__m512; R],
-        nb: usize,
-        i0: usize,
-        p: usize,
-        st: &mut Lanes,
-    ) {
-        assert!((i0 + R) * PANEL <= st.b1.len() && (p + 1) * PANEL <= st.cv.len());
-        let j0 = p * PANEL;
-        // At least one column of the panel is real: the panels are nb.div_ceil(PANEL).
-        let valid: u16 = if nb >= j0 + PANEL {
-            u16::MAX
-        } else {
-            (1u16 << (nb - j0)) - 1
-        };
-        let min = _mm512_set1_ps(f32::MIN);
-        let cols = _mm512_add_epi32(
-            _mm512_set1_epi32(j0 as i32),
-            _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15),
-        );
-        let cols = _mm512_castsi512_ps(cols);
-        // SAFETY: the assert above bounds the lane and column offsets.
-        let cvp = st.cv.as_mut_ptr().add(j0);
-        let cip = st.ci.as_mut_ptr().add(j0);
-        let mut cv = _mm512_loadu_ps(cvp);
-        let mut ci = _mm512_castsi512_ps(_mm512_loadu_si512(cip.cast::<__m512i>()));
-        for (r, &acc) in sims.iter().enumerate() {
-            let s = _mm512_mask_blend_ps(valid, min, acc);
-            let o = (i0 + r) * PANEL;
-            let (p1, p2) = (st.b1.as_mut_ptr().add(o), st.b2.as_mut_ptr().add(o));
-            let pj = st.bj.as_mut_ptr().add(o).cast::<__m512i>();
-            let (o1, o2) = (_mm512_loadu_ps(p1), _mm512_loadu_ps(p2));
-            let oj = _mm512_castsi512_ps(_mm512_loadu_si512(pj));
-            let gt1 = _mm512_cmp_ps_mask::<_CMP_GT_OQ>(s, o1);
-            let gt2 = _mm512_cmp_ps_mask::<_CMP_GT_OQ>(s, o2);
-            let second = _mm512_mask_blend_ps(gt2, o2, s);
-            _mm512_storeu_ps(p2, _mm512_mask_blend_ps(gt1, second, o1));
-            _mm512_storeu_ps(p1, _mm512_mask_blend_ps(gt1, o1, s));
-            let nj = _mm512_mask_blend_ps(gt1, oj, cols);
-            _mm512_storeu_si512(pj, _mm512_castps_si512(nj));
-            // The column bests, rows in ascending order.
-            let gc = _mm512_cmp_ps_mask::<_CMP_GT_OQ>(s, cv);
-            cv = _mm512_mask_blend_ps(gc, cv, s);
-            let row = _mm512_castsi512_ps(_mm512_set1_epi32((i0 + r) as i32));
-            ci = _mm512_mask_blend_ps(gc, ci, row);
-        }
-        _mm512_storeu_ps(cvp, cv);
-        _mm512_storeu_si512(cip.cast::<__m512i>(), _mm512_castps_si512(ci));
+    unsafe fn halves(s: __m512) -> [__m256; 2] {
+        [
+            _mm512_castps512_ps256(s),
+            _mm256_castpd_ps(_mm512_extractf64x4_pd::<1>(_mm512_castps_pd(s))),
+        ]
     }
 
     /// # Safety
@@ -729,7 +532,7 @@ mod avx512 {
         let panels = nb.div_ceil(PANEL);
         assert!(packed.len() >= panels * DESC_DIM * PANEL);
         assert!(nn.best1.len() >= na && nn.col_best.len() >= nb);
-        let mut st = Lanes::new(na, panels, Scale::Uniform(1.0));
+        let mut st = Lanes::new(na, panels);
         wide_tiles!(tile, a, packed, na, nb, &mut st);
         st.finish(na, nb, nn);
     }
@@ -764,7 +567,7 @@ mod avx512 {
         }
         #[allow(clippy::needless_range_loop)] // w picks the panel in every row's accumulators
         for w in 0..W {
-            let sims: [__m512; R] = std::array::from_fn(|r| acc[r][w]);
+            let sims: [[__m256; 2]; R] = std::array::from_fn(|r| halves(acc[r][w]));
             fold(&sims, nb, i0, p + w, st);
         }
     }
@@ -772,10 +575,10 @@ mod avx512 {
     /// # Safety
     /// The CPU must have AVX2, FMA, AVX-512F and AVX-512 VNNI.
     #[target_feature(enable = "avx2,fma,avx512f,avx512vnni")]
-    pub(super) unsafe fn nearest_i16(a: &RowsI16, b: &PackedI16, scale: Scale, nn: &mut Nearest) {
+    pub(super) unsafe fn nearest_i16(a: &RowsI16, b: &PackedI16, nn: &mut Nearest) {
         let (na, nb) = (a.rows(), b.rows());
         assert!(nn.best1.len() >= na && nn.col_best.len() >= nb);
-        let mut st = Lanes::new(na, nb.div_ceil(PANEL), scale);
+        let mut st = Lanes::new(na, nb.div_ceil(PANEL));
         wide_tiles!(tile_i16, a, b, na, nb, &mut st);
         st.finish(na, nb, nn);
     }
@@ -811,100 +614,13 @@ mod avx512 {
                 }
             }
         }
-        fold_integers(&acc, nb, i0, p, st);
-    }
-
-    /// [`Lanes::similarities`] with a panel's 16 columns in one register: the same conversion
-    /// and multiplies per lane, so the same bits.
-    #[target_feature(enable = "avx2,fma,avx512f")]
-    #[inline]
-    unsafe fn similarities<const R: usize>(
-        st: &Lanes,
-        dots: &[__m512i; R],
-        i0: usize,
-        p: usize,
-    ) -> [__m512; R] {
-        match &st.scale {
-            Scale::Uniform(c) => {
-                let scale = _mm512_set1_ps(*c);
-                std::array::from_fn(|r| _mm512_mul_ps(_mm512_cvtepi32_ps(dots[r]), scale))
-            }
-            Scale::Norms { rows, cols } => {
-                let j0 = p * PANEL;
-                assert!(i0 + R <= rows.len() && j0 + PANEL <= cols.len());
-                // SAFETY: the assert above bounds the load.
-                let c = _mm512_loadu_ps(cols.as_ptr().add(j0));
-                std::array::from_fn(|r| {
-                    let ri = _mm512_set1_ps(rows[i0 + r]);
-                    _mm512_mul_ps(_mm512_mul_ps(_mm512_cvtepi32_ps(dots[r]), ri), c)
-                })
-            }
-        }
-    }
-
-    /// W panels' integer products into similarities and the lanes.
-    #[target_feature(enable = "avx2,fma,avx512f")]
-    #[inline]
-    unsafe fn fold_integers<const R: usize, const W: usize>(
-        acc: &[[__m512i; W]; R],
-        nb: usize,
-        i0: usize,
-        p: usize,
-        st: &mut Lanes,
-    ) {
+        let scale = _mm512_set1_ps(INV_SCALE2);
         #[allow(clippy::needless_range_loop)] // w picks the panel in every row's accumulators
         for w in 0..W {
-            let dots: [__m512i; R] = std::array::from_fn(|r| acc[r][w]);
-            let sims = similarities(st, &dots, i0, p + w);
+            let sims: [[__m256; 2]; R] = std::array::from_fn(|r| {
+                halves(_mm512_mul_ps(_mm512_cvtepi32_ps(acc[r][w]), scale))
+            });
             fold(&sims, nb, i0, p + w, st);
         }
-    }
-
-    /// # Safety
-    /// The CPU must have AVX2, FMA, AVX-512F and AVX-512 VNNI; `scale` is [`Scale::norms`] of
-    /// the two operands.
-    #[target_feature(enable = "avx2,fma,avx512f,avx512vnni")]
-    pub(super) unsafe fn nearest_u8(a: &RowsU8, b: &PackedS8, scale: Scale, nn: &mut Nearest) {
-        let (na, nb) = (a.rows(), b.rows());
-        assert!(nn.best1.len() >= na && nn.col_best.len() >= nb);
-        let mut st = Lanes::new(na, nb.div_ceil(PANEL), scale);
-        wide_tiles!(tile_u8, a, b, na, nb, &mut st);
-        st.finish(na, nb, nn);
-    }
-
-    /// Unsigned rows against signed packed columns, four byte products per lane and
-    /// instruction (`vpdpbusd`, exact: each product fits 16 bits, their sum 32), then each row's
-    /// `128 · Σ a`, which gives back `a · b` exactly: the 16-bit kernels' integers on the same
-    /// bytes, so the same similarities.
-    #[target_feature(enable = "avx2,fma,avx512f,avx512vnni")]
-    #[inline]
-    unsafe fn tile_u8<const R: usize, const W: usize>(
-        a: &RowsU8,
-        packed: &PackedS8,
-        nb: usize,
-        i0: usize,
-        p: usize,
-        st: &mut Lanes,
-    ) {
-        const QUADS: usize = U8_DIM / 4;
-        let blocks: [&[i8]; W] = std::array::from_fn(|w| packed.block(p + w));
-        assert!(blocks.iter().all(|b| b.len() >= QUADS * PANEL * 4));
-        let rows: [&[u8]; R] = std::array::from_fn(|r| a.row(i0 + r));
-        assert!(rows.iter().all(|r| r.len() >= QUADS * 4));
-        let mut acc: [[__m512i; W]; R] =
-            std::array::from_fn(|r| [_mm512_set1_epi32(a.shift(i0 + r)); W]);
-        for t in 0..QUADS {
-            // SAFETY: t < 32 and the asserts above bound every offset.
-            let v: [__m512i; W] = std::array::from_fn(|w| {
-                _mm512_loadu_si512(blocks[w].as_ptr().add(t * PANEL * 4).cast::<__m512i>())
-            });
-            for (row, acc_r) in rows.iter().zip(acc.iter_mut()) {
-                let av = _mm512_set1_epi32(row.as_ptr().add(4 * t).cast::<i32>().read_unaligned());
-                for (acc_rw, &vw) in acc_r.iter_mut().zip(&v) {
-                    *acc_rw = _mm512_dpbusd_epi32(*acc_rw, av, vw);
-                }
-            }
-        }
-        fold_integers(&acc, nb, i0, p, st);
     }
 }

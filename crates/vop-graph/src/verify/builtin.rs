@@ -1,7 +1,7 @@
 //! The built-in verifier: vop's own features, extracted once per image and cached.
 
 use super::recent::{held_bytes, Recent};
-use super::{dense_export, verify_features, Dense, Verification, Verifier, VerifyConfig};
+use super::{dense_export, verify_features, Verification, Verifier, VerifyConfig};
 use crate::error::{GraphError, Result, VerifyFailure};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -305,7 +305,8 @@ impl Verifier for BuiltinVerifier {
             .decide_keypoints
             .is_some_and(|n| fa.keypoints.len() > n || fb.keypoints.len() > n);
         dense_export(
-            &Dense::of(fa, fb),
+            fa,
+            fb,
             self.focals(exif_a, exif_b),
             v,
             &self.cfg,

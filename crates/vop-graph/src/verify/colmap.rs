@@ -8,9 +8,7 @@
 //! `max_num_features`. Only the edges that are exported are matched densely ([`dense_export`]).
 
 use super::recent::{held_bytes, Recent};
-use super::{
-    dense_export, retry_densely, verify_features, Dense, Verification, Verifier, VerifyConfig,
-};
+use super::{dense_export, retry_densely, verify_features, Verification, Verifier, VerifyConfig};
 use crate::error::{GraphError, Result};
 use std::path::Path;
 use std::sync::Arc;
@@ -24,30 +22,15 @@ struct Photo {
     decide: Arc<Features>,
     /// COLMAP's keypoint index of each decision keypoint; empty when `decide` is all of them.
     index: Vec<u32>,
-    /// `all`'s descriptors as the database stores them (128 bytes each), for the dense
-    /// matchings' exact byte products; `None` for features handed over in memory.
-    bytes: Option<Vec<u8>>,
-}
-
-impl Photo {
-    /// The dense matchings' view of photos `self` and `other`.
-    fn dense<'a>(&'a self, other: &'a Photo) -> Dense<'a> {
-        Dense {
-            a: &self.all,
-            b: &other.all,
-            bytes: self.bytes.as_deref().zip(other.bytes.as_deref()),
-        }
-    }
 }
 
 /// The `n` keypoints of largest scale (ties: COLMAP's order), kept in COLMAP's order.
-fn largest_scales(f: &Arc<Features>, n: usize, bytes: Option<Vec<u8>>) -> Photo {
+fn largest_scales(f: &Arc<Features>, n: usize) -> Photo {
     if f.keypoints.len() <= n {
         return Photo {
             all: f.clone(),
             decide: f.clone(),
             index: Vec::new(),
-            bytes,
         };
     }
     let mut order: Vec<usize> = (0..f.keypoints.len()).collect();
@@ -76,7 +59,6 @@ fn largest_scales(f: &Arc<Features>, n: usize, bytes: Option<Vec<u8>>) -> Photo 
         all: f.clone(),
         decide: Arc::new(decide),
         index: order.iter().map(|&i| i as u32).collect(),
-        bytes,
     }
 }
 
@@ -102,7 +84,7 @@ pub struct ColmapVerifier {
 
 /// Bytes a photo takes in memory.
 fn photo_bytes(p: &Photo) -> usize {
-    held_bytes(&p.all, &p.decide) + p.index.len() * 4 + p.bytes.as_ref().map_or(0, Vec::len)
+    held_bytes(&p.all, &p.decide) + p.index.len() * 4
 }
 
 impl ColmapVerifier {
@@ -142,7 +124,7 @@ impl ColmapVerifier {
                     f.keypoints.len()
                 )));
             }
-            photos.push(Arc::new(largest_scales(&Arc::new(f), n, None)));
+            photos.push(Arc::new(largest_scales(&Arc::new(f), n)));
         }
         Ok(ColmapVerifier {
             source: Source::Memory(photos),
@@ -160,8 +142,7 @@ impl ColmapVerifier {
                 if let Some(p) = d.held.get(i) {
                     return Ok(p);
                 }
-                let (f, bytes) = d.reader.read_with_bytes(i)?;
-                let p = largest_scales(&Arc::new(f), decide_count(&self.cfg), Some(bytes));
+                let p = largest_scales(&Arc::new(d.reader.read(i)?), decide_count(&self.cfg));
                 let bytes = photo_bytes(&p);
                 Ok(d.held.insert(i, Arc::new(p), bytes))
             }
@@ -180,7 +161,8 @@ impl Verifier for ColmapVerifier {
         let v = verify_features(&pa.decide, &pb.decide, (None, None), &self.cfg, seed);
         let subset = !(pa.index.is_empty() && pb.index.is_empty());
         if subset {
-            if let Some(dense) = retry_densely(&pa.dense(&pb), (None, None), &v, &self.cfg, seed) {
+            if let Some(dense) = retry_densely(&pa.all, &pb.all, (None, None), &v, &self.cfg, seed)
+            {
                 return Ok(dense); // already in COLMAP's numbering
             }
         }
@@ -209,7 +191,7 @@ impl Verifier for ColmapVerifier {
     ) -> Option<Verification> {
         let (pa, pb) = (self.photo(a).ok()?, self.photo(b).ok()?);
         let denser = !(pa.index.is_empty() && pb.index.is_empty());
-        dense_export(&pa.dense(&pb), (None, None), v, &self.cfg, seed, denser)
+        dense_export(&pa.all, &pb.all, (None, None), v, &self.cfg, seed, denser)
     }
 }
 
@@ -236,13 +218,13 @@ mod tests {
             width: 10,
             height: 10,
         });
-        let p = largest_scales(&f, 3, None);
+        let p = largest_scales(&f, 3);
         assert_eq!(p.index, vec![1, 3, 5]);
         let s: Vec<f32> = p.decide.keypoints.iter().map(|k| k.scale).collect();
         assert_eq!(s, vec![4.0, 4.0, 3.0]);
         assert_eq!(p.decide.descriptors[DESC_DIM], (3 * DESC_DIM) as f32);
         assert!(
-            largest_scales(&f, 6, None).index.is_empty(),
+            largest_scales(&f, 6).index.is_empty(),
             "all of them: no subset"
         );
     }

@@ -335,7 +335,8 @@ fn rematched_from(
 /// against 10 of 10); the dense RANSAC comes first for that reason. `v`'s matches must index `fa`
 /// and `fb`.
 pub fn dense_export(
-    d: &Dense<'_>,
+    fa: &Features,
+    fb: &Features,
     focal: (Option<f64>, Option<f64>),
     v: &Verification,
     cfg: &VerifyConfig,
@@ -343,10 +344,11 @@ pub fn dense_export(
     denser: bool,
 ) -> Option<Verification> {
     // One nearest-neighbour pass serves the dense RANSAC and the re-matching: the all-keypoint
-    // matrix product was the path's cost, twice. It is most of `--colmap-db`'s and
-    // `--database`'s work, and the decisions, which choose the pairs, stay on f32.
-    let (fa, fb) = (d.a, d.b);
-    let nn = (denser || cfg.export_ratio.is_some()).then(|| d.nearest());
+    // matrix product was the path's cost, twice. On 16-bit descriptors (exact integer products,
+    // 1.4× the fused f32 pass): this product is most of `--colmap-db`'s and `--database`'s work, and
+    // the decisions, which choose the pairs, stay on f32.
+    let nn = (denser || cfg.export_ratio.is_some())
+        .then(|| Nearest::of_quantised(&fa.descriptors, &fb.descriptors));
     let dense = match (&nn, denser) {
         (Some(nn), true) => Some(verify_from(nn, fa, fb, focal, cfg, seed)),
         _ => None,
@@ -355,41 +357,12 @@ pub fn dense_export(
     rematched_from(nn.as_ref(), fa, fb, dense.as_ref().unwrap_or(v), cfg).or(dense)
 }
 
-/// Two photos' features over all their keypoints, for the dense matchings of [`dense_export`]
-/// and [`retry_densely`].
-#[derive(Debug, Clone, Copy)]
-pub struct Dense<'a> {
-    /// The first photo's features.
-    pub a: &'a Features,
-    /// The second photo's.
-    pub b: &'a Features,
-    /// Their descriptors as COLMAP's database stores them (128 bytes per keypoint), where the
-    /// features came from there.
-    pub bytes: Option<(&'a [u8], &'a [u8])>,
-}
-
-impl<'a> Dense<'a> {
-    /// Features without stored bytes (vop's own).
-    pub fn of(a: &'a Features, b: &'a Features) -> Self {
-        Dense { a, b, bytes: None }
-    }
-
-    /// All keypoints' nearest neighbours: on COLMAP's bytes where they are at hand (exact
-    /// integer products, four per lane with AVX-512 VNNI: [`Nearest::of_u8`]), else on the
-    /// descriptors quantised to 16 bits (exact integer products, 1.4× the fused f32 pass).
-    fn nearest(&self) -> Nearest {
-        match self.bytes {
-            Some((a, b)) => Nearest::of_u8(a, b),
-            None => Nearest::of_quantised(&self.a.descriptors, &self.b.descriptors),
-        }
-    }
-}
-
-/// The decision on all of `d`'s keypoints, where `v` (a decision on subsets of them) has inliers
-/// in `cfg.dense_retry`'s band and the dense RANSAC (seeded like `v`) finds more; its matches
-/// index `d.a` and `d.b`. `None`: keep `v`.
+/// The decision on all of `fa`'s and `fb`'s keypoints, where `v` (a decision on subsets of them)
+/// has inliers in `cfg.dense_retry`'s band and the dense RANSAC (seeded like `v`) finds more;
+/// its matches index `fa` and `fb`. `None`: keep `v`.
 pub fn retry_densely(
-    d: &Dense<'_>,
+    fa: &Features,
+    fb: &Features,
     focal: (Option<f64>, Option<f64>),
     v: &Verification,
     cfg: &VerifyConfig,
@@ -399,8 +372,8 @@ pub fn retry_densely(
     if !(lo..=hi).contains(&v.inliers) {
         return None;
     }
-    let nn = d.nearest();
-    Some(verify_from(&nn, d.a, d.b, focal, cfg, seed)).filter(|r| r.inliers > v.inliers)
+    let nn = Nearest::of_quantised(&fa.descriptors, &fb.descriptors);
+    Some(verify_from(&nn, fa, fb, focal, cfg, seed)).filter(|d| d.inliers > v.inliers)
 }
 
 /// Matches and verifies two feature sets. With both focal lengths (pixels) known, RANSAC fits an
@@ -580,16 +553,15 @@ mod tests {
             v.inliers
         );
         assert!(
-            retry_densely(&Dense::of(&fa, &fb), (None, None), &v, &cfg, 1).is_none(),
+            retry_densely(&fa, &fb, (None, None), &v, &cfg, 1).is_none(),
             "off by default"
         );
         cfg.dense_retry = Some((10, 15));
-        let dense =
-            retry_densely(&Dense::of(&fa, &fb), (None, None), &v, &cfg, 1).expect("retried");
+        let dense = retry_densely(&fa, &fb, (None, None), &v, &cfg, 1).expect("retried");
         assert!(dense.inliers >= 70, "{} dense inliers", dense.inliers);
         cfg.dense_retry = Some((16, 20));
         assert!(
-            retry_densely(&Dense::of(&fa, &fb), (None, None), &v, &cfg, 1).is_none(),
+            retry_densely(&fa, &fb, (None, None), &v, &cfg, 1).is_none(),
             "outside the band"
         );
     }
