@@ -116,10 +116,23 @@ def matched_db(work, name, pairs_file, threads):
     return out
 
 
+def binary_tag(path):
+    """A short tag of the vop binary at `path` (its bytes' hash), so that a database one build
+    wrote is never read back as another's."""
+    import hashlib
+
+    h = hashlib.sha1()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()[:10]
+
+
 def vop_db(work, method, images, base, threads):
-    """`work/method.db`: the database `vop pairs` writes for a DB_METHODS method (seed 0); made once
-    and shared by the mapper seeds, as the exhaustive and plain-pairs matches are."""
-    out = os.path.join(work, f"{method}.db")
+    """`work/method.<binary tag>.db`: the database `vop pairs` writes for a DB_METHODS method (seed
+    0); made once per build and shared by the mapper seeds, as the exhaustive and plain-pairs
+    matches are."""
+    out = os.path.join(work, f"{method}.{binary_tag(VOP)}.db")
     if not os.path.exists(out):
         flag, from_base = DB_METHODS[method]
         tmp = out + ".tmp"
@@ -166,14 +179,16 @@ def run_method(method, work, images, base, scene_of, seed, threads, mapping=None
     elif method in DB_METHODS:
         src = vop_db(work, method, images, base, threads)
     else:
-        pf = os.path.join(work, f"{method}.txt")
+        # Keyed by the build, like vop_db's databases: another VOP_BIN or --bin gets its own.
+        tagged = f"{method}.{binary_tag(BINS.get(method, VOP))}"
+        pf = os.path.join(work, f"{tagged}.txt")
         if not os.path.exists(pf):
             r = subprocess.run([BINS.get(method, VOP), "-q", "--seed", "0", "--threads", str(threads), "pairs", images, "--out", pf + ".tmp",
                                 *VARIANTS[method]], capture_output=True, text=True)
             if r.returncode != 0:
                 raise RuntimeError(r.stderr)
             os.replace(pf + ".tmp", pf)
-        src = matched_db(work, method, pf, threads)
+        src = matched_db(work, tagged, pf, threads)
     shutil.copy(src, db)
     pairs = ce.matched_pair_count(db)
     _, recs = ce.mapping(db, images, os.path.join(d, "sparse"), seed=seed, threads=threads)
