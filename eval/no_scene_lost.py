@@ -27,6 +27,8 @@ largest model; a photo in a second model counts as lost); `registered_any_model`
 (every run) and no_scene_lost.md (the table). Runs already in the JSON are kept (resume).
 """
 import argparse
+import functools
+import hashlib
 import json
 import os
 import shutil
@@ -116,11 +118,10 @@ def matched_db(work, name, pairs_file, threads):
     return out
 
 
+@functools.lru_cache(maxsize=None)
 def binary_tag(path):
     """A short tag of the vop binary at `path` (its bytes' hash), so that a database one build
-    wrote is never read back as another's."""
-    import hashlib
-
+    wrote is never read back as another's; hashed once per run, not per set and seed."""
     h = hashlib.sha1()
     with open(path, "rb") as f:
         for block in iter(lambda: f.read(1 << 20), b""):
