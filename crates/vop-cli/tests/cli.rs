@@ -1147,10 +1147,11 @@ fn a_feature_budget_and_positions_read_once_change_nothing_but_the_cost() {
             ["txt", "json", "geom"].map(|e| std::fs::read(p(&format!("{tag}.{e}"))).unwrap());
         (bytes, String::from_utf8_lossy(&o.stderr).into_owned())
     };
-    let (whole, log) = run("whole", &[]);
+    let whole_index = p("whole.vopi");
+    let (whole, log) = run("whole", &["--save-index", &whole_index]);
     assert!(
-        !log.contains("spilled"),
-        "the default budget holds 4 photos: {log}"
+        !log.contains("spilled") && !log.contains("memory-mapped"),
+        "the default budgets hold 4 photos: {log}"
     );
     // No memory at all for features: each is written once and read back whenever needed.
     let (bounded, log) = run(
@@ -1168,6 +1169,32 @@ fn a_feature_budget_and_positions_read_once_change_nothing_but_the_cost() {
         std::fs::read_dir(&spill).unwrap().count(),
         0,
         "the spill folder goes with the run"
+    );
+    // No memory for the index: it is written as it is embedded and memory-mapped, in a
+    // temporary folder that goes with the run, or in --save-index, the file the in-memory
+    // index is saved as.
+    let (mapped, log) = run(
+        "mapped",
+        &[
+            "--index-memory",
+            "0",
+            "--spill-dir",
+            spill.to_str().unwrap(),
+        ],
+    );
+    assert!(log.contains("memory-mapped"), "{log}");
+    assert!(whole == mapped, "a mapped index changed the outputs");
+    assert_eq!(std::fs::read_dir(&spill).unwrap().count(), 0);
+    let kept_index = p("kept.vopi");
+    let (kept, log) = run(
+        "kept",
+        &["--index-memory", "0", "--save-index", &kept_index],
+    );
+    assert!(log.contains("memory-mapped"), "{log}");
+    assert!(whole == kept, "a mapped index changed the outputs");
+    assert!(
+        std::fs::read(&whole_index).unwrap() == std::fs::read(&kept_index).unwrap(),
+        "the index built on disk is not the in-memory one's file"
     );
 
     // Positions read once into a file give the graph the run's positions (the drones' EXIF GPS).

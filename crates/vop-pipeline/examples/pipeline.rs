@@ -16,6 +16,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         out: PathBuf::from(args.get(2).map_or("pairs.txt", String::as_str)),
         save_index: None,
         save_candidates: None,
+        index_memory: None,
         embed: EmbedSettings::default(),
         // `--top-k 5`; every other setting is the command line's default.
         retrieve: RetrieveSettings {

@@ -10,7 +10,7 @@ use crate::Run;
 use std::sync::Arc;
 use vop_features::FeatureMemo;
 use vop_graph::verify::VerifierKind;
-use vop_score::indexer::EmbedderChoice;
+use vop_score::indexer::{EmbedderChoice, OnDisk};
 
 /// What `vop pairs` did.
 #[derive(Debug)]
@@ -21,6 +21,43 @@ pub struct PairsOutcome {
     pub skipped: usize,
     /// The graph stage.
     pub graph: GraphOutcome,
+}
+
+/// The index's default memory, in MiB (`--index-memory`): about 3 300 photos of the bag of words.
+pub const DEFAULT_INDEX_MEMORY_MIB: u64 = 512;
+
+/// Where an index past `--index-memory` is built, and the temporary folder that holds it when
+/// the user keeps none (`None` with `--save-index`).
+fn index_file(req: &PairsRequest) -> Result<(OnDisk, Option<tempfile::TempDir>)> {
+    let mib = req.index_memory.unwrap_or(DEFAULT_INDEX_MEMORY_MIB);
+    let above = mib.saturating_mul(1 << 20);
+    if let Some(p) = &req.save_index {
+        return Ok((
+            OnDisk {
+                path: p.clone(),
+                above,
+            },
+            None,
+        ));
+    }
+    let parent = req
+        .graph
+        .verify
+        .spill_dir
+        .clone()
+        .unwrap_or_else(|| vop_io::atomic::parent_dir(&req.out).to_path_buf());
+    // Made now, empty, so that an unwritable folder fails before any photo is embedded.
+    let dir = tempfile::Builder::new()
+        .prefix(".vop-index-")
+        .tempdir_in(&parent)
+        .map_err(|e| vop_io::IoError::write(&parent, e))?;
+    Ok((
+        OnDisk {
+            path: dir.path().join("index.vopi"),
+            above,
+        },
+        Some(dir),
+    ))
 }
 
 /// `vop pairs`: the whole pipeline on `req.image_dir`.
@@ -41,6 +78,10 @@ pub fn pairs(req: &PairsRequest, run: Run) -> Result<PairsOutcome> {
     if let (Some(db), EmbedderChoice::Bow) = (&req.graph.verify.colmap_db, &opts.embedder) {
         opts.embedder = EmbedderChoice::BowFromColmap { db: db.clone() };
     }
+    // An index past --index-memory is written as it is embedded and memory-mapped: into
+    // --save-index, or a temporary folder beside the spill (removed when the run ends).
+    let (on_disk, _scratch) = index_file(req)?;
+    opts.on_disk = Some(on_disk);
     let indexed = vop_score::indexer::index_folder(
         &req.image_dir,
         &opts,
@@ -50,7 +91,7 @@ pub fn pairs(req: &PairsRequest, run: Run) -> Result<PairsOutcome> {
         run.progress,
     )?;
     let index = indexed.index;
-    if let Some(p) = &req.save_index {
+    if let Some(p) = req.save_index.as_ref().filter(|_| !index.is_mapped()) {
         index.write(p)?;
     }
     check_cancelled(run.progress)?;

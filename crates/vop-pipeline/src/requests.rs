@@ -225,6 +225,12 @@ pub struct PairsRequest {
     #[cfg_attr(feature = "clap", arg(long))]
     #[serde(default)]
     pub save_candidates: Option<PathBuf>,
+    /// Memory for the index, in MiB. Default 512. A larger index (about 0.16 MiB per photo) is
+    /// built in a file (--save-index, else a temporary one in --spill-dir) and memory-mapped:
+    /// results are the same for any value.
+    #[cfg_attr(feature = "clap", arg(long, value_name = "MIB"))]
+    #[serde(default)]
+    pub index_memory: Option<u64>,
     /// How images become embeddings.
     #[cfg_attr(feature = "clap", command(flatten))]
     #[serde(flatten)]

@@ -78,6 +78,9 @@ pub struct IndexOptions {
     /// Which features a bag-of-words vocabulary is learned from (a given or existing vocabulary
     /// says which it was learned with, and must agree).
     pub bow_features: crate::bow::BowFeatures,
+    /// Build an index larger than this in a file and memory-map it (one-go runs only: an append
+    /// or a checkpointed run builds in memory). `None`: always in memory.
+    pub on_disk: Option<OnDisk>,
 }
 
 /// What indexing produced.
@@ -300,13 +303,20 @@ pub fn index_folder(
     }
     // Embeddings go straight into the index's storage (f16 patches, reserved once): their f32
     // form is 2× that (256 kB per photo for the bag of words) and a growing buffer 1.5–2×.
-    let mut rows = Rows::with_capacity(&id, existing.map_or(0, Index::len) + todo.len());
-    if let Some(old) = existing {
-        for i in 0..old.len() {
-            images.push(old.images()[i].clone());
-            rows.push_f16(old.patches_f16(i), old.global(i));
+    // An append or a checkpointed run gathers them in memory (they write the whole index
+    // again and again); only a one-go run may build a large index on disk.
+    let mut rows = if existing.is_some() || checkpoint.is_some() {
+        let mut rows = Rows::with_capacity(&id, existing.map_or(0, Index::len) + todo.len());
+        if let Some(old) = existing {
+            for i in 0..old.len() {
+                images.push(old.images()[i].clone());
+                rows.push_f16(old.patches_f16(i), old.global(i));
+            }
         }
-    }
+        RowSink::Memory(rows)
+    } else {
+        RowSink::new(&id, todo.len(), opts.on_disk.as_ref())?
+    };
     let kept = images.len();
     progress.begin("embed", todo.len());
     let every = opts
@@ -324,9 +334,9 @@ pub fn index_folder(
         }
         images.extend(i);
         bad.extend(b);
-        if let Some(cp) = checkpoint {
+        if let (Some(cp), Some(r)) = (checkpoint, rows.in_memory()) {
             if images.len() - kept < todo.len() {
-                rows.clone()
+                r.clone()
                     .into_index(id.clone(), images.clone())?
                     .with_vocabulary(vocabulary.clone())
                     .write(cp)?;
@@ -358,10 +368,15 @@ pub fn index_folder(
     let mut order: Vec<usize> = (0..images.len()).collect();
     order.sort_by(|&x, &y| images[x].name.cmp(&images[y].name));
     if order.iter().enumerate().any(|(k, &i)| k != i) {
-        rows = rows.permuted(&id, &order);
+        let RowSink::Memory(r) = rows else {
+            return Err(ScoreError::Internal(
+                "an index built on disk must be embedded in name order".into(),
+            ));
+        };
+        rows = RowSink::Memory(r.permuted(&id, &order));
         images = order.iter().map(|&i| images[i].clone()).collect();
     }
-    let index = rows.into_index(id, images)?.with_vocabulary(vocabulary);
+    let index = rows.into_index(id, images, vocabulary)?;
     Ok(Indexed {
         index,
         skipped,
@@ -374,6 +389,165 @@ pub fn index_folder(
 struct Rows {
     patches: Vec<half::f16>,
     globals: Vec<f32>,
+}
+
+/// Where the embeddings of a run are gathered: in memory, or — for an index larger than
+/// [`OnDisk::above`] — their patches in a temporary file beside [`OnDisk::path`], from which the
+/// index file is then written and memory-mapped (the globals, 1/64 of the patches for the bag of
+/// words, stay in memory).
+enum RowSink {
+    Memory(Rows),
+    File {
+        file: std::io::BufWriter<tempfile::NamedTempFile>,
+        globals: Vec<f32>,
+        rows: usize,
+        path: PathBuf,
+        /// One image's patches in f16, reused.
+        scratch: Vec<half::f16>,
+    },
+}
+
+/// Where an index too large for memory is built (`vop pairs --index-memory`).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct OnDisk {
+    /// The index file to write and map (a temporary one, or the user's `--save-index`).
+    pub path: PathBuf,
+    /// Build in memory while the index's patches take at most this many bytes.
+    pub above: u64,
+}
+
+impl RowSink {
+    /// Memory for `n` images, or a file when `on_disk` says that `n` images are too many.
+    fn new(id: &crate::EmbedderId, n: usize, on_disk: Option<&OnDisk>) -> Result<Self> {
+        let bytes = (n as u64).saturating_mul((crate::PATCHES * id.dim * 2) as u64);
+        match on_disk.filter(|d| bytes > d.above) {
+            None => Ok(RowSink::Memory(Rows::with_capacity(id, n))),
+            Some(d) => {
+                let write = |e| ScoreError::Io(vop_io::IoError::write(&d.path, e));
+                let tmp = vop_io::atomic::temp_file_for(
+                    &d.path,
+                    vop_io::atomic::parent_dir(&d.path),
+                    ".vop-rows-",
+                    "",
+                )
+                .map_err(write)?;
+                tracing::info!(
+                    mib = bytes >> 20,
+                    path = %d.path.display(),
+                    "index built on disk and memory-mapped"
+                );
+                Ok(RowSink::File {
+                    file: std::io::BufWriter::with_capacity(1 << 20, tmp),
+                    globals: Vec::with_capacity(n * id.global_dim),
+                    rows: 0,
+                    path: d.path.clone(),
+                    scratch: Vec::new(),
+                })
+            }
+        }
+    }
+
+    /// Appends one image's embedding, checked against the embedder's sizes.
+    fn push(
+        &mut self,
+        id: &crate::EmbedderId,
+        img: &crate::index::IndexedImage,
+        e: &Embedding,
+    ) -> Result<()> {
+        check_sizes(id, img, e)?;
+        match self {
+            RowSink::Memory(r) => r.push(e),
+            RowSink::File {
+                file,
+                globals,
+                rows,
+                path,
+                scratch,
+            } => {
+                use std::io::Write;
+                scratch.resize(e.patches.len(), half::f16::ZERO);
+                half::slice::HalfFloatSliceExt::convert_from_f32_slice(
+                    &mut scratch[..],
+                    &e.patches,
+                );
+                file.write_all(bytemuck::cast_slice(scratch))
+                    .map_err(|e| ScoreError::Io(vop_io::IoError::write(path, e)))?;
+                globals.extend_from_slice(&e.global);
+                *rows += 1;
+            }
+        }
+        Ok(())
+    }
+
+    /// The index of `images` (in push order, which must be name order for a file).
+    fn into_index(
+        self,
+        id: crate::EmbedderId,
+        images: Vec<crate::index::IndexedImage>,
+        vocabulary: Option<Vocabulary>,
+    ) -> Result<Index> {
+        match self {
+            RowSink::Memory(r) => Ok(r.into_index(id, images)?.with_vocabulary(vocabulary)),
+            RowSink::File {
+                file,
+                globals,
+                rows,
+                path,
+                ..
+            } => {
+                use std::io::{Read, Seek};
+                let io = |e| ScoreError::Io(vop_io::IoError::write(&path, e));
+                if rows != images.len() {
+                    return Err(ScoreError::Internal(format!(
+                        "{rows} embeddings on disk for {} images",
+                        images.len()
+                    )));
+                }
+                let mut tmp = file.into_inner().map_err(|e| io(e.into_error()))?;
+                tmp.as_file_mut()
+                    .seek(std::io::SeekFrom::Start(0))
+                    .map_err(io)?;
+                let mut read = std::io::BufReader::with_capacity(1 << 20, tmp.as_file());
+                let per = crate::PATCHES * id.dim;
+                let patches = (0..rows).map(|_| {
+                    let mut p = vec![half::f16::ZERO; per];
+                    read.read_exact(bytemuck::cast_slice_mut(&mut p))
+                        .map_err(io)?;
+                    Ok(p)
+                });
+                let g = id.global_dim.max(1);
+                let globals = globals.chunks(g).map(<[f32]>::to_vec);
+                Index::stream_to_file(&path, id, images, vocabulary, patches, globals)
+            }
+        }
+    }
+
+    /// The rows gathered so far in memory, for a checkpoint (none when they are on disk).
+    fn in_memory(&self) -> Option<&Rows> {
+        match self {
+            RowSink::Memory(r) => Some(r),
+            RowSink::File { .. } => None,
+        }
+    }
+}
+
+/// An embedding of the embedder's sizes, or an error naming the image.
+fn check_sizes(
+    id: &crate::EmbedderId,
+    img: &crate::index::IndexedImage,
+    e: &Embedding,
+) -> Result<()> {
+    let per = crate::PATCHES * id.dim;
+    if e.patches.len() != per || e.global.len() != id.global_dim {
+        return Err(ScoreError::Invalid(format!(
+            "{}: embedding has {} patch values and {} global values, expected {per} and {}",
+            img.name,
+            e.patches.len(),
+            e.global.len(),
+            id.global_dim
+        )));
+    }
+    Ok(())
 }
 
 impl Rows {
@@ -389,31 +563,16 @@ impl Rows {
         self.globals.extend_from_slice(global);
     }
 
-    /// Appends one image's embedding, checked against the embedder's sizes.
-    fn push(
-        &mut self,
-        id: &crate::EmbedderId,
-        img: &crate::index::IndexedImage,
-        e: &Embedding,
-    ) -> Result<()> {
-        let per = crate::PATCHES * id.dim;
-        if e.patches.len() != per || e.global.len() != id.global_dim {
-            return Err(ScoreError::Invalid(format!(
-                "{}: embedding has {} patch values and {} global values, expected {per} and {}",
-                img.name,
-                e.patches.len(),
-                e.global.len(),
-                id.global_dim
-            )));
-        }
+    /// Appends one image's embedding (sizes checked by [`check_sizes`]).
+    fn push(&mut self, e: &Embedding) {
         let start = self.patches.len();
-        self.patches.resize(start + per, half::f16::ZERO);
+        self.patches
+            .resize(start + e.patches.len(), half::f16::ZERO);
         half::slice::HalfFloatSliceExt::convert_from_f32_slice(
             &mut self.patches[start..],
             &e.patches,
         );
         self.globals.extend_from_slice(&e.global);
-        Ok(())
     }
 
     /// The rows of images `order[0]`, `order[1]`, ….
@@ -480,7 +639,7 @@ fn index_from_colmap(
         });
     }
     let id = bow.id();
-    let mut rows = Rows::with_capacity(&id, names.len());
+    let mut rows = RowSink::new(&id, names.len(), opts.on_disk.as_ref())?;
     let mut images = Vec::with_capacity(names.len());
     progress.begin("embed", names.len());
     // A chunk at a time in parallel, so that only a chunk's embeddings are ever in f32.
@@ -511,9 +670,7 @@ fn index_from_colmap(
     for s in &skipped {
         progress.skipped(s);
     }
-    let index = rows
-        .into_index(id, images)?
-        .with_vocabulary(Some(bow.vocabulary().clone()));
+    let index = rows.into_index(id, images, Some(bow.vocabulary().clone()))?;
     Ok(Indexed {
         index,
         skipped,

@@ -88,6 +88,20 @@ pub struct IndexHeader {
 }
 
 impl IndexHeader {
+    /// The header of a new index of `images` made by `embedder`.
+    fn new(embedder: EmbedderId, images: Vec<IndexedImage>) -> Self {
+        IndexHeader {
+            format: "vop-index".into(),
+            version: FORMAT_VERSION,
+            embedder,
+            images,
+            created_by: format!("vop {}", env!("CARGO_PKG_VERSION")),
+            vocabulary: None,
+            map_weights: None,
+            imported: None,
+        }
+    }
+
     /// Whether the patches are stored raw (see [`Index::stores_raw`]).
     pub fn stores_raw(&self) -> bool {
         self.imported.is_some() || self.embedder.stores_raw_patches()
@@ -247,16 +261,7 @@ impl Index {
             .collect();
         let (sparse, sparse_offsets) = concat_blocks(&blocks);
         Ok(Index {
-            header: IndexHeader {
-                format: "vop-index".into(),
-                version: FORMAT_VERSION,
-                embedder,
-                images,
-                created_by: format!("vop {}", env!("CARGO_PKG_VERSION")),
-                vocabulary: None,
-                map_weights: None,
-                imported: None,
-            },
+            header: IndexHeader::new(embedder, images),
             store: Store::Owned {
                 patches,
                 globals,
@@ -264,6 +269,26 @@ impl Index {
             },
             sparse_offsets,
         })
+    }
+
+    /// Writes a new index to `path` from one image's f16 patches at a time and memory-maps it,
+    /// so that an index larger than memory is never held whole (`vop pairs --index-memory`). The
+    /// file is the one [`Index::from_f16_parts`] + [`Index::with_vocabulary`] + [`Index::write`]
+    /// give, and reads back the same embeddings.
+    pub fn stream_to_file(
+        path: &Path,
+        embedder: EmbedderId,
+        images: Vec<IndexedImage>,
+        vocabulary: Option<crate::bow::Vocabulary>,
+        patches: impl Iterator<Item = Result<Vec<f16>>>,
+        globals: impl Iterator<Item = Vec<f32>>,
+    ) -> Result<Self> {
+        let header = IndexHeader {
+            vocabulary,
+            ..IndexHeader::new(embedder, images)
+        };
+        write_streaming(path, &header, patches, globals)?;
+        Index::open(path)
     }
 
     /// Marks the embeddings as imported from a file (stored as given, see [`ImportedFrom`]).
@@ -315,6 +340,10 @@ impl Index {
     /// True when the index holds no image.
     pub fn is_empty(&self) -> bool {
         self.header.images.is_empty()
+    }
+    /// Whether the embeddings are read from a memory-mapped file (else they are in memory).
+    pub fn is_mapped(&self) -> bool {
+        matches!(self.store, Store::Mapped { .. })
     }
     /// Patch dimension D.
     pub fn dim(&self) -> usize {
