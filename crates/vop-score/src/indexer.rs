@@ -319,10 +319,17 @@ pub fn index_folder(
     };
     let kept = images.len();
     progress.begin("embed", todo.len());
-    let every = opts
-        .checkpoint_every
-        .unwrap_or((todo.len() / 20).max(32))
-        .max(1);
+    // A chunk's embeddings wait in f32 (256 kB per photo for the bag of words) until they are
+    // stored: chunks are the checkpoints' interval when there are checkpoints, else at most 64
+    // photos per thread, so that this memory does not grow with the collection (5 % of 10 000
+    // photos was 128 MB).
+    let every = match checkpoint {
+        Some(_) => opts.checkpoint_every.unwrap_or((todo.len() / 20).max(32)),
+        None => (todo.len() / 20)
+            .max(32)
+            .min(64 * rayon::current_num_threads().max(1)),
+    }
+    .max(1);
     let mut bad = Vec::new();
     for chunk in todo.chunks(every) {
         if progress.cancelled() {
