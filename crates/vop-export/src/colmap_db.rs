@@ -29,40 +29,54 @@ pub fn two_views(build: &BuildResult) -> Vec<TwoView<'_>> {
         .collect()
 }
 
+/// Edges re-verified per batch: each batch's dense matches are written before the next is
+/// computed, so a run holds one batch of them, not every exported edge's (38 524 edges at 10 000
+/// photos held 1.2 GB, docs/scale.md).
+fn export_batch() -> usize {
+    64 * rayon::current_num_threads().max(1)
+}
+
 /// Each edge's re-verification for the database ([`Verifier::export_verification`], seeded per
-/// pair from the run's `seed`; one "database matches" stage on `progress`, edges in parallel).
-fn export_verifications(
+/// pair from the run's `seed`; edges of a batch in parallel), handed to `write` a batch at a
+/// time: `views` with the re-verified matches and geometry where an edge has them. One "database
+/// matches" stage on `progress`; returns how many edges were re-verified.
+fn export_in_batches(
     views: &[TwoView<'_>],
     build: &BuildResult,
     verifier: &dyn Verifier,
     seed: u64,
     progress: &dyn Progress,
-) -> Vec<Option<Verification>> {
+    write: &mut dyn FnMut(&[TwoView]) -> Result<(), vop_features::FeatureError>,
+) -> Result<usize, vop_features::FeatureError> {
     progress.begin("database matches", views.len());
-    let dense = views
-        .par_iter()
-        .map(|t| {
-            let d = match build.verifications.get(&(t.a, t.b)) {
-                Some(Ok(v)) => verifier.export_verification(t.a, t.b, v, pair_seed(seed, t.a, t.b)),
-                _ => None,
-            };
-            progress.advance(1);
-            d
-        })
-        .collect();
-    progress.end();
-    dense
-}
-
-/// `views` pointing at the re-verified matches and geometry where an edge has them.
-fn use_exported<'a>(views: &mut [TwoView<'a>], dense: &'a [Option<Verification>]) {
-    for (t, d) in views.iter_mut().zip(dense) {
-        if let Some(d) = d {
-            t.matches = &d.inlier_matches;
-            t.f = d.f;
-            t.e = d.e;
+    let mut densified = 0;
+    for batch in views.chunks(export_batch()) {
+        let dense: Vec<Option<Verification>> = batch
+            .par_iter()
+            .map(|t| {
+                let d = match build.verifications.get(&(t.a, t.b)) {
+                    Some(Ok(v)) => {
+                        verifier.export_verification(t.a, t.b, v, pair_seed(seed, t.a, t.b))
+                    }
+                    _ => None,
+                };
+                progress.advance(1);
+                d
+            })
+            .collect();
+        let mut batch = batch.to_vec();
+        for (t, d) in batch.iter_mut().zip(&dense) {
+            if let Some(d) = d {
+                t.matches = &d.inlier_matches;
+                t.f = d.f;
+                t.e = d.e;
+                densified += 1;
+            }
         }
+        write(&batch)?;
     }
+    progress.end();
+    Ok(densified)
 }
 
 /// Adds the graph's verified edges to an existing COLMAP database whose keypoints vop matched
@@ -77,10 +91,12 @@ pub fn add_verified(
     seed: u64,
     progress: &dyn Progress,
 ) -> Result<DbSummary> {
-    let mut views = two_views(build);
-    let dense = export_verifications(&views, build, verifier, seed, progress);
-    use_exported(&mut views, &dense);
-    Ok(colmap_db::add_two_views(path, names, &views)?)
+    let views = two_views(build);
+    Ok(colmap_db::add_two_views_in_batches(
+        path,
+        names,
+        &mut |write| export_in_batches(&views, build, verifier, seed, progress, write).map(drop),
+    )?)
 }
 
 /// Writes a complete COLMAP database of a run: every image with the verifier's features (its
@@ -112,14 +128,16 @@ pub fn write_run(
             focal_px: verifier.exif_focal_px(i),
         });
     }
-    let mut views = two_views(build);
-    let dense = export_verifications(&views, build, verifier, seed, progress);
-    use_exported(&mut views, &dense);
-    let s = colmap_db::create(db, &imgs, &|i| verifier.keypoints(i), &views)?;
+    let views = two_views(build);
+    let mut densified = 0;
+    let s = colmap_db::create_in_batches(db, &imgs, &|i| verifier.keypoints(i), &mut |write| {
+        densified = export_in_batches(&views, build, verifier, seed, progress, write)?;
+        Ok(())
+    })?;
     tracing::info!(
         images = s.images,
         geometries = s.geometries,
-        densified = dense.iter().filter(|d| d.is_some()).count(),
+        densified,
         "wrote {}",
         db.display()
     );

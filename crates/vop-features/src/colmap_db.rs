@@ -193,6 +193,11 @@ fn write_geometry(
     Ok(())
 }
 
+/// A source of two-view geometries in batches: called once with a writer, it calls the writer
+/// with each batch in turn (see [`add_two_views_in_batches`]).
+pub type TwoViewBatches<'s> =
+    dyn FnMut(&mut dyn FnMut(&[TwoView]) -> Result<()>) -> Result<()> + 's;
+
 /// One verified image pair to write: positions `a`, `b` in the image list, inlier matches
 /// (keypoint index in a, in b), and the fundamental / essential matrix (row-major, a → b).
 #[derive(Debug, Clone, Copy)]
@@ -318,6 +323,17 @@ impl FeatureReader {
 /// (`names[i]` is image `i` of the geometries). One transaction; a locked database or another schema
 /// is an error and leaves the file untouched.
 pub fn add_two_views(path: &Path, names: &[String], views: &[TwoView]) -> Result<DbSummary> {
+    add_two_views_in_batches(path, names, &mut |write| write(views))
+}
+
+/// [`add_two_views`] with the geometries given a batch at a time: `batches` calls the writer it
+/// gets once per batch, all inside the one transaction, so that a caller computing them (the dense
+/// re-matching of every exported edge) holds one batch, not all of them.
+pub fn add_two_views_in_batches(
+    path: &Path,
+    names: &[String],
+    batches: &mut TwoViewBatches<'_>,
+) -> Result<DbSummary> {
     if !path.is_file() {
         return Err(read_err(path, "database does not exist"));
     }
@@ -343,9 +359,20 @@ pub fn add_two_views(path: &Path, names: &[String], views: &[TwoView]) -> Result
                 format!("cannot lock for writing (in use by another process?): {e}"),
             )
         })?;
-    for v in views {
-        write_geometry(&tx, ids[v.a], ids[v.b], v).map_err(|e| db_err(path, e))?;
-    }
+    let (mut geometries, mut matches) = (0, 0);
+    batches(&mut |views: &[TwoView]| {
+        for v in views {
+            let id = |i: usize| {
+                ids.get(i)
+                    .copied()
+                    .ok_or_else(|| read_err(path, format!("image position {i} out of range")))
+            };
+            write_geometry(&tx, id(v.a)?, id(v.b)?, v).map_err(|e| db_err(path, e))?;
+            matches += v.matches.len();
+        }
+        geometries += views.len();
+        Ok(())
+    })?;
     tx.commit().map_err(|e| db_err(path, e))?;
     // COLMAP's databases are in WAL mode: the commit lands in `DB-wal`, and the last connection
     // to close folds it back only if it may write. The `--colmap-db` reader (read-only) outlives
@@ -365,8 +392,8 @@ pub fn add_two_views(path: &Path, names: &[String], views: &[TwoView]) -> Result
     }
     Ok(DbSummary {
         images: 0,
-        geometries: views.len(),
-        matches: views.iter().map(|v| v.matches.len()).sum(),
+        geometries,
+        matches,
     })
 }
 
@@ -378,13 +405,23 @@ pub fn create(
     features: &dyn Fn(usize) -> Option<Arc<Features>>,
     views: &[TwoView],
 ) -> Result<DbSummary> {
+    create_in_batches(path, images, features, &mut |write| write(views))
+}
+
+/// [`create`] with the geometries given a batch at a time, as [`add_two_views_in_batches`].
+pub fn create_in_batches(
+    path: &Path,
+    images: &[DbImage],
+    features: &dyn Fn(usize) -> Option<Arc<Features>>,
+    batches: &mut TwoViewBatches<'_>,
+) -> Result<DbSummary> {
     let dir = path
         .parent()
         .filter(|p| !p.as_os_str().is_empty())
         .unwrap_or(Path::new("."));
     let tmp =
         vop_io::atomic::temp_file_for(path, dir, ".vop-db-", ".db").map_err(|e| db_err(path, e))?;
-    let geometries;
+    let (geometries, matches);
     {
         let mut conn = Connection::open(tmp.path()).map_err(|e| db_err(path, e))?;
         conn.execute_batch(SCHEMA).map_err(|e| db_err(path, e))?;
@@ -453,11 +490,17 @@ pub fn create(
             };
             insert().map_err(|e| db_err(path, format!("{}: {e}", img.name)))?;
         }
-        for v in views {
-            write_geometry(&tx, (v.a + 1) as i64, (v.b + 1) as i64, v)
-                .map_err(|e| db_err(path, e))?;
-        }
-        geometries = views.len();
+        let (mut written, mut inliers) = (0, 0);
+        batches(&mut |views: &[TwoView]| {
+            for v in views {
+                write_geometry(&tx, (v.a + 1) as i64, (v.b + 1) as i64, v)
+                    .map_err(|e| db_err(path, e))?;
+                inliers += v.matches.len();
+            }
+            written += views.len();
+            Ok(())
+        })?;
+        (geometries, matches) = (written, inliers);
         tx.commit().map_err(|e| db_err(path, e))?;
     }
     let file = std::fs::File::open(tmp.path()).map_err(|e| db_err(path, e))?;
@@ -466,7 +509,7 @@ pub fn create(
     Ok(DbSummary {
         images: images.len(),
         geometries,
-        matches: views.iter().map(|v| v.matches.len()).sum(),
+        matches,
     })
 }
 
@@ -659,6 +702,94 @@ mod tests {
             .query_row("SELECT COUNT(*) FROM two_view_geometries", [], |r| r.get(0))
             .unwrap();
         assert_eq!(n, 1, "the geometry is in the database file itself");
+    }
+
+    #[test]
+    fn batches_are_one_transaction_beside_a_reader() {
+        // `--colmap-db` re-matches each batch of exported edges from features it reads through
+        // its read-only connection while the geometries' transaction is open.
+        let d = tempfile::tempdir().unwrap();
+        let p = d.path().join("colmap.db");
+        let c = Connection::open(&p).unwrap();
+        c.execute_batch("PRAGMA journal_mode=WAL;").unwrap();
+        c.execute_batch(SCHEMA).unwrap();
+        c.execute("INSERT INTO cameras VALUES (1, 2, 10, 10, NULL, 0)", [])
+            .unwrap();
+        let names: Vec<String> = (0..4).map(|i| format!("{i}.jpg")).collect();
+        for (i, name) in names.iter().enumerate() {
+            let id = i as i64 + 1;
+            c.execute("INSERT INTO images VALUES (?1, ?2, 1)", params![id, name])
+                .unwrap();
+            let kp: Vec<u8> = [1.0f32, 2.0].iter().flat_map(|v| v.to_le_bytes()).collect();
+            c.execute(
+                "INSERT INTO keypoints VALUES (?1, 1, 2, ?2)",
+                params![id, kp],
+            )
+            .unwrap();
+            c.execute(
+                "INSERT INTO descriptors VALUES (?1, 0, 1, 128, ?2)",
+                params![id, vec![7u8; 128]],
+            )
+            .unwrap();
+        }
+        drop(c);
+        let matches: Vec<[u32; 2]> = (0..6).map(|k| [k, k + 1]).collect();
+        let views: Vec<TwoView> = [(0, 1), (1, 2), (2, 3), (0, 3), (1, 3)]
+            .iter()
+            .enumerate()
+            .map(|(k, &(a, b))| TwoView {
+                a,
+                b,
+                matches: &matches[..=k],
+                f: Some([0.0, 0.0, 0.1, 0.0, 0.0, -0.2, -0.1, 0.2, k as f64]),
+                e: None,
+            })
+            .collect();
+        let rows = |path: &Path| -> Vec<(i64, Vec<u8>, Option<Vec<u8>>)> {
+            let c = Connection::open(path).unwrap();
+            let mut st = c
+                .prepare("SELECT pair_id, data, F FROM two_view_geometries ORDER BY pair_id")
+                .unwrap();
+            let r = st
+                .query_map([], |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?)))
+                .unwrap()
+                .map(Result::unwrap)
+                .collect();
+            r
+        };
+        let whole = d.path().join("whole.db");
+        std::fs::copy(&p, &whole).unwrap();
+        let s = add_two_views(&whole, &names, &views).unwrap();
+
+        let reader = FeatureReader::open(&p, &names).unwrap();
+        // A batch that fails leaves nothing written.
+        let e = add_two_views_in_batches(&p, &names, &mut |write| {
+            write(&views[..2])?;
+            Err(db_err(&p, "the third batch failed"))
+        })
+        .unwrap_err();
+        assert!(e.to_string().contains("third batch"), "{e}");
+        assert!(rows(&p).is_empty(), "a failed run wrote geometries");
+        let mut read = 0;
+        let b = add_two_views_in_batches(&p, &names, &mut |write| {
+            for batch in views.chunks(2) {
+                for v in batch {
+                    read += reader.read(v.a)?.keypoints.len() + reader.read(v.b)?.keypoints.len();
+                }
+                write(batch)?;
+            }
+            Ok(())
+        })
+        .unwrap();
+        drop(reader);
+        assert_eq!(read, 2 * views.len());
+        assert_eq!((b.geometries, b.matches), (s.geometries, s.matches));
+        assert_eq!((b.geometries, b.matches), (5, 15));
+        assert_eq!(
+            rows(&p),
+            rows(&whole),
+            "batches wrote other rows than one call"
+        );
     }
 
     #[test]
