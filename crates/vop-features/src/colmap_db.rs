@@ -666,23 +666,31 @@ mod tests {
         c.execute_batch("ROLLBACK").unwrap();
     }
 
+    /// A WAL-mode database (as COLMAP writes them) with one camera and `names` as images 1, 2, ….
+    fn wal_database(p: &Path, names: &[String]) -> Connection {
+        let c = Connection::open(p).unwrap();
+        c.execute_batch("PRAGMA journal_mode=WAL;").unwrap();
+        c.execute_batch(SCHEMA).unwrap();
+        c.execute("INSERT INTO cameras VALUES (1, 2, 10, 10, NULL, 0)", [])
+            .unwrap();
+        for (i, name) in names.iter().enumerate() {
+            c.execute(
+                "INSERT INTO images VALUES (?1, ?2, 1)",
+                params![i as i64 + 1, name],
+            )
+            .unwrap();
+        }
+        c
+    }
+
     #[test]
     fn geometries_reach_the_database_file_while_a_reader_is_open() {
         // COLMAP writes its databases in WAL mode; `--colmap-db` keeps its read-only feature
         // connection open while the geometries are written.
         let d = tempfile::tempdir().unwrap();
         let p = d.path().join("colmap.db");
-        let c = Connection::open(&p).unwrap();
-        c.execute_batch("PRAGMA journal_mode=WAL;").unwrap();
-        c.execute_batch(SCHEMA).unwrap();
-        c.execute("INSERT INTO cameras VALUES (1, 2, 10, 10, NULL, 0)", [])
-            .unwrap();
-        for (id, name) in [(1, "a.jpg"), (2, "b.jpg")] {
-            c.execute("INSERT INTO images VALUES (?1, ?2, 1)", params![id, name])
-                .unwrap();
-        }
-        drop(c);
         let names = ["a.jpg".to_string(), "b.jpg".to_string()];
+        drop(wal_database(&p, &names));
         let reader = FeatureReader::open(&p, &names).unwrap();
         let matches = [[0u32, 1u32], [2, 3]];
         let view = TwoView {
@@ -710,16 +718,9 @@ mod tests {
         // its read-only connection while the geometries' transaction is open.
         let d = tempfile::tempdir().unwrap();
         let p = d.path().join("colmap.db");
-        let c = Connection::open(&p).unwrap();
-        c.execute_batch("PRAGMA journal_mode=WAL;").unwrap();
-        c.execute_batch(SCHEMA).unwrap();
-        c.execute("INSERT INTO cameras VALUES (1, 2, 10, 10, NULL, 0)", [])
-            .unwrap();
         let names: Vec<String> = (0..4).map(|i| format!("{i}.jpg")).collect();
-        for (i, name) in names.iter().enumerate() {
-            let id = i as i64 + 1;
-            c.execute("INSERT INTO images VALUES (?1, ?2, 1)", params![id, name])
-                .unwrap();
+        let c = wal_database(&p, &names);
+        for id in 1..=names.len() as i64 {
             let kp: Vec<u8> = [1.0f32, 2.0].iter().flat_map(|v| v.to_le_bytes()).collect();
             c.execute(
                 "INSERT INTO keypoints VALUES (?1, 1, 2, ?2)",
