@@ -186,17 +186,33 @@ def test_calls_take_threads_logger_progress_and_keep_the_callers_order(tmp_path,
 def test_ctrl_c_stops_a_long_call_and_writes_nothing(tmp_path, fixtures):
     import os
     import signal
-    import threading
     import time
 
     out = tmp_path / "i.vopi"
-    timer = threading.Timer(0.5, lambda: os.kill(os.getpid(), signal.SIGINT))
+    embedded = []
+
+    class CtrlC:
+        """Ctrl-C once the first photo is embedded: mid-call however fast the machine (a timer of
+        0.5 s fired after the whole call on a fast one)."""
+
+        def __init__(self, total, desc):
+            self.desc = desc
+
+        def update(self, n):
+            if self.desc == "embed" and not embedded:
+                embedded.append(n)
+                os.kill(os.getpid(), signal.SIGINT)
+
+        def close(self):
+            pass
+
     start = time.monotonic()
-    timer.start()
     with pytest.raises(KeyboardInterrupt):
-        vop.index(fixtures / "sacre_coeur", out, threads=1, checkpoint_every=1)
+        vop.index(fixtures / "sacre_coeur", out, threads=1, checkpoint_every=1, progress=CtrlC)
+        # What a call that ignored the signal would reach: the interrupt arriving here fails.
+        pytest.fail("vop.index finished after Ctrl-C")
     took = time.monotonic() - start
-    timer.cancel()
+    assert embedded, "the call never reached its embedding stage"
     assert not out.exists()
     # The whole call takes tens of seconds on one thread; stopping waits for one image at most.
     assert took < 15, took
