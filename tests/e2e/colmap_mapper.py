@@ -148,16 +148,17 @@ def colmap_features_pipeline():
             open(os.path.join(empty, n), "wb").close()
         pairs2 = os.path.join(d, "pairs2.txt")
         # No memory for COLMAP's features either: each is read from the database whenever needed;
-        # nor for the index of their words: it is built in a file and memory-mapped.
+        # nor for the index of their words: it is built in a file and memory-mapped; nor for the
+        # verifications' matches: the export reads every one back from disk.
         run(["pairs", empty, "--colmap-db", copy, "--out", pairs2, "--quiet", "--feature-memory", "0",
-             "--index-memory", "0"])
+             "--index-memory", "0", "--verification-memory", "0"])
         assert open(pairs2).read() == open(pairs).read(), "a run on empty files must give the same pairs"
         rows = lambda path, table: sqlite3.connect(path).execute(f"SELECT * FROM {table} ORDER BY pair_id").fetchall()
         for table in ("matches", "two_view_geometries"):
-            assert rows(copy, table) == rows(db, table), f"{table} differ with no feature or index memory"
+            assert rows(copy, table) == rows(db, table), f"{table} differ with no feature, index or verification memory"
         assert not [f for f in os.listdir(d) if f.startswith(".vop-")], "temporary files left behind"
         print("extract -> vop pairs --colmap-db: same pairs and database rows from empty files (vop decoded "
-              "nothing) with no feature or index memory")
+              "nothing) with no feature, index or verification memory")
 
 
 def colmap_pose(db, a, b):

@@ -1153,17 +1153,24 @@ fn a_feature_budget_and_positions_read_once_change_nothing_but_the_cost() {
         !log.contains("spilled") && !log.contains("memory-mapped"),
         "the default budgets hold 4 photos: {log}"
     );
-    // No memory at all for features: each is written once and read back whenever needed.
+    // No memory at all for features or the verifications' matches: each is written once and
+    // read back whenever needed.
     let (bounded, log) = run(
         "bounded",
         &[
             "--feature-memory",
+            "0",
+            "--verification-memory",
             "0",
             "--spill-dir",
             spill.to_str().unwrap(),
         ],
     );
     assert!(log.contains("images spilled"), "{log}");
+    assert!(
+        log.contains("verifications: past 0 MiB"),
+        "the matches went to disk: {log}"
+    );
     assert!(whole == bounded, "a budget changed the outputs");
     assert_eq!(
         std::fs::read_dir(&spill).unwrap().count(),

@@ -191,10 +191,9 @@ impl Report {
             }
         }
         singletons.sort();
-        let verified = |a: usize, b: usize| match build.verifications.get(&(a.min(b), a.max(b))) {
-            Some(Ok(v)) => Some(v),
-            _ => None,
-        };
+        // Counts and poses only: no matches read back.
+        let verified =
+            |a: usize, b: usize| build.verifications.verified_head(&(a.min(b), a.max(b)));
         let edges = build
             .tree_edges
             .iter()
@@ -203,6 +202,7 @@ impl Report {
             .chain(build.init_edges.iter().map(|e| (e, "init")))
             .map(|(e, kind)| {
                 let v = verified(e.a, e.b);
+                let v = v.as_deref();
                 OutputEdge {
                     a: names[e.a].clone(),
                     b: names[e.b].clone(),

@@ -153,10 +153,8 @@ fn outcome_text(
     build: &BuildResult,
 ) -> String {
     let (a, b) = (&names[e.a], &names[e.b]);
-    let v = build
-        .verifications
-        .get(&(e.a.min(e.b), e.a.max(e.b)))
-        .and_then(|r| r.as_ref().ok());
+    let v = build.verifications.head(&(e.a.min(e.b), e.a.max(e.b)));
+    let v = v.as_deref().and_then(|r| r.as_ref().ok());
     let angle = v
         .and_then(vop_graph::Verification::tri_angle_deg)
         .map_or(String::new(), |t| format!(", triangulation angle {t:.1}°"));
@@ -344,11 +342,8 @@ fn log_pair(
     }
     // Inlier matches, keypoints scaled from photo to thumbnail pixels.
     let key = (a.min(b), a.max(b));
-    let v = inp
-        .build
-        .verifications
-        .get(&key)
-        .and_then(|r| r.as_ref().ok());
+    let v = inp.build.verifications.verified(&key)?;
+    let v = v.as_deref();
     let (fa, fb) = ((inp.keypoints)(a), (inp.keypoints)(b));
     let mut strips: Vec<[[f32; 2]; 2]> = Vec::new();
     if let (Some(v), Some(fa), Some(fb), Some(ta), Some(tb)) = (v, fa, fb, &ta, &tb) {

@@ -34,11 +34,12 @@ use crate::init_pair::{
     angle_histogram, best_qualifying, component_edges, mapper_hint, search_candidates,
     transitive_estimates, ComponentInit, InitPairConfig, InitSource,
 };
+use crate::verifications::Verifications;
 use crate::verify::{Verification, Verifier};
 use petgraph::unionfind::UnionFind;
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
-use std::collections::{BTreeMap, HashMap, HashSet};
+use std::collections::{HashMap, HashSet};
 use vop_score::candidates::CandidateList;
 
 struct Step {
@@ -81,7 +82,21 @@ fn sequence(cands: &CandidateList, cfg: &BuilderConfig) -> Vec<Step> {
 /// results (verification done elsewhere), the result is partial and lists the pairs it needs
 /// in [`BuildResult::pending`].
 pub fn build(cands: &CandidateList, verifier: &dyn Verifier, cfg: &BuilderConfig) -> BuildResult {
-    let mut res = BuildResult::default();
+    build_in(cands, verifier, cfg, Verifications::default())
+}
+
+/// [`build`] keeping its verifications in `store` (a [`Verifications::within`] a memory budget,
+/// whose matches past it wait on disk); the result is the same for any store.
+pub fn build_in(
+    cands: &CandidateList,
+    verifier: &dyn Verifier,
+    cfg: &BuilderConfig,
+    store: Verifications,
+) -> BuildResult {
+    let mut res = BuildResult {
+        verifications: store,
+        ..BuildResult::default()
+    };
     if let Err(Pending(pairs)) = build_into(cands, verifier, cfg, &mut res) {
         res.pending = pairs;
     }
@@ -99,7 +114,7 @@ fn build_into(
     let mut uf = UnionFind::<usize>::new(n);
     let mut size = vec![1usize; n];
     let mut components = n;
-    let mut cache: Cache = BTreeMap::new();
+    let mut cache: Cache = std::mem::take(&mut res.verifications);
     let mut used: HashSet<(usize, usize)> = HashSet::new();
     let mut fails_in_row = vec![0usize; n];
     let st = &mut res.stats;
@@ -142,7 +157,7 @@ fn build_into(
                 Outcome::GaveUp
             } else {
                 let first_use = used.insert(k);
-                match cache.get(&k) {
+                match cache.head(&k).as_deref() {
                     Some(Ok(v)) => {
                         inliers = Some(v.inliers);
                         if !first_use && v.inliers <= cfg.min_inliers {
@@ -377,6 +392,7 @@ fn ensure_initial_pairs(
         let mut selected = edges.clone();
         if let Some(((k, level), is_selected)) = found {
             let v = verified(cache, k);
+            let v = v.as_deref();
             let source = if is_selected {
                 InitSource::Selected
             } else {
@@ -406,7 +422,7 @@ fn ensure_initial_pairs(
         }
         let angles: Vec<f64> = selected
             .iter()
-            .filter_map(|&k| verified(cache, k).and_then(Verification::tri_angle_deg))
+            .filter_map(|&k| verified(cache, k).and_then(|v| v.tri_angle_deg()))
             .collect();
         record.angle_histogram = angle_histogram(angles);
         res.inits.push(record);
@@ -838,6 +854,54 @@ mod tests {
         assert_eq!(hint.init_max_forward_motion, 1.0);
         assert!((hint.init_min_tri_angle - 1.8).abs() < 1e-9, "{hint:?}");
         assert_eq!(hint.init_min_num_inliers, 100);
+    }
+
+    /// A verifier whose results carry `inliers` matches `[i, i]`, each with an angle, so that
+    /// tracks run along chains of edges (what the initial-pair search reads).
+    struct WithMatches<'a>(&'a dyn Verifier);
+
+    impl Verifier for WithMatches<'_> {
+        fn verify(&self, a: usize, b: usize, seed: u64) -> crate::error::Result<Verification> {
+            let mut v = self.0.verify(a, b, seed)?;
+            v.inlier_matches = (0..v.inliers as u32).map(|i| [i, i]).collect();
+            if let Some(p) = v.pose.as_mut() {
+                p.point_angles_deg = (0..v.inliers).map(|i| (i % 7) as f32).collect();
+            }
+            Ok(v)
+        }
+    }
+
+    #[test]
+    fn a_build_whose_matches_wait_on_disk_is_the_same_build() {
+        let (cands, truth) = start_search_scene(&[(5, 3, 2)]);
+        let verifier = WithMatches(&truth);
+        let cfg = BuilderConfig::recommended(9);
+        let direct = build(&cands, &verifier, &cfg);
+        let dir = tempfile::tempdir().unwrap();
+        for limit in [0, 4_000] {
+            let spilled = build_in(
+                &cands,
+                &verifier,
+                &cfg,
+                Verifications::within(limit, dir.path()),
+            );
+            assert!(spilled.verifications.spilled() > 0, "limit {limit}");
+            assert_eq!(direct.verifications.spilled(), 0);
+            assert_eq!(spilled.verifications, direct.verifications);
+            assert_eq!(spilled.tree_edges, direct.tree_edges);
+            assert_eq!(spilled.extra_edges, direct.extra_edges);
+            assert_eq!(spilled.init_edges, direct.init_edges);
+            assert_eq!(
+                serde_json::to_value(&spilled.inits).unwrap(),
+                serde_json::to_value(&direct.inits).unwrap()
+            );
+            assert_eq!(spilled.components, direct.components);
+        }
+        assert!(
+            direct.inits.iter().any(|i| i.pair.is_some()),
+            "the scene has initial pairs: {:?}",
+            direct.inits
+        );
     }
 
     #[test]

@@ -5,7 +5,7 @@
 use crate::config::{BuilderConfig, Densify, ANGLE_TARGET_DEG, DENSIFY_TRIES_PER_EDGE};
 use crate::edges::{by_query, key, verified, verify_uncached, Cache, GraphEdge, Pending};
 use crate::result::BuildResult;
-use crate::verify::{Verification, Verifier};
+use crate::verify::Verifier;
 use petgraph::unionfind::UnionFind;
 use std::collections::{HashMap, HashSet};
 use vop_score::candidates::CandidateList;
@@ -182,7 +182,7 @@ pub(crate) fn densify_growth(
         res.stats.densify_ransacs +=
             verify_uncached(verifier, cache, wave.clone(), cfg.seed)?.len();
         for k in wave {
-            if let Some(Ok(v)) = cache.get(&k) {
+            if let Some(Ok(v)) = cache.head(&k).as_deref() {
                 if v.inliers > cfg.min_inliers && have.insert(k) {
                     let later = later_of(k);
                     back[later] += 1;
@@ -212,7 +212,7 @@ pub(crate) fn tree_path_angles(
     let mut adj: Vec<Vec<(usize, f64)>> = vec![Vec::new(); n];
     for e in tree {
         let a = verified(cache, (e.a, e.b))
-            .and_then(Verification::tri_angle_deg)
+            .and_then(|v| v.tri_angle_deg())
             .unwrap_or(0.0);
         adj[e.a].push((e.b, a));
         adj[e.b].push((e.a, a));
@@ -261,7 +261,7 @@ pub(crate) fn densify(
             .filter(|&q| added[q] < cfg.extra)
             .filter_map(|q| by_query[q].get(r).map(|&(_, d, _)| (q, d)))
             .filter(|&(q, d)| uf.find(q) == uf.find(d) && !have.contains(&key(q, d)))
-            .filter(|&(q, d)| match cache.get(&key(q, d)) {
+            .filter(|&(q, d)| match cache.head(&key(q, d)).as_deref() {
                 Some(Ok(v)) => v.inliers > cfg.min_inliers,
                 Some(Err(_)) => false,
                 None => true,
@@ -274,7 +274,7 @@ pub(crate) fn densify(
             if have.contains(&k) {
                 continue;
             }
-            if let Some(Ok(v)) = cache.get(&k) {
+            if let Some(Ok(v)) = cache.head(&k).as_deref() {
                 if v.inliers > cfg.min_inliers {
                     have.insert(k);
                     added[q] += 1;

@@ -2,9 +2,11 @@
 //! densification and the initial-pair search share.
 
 use crate::error::{GraphError, VerifyFailure};
+use crate::verifications::Verifications;
 use crate::verify::{pair_seed, Verification, Verifier};
 use serde::{Deserialize, Serialize};
-use std::collections::{BTreeMap, HashSet};
+use std::borrow::Cow;
+use std::collections::HashSet;
 use vop_score::candidates::CandidateList;
 
 /// A verified edge of the output graph.
@@ -24,13 +26,31 @@ pub(crate) fn key(a: usize, b: usize) -> (usize, usize) {
 }
 
 /// Every verification of a build, by unordered pair (lo, hi); errors as strings.
-pub(crate) type Cache = BTreeMap<(usize, usize), Result<Verification, VerifyFailure>>;
+pub(crate) type Cache = Verifications;
 
-/// The successful verification of pair `k` (lo, hi) in `cache`, if any.
-pub(crate) fn verified(cache: &Cache, k: (usize, usize)) -> Option<&Verification> {
-    match cache.get(&k) {
-        Some(Ok(v)) => Some(v),
-        _ => None,
+/// The successful verification of pair `k` (lo, hi) in `cache`, if any, without its inlier
+/// matches and per-point angles where they were spilled ([`Verifications::head`]).
+pub(crate) fn verified(cache: &Cache, k: (usize, usize)) -> Option<Cow<'_, Verification>> {
+    cache.verified_head(&k)
+}
+
+/// [`verified`] with the inlier matches and per-point angles, read back where they were spilled.
+/// A spill file that cannot be read back (the system's failure, not the input's) is logged and
+/// the pair counts as having no matches, as a replayed count does.
+pub(crate) fn verified_with_matches(
+    cache: &Cache,
+    k: (usize, usize),
+) -> Option<Cow<'_, Verification>> {
+    match cache.verified(&k) {
+        Ok(v) => v,
+        Err(e) => {
+            tracing::error!(
+                "verifications: {e}: pair ({}, {}) has no matches here",
+                k.0,
+                k.1
+            );
+            verified(cache, k)
+        }
     }
 }
 

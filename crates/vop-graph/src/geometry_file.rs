@@ -36,8 +36,8 @@ pub struct GeometryRecord {
 pub fn write(path: &Path, names: &[String], build: &BuildResult) -> Result<()> {
     vop_io::atomic::write_atomic(path, |w| {
         writeln!(w, "{HEADER}")?;
-        for ((a, b), v) in &build.verifications {
-            if let Ok(v) = v {
+        for ((a, b), v) in build.verifications.heads() {
+            if let Ok(v) = v.as_ref() {
                 let (angle, fwd, rot) = match &v.pose {
                     Some(p) => (
                         format!("{:.3}", p.tri_angle_deg),
@@ -49,7 +49,7 @@ pub fn write(path: &Path, names: &[String], build: &BuildResult) -> Result<()> {
                 writeln!(
                     w,
                     "{} {} {} {angle} {fwd} {rot} {}",
-                    names[*a], names[*b], v.inliers, v.config
+                    names[a], names[b], v.inliers, v.config
                 )?;
             }
         }

@@ -17,11 +17,12 @@
 //! Candidates are verified in small parallel waves, at most `max_ransacs` per component; the best
 //! qualifying pair of the first wave that has one is added. Everything is deterministic.
 
-use crate::edges::{verified, Cache, GraphEdge};
+use crate::edges::{verified, verified_with_matches, Cache, GraphEdge};
 use crate::pose::{median, InitCriteria};
 use crate::verify::Verification;
 use petgraph::unionfind::UnionFind;
 use serde::{Deserialize, Serialize};
+use std::borrow::Cow;
 use std::collections::{BTreeMap, HashMap, HashSet, VecDeque};
 
 /// Settings of the initial-pair search.
@@ -179,14 +180,15 @@ pub fn transitive_estimates(
     max_len: usize,
 ) -> BTreeMap<(usize, usize), TransitiveEstimate> {
     let direct: HashSet<(usize, usize)> = edges.iter().copied().collect();
-    let with: Vec<(usize, usize, &Verification)> = edges
+    let with: Vec<(usize, usize, Cow<'_, Verification>)> = edges
         .iter()
-        .filter_map(|&(a, b)| verified(cache, (a, b)).map(|v| (a, b, v)))
+        .filter_map(|&(a, b)| verified_with_matches(cache, (a, b)).map(|v| (a, b, v)))
         .collect();
     // Observations (image, keypoint) get dense ids: each image a run of ids up to its largest
     // matched keypoint, so no observation is hashed (this runs once per component and round).
     let mut span: BTreeMap<usize, usize> = BTreeMap::new();
-    for &(a, b, v) in &with {
+    for (a, b, v) in &with {
+        let (a, b) = (*a, *b);
         for m in &v.inlier_matches {
             let ea = span.entry(a).or_default();
             *ea = (*ea).max(m[0] as usize + 1);
@@ -202,7 +204,8 @@ pub fn transitive_estimates(
     }
     // (observation, observation, angle) of every inlier of every edge.
     let mut links: Vec<(usize, usize, f32)> = Vec::new();
-    for &(a, b, v) in &with {
+    for (a, b, v) in &with {
+        let (a, b) = (*a, *b);
         let angles = v.pose.as_ref().map(|p| &p.point_angles_deg);
         // An edge without inlier matches (a replayed count) links nothing.
         let (Some(&ba), Some(&bb)) = (base.get(&a), base.get(&b)) else {
@@ -419,7 +422,7 @@ mod tests {
         let mut links: Vec<(usize, usize, f32)> = Vec::new();
         let direct: HashSet<(usize, usize)> = edges.iter().copied().collect();
         for &(a, b) in edges {
-            let Some(v) = crate::edges::verified(cache, (a, b)) else {
+            let Some(v) = crate::edges::verified_with_matches(cache, (a, b)) else {
                 continue;
             };
             let angles = v.pose.as_ref().map(|p| &p.point_angles_deg);
@@ -500,7 +503,7 @@ mod tests {
             let seen: Vec<Vec<bool>> = (0..40)
                 .map(|_| (0..images).map(|_| rng.random_bool(0.4)).collect())
                 .collect();
-            let mut cache = Cache::new();
+            let mut cache = Cache::default();
             let mut edges = Vec::new();
             for a in 0..images {
                 for b in a + 1..images {
@@ -525,6 +528,14 @@ mod tests {
                 .copied()
                 .filter(|_| rng.random_bool(0.7))
                 .collect();
+            // The same matches, every one spilled to disk past a budget of nothing.
+            let dir = tempfile::tempdir().unwrap();
+            let mut spilled = crate::Verifications::within(0, dir.path());
+            for (k, e) in cache.heads() {
+                spilled.insert(k, Ok(cache.verified(&k).unwrap().unwrap().into_owned()));
+                assert!(e.is_ok());
+            }
+            assert_eq!(spilled.spilled(), edges.len());
             for max_len in [3, 6, 100] {
                 let dense = transitive_estimates(&selected, &cache, max_len);
                 assert_eq!(
@@ -532,6 +543,7 @@ mod tests {
                     hashed_reference(&selected, &cache, max_len),
                     "seed {seed}, max_len {max_len}"
                 );
+                assert_eq!(dense, transitive_estimates(&selected, &spilled, max_len));
                 estimated += dense.len();
             }
         }
@@ -544,7 +556,7 @@ mod tests {
         let m01: Vec<[u32; 2]> = (0..150).map(|k| [k, k]).collect();
         let m12: Vec<[u32; 2]> = (0..120).map(|k| [k, k + 1000]).collect();
         let m23: Vec<[u32; 2]> = (0..60).map(|k| [k + 1000, k]).collect();
-        let mut cache = Cache::new();
+        let mut cache = Cache::default();
         cache.insert((0, 1), Ok(verified(&m01, 6.0, 150, 6.0)));
         cache.insert((1, 2), Ok(verified(&m12, 7.0, 120, 7.0)));
         cache.insert((2, 3), Ok(verified(&m23, 5.0, 60, 5.0)));
@@ -575,7 +587,7 @@ mod tests {
 
     #[test]
     fn best_qualifying_pair_needs_every_criterion() {
-        let mut cache = Cache::new();
+        let mut cache = Cache::default();
         let mut v = verified(&[], 0.0, 300, 20.0);
         v.pose.as_mut().unwrap().forward_motion = 0.99; // forward motion: never a start
         cache.insert((0, 1), Ok(v));

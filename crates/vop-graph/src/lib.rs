@@ -24,9 +24,11 @@ pub mod ransac;
 pub mod result;
 #[cfg(any(test, feature = "synthetic"))]
 pub mod synthetic;
+pub mod verifications;
 pub mod verify;
 
-pub use builder::{build, BuildResult, BuilderConfig};
+pub use builder::{build, build_in, BuildResult, BuilderConfig};
 pub use error::{GraphError, VerifyFailure};
+pub use verifications::Verifications;
 pub use verify::verified_file;
 pub use verify::{Verification, Verifier};

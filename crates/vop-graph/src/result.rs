@@ -2,11 +2,9 @@
 //! counters of the report.
 
 use crate::edges::GraphEdge;
-use crate::error::VerifyFailure;
 use crate::init_pair::ComponentInit;
-use crate::verify::Verification;
+use crate::verifications::Verifications;
 use serde::{Deserialize, Serialize};
-use std::collections::BTreeMap;
 
 /// What happened to one candidate edge.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -122,8 +120,9 @@ pub struct BuildResult {
     pub init_edges: Vec<GraphEdge>,
     /// The initial pair of every component of ≥ 2 images, when the search is on.
     pub inits: Vec<ComponentInit>,
-    /// Every verification run, by unordered pair (lo, hi); errors as strings.
-    pub verifications: BTreeMap<(usize, usize), Result<Verification, VerifyFailure>>,
+    /// Every verification run, by unordered pair (lo, hi); errors as strings. The inlier
+    /// matches of those past the store's budget wait on disk ([`Verifications::verified`]).
+    pub verifications: Verifications,
     /// Final components (image positions), largest first, members ascending.
     pub components: Vec<Vec<usize>>,
     /// Pairs the verifier has no result for yet (a [`crate::verify::RecordedVerifier`] over

@@ -8,7 +8,7 @@ use crate::presets::{builder_config, graph_verify_config, verifier_kind, verifie
 use crate::recording::{record_growth, RunView};
 use crate::requests::{GraphRequest, PositionsRequest};
 use crate::settings::GraphSettings;
-use crate::verification::{open_verifier, FeatureSources, Preloaded, Ticking};
+use crate::verification::{open_verifier, verification_store, FeatureSources, Preloaded, Ticking};
 use crate::Run;
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
@@ -293,17 +293,19 @@ pub(crate) fn build_and_write(
     };
     check_cancelled(run.progress)?;
     run.progress.begin("ransac", cands.pairs.len());
+    let store = verification_store(&a.verify, out);
     let build = if asked.is_some() {
         // Its windows go to the planner whole; ticking would split them into single pairs.
-        vop_graph::build(cands, verifier.as_ref(), &cfg)
+        vop_graph::build_in(cands, verifier.as_ref(), &cfg, store)
     } else {
-        vop_graph::build(
+        vop_graph::build_in(
             cands,
             &Ticking {
                 inner: verifier.as_ref(),
                 progress: run.progress,
             },
             &cfg,
+            store,
         )
     };
     run.progress.end();
@@ -346,11 +348,12 @@ pub(crate) fn build_and_write(
     }
     let could_not_verify = build
         .verifications
-        .iter()
+        .heads()
         .filter_map(|((x, y), r)| {
             r.as_ref()
+                .as_ref()
                 .err()
-                .map(|e| format!("{} {}: {e}", cands.names[*x], cands.names[*y]))
+                .map(|e| format!("{} {}: {e}", cands.names[x], cands.names[y]))
         })
         .collect();
     let written = vop_export::pairs::export(out, cands, Some(&build), a.select, a.format)?;

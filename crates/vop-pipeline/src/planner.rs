@@ -54,8 +54,10 @@ impl Verifier for Asking {
         &self,
         pairs: &[(usize, usize, u64)],
     ) -> Vec<vop_graph::error::Result<Verification>> {
-        let answer = |r: &RecordedVerifier| -> Vec<_> {
-            pairs.iter().map(|&(a, b, s)| r.verify(a, b, s)).collect()
+        // The builder keeps every answer (each pair is asked once), so the records hand theirs
+        // over: the driver holds each verification once.
+        let answer = |r: &mut RecordedVerifier| -> Vec<_> {
+            pairs.iter().map(|&(a, b, s)| r.take(a, b, s)).collect()
         };
         loop {
             let missing: Vec<(usize, usize)> = {
@@ -73,7 +75,7 @@ impl Verifier for Asking {
                 || self.events.send(Event::Ask(missing)).is_err()
                 || lock(&self.answered).recv().is_err()
             {
-                return answer(&lock(&self.records));
+                return answer(&mut lock(&self.records));
             }
         }
     }

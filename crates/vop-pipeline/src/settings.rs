@@ -435,8 +435,15 @@ pub struct VerifierSettings {
     /// (--spill-dir) and are read back when needed: results are the same for any value.
     #[cfg_attr(feature = "clap", arg(long, value_name = "MIB"))]
     pub feature_memory: Option<u64>,
+    /// Memory for the verifications' inlier matches, in MiB (12 bytes per inlier, about 14 kB
+    /// per verified pair on COLMAP's features). Default 256. Past it they wait in an unnamed
+    /// temporary file in --spill-dir and are read back when needed: results are the same for any
+    /// value.
+    #[cfg_attr(feature = "clap", arg(long, value_name = "MIB"))]
+    pub verification_memory: Option<u64>,
     /// Folder for features past --feature-memory (a `.vop-spill-*` folder inside it, removed at
-    /// the end of the run). Default: the output file's folder.
+    /// the end of the run) and verifications past --verification-memory. Default: the output
+    /// file's folder.
     #[cfg_attr(feature = "clap", arg(long, value_name = "DIR"))]
     pub spill_dir: Option<PathBuf>,
 }

@@ -18,6 +18,7 @@ use vop_graph::verify::{
     pair_seed, BuiltinVerifier, ColmapVerifier, ReplayVerifier, Verification, Verifier,
     VerifierKind, VerifyConfig,
 };
+use vop_graph::Verifications;
 use vop_io::Progress;
 use vop_score::candidates::CandidateList;
 
@@ -50,6 +51,23 @@ pub(crate) fn spill_for(a: &VerifierSettings, out: &Path) -> Arc<Spill> {
         .clone()
         .unwrap_or_else(|| vop_io::atomic::parent_dir(out).to_path_buf());
     Arc::new(Spill::new(Some(&parent), Arc::new(Budget::new(limit))))
+}
+
+/// Default of `--verification-memory`, MiB.
+pub const DEFAULT_VERIFICATION_MEMORY_MIB: u64 = 256;
+
+/// Where a build keeps its verifications (`--verification-memory`): their inlier matches past
+/// the budget wait in a temporary file inside `--spill-dir`, else the folder of `out`.
+pub(crate) fn verification_store(a: &VerifierSettings, out: &Path) -> Verifications {
+    let mib = a
+        .verification_memory
+        .unwrap_or(DEFAULT_VERIFICATION_MEMORY_MIB);
+    let limit = usize::try_from(mib.saturating_mul(1 << 20)).unwrap_or(usize::MAX);
+    let parent = a
+        .spill_dir
+        .clone()
+        .unwrap_or_else(|| vop_io::atomic::parent_dir(out).to_path_buf());
+    Verifications::within(limit, &parent)
 }
 
 /// Opens the verifier; the built-in one extracts every image's features now unless `lazy`.

@@ -634,7 +634,12 @@ fn graph_from_features<'py>(
     };
     let mut edges = Vec::new();
     for e in built.build.edges() {
-        if let Some(Ok(v)) = built.build.verifications.get(&(e.a, e.b)) {
+        let v = built
+            .build
+            .verifications
+            .verified(&(e.a, e.b))
+            .map_err(|e| pipeline_error(py, &vop_pipeline::PipelineError::from(e)))?;
+        if let Some(v) = v {
             let flat: Vec<u32> = v.inlier_matches.iter().flatten().copied().collect();
             let m = PyArray1::from_vec(py, flat).reshape([v.inlier_matches.len(), 2])?;
             edges.push((e.a, e.b, m));

@@ -14,6 +14,8 @@ use std::collections::HashMap;
 pub struct RecordedVerifier {
     records: HashMap<(usize, usize), Recorded>,
     settings: Option<VerifierRecord>,
+    /// Records handed over by [`RecordedVerifier::take`], no longer held.
+    taken: usize,
 }
 
 impl RecordedVerifier {
@@ -73,14 +75,27 @@ impl RecordedVerifier {
         self.settings.as_ref()
     }
 
-    /// Pairs recorded.
+    /// Pairs recorded (those handed over by [`RecordedVerifier::take`] included).
     pub fn len(&self) -> usize {
-        self.records.len()
+        self.records.len() + self.taken
     }
 
     /// Whether nothing is recorded.
     pub fn is_empty(&self) -> bool {
-        self.records.is_empty()
+        self.len() == 0
+    }
+
+    /// [`Verifier::verify`] that hands the record over instead of copying it: a builder that
+    /// keeps every answer (the planner's) then holds each verification once, within its
+    /// [`crate::Verifications`] budget, not twice. The pair is not [`RecordedVerifier::has`]
+    /// afterwards.
+    pub fn take(&mut self, a: usize, b: usize, seed: u64) -> Result<Verification> {
+        let r = self.verify(a, b, seed);
+        if r.is_ok() || matches!(r, Err(GraphError::Verify(_))) {
+            self.records.remove(&(a.min(b), a.max(b)));
+            self.taken += 1;
+        }
+        r
     }
 }
 
@@ -123,5 +138,50 @@ fn check_seeds(
             names[a],
             names[b]
         ))),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::verify::pair_seed;
+
+    #[test]
+    fn a_taken_record_is_handed_over_once() {
+        let v = Verification {
+            inliers: 40,
+            inlier_matches: vec![[1, 2]; 40],
+            ..Verification::default()
+        };
+        let records = [(0, 1), (1, 2)]
+            .into_iter()
+            .map(|(a, b)| {
+                let r = Recorded {
+                    seed: pair_seed(7, a, b),
+                    result: Ok(v.clone()),
+                };
+                ((a, b), r)
+            })
+            .collect();
+        let mut r = RecordedVerifier::default();
+        r.add(
+            VerifiedFile {
+                verifier: VerifierRecord::default(),
+                records,
+            },
+            "test",
+        )
+        .unwrap();
+        // Another seed is refused and keeps the record.
+        assert!(matches!(r.take(1, 0, 1), Err(GraphError::Invalid(_))));
+        assert!(r.has(0, 1));
+        assert_eq!(r.take(1, 0, pair_seed(7, 0, 1)).unwrap(), v);
+        assert!(!r.has(0, 1) && r.has(1, 2));
+        assert_eq!(r.len(), 2, "a taken record still counts as read");
+        assert!(matches!(
+            r.verify(0, 1, pair_seed(7, 0, 1)),
+            Err(GraphError::NotVerified { a: 0, b: 1 })
+        ));
+        assert_eq!(r.verify(1, 2, pair_seed(7, 1, 2)).unwrap(), v);
     }
 }
