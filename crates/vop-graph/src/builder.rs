@@ -455,6 +455,15 @@ mod tests {
         }
     }
 
+    /// The graph of `got` is `want`'s: every kind of edge, the components, every verification.
+    fn assert_same_build(got: &BuildResult, want: &BuildResult) {
+        assert_eq!(got.tree_edges, want.tree_edges);
+        assert_eq!(got.extra_edges, want.extra_edges);
+        assert_eq!(got.init_edges, want.init_edges);
+        assert_eq!(got.components, want.components);
+        assert_eq!(got.verifications, want.verifications);
+    }
+
     fn replay(counts: &[((usize, usize), usize)]) -> ReplayVerifier {
         ReplayVerifier::from_counts(counts.iter().map(|&(k, v)| (key(k.0, k.1), v)).collect())
     }
@@ -887,15 +896,11 @@ mod tests {
             );
             assert!(spilled.verifications.spilled() > 0, "limit {limit}");
             assert_eq!(direct.verifications.spilled(), 0);
-            assert_eq!(spilled.verifications, direct.verifications);
-            assert_eq!(spilled.tree_edges, direct.tree_edges);
-            assert_eq!(spilled.extra_edges, direct.extra_edges);
-            assert_eq!(spilled.init_edges, direct.init_edges);
+            assert_same_build(&spilled, &direct);
             assert_eq!(
                 serde_json::to_value(&spilled.inits).unwrap(),
                 serde_json::to_value(&direct.inits).unwrap()
             );
-            assert_eq!(spilled.components, direct.components);
         }
         assert!(
             direct.inits.iter().any(|i| i.pair.is_some()),
@@ -947,11 +952,7 @@ mod tests {
                 rounds >= 2,
                 "tree rounds, then densification or the start search"
             );
-            assert_eq!(done.tree_edges, direct.tree_edges);
-            assert_eq!(done.extra_edges, direct.extra_edges);
-            assert_eq!(done.init_edges, direct.init_edges);
-            assert_eq!(done.components, direct.components);
-            assert_eq!(done.verifications, direct.verifications);
+            assert_same_build(&done, &direct);
             assert_eq!(
                 serde_json::to_value(&done.stats).unwrap(),
                 serde_json::to_value(&direct.stats).unwrap()
