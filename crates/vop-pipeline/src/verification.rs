@@ -44,13 +44,23 @@ pub const DEFAULT_FEATURE_MEMORY_MIB: u64 = 512;
 /// The spill that bounds a run's verifier features (`--feature-memory`), made inside
 /// `--spill-dir` or else the folder of `out`, the run's output file.
 pub(crate) fn spill_for(a: &VerifierSettings, out: &Path) -> Arc<Spill> {
-    let mib = a.feature_memory.unwrap_or(DEFAULT_FEATURE_MEMORY_MIB);
-    let limit = usize::try_from(mib.saturating_mul(1 << 20)).unwrap_or(usize::MAX);
-    let parent = a
-        .spill_dir
+    let limit = bytes_of(a.feature_memory.unwrap_or(DEFAULT_FEATURE_MEMORY_MIB));
+    Arc::new(Spill::new(
+        Some(&spill_parent(a, out)),
+        Arc::new(Budget::new(limit)),
+    ))
+}
+
+/// A `--*-memory` budget in bytes (saturating where the MiB do not fit).
+fn bytes_of(mib: u64) -> usize {
+    usize::try_from(mib.saturating_mul(1 << 20)).unwrap_or(usize::MAX)
+}
+
+/// Where what goes past a memory budget waits: `--spill-dir`, else the folder of `out`.
+fn spill_parent(a: &VerifierSettings, out: &Path) -> PathBuf {
+    a.spill_dir
         .clone()
-        .unwrap_or_else(|| vop_io::atomic::parent_dir(out).to_path_buf());
-    Arc::new(Spill::new(Some(&parent), Arc::new(Budget::new(limit))))
+        .unwrap_or_else(|| vop_io::atomic::parent_dir(out).to_path_buf())
 }
 
 /// Default of `--verification-memory`, MiB.
@@ -59,15 +69,11 @@ pub const DEFAULT_VERIFICATION_MEMORY_MIB: u64 = 256;
 /// Where a build keeps its verifications (`--verification-memory`): their inlier matches past
 /// the budget wait in a temporary file inside `--spill-dir`, else the folder of `out`.
 pub(crate) fn verification_store(a: &VerifierSettings, out: &Path) -> Verifications {
-    let mib = a
-        .verification_memory
-        .unwrap_or(DEFAULT_VERIFICATION_MEMORY_MIB);
-    let limit = usize::try_from(mib.saturating_mul(1 << 20)).unwrap_or(usize::MAX);
-    let parent = a
-        .spill_dir
-        .clone()
-        .unwrap_or_else(|| vop_io::atomic::parent_dir(out).to_path_buf());
-    Verifications::within(limit, &parent)
+    let limit = bytes_of(
+        a.verification_memory
+            .unwrap_or(DEFAULT_VERIFICATION_MEMORY_MIB),
+    );
+    Verifications::within(limit, &spill_parent(a, out))
 }
 
 /// Opens the verifier; the built-in one extracts every image's features now unless `lazy`.
