@@ -151,6 +151,23 @@ fn built_summary(built: &Built) {
         out.display()
     );
     init_summary(b);
+    for s in &built.mapper_starts {
+        let scene = s.scene.map_or(String::new(), |k| format!(" {k}"));
+        eprintln!(
+            "vop: scene{scene} ({} photos) has no pair COLMAP's default initial-pair rule takes; \
+             map it alone, from vop's pair {} {}{}:",
+            s.scene_size,
+            s.images[0],
+            s.images[1],
+            s.image_ids
+                .map_or(String::new(), |[x, y]| format!(" (image ids {x} {y})")),
+        );
+        eprintln!(
+            "vop:   colmap mapper … --image_list_path <its photos, one per line> {}",
+            s.colmap_flags()
+        );
+        eprintln!("vop:   pycolmap: {}", s.pycolmap());
+    }
 }
 
 fn init_summary(b: &BuildResult) {

@@ -6,12 +6,15 @@
 //!   either added to one that COLMAP's extractor filled, or a complete database from vop's own
 //!   features (the database format is `vop_features::colmap_db`).
 //! - [`report`]: the versioned JSON report of a run.
+//! - [`mapper`]: the `colmap mapper` / pycolmap settings that start a scene COLMAP's default
+//!   initial-pair rule cannot start.
 //! - `rerun` (feature `rerun`): the graph growth as a rerun recording or live stream.
 //!
 //! Exporters consume `vop-graph` results and never feed back into scoring or building.
 
 pub mod colmap_db;
 pub mod error;
+pub mod mapper;
 pub mod pairs;
 pub mod report;
 #[cfg(feature = "rerun")]

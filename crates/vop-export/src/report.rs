@@ -163,6 +163,10 @@ pub struct Report {
     pub initial_pairs: Vec<InitRecord>,
     /// Every processed candidate edge, in order.
     pub processed: Vec<EdgeRecord>,
+    /// The scenes COLMAP's default initial-pair rule cannot start, with the settings that start
+    /// each from vop's pair ([`crate::mapper`]).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub mapper_starts: Vec<crate::mapper::MapperStart>,
 }
 
 impl Report {
@@ -267,6 +271,7 @@ impl Report {
             edges,
             initial_pairs,
             processed,
+            mapper_starts: Vec::new(),
         }
     }
 

@@ -319,6 +319,26 @@ impl FeatureReader {
     }
 }
 
+/// The image ids of `names` in the database at `path`, `None` for a name it does not hold (read
+/// only: for the init image ids vop prints beside a scene's mapper settings).
+pub fn image_ids_of(path: &Path, names: &[&str]) -> Result<Vec<Option<i64>>> {
+    let conn = Connection::open_with_flags(path, rusqlite::OpenFlags::SQLITE_OPEN_READ_ONLY)
+        .map_err(|e| db_err(path, e))?;
+    conn.busy_timeout(std::time::Duration::from_millis(500))
+        .map_err(|e| db_err(path, e))?;
+    let mut st = conn
+        .prepare("SELECT image_id FROM images WHERE name = ?1")
+        .map_err(|e| db_err(path, format!("not a COLMAP database ({e})")))?;
+    names
+        .iter()
+        .map(|n| match st.query_row([n], |r| r.get::<_, i64>(0)) {
+            Ok(id) => Ok(Some(id)),
+            Err(rusqlite::Error::QueryReturnedNoRows) => Ok(None),
+            Err(e) => Err(db_err(path, e)),
+        })
+        .collect()
+}
+
 /// Adds verified two-view geometries to an existing COLMAP database whose keypoints they index
 /// (`names[i]` is image `i` of the geometries). One transaction; a locked database or another schema
 /// is an error and leaves the file untouched.

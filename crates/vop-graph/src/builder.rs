@@ -28,7 +28,7 @@ pub use crate::config::{
 pub use crate::edges::GraphEdge;
 pub use crate::result::{BuildResult, BuildStats, Outcome, ProcessedEdge};
 
-use crate::densify::{densify, densify_growth, weak_images};
+use crate::densify::{complete_small_scenes, densify, densify_growth, weak_images};
 use crate::edges::{by_query, key, verified, verify_uncached, Cache, Pending};
 use crate::init_pair::{
     angle_histogram, best_qualifying, component_edges, mapper_hint, search_candidates,
@@ -240,6 +240,10 @@ fn build_into(
             let want = |x: usize| weak[x].then_some(cfg.extra + cfg.weak_extra);
             densify_growth(cands, verifier, cfg, &want, &mut uf, &mut cache, res)?;
         }
+    }
+    if cfg.small_scene > 0 {
+        let weak = weak_images(n, cfg, &comps, res);
+        complete_small_scenes(cands, verifier, cfg, &comps, &weak, &mut cache, res)?;
     }
     res.components = comps;
     res.verifications = cache;

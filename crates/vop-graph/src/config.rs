@@ -84,6 +84,12 @@ pub struct BuilderConfig {
     /// `weak_extra`). Default 0 (`vop`: see [`BuilderConfig::recommended`]).
     #[serde(default)]
     pub weak_inliers: usize,
+    /// A weak scene of at most this many images gets every candidate pair inside it verified,
+    /// and each that holds becomes an edge: at that size the pairs are few, and a sparse graph
+    /// there is what sends COLMAP's threaded mapper to a start it cannot grow from. 0 = off.
+    /// Default 0 (`vop`: see [`BuilderConfig::recommended`]).
+    #[serde(default)]
+    pub small_scene: usize,
     /// Give up on a query after this many consecutive failures; 0 = never. Default 0.
     pub max_failures: usize,
     /// Bridge rule applies when both components have at least this many images; 0 = off.
@@ -101,6 +107,11 @@ pub struct BuilderConfig {
     pub init_pair: Option<InitPairConfig>,
 }
 
+/// The largest weak scene [`BuilderConfig::recommended`] verifies whole ([`BuilderConfig::small_scene`]):
+/// at 16 images its within-scene candidates are at most 120 pairs (7.5 per image), and a
+/// collection's weak scenes of that size are few (docs/evaluation.md, "Same photos, same model").
+pub const SMALL_SCENE: usize = 16;
+
 impl Default for BuilderConfig {
     fn default() -> Self {
         BuilderConfig {
@@ -116,6 +127,7 @@ impl Default for BuilderConfig {
             densify_relative_floor: 0.0,
             weak_extra: 0,
             weak_inliers: 0,
+            small_scene: 0,
             max_failures: 0,
             bridge_min_size: 0,
             bridge_min_inliers: 0,
@@ -143,7 +155,8 @@ impl BuilderConfig {
     /// than 200 inliers (at most twice its strongest edge), give up on a query after 4 consecutive
     /// failures, a bridge between two components of 5 or more images needs 40 inliers, every
     /// scene gets a start pair for COLMAP's mapper, and a weak scene (no start pair at COLMAP's
-    /// default criteria, or a median edge under 100 inliers) one more edge per image.
+    /// default criteria, or a median edge under 100 inliers) one more edge per image, and every
+    /// candidate pair inside it when it holds at most [`SMALL_SCENE`] images.
     pub fn recommended(seed: u64) -> Self {
         BuilderConfig {
             seed,
@@ -153,6 +166,7 @@ impl BuilderConfig {
             densify_relative_floor: 2.0,
             weak_extra: 1,
             weak_inliers: 100,
+            small_scene: SMALL_SCENE,
             max_failures: 4,
             bridge_min_size: 5,
             bridge_min_inliers: 40,

@@ -200,6 +200,58 @@ pub(crate) fn densify_growth(
     Ok(())
 }
 
+/// Small weak scenes ([`BuilderConfig::small_scene`]): every candidate pair (either direction)
+/// inside a weak component of at most `small_scene` images, verified in one wave; each with
+/// enough inliers becomes an edge. A failed pair stays out, as everywhere.
+pub(crate) fn complete_small_scenes(
+    cands: &CandidateList,
+    verifier: &dyn Verifier,
+    cfg: &BuilderConfig,
+    comps: &[Vec<usize>],
+    weak: &[bool],
+    cache: &mut Cache,
+    res: &mut BuildResult,
+) -> Result<(), Pending> {
+    let n = cands.names.len();
+    let mut comp_of = vec![usize::MAX; n];
+    for (c, members) in comps.iter().enumerate() {
+        if (3..=cfg.small_scene).contains(&members.len()) && members.iter().all(|&v| weak[v]) {
+            for &v in members {
+                comp_of[v] = c;
+            }
+        }
+    }
+    let inside = |a: usize, b: usize| {
+        a < n && b < n && a != b && comp_of[a] != usize::MAX && comp_of[a] == comp_of[b]
+    };
+    let mut have: HashSet<(usize, usize)> = res.edges().map(|e| (e.a, e.b)).collect();
+    let mut wave: Vec<(usize, usize)> = cands
+        .pairs
+        .iter()
+        .filter(|c| inside(c.query, c.db))
+        .map(|c| key(c.query, c.db))
+        .filter(|k| !have.contains(k))
+        .collect();
+    wave.sort_unstable();
+    wave.dedup();
+    res.stats.small_scene_ransacs +=
+        verify_uncached(verifier, cache, wave.clone(), cfg.seed)?.len();
+    let before = res.extra_edges.len();
+    for k in wave {
+        if let Some(Ok(v)) = cache.head(&k).as_deref() {
+            if v.inliers > cfg.min_inliers && have.insert(k) {
+                res.extra_edges.push(GraphEdge {
+                    a: k.0,
+                    b: k.1,
+                    inliers: v.inliers,
+                });
+            }
+        }
+    }
+    res.stats.small_scene_added = res.extra_edges.len() - before;
+    Ok(())
+}
+
 /// Predicted baseline between images of one tree: for every image, the sum of the median
 /// triangulation angles of the verified edges along the tree path to each other image of its
 /// component (an upper bound of the pair's angle by the triangle inequality on the viewing rays,

@@ -87,6 +87,12 @@ pub struct BuildStats {
     /// Initial-pair search: RANSACs run.
     #[serde(default)]
     pub init_ransacs: usize,
+    /// Small weak scenes made whole ([`crate::BuilderConfig::small_scene`]): RANSACs run.
+    #[serde(default)]
+    pub small_scene_ransacs: usize,
+    /// Small weak scenes made whole: edges added.
+    #[serde(default)]
+    pub small_scene_added: usize,
     /// Initial-pair search: edges added (verified earlier or by the search).
     #[serde(default)]
     pub init_added: usize,

@@ -1,5 +1,5 @@
-//! Finding and decoding images. Discovery is recursive and deterministic (sorted by relative name);
-//! decoding is bounded in memory, applies EXIF orientation first, and turns every failure into a
+//! Finding and decoding images. Discovery is recursive and deterministic, in content order (see
+//! [`content_key`]) so that nothing downstream depends on what the photos are called; decoding is bounded in memory, applies EXIF orientation first, and turns every failure into a
 //! [`IoError::Image`] that names the file, so callers can report it and carry on.
 
 use crate::error::{IoError, Result};
@@ -20,12 +20,14 @@ pub struct ImageEntry {
     pub name: String,
     /// Full path on disk.
     pub path: PathBuf,
+    /// [`content_key`] of the file: what orders the images, in place of the name.
+    pub content: [u8; 16],
 }
 
 /// Result of scanning a folder: the images, and what was passed over with the reason.
 #[derive(Debug, Default)]
 pub struct Discovery {
-    /// Images sorted by name.
+    /// Images in content order: by [`content_key`], then by name (equal keys: the same bytes).
     pub images: Vec<ImageEntry>,
     /// Paths that look like images but cannot be used, with a one-line reason.
     pub skipped: Vec<(PathBuf, String)>,
@@ -44,8 +46,9 @@ fn has_image_extension(path: &Path) -> bool {
         .is_some_and(|e| IMAGE_EXTENSIONS.iter().any(|x| e.eq_ignore_ascii_case(x)))
 }
 
-/// Recursively lists the images under `root`. Symlinked folders are followed once (loops are cut);
-/// names that are not UTF-8 are skipped with a reason, because COLMAP stores names as text.
+/// Recursively lists the images under `root`, in content order. Symlinked folders are followed
+/// once (loops are cut); names that are not UTF-8 are skipped with a reason, because COLMAP stores
+/// names as text. Case duplicates are resolved by name (the first spelling is kept).
 pub fn discover_images(root: &Path, opts: DiscoverOptions) -> Result<Discovery> {
     let meta = std::fs::metadata(root).map_err(|e| IoError::read(root, e))?;
     if !meta.is_dir() {
@@ -112,7 +115,11 @@ pub fn discover_images(root: &Path, opts: DiscoverOptions) -> Result<Discovery> 
                 out.skipped.push((path, e.to_string()));
                 continue;
             }
-            out.images.push(ImageEntry { name, path });
+            out.images.push(ImageEntry {
+                name,
+                path,
+                content: [0; 16],
+            });
         }
     }
     out.images.sort_by(|a, b| a.name.cmp(&b.name));
@@ -134,7 +141,56 @@ pub fn discover_images(root: &Path, opts: DiscoverOptions) -> Result<Discovery> 
         }
         out.images = keep;
     }
+    // Every later choice that an order decides (the builder's shuffle, vocabulary samples, ties,
+    // shards, COLMAP image ids in `--database`) then follows the photos, not their names.
+    for e in &mut out.images {
+        e.content = content_key(&e.path);
+    }
+    out.images
+        .sort_by(|x, y| x.content.cmp(&y.content).then_with(|| x.name.cmp(&y.name)));
     Ok(out)
+}
+
+/// Bytes hashed at each end of a file by [`content_key`].
+const CONTENT_KEY_SPAN: u64 = 64 * 1024;
+
+/// A key of a file's content, independent of its name and folder: the first 16 bytes of BLAKE3
+/// of its length, its first and its last [`CONTENT_KEY_SPAN`] bytes (the ends of a JPEG or PNG
+/// hold entropy-coded pixels, so distinct photos differ there; reading whole files would double
+/// discovery's I/O). A file that cannot be read gets the zero key; its decoder reports it later,
+/// naming it.
+pub fn content_key(path: &Path) -> [u8; 16] {
+    use std::io::{Read, Seek, SeekFrom};
+    let read = || -> std::io::Result<[u8; 16]> {
+        let mut f = std::fs::File::open(path)?;
+        let len = f.metadata()?.len();
+        let mut h = blake3::Hasher::new();
+        h.update(&len.to_le_bytes());
+        let mut buf = Vec::with_capacity(CONTENT_KEY_SPAN as usize);
+        (&mut f).take(CONTENT_KEY_SPAN).read_to_end(&mut buf)?;
+        h.update(&buf);
+        if len > CONTENT_KEY_SPAN {
+            f.seek(SeekFrom::Start(
+                len.saturating_sub(CONTENT_KEY_SPAN).max(CONTENT_KEY_SPAN),
+            ))?;
+            buf.clear();
+            f.take(CONTENT_KEY_SPAN).read_to_end(&mut buf)?;
+            h.update(&buf);
+        }
+        let mut key = [0; 16];
+        key.copy_from_slice(&h.finalize().as_bytes()[..16]);
+        Ok(key)
+    };
+    read().unwrap_or([0; 16])
+}
+
+/// A content key as the index stores it: 32 lowercase hex digits, which sort as the bytes do.
+pub fn content_hex(key: &[u8; 16]) -> String {
+    use std::fmt::Write;
+    key.iter().fold(String::with_capacity(32), |mut s, b| {
+        let _ = write!(s, "{b:02x}");
+        s
+    })
 }
 
 /// A decoded image, upright, in 8-bit RGB.
@@ -293,6 +349,45 @@ mod tests {
         let found = discover_images(d.path(), DiscoverOptions::default()).unwrap();
         let names: Vec<_> = found.images.iter().map(|i| i.name.as_str()).collect();
         assert_eq!(names, ["a.png", "b.JPG", "sub/c.jpeg", "sub/deeper/d.Jpg"]);
+    }
+
+    #[test]
+    fn the_order_follows_the_contents_not_the_names_or_folders() {
+        // Three photos, large enough that both ends of the content key are read.
+        let contents: Vec<Vec<u8>> = (0..3u8)
+            .map(|i| (0..200_000u32).map(|k| (k % 251) as u8 ^ i).collect())
+            .collect();
+        let order_under = |names: [&str; 3]| {
+            let d = tempfile::tempdir().unwrap();
+            for (name, bytes) in names.iter().zip(&contents) {
+                let p = d.path().join(name);
+                std::fs::create_dir_all(p.parent().unwrap()).unwrap();
+                std::fs::write(p, bytes).unwrap();
+            }
+            let found = discover_images(d.path(), DiscoverOptions::default()).unwrap();
+            found
+                .images
+                .iter()
+                .map(|e| std::fs::read(&e.path).unwrap())
+                .collect::<Vec<_>>()
+        };
+        let a = order_under(["a.jpg", "b.jpg", "c.jpg"]);
+        assert_eq!(a, order_under(["z.jpg", "y.jpg", "x.jpg"]));
+        assert_eq!(a, order_under(["d1/m.jpg", "d0/q.jpg", "n.png"]));
+        // Only the middle byte differs: still distinct keys, so the order is by key, not name.
+        let mut mid = contents[0].clone();
+        mid[100_000] ^= 1;
+        assert_eq!(content_key_of(&contents[0]), content_key_of(&contents[0]));
+        assert_ne!(content_key_of(&contents[0]), content_key_of(&contents[1]));
+        // The middle is not read (the ends are): such twins tie and keep the name order.
+        assert_eq!(content_key_of(&contents[0]), content_key_of(&mid));
+    }
+
+    fn content_key_of(bytes: &[u8]) -> [u8; 16] {
+        let d = tempfile::tempdir().unwrap();
+        let p = d.path().join("f.jpg");
+        std::fs::write(&p, bytes).unwrap();
+        content_key(&p)
     }
 
     #[test]

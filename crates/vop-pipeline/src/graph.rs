@@ -12,6 +12,7 @@ use crate::verification::{open_verifier, verification_store, FeatureSources, Pre
 use crate::Run;
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
+use vop_export::mapper::MapperStart;
 use vop_export::report::Report;
 use vop_features::colmap_db::DbSummary;
 use vop_graph::builder::BuildResult;
@@ -48,6 +49,8 @@ pub struct Built {
     pub database: Option<(PathBuf, DbSummary)>,
     /// Pairs whose verification failed (not "too few inliers": an error): one line each.
     pub could_not_verify: Vec<String>,
+    /// The scenes COLMAP's default initial-pair rule cannot start, and how to start each.
+    pub mapper_starts: Vec<MapperStart>,
 }
 
 /// What the index and retrieval stages of the same run hand to the graph stage.
@@ -377,19 +380,6 @@ pub(crate) fn build_and_write(
         scenes: labels.iter().flatten().max().map_or(0, |k| k + 1),
         outliers,
     };
-    if let Some(p) = &a.report {
-        let mut report = Report::new(
-            &cands.names,
-            &build,
-            &cfg,
-            cands.settings.clone(),
-            record,
-            skipped,
-        );
-        report.spatial = spatial.as_ref().map(|s| s.report.clone());
-        report.scene_labels = Some(scene_labels);
-        report.write(p)?;
-    }
     if let Some(p) = &a.save_geometry {
         vop_graph::geometry_file::write(p, &cands.names, &build)?;
     }
@@ -418,6 +408,22 @@ pub(crate) fn build_and_write(
             run.progress,
         )?;
     }
+    // After the database writes: the start pairs' image ids are those of the database.
+    let mapper_starts = starts(&cands.names, &build, &labels, a, database.as_ref())?;
+    if let Some(p) = &a.report {
+        let mut report = Report::new(
+            &cands.names,
+            &build,
+            &cfg,
+            cands.settings.clone(),
+            record,
+            skipped,
+        );
+        report.spatial = spatial.as_ref().map(|s| s.report.clone());
+        report.scene_labels = Some(scene_labels);
+        report.mapper_starts.clone_from(&mapper_starts);
+        report.write(p)?;
+    }
     record_growth(
         a,
         &RunView {
@@ -435,5 +441,42 @@ pub(crate) fn build_and_write(
         out: out.to_path_buf(),
         database,
         could_not_verify,
+        mapper_starts,
     })))
+}
+
+/// The start of every scene COLMAP's default initial-pair rule cannot start, with the image ids
+/// of the database the run wrote (`--database`) or added to (`--colmap-db`), when there is one.
+fn starts(
+    names: &[String],
+    build: &BuildResult,
+    labels: &[Option<usize>],
+    a: &GraphSettings,
+    written: Option<&(PathBuf, DbSummary)>,
+) -> Result<Vec<MapperStart>> {
+    let db = written
+        .map(|(p, _)| p.as_path())
+        .or(a.verify.colmap_db.as_deref());
+    let mut ids = std::collections::HashMap::new();
+    let first = vop_export::mapper::mapper_starts(names, build, labels, &|_| None);
+    if let (Some(db), false) = (db, first.is_empty()) {
+        let wanted: Vec<&str> = first
+            .iter()
+            .flat_map(|s| s.images.iter().map(String::as_str))
+            .collect();
+        let got = vop_features::colmap_db::image_ids_of(db, &wanted)?;
+        ids.extend(
+            wanted
+                .into_iter()
+                .zip(got)
+                .filter_map(|(n, id)| Some((n, id?))),
+        );
+        return Ok(vop_export::mapper::mapper_starts(
+            names,
+            build,
+            labels,
+            &|n| ids.get(n).copied(),
+        ));
+    }
+    Ok(first)
 }

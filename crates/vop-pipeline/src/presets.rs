@@ -138,6 +138,7 @@ pub fn builder_config(a: &GraphSettings, seed: u64) -> Result<BuilderConfig> {
     set(&mut cfg.densify_min_inliers, a.densify_min_inliers);
     set(&mut cfg.weak_extra, a.weak_extra);
     set(&mut cfg.weak_inliers, a.weak_inliers);
+    set(&mut cfg.small_scene, a.small_scene);
     set(&mut cfg.max_failures, a.max_failures);
     set(&mut cfg.bridge_min_size, a.bridge_min_size);
     set(&mut cfg.bridge_min_inliers, a.bridge_min_inliers);

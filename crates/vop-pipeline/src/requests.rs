@@ -36,9 +36,10 @@ pub struct IndexRequest {
     #[cfg_attr(feature = "clap", arg(long, default_value_t = 100))]
     #[serde(default = "default_map_sample")]
     pub map_sample: usize,
-    /// Embed only shard I of N (`I/N`, 0-based): the I-th of N contiguous slices of the images sorted
-    /// by name, so N machines (a Slurm array, a shell loop) index one collection; `vop merge` joins
-    /// them into exactly the index a single run writes. The bag-of-words embedder needs --vocab.
+    /// Embed only shard I of N (`I/N`, 0-based): the I-th of N contiguous slices of the images in
+    /// content order (names play no part), so N machines (a Slurm array, a shell loop) index one
+    /// collection; `vop merge` joins them into exactly the index a single run writes. The
+    /// bag-of-words embedder needs --vocab.
     #[cfg_attr(feature = "clap", arg(long, value_parser = parse_shard))]
     #[serde(default)]
     pub shard: Option<(usize, usize)>,
@@ -179,7 +180,7 @@ pub struct VerifyRequest {
 pub struct FeaturesRequest {
     /// Folder of images (searched recursively).
     pub image_dir: PathBuf,
-    /// Extract only shard I of N of the images sorted by name (`I/N`, 0-based).
+    /// Extract only shard I of N of the images in content order (`I/N`, 0-based).
     #[cfg_attr(feature = "clap", arg(long, value_parser = parse_shard))]
     #[serde(default)]
     pub shard: Option<(usize, usize)>,

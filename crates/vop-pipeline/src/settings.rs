@@ -208,6 +208,11 @@ pub struct GraphSettings {
     /// Default 100.
     #[cfg_attr(feature = "clap", arg(long))]
     pub weak_inliers: Option<usize>,
+    /// A weak scene of at most this many photos gets every candidate pair inside it verified and
+    /// written (0 = off): COLMAP's threaded mapper otherwise starts such a scene from pairs it
+    /// cannot grow from on some runs. Default 16; 0 with --paper.
+    #[cfg_attr(feature = "clap", arg(long))]
+    pub small_scene: Option<usize>,
     /// Give up on a query after this many consecutive failed RANSACs (0 = never). Default 4 (0 with --database or --colmap-db: every photo attached counts for the mapper); 0 with --paper.
     #[cfg_attr(feature = "clap", arg(long))]
     pub max_failures: Option<usize>,
@@ -344,6 +349,7 @@ impl Default for GraphSettings {
             densify_relative_floor: None,
             weak_extra: None,
             weak_inliers: None,
+            small_scene: None,
             max_failures: None,
             bridge_min_size: None,
             bridge_min_inliers: None,

@@ -472,7 +472,7 @@ fn imported_id(imp: &ImportedEmbeddings) -> EmbedderId {
 
 /// An in-memory index of embeddings with no image files behind them (sizes and focal lengths
 /// unknown): for retrieval alone, e.g. from Python with a model's own patch embeddings. Images
-/// are sorted by name, as every index is.
+/// are sorted by name (imported embeddings have no content key).
 pub fn index_without_images(imp: ImportedEmbeddings, origin: &str) -> Result<Index> {
     let images = imp
         .names
@@ -482,6 +482,7 @@ pub fn index_without_images(imp: ImportedEmbeddings, origin: &str) -> Result<Ind
             width: 0,
             height: 0,
             focal_px: None,
+            content: None,
         })
         .collect();
     into_index(imp, images, origin)
@@ -523,6 +524,7 @@ pub fn index_from_npz(file: &Path, root: &Path) -> Result<(Index, Vec<vop_io::Sk
             width: img.rgb.width(),
             height: img.rgb.height(),
             focal_px: img.focal_px,
+            content: None,
         });
     }
     let named: HashSet<&str> = imp.names.iter().map(String::as_str).collect();

@@ -2,8 +2,10 @@
 //! bag-of-words vocabulary learned from a seeded sample (or kept from the index being extended),
 //! appending to an existing index, and checkpoints that let a killed run resume where it stopped.
 //!
-//! The index is always sorted by image name, so appending to an index (or resuming one) gives the
-//! same file as indexing everything at once.
+//! The index is always in content order (each file's `vop_io::image_io::content_key`, then its
+//! name): renaming or moving the photos changes no position, so nothing downstream depends on
+//! the names; and appending to an index (or resuming one) gives the same file as indexing
+//! everything at once.
 
 use crate::bow::{BowEmbedder, Vocabulary, DEFAULT_WORDS};
 use crate::embed::Embedder;
@@ -73,7 +75,7 @@ pub struct IndexOptions {
     /// every shard of a collection must use the same words.
     pub vocabulary: Option<Vocabulary>,
     /// Embed only shard `i` of `n` (0-based): the `i`-th of `n` contiguous slices of the images,
-    /// sorted by name. [`merge`] joins the shards into the index of the whole collection.
+    /// in content order. [`merge`] joins the shards into the index of the whole collection.
     pub shard: Option<(usize, usize)>,
     /// Which features a bag-of-words vocabulary is learned from (a given or existing vocabulary
     /// says which it was learned with, and must agree).
@@ -86,7 +88,7 @@ pub struct IndexOptions {
 /// What indexing produced.
 #[derive(Debug)]
 pub struct Indexed {
-    /// The index, sorted by image name.
+    /// The index, in content order.
     pub index: Index,
     /// Files passed over, with the reason.
     pub skipped: Vec<Skipped>,
@@ -187,8 +189,9 @@ fn bow_embedder(
         }
         return Ok(BowEmbedder::new(v)?.with_memo(memo));
     }
+    // `todo` is in content order, and so is the sample: the words do not depend on the names.
     let mut sample = vocab_sample(todo.iter().collect(), seed);
-    sample.sort_by(|x, y| x.name.cmp(&y.name));
+    sample.sort_by(|x, y| x.content.cmp(&y.content).then_with(|| x.name.cmp(&y.name)));
     progress.begin("vocabulary", sample.len());
     let cfg = features.config();
     let feats: Vec<_> = sample
@@ -371,13 +374,13 @@ pub fn index_folder(
             skipped: skipped.len(),
         });
     }
-    // Discovery sorts by name, so only an append interleaves old and new images.
+    // Discovery sorts by content, so only an append interleaves old and new images.
     let mut order: Vec<usize> = (0..images.len()).collect();
-    order.sort_by(|&x, &y| images[x].name.cmp(&images[y].name));
+    order.sort_by(|&x, &y| images[x].order_key().cmp(&images[y].order_key()));
     if order.iter().enumerate().any(|(k, &i)| k != i) {
         let RowSink::Memory(r) = rows else {
             return Err(ScoreError::Internal(
-                "an index built on disk must be embedded in name order".into(),
+                "an index built on disk must be embedded in index order".into(),
             ));
         };
         rows = RowSink::Memory(r.permuted(&id, &order));
@@ -486,7 +489,7 @@ impl RowSink {
         Ok(())
     }
 
-    /// The index of `images` (in push order, which must be name order for a file).
+    /// The index of `images` (in push order, which must be index order for a file).
     fn into_index(
         self,
         id: crate::EmbedderId,
@@ -667,6 +670,7 @@ fn index_from_colmap(
                 width,
                 height,
                 focal_px: None,
+                content: Some(vop_io::image_io::content_hex(&found.images[i].content)),
             };
             rows.push(&id, &img, &e)?;
             images.push(img);
@@ -706,7 +710,8 @@ pub fn learn_vocabulary(
 }
 
 /// The index of a whole collection from its shards (any order): same embedder (and vocabulary),
-/// no image twice; images sorted by name, so the result is the index a single run writes.
+/// no image twice; images in index order (content, then name), so the result is the index a
+/// single run writes.
 pub fn merge(shards: &[Index]) -> Result<Index> {
     let first = shards
         .first()
@@ -745,7 +750,7 @@ pub fn merge(shards: &[Index]) -> Result<Index> {
             ));
         }
     }
-    entries.sort_by(|a, b| a.0.name.cmp(&b.0.name));
+    entries.sort_by(|a, b| a.0.order_key().cmp(&b.0.order_key()));
     let (images, embs): (Vec<_>, Vec<_>) = entries.into_iter().unzip();
     Ok(
         Index::from_embeddings(first.embedder().clone(), images, &embs)?

@@ -856,6 +856,7 @@ mod tests {
                 width: 1,
                 height: 1,
                 focal_px: None,
+                content: None,
             })
             .collect();
         let id = |version| crate::embed::EmbedderId {

@@ -31,6 +31,7 @@ pub fn images(n: usize, prefix: &str, width: u32, height: u32) -> Vec<IndexedIma
             width,
             height,
             focal_px: None,
+            content: None,
         })
         .collect()
 }

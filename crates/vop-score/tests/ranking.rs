@@ -61,6 +61,7 @@ fn check_ranking(e: &dyn Embedder, imgs: &[image::RgbImage], quantile: f32, tfid
             width: imgs[i].width(),
             height: imgs[i].height(),
             focal_px: None,
+            content: None,
         })
         .collect();
     let index = Index::from_embeddings(id.clone(), meta, &embs).unwrap();

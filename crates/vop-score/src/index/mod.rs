@@ -60,6 +60,18 @@ pub struct IndexedImage {
     pub height: u32,
     /// Focal length in pixels from EXIF, when known.
     pub focal_px: Option<f64>,
+    /// The file's content key (`vop_io::image_io::content_key`, hex), which orders the index so
+    /// that no choice downstream depends on the names; absent for imported embeddings and
+    /// indexes written before it (ordered by name).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub content: Option<String>,
+}
+
+impl IndexedImage {
+    /// The index order: content key, then name (equal keys, and images without one).
+    pub fn order_key(&self) -> (&str, &str) {
+        (self.content.as_deref().unwrap_or(""), &self.name)
+    }
 }
 
 /// The JSON header of an index file.
@@ -573,6 +585,7 @@ pub fn embed_images(
                     width: img.rgb.width(),
                     height: img.rgb.height(),
                     focal_px: img.focal_px,
+                    content: Some(vop_io::image_io::content_hex(&e.content)),
                 };
                 let input = preprocess(&img.rgb, layout);
                 let emb = if batch == 1 {
@@ -641,6 +654,7 @@ pub(crate) mod tests {
                 width: 100,
                 height: 80,
                 focal_px: None,
+                content: None,
             })
             .collect();
         crate::synthetic::index_of(crate::synthetic::embedder_id("toy", dim, 3), images, embs)

@@ -1,0 +1,225 @@
+//! The mapper settings a scene needs to start. COLMAP's incremental mapper picks its initial pair
+//! itself, with criteria (100 inliers, 16°, forward motion below 0.95) that some scenes meet with
+//! no pair — a street walked forward, a few photos with short baselines. For such a scene vop
+//! knows a verified pair that can start it; this module words that pair and the criteria it needs
+//! as the `colmap mapper` flags and the pycolmap options a user passes by hand. A start pair holds
+//! for its scene only (COLMAP starts every model of a run from `init_image_id1/2`), so the scene
+//! is mapped alone: its photos are part of the settings.
+
+use serde::Serialize;
+use std::fmt::Write;
+use vop_graph::init_pair::ComponentInit;
+use vop_graph::pose::InitCriteria;
+use vop_graph::BuildResult;
+
+/// How to start one scene that COLMAP's default initial-pair rule does not start.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct MapperStart {
+    /// The scene's label (as in `--scenes`), when it has one.
+    pub scene: Option<usize>,
+    /// Photos in the scene.
+    pub scene_size: usize,
+    /// The scene's photos, sorted: COLMAP's `--image_list_path` lines, pycolmap's `image_names`.
+    pub scene_images: Vec<String>,
+    /// The initial pair, by name.
+    pub images: [String; 2],
+    /// Their image ids in the COLMAP database the run read or wrote, when it had one.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub image_ids: Option<[i64; 2]>,
+    /// `Mapper.init_min_num_inliers` that admits the pair.
+    pub init_min_num_inliers: usize,
+    /// `Mapper.init_min_tri_angle` that admits it, degrees.
+    pub init_min_tri_angle: f64,
+    /// `Mapper.init_max_forward_motion` that admits it.
+    pub init_max_forward_motion: f64,
+}
+
+impl MapperStart {
+    /// The `colmap mapper` flags (the init image ids only when known).
+    pub fn colmap_flags(&self) -> String {
+        let mut s = format!(
+            "--Mapper.init_min_num_inliers {} --Mapper.init_min_tri_angle {} \
+             --Mapper.init_max_forward_motion {}",
+            self.init_min_num_inliers, self.init_min_tri_angle, self.init_max_forward_motion
+        );
+        if let Some([a, b]) = self.image_ids {
+            let _ = write!(
+                s,
+                " --Mapper.init_image_id1 {a} --Mapper.init_image_id2 {b}"
+            );
+        }
+        s
+    }
+
+    /// The same as pycolmap `IncrementalPipelineOptions` assignments on `opts`, the scene's
+    /// photos included.
+    pub fn pycolmap(&self) -> String {
+        let names = serde_json::to_string(&self.scene_images).unwrap_or_default();
+        let mut s = format!(
+            "opts.image_names = {names}; opts.mapper.init_min_num_inliers = {}; \
+             opts.mapper.init_min_tri_angle = {}; opts.mapper.init_max_forward_motion = {}",
+            self.init_min_num_inliers, self.init_min_tri_angle, self.init_max_forward_motion
+        );
+        if let Some([a, b]) = self.image_ids {
+            let _ = write!(s, "; opts.init_image_id1 = {a}; opts.init_image_id2 = {b}");
+        }
+        s
+    }
+}
+
+/// The start of every scene whose initial pair needs COLMAP's relaxed criteria, or that has
+/// none COLMAP would take even relaxed but a verified pair with a pose (`mapper_hint`). `labels`
+/// are the photos' scene labels (`scenes::labels`); `ids` gives a name's image id in the run's
+/// COLMAP database, when there is one.
+pub fn mapper_starts(
+    names: &[String],
+    build: &BuildResult,
+    labels: &[Option<usize>],
+    ids: &dyn Fn(&str) -> Option<i64>,
+) -> Vec<MapperStart> {
+    let default = InitCriteria::default();
+    build
+        .inits
+        .iter()
+        .filter_map(|i| start_of(i, &default))
+        .map(
+            |Start {
+                 size,
+                 pair: (a, b),
+                 criteria: crit,
+             }| {
+                let (na, nb) = (names[a].clone(), names[b].clone());
+                let image_ids = ids(&na).zip(ids(&nb)).map(|(x, y)| [x, y]);
+                let mut scene_images: Vec<String> = build
+                    .components
+                    .iter()
+                    .find(|c| c.contains(&a))
+                    .map(|c| c.iter().map(|&v| names[v].clone()).collect())
+                    .unwrap_or_default();
+                scene_images.sort();
+                MapperStart {
+                    scene: labels.get(a).copied().flatten(),
+                    scene_size: size,
+                    scene_images,
+                    images: [na, nb],
+                    image_ids,
+                    init_min_num_inliers: crit.0,
+                    init_min_tri_angle: crit.1,
+                    init_max_forward_motion: crit.2,
+                }
+            },
+        )
+        .collect()
+}
+
+/// A scene's size, start pair and (inliers, angle, forward motion) criteria.
+struct Start {
+    size: usize,
+    pair: (usize, usize),
+    criteria: (usize, f64, f64),
+}
+
+/// The start of a scene, when it needs one.
+fn start_of(i: &ComponentInit, default: &InitCriteria) -> Option<Start> {
+    match (i.relaxation, i.pair, &i.mapper_hint) {
+        (Some(0), _, _) => None,
+        (Some(step), Some(pair), _) => {
+            let c = default.relaxed(step);
+            Some(Start {
+                size: i.size,
+                pair,
+                criteria: (c.min_inliers, c.min_tri_angle_deg, c.max_forward_motion),
+            })
+        }
+        (_, _, Some(h)) => Some(Start {
+            size: i.size,
+            pair: h.pair,
+            criteria: (
+                h.init_min_num_inliers,
+                h.init_min_tri_angle,
+                h.init_max_forward_motion,
+            ),
+        }),
+        _ => None,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use vop_graph::init_pair::MapperHint;
+
+    fn init(relaxation: Option<usize>, pair: Option<(usize, usize)>) -> ComponentInit {
+        ComponentInit {
+            first_image: 0,
+            size: 3,
+            pair,
+            inliers: None,
+            tri_angle_deg: None,
+            forward_motion: None,
+            relaxation,
+            source: None,
+            ransacs: 0,
+            mapper_hint: None,
+            angle_histogram: Vec::new(),
+        }
+    }
+
+    #[test]
+    fn only_scenes_the_default_rule_cannot_start_get_a_start() {
+        let names: Vec<String> = ["a.jpg", "b.jpg", "c.jpg"].map(String::from).to_vec();
+        let labels = [Some(0); 3];
+        let mut hinted = init(None, None);
+        hinted.mapper_hint = Some(MapperHint {
+            pair: (0, 2),
+            init_min_num_inliers: 54,
+            init_min_tri_angle: 3.1,
+            init_max_forward_motion: 1.0,
+        });
+        let mut build = BuildResult {
+            components: vec![vec![0, 1, 2]],
+            inits: vec![
+                init(Some(0), Some((0, 1))),
+                init(Some(3), Some((1, 2))),
+                hinted,
+            ],
+            ..Default::default()
+        };
+        let ids = |n: &str| (n != "c.jpg").then_some(if n == "a.jpg" { 7 } else { 9 });
+        let starts = mapper_starts(&names, &build, &labels, &ids);
+        assert_eq!(
+            starts.len(),
+            2,
+            "the scene that starts by default needs nothing"
+        );
+        // Step 3 of COLMAP's relaxation: inliers halved twice, the angle once.
+        assert_eq!(starts[0].images, ["b.jpg".to_string(), "c.jpg".to_string()]);
+        assert_eq!(
+            (starts[0].init_min_num_inliers, starts[0].init_min_tri_angle),
+            (25, 8.0)
+        );
+        // c.jpg has no id: no ids printed rather than a wrong one.
+        assert_eq!(starts[0].image_ids, None);
+        assert!(!starts[0].colmap_flags().contains("init_image_id"));
+        assert_eq!(starts[1].image_ids, None);
+        build.inits[1].pair = Some((0, 1));
+        let with_ids = mapper_starts(&names, &build, &labels, &ids);
+        assert_eq!(with_ids[0].image_ids, Some([7, 9]));
+        assert_eq!(
+            with_ids[0].colmap_flags(),
+            "--Mapper.init_min_num_inliers 25 --Mapper.init_min_tri_angle 8 \
+             --Mapper.init_max_forward_motion 0.95 --Mapper.init_image_id1 7 --Mapper.init_image_id2 9"
+        );
+        let py = with_ids[0].pycolmap();
+        assert!(
+            py.starts_with(r#"opts.image_names = ["a.jpg","b.jpg","c.jpg"]; "#),
+            "{py}"
+        );
+        assert!(
+            py.ends_with("opts.init_image_id1 = 7; opts.init_image_id2 = 9"),
+            "{py}"
+        );
+        assert_eq!(with_ids[0].scene, Some(0));
+        assert_eq!(with_ids[1].init_max_forward_motion, 1.0);
+    }
+}
