@@ -26,6 +26,7 @@ import subprocess
 import tempfile
 
 from eval import common as ce
+from tests.e2e import check
 
 VOP = os.environ.get("VOP_BIN", "target/debug/vop")
 IMAGES = "fixtures/sacre_coeur"
@@ -62,8 +63,8 @@ def main():
         total = n_images * (n_images - 1) // 2
         print(f"exhaustive: {total} pairs -> {ex['registered']} registered; "
               f"vop: {n_pairs} pairs -> {sel['registered']} registered")
-        assert n_pairs < total, "vop must select fewer pairs than exhaustive"
-        assert sel["registered"] == ex["registered"], (sel["registered"], ex["registered"])
+        check(n_pairs < total, "vop must select fewer pairs than exhaustive")
+        check(sel["registered"] == ex["registered"], (sel["registered"], ex["registered"]))
 
         colmap_db = os.path.join(d, "colmap.db")
         ce.extract(colmap_db, IMAGES, max_features=4096)
@@ -72,18 +73,18 @@ def main():
         run(["retrieve", os.path.join(d, "i.vopi"), "--out", cands, "--quiet"])
         run(["graph", cands, "--images", IMAGES, "--out", os.path.join(d, "p2.txt"),
              "--verifier", "colmap", "--colmap-db", colmap_db, "--quiet"])
-        assert ce.matched_pair_count(colmap_db) > 0
+        check(ce.matched_pair_count(colmap_db) > 0)
         via_colmap, _ = ce.mapping(colmap_db, IMAGES, os.path.join(d, "via_colmap"))
         print(f"COLMAP features + vop verification, no further matching: "
               f"{via_colmap['registered']} registered, {via_colmap['points3D']} points")
-        assert via_colmap["registered"] == n_images, via_colmap
+        check(via_colmap["registered"] == n_images, via_colmap)
 
         # The preset changes only what the database holds, not a single decision.
         same_builder = os.path.join(d, "extra3.txt")
         rep = os.path.join(d, "extra3.json")
         run(["pairs", IMAGES, "--out", same_builder, "--extra", "3", "--max-failures", "0", "--report", rep,
              "--quiet"])
-        assert open(same_builder).read() == open(db_pairs).read(), "--database changed a decision"
+        check(open(same_builder).read() == open(db_pairs).read(), "--database changed a decision")
         decided = sum(e["inliers"] for e in json.load(open(rep))["edges"])
         con = sqlite3.connect(vop_db)
         most_kp = con.execute("SELECT MAX(rows) FROM keypoints").fetchone()[0]
@@ -92,7 +93,7 @@ def main():
         con.close()
         print(f"--database: up to {most_kp} keypoints per photo, {exported} exported matches "
               f"against {decided} decision inliers, {cams} cameras")
-        assert most_kp > 2048 and exported > 1.5 * decided, (most_kp, exported, decided)
+        check(most_kp > 2048 and exported > 1.5 * decided, (most_kp, exported, decided))
         # Re-matching: the same edges, more matches (measured 9 063 against 7 208 without it).
         unguided_db = os.path.join(d, "unguided.db")
         run(["pairs", IMAGES, "--out", os.path.join(d, "unguided.txt"), "--database", unguided_db,
@@ -105,7 +106,7 @@ def main():
         con.close()
         print(f"--database: {guided[0]} matches on {guided[1]} edges re-matched, "
               f"{unguided[0]} on {unguided[1]} with --no-rematch")
-        assert guided[1] == unguided[1] and guided[0] > 1.15 * unguided[0], (guided, unguided)
+        check(guided[1] == unguided[1] and guided[0] > 1.15 * unguided[0], (guided, unguided))
         for seed in range(6):
             direct, _ = ce.mapping(vop_db, IMAGES, os.path.join(d, f"direct{seed}"), seed=seed)
             print(f"vop built-in features database, no further matching, mapper seed {seed}: "
@@ -113,7 +114,7 @@ def main():
             # Measured 10 of 10 on each of seeds 0-19 (one mapper thread; eval/database_seeds.py).
             # With --no-rematch 13 of 20 (the previous extractor: 18 of 20), the failing seeds
             # ending at 2 photos; 2048 keypoints and one extra edge per photo: 6, 3, 3.
-            assert direct["registered"] == n_images, direct
+            check(direct["registered"] == n_images, direct)
     forward_motion_geometry()
     colmap_features_pipeline()
     print("e2e_colmap: ok")
@@ -127,20 +128,20 @@ def colmap_features_pipeline():
         copy = os.path.join(d, "copy.db")
         with open(db, "rb") as src, open(copy, "wb") as dst:
             dst.write(src.read())
-        assert ce.matched_pair_count(db) == 0
+        check(ce.matched_pair_count(db) == 0)
         pairs, rep = os.path.join(d, "pairs.txt"), os.path.join(d, "r.json")
         run(["pairs", IMAGES, "--colmap-db", db, "--out", pairs, "--report", rep, "--quiet"])
         r = json.load(open(rep))
-        assert r["verifier"]["kind"] == "colmap" and r["retrieval"]["embedder"]["name"] == "builtin-bow", r["verifier"]["kind"]
+        check(r["verifier"]["kind"] == "colmap" and r["retrieval"]["embedder"]["name"] == "builtin-bow", r["verifier"]["kind"])
         n_pairs = sum(1 for line in open(pairs) if line.strip())
-        assert ce.matched_pair_count(db) > 0
+        check(ce.matched_pair_count(db) > 0)
         rec, _ = ce.mapping(db, IMAGES, os.path.join(d, "m"))
         print(f"extract -> vop pairs --colmap-db -> mapper: {n_pairs} pairs, {rec['registered']} of {len(names)} "
               f"registered, {rec['points3D']} points, no matcher")
         # Measured: 10 of 10 on mapper seeds 0-9 with the re-matching of each edge under its
         # geometry (11 190 matches), 9 of 10 on each with --no-rematch (8 916: one photo keeps only
         # 18-27-inlier edges), as before the re-matching with or without the preset's 3 extra edges.
-        assert rec["registered"] == len(names), rec
+        check(rec["registered"] == len(names), rec)
         # Empty files with the photos' names: nothing to decode, the same pairs.
         empty = os.path.join(d, "empty")
         os.makedirs(empty)
@@ -152,11 +153,11 @@ def colmap_features_pipeline():
         # verifications' matches: the export reads every one back from disk.
         run(["pairs", empty, "--colmap-db", copy, "--out", pairs2, "--quiet", "--feature-memory", "0",
              "--index-memory", "0", "--verification-memory", "0"])
-        assert open(pairs2).read() == open(pairs).read(), "a run on empty files must give the same pairs"
+        check(open(pairs2).read() == open(pairs).read(), "a run on empty files must give the same pairs")
         rows = lambda path, table: sqlite3.connect(path).execute(f"SELECT * FROM {table} ORDER BY pair_id").fetchall()
         for table in ("matches", "two_view_geometries"):
-            assert rows(copy, table) == rows(db, table), f"{table} differ with no feature, index or verification memory"
-        assert not [f for f in os.listdir(d) if f.startswith(".vop-")], "temporary files left behind"
+            check(rows(copy, table) == rows(db, table), f"{table} differ with no feature, index or verification memory")
+        check(not [f for f in os.listdir(d) if f.startswith(".vop-")], "temporary files left behind")
         print("extract -> vop pairs --colmap-db: same pairs and database rows from empty files (vop decoded "
               "nothing) with no feature, index or verification memory")
 
@@ -216,18 +217,18 @@ def forward_motion_geometry():
             compared += 1
             print(f"  {a} {b}: vop {n} inliers, {angle:.2f}°, |t_z| {fwd:.3f}, R {rot:.2f}° | "
                   f"COLMAP {cn}, {cangle:.2f}°, {cfwd:.3f}, {crot:.2f}°")
-            assert abs(fwd - cfwd) < 0.01, (a, b, fwd, cfwd)
-            assert abs(rot - crot) < 1.0, (a, b, rot, crot)
-            assert abs(angle - cangle) < 1.0, (a, b, angle, cangle)
-            assert fwd > 0.95 and cfwd > 0.95, "the fixture is forward motion"
-        assert compared >= 5, compared
+            check(abs(fwd - cfwd) < 0.01, (a, b, fwd, cfwd))
+            check(abs(rot - crot) < 1.0, (a, b, rot, crot))
+            check(abs(angle - cangle) < 1.0, (a, b, angle, cangle))
+            check(fwd > 0.95 and cfwd > 0.95, "the fixture is forward motion")
+        check(compared >= 5, compared)
         report = json.load(open(rep))
-        assert report["stats"]["init_missing"] == 1, report["stats"]
+        check(report["stats"]["init_missing"] == 1, report["stats"])
         scene = report["initial_pairs"][0]
-        assert scene["size"] == 12 and scene["pair"] is None, scene
+        check(scene["size"] == 12 and scene["pair"] is None, scene)
         hint = scene["mapper_hint"]
-        assert hint["init_max_forward_motion"] == 1.0, hint
-        assert 0 < hint["init_min_tri_angle"] < 16, hint
+        check(hint["init_max_forward_motion"] == 1.0, hint)
+        check(0 < hint["init_min_tri_angle"] < 16, hint)
         print(f"forward motion: {compared} strong pairs agree with COLMAP's pose; no start pair, hint {hint}")
 
 

@@ -27,6 +27,7 @@ import numpy as np
 
 ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", ".."))
 from scripts import export_onnx
+from tests.e2e import check
 
 SHAPES = {
     "matcher.input_proj.weight": (256, 1024),
@@ -127,9 +128,9 @@ def main():
         state = export_onnx.read_checkpoint(p)
         mapped = export_onnx.map_head(state)
         for k, (name, _) in export_onnx.HEAD_KEYS.items():
-            assert np.array_equal(mapped[name], good["model"][k]), k
+            check(np.array_equal(mapped[name], good["model"][k]), k)
         r = check(p)
-        assert r.returncode == 0 and "VOP head found" in r.stdout, r.stdout + r.stderr
+        check(r.returncode == 0 and "VOP head found" in r.stdout, r.stdout + r.stderr)
         print("export_head: the authors' key names load bit-exact (8 tensors, "
               f"{sum(int(np.prod(s)) for s in SHAPES.values())} parameters)")
 
@@ -155,7 +156,7 @@ def main():
             write_torch_zip(q, checkpoint(rng, edit))
             r = check(q)
             err = r.stderr.strip()
-            assert r.returncode != 0 and needle in err and len(err.splitlines()) == 1, (label, err)
+            check(r.returncode != 0 and needle in err and len(err.splitlines()) == 1, (label, err))
             print(f"export_head: refused ({label}): {err[:110]}…")
     print("export_head: ok")
 

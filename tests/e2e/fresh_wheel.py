@@ -12,6 +12,7 @@ import tempfile
 from pathlib import Path
 
 import vop
+from tests.e2e import check
 
 ROOT = Path(__file__).resolve().parents[2]
 VOP = os.environ["VOP_BIN"]
@@ -19,22 +20,22 @@ VOP = os.environ["VOP_BIN"]
 
 def main():
     site = Path(vop.__file__).resolve()
-    assert not str(site).startswith(str(ROOT / "crates")), f"vop imported from the source tree: {site}"
+    check(not str(site).startswith(str(ROOT / "crates")), f"vop imported from the source tree: {site}")
     extras = subprocess.run([sys.executable, "-m", "pip", "list", "--format=freeze"], capture_output=True,
                             text=True, check=True).stdout.split()
     names = sorted(line.split("==")[0].lower() for line in extras)
-    assert set(names) <= {"vop-sfm", "vop_sfm", "numpy", "pip", "setuptools", "wheel"}, names
+    check(set(names) <= {"vop-sfm", "vop_sfm", "numpy", "pip", "setuptools", "wheel"}, names)
     images = ROOT / "fixtures" / "fountain"
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         r = vop.pairs(images, tmp / "py.txt", seed=3)
         subprocess.run([VOP, "-q", "--seed", "3", "pairs", str(images), "--out", str(tmp / "cli.txt")], check=True)
-        assert (tmp / "py.txt").read_bytes() == (tmp / "cli.txt").read_bytes(), "wheel and binary differ"
-        assert r.pairs and r.stats["ransac_runs"] > 0
+        check((tmp / "py.txt").read_bytes() == (tmp / "cli.txt").read_bytes(), "wheel and binary differ")
+        check(r.pairs and r.stats["ransac_runs"] > 0)
         try:
             vop.pairs(images, tmp / "x.txt", min_inlier=30)
         except vop.VopError as e:
-            assert e.code == 1 and "min_inlier" in str(e)
+            check(e.code == 1 and "min_inlier" in str(e))
         else:
             raise AssertionError("an unknown keyword was accepted")
     print(f"fresh_wheel: vop-sfm {vop.__version__} from {site.parent} ({', '.join(names)}) agrees with the binary")

@@ -26,10 +26,16 @@ import sys
 import tempfile
 
 import numpy as np
+from tests.e2e import check
 
 try:
     import faiss
-except ImportError:  # the test command installs it; without it the numpy range search is used
+except ImportError:
+    # scripts/test installs the pinned faiss-cpu: in CI its absence is a broken install, not a
+    # reason to compare against numpy alone. A developer without it gets the numpy range search,
+    # and the last line says which one was used.
+    if os.environ.get("CI", "").strip().lower() not in ("", "0", "false", "no"):
+        raise SystemExit("golden: faiss-cpu (pinned in scripts/requirements.txt) does not import; CI needs it")
     faiss = None
 
 VOP = os.environ.get("VOP_BIN", os.path.join(os.path.dirname(__file__), "..", "..", "target", "debug", "vop"))
@@ -266,7 +272,7 @@ def compare(label, got, want, names, full=None):
             if abs(gs - ws) > 1e-3 * max(abs(ws), 1e-9):
                 bad += 1
                 print(f"{label}: {names[i]} → {gn}: score {gs} want {ws}")
-    assert bad == 0, f"{label}: {bad} differences"
+    check(bad == 0, f"{label}: {bad} differences")
     print(f"golden: {label}: top-10 lists and scores of {len(names)} queries equal (rel. 1e-3)")
 
 
@@ -276,7 +282,7 @@ def main():
     # The construction keeps every cosine away from the threshold.
     sims = pn @ pn.T
     gap = np.abs(sims - TAU).min()
-    assert gap > 1e-2, f"a cosine lies within {gap} of the threshold"
+    check(gap > 1e-2, f"a cosine lies within {gap} of the threshold")
     with tempfile.TemporaryDirectory() as d:
         idx = import_index(d, "ring", names, patches, glob)
         img_dir = os.path.join(d, "images_ring")
@@ -294,17 +300,17 @@ def main():
         common = ["--radius", RADIUS, "--tfidf", "on", "--tfidf-fallback", "queries", "-k", 10]
         vop("retrieve", idx, "--out", c("r.txt"), "--mode", "reference", "--prefilter", 20, *common)
         got, st = read_candidates(c("r.txt"))
-        assert st["scores_used"] == "weighted", st
+        check(st["scores_used"] == "weighted", st)
         want = rerank(patches, short)
         compare("Voting.rerank (prefilter 20)", got, [top10(want[i], short[i]) for i in range(N)], names)
 
         each = query_each(patches)
         # The two reference functions differ here (N, n_i, own patches), so the test tells them apart.
         differ = sum(abs(each[i][j] - want[i][j]) > 1e-2 * abs(want[i][j]) for i in range(N) for j in short[i])
-        assert differ > N, f"rerank and query_each agree on this data ({differ}): the test would not discriminate"
+        check(differ > N, f"rerank and query_each agree on this data ({differ}): the test would not discriminate")
         vop("retrieve", idx, "--out", c("e.txt"), "--mode", "reference-each", "--prefilter", 0, *common)
         got, st = read_candidates(c("e.txt"))
-        assert st["scores_used"] == "weighted", st
+        check(st["scores_used"] == "weighted", st)
         compare("Voting.query_each (no prefilter)", got,
                 [top10(each[i], [j for j in range(N) if j != i]) for i in range(N)], names)
         vop("retrieve", idx, "--out", c("e20.txt"), "--mode", "reference-each", "--prefilter", 20, *common)
@@ -327,15 +333,15 @@ def main():
             out = c(f"bad_{label}.vopi")
             r = subprocess.run([VOP, "index", img_dir, "--embeddings", f, "--out", out], capture_output=True, text=True)
             err = r.stderr.strip()
-            assert r.returncode == 1 and needle in err and f in err and len(err.splitlines()) == 1, (label, r.returncode, err)
-            assert not os.path.exists(out), label
+            check(r.returncode == 1 and needle in err and f in err and len(err.splitlines()) == 1, (label, r.returncode, err))
+            check(not os.path.exists(out), label)
         print(f"golden: {len(bad)} bad embedding files refused with one line naming the file")
 
         r = channel_radius(patches)
         vop("retrieve", idx, "--out", c("x.txt"), "--mode", "reference-each",
             "--epsilon-estimate", "reference-channel-median", "-k", 10)
         _, st = read_candidates(c("x.txt"))
-        assert abs(st["epsilon"] - (1 - r)) < 1e-6, (st["epsilon"], r)
+        check(abs(st["epsilon"] - (1 - r)) < 1e-6, (st["epsilon"], r))
         print(f"golden: reference radius estimate r = {r} (τ = {st['epsilon']:.3f}) equals the formula")
         edge_cases(d, c)
     print(f"golden: ok ({'faiss ' + faiss.__version__ if faiss else 'numpy'} range search)")
@@ -365,9 +371,9 @@ def edge_cases(d, c):
     flat = stored(patches).reshape(-1, EDGE_D)
     near = np.array([i * P + k for i in range(n) for k in (1, 2)])
     gaps = flat[near] @ flat.T - TAU
-    assert np.abs(gaps).min() > 1e-5, np.abs(gaps).min()
+    check(np.abs(gaps).min() > 1e-5, np.abs(gaps).min())
     above, below = int(((gaps > 0) & (gaps < 1e-3)).sum()), int(((gaps < 0) & (gaps > -1e-3)).sum())
-    assert above > 100 and below > 100, (above, below)
+    check(above > 100 and below > 100, (above, below))
     idx = import_index(d, "edge", names, patches, glob)
     short, cls = prefilter(glob, 20)
 
@@ -376,8 +382,8 @@ def edge_cases(d, c):
     r = channel_radius(patches)
     vop("retrieve", idx, "--out", c("edge_default.txt"), "--mode", "reference-each", "-k", 10)
     got, st = read_candidates(c("edge_default.txt"))
-    assert (st["prefilter"], st["tfidf_fallback"], st["scores_used"]) == (20, "reference", "unweighted"), st
-    assert abs(st["epsilon"] - (1 - r)) < 1e-6, (st["epsilon"], r)
+    check((st["prefilter"], st["tfidf_fallback"], st["scores_used"]) == (20, "reference", "unweighted"), st)
+    check(abs(st["epsilon"] - (1 - r)) < 1e-6, (st["epsilon"], r))
     plain = query_each(patches, tau=1 - r, weighted=False)
     compare(f"edge: reference-each alone (r = {r} from torch's sample, [CLS] top 20, unweighted)", got,
             [top10(plain[i], short[i]) for i in range(n)], names, plain)
@@ -385,16 +391,16 @@ def edge_cases(d, c):
     # Near τ, clipped weights: vop's per-query rule keeps the weights (4 of 120 queries all-zero).
     clipped = []
     each = query_each(patches, clipped=clipped)
-    assert sum(clipped) == len(hubs) and all((each[h] == 0).all() for h in hubs), sum(clipped)
+    check(sum(clipped) == len(hubs) and all((each[h] == 0).all() for h in hubs), sum(clipped))
     edge = ["--radius", RADIUS, "--tfidf", "on", "--tfidf-fallback", "queries", "-k", 10]
     vop("retrieve", idx, "--out", c("edge_each.txt"), "--mode", "reference-each", "--prefilter", 0, *edge)
     got, st = read_candidates(c("edge_each.txt"))
-    assert (st["scores_used"], st["all_zero_weighted_queries"]) == ("weighted", len(hubs)), st
+    check((st["scores_used"], st["all_zero_weighted_queries"]) == ("weighted", len(hubs)), st)
     compare("edge: query_each near τ with clipped weights (f16-stored patches)", got,
             [top10(each[i], [j for j in range(n) if j != i]) for i in range(n)], names, each)
     clipped = []
     want = rerank(patches, short, clipped=clipped)
-    assert sum(clipped) > 100, sum(clipped)
+    check(sum(clipped) > 100, sum(clipped))
     vop("retrieve", idx, "--out", c("edge_rerank.txt"), "--mode", "reference", "--prefilter", 20, *edge)
     got, _ = read_candidates(c("edge_rerank.txt"))
     compare(f"edge: rerank near τ, {sum(clipped)} patch weights clipped", got,
@@ -403,7 +409,7 @@ def edge_cases(d, c):
     vop("retrieve", idx, "--out", c("edge_ref.txt"), "--mode", "reference-each", "--prefilter", 0,
         *edge[:-4], "--tfidf-fallback", "reference", "-k", 10)
     got, st = read_candidates(c("edge_ref.txt"))
-    assert st["scores_used"] == "unweighted", st
+    check(st["scores_used"] == "unweighted", st)
     plain = query_each(patches, weighted=False)
     compare("edge: the authors' TF-IDF rule (one scene: unweighted)", got,
             [top10(plain[i], [j for j in range(n) if j != i]) for i in range(n)], names, plain)
@@ -412,11 +418,11 @@ def edge_cases(d, c):
     # all-zero and vop's rule falls back too.
     names, patches, glob = edge_embeddings(12, set(range(7)), seed=5)
     zero = sum(bool((e == 0).all()) for e in query_each(patches))
-    assert 2 * zero >= 12, zero
+    check(2 * zero >= 12, zero)
     idx = import_index(d, "hubs", names, patches, glob)
     vop("retrieve", idx, "--out", c("hubs.txt"), "--mode", "reference-each", "--prefilter", 0, *edge)
     got, st = read_candidates(c("hubs.txt"))
-    assert (st["scores_used"], st["all_zero_weighted_queries"]) == ("unweighted", zero), st
+    check((st["scores_used"], st["all_zero_weighted_queries"]) == ("unweighted", zero), st)
     plain = query_each(patches, weighted=False)
     compare("edge: vop's rule falls back when half the queries are all-zero", got,
             [top10(plain[i], [j for j in range(12) if j != i]) for i in range(12)], names, plain)

@@ -12,6 +12,7 @@ import tempfile
 
 import numpy as np
 from PIL import Image
+from tests.e2e import check
 
 VOP = os.environ.get("VOP_BIN", "target/debug/vop")
 DRONE = "fixtures/drone_gps"
@@ -20,7 +21,7 @@ NO_GPS = "fixtures/sacre_coeur/02928139_3448003521.jpg"
 
 def vop(*args, expect=0):
     r = subprocess.run([VOP, *args], capture_output=True, text=True)
-    assert r.returncode == expect, f"vop {args}: exit {r.returncode}\n{r.stderr}"
+    check(r.returncode == expect, f"vop {args}: exit {r.returncode}\n{r.stderr}")
     return r
 
 
@@ -63,19 +64,19 @@ def main():
         vop("pairs", imgs, "--out", os.path.join(d, "p.txt"), "--report", rep, "--no-upsample", "-q")
         sp = json.load(open(rep))["spatial"]
         by_name = {p["name"]: p for p in sp["positions"]}
-        assert by_name["phone_no_gps.jpg"]["enu"] is None and by_name["phone_no_gps.jpg"]["source"] is None
-        assert sp["stats"]["with_position"] == 4 and sp["stats"]["without_position"] == 1, sp["stats"]
+        check(by_name["phone_no_gps.jpg"]["enu"] is None and by_name["phone_no_gps.jpg"]["source"] is None)
+        check(sp["stats"]["with_position"] == 4 and sp["stats"]["without_position"] == 1, sp["stats"])
         truth = {n: pillow_gps(os.path.join(DRONE, n)) for n in os.listdir(DRONE)}
         for n, (lat, lon, alt) in truth.items():
             p = by_name[n]
-            assert p["source"] == "exif", p
-            assert abs(p["lat_deg"] - lat) < 1e-9 and abs(p["lon_deg"] - lon) < 1e-9, (p, lat, lon)
-            assert abs(p["alt_m"] - alt) < 1e-6, (p, alt)
+            check(p["source"] == "exif", p)
+            check(abs(p["lat_deg"] - lat) < 1e-9 and abs(p["lon_deg"] - lon) < 1e-9, (p, lat, lon))
+            check(abs(p["alt_m"] - alt) < 1e-6, (p, alt))
         origin = tuple(np.mean([truth[n] for n in truth], axis=0))
         for n in truth:
             want = enu(truth[n], origin)
             got = np.array(by_name[n]["enu"])
-            assert np.linalg.norm(got - want) < 0.01, (n, got, want)
+            check(np.linalg.norm(got - want) < 0.01, (n, got, want))
         spread = max(np.linalg.norm(np.array(by_name[a]["enu"]) - np.array(by_name[b]["enu"])) for a in truth for b in truth)
         print(f"e2e_gps: EXIF GPS of {len(truth)} photos equals Pillow's; ENU within 1 cm (spread {spread:.1f} m)")
 
@@ -83,7 +84,7 @@ def main():
         bad = os.path.join(d, "bad.csv")
         open(bad, "w").write("name,x,y,z\nDJI_0018.jpg,0,0,0\nDJI_0019.jpg,1,oops,0\n")
         r = vop("pairs", DRONE, "--out", os.path.join(d, "q.txt"), "--pose-prior", bad, "-q", expect=1)
-        assert "bad.csv:3" in r.stderr, r.stderr
+        check("bad.csv:3" in r.stderr, r.stderr)
 
         # A wrong position: one photo 10 km away. Its overlap candidates are still tried, so it
         # keeps a verified pair and the scene stays whole.
@@ -96,9 +97,9 @@ def main():
         vop("pairs", DRONE, "--out", os.path.join(d, "w.txt"), "--pose-prior", prior, "--report", rep2,
             "--no-upsample", "-q")
         r2 = json.load(open(rep2))
-        assert r2["spatial"]["positions"][0]["source"] == "pose-prior"
-        assert [s["size"] for s in r2["scenes"]] == [4], r2["scenes"]
-        assert any(names[0] in (e["a"], e["b"]) for e in r2["edges"]), "the moved photo keeps a verified pair"
+        check(r2["spatial"]["positions"][0]["source"] == "pose-prior")
+        check([s["size"] for s in r2["scenes"]] == [4], r2["scenes"])
+        check(any(names[0] in (e["a"], e["b"]) for e in r2["edges"]), "the moved photo keeps a verified pair")
     print("e2e_gps: ok")
 
 

@@ -21,6 +21,7 @@ import tempfile
 from collections import Counter
 
 from rerun.experimental import RrdReader
+from tests.e2e import check
 
 VOP = os.environ.get("VOP_BIN", "target/debug/vop")
 RERUN = os.path.join(os.path.dirname(sys.executable), "rerun")
@@ -80,59 +81,59 @@ def main():
         # The blueprint.
         path = os.path.join(d, "edges.rrd")
         reader = RrdReader(path)
-        assert len(reader.blueprints()) == 1, reader.blueprints()
+        check(len(reader.blueprints()) == 1, reader.blueprints())
         bp = rows(path, reader.blueprints()[0])
-        assert "/viewport" in bp, sorted(bp)
+        check("/viewport" in bp, sorted(bp))
         classes = Counter(r["ViewBlueprint:class_identifier"][0] for e, v in bp.items() for _, r in v
                           if r.get("ViewBlueprint:class_identifier"))
-        assert classes == Counter({"2D": 2, "TextDocument": 1, "BarChart": 1, "TimeSeries": 1}), classes
+        check(classes == Counter({"2D": 2, "TextDocument": 1, "BarChart": 1, "TimeSeries": 1}), classes)
 
         ent = rows(path)
         # Every processed edge has its outcome.
         out = ent["/edge/outcome"]
-        assert [s for s, _ in out] == list(range(1, n + 1)), [s for s, _ in out][:5]
+        check([s for s, _ in out] == list(range(1, n + 1)), [s for s, _ in out][:5])
         for (s, row), p in zip(out, processed):
             text = row["TextDocument:text"][0]
-            assert p["a"] in text and p["b"] in text and WORD[p["outcome"]] in text, (s, p, text)
+            check(p["a"] in text and p["b"] in text and WORD[p["outcome"]] in text, (s, p, text))
         # The pair view: exactly at the RANSAC steps; heat maps 16 × 16; inlier lines = inliers.
         ransac = [k + 1 for k, p in enumerate(processed) if p["outcome"] in ("accepted", "failed", "bridge-rejected")]
         img_steps = sorted(s for s, r in ent["/edge/a/image"] if r.get("EncodedImage:blob") is not None)
-        assert img_steps == ransac, (img_steps, ransac)
+        check(img_steps == ransac, (img_steps, ransac))
         for who in ("a", "b"):
             fmts = [r["Image:format"][0] for _, r in ent[f"/edge/{who}/heat"] if r.get("Image:format")]
-            assert len(fmts) == len(ransac) and all((f["width"], f["height"]) == (16, 16) for f in fmts), fmts[:2]
+            check(len(fmts) == len(ransac) and all((f["width"], f["height"]) == (16, 16) for f in fmts), fmts[:2])
         off_rows = ent["/edge/b"]
         lines = 0
         for k in ransac:
             strips = at(ent["/edge/matches"], k, "LineStrips2D:strips")
             want = processed[k - 1]["inliers"]
-            assert len(strips) == want, (k, len(strips), want)
+            check(len(strips) == want, (k, len(strips), want))
             off = at(off_rows, k, "Transform3D:translation")[0][0]
             for (xa, ya), (xb, yb) in strips:
-                assert 0 <= xa <= off and 0 <= ya <= 160 and off <= xb <= off + 160 and 0 <= yb <= 160, (k, xa, xb, off)
+                check(0 <= xa <= off and 0 <= ya <= 160 and off <= xb <= off + 160 and 0 <= yb <= 160, (k, xa, xb, off))
             lines += want
         # The candidate bars: the query's ranked scores.
         bars = ent["/candidates/scores"]
-        assert len(bars) == n
+        check(len(bars) == n)
         # The final graph: nodes grouped by colour are the report's components; one line per edge
         # of each state.
         colors = at(ent["/graph/nodes"], 10 ** 9, "Points2D:colors")
-        assert len(colors) == len(names)
+        check(len(colors) == len(names))
         got = sorted(Counter(colors).values())
         want = sorted([s["size"] for s in rep["scenes"]] + [1] * len(rep["singletons"]))
-        assert got == want, (got, want)
+        check(got == want, (got, want))
         kinds = Counter(e["kind"] for e in rep["edges"])
         for entity, kind in [("tree", "tree"), ("densify", "extra"), ("init", "init")]:
             strips = at(ent[f"/graph/edges/{entity}"], 10 ** 9, "LineStrips2D:strips") or []
-            assert len(strips) == kinds.get(kind, 0), (entity, len(strips), kinds)
+            check(len(strips) == kinds.get(kind, 0), (entity, len(strips), kinds))
         failed = at(ent["/graph/edges/failed"], 10 ** 9, "LineStrips2D:strips") or []
-        assert len(failed) == sum(p["outcome"] in ("failed", "bridge-rejected", "error") for p in processed)
+        check(len(failed) == sum(p["outcome"] in ("failed", "bridge-rejected", "error") for p in processed))
 
         # Levels.
         summ, full = rows(os.path.join(d, "summary.rrd")), rows(os.path.join(d, "full.rrd"))
-        assert "/edge/a/image" not in summ and len(summ["/edge/outcome"]) == n
-        assert len([1 for _, r in full["/edge/a/image"] if r.get("EncodedImage:blob") is not None]) == n
-        assert sizes["summary"] < sizes["edges"] < sizes["full"], sizes
+        check("/edge/a/image" not in summ and len(summ["/edge/outcome"]) == n)
+        check(len([1 for _, r in full["/edge/a/image"] if r.get("EncodedImage:blob") is not None]) == n)
+        check(sizes["summary"] < sizes["edges"] < sizes["full"], sizes)
         per = {k: v / len(names) / 1024 for k, v in sizes.items()}
         print(f"e2e_rerun: ok ({n} steps, {len(ransac)} with RANSAC, {lines} inlier lines, "
               f"{len(classes)} views); bytes per image: "

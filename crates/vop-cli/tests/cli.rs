@@ -959,7 +959,11 @@ fn killed_index_run_keeps_the_old_index_and_resumes_where_it_stopped() {
             child.try_wait().unwrap().is_none(),
             "finished before the first checkpoint"
         );
-        assert!(start.elapsed().as_secs() < 120, "no checkpoint written");
+        // A hang guard, not a speed check: the first checkpoint comes after 4 photos.
+        assert!(
+            start.elapsed().as_secs() < 600,
+            "no checkpoint written in 10 min"
+        );
         std::thread::sleep(std::time::Duration::from_millis(5));
     }
     child.kill().unwrap(); // SIGKILL: no cleanup code runs

@@ -124,14 +124,15 @@ def test_long_calls_release_the_gil(tmp_path, fixtures):
 
     t = threading.Thread(target=tick)
     t.start()
-    start = time.monotonic()
-    vop.index(fixtures / "fountain", tmp_path / "i.vopi")
-    took = time.monotonic() - start
+    time.sleep(0.05)
+    before = len(ticks)
+    vop.index(fixtures / "fountain", tmp_path / "i.vopi", threads=1)
+    during = len(ticks) - before
     stop.set()
     t.join()
-    during = [x for x in ticks if start < x < start + took]
-    # With the GIL held for the whole call the other thread could not tick at all.
-    assert took > 0.2 and len(during) > 10, (took, len(during))
+    # A count, not a clock: with the GIL held for the whole call (11 photos embedded on one
+    # thread) the ticker could add at most the one tick it was on when the call began.
+    assert during > 3, during
 
 
 def test_calls_take_threads_logger_progress_and_keep_the_callers_order(tmp_path, fixtures, vop_bin):
@@ -186,10 +187,9 @@ def test_calls_take_threads_logger_progress_and_keep_the_callers_order(tmp_path,
 def test_ctrl_c_stops_a_long_call_and_writes_nothing(tmp_path, fixtures):
     import os
     import signal
-    import time
 
     out = tmp_path / "i.vopi"
-    embedded = []
+    embedded, after = [], []
 
     class CtrlC:
         """Ctrl-C once the first photo is embedded: mid-call however fast the machine (a timer of
@@ -199,6 +199,8 @@ def test_ctrl_c_stops_a_long_call_and_writes_nothing(tmp_path, fixtures):
             self.desc = desc
 
         def update(self, n):
+            if self.desc == "embed" and embedded:
+                after.append(n)
             if self.desc == "embed" and not embedded:
                 embedded.append(n)
                 os.kill(os.getpid(), signal.SIGINT)
@@ -206,16 +208,51 @@ def test_ctrl_c_stops_a_long_call_and_writes_nothing(tmp_path, fixtures):
         def close(self):
             pass
 
-    start = time.monotonic()
     with pytest.raises(KeyboardInterrupt):
         vop.index(fixtures / "sacre_coeur", out, threads=1, checkpoint_every=1, progress=CtrlC)
         # What a call that ignored the signal would reach: the interrupt arriving here fails.
         pytest.fail("vop.index finished after Ctrl-C")
-    took = time.monotonic() - start
     assert embedded, "the call never reached its embedding stage"
     assert not out.exists()
-    # The whole call takes tens of seconds on one thread; stopping waits for one image at most.
-    assert took < 15, took
+    # A count, not a clock: the call stops within the image it was on, so at most one more
+    # photo of the ten reports progress after the one that raised the signal.
+    assert len(after) <= 1, after
+
+
+def test_damaged_hloc_files_are_one_line_errors_naming_them(tmp_path):
+    """hloc's h5 inputs are read by h5py, not by a vop reader: seeded truncations and bit flips of a
+    valid global-descriptor file, and a file declaring a huge dataset it does not store, each give
+    a result or one VopError line naming the file — never another exception, never a huge read."""
+    h5py = pytest.importorskip("h5py")
+    rng = np.random.default_rng(5)
+    good = tmp_path / "global.h5"
+    with h5py.File(good, "w") as f:
+        for i in range(4):
+            f.create_group(f"img{i}.jpg").create_dataset("global_descriptor", data=rng.random(8, np.float32))
+    raw = good.read_bytes()
+    variants = [raw[:k] for k in sorted(rng.integers(8, len(raw), 12))]
+    for k in rng.integers(0, len(raw), 24):
+        flipped = bytearray(raw)
+        flipped[k] ^= 1 << int(rng.integers(8))
+        variants.append(bytes(flipped))
+    outcomes = {"ok": 0, "refused": 0}
+    for i, v in enumerate(variants):
+        p = tmp_path / f"bad{i}.h5"
+        p.write_bytes(v)
+        try:
+            vop.pairs_from_overlap(p, tmp_path / f"pairs{i}.txt", 2)
+            outcomes["ok"] += 1
+        except vop.VopError as e:
+            assert str(p) in str(e) and "\n" not in str(e), str(e)
+            outcomes["refused"] += 1
+    assert outcomes["refused"] >= 12, outcomes  # every truncation at least
+    huge = tmp_path / "huge.h5"
+    with h5py.File(huge, "w") as f:
+        for i in range(2):
+            f.create_group(f"img{i}.jpg").create_dataset("global_descriptor", shape=(1 << 31,),
+                                                         dtype=np.float32, chunks=(1024,))
+    with pytest.raises(vop.VopError, match="declares"):
+        vop.pairs_from_overlap(huge, tmp_path / "huge.txt", 1)
 
 
 def test_hloc_files_in_and_out(tmp_path, fixtures):

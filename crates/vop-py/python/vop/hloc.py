@@ -16,10 +16,13 @@ the writer.
 
 from __future__ import annotations
 
+import contextlib
 import os
-from typing import Any, Optional, Union
+from typing import Any, Iterator, Optional, Union
 
 import numpy as np
+
+from ._native import VopError
 
 PathLike = Union[str, "os.PathLike[str]"]
 HDF5_MAGIC = b"\x89HDF\r\n\x1a\n"
@@ -41,11 +44,40 @@ def _h5py():
     return h5py
 
 
+# Largest dataset read from an hloc file (a damaged or hostile file can declare a chunked dataset
+# of any shape without storing it; reading it would allocate all of it).
+MAX_DATASET_BYTES = 1 << 30
+
+
+@contextlib.contextmanager
+def _reading(path: PathLike) -> Iterator[Any]:
+    """The open file; every failure to read it (a truncated or damaged file, a group or dataset
+    that is not what hloc writes) becomes one :class:`VopError` line naming the file."""
+    h5py = _h5py()
+    try:
+        with h5py.File(os.fspath(path), "r") as f:
+            yield f
+    except VopError:
+        raise
+    except (OSError, KeyError, ValueError, TypeError, IndexError, RuntimeError) as e:
+        reason = " ".join(str(e).split()) or type(e).__name__
+        raise VopError(f"{os.fspath(path)}: not a readable hloc file ({reason})") from e
+
+
+def _array(path: PathLike, dataset: Any, dtype: Any) -> np.ndarray:
+    """A dataset as an array of ``dtype``, refused when it would take over MAX_DATASET_BYTES."""
+    size = int(np.prod(dataset.shape, dtype=np.float64)) * np.dtype(dtype).itemsize
+    if size > MAX_DATASET_BYTES:
+        raise VopError(f"{os.fspath(path)}: dataset {dataset.name} declares {size} bytes "
+                       f"(more than {MAX_DATASET_BYTES}): not an hloc file vop reads")
+    return np.ascontiguousarray(dataset, dtype=dtype)
+
+
 def names_with(path: PathLike, dataset: str) -> list[str]:
     """Every image name of an hloc file that has ``dataset``, sorted."""
     h5py = _h5py()
     names = []
-    with h5py.File(os.fspath(path), "r") as f:
+    with _reading(path) as f:
         def visit(name, obj):
             if isinstance(obj, h5py.Dataset) and name.rsplit("/", 1)[-1] == dataset:
                 names.append(name.rsplit("/", 1)[0] if "/" in name else "")
@@ -55,28 +87,28 @@ def names_with(path: PathLike, dataset: str) -> list[str]:
 
 def read_global(path: PathLike) -> tuple[list[str], np.ndarray]:
     """(names, global descriptors N × G float32) of an hloc global-descriptor file."""
-    h5py = _h5py()
     names = names_with(path, "global_descriptor")
-    with h5py.File(os.fspath(path), "r") as f:
-        desc = np.stack([np.asarray(f[n]["global_descriptor"], dtype=np.float32).ravel() for n in names]) \
-            if names else np.zeros((0, 0), np.float32)
+    with _reading(path) as f:
+        rows = [_array(path, f[n]["global_descriptor"], np.float32).ravel() for n in names]
+        if len({len(r) for r in rows}) > 1:
+            raise VopError(f"{os.fspath(path)}: global descriptors of different lengths")
+        desc = np.stack(rows) if names else np.zeros((0, 0), np.float32)
     return names, desc
 
 
 def read_local(path: PathLike, names: list[str]) -> list[tuple[np.ndarray, np.ndarray, Optional[np.ndarray], tuple[int, int]]]:
     """Keypoints (N × 2), descriptors (D × N), scores (N or None) and (width, height) of ``names``
     from an hloc local-feature file, as vop's verifier takes them."""
-    h5py = _h5py()
     out = []
-    with h5py.File(os.fspath(path), "r") as f:
+    with _reading(path) as f:
         for n in names:
             if n not in f:
-                raise KeyError(f"{os.fspath(path)}: no local features for {n}")
+                raise VopError(f"{os.fspath(path)}: no local features for {n}")
             g = f[n]
-            kp = np.ascontiguousarray(g["keypoints"], dtype=np.float32)
-            desc = np.ascontiguousarray(g["descriptors"], dtype=np.float32)
-            scores = np.ascontiguousarray(g["scores"], dtype=np.float32) if "scores" in g else None
-            w, h = (int(v) for v in np.asarray(g["image_size"]).ravel()[:2])
+            kp = _array(path, g["keypoints"], np.float32)
+            desc = _array(path, g["descriptors"], np.float32)
+            scores = _array(path, g["scores"], np.float32) if "scores" in g else None
+            w, h = (int(v) for v in _array(path, g["image_size"], np.int64).ravel()[:2])
             out.append((kp, desc, scores, (w, h)))
     return out
 

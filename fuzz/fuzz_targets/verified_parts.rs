@@ -1,0 +1,5 @@
+//! `vop_fuzz::verified_parts` under libFuzzer (the same function the stable suite runs on its corpus).
+#![no_main]
+libfuzzer_sys::fuzz_target!(|data: &[u8]| {
+    let _ = vop_fuzz::verified_parts(data);
+});
