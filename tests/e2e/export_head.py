@@ -114,7 +114,7 @@ def checkpoint(rng, edit=None):
     return {"model": model, "optimizer": {"state": {}, "lr": 1e-4}, "conf": Conf(), "epoch": 29}
 
 
-def check(path):
+def check_head(path):
     return subprocess.run([sys.executable, os.path.join(ROOT, "scripts", "export_onnx.py"), "--check-head", path],
                           capture_output=True, text=True)
 
@@ -129,7 +129,7 @@ def main():
         mapped = export_onnx.map_head(state)
         for k, (name, _) in export_onnx.HEAD_KEYS.items():
             check(np.array_equal(mapped[name], good["model"][k]), k)
-        r = check(p)
+        r = check_head(p)
         check(r.returncode == 0 and "VOP head found" in r.stdout, r.stdout + r.stderr)
         print("export_head: the authors' key names load bit-exact (8 tensors, "
               f"{sum(int(np.prod(s)) for s in SHAPES.values())} parameters)")
@@ -154,7 +154,7 @@ def main():
                                     ("head.-prefixed names", old_names, "missing")]:
             q = os.path.join(d, f"{label}.tar")
             write_torch_zip(q, checkpoint(rng, edit))
-            r = check(q)
+            r = check_head(q)
             err = r.stderr.strip()
             check(r.returncode != 0 and needle in err and len(err.splitlines()) == 1, (label, err))
             print(f"export_head: refused ({label}): {err[:110]}…")

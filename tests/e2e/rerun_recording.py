@@ -11,13 +11,17 @@
 - the final graph's nodes, grouped by colour, are the report's components, and each edge state
   (tree, densification, initial pair, failed) has as many lines as the report has such edges;
 - the levels: `summary` holds no photos and is the smallest, `full` has the pair view at every step
-  and is the largest (sizes printed: docs/viewer.md quotes them).
+  and is the largest (sizes printed: docs/viewer.md quotes them);
+- live streaming (`--rerun-connect`) to a gRPC server on localhost delivers every step.
 """
 import json
 import os
+import socket
 import subprocess
 import sys
 import tempfile
+import time
+import warnings
 from collections import Counter
 
 from rerun.experimental import RrdReader
@@ -134,10 +138,45 @@ def main():
         check("/edge/a/image" not in summ and len(summ["/edge/outcome"]) == n)
         check(len([1 for _, r in full["/edge/a/image"] if r.get("EncodedImage:blob") is not None]) == n)
         check(sizes["summary"] < sizes["edges"] < sizes["full"], sizes)
+        live_steps = live_stream(d, n)
         per = {k: v / len(names) / 1024 for k, v in sizes.items()}
         print(f"e2e_rerun: ok ({n} steps, {len(ransac)} with RANSAC, {lines} inlier lines, "
               f"{len(classes)} views); bytes per image: "
-              + ", ".join(f"{k} {v:.1f} kB" for k, v in per.items()))
+              + ", ".join(f"{k} {v:.1f} kB" for k, v in per.items())
+              + f"; live stream to a local server: {live_steps} steps")
+
+
+def live_stream(d, steps):
+    """`--rerun-connect`: the same run streamed to a gRPC server on localhost (`rerun --bind
+    127.0.0.1 --port P --save FILE`, which writes what it receives); every step arrives. Bounded:
+    the server is waited for 60 s, the run 600 s, and the server is stopped in any case."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    live = os.path.join(d, "live.rrd")
+    server = subprocess.Popen([RERUN, "--bind", "127.0.0.1", "--port", str(port), "--save", live],
+                              stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + 60
+        while True:
+            with socket.socket() as c:
+                if c.connect_ex(("127.0.0.1", port)) == 0:
+                    break
+            check(server.poll() is None and time.monotonic() < deadline, "the rerun server did not start")
+            time.sleep(0.2)
+        subprocess.run([VOP, "pairs", IMAGES, "--out", os.path.join(d, "live.txt"), "-q",
+                        "--rerun-connect", f"rerun+http://127.0.0.1:{port}/proxy", "--rerun-level", "edges"],
+                       check=True, timeout=600)
+    finally:
+        server.terminate()
+        server.wait(timeout=60)
+    # A stream saved by a server that was stopped has no footer (`rrd verify` wants one): read it
+    # as the stream it is.
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        got = rows(live)
+    check(len(got.get("/edge/outcome", [])) == steps, (len(got.get("/edge/outcome", [])), steps))
+    return steps
 
 
 if __name__ == "__main__":

@@ -292,6 +292,46 @@ impl FeatureReader {
         self.images.is_empty()
     }
 
+    /// A key of image `i`'s features, independent of its name: the first 16 bytes of BLAKE3 over
+    /// the keypoint and descriptor shapes and the first 64 KiB of each blob (SQLite reads only
+    /// those pages). With COLMAP's features as the input, these are the photo's content: the
+    /// index is ordered by them, and the photo files are never read.
+    pub fn content_key(&self, i: usize) -> Result<[u8; 16]> {
+        let err = |r: String| read_err(&self.path, r);
+        let &(id, _, _) = self
+            .images
+            .get(i)
+            .ok_or_else(|| err(format!("no image {i}")))?;
+        let conn = self
+            .conn
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        let mut h = blake3::Hasher::new();
+        for table in ["keypoints", "descriptors"] {
+            let (rows, cols, head): (i64, i64, Vec<u8>) = conn
+                .query_row(
+                    &format!(
+                        "SELECT rows, cols, substr(data, 1, 65536) FROM {table} WHERE image_id = ?1"
+                    ),
+                    [id],
+                    |r| {
+                        Ok((
+                            r.get(0)?,
+                            r.get(1)?,
+                            r.get::<_, Option<Vec<u8>>>(2)?.unwrap_or_default(),
+                        ))
+                    },
+                )
+                .map_err(|e| err(format!("{table} of image {id}: {e}")))?;
+            h.update(&rows.to_le_bytes());
+            h.update(&cols.to_le_bytes());
+            h.update(&head);
+        }
+        let mut key = [0; 16];
+        key.copy_from_slice(&h.finalize().as_bytes()[..16]);
+        Ok(key)
+    }
+
     /// The features of image `i` (of the names given), read now.
     pub fn read(&self, i: usize) -> Result<Features> {
         let err = |r: String| read_err(&self.path, r);

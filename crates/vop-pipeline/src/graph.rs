@@ -244,6 +244,7 @@ pub(crate) fn build_and_write(
         index,
         given,
     } = earlier;
+    crate::recording::check_available(a)?;
     let mut cfg = builder_config(a, run.seed)?;
     let vcfg = graph_verify_config(a)?;
     for n in &cands.names {

@@ -62,6 +62,7 @@ fn index_file(req: &PairsRequest) -> Result<(OnDisk, Option<tempfile::TempDir>)>
 
 /// `vop pairs`: the whole pipeline on `req.image_dir`.
 pub fn pairs(req: &PairsRequest, run: Run) -> Result<PairsOutcome> {
+    crate::recording::check_available(&req.graph)?;
     // The bag-of-words index extracts the built-in verifier's features in the same pass as its
     // own and hands them over, within the run's feature budget (`--feature-memory`; the rest
     // waits on disk).

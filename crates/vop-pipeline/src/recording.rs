@@ -19,15 +19,22 @@ pub(crate) struct RunView<'a> {
     pub index: Option<&'a Index>,
 }
 
-/// Without the `rerun` feature a recording asked for is a usage error.
-#[cfg(not(feature = "rerun"))]
-pub(crate) fn record_growth(a: &GraphSettings, _: &RunView) -> Result<()> {
-    if a.records() {
+/// Without the `rerun` feature a recording asked for is a usage error, given before any work
+/// (a run that embedded and verified everything first would throw it all away).
+pub(crate) fn check_available(a: &GraphSettings) -> Result<()> {
+    if cfg!(not(feature = "rerun")) && a.records() {
         return Err(crate::error::usage(
             "this vop was built without the `rerun` feature",
         ));
     }
     Ok(())
+}
+
+/// Without the `rerun` feature there is nothing to record ([`check_available`] refused a run
+/// that asked for a recording).
+#[cfg(not(feature = "rerun"))]
+pub(crate) fn record_growth(a: &GraphSettings, _: &RunView) -> Result<()> {
+    check_available(a)
 }
 
 /// Records the run `v` to every sink `a` names (none: nothing to do).

@@ -327,3 +327,27 @@ def test_hloc_files_in_and_out(tmp_path, fixtures):
             g.create_dataset("image_size", data=np.array([640, 480]))
     with pytest.raises(vop.VopError, match="128"):
         vop.pairs_from_overlap(glob, tmp_path / "x.txt", 5, features=bad)
+
+
+def test_rerun_keyword_in_the_default_wheel_is_refused_before_any_work(tmp_path, fixtures):
+    """The default wheel is built without rerun (the SDK makes the extension several times larger:
+    docs/python.md); the recording code is vop-pipeline's, tested through the CLI in the Rust suite
+    and tests/e2e/rerun_recording.py. Here: asking for it fails at once, naming the feature, and
+    writes nothing — the progress callback never sees a photo embedded."""
+    stages = []
+
+    class Seen:
+        def __init__(self, total, desc):
+            stages.append(desc)
+
+        def update(self, n):
+            pass
+
+        def close(self):
+            pass
+
+    out = tmp_path / "p.txt"
+    with pytest.raises(vop.VopError, match="rerun"):
+        vop.pairs(fixtures / "fountain", out, rerun=tmp_path / "g.rrd", progress=Seen)
+    assert not out.exists() and not (tmp_path / "g.rrd").exists()
+    assert "embed" not in stages, stages

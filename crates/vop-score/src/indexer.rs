@@ -618,11 +618,21 @@ fn index_from_colmap(
 ) -> Result<Indexed> {
     use rayon::prelude::*;
     let found = discover(dir, opts)?;
-    let names: Vec<String> = found.images.iter().map(|e| e.name.clone()).collect();
     let import = |e: vop_features::FeatureError| ScoreError::Import {
         path: db.display().to_string(),
         reason: e.to_string(),
     };
+    // The photos' content here is COLMAP's features, not the files (which are never read, and
+    // may be anything): the index is in the order of the features' keys.
+    let listed: Vec<String> = found.images.iter().map(|e| e.name.clone()).collect();
+    let by_name = vop_features::colmap_db::FeatureReader::open(db, &listed).map_err(import)?;
+    let mut keyed = (0..listed.len())
+        .map(|i| Ok((by_name.content_key(i)?, listed[i].clone())))
+        .collect::<std::result::Result<Vec<_>, vop_features::FeatureError>>()
+        .map_err(import)?;
+    drop(by_name);
+    keyed.sort();
+    let (keys, names): (Vec<[u8; 16]>, Vec<String>) = keyed.into_iter().unzip();
     // One photo at a time (8 192 SIFT features are 4.3 MB): the vocabulary's sample, then each
     // photo's words.
     let reader = vop_features::colmap_db::FeatureReader::open(db, &names).map_err(import)?;
@@ -670,7 +680,7 @@ fn index_from_colmap(
                 width,
                 height,
                 focal_px: None,
-                content: Some(vop_io::image_io::content_hex(&found.images[i].content)),
+                content: Some(vop_io::image_io::content_hex(&keys[i])),
             };
             rows.push(&id, &img, &e)?;
             images.push(img);
