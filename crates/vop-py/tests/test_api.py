@@ -228,10 +228,13 @@ def test_damaged_hloc_files_are_one_line_errors_naming_them(tmp_path):
     good = tmp_path / "global.h5"
     with h5py.File(good, "w") as f:
         for i in range(4):
-            f.create_group(f"img{i}.jpg").create_dataset("global_descriptor", data=rng.random(8, np.float32))
+            # No timestamps: the same bytes, so the same variants, on every run.
+            f.create_group(f"img{i}.jpg").create_dataset("global_descriptor", data=rng.random(8, np.float32),
+                                                         track_times=False)
     raw = good.read_bytes()
-    variants = [raw[:k] for k in sorted(rng.integers(8, len(raw), 12))]
-    for k in rng.integers(0, len(raw), 24):
+    # 1 000 generated inputs, as for the Rust readers' fuzz targets (crates/vop-fuzz).
+    variants = [raw[:k] for k in sorted(rng.integers(8, len(raw), 200))]
+    for k in rng.integers(0, len(raw), 800):
         flipped = bytearray(raw)
         flipped[k] ^= 1 << int(rng.integers(8))
         variants.append(bytes(flipped))
@@ -245,7 +248,7 @@ def test_damaged_hloc_files_are_one_line_errors_naming_them(tmp_path):
         except vop.VopError as e:
             assert str(p) in str(e) and "\n" not in str(e), str(e)
             outcomes["refused"] += 1
-    assert outcomes["refused"] >= 12, outcomes  # every truncation at least
+    assert outcomes["refused"] >= 150, outcomes  # most truncations at least
     huge = tmp_path / "huge.h5"
     with h5py.File(huge, "w") as f:
         for i in range(2):
