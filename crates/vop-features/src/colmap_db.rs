@@ -308,20 +308,7 @@ impl FeatureReader {
             .unwrap_or_else(std::sync::PoisonError::into_inner);
         let mut h = blake3::Hasher::new();
         for table in ["keypoints", "descriptors"] {
-            let (rows, cols, head): (i64, i64, Vec<u8>) = conn
-                .query_row(
-                    &format!(
-                        "SELECT rows, cols, substr(data, 1, 65536) FROM {table} WHERE image_id = ?1"
-                    ),
-                    [id],
-                    |r| {
-                        Ok((
-                            r.get(0)?,
-                            r.get(1)?,
-                            r.get::<_, Option<Vec<u8>>>(2)?.unwrap_or_default(),
-                        ))
-                    },
-                )
+            let (rows, cols, head) = read_blob_part(&conn, table, id, "substr(data, 1, 65536)")
                 .map_err(|e| err(format!("{table} of image {id}: {e}")))?;
             h.update(&rows.to_le_bytes());
             h.update(&cols.to_le_bytes());
@@ -601,8 +588,18 @@ fn read_blob(
     table: &str,
     id: i64,
 ) -> rusqlite::Result<(i64, i64, Vec<u8>)> {
+    read_blob_part(conn, table, id, "data")
+}
+
+/// `rows`, `cols` and the SQL expression `data` (the blob, or a part of it) of image `id`.
+fn read_blob_part(
+    conn: &rusqlite::Connection,
+    table: &str,
+    id: i64,
+    data: &str,
+) -> rusqlite::Result<(i64, i64, Vec<u8>)> {
     conn.query_row(
-        &format!("SELECT rows, cols, data FROM {table} WHERE image_id = ?1"),
+        &format!("SELECT rows, cols, {data} FROM {table} WHERE image_id = ?1"),
         [id],
         |r| {
             Ok((

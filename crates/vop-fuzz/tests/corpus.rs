@@ -218,19 +218,6 @@ fn colmap_blobs() {
     run("colmap_blobs", &[seed]);
 }
 
-fn npy(descr: &str, shape: &str, data: &[u8]) -> Vec<u8> {
-    let mut h = format!("{{'descr': '{descr}', 'fortran_order': False, 'shape': {shape}, }}");
-    while (10 + h.len() + 1) % 64 != 0 {
-        h.push(' ');
-    }
-    h.push('\n');
-    let mut out = b"\x93NUMPY\x01\x00".to_vec();
-    out.extend_from_slice(&(h.len() as u16).to_le_bytes());
-    out.extend_from_slice(h.as_bytes());
-    out.extend_from_slice(data);
-    out
-}
-
 fn npz(members: &[(&str, Vec<u8>)], method: zip::CompressionMethod) -> Vec<u8> {
     let mut z = zip::ZipWriter::new(std::io::Cursor::new(Vec::new()));
     let opts = zip::write::SimpleFileOptions::default().compression_method(method);
@@ -255,14 +242,17 @@ fn npz_import() {
             .collect()
     };
     let members = [
-        ("names.npy", npy("<U5", "(2,)", &names)),
+        (
+            "names.npy",
+            vop_score::synthetic::npy("<U5", "(2,)", &names),
+        ),
         (
             "patches.npy",
-            npy("<f4", &format!("({n}, 256, {d})"), &f32s(n * 256 * d)),
+            vop_score::synthetic::npy("<f4", &format!("({n}, 256, {d})"), &f32s(n * 256 * d)),
         ),
         (
             "global.npy",
-            npy("<f4", &format!("({n}, {g})"), &f32s(n * g)),
+            vop_score::synthetic::npy("<f4", &format!("({n}, {g})"), &f32s(n * g)),
         ),
     ];
     run(

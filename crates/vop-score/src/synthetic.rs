@@ -151,3 +151,18 @@ pub fn index_of(id: EmbedderId, images: Vec<IndexedImage>, embs: &[Embedding]) -
         Err(e) => panic!("synthetic embeddings do not fit their index: {e}"),
     }
 }
+
+/// An `.npy` file (format 1.0) of `data` with numpy's header for `descr` and `shape` (written as
+/// numpy writes them, e.g. `"<f4"`, `"(2, 256, 8)"`): the importer's tests and fuzz seeds.
+pub fn npy(descr: &str, shape: &str, data: &[u8]) -> Vec<u8> {
+    let mut h = format!("{{'descr': '{descr}', 'fortran_order': False, 'shape': {shape}, }}");
+    while (10 + h.len() + 1) % 64 != 0 {
+        h.push(' ');
+    }
+    h.push('\n');
+    let mut out = b"\x93NUMPY\x01\x00".to_vec();
+    out.extend_from_slice(&(h.len() as u16).to_le_bytes());
+    out.extend_from_slice(h.as_bytes());
+    out.extend_from_slice(data);
+    out
+}
