@@ -96,7 +96,13 @@ impl RetrieveOptions {
             seed: self.seed,
             search: self.search,
             method: self.method,
-            tfidf_fallback: self.tfidf_fallback.resolve(self.mode),
+            // An explicit `--tfidf on` (or `map`) wins over the reference modes' default rule,
+            // which ranks a single scene unweighted whatever was asked: vop's per-query rule
+            // then keeps the weights. Both asked explicitly is the authors' exact behaviour.
+            tfidf_fallback: match (self.tfidf, self.tfidf_fallback) {
+                (Tfidf::On | Tfidf::Map, TfidfFallback::Auto) => TfidfFallback::Queries,
+                (_, f) => f.resolve(self.mode),
+            },
         };
         cfg.validate()?;
         Ok(cfg)
@@ -752,6 +758,23 @@ mod tests {
             .unwrap();
             assert_eq!(own.prefilter, 0);
             assert_eq!(own.tfidf_fallback, TfidfFallback::Queries);
+            // An explicit `--tfidf on` is not silently undone by the mode's single-scene rule
+            // (which would rank unweighted); asking for that rule too keeps it.
+            for (tfidf, given, want) in [
+                (Tfidf::On, TfidfFallback::Auto, TfidfFallback::Queries),
+                (Tfidf::Auto, TfidfFallback::Auto, TfidfFallback::Reference),
+                (Tfidf::On, TfidfFallback::Reference, TfidfFallback::Reference),
+            ] {
+                let got = RetrieveOptions {
+                    mode,
+                    tfidf,
+                    tfidf_fallback: given,
+                    ..Default::default()
+                }
+                .resolve(&index)
+                .unwrap();
+                assert_eq!(got.tfidf_fallback, want, "{mode:?} {tfidf:?} {given:?}");
+            }
             assert_eq!(
                 threshold(&index, &own),
                 1.0 - sampled_quantile(&index, true, own.epsilon_quantile, own.seed)
