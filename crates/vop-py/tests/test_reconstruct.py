@@ -58,6 +58,47 @@ def test_matcher_is_checked(tmp_path, fixtures):
         vop.reconstruct(fixtures / "fountain", tmp_path, matcher="exhaustive")
 
 
+def test_a_users_database_is_copied_whole_and_never_touched(tmp_path):
+    """SQLite's backup API, read-only on the source: rows still in the WAL file are copied (a file
+    copy misses them), and the user's files come back byte for byte."""
+    import sqlite3
+
+    user = tmp_path / "user.db"
+    con = sqlite3.connect(user)
+    con.execute("PRAGMA journal_mode=WAL")
+    con.execute("PRAGMA wal_autocheckpoint=0")
+    con.execute("CREATE TABLE images (image_id INTEGER PRIMARY KEY, name TEXT)")
+    con.executemany("INSERT INTO images VALUES (?, ?)", [(i, f"{i}.jpg") for i in range(1, 6)])
+    con.commit()  # left open: the rows stay in user.db-wal, not in user.db
+    # The database and its WAL (the -shm index is SQLite's shared memory, rewritten by any reader).
+    before = {p.name: p.read_bytes() for p in tmp_path.iterdir() if not p.name.endswith("-shm")}
+    assert (tmp_path / "user.db-wal").stat().st_size > 0
+    plain = tmp_path / "plain.db"
+    shutil.copy(user, plain)
+    with pytest.raises(sqlite3.OperationalError):
+        sqlite3.connect(plain).execute("SELECT COUNT(*) FROM images").fetchone()
+    out = tmp_path / "out"
+    out.mkdir()
+    rc.copy_database(user, out / "database.db")
+    got = sqlite3.connect(out / "database.db").execute("SELECT COUNT(*) FROM images").fetchone()[0]
+    assert got == 5
+    assert {p.name: p.read_bytes() for p in tmp_path.iterdir() if p.name in before} == before
+    con.close()
+    with pytest.raises(vop.VopError, match="cannot read it"):
+        (tmp_path / "junk.db").write_bytes(b"not a database at all" * 100)
+        rc.copy_database(tmp_path / "junk.db", out / "x.db")
+
+
+def test_a_database_inside_the_output_is_refused_before_anything_is_written(tmp_path, fixtures):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "database.db").write_bytes(b"the user's")
+    for matcher in ("colmap", "vop"):
+        with pytest.raises(vop.VopError, match="outside the output folder"):
+            vop.reconstruct(fixtures / "fountain", out, matcher=matcher, database=out / "database.db")
+    assert (out / "database.db").read_bytes() == b"the user's"
+
+
 @pytest.mark.parametrize("matcher", ["colmap", "vop"])
 def test_reconstruct_registers_the_fountain_in_colmaps_layout(tmp_path, fixtures, matcher):
     pycolmap = pytest.importorskip("pycolmap")

@@ -110,8 +110,33 @@ def _pycolmap():
     try:
         import pycolmap  # noqa: PLC0415
     except ImportError as e:  # pragma: no cover - depends on the environment
-        raise ImportError("vop.reconstruct needs pycolmap: pip install pycolmap") from e
+        from ._native import VopError  # noqa: PLC0415
+
+        raise VopError("vop.reconstruct needs pycolmap: pip install pycolmap") from e
     return pycolmap
+
+
+def copy_database(src: PathLike, dst: PathLike) -> None:
+    """Copies the COLMAP database ``src`` to ``dst`` through SQLite's backup API: what a WAL file
+    beside ``src`` still holds is copied too (a file copy would miss it), and ``src`` is opened
+    read-only, so the user's database is never modified. ``dst`` is written to a temporary file
+    first and renamed into place."""
+    from ._native import VopError  # noqa: PLC0415
+
+    dst = Path(dst)
+    tmp = dst.with_name(dst.name + ".tmp")
+    if tmp.exists():
+        tmp.unlink()
+    try:
+        with sqlite3.connect(f"file:{Path(src).resolve()}?mode=ro", uri=True) as source, \
+                sqlite3.connect(tmp) as target:
+            source.backup(target)
+        source.close()
+        target.close()
+    except sqlite3.Error as e:
+        tmp.unlink(missing_ok=True)
+        raise VopError(f"{os.fspath(src)}: cannot read it as a database ({e})") from e
+    os.replace(tmp, dst)
 
 
 def _image_ids(db: Path) -> dict[str, int]:
@@ -340,6 +365,11 @@ def reconstruct(
     (``vop pairs --database``), the loop's pairs matched by COLMAP on vop's descriptors. Every
     other keyword is a ``vop pairs`` flag (``gps="off"``, ``min_inliers=30``, …).
 
+    ``database``: a COLMAP database to start from (say, your own extraction). It is copied to
+    ``output/database.db`` with SQLite's backup API (its WAL included) and never modified; it may
+    not be ``output/database.db`` itself. The models are written beside the previous ``sparse/``
+    and swapped in, so an interrupted write leaves the previous models.
+
     The loop spends at most ``pairs_per_round`` new pairs per unregistered photo and round, for at
     most ``max_rounds`` rounds, and never lets the matched pairs exceed ``max_pairs_per_image`` ×
     photos in all (vop's own pairs included)."""
@@ -354,8 +384,15 @@ def reconstruct(
     work = out / "vop"
     work.mkdir(exist_ok=True)
     db = out / "database.db"
-    if database is not None and Path(database).resolve() != db.resolve():
-        shutil.copy(database, db)
+    if database is not None and Path(database).resolve() == db.resolve():
+        from ._native import VopError  # noqa: PLC0415
+
+        # vop writes OUTPUT/database.db itself (matcher="vop" creates it anew): a user's database
+        # there would be changed or deleted.
+        raise VopError(f"{os.fspath(database)}: pass a database outside the output folder "
+                       f"{os.fspath(out)}; vop copies it to {os.fspath(db)} and never modifies yours")
+    if database is not None:
+        copy_database(database, db)
 
     # 1. vop's pairs (and, with matcher="vop", its database of verified matches).
     pairs_file, cands_file, report_file = work / "pairs.txt", work / "candidates.txt", work / "report.json"
@@ -491,13 +528,20 @@ def reconstruct(
     # 4. The models in COLMAP's layout, largest first; every pair matched.
     models = sorted((m for c in comps for m in c.models if m.num_reg_images() > 0),
                     key=lambda m: -m.num_reg_images())
+    # Written beside the old models and swapped in: an interruption leaves the old ones or the new.
     sparse = out / "sparse"
-    if sparse.exists():
-        shutil.rmtree(sparse)
+    fresh = Path(tempfile.mkdtemp(prefix=".sparse-", dir=out))
     for i, m in enumerate(models):
-        d = sparse / str(i)
+        d = fresh / str(i)
         d.mkdir(parents=True)
         m.write(str(d))
+    old = None
+    if sparse.exists():
+        old = Path(tempfile.mkdtemp(prefix=".sparse-old-", dir=out))
+        os.replace(sparse, old / "sparse")
+    os.replace(fresh, sparse)
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
     geo = _geometries(db)
     _write_pairs(out / "pairs.txt", sorted(geo))
     summary = {
