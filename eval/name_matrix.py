@@ -129,6 +129,12 @@ def map_with_starts(db, images, out, starts, seed, threads):
         opts.mapper.init_min_num_inliers = st["init_min_num_inliers"]
         opts.mapper.init_min_tri_angle = st["init_min_tri_angle"]
         opts.mapper.init_max_forward_motion = st["init_max_forward_motion"]
+        reg = st.get("registration")
+        if reg:
+            opts.mapper.abs_pose_min_num_inliers = reg["abs_pose_min_num_inliers"]
+            opts.mapper.abs_pose_min_inlier_ratio = reg["abs_pose_min_inlier_ratio"]
+            opts.mapper.filter_min_tri_angle = reg["filter_min_tri_angle"]
+            opts.triangulation.min_angle = reg["tri_min_angle"]
         _, r = ce.mapping(db, images, f"{out}_start{k}", seed=seed, threads=threads, options=opts)
         recs.update({(k, i): m for i, m in r.items()})
         started |= set(st["scene_images"])

@@ -32,7 +32,37 @@ pub struct MapperStart {
     pub init_min_tri_angle: f64,
     /// `Mapper.init_max_forward_motion` that admits it.
     pub init_max_forward_motion: f64,
+    /// Registration and triangulation looser than COLMAP's defaults, for a scene no pair starts
+    /// even at COLMAP's relaxed criteria (a forward-moving sequence: its next photos see points
+    /// under 1.5° and poses under 30 inliers, so the default mapper stalls after the start).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub registration: Option<Registration>,
 }
+
+/// `Mapper.abs_pose_min_num_inliers`, `Mapper.abs_pose_min_inlier_ratio`,
+/// `Mapper.filter_min_tri_angle` and `Mapper.tri_min_angle` (COLMAP's defaults 30, 0.25, 1.5°,
+/// 1.5°).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Registration {
+    /// `Mapper.abs_pose_min_num_inliers`.
+    pub abs_pose_min_num_inliers: usize,
+    /// `Mapper.abs_pose_min_inlier_ratio`.
+    pub abs_pose_min_inlier_ratio: f64,
+    /// `Mapper.filter_min_tri_angle`, degrees.
+    pub filter_min_tri_angle: f64,
+    /// `Mapper.tri_min_angle`, degrees.
+    pub tri_min_angle: f64,
+}
+
+/// What `vop.reconstruct` relaxes for a component whose default mapping stalls, and what a
+/// forward-moving scene's printed start carries. Measured on opensfm_lund (the tuning set: see
+/// docs/evaluation.md, "Which set tuned what").
+pub const FORWARD_REGISTRATION: Registration = Registration {
+    abs_pose_min_num_inliers: 15,
+    abs_pose_min_inlier_ratio: 0.1,
+    filter_min_tri_angle: 0.5,
+    tri_min_angle: 0.5,
+};
 
 impl MapperStart {
     /// The `colmap mapper` flags (the init image ids only when known).
@@ -42,6 +72,17 @@ impl MapperStart {
              --Mapper.init_max_forward_motion {}",
             self.init_min_num_inliers, self.init_min_tri_angle, self.init_max_forward_motion
         );
+        if let Some(r) = self.registration {
+            let _ = write!(
+                s,
+                " --Mapper.abs_pose_min_num_inliers {} --Mapper.abs_pose_min_inlier_ratio {} \
+                 --Mapper.filter_min_tri_angle {} --Mapper.tri_min_angle {}",
+                r.abs_pose_min_num_inliers,
+                r.abs_pose_min_inlier_ratio,
+                r.filter_min_tri_angle,
+                r.tri_min_angle
+            );
+        }
         if let Some([a, b]) = self.image_ids {
             let _ = write!(
                 s,
@@ -60,6 +101,18 @@ impl MapperStart {
              opts.mapper.init_min_tri_angle = {}; opts.mapper.init_max_forward_motion = {}",
             self.init_min_num_inliers, self.init_min_tri_angle, self.init_max_forward_motion
         );
+        if let Some(r) = self.registration {
+            let _ = write!(
+                s,
+                "; opts.mapper.abs_pose_min_num_inliers = {}; \
+                 opts.mapper.abs_pose_min_inlier_ratio = {}; opts.mapper.filter_min_tri_angle = {}; \
+                 opts.triangulation.min_angle = {}",
+                r.abs_pose_min_num_inliers,
+                r.abs_pose_min_inlier_ratio,
+                r.filter_min_tri_angle,
+                r.tri_min_angle
+            );
+        }
         if let Some([a, b]) = self.image_ids {
             let _ = write!(s, "; opts.init_image_id1 = {a}; opts.init_image_id2 = {b}");
         }
@@ -87,6 +140,7 @@ pub fn mapper_starts(
                  size,
                  pair: (a, b),
                  criteria: crit,
+                 forward,
              }| {
                 let (na, nb) = (names[a].clone(), names[b].clone());
                 let image_ids = ids(&na).zip(ids(&nb)).map(|(x, y)| [x, y]);
@@ -106,6 +160,7 @@ pub fn mapper_starts(
                     init_min_num_inliers: crit.0,
                     init_min_tri_angle: crit.1,
                     init_max_forward_motion: crit.2,
+                    registration: forward.then_some(FORWARD_REGISTRATION),
                 }
             },
         )
@@ -117,6 +172,8 @@ struct Start {
     size: usize,
     pair: (usize, usize),
     criteria: (usize, f64, f64),
+    /// No pair starts it even at COLMAP's relaxed criteria: it needs the looser registration.
+    forward: bool,
 }
 
 /// The start of a scene, when it needs one.
@@ -129,6 +186,7 @@ fn start_of(i: &ComponentInit, default: &InitCriteria) -> Option<Start> {
                 size: i.size,
                 pair,
                 criteria: (c.min_inliers, c.min_tri_angle_deg, c.max_forward_motion),
+                forward: false,
             })
         }
         (_, _, Some(h)) => Some(Start {
@@ -139,6 +197,7 @@ fn start_of(i: &ComponentInit, default: &InitCriteria) -> Option<Start> {
                 h.init_min_tri_angle,
                 h.init_max_forward_motion,
             ),
+            forward: true,
         }),
         _ => None,
     }
@@ -221,5 +280,14 @@ mod tests {
         );
         assert_eq!(with_ids[0].scene, Some(0));
         assert_eq!(with_ids[1].init_max_forward_motion, 1.0);
+        // Only the scene no relaxed criterion starts gets the looser registration.
+        assert_eq!(with_ids[0].registration, None);
+        assert_eq!(with_ids[1].registration, Some(FORWARD_REGISTRATION));
+        assert!(with_ids[1].colmap_flags().contains(
+            "--Mapper.abs_pose_min_num_inliers 15 --Mapper.abs_pose_min_inlier_ratio 0.1"
+        ));
+        assert!(with_ids[1]
+            .pycolmap()
+            .contains("opts.triangulation.min_angle = 0.5"));
     }
 }

@@ -763,7 +763,11 @@ mod tests {
             for (tfidf, given, want) in [
                 (Tfidf::On, TfidfFallback::Auto, TfidfFallback::Queries),
                 (Tfidf::Auto, TfidfFallback::Auto, TfidfFallback::Reference),
-                (Tfidf::On, TfidfFallback::Reference, TfidfFallback::Reference),
+                (
+                    Tfidf::On,
+                    TfidfFallback::Reference,
+                    TfidfFallback::Reference,
+                ),
             ] {
                 let got = RetrieveOptions {
                     mode,
