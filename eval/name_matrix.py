@@ -14,9 +14,9 @@ seeds, threaded with default options: as users run `colmap mapper`.
 - exhaustive: every pair (`match_exhaustive`).
 - pairs: `vop pairs IMAGES --seed 0` with its defaults, then `match_image_pairs` of that file.
 - pairs+start: the same matches; each scene the report's `mapper_starts` lists is mapped alone
-  with the settings vop prints for it (the scene's photos, its start pair's image ids looked up by
-  name in the user's database, the criteria), as a user who follows vop's printed hint does; the
-  other photos with COLMAP's defaults. On a set with no such scene it is `pairs` and not run.
+  with the settings vop prints for it (the scene's photos, the start criteria, and for a forward
+  scene the looser registration), as a user who follows vop's printed hint does; the other photos
+  with COLMAP's defaults. On a set with no such scene it is `pairs` and not run.
 
 Besides registrations, the script measures how much vop's selection moves under renaming, with no
 COLMAP involved: the pairs of every permutation, mapped back to the original names, against
@@ -125,7 +125,6 @@ def map_with_starts(db, images, out, starts, seed, threads):
     for k, st in enumerate(starts):
         opts = pycolmap.IncrementalPipelineOptions()
         opts.image_names = st["scene_images"]
-        opts.init_image_id1, opts.init_image_id2 = (ids[n] for n in st["images"])
         opts.mapper.init_min_num_inliers = st["init_min_num_inliers"]
         opts.mapper.init_min_tri_angle = st["init_min_tri_angle"]
         opts.mapper.init_max_forward_motion = st["init_max_forward_motion"]

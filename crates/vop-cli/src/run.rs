@@ -154,8 +154,8 @@ fn built_summary(built: &Built) {
     for s in &built.mapper_starts {
         let scene = s.scene.map_or(String::new(), |k| format!(" {k}"));
         eprintln!(
-            "vop: scene{scene} ({} photos) has no pair COLMAP's default initial-pair rule takes; \
-             map it alone, from vop's pair {} {}{}:",
+            "vop: scene{scene} ({} photos) has no pair COLMAP's default initial-pair rule takes \
+             (vop's best start: {} {}{}); map it alone with:",
             s.scene_size,
             s.images[0],
             s.images[1],

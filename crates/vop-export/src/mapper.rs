@@ -23,7 +23,10 @@ pub struct MapperStart {
     pub scene_images: Vec<String>,
     /// The initial pair, by name.
     pub images: [String; 2],
-    /// Their image ids in the COLMAP database the run read or wrote, when it had one.
+    /// Their image ids in the COLMAP database the run read or wrote, when it had one. Printed
+    /// for inspection, not passed: naming them as `init_image_id1/2` started lund from that pair
+    /// and registered 2 of 29 where COLMAP's own choice under the same criteria registered 29
+    /// (docs/evaluation.md), and it makes every model of a multi-model run start there.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub image_ids: Option<[i64; 2]>,
     /// `Mapper.init_min_num_inliers` that admits the pair.
@@ -65,7 +68,7 @@ pub const FORWARD_REGISTRATION: Registration = Registration {
 };
 
 impl MapperStart {
-    /// The `colmap mapper` flags (the init image ids only when known).
+    /// The `colmap mapper` flags.
     pub fn colmap_flags(&self) -> String {
         let mut s = format!(
             "--Mapper.init_min_num_inliers {} --Mapper.init_min_tri_angle {} \
@@ -81,12 +84,6 @@ impl MapperStart {
                 r.abs_pose_min_inlier_ratio,
                 r.filter_min_tri_angle,
                 r.tri_min_angle
-            );
-        }
-        if let Some([a, b]) = self.image_ids {
-            let _ = write!(
-                s,
-                " --Mapper.init_image_id1 {a} --Mapper.init_image_id2 {b}"
             );
         }
         s
@@ -112,9 +109,6 @@ impl MapperStart {
                 r.filter_min_tri_angle,
                 r.tri_min_angle
             );
-        }
-        if let Some([a, b]) = self.image_ids {
-            let _ = write!(s, "; opts.init_image_id1 = {a}; opts.init_image_id2 = {b}");
         }
         s
     }
@@ -260,24 +254,23 @@ mod tests {
         // c.jpg has no id: no ids printed rather than a wrong one.
         assert_eq!(starts[0].image_ids, None);
         assert!(!starts[0].colmap_flags().contains("init_image_id"));
+        assert!(!starts[0].pycolmap().contains("init_image_id"));
         assert_eq!(starts[1].image_ids, None);
         build.inits[1].pair = Some((0, 1));
         let with_ids = mapper_starts(&names, &build, &labels, &ids);
         assert_eq!(with_ids[0].image_ids, Some([7, 9]));
+        // The ids are known now, and still not passed (see `image_ids`).
         assert_eq!(
             with_ids[0].colmap_flags(),
             "--Mapper.init_min_num_inliers 25 --Mapper.init_min_tri_angle 8 \
-             --Mapper.init_max_forward_motion 0.95 --Mapper.init_image_id1 7 --Mapper.init_image_id2 9"
+             --Mapper.init_max_forward_motion 0.95"
         );
         let py = with_ids[0].pycolmap();
         assert!(
             py.starts_with(r#"opts.image_names = ["a.jpg","b.jpg","c.jpg"]; "#),
             "{py}"
         );
-        assert!(
-            py.ends_with("opts.init_image_id1 = 7; opts.init_image_id2 = 9"),
-            "{py}"
-        );
+        assert!(!py.contains("init_image_id"), "{py}");
         assert_eq!(with_ids[0].scene, Some(0));
         assert_eq!(with_ids[1].init_max_forward_motion, 1.0);
         // Only the scene no relaxed criterion starts gets the looser registration.
