@@ -209,7 +209,11 @@ def table(results, perms, seeds):
                 # sum of every set's best exhaustive count alone (no model ever mixed scenes).
                 best = sum(max((v["registered"] for k, v in results.get(s, {}).items()
                                 if "/exhaustive_s" in k), default=0) for s in nsl.SETS)
-            at_best = f"{sum(r >= best for r in all_regs)} of {len(all_regs)}"
+            if best == 0:
+                # No exhaustive run to compare with (lund: exhaustive is fragile whatever it is
+                # fed, 3 / 24 / 2 / 17 / 2 in docs/evaluation.md): the issue's own bar, 25 of 29.
+                best = 25 if label == "opensfm_lund" else res["_images"]
+            at_best = f"{sum(r >= best for r in all_regs)} of {len(all_regs)} (≥ {best})"
             edges = ""
             if method == "pairs+start":
                 edges = "the pairs' matches, vop's printed start"
@@ -244,7 +248,17 @@ def main():
     ap.add_argument("--edges-only", action="store_true", help="only vop's pairs under renaming, no mapping")
     ap.add_argument("--redo", action="store_true", help="rerun runs already in the JSON")
     ap.add_argument("--out", default=os.path.join(OUT, "name_matrix"))
+    ap.add_argument("--merge", nargs="*", default=None,
+                    help="write OUT.md from these results files (and OUT.json) together, run nothing")
     a = ap.parse_args()
+    if a.merge is not None:
+        merged = {}
+        for f in [a.out + ".json", *a.merge]:
+            for k, v in json.load(open(f)).items():
+                if k.startswith("_") or isinstance(v, dict) and "_images" in v:
+                    merged.setdefault(k, {}).update(v) if isinstance(v, dict) else merged.setdefault(k, v)
+        ce.write_table(a.out + ".md", table(merged, list(range(a.perms)), list(range(a.seeds))))
+        return
     sets = nsl.SETS if a.sets == "all" else [s for s in a.sets.split(",") if s]
     labels = [(s, [(s, os.path.join(a.data, s, "images"))]) for s in sets]
     if a.mixed:
