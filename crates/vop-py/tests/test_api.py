@@ -192,16 +192,19 @@ def test_ctrl_c_stops_a_long_call_and_writes_nothing(tmp_path, fixtures):
     embedded, after = [], []
 
     class CtrlC:
-        """Ctrl-C once the first photo is embedded: mid-call however fast the machine (a timer of
-        0.5 s fired after the whole call on a fast one)."""
+        """Ctrl-C once the first photo's features are extracted (the vocabulary stage, seconds of
+        work still ahead): mid-call however fast the machine. A timer of 0.5 s fired after the
+        whole call on a fast one; a signal at the first *embedded* photo raced the call's end (the
+        embedding from extracted features takes milliseconds, and the call watches for Ctrl-C
+        every 50 ms), and lost once in a loaded CI run."""
 
         def __init__(self, total, desc):
             self.desc = desc
 
         def update(self, n):
-            if self.desc == "embed" and embedded:
+            if self.desc == "vocabulary" and embedded:
                 after.append(n)
-            if self.desc == "embed" and not embedded:
+            if self.desc == "vocabulary" and not embedded:
                 embedded.append(n)
                 os.kill(os.getpid(), signal.SIGINT)
 
@@ -212,11 +215,11 @@ def test_ctrl_c_stops_a_long_call_and_writes_nothing(tmp_path, fixtures):
         vop.index(fixtures / "sacre_coeur", out, threads=1, checkpoint_every=1, progress=CtrlC)
         # What a call that ignored the signal would reach: the interrupt arriving here fails.
         pytest.fail("vop.index finished after Ctrl-C")
-    assert embedded, "the call never reached its embedding stage"
+    assert embedded, "the call never reached its vocabulary stage"
     assert not out.exists()
-    # A count, not a clock: the call stops within the image it was on, so at most one more
-    # photo of the ten reports progress after the one that raised the signal.
-    assert len(after) <= 1, after
+    # A count, not a clock: the call sees the signal within 50 ms and stops within the photo it
+    # was on, so at most two more of the ten report progress after the one that raised it.
+    assert len(after) <= 2, after
 
 
 def test_damaged_hloc_files_are_one_line_errors_naming_them(tmp_path):
