@@ -147,10 +147,7 @@ def map_with_starts(db, images, out, starts, seed, threads):
 
 
 def run_cell(method, work, images, base, scene_of, pf, seed, threads):
-    d = os.path.join(work, f"{method}_s{seed}")
-    shutil.rmtree(d, ignore_errors=True)
-    os.makedirs(d)
-    db = os.path.join(d, "database.db")
+    d, db = nsl.fresh_cell(work, method, seed)
     t = time.time()
     if method == "exhaustive":
         src = nsl.matched_db(work, "exhaustive", None, threads)

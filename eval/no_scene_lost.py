@@ -158,14 +158,19 @@ DB_METHODS = {"colmap-db": ("--colmap-db", True), "database": ("--database", Fal
 BINS = {}
 
 
+def fresh_cell(work, method, seed):
+    """An empty folder for one (method, mapper seed) run and its database's path there."""
+    d = os.path.join(work, f"{method}_s{seed}")
+    shutil.rmtree(d, ignore_errors=True)
+    os.makedirs(d)
+    return d, os.path.join(d, "database.db")
+
+
 def run_method(method, work, images, base, scene_of, seed, threads, mapping=None):
     """One mapper seed of one method. Exhaustive and plain-pairs matching is done once per set (two-view
     RANSAC seed 0) and shared by the mapper seeds; `vop.reconstruct` runs whole per seed."""
     n = len(scene_of)
-    d = os.path.join(work, f"{method}_s{seed}")
-    shutil.rmtree(d, ignore_errors=True)
-    os.makedirs(d)
-    db = os.path.join(d, "database.db")
+    d, db = fresh_cell(work, method, seed)
     t = time.time()
     if method == "reconstruct":
         import vop

@@ -37,9 +37,12 @@ enum What {
     Extract(extract::ExtractArgs),
     /// Descriptor nearest neighbours at 2 048² and 8 192²: the fused pass against nalgebra's GEMM.
     Matching(matching::MatchingArgs),
+    /// Listing a photo folder in content order against name order.
+    Discovery(discovery::DiscoveryArgs),
 }
 
 mod builder;
+mod discovery;
 mod extract;
 mod matching;
 mod photos;
@@ -111,6 +114,7 @@ fn main() -> Result<()> {
         What::Spatial(a) => (spatial::spatial()?, a),
         What::Extract(a) => (extract::run(a)?, &a.out),
         What::Matching(a) => (matching::run(a)?, &a.out),
+        What::Discovery(a) => (discovery::run(a)?, &a.out),
     };
     print!("{md}");
     if let Some(p) = &out.out {

@@ -116,13 +116,11 @@ impl MapperStart {
 
 /// The start of every scene whose initial pair needs COLMAP's relaxed criteria, or that has
 /// none COLMAP would take even relaxed but a verified pair with a pose (`mapper_hint`). `labels`
-/// are the photos' scene labels (`scenes::labels`); `ids` gives a name's image id in the run's
-/// COLMAP database, when there is one.
+/// are the photos' scene labels (`scenes::labels`). No image ids yet: [`with_image_ids`].
 pub fn mapper_starts(
     names: &[String],
     build: &BuildResult,
     labels: &[Option<usize>],
-    ids: &dyn Fn(&str) -> Option<i64>,
 ) -> Vec<MapperStart> {
     let default = InitCriteria::default();
     build
@@ -137,7 +135,6 @@ pub fn mapper_starts(
                  forward,
              }| {
                 let (na, nb) = (names[a].clone(), names[b].clone());
-                let image_ids = ids(&na).zip(ids(&nb)).map(|(x, y)| [x, y]);
                 let mut scene_images: Vec<String> = build
                     .components
                     .iter()
@@ -150,7 +147,7 @@ pub fn mapper_starts(
                     scene_size: size,
                     scene_images,
                     images: [na, nb],
-                    image_ids,
+                    image_ids: None,
                     init_min_num_inliers: crit.0,
                     init_min_tri_angle: crit.1,
                     init_max_forward_motion: crit.2,
@@ -159,6 +156,16 @@ pub fn mapper_starts(
             },
         )
         .collect()
+}
+
+/// Sets each start's `image_ids` from `ids` (a name's image id in the run's COLMAP database);
+/// a pair with either id unknown gets none rather than half a pair.
+pub fn with_image_ids(starts: &mut [MapperStart], ids: &dyn Fn(&str) -> Option<i64>) {
+    for s in starts {
+        s.image_ids = ids(&s.images[0])
+            .zip(ids(&s.images[1]))
+            .map(|(x, y)| [x, y]);
+    }
 }
 
 /// A scene's size, start pair and (inliers, angle, forward motion) criteria.
@@ -239,7 +246,8 @@ mod tests {
             ..Default::default()
         };
         let ids = |n: &str| (n != "c.jpg").then_some(if n == "a.jpg" { 7 } else { 9 });
-        let starts = mapper_starts(&names, &build, &labels, &ids);
+        let mut starts = mapper_starts(&names, &build, &labels);
+        with_image_ids(&mut starts, &ids);
         assert_eq!(
             starts.len(),
             2,
@@ -257,7 +265,8 @@ mod tests {
         assert!(!starts[0].pycolmap().contains("init_image_id"));
         assert_eq!(starts[1].image_ids, None);
         build.inits[1].pair = Some((0, 1));
-        let with_ids = mapper_starts(&names, &build, &labels, &ids);
+        let mut with_ids = mapper_starts(&names, &build, &labels);
+        with_image_ids(&mut with_ids, &ids);
         assert_eq!(with_ids[0].image_ids, Some([7, 9]));
         // The ids are known now, and still not passed (see `image_ids`).
         assert_eq!(

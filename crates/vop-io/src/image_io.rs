@@ -1,5 +1,6 @@
 //! Finding and decoding images. Discovery is recursive and deterministic, in content order (see
-//! [`content_key`]) so that nothing downstream depends on what the photos are called; decoding is bounded in memory, applies EXIF orientation first, and turns every failure into a
+//! [`content_key`]) so that nothing downstream depends on what the photos are called; decoding
+//! is bounded in memory, applies EXIF orientation first, and turns every failure into a
 //! [`IoError::Image`] that names the file, so callers can report it and carry on.
 
 use crate::error::{IoError, Result};
@@ -38,6 +39,9 @@ pub struct Discovery {
 pub struct DiscoverOptions {
     /// Refuse names that differ only in case (they collide on case-insensitive file systems).
     pub reject_case_duplicates: bool,
+    /// List in name order and read no file: for callers that key the photos by something else
+    /// (COLMAP's features) or only look names up (imported embeddings). Keys stay zero.
+    pub name_order: bool,
 }
 
 fn has_image_extension(path: &Path) -> bool {
@@ -143,11 +147,13 @@ pub fn discover_images(root: &Path, opts: DiscoverOptions) -> Result<Discovery> 
     }
     // Every later choice that an order decides (the builder's shuffle, vocabulary samples, ties,
     // shards, COLMAP image ids in `--database`) then follows the photos, not their names.
-    for e in &mut out.images {
-        e.content = content_key(&e.path);
+    if !opts.name_order {
+        for e in &mut out.images {
+            e.content = content_key(&e.path);
+        }
+        out.images
+            .sort_by(|x, y| x.content.cmp(&y.content).then_with(|| x.name.cmp(&y.name)));
     }
-    out.images
-        .sort_by(|x, y| x.content.cmp(&y.content).then_with(|| x.name.cmp(&y.name)));
     Ok(out)
 }
 
@@ -374,6 +380,19 @@ mod tests {
         let a = order_under(["a.jpg", "b.jpg", "c.jpg"]);
         assert_eq!(a, order_under(["z.jpg", "y.jpg", "x.jpg"]));
         assert_eq!(a, order_under(["d1/m.jpg", "d0/q.jpg", "n.png"]));
+        // Asked for name order, discovery reads no file and lists by name.
+        let d = tempfile::tempdir().unwrap();
+        for (name, bytes) in ["b.jpg", "a.jpg", "c.jpg"].iter().zip(&contents) {
+            std::fs::write(d.path().join(name), bytes).unwrap();
+        }
+        let by_name = DiscoverOptions {
+            name_order: true,
+            ..Default::default()
+        };
+        let found = discover_images(d.path(), by_name).unwrap();
+        let names: Vec<_> = found.images.iter().map(|e| e.name.as_str()).collect();
+        assert_eq!(names, ["a.jpg", "b.jpg", "c.jpg"]);
+        assert!(found.images.iter().all(|e| e.content == [0; 16]));
         // Only the middle byte differs: still distinct keys, so the order is by key, not name.
         let mut mid = contents[0].clone();
         mid[100_000] ^= 1;
@@ -522,6 +541,7 @@ mod tests {
             d.path(),
             DiscoverOptions {
                 reject_case_duplicates: true,
+                ..Default::default()
             },
         )
         .unwrap();

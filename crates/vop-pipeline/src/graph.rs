@@ -458,26 +458,17 @@ fn starts(
     let db = written
         .map(|(p, _)| p.as_path())
         .or(a.verify.colmap_db.as_deref());
-    let mut ids = std::collections::HashMap::new();
-    let first = vop_export::mapper::mapper_starts(names, build, labels, &|_| None);
-    if let (Some(db), false) = (db, first.is_empty()) {
-        let wanted: Vec<&str> = first
-            .iter()
-            .flat_map(|s| s.images.iter().map(String::as_str))
+    let mut starts = vop_export::mapper::mapper_starts(names, build, labels);
+    if let (Some(db), false) = (db, starts.is_empty()) {
+        let wanted: Vec<String> = starts.iter().flat_map(|s| s.images.clone()).collect();
+        let refs: Vec<&str> = wanted.iter().map(String::as_str).collect();
+        let got = vop_features::colmap_db::image_ids_of(db, &refs)?;
+        let ids: std::collections::HashMap<&str, i64> = refs
+            .into_iter()
+            .zip(got)
+            .filter_map(|(n, id)| Some((n, id?)))
             .collect();
-        let got = vop_features::colmap_db::image_ids_of(db, &wanted)?;
-        ids.extend(
-            wanted
-                .into_iter()
-                .zip(got)
-                .filter_map(|(n, id)| Some((n, id?))),
-        );
-        return Ok(vop_export::mapper::mapper_starts(
-            names,
-            build,
-            labels,
-            &|n| ids.get(n).copied(),
-        ));
+        vop_export::mapper::with_image_ids(&mut starts, &|n| ids.get(n).copied());
     }
-    Ok(first)
+    Ok(starts)
 }

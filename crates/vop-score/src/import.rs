@@ -503,8 +503,12 @@ fn into_index(imp: ImportedEmbeddings, images: Vec<IndexedImage>, origin: &str) 
 /// embedding are returned as skipped.
 pub fn index_from_npz(file: &Path, root: &Path) -> Result<(Index, Vec<vop_io::Skipped>)> {
     let imp = read_npz(file)?;
-    let found =
-        vop_io::image_io::discover_images(root, vop_io::image_io::DiscoverOptions::default())?;
+    // Names are only looked up here, and imported indexes stay in name order: no file is read.
+    let by_name = vop_io::image_io::DiscoverOptions {
+        name_order: true,
+        ..Default::default()
+    };
+    let found = vop_io::image_io::discover_images(root, by_name)?;
     let on_disk: HashMap<&str, &Path> = found
         .images
         .iter()

@@ -111,11 +111,16 @@ pub fn shard_range(len: usize, i: usize, n: usize) -> std::ops::Range<usize> {
 }
 
 /// The images under `dir`, as `opts` asks to find them.
-fn discover(dir: &Path, opts: &IndexOptions) -> Result<vop_io::image_io::Discovery> {
+fn discover(
+    dir: &Path,
+    opts: &IndexOptions,
+    name_order: bool,
+) -> Result<vop_io::image_io::Discovery> {
     Ok(discover_images(
         dir,
         DiscoverOptions {
             reject_case_duplicates: opts.reject_case_duplicates,
+            name_order,
         },
     )?)
 }
@@ -263,7 +268,7 @@ pub fn index_folder(
         }
         return index_from_colmap(dir, db, opts, progress);
     }
-    let found = discover(dir, opts)?;
+    let found = discover(dir, opts, false)?;
     let mut vocabulary = None;
     let mut found = found;
     if let Some((i, n)) = opts.shard {
@@ -617,7 +622,8 @@ fn index_from_colmap(
     progress: &dyn Progress,
 ) -> Result<Indexed> {
     use rayon::prelude::*;
-    let found = discover(dir, opts)?;
+    // COLMAP's features key the photos here (below): the files are not read.
+    let found = discover(dir, opts, true)?;
     let import = |e: vop_features::FeatureError| ScoreError::Import {
         path: db.display().to_string(),
         reason: e.to_string(),
@@ -706,7 +712,7 @@ pub fn learn_vocabulary(
     opts: &IndexOptions,
     progress: &dyn Progress,
 ) -> Result<Vocabulary> {
-    let found = discover(dir, opts)?;
+    let found = discover(dir, opts, false)?;
     let e = bow_embedder(
         &found.images,
         None,
