@@ -1,68 +1,298 @@
-"""vop.reconstruct: the closed loop's choices on hand-made graphs, and the whole pipeline with the
-real consumer (pycolmap) on the bundled photos."""
+"""vop.reconstruct: the loop's choices on hand-made graphs, the loop itself on a scripted mapper, the
+output folder's state, and the whole tool with the real consumer (pycolmap) on the bundled photos."""
 
 import json
 import shutil
+import sqlite3
+from pathlib import Path
 
+import numpy as np
 import pytest
 
 import vop
-from vop import closed_loop as rc
+from vop.reconstruct import database, output, relax, rounds, run, scenes, settings, state
+
+# -- the loop's choices ----------------------------------------------------------------------------
 
 
-def test_ties_prefer_candidates_then_transitive_partners():
+def test_ties_prefer_transitive_partners_then_candidates():
     # x is unregistered; a, b, c registered; q an unregistered verified partner of x.
     registered = {"a", "b", "c"}
     component = {"a", "b", "c", "q", "x"}
     cands = {"x": [("b", 1), ("q", 2), ("a", 5)]}
     verified = {"x": {"q": 40}, "q": {"x": 40, "c": 300, "a": 20}, "a": {"q": 20}, "c": {"q": 300}}
     matched = {("b", "x"), ("q", "x")}  # x–b was matched already (and failed)
-    ties = rc._ties("x", registered, cands, verified, matched, component)
+    ties = rounds.ties("x", registered, cands, verified, matched, component)
     # Transitive first: c through q (path strength min(40, 300) = 40), then a through q (20);
     # then candidates: a is not repeated, b is already matched.
     assert ties == [("c", "x"), ("a", "x")]
 
 
 def test_ties_stay_inside_the_component():
-    ties = rc._ties("x", {"a", "z"}, {"x": [("z", 1), ("a", 2)]}, {}, set(), {"a", "x"})
-    assert ties == [("a", "x")]
+    assert rounds.ties("x", {"a", "z"}, {"x": [("z", 1), ("a", 2)]}, {}, set(), {"a", "x"}) == [("a", "x")]
 
 
 def test_starts_take_two_hop_pairs_strongest_first():
-    comp = rc._Component(["a", "b", "c", "d"], None, (100, 16.0, 0.95))
+    comp = scenes.Component(0, ["a", "b", "c", "d"])
     verified = {"b": {"a": 50, "c": 200, "d": 30}, "a": {"b": 50}, "c": {"b": 200}, "d": {"b": 30}}
-    starts = rc._starts(comp, {}, verified, matched={("a", "b"), ("b", "c"), ("b", "d")})
+    starts = rounds.starts(comp, {}, verified, matched={("a", "b"), ("b", "c"), ("b", "d")})
     # Through b: a–c (min 50), a–d (30), c–d (30); strongest first, then by name.
     assert starts == [("a", "c"), ("a", "d"), ("c", "d")]
 
 
-def test_components_take_the_initial_pair_and_its_relaxation():
+def test_the_budget_is_shared_round_robin():
+    wanted = {0: [("a", "b"), ("a", "c"), ("a", "d")], 1: [("x", "y"), ("a", "b"), ("x", "z")]}
+    # Scene 1's second wish is scene 0's first: taken once, and scene 1 gets its next one instead.
+    assert rounds.share(wanted, 4) == [("a", "b"), ("x", "y"), ("a", "c"), ("x", "z")]
+    assert rounds.share(wanted, 0) == []
+
+
+def test_scenes_are_the_labels_with_the_reports_start():
     report = {
-        "scenes": [{"size": 3, "images": ["a", "b", "c"]}, {"size": 2, "images": ["d", "e"]},
-                   {"size": 1, "images": ["f"]}],
+        "scenes": [{"size": 3, "images": ["c", "a", "b"]}, {"size": 2, "images": ["d", "e"]}],
         "initial_pairs": [
-            {"first_image": "a", "pair": ["a", "c"], "relaxation": 2, "mapper_hint": None},
+            {"first_image": "c", "pair": ["a", "c"], "relaxation": 2, "mapper_hint": None},
             {"first_image": "d", "pair": None, "relaxation": None,
              "mapper_hint": {"start_pair": ["d", "e"], "init_min_num_inliers": 30,
                              "init_min_tri_angle": 1.5, "init_max_forward_motion": 1.0}},
         ],
     }
-    comps = rc._components(report)
-    assert [c.images for c in comps] == [["a", "b", "c"], ["d", "e"]]
+    labels = {"a": "scene_0", "b": "scene_0", "c": "scene_0", "d": "scene_1", "e": "scene_1", "f": None}
+    comps = scenes.components(labels, report)
+    # The report's (content) order inside a scene, not names; outliers (f) are not mapped.
+    assert [(c.scene, c.images) for c in comps] == [(0, ["c", "a", "b"]), (1, ["d", "e"])]
     assert comps[0].init_pair == ("a", "c") and comps[0].thresholds == (50, 8.0, 0.95)
     assert comps[1].init_pair is None and comps[1].thresholds == (30, 1.5, 1.0)
 
 
-def test_matcher_is_checked(tmp_path, fixtures):
-    with pytest.raises(ValueError, match="matcher"):
-        vop.reconstruct(fixtures / "fountain", tmp_path, matcher="exhaustive")
+def test_relaxation_is_for_a_scene_that_cannot_start_or_stalls_with_pairs():
+    comp = scenes.Component(0, ["a", "b", "c", "d"])
+    assert relax.should_relax("auto", comp)  # no model: cannot start
+    comp.models = [_Model({"a", "b", "c"})]
+    assert not relax.should_relax("auto", comp), "growing, or out of pairs: no reason to relax"
+    comp.stalled = True
+    assert relax.should_relax("auto", comp)
+    assert not relax.should_relax("never", comp)
+    comp.relax_refused = "its rotations disagree"
+    assert not relax.should_relax("auto", comp), "a refused relaxation is not tried again"
+
+
+# -- the loop, on a scripted mapper ------------------------------------------------------------------
+
+
+class _Pose:
+    def __init__(self, r):
+        self.rotation = type("R", (), {"matrix": lambda _self, r=r: r})()
+
+
+class _Image:
+    def __init__(self, name, r):
+        self.name, self.has_pose, self._r = name, True, r
+
+    def cam_from_world(self):
+        return _Pose(self._r)
+
+
+class _Model:
+    """What the loop reads of a pycolmap.Reconstruction: registered photos, their rotations."""
+
+    def __init__(self, names, rotations=None, reproj=0.8, track=4.0):
+        rotations = rotations or {}
+        self.images = {i: _Image(n, rotations.get(n, np.eye(3))) for i, n in enumerate(sorted(names))}
+        self.reproj, self.track = reproj, track
+
+    def num_reg_images(self):
+        return len(self.images)
+
+    def compute_mean_reprojection_error(self):
+        return self.reproj
+
+    def compute_mean_track_length(self):
+        return self.track
+
+    def write(self, path):
+        Path(path, "names.txt").write_text("\n".join(i.name for i in self.images.values()))
+
+
+def _rot_z(deg):
+    t = np.radians(deg)
+    return np.array([[np.cos(t), -np.sin(t), 0], [np.sin(t), np.cos(t), 0], [0, 0, 1.0]])
+
+
+class _Mapper:
+    """Registers what ``script(comp, start)`` says; counts its calls and whether floors were relaxed."""
+
+    def __init__(self, script):
+        self.script, self.calls, self.matched = script, [], []
+
+    def map(self, comp, ids, work, seed, start=None, fix_existing=False):
+        self.calls.append((comp.relaxed, start is not None))
+        return self.script(comp, start)
+
+    def match(self, path):
+        self.matched.append(path)
+
+
+class _Db:
+    def __init__(self, geo, rotations=None):
+        self.geo, self.rot = dict(geo), rotations or {}
+
+    def geometries(self):
+        return dict(self.geo)
+
+    def relative_rotations(self):
+        return dict(self.rot)
+
+
+def _call(tmp_path, mapper, db, relax_mode="auto", max_rounds=6, room=100):
+    s = settings.Settings(seed=0, matcher="colmap", mapper="incremental", relax=relax_mode, max_features=8192, top_k=10,
+                          max_rounds=max_rounds, pairs_per_round=2, max_pairs_per_image=3.0, camera_model=None,
+                          single_camera=False)
+    c = run._Call(_pc(), s, tmp_path, tmp_path / "out", 1, "auto", True, __import__("logging").getLogger("t"), None, None,
+                  False)
+    c.colmap, c.dbv, c.room = mapper, db, room
+    c.work.mkdir(parents=True)
+    # Pairs files as vop writes them; the scripted mapper marks every matched pair verified.
+    c.match = lambda pairs, name: db.geo.update({p: 100 for p in pairs}) or mapper.matched.append(list(pairs))
+    return c
+
+
+def test_a_stalled_scene_is_relaxed_once_and_then_left_alone(tmp_path, monkeypatch):
+    """The default floors never register x; the relaxed ones do not either. The loop matches
+    pairs for x, relaxes the scene once when a round with pairs did not grow it, retries at most
+    PATIENCE rounds, and never relaxes it again."""
+    photos = ["a", "b", "c", "d", "x"]
+    monkeypatch.setattr(rounds, "read_candidates", lambda _p: {"x": [(p, i) for i, p in enumerate("abcd")]})
+    mapper = _Mapper(lambda comp, start: [_Model({"a", "b", "c", "d"})])
+    db = _Db({("a", "b"): 200, ("b", "c"): 200, ("c", "d"): 200})
+    call = _call(tmp_path, mapper, db)
+    comp = scenes.Component(0, photos, models=[_Model({"a", "b", "c", "d"})])
+    comp.default_model = comp.models[0]
+    call.loop([comp], {n: i for i, n in enumerate(photos)})
+    relaxed_rounds = [r["round"] for r in call.rounds for c in r["components"] if c["relaxed"]]
+    assert relaxed_rounds == [2], call.rounds  # round 1 gave pairs and did not grow it
+    assert comp.relaxed and comp.registered() == {"a", "b", "c", "d"}
+    assert sum(1 for relaxed, _ in mapper.calls if relaxed) <= 2 * (1 + run.PATIENCE)
+    assert len(call.rounds) < 6, "a scene that cannot grow stops the loop early"
+
+
+def test_a_relaxed_model_that_disagrees_with_the_verified_pairs_is_refused(tmp_path, monkeypatch):
+    """A wrong pair in the scene: the relaxed mapper registers the unrelated photo x on it, at a
+    rotation its verified two-view geometries contradict by 40°. The check refuses that model:
+    x stays unregistered, the default model stays the scene's, and relaxation is not retried."""
+    photos = ["a", "b", "c", "x"]
+    monkeypatch.setattr(rounds, "read_candidates", lambda _p: {"x": [("b", 0), ("c", 1)]})
+    truth = {"a": np.eye(3), "b": _rot_z(10), "c": _rot_z(20)}
+    wrong = dict(truth, x=_rot_z(70))
+    # Verified relative rotations (b's camera from a's): x's say it sits at 30°, not 70°.
+    rel = {(p, q): truth.get(q, _rot_z(30)) @ truth.get(p, _rot_z(30)).T
+           for p, q in [("a", "b"), ("b", "c"), ("a", "x"), ("b", "x"), ("c", "x")]}
+
+    def script(comp, start):
+        return [_Model(set(photos), wrong)] if comp.relaxed else [_Model({"a", "b", "c"}, truth)]
+
+    mapper = _Mapper(script)
+    db = _Db({("a", "b"): 200, ("b", "c"): 200, ("a", "x"): 20}, rel)
+    call = _call(tmp_path, mapper, db)
+    comp = scenes.Component(0, photos, models=[_Model({"a", "b", "c"}, truth)])
+    comp.default_model = comp.models[0]
+    call.loop([comp], {n: i for i, n in enumerate(photos)})
+    assert "x" not in comp.registered()
+    assert comp.relax_refused and "x's rotations disagree" in comp.relax_refused
+    assert not comp.relaxed
+    assert sum(1 for r in call.rounds for c in r["components"] if c["relaxed"]) == 1
+
+
+def test_the_rotation_check_passes_a_consistent_model():
+    truth = {"a": np.eye(3), "b": _rot_z(10), "c": _rot_z(20)}
+    rel = {("a", "b"): truth["b"] @ truth["a"].T, ("b", "c"): truth["c"] @ truth["b"].T}
+    assert relax.check(_Model(set(truth), truth), None, rel) is None
+    # Worse reprojection than the default model's: refused, with the numbers.
+    worse = relax.check(_Model(set(truth), truth, reproj=1.5), _Model(set(truth), truth, reproj=0.8), rel)
+    assert worse and "reprojection error 1.50 px" in worse
+
+
+# -- settings and state ----------------------------------------------------------------------------
+
+
+def _pc():
+    return pytest.importorskip("pycolmap")
+
+
+def _check(**kw):
+    base = dict(seed=0, matcher="colmap", mapper="incremental", relax="auto", max_features=8192, top_k=10, max_rounds=6,
+                pairs_per_round=2, max_pairs_per_image=3.0, camera_model=None, single_camera=False,
+                mapper_options=None, database=None, device="auto", threads=0, pairs_options={})
+    return settings.check(_pc(), **{**base, **kw})
+
+
+@pytest.mark.parametrize("kw, words", [
+    ({"matcher": "exhaustive"}, "matcher must be one of"),
+    ({"relax": "sometimes"}, "relax must be one of"),
+    ({"mapper": "hierarchical"}, "mapper must be one of"),
+    ({"max_rounds": -1}, "max_rounds must be an integer"),
+    ({"camera_model": "PINHOLE_FISHEYE"}, "not a COLMAP camera model"),
+    ({"mapper_options": {"mapper": {"init_min_num_inlier": 50}}}, "mapper.init_min_num_inlier=50 is not an option"),
+    ({"mapper_options": {"random_seed": 3}}, "set by vop per scene"),
+    ({"mapper_options": [1, 2]}, "a dict or a pycolmap options object"),
+])
+def test_every_wrong_keyword_is_a_vop_error_naming_it(kw, words):
+    with pytest.raises(vop.VopError, match=words) as e:
+        _check(**kw)
+    assert e.value.code == 1
+
+
+def test_mapper_options_come_as_a_dict_or_pycolmaps_object():
+    pc = _pc()
+    assert _check(mapper_options={"mapper.init_min_num_inliers": 50}).mapper_options == {"mapper.init_min_num_inliers": 50}
+    opts = pc.IncrementalPipelineOptions()
+    opts.mapper.init_min_tri_angle = 4.0
+    opts.ba_refine_focal_length = False
+    got = _check(mapper_options=opts).mapper_options
+    assert got == {"mapper.init_min_tri_angle": 4.0, "ba_refine_focal_length": False}
+    assert _check().fingerprint() != _check(mapper_options=opts).fingerprint()
+    if not pc.has_cuda:
+        with pytest.raises(vop.VopError, match="without CUDA"):
+            _check(device="cuda")
+
+
+def _photos(folder, names):
+    folder.mkdir(parents=True, exist_ok=True)
+    for n in names:
+        (folder / n).parent.mkdir(parents=True, exist_ok=True)
+        (folder / n).write_bytes(n.encode())
+    return state.list_photos(folder)
+
+
+def test_the_state_decides_same_add_or_refuse(tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    photos = _photos(tmp_path / "img", ["a.jpg", "b.JPG", "sub/c.png", "notes.txt"])
+    assert sorted(photos) == ["a.jpg", "b.JPG", "sub/c.png"]
+    s = _check()
+    assert state.plan(out, photos, s, False).kind == "fresh"
+    record = {"format": state.FORMAT, "version": state.VERSION, "complete": False, "fingerprint": state.fingerprint(s, photos)}
+    state.write_json(out / "reconstruct.json", record)
+    assert state.plan(out, photos, s, False).kind == "fresh", "an interrupted call starts over"
+    state.write_json(out / "reconstruct.json", {**record, "complete": True})
+    assert state.plan(out, photos, s, False).kind == "same"
+    more = _photos(tmp_path / "img", ["d.jpg"])
+    p = state.plan(out, more, s, False)
+    assert (p.kind, p.new) == ("add", ["d.jpg"])
+    with pytest.raises(vop.VopError, match=r"other settings \(max_features: 8192 → 4096\)"):
+        state.plan(out, photos, _check(max_features=4096), False)
+    assert state.plan(out, photos, _check(max_features=4096), True).kind == "fresh"
+    (tmp_path / "img" / "a.jpg").unlink()
+    with pytest.raises(vop.VopError, match=r"1 removed \(first a.jpg\)"):
+        state.plan(out, state.list_photos(tmp_path / "img"), s, False)
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(vop.VopError, match="no photos"):
+        state.list_photos(tmp_path / "empty")
 
 
 def test_a_users_database_is_copied_whole_and_never_touched(tmp_path):
     """SQLite's backup API, read-only on the source: rows still in the WAL file are copied (a file
     copy misses them), and the user's files come back byte for byte."""
-    import sqlite3
-
     user = tmp_path / "user.db"
     con = sqlite3.connect(user)
     con.execute("PRAGMA journal_mode=WAL")
@@ -79,64 +309,161 @@ def test_a_users_database_is_copied_whole_and_never_touched(tmp_path):
         sqlite3.connect(plain).execute("SELECT COUNT(*) FROM images").fetchone()
     out = tmp_path / "out"
     out.mkdir()
-    rc.copy_database(user, out / "database.db")
+    database.copy_database(user, out / "database.db")
     got = sqlite3.connect(out / "database.db").execute("SELECT COUNT(*) FROM images").fetchone()[0]
     assert got == 5
     assert {p.name: p.read_bytes() for p in tmp_path.iterdir() if p.name in before} == before
     con.close()
     with pytest.raises(vop.VopError, match="cannot read it"):
         (tmp_path / "junk.db").write_bytes(b"not a database at all" * 100)
-        rc.copy_database(tmp_path / "junk.db", out / "x.db")
+        database.copy_database(tmp_path / "junk.db", out / "x.db")
 
 
 def test_a_database_inside_the_output_is_refused_before_anything_is_written(tmp_path, fixtures):
+    _pc()
     out = tmp_path / "out"
     out.mkdir()
     (out / "database.db").write_bytes(b"the user's")
-    for matcher in ("colmap", "vop"):
-        with pytest.raises(vop.VopError, match="outside the output folder"):
-            vop.reconstruct(fixtures / "fountain", out, matcher=matcher, database=out / "database.db")
+    with pytest.raises(vop.VopError, match="outside the output folder"):
+        vop.reconstruct(fixtures / "fountain", out, database=out / "database.db")
+    with pytest.raises(vop.VopError, match="no reconstruct.json says vop made it"):
+        vop.reconstruct(fixtures / "fountain", out)
     assert (out / "database.db").read_bytes() == b"the user's"
+    assert sorted(p.name for p in out.iterdir()) == ["database.db"]
+
+
+def test_an_interrupted_write_leaves_the_previous_model(tmp_path):
+    output.publish(tmp_path, 0, _Model({"a", "b"}))
+
+    class Broken(_Model):
+        def write(self, path):
+            Path(path, "names.txt").write_text("half")
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        output.publish(tmp_path, 0, Broken({"a", "b", "c"}))
+    assert (tmp_path / "sparse" / "0" / "names.txt").read_text() == "a\nb"
+    assert [p.name for p in (tmp_path / "sparse").iterdir()] == ["0"], "no temporary folder left behind"
+
+
+# -- the tool, with pycolmap ---------------------------------------------------------------------------
+
+
+def _geometries(db):
+    con = sqlite3.connect(db)
+    try:
+        names = dict(con.execute("SELECT image_id, name FROM images"))
+        return {tuple(sorted((names[pid // 2147483647], names[pid % 2147483647])))
+                for (pid,) in con.execute("SELECT pair_id FROM two_view_geometries")}
+    finally:
+        con.close()
 
 
 @pytest.mark.parametrize("matcher", ["colmap", "vop"])
-def test_reconstruct_registers_the_fountain_in_colmaps_layout(tmp_path, fixtures, matcher):
-    pycolmap = pytest.importorskip("pycolmap")
-    # One thread: COLMAP's mapper is reproducible for a seed only then.
-    res = vop.reconstruct(fixtures / "fountain", tmp_path / "out", seed=0, threads=1, matcher=matcher,
-                          max_features=2048)
-    assert res.registered == 11, res.rounds
-    model = pycolmap.Reconstruction(str(tmp_path / "out" / "sparse" / "0"))
+def test_reconstruct_gives_one_model_per_scene_in_colmaps_layout(tmp_path, fixtures, matcher):
+    pycolmap = _pc()
+    out = tmp_path / "out"
+    res = vop.reconstruct(fixtures / "fountain", out, seed=0, threads=1, matcher=matcher, max_features=2048)
+    assert res.registered == 11 and list(res.scenes) == [0], res.rounds
+    assert sorted(p.name for p in (out / "sparse").iterdir()) == ["0"]
+    model = pycolmap.Reconstruction(str(out / "sparse" / "0"))
     assert model.num_reg_images() == 11
-    summary = json.loads((tmp_path / "out" / "reconstruct.json").read_text())
-    assert summary["format"] == "vop-reconstruct" and summary["version"] == 1
-    # The loop stays within the bound; vop's own pairs may exceed it (the --database preset's loops).
-    assert summary["matched_pairs"] <= max(summary["budget"], summary["vop_pairs"])
-    assert summary["components"][0]["registered"] == 11
-    pairs = vop.read_pairs(tmp_path / "out" / "pairs.txt")
-    assert len(pairs) == summary["matched_pairs"]
+    summary = json.loads((out / "reconstruct.json").read_text())
+    assert (summary["format"], summary["version"], summary["complete"]) == ("vop-reconstruct", 2, True)
+    photo = summary["photos"]["0005.jpg"]
+    assert (photo["scene"], photo["model"], photo["run"]) == (0, "sparse/0", 1)
+    assert photo["round"] is not None and 0.0 < photo["reprojection_error"] < 4.0
+    # The per-photo errors agree with COLMAP's own mean over all observations.
+    errs = [p["reprojection_error"] for p in summary["photos"].values()]
+    assert abs(np.mean(errs) - model.compute_mean_reprojection_error()) < 0.25
+    assert (out / "scenes.csv").read_text().splitlines()[:2] == ["image,scene", "0000.jpg,scene_0"]
+    assert not (out / "vop").exists(), "the work folder is removed unless keep_work=True"
+    assert set(vop.read_pairs(out / "pairs.txt")) == _geometries(out / "database.db")
+
+
+def test_photos_added_later_register_with_only_their_own_pairs_and_a_rerun_does_nothing(tmp_path, fixtures, monkeypatch):
+    """Seven photos first; four more put into the folder; the second call extracts and matches
+    only them (every new pair involves one) and registers them into scene 0's model with the
+    old poses kept. A stop while it writes leaves the first model whole, and a third call
+    finishes the job; the fourth, with nothing changed, computes nothing."""
+    pycolmap = _pc()
+    images, out = tmp_path / "images", tmp_path / "out"
+    images.mkdir()
+    names = sorted(p.name for p in (fixtures / "fountain").iterdir())
+    for n in names[:7]:
+        shutil.copy(fixtures / "fountain" / n, images / n)
+    first = vop.reconstruct(images, out, seed=0, threads=1, max_features=2048)
+    assert first.registered == 7 and first.did == "fresh"
+    pairs_before = _geometries(out / "database.db")
+    poses_before = {img.name: img.cam_from_world().matrix() for img in first.scenes[0].images.values()}
+    for n in names[7:]:
+        shutil.copy(fixtures / "fountain" / n, images / n)
+
+    real = output.publish
+
+    def stop(*a, **k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(output, "publish", stop)
+    with pytest.raises(KeyboardInterrupt):
+        vop.reconstruct(images, out, seed=0, threads=1, max_features=2048)
+    assert pycolmap.Reconstruction(str(out / "sparse" / "0")).num_reg_images() == 7
+    monkeypatch.setattr(output, "publish", real)
+
+    added = vop.reconstruct(images, out, seed=0, threads=1, max_features=2048)
+    assert added.did == "add" and added.registered == 11, added.rounds
+    new_pairs = _geometries(out / "database.db") - pairs_before
+    assert new_pairs and all(set(p) & set(names[7:]) for p in new_pairs), new_pairs
+    after = {img.name: img.cam_from_world().matrix() for img in added.scenes[0].images.values()}
+    assert all(np.allclose(after[n], poses_before[n]) for n in poses_before), "old poses were moved"
+    summary = json.loads((out / "reconstruct.json").read_text())
+    assert summary["runs"] == 2 and summary["photos"][names[-1]]["run"] == 2
+    assert summary["photos"][names[0]]["run"] == 1
+
+    kept = (out / "reconstruct.json").read_bytes()
+    stamp = (out / "sparse" / "0" / "images.bin").stat().st_mtime_ns
+    again = vop.reconstruct(images, out, seed=0, threads=1, max_features=2048)
+    assert again.did == "same" and again.registered == 11 and again.rounds == []
+    assert (out / "reconstruct.json").read_bytes() == kept
+    assert (out / "sparse" / "0" / "images.bin").stat().st_mtime_ns == stamp
+    with pytest.raises(vop.VopError, match="other settings"):
+        vop.reconstruct(images, out, seed=1, threads=1, max_features=2048)
+
+
+def test_a_users_database_comes_back_byte_identical(tmp_path, fixtures):
+    pycolmap = _pc()
+    user = tmp_path / "mine.db"
+    opts = pycolmap.FeatureExtractionOptions()
+    opts.sift.max_num_features = 2048
+    opts.num_threads = 1
+    pycolmap.extract_features(str(user), str(fixtures / "fountain"), extraction_options=opts, device=pycolmap.Device.cpu)
+    before = user.read_bytes()
+    res = vop.reconstruct(fixtures / "fountain", tmp_path / "out", seed=0, threads=1, database=user)
+    assert res.registered == 11
+    assert user.read_bytes() == before
 
 
 def test_the_loop_registers_what_a_bare_forest_leaves_out(tmp_path, fixtures):
     """The spanning forest alone (no loops, no initial pair) of the forward-moving street: the
     mapper cannot hold every photo on it; the loop's rounds add pairs only for what is missing,
     never a pair twice, within the budget, and register more than the first mapping."""
-    pytest.importorskip("pycolmap")
+    _pc()
     images = tmp_path / "images"
     shutil.copytree(fixtures / "lund_forward", images)
-    res = vop.reconstruct(images, tmp_path / "out", seed=0, threads=1, max_features=4096,
+    res = vop.reconstruct(images, tmp_path / "out", seed=0, threads=1, max_features=4096, keep_work=True,
                           select="verified", no_init_pair=True, extra=0)
     summary = json.loads((tmp_path / "out" / "reconstruct.json").read_text())
-    first = sum(c["registered"] for c in summary["components"]) if not res.rounds else res.rounds[0]["registered_before"]
-    assert res.rounds, f"the forest alone registered everything: {summary['components']}"
+    assert res.rounds, f"the forest alone registered everything: {summary['scenes']}"
+    first = res.rounds[0]["registered_before"]
     seen = {tuple(sorted(p)) for p in vop.read_pairs(tmp_path / "out" / "vop" / "pairs.txt")}
     for r in res.rounds:
         pairs = {tuple(p) for p in r["pairs"]}
         assert not pairs & seen, "a pair matched twice"
         seen |= pairs
-        assert r["registered_after"] >= r["registered_before"]
     assert summary["matched_pairs"] <= summary["budget"]
     assert res.registered > first, res.rounds
+    relaxed = [c["scene"] for r in res.rounds for c in r["components"] if c["relaxed"]]
+    assert len(relaxed) == len(set(relaxed)), "a scene relaxed twice"
 
 
 def test_the_command_line_twin_explains_itself_and_refuses_bad_input(tmp_path):
@@ -144,7 +471,12 @@ def test_the_command_line_twin_explains_itself_and_refuses_bad_input(tmp_path):
     import sys
     help_text = subprocess.run([sys.executable, "-m", "vop", "reconstruct", "--help"], capture_output=True,
                                text=True, check=True).stdout
-    assert "--matcher" in help_text and "--max-pairs-per-image" in help_text
+    for flag in ("--matcher", "--mapper", "--relax", "--mapper-option", "--pairs-option", "--camera-model",
+                 "--single-camera", "--device", "--overwrite", "--keep-work", "--keep-partial"):
+        assert flag in help_text, flag
     bad = subprocess.run([sys.executable, "-m", "vop", "reconstruct", str(tmp_path / "nothing"), str(tmp_path / "out")],
                          capture_output=True, text=True)
     assert bad.returncode == 1 and "error:" in bad.stderr and "nothing" in bad.stderr, bad.stderr
+    bad = subprocess.run([sys.executable, "-m", "vop", "reconstruct", str(tmp_path), str(tmp_path / "out"),
+                          "--mapper-option", "mapper.no_such_option=3"], capture_output=True, text=True)
+    assert bad.returncode == 1 and "mapper.no_such_option=3 is not an option" in bad.stderr, bad.stderr

@@ -490,4 +490,4 @@ def _in_order(c: Candidates, names: list[str]) -> Candidates:
     return Candidates(names, q[order], d[order], c.score[order], c.rank[order], c.settings)
 
 
-from .closed_loop import ReconstructResult, reconstruct  # noqa: E402  (uses the functions above)
+from .reconstruct import ReconstructResult, reconstruct  # noqa: E402  (uses the functions above)

@@ -1,0 +1,109 @@
+"""The COLMAP database of a reconstruction, through pycolmap's ``Database`` API: copied from the
+user's without touching it, and read for what was matched and what verified."""
+
+from __future__ import annotations
+
+import os
+import sqlite3
+from pathlib import Path
+
+import numpy as np
+
+from .settings import PathLike, error
+
+# Inliers for a verified pair to count as a tie (the builder's default `--min-inliers`).
+MIN_TIE_INLIERS = 15
+
+
+def copy_database(src: PathLike, dst: PathLike) -> None:
+    """Copies the COLMAP database ``src`` to ``dst`` through SQLite's backup API: what a WAL file
+    beside ``src`` still holds is copied too (a file copy would miss it), and ``src`` is opened
+    read-only, so the user's database is never modified. ``dst`` is written to a temporary file
+    first and renamed into place."""
+    dst = Path(dst)
+    tmp = dst.with_name(dst.name + ".tmp")
+    if tmp.exists():
+        tmp.unlink()
+    try:
+        with sqlite3.connect(f"file:{Path(src).resolve()}?mode=ro", uri=True) as source, \
+                sqlite3.connect(tmp) as target:
+            source.backup(target)
+        source.close()
+        target.close()
+    except sqlite3.Error as e:
+        tmp.unlink(missing_ok=True)
+        raise error(f"{os.fspath(src)}: cannot read it as a database ({e})") from e
+    os.replace(tmp, dst)
+
+
+def _bad(pycolmap) -> set:
+    c = pycolmap.TwoViewGeometryConfiguration
+    return {c.UNDEFINED, c.DEGENERATE, c.WATERMARK}
+
+
+class Database:
+    """Read-only views of ``path`` (opened per read: pycolmap's matcher and mapper write it
+    between reads)."""
+
+    def __init__(self, pycolmap, path: Path):
+        self.pycolmap = pycolmap
+        self.path = path
+
+    def _open(self):
+        return self.pycolmap.Database.open(str(self.path))
+
+    def image_ids(self) -> dict[str, int]:
+        if not self.path.exists():
+            return {}
+        with self._open() as db:
+            return {img.name: img.image_id for img in db.read_all_images()}
+
+    def with_features(self) -> set[str]:
+        """Photos whose keypoints the database holds."""
+        if not self.path.exists():
+            return set()
+        with self._open() as db:
+            return {img.name for img in db.read_all_images() if db.exists_keypoints(img.image_id)}
+
+    def _geometries(self):
+        names = {}
+        with self._open() as db:
+            names = {img.image_id: img.name for img in db.read_all_images()}
+            pair_ids, geoms = db.read_two_view_geometries()
+        for pid, g in zip(pair_ids, geoms):
+            a, b = self.pycolmap.pair_id_to_image_pair(pid)
+            if a in names and b in names:
+                yield names[a], names[b], g
+
+    def geometries(self) -> dict[tuple[str, str], int]:
+        """``{(a, b) sorted: inliers}`` of every pair matched (0 where it has no usable geometry)."""
+        bad = _bad(self.pycolmap)
+        out = {}
+        for a, b, g in self._geometries():
+            out[tuple(sorted((a, b)))] = 0 if g.config in bad else len(g.inlier_matches)
+        return out
+
+    def relative_rotations(self) -> dict[tuple[str, str], np.ndarray]:
+        """``{(a, b): R}``, b's camera from a's, of every verified pair whose two-view geometry
+        holds a relative pose (COLMAP computes one with ``compute_relative_pose``)."""
+        bad = _bad(self.pycolmap)
+        out = {}
+        for a, b, g in self._geometries():
+            if g.config in bad or len(g.inlier_matches) < MIN_TIE_INLIERS:
+                continue
+            pose = g.cam2_from_cam1
+            r = np.asarray(pose.rotation.matrix())
+            if np.allclose(r, np.eye(3)) and np.allclose(np.asarray(pose.translation), 0.0):
+                continue  # no pose stored
+            out[(a, b)] = r
+        return out
+
+
+def verified_graph(geo: dict[tuple[str, str], int]) -> dict[str, dict[str, int]]:
+    """``{photo: {partner: inliers}}`` over the pairs with ≥ :data:`MIN_TIE_INLIERS` inliers."""
+    out: dict[str, dict[str, int]] = {}
+    for (a, b), n in geo.items():
+        if n >= MIN_TIE_INLIERS:
+            out.setdefault(a, {})[b] = n
+            out.setdefault(b, {})[a] = n
+    return out

@@ -1,0 +1,90 @@
+#!/usr/bin/env python3
+"""Relaxation forced against never, on the shared sets with ground-truth cameras (Strecha
+fountain_p11, herzjesu_p25): `vop.reconstruct(relax="always")` against `relax="never"`, same
+database (COLMAP SIFT 8 192, extracted once per set), mapper seeds 0–4 on 2 threads (as users run
+it: the threaded mapper is random, so each run is reported).
+
+    .venv/bin/python -m eval.relax_gt [--sets strecha_fountain_p11,strecha_herzjesu_p25] [--seeds 0,1,2,3,4]
+
+Per run: photos registered, median relative-rotation error over all pairs of registered photos
+(degrees, against gt_cameras.txt), the worst photo (its median error to every other photo), the mean
+reprojection error (px), and whether vop's check refused the relaxed model (then the default model
+is the result). Writes docs/evaluation/relax_gt.{json,md}.
+"""
+import argparse
+import os
+import shutil
+import tempfile
+import time
+
+import numpy as np
+
+from eval import common as ce
+from eval.common import DATA, ROOT
+
+
+def per_photo_worst(rec, gt):
+    """The largest over photos of each photo's median relative-rotation error to the others."""
+    est = {img.name: img.cam_from_world().rotation.matrix() for img in rec.images.values()
+           if img.has_pose and img.name in gt}
+    names = sorted(est)
+    errs = {n: [] for n in names}
+    for i, a in enumerate(names):
+        for b in names[i + 1:]:
+            c = (np.trace((est[b] @ est[a].T).T @ (gt[b][0] @ gt[a][0].T)) - 1) / 2
+            e = float(np.degrees(np.arccos(np.clip(c, -1, 1))))
+            errs[a].append(e)
+            errs[b].append(e)
+    return max((float(np.median(v)), n) for n, v in errs.items() if v)
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--sets", default="strecha_fountain_p11,strecha_herzjesu_p25")
+    ap.add_argument("--seeds", default="0,1,2,3,4")
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--out", default=os.path.join(ROOT, "docs", "evaluation", "relax_gt"))
+    a = ap.parse_args()
+    import vop  # noqa: PLC0415
+
+    seeds = [int(s) for s in a.seeds.split(",")]
+    results = {}
+    work = tempfile.mkdtemp(prefix="relax-gt-")
+    for name in a.sets.split(","):
+        images = os.path.join(DATA, name, "images")
+        gt = ce.read_gt(os.path.join(DATA, name, "gt_cameras.txt"))
+        base = os.path.join(work, f"{name}.db")
+        ce.extract(base, images, max_features=8192, threads=a.threads)
+        for mode in ("never", "always"):
+            for seed in seeds:
+                out = os.path.join(work, f"{name}-{mode}-{seed}")
+                t = time.time()
+                res = vop.reconstruct(images, out, seed=seed, threads=a.threads, relax=mode, database=base)
+                secs = time.time() - t
+                model = res.scenes.get(0)
+                row = {"registered": res.registered, "of": len(gt), "seconds": round(secs, 1)}
+                if model is not None:
+                    med, _ = ce.pose_errors(model, gt)
+                    worst, who = per_photo_worst(model, gt)
+                    row.update(median_rot_deg=round(med, 3), worst_photo_deg=round(worst, 3), worst_photo=who,
+                               reprojection_px=round(model.compute_mean_reprojection_error(), 3))
+                sc = res.report["scenes"][0]
+                row.update(relaxed=sc["relaxed"], refused=sc["relax_refused"])
+                results.setdefault(name, {}).setdefault(mode, {})[str(seed)] = row
+                print(name, mode, seed, row, flush=True)
+                shutil.rmtree(out, ignore_errors=True)
+    shutil.rmtree(work, ignore_errors=True)
+    ce.write_json(a.out + ".json", results)
+    lines = ["| set | relax | seed | registered | median rotation error (°) | worst photo (°) | reprojection (px) | relaxed model kept |",
+             "|---|---|---|---|---|---|---|---|"]
+    for name, modes in results.items():
+        for mode, runs in modes.items():
+            for seed, r in runs.items():
+                kept = "—" if mode == "never" else ("yes" if r["relaxed"] else f"refused: {r['refused']}")
+                lines.append(f"| {name} | {mode} | {seed} | {r['registered']}/{r['of']} | {r.get('median_rot_deg')} | "
+                             f"{r.get('worst_photo_deg')} ({r.get('worst_photo')}) | {r.get('reprojection_px')} | {kept} |")
+    ce.write_table(a.out + ".md", "\n".join(lines) + "\n")
+
+
+if __name__ == "__main__":
+    main()
