@@ -17,6 +17,8 @@ seeds, threaded with default options: as users run `colmap mapper`.
   with the settings vop prints for it (the scene's photos, the start criteria, and for a forward
   scene the looser registration), as a user who follows vop's printed hint does; the other photos
   with COLMAP's defaults. On a set with no such scene it is `pairs` and not run.
+- reconstruct: `vop.reconstruct(IMAGES, OUT, seed=S, threads=T, database=base.db)`: the tool, whole
+  per seed (vop's pairs, the permutation's extraction copied, matching, mapping, the loop).
 
 Besides registrations, the script measures how much vop's selection moves under renaming, with no
 COLMAP involved: the pairs of every permutation, mapped back to the original names, against
@@ -149,6 +151,13 @@ def map_with_starts(db, images, out, starts, seed, threads):
 def run_cell(method, work, images, base, scene_of, pf, seed, threads):
     d, db = nsl.fresh_cell(work, method, seed)
     t = time.time()
+    if method == "reconstruct":
+        import vop  # noqa: PLC0415
+        res = vop.reconstruct(images, os.path.join(d, "out"), seed=seed, threads=threads, database=base)
+        row = nsl.summarize(dict(enumerate(res.reconstructions)), scene_of, time.time() - t,
+                            res.matched_pairs, len(scene_of))
+        shutil.rmtree(d, ignore_errors=True)
+        return row
     if method == "exhaustive":
         src = nsl.matched_db(work, "exhaustive", None, threads)
     else:
@@ -190,7 +199,7 @@ def table(results, perms, seeds):
              + " | runs at best | edges vs p0 |", "|---|---|---|" + "---|" * len(perms) + "---|---|"]
     for label in sorted((k for k in results if not k.startswith("_")), key=lambda s: (s == "mixed", s)):
         res = results[label]
-        for method in ("exhaustive", "pairs", "pairs+start"):
+        for method in ("exhaustive", "pairs", "pairs+start", "reconstruct"):
             cells, all_regs, ppi = [], [], set()
             for p in perms:
                 rows = [res.get(f"p{p}/{method}_s{s}") for s in seeds]

@@ -9,9 +9,13 @@ it: the threaded mapper is random, so each run is reported).
 Per run: photos registered, median relative-rotation error over all pairs of registered photos
 (degrees, against gt_cameras.txt), the worst photo (its median error to every other photo), the mean
 reprojection error (px), and whether vop's check refused the relaxed model (then the default model
-is the result). Writes docs/evaluation/relax_gt.{json,md}.
+is the result). A third mode, `forced`, keeps the relaxed model whatever the check says and records
+the check's verdict: the relaxed mapper's own accuracy, which `always` cannot show where the check
+refuses (a refused run returns the default model and would pass by skipping). Writes
+docs/evaluation/relax_gt.{json,md}.
 """
 import argparse
+import importlib
 import os
 import shutil
 import tempfile
@@ -47,6 +51,14 @@ def main():
     a = ap.parse_args()
     import vop  # noqa: PLC0415
 
+    relax = importlib.import_module("vop.reconstruct.relax")
+    check = relax.check
+    verdicts: list = []
+
+    def forced(model, reference, evidence):
+        verdicts.append(check(model, reference, evidence))
+        return None
+
     seeds = [int(s) for s in a.seeds.split(",")]
     results = {}
     work = tempfile.mkdtemp(prefix="relax-gt-")
@@ -55,11 +67,17 @@ def main():
         gt = ce.read_gt(os.path.join(DATA, name, "gt_cameras.txt"))
         base = os.path.join(work, f"{name}.db")
         ce.extract(base, images, max_features=8192, threads=a.threads)
-        for mode in ("never", "always"):
+        for mode in ("never", "always", "forced"):
             for seed in seeds:
                 out = os.path.join(work, f"{name}-{mode}-{seed}")
+                verdicts.clear()
+                relax.check = forced if mode == "forced" else check
                 t = time.time()
-                res = vop.reconstruct(images, out, seed=seed, threads=a.threads, relax=mode, database=base)
+                try:
+                    res = vop.reconstruct(images, out, seed=seed, threads=a.threads,
+                                          relax="always" if mode == "forced" else mode, database=base)
+                finally:
+                    relax.check = check
                 secs = time.time() - t
                 model = res.scenes.get(0)
                 row = {"registered": res.registered, "of": len(gt), "seconds": round(secs, 1)}
@@ -70,6 +88,8 @@ def main():
                                reprojection_px=round(model.compute_mean_reprojection_error(), 3))
                 sc = res.report["scenes"][0]
                 row.update(relaxed=sc["relaxed"], refused=sc["relax_refused"])
+                if mode == "forced":
+                    row["check_verdicts"] = [v or "pass" for v in verdicts]
                 results.setdefault(name, {}).setdefault(mode, {})[str(seed)] = row
                 print(name, mode, seed, row, flush=True)
                 shutil.rmtree(out, ignore_errors=True)
@@ -80,7 +100,12 @@ def main():
     for name, modes in results.items():
         for mode, runs in modes.items():
             for seed, r in runs.items():
-                kept = "—" if mode == "never" else ("yes" if r["relaxed"] else f"refused: {r['refused']}")
+                if mode == "never":
+                    kept = "—"
+                elif mode == "forced":
+                    kept = "kept unchecked; the check said: " + "; ".join(r["check_verdicts"])
+                else:
+                    kept = "yes" if r["relaxed"] else f"refused: {r['refused']}"
                 lines.append(f"| {name} | {mode} | {seed} | {r['registered']}/{r['of']} | {r.get('median_rot_deg')} | "
                              f"{r.get('worst_photo_deg')} ({r.get('worst_photo')}) | {r.get('reprojection_px')} | {kept} |")
     ce.write_table(a.out + ".md", "\n".join(lines) + "\n")

@@ -85,7 +85,14 @@ class _Pose:
         self.rotation = type("R", (), {"matrix": lambda _self, r=r: r})()
 
 
+class _Camera:
+    def has_bogus_params(self, *_bounds):
+        return False
+
+
 class _Image:
+    camera_id = 0
+
     def __init__(self, name, r):
         self.name, self.has_pose, self._r = name, True, r
 
@@ -100,6 +107,7 @@ class _Model:
         rotations = rotations or {}
         self.images = {i: _Image(n, rotations.get(n, np.eye(3))) for i, n in enumerate(sorted(names))}
         self.reproj, self.track = reproj, track
+        self.cameras = {0: _Camera()}
 
     def num_reg_images(self):
         return len(self.images)
@@ -140,7 +148,7 @@ class _Db:
     def geometries(self):
         return dict(self.geo)
 
-    def relative_rotations(self):
+    def relative_rotations(self, model):
         return dict(self.rot)
 
 
@@ -206,9 +214,9 @@ def test_a_relaxed_model_that_disagrees_with_the_verified_pairs_is_refused(tmp_p
 def test_the_rotation_check_passes_a_consistent_model():
     truth = {"a": np.eye(3), "b": _rot_z(10), "c": _rot_z(20)}
     rel = {("a", "b"): truth["b"] @ truth["a"].T, ("b", "c"): truth["c"] @ truth["b"].T}
-    assert relax.check(_Model(set(truth), truth), None, rel) is None
+    assert relax.check(_Model(set(truth), truth), None, lambda m: rel) is None
     # Worse reprojection than the default model's: refused, with the numbers.
-    worse = relax.check(_Model(set(truth), truth, reproj=1.5), _Model(set(truth), truth, reproj=0.8), rel)
+    worse = relax.check(_Model(set(truth), truth, reproj=1.5), _Model(set(truth), truth, reproj=0.8), lambda m: rel)
     assert worse and "reprojection error 1.50 px" in worse
 
 
@@ -379,6 +387,26 @@ def test_reconstruct_gives_one_model_per_scene_in_colmaps_layout(tmp_path, fixtu
     assert (out / "scenes.csv").read_text().splitlines()[:2] == ["image,scene", "0000.jpg,scene_0"]
     assert not (out / "vop").exists(), "the work folder is removed unless keep_work=True"
     assert set(vop.read_pairs(out / "pairs.txt")) == _geometries(out / "database.db")
+    if matcher == "colmap":
+        # The relaxed models' check on real evidence: the model agrees with its verified pairs
+        # (decomposed with its own cameras); one photo turned by 10° is refused by name.
+        evidence = database.Database(pycolmap, out / "database.db").relative_rotations
+        assert relax.check(model, model, evidence) is None
+        turned = pycolmap.Reconstruction(model)
+        frame = turned.frames[turned.find_image_with_name("0005.jpg").frame_id]
+        pose = frame.rig_from_world
+        q = np.radians(5.0)
+        frame.rig_from_world = pycolmap.Rigid3d(pycolmap.Rotation3d(np.array([0, 0, np.sin(q), np.cos(q)])) * pose.rotation,
+                                                pose.translation)
+        reason = relax.check(turned, model, evidence)
+        assert reason and reason.startswith("0005.jpg's rotations disagree") and "10.0°" in reason, reason
+        # A camera refined to a focal length no lens has (a relaxed mapper on a thin graph does
+        # that) is refused before its rotations are read, by the photo's name.
+        bogus = pycolmap.Reconstruction(model)
+        cam = bogus.cameras[bogus.find_image_with_name("0000.jpg").camera_id]
+        cam.params = [-4.7e5, *list(cam.params)[1:]]
+        reason = relax.check(bogus, model, evidence)
+        assert reason and reason.startswith("0000.jpg's camera is degenerate") and "-470000 px" in reason, reason
 
 
 def test_photos_added_later_register_with_only_their_own_pairs_and_a_rerun_does_nothing(tmp_path, fixtures, monkeypatch):

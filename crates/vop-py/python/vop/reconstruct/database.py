@@ -83,19 +83,26 @@ class Database:
             out[tuple(sorted((a, b)))] = 0 if g.config in bad else len(g.inlier_matches)
         return out
 
-    def relative_rotations(self) -> dict[tuple[str, str], np.ndarray]:
-        """``{(a, b): R}``, b's camera from a's, of every verified pair whose two-view geometry
-        holds a relative pose (COLMAP computes one with ``compute_relative_pose``)."""
-        bad = _bad(self.pycolmap)
-        out = {}
-        for a, b, g in self._geometries():
-            if g.config in bad or len(g.inlier_matches) < MIN_TIE_INLIERS:
+    def relative_rotations(self, model) -> dict[tuple[str, str], np.ndarray]:
+        """``{(a, b): R}``, b's camera from a's, of every verified pair of photos ``model``
+        registers, decomposed with the model's own (refined) cameras. COLMAP's stored pose of an
+        uncalibrated pair uses the prior focal length: measured on Strecha fountain (no EXIF) it
+        is 4.3° off the ground truth (median), against 0.13° with the model's cameras."""
+        pc = self.pycolmap
+        cams = {img.name: model.cameras[img.camera_id] for img in model.images.values() if img.has_pose}
+        bad = _bad(pc)
+        out: dict[tuple[str, str], np.ndarray] = {}
+        with self._open() as db:
+            names = {img.image_id: img.name for img in db.read_all_images() if img.name in cams}
+            points = {i: np.asarray(db.read_keypoints(i))[:, :2].astype(np.float64) for i in names}
+            pair_ids, geoms = db.read_two_view_geometries()
+        for pid, g in zip(pair_ids, geoms):
+            i, j = pc.pair_id_to_image_pair(pid)
+            if i not in names or j not in names or g.config in bad or len(g.inlier_matches) < MIN_TIE_INLIERS:
                 continue
-            pose = g.cam2_from_cam1
-            r = np.asarray(pose.rotation.matrix())
-            if np.allclose(r, np.eye(3)) and np.allclose(np.asarray(pose.translation), 0.0):
-                continue  # no pose stored
-            out[(a, b)] = r
+            a, b = names[i], names[j]
+            if pc.estimate_two_view_geometry_pose(cams[a], points[i], cams[b], points[j], g):
+                out[(a, b)] = np.asarray(g.cam2_from_cam1.rotation.matrix())
         return out
 
 

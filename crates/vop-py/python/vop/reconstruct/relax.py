@@ -9,7 +9,7 @@ evidence before it replaces a default one (:func:`check`)."""
 from __future__ import annotations
 
 import math
-from typing import Any, Optional
+from typing import Any, Callable, Optional
 
 import numpy as np
 
@@ -21,8 +21,15 @@ from .scenes import Component
 RELAXED = {"abs_pose_min_num_inliers": 15, "abs_pose_min_inlier_ratio": 0.1,
            "filter_min_tri_angle": 0.5, "triangulation_min_angle": 0.5}
 # A relaxed model's photo fails when the median angle between its relative rotations in the model
-# and those of its verified two-view geometries exceeds this (degrees).
-ROTATION_BOUND_DEG = 5.0
+# and those of its verified two-view geometries (decomposed with the model's cameras) exceeds this
+# (degrees). A default model of Strecha fountain keeps every photo under 0.16°; a photo placed on
+# a wrong pair is off by far more.
+ROTATION_BOUND_DEG = 2.0
+# A plausible camera, COLMAP's own bounds (IncrementalMapperOptions' min/max_focal_length_ratio
+# and max_extra_param): focal length 0.1–10 × the photo's larger side, |extra parameters| ≤ 1. A
+# relaxed mapper on a thin graph can refine a camera to a focal length of 10⁶ px or below zero, and
+# the mapper keeps such photos when it cannot do better.
+CAMERA_BOUNDS = (0.1, 10.0, 1.0)
 # A relaxed model may not be worse than the scene's default model by more than this: mean
 # reprojection error ≤ REPROJ_SLACK × the default's (+ 0.05 px), mean track length ≥
 # TRACK_SLACK × the default's.
@@ -44,7 +51,7 @@ def should_relax(mode: str, comp: Component) -> bool:
     merely ran out of pairs or budget: lowering floors there only adds risk."""
     if mode != "auto" or comp.relaxed or comp.relax_refused:
         return False
-    return len(comp.registered()) <= 2 < len(comp.images) or comp.stalled
+    return not comp.started() or comp.stalled
 
 
 def _angle_deg(r: np.ndarray) -> float:
@@ -65,10 +72,25 @@ def rotation_errors(model: Any, rotations: dict[tuple[str, str], np.ndarray]) ->
     return out
 
 
-def check(model: Any, reference: Optional[Any], rotations: dict[tuple[str, str], np.ndarray]) -> Optional[str]:
+def degenerate_camera(model: Any) -> Optional[str]:
+    """Why the first registered photo (by name) whose camera is implausible fails, or None."""
+    for img in sorted((i for i in model.images.values() if i.has_pose), key=lambda i: i.name):
+        cam = model.cameras[img.camera_id]
+        if cam.has_bogus_params(*CAMERA_BOUNDS):
+            return (f"{img.name}'s camera is degenerate (focal length {cam.mean_focal_length():.0f} px, "
+                    f"extra parameters {[round(float(x), 3) for x in cam.params[3:]]}, for a "
+                    f"{cam.width} × {cam.height} photo)")
+    return None
+
+
+def check(model: Any, reference: Optional[Any], evidence: Callable[[Any], dict]) -> Optional[str]:
     """None when the relaxed ``model`` may be kept; else why not. ``reference`` is the scene's
-    default model (None when the default mapping made none)."""
-    errs = rotation_errors(model, rotations)
+    default model (None when the default mapping made none); ``evidence(model)`` gives the
+    verified pairs' relative rotations with the model's cameras (so the cameras come first)."""
+    bad = degenerate_camera(model)
+    if bad is not None:
+        return bad
+    errs = rotation_errors(model, evidence(model))
     worst = max(((float(np.median(v)), k) for k, v in errs.items()), default=None)
     if worst is not None and worst[0] > ROTATION_BOUND_DEG:
         return (f"{worst[1]}'s rotations disagree with its verified pairs by {worst[0]:.1f}° "

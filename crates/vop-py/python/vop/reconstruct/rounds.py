@@ -78,9 +78,9 @@ def starts(comp: Component, cands, verified: dict[str, dict[str, int]], matched:
 def wishes(comp: Component, cands, verified, matched: set[Pair], per_photo: int,
            only: Optional[set[str]] = None) -> list[Pair]:
     """The pairs ``comp`` would match this round: ``per_photo`` ties per missing photo (of
-    ``only``, when given), or starts (as many per two photos) while it has no model."""
+    ``only``, when given), or starts (as many per two photos) while it has no start that grew."""
     reg = comp.registered()
-    if len(reg) < 2:
+    if not comp.started():
         got = starts(comp, cands, verified, matched)
         if only is not None:
             got = [p for p in got if only.issuperset(p)]

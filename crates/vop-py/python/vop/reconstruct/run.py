@@ -136,14 +136,14 @@ class _Call:
 
     # -- mapping ---------------------------------------------------------------------------------
 
-    def _adopt(self, comp: Component, candidates: list[list[Any]], rotations) -> bool:
+    def _adopt(self, comp: Component, candidates: list[list[Any]]) -> bool:
         """Takes the largest candidate model when it registers more than ``comp``'s; a relaxed one
         only if it passes :func:`relax.check`. Returns whether the scene's model changed."""
         best = max((m for m in candidates if m), key=lambda m: m[0].num_reg_images(), default=None)
         if best is None or (comp.models and best[0].num_reg_images() <= comp.models[0].num_reg_images()):
             return False
         if comp.relaxed:
-            reason = relax.check(best[0], comp.default_model, rotations)
+            reason = relax.check(best[0], comp.default_model, self.dbv.relative_rotations)
             if reason is not None:
                 self.log.warning("scene %d: relaxed model refused: %s", comp.scene, reason)
                 # Back to the default floors and vop's start: the scene keeps its default model.
@@ -160,7 +160,6 @@ class _Call:
         """Round 0: every scene mapped (from scratch, or continuing ``starts[K]`` with its poses
         kept), each published as soon as it is done."""
         t = time.time()
-        rotations = self.dbv.relative_rotations() if self.s.relax == "always" else {}
         for comp in comps:
             start = (starts or {}).get(comp.scene)
             if self.s.relax == "always" and self.s.mapper == "incremental" and not comp.relaxed:
@@ -169,7 +168,7 @@ class _Call:
             models = self.colmap.map(comp, ids, self.work / f"scene_{comp.scene}", self.s.seed, start=start,
                                      fix_existing=start is not None)
             if comp.relaxed and models:
-                reason = relax.check(models[0], None, rotations)
+                reason = relax.check(models[0], None, self.dbv.relative_rotations)
                 if reason is not None:
                     self.log.warning("scene %d: relaxed model refused: %s", comp.scene, reason)
                     comp.relax_refused, comp.relaxed = reason, False
@@ -218,28 +217,28 @@ class _Call:
             self.room -= len(chosen)
             before = sum(len(c.registered()) for c in comps)
             self.match(chosen, f"round_{r}_pairs.txt")
-            rotations = self.dbv.relative_rotations() if relax_now or any(comps[k].relaxed for k in retry | gets) else {}
             per_comp = []
             for k in sorted(gets | relax_now | retry):
                 comp = comps[k]
-                prev = len(comp.registered())
+                prev, started = len(comp.registered()), comp.started()
                 if k in relax_now:
                     comp.default_model = comp.models[0] if comp.models else None
                     comp.relaxed = True
                     comp.thresholds = relax.relaxed_start(comp.thresholds)
-                elif prev < 2:
-                    # No model yet: the new pairs offer wider baselines, and the start criteria
-                    # relax one step (COLMAP's own relaxation never admits forward motion).
+                elif not started:
+                    # No start that grew: the new pairs offer wider baselines, and the start
+                    # criteria relax one more step (COLMAP's own relaxation never admits forward
+                    # motion). One step per round, the relaxation's round included.
                     comp.thresholds = relax.relaxed_start(comp.thresholds)
                 work = self.work / f"scene_{comp.scene}"
                 candidates = []
-                if comp.models and prev >= 2:
+                if started:
                     cont = self.colmap.map(comp, ids, work, self.s.seed, start=comp.models[0],
                                            fix_existing=targets is not None)
                     candidates.append(sorted(cont + comp.models[1:], key=lambda m: -m.num_reg_images()))
-                if prev < 2 or (comp.relaxed and _scratch_pays(comp)):
+                if not started or (comp.relaxed and _scratch_pays(comp)):
                     candidates.append(self.colmap.map(comp, ids, work, _round_seed(self.s.seed, r)))
-                if self._adopt(comp, candidates, rotations):
+                if self._adopt(comp, candidates):
                     self.publish(comp, r)
                 grew = len(comp.registered()) > prev
                 comp.stalled = not grew and k in gets

@@ -42,6 +42,10 @@ class Component:
             return set()
         return {img.name for img in self.models[0].images.values() if img.has_pose}
 
+    def started(self) -> bool:
+        """Whether the mapper made a start that grew: a model of ≥ 3 photos (or the whole scene)."""
+        return len(self.registered()) >= min(3, len(self.images))
+
     def note_registrations(self, run: int, r: int) -> None:
         for name in sorted(self.registered()):
             self.registered_in.setdefault(name, (run, r, self.relaxed))
