@@ -65,14 +65,21 @@ def test_scenes_are_the_labels_with_the_reports_start():
     assert comps[1].init_pair is None and comps[1].thresholds == (30, 1.5, 1.0)
 
 
-def test_relaxation_is_for_a_scene_that_cannot_start_or_stalls_with_pairs():
+def test_relaxation_is_for_a_scene_that_cannot_start_stalls_with_pairs_or_is_blocked_by_its_floors():
     comp = scenes.Component(0, ["a", "b", "c", "d"])
     assert relax.should_relax("auto", comp)  # no model: cannot start
     comp.models = [_Model({"a", "b", "c"})]
     assert not relax.should_relax("auto", comp), "growing, or out of pairs: no reason to relax"
+    # d holds no verified pair to the model: nothing the relaxed floors could use.
+    assert relax.tied_out(comp, {"a": {"b": 200}, "b": {"a": 200}}) == []
+    # d holds one, and no new pair comes for it: blocked by the floors.
+    tied = {"a": {"b": 200, "d": 40}, "b": {"a": 200}, "d": {"a": 40}}
+    assert relax.tied_out(comp, tied) == ["d"]
+    assert relax.should_relax("auto", comp, blocked=True)
     comp.stalled = True
     assert relax.should_relax("auto", comp)
     assert not relax.should_relax("never", comp)
+    assert not relax.should_relax("never", comp, blocked=True)
     comp.relax_refused = "its rotations disagree"
     assert not relax.should_relax("auto", comp), "a refused relaxation is not tried again"
 
@@ -95,6 +102,7 @@ class _Image:
 
     def __init__(self, name, r):
         self.name, self.has_pose, self._r = name, True, r
+        self.frame_id = name
 
     def cam_from_world(self):
         return _Pose(self._r)
@@ -104,10 +112,17 @@ class _Model:
     """What the loop reads of a pycolmap.Reconstruction: registered photos, their rotations."""
 
     def __init__(self, names, rotations=None, reproj=0.8, track=4.0):
-        rotations = rotations or {}
-        self.images = {i: _Image(n, rotations.get(n, np.eye(3))) for i, n in enumerate(sorted(names))}
+        if isinstance(names, _Model):  # pycolmap.Reconstruction(other): a copy
+            other = names
+            names, rotations, reproj, track = set(other.rotations), other.rotations, other.reproj, other.track
+        self.rotations = {n: (rotations or {}).get(n, np.eye(3)) for n in names}
+        self.images = {i: _Image(n, self.rotations[n]) for i, n in enumerate(sorted(names))}
         self.reproj, self.track = reproj, track
         self.cameras = {0: _Camera()}
+
+    def deregister_frame(self, frame_id):
+        self.images = {i: img for i, img in self.images.items() if img.frame_id != frame_id}
+        self.rotations.pop(frame_id)
 
     def num_reg_images(self):
         return len(self.images)
@@ -184,31 +199,45 @@ def test_a_stalled_scene_is_relaxed_once_and_then_left_alone(tmp_path, monkeypat
     assert len(call.rounds) < 6, "a scene that cannot grow stops the loop early"
 
 
-def test_a_relaxed_model_that_disagrees_with_the_verified_pairs_is_refused(tmp_path, monkeypatch):
-    """A wrong pair in the scene: the relaxed mapper registers the unrelated photo x on it, at a
-    rotation its verified two-view geometries contradict by 40°. The check refuses that model:
-    x stays unregistered, the default model stays the scene's, and relaxation is not retried."""
-    photos = ["a", "b", "c", "x"]
-    monkeypatch.setattr(rounds, "read_candidates", lambda _p: {"x": [("b", 0), ("c", 1)]})
-    truth = {"a": np.eye(3), "b": _rot_z(10), "c": _rot_z(20)}
+def test_a_photo_a_relaxed_model_places_against_its_verified_pairs_is_left_out(tmp_path, monkeypatch):
+    """A wrong pair in the scene: the relaxed mapper registers y (rightly) and the unrelated photo
+    x on it, at a rotation its verified two-view geometries contradict by 40°. The check
+    deregisters x and keeps the rest: y registers, x does not and the report says why, and
+    relaxation is not retried."""
+    photos = ["a", "b", "c", "x", "y"]
+    monkeypatch.setattr(rounds, "read_candidates", lambda _p: {"x": [("b", 0), ("c", 1)], "y": [("c", 0)]})
+    truth = {"a": np.eye(3), "b": _rot_z(10), "c": _rot_z(20), "y": _rot_z(25)}
     wrong = dict(truth, x=_rot_z(70))
     # Verified relative rotations (b's camera from a's): x's say it sits at 30°, not 70°.
     rel = {(p, q): truth.get(q, _rot_z(30)) @ truth.get(p, _rot_z(30)).T
-           for p, q in [("a", "b"), ("b", "c"), ("a", "x"), ("b", "x"), ("c", "x")]}
+           for p, q in [("a", "b"), ("b", "c"), ("a", "x"), ("b", "x"), ("c", "x"), ("c", "y"), ("b", "y")]}
 
     def script(comp, start):
         return [_Model(set(photos), wrong)] if comp.relaxed else [_Model({"a", "b", "c"}, truth)]
 
     mapper = _Mapper(script)
-    db = _Db({("a", "b"): 200, ("b", "c"): 200, ("a", "x"): 20}, rel)
+    db = _Db({("a", "b"): 200, ("b", "c"): 200, ("a", "x"): 20, ("b", "y"): 20}, rel)
     call = _call(tmp_path, mapper, db)
     comp = scenes.Component(0, photos, models=[_Model({"a", "b", "c"}, truth)])
     comp.default_model = comp.models[0]
     call.loop([comp], {n: i for i, n in enumerate(photos)})
-    assert "x" not in comp.registered()
-    assert comp.relax_refused and "x's rotations disagree" in comp.relax_refused
-    assert not comp.relaxed
+    assert comp.registered() == {"a", "b", "c", "y"}
+    assert list(comp.left_out) == ["x"] and "x's rotations disagree" in comp.left_out["x"]
+    assert comp.relax_refused is None
     assert sum(1 for r in call.rounds for c in r["components"] if c["relaxed"]) == 1
+
+
+def test_a_relaxed_model_that_moves_what_the_default_floors_placed_is_refused():
+    """Relaxation may add photos, never move those of the default model: a relaxed model whose
+    b disagrees with its verified pairs is refused whole, with the reason."""
+    truth = {"a": np.eye(3), "b": _rot_z(10), "c": _rot_z(20)}
+    rel = {(p, q): truth[q] @ truth[p].T for p, q in [("a", "b"), ("b", "c"), ("a", "c")]}
+    moved = _Model(set(truth) | {"y"}, dict(truth, b=_rot_z(40), y=_rot_z(25)))
+    kept, left, reason = relax.vet(moved, _Model(set(truth), truth), lambda m: rel)
+    assert kept is None and reason and reason.startswith("b's rotations disagree"), reason
+    # The same model with nothing trusted: b is left out, the rest kept.
+    kept, left, reason = relax.vet(moved, None, lambda m: rel)
+    assert reason is None and list(left) == ["b"] and {i.name for i in kept.images.values()} == {"a", "c", "y"}
 
 
 def test_the_rotation_check_passes_a_consistent_model():
@@ -474,7 +503,8 @@ def test_a_users_database_comes_back_byte_identical(tmp_path, fixtures):
 def test_the_loop_registers_what_a_bare_forest_leaves_out(tmp_path, fixtures):
     """The spanning forest alone (no loops, no initial pair) of the forward-moving street: the
     mapper cannot hold every photo on it; the loop's rounds add pairs only for what is missing,
-    never a pair twice, within the budget, and register more than the first mapping."""
+    never a pair twice, within the budget, and register the street with a model that passes the
+    relaxed models' check."""
     _pc()
     images = tmp_path / "images"
     shutil.copytree(fixtures / "lund_forward", images)
@@ -489,9 +519,15 @@ def test_the_loop_registers_what_a_bare_forest_leaves_out(tmp_path, fixtures):
         assert not pairs & seen, "a pair matched twice"
         seen |= pairs
     assert summary["matched_pairs"] <= summary["budget"]
-    assert res.registered > first, res.rounds
+    # The street holds together (12 of 12 here, one thread; before the relaxed mapping kept the
+    # EXIF focal length, bundle adjustment drifted cameras to -205 px and the check refused it).
+    assert res.registered >= 10 > first, res.rounds
     relaxed = [c["scene"] for r in res.rounds for c in r["components"] if c["relaxed"]]
     assert len(relaxed) == len(set(relaxed)), "a scene relaxed twice"
+    # What the relaxed floors registered holds up against the verified pairs, every photo trusted.
+    model = res.scenes[0]
+    evidence = database.Database(_pc(), tmp_path / "out" / "database.db").relative_rotations
+    assert relax.check(model, None, evidence) is None
 
 
 def test_the_command_line_twin_explains_itself_and_refuses_bad_input(tmp_path):

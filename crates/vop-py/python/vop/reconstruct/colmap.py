@@ -9,6 +9,7 @@ import tempfile
 from pathlib import Path
 from typing import Any, Callable, Iterator, Optional
 
+from .database import Database
 from .relax import RELAXED
 from .scenes import Component
 from .settings import Settings, device_of, nest
@@ -88,6 +89,12 @@ class Colmap:
             m.abs_pose_min_inlier_ratio = RELAXED["abs_pose_min_inlier_ratio"]
             m.filter_min_tri_angle = RELAXED["filter_min_tri_angle"]
             opts.triangulation.min_angle = RELAXED["triangulation_min_angle"]
+            if Database(self.pc, self.db).focal_known(comp.images):
+                # Looser floors on a thin graph let bundle adjustment drift the intrinsics (lund:
+                # focal lengths of -205 px and 10⁶ px); where EXIF gives the focal length it is
+                # kept, with the distortion COLMAP starts from.
+                opts.ba_refine_focal_length = False
+                opts.ba_refine_extra_params = False
         # The user's options win over vop's start and floors (not over what vop owns: checked).
         if self.settings.mapper_options:
             opts.mergedict(nest(self.settings.mapper_options))

@@ -65,6 +65,14 @@ class Database:
         with self._open() as db:
             return {img.name for img in db.read_all_images() if db.exists_keypoints(img.image_id)}
 
+    def focal_known(self, names) -> bool:
+        """Whether every photo of ``names`` the database holds has a camera whose focal length
+        came from its EXIF (COLMAP's ``has_prior_focal_length``), not from COLMAP's guess."""
+        with self._open() as db:
+            cams = {c.camera_id: c for c in db.read_all_cameras()}
+            imgs = [img for img in db.read_all_images() if img.name in set(names)]
+        return bool(imgs) and all(cams[img.camera_id].has_prior_focal_length for img in imgs)
+
     def _geometries(self):
         names = {}
         with self._open() as db:

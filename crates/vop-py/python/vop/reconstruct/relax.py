@@ -45,13 +45,21 @@ def relaxed_start(thresholds: tuple[int, float, float]) -> tuple[int, float, flo
     return (max(MIN_TIE_INLIERS, inl // 2), max(1.0, angle / 2), 1.0)
 
 
-def should_relax(mode: str, comp: Component) -> bool:
+def should_relax(mode: str, comp: Component, blocked: bool = False) -> bool:
     """``auto``: relax (once) a component whose default mapping could not start (no model of ≥ 3
-    photos), or that stalled in a round that gave it new pairs (``comp.stalled``). Not one that
-    merely ran out of pairs or budget: lowering floors there only adds risk."""
+    photos), that stalled in a round that gave it new pairs (``comp.stalled``), or that is
+    ``blocked``: photos it left out hold verified pairs to its model and no new pair comes for them
+    (the evidence is there, the default floors refuse it). Not one whose missing photos merely have
+    no verified pair: lowering floors there only adds risk."""
     if mode != "auto" or comp.relaxed or comp.relax_refused:
         return False
-    return not comp.started() or comp.stalled
+    return not comp.started() or comp.stalled or blocked
+
+
+def tied_out(comp: Component, verified: dict[str, dict[str, int]]) -> list[str]:
+    """The photos ``comp``'s model left out that hold a verified pair to a registered photo."""
+    reg = comp.registered()
+    return [n for n in comp.images if n not in reg and reg.intersection(verified.get(n, {}))]
 
 
 def _angle_deg(r: np.ndarray) -> float:
@@ -72,37 +80,82 @@ def rotation_errors(model: Any, rotations: dict[tuple[str, str], np.ndarray]) ->
     return out
 
 
-def degenerate_camera(model: Any) -> Optional[str]:
-    """Why the first registered photo (by name) whose camera is implausible fails, or None."""
+def _degenerate(model: Any) -> Optional[tuple[str, str]]:
+    """(photo, why) of the first registered photo (by name) whose camera is implausible."""
     for img in sorted((i for i in model.images.values() if i.has_pose), key=lambda i: i.name):
         cam = model.cameras[img.camera_id]
         if cam.has_bogus_params(*CAMERA_BOUNDS):
-            return (f"{img.name}'s camera is degenerate (focal length {cam.mean_focal_length():.0f} px, "
-                    f"extra parameters {[round(float(x), 3) for x in cam.params[3:]]}, for a "
-                    f"{cam.width} × {cam.height} photo)")
+            return img.name, (f"{img.name}'s camera is degenerate (focal length {cam.mean_focal_length():.0f} px, "
+                              f"extra parameters {[round(float(x), 3) for x in cam.params[3:]]}, for a "
+                              f"{cam.width} × {cam.height} photo)")
     return None
 
 
-def check(model: Any, reference: Optional[Any], evidence: Callable[[Any], dict]) -> Optional[str]:
-    """None when the relaxed ``model`` may be kept; else why not. ``reference`` is the scene's
-    default model (None when the default mapping made none); ``evidence(model)`` gives the
-    verified pairs' relative rotations with the model's cameras (so the cameras come first)."""
-    bad = degenerate_camera(model)
-    if bad is not None:
-        return bad
-    errs = rotation_errors(model, evidence(model))
+def _disagreeing(model: Any, rotations: dict[tuple[str, str], np.ndarray]) -> Optional[tuple[str, str]]:
+    """(photo, why) of the photo whose rotations disagree most with its verified pairs, when
+    that median is over the bound."""
+    errs = rotation_errors(model, rotations)
     worst = max(((float(np.median(v)), k) for k, v in errs.items()), default=None)
-    if worst is not None and worst[0] > ROTATION_BOUND_DEG:
-        return (f"{worst[1]}'s rotations disagree with its verified pairs by {worst[0]:.1f}° "
-                f"(median; bound {ROTATION_BOUND_DEG}°)")
+    if worst is None or worst[0] <= ROTATION_BOUND_DEG:
+        return None
+    return worst[1], (f"{worst[1]}'s rotations disagree with its verified pairs by {worst[0]:.1f}° "
+                      f"(median; bound {ROTATION_BOUND_DEG}°)")
+
+
+def _without(model: Any, name: str) -> Any:
+    """A copy of ``model`` with photo ``name`` deregistered (its observations dropped)."""
+    out = type(model)(model)
+    img = next(i for i in out.images.values() if i.name == name)
+    out.deregister_frame(img.frame_id)
+    return out
+
+
+def vet(model: Any, reference: Optional[Any], evidence: Callable[[Any], dict],
+        trusted: Optional[set[str]] = None) -> tuple[Optional[Any], dict[str, str], Optional[str]]:
+    """A relaxed ``model`` checked against vop's own evidence: ``(model to keep or None, {photo
+    left out: why}, why refused)``.
+
+    A photo whose camera is degenerate, or whose rotations disagree with its verified pairs
+    (``evidence(model)``: relative rotations decomposed with the model's cameras) by more than
+    :data:`ROTATION_BOUND_DEG`, is deregistered, the worst first, one at a time. Such a photo
+    among ``trusted`` refuses the whole model: relaxation may add photos, never move the ones the
+    default floors placed well. ``trusted`` defaults to the photos of ``reference`` (the scene's
+    default model) that pass this same check there: a photo the default model itself placed
+    against its pairs (lund, seed 4: by 42°) is not held against the relaxed model. The model left
+    must not be worse than ``reference`` in reprojection error and track length."""
+    if trusted is None:
+        trusted = set()
+        if reference is not None:
+            sound = vet(reference, None, evidence, trusted=set())[0] or reference
+            trusted = {i.name for i in sound.images.values() if i.has_pose}
+    rotations = evidence(model)
+    first = model.num_reg_images()
+    left: dict[str, str] = {}
+    while True:
+        bad = _degenerate(model) or _disagreeing(model, rotations)
+        if bad is None:
+            break
+        name, why = bad
+        if name in trusted:
+            return None, left, why
+        model, left[name] = _without(model, name), why
+        if 3 * len(left) > first:
+            # So many photos disagree that the model, not the photos, is what is wrong.
+            return None, left, f"{len(left)} of its {first} photos fail: {why}"
     if reference is not None and reference.num_reg_images() >= 2:
         e, e0 = model.compute_mean_reprojection_error(), reference.compute_mean_reprojection_error()
         if e > REPROJ_SLACK * e0 + 0.05:
-            return f"mean reprojection error {e:.2f} px against the default model's {e0:.2f} px"
+            return None, left, f"mean reprojection error {e:.2f} px against the default model's {e0:.2f} px"
         t, t0 = model.compute_mean_track_length(), reference.compute_mean_track_length()
         if t < TRACK_SLACK * t0:
-            return f"mean track length {t:.2f} against the default model's {t0:.2f}"
-    return None
+            return None, left, f"mean track length {t:.2f} against the default model's {t0:.2f}"
+    return model, left, None
+
+
+def check(model: Any, reference: Optional[Any], evidence: Callable[[Any], dict]) -> Optional[str]:
+    """Why ``model`` fails :func:`vet` with every photo trusted (nothing left out), or None."""
+    names = {i.name for i in model.images.values() if i.has_pose}
+    return vet(model, reference, evidence, trusted=names)[2]
 
 
 def per_image_reprojection(model: Any) -> dict[str, float]:

@@ -143,14 +143,28 @@ class _Call:
         if best is None or (comp.models and best[0].num_reg_images() <= comp.models[0].num_reg_images()):
             return False
         if comp.relaxed:
-            reason = relax.check(best[0], comp.default_model, self.dbv.relative_rotations)
-            if reason is not None:
-                self.log.warning("scene %d: relaxed model refused: %s", comp.scene, reason)
+            kept = self._vet(comp, best[0], comp.default_model)
+            if kept is None:
                 # Back to the default floors and vop's start: the scene keeps its default model.
-                comp.relax_refused, comp.relaxed, comp.thresholds = reason, False, comp.start_thresholds
+                comp.relaxed, comp.thresholds = False, comp.start_thresholds
                 return False
+            if comp.models and kept.num_reg_images() <= comp.models[0].num_reg_images():
+                return False
+            best = [kept, *best[1:]]
         comp.models = best
         return True
+
+    def _vet(self, comp: Component, model: Any, reference: Optional[Any]) -> Optional[Any]:
+        """:func:`relax.vet` of a relaxed model, logged and noted on ``comp``: the model with its
+        disagreeing photos left out, or None (``comp.relax_refused`` says why)."""
+        kept, left, reason = relax.vet(model, reference, self.dbv.relative_rotations)
+        for name, why in left.items():
+            self.log.warning("scene %d: relaxed model: %s left out: %s", comp.scene, name, why)
+        comp.left_out.update(left)
+        if kept is None:
+            self.log.warning("scene %d: relaxed model refused: %s", comp.scene, reason)
+            comp.relax_refused = reason
+        return kept
 
     def publish(self, comp: Component, r: int) -> None:
         comp.note_registrations(self.run_index, r)
@@ -168,11 +182,11 @@ class _Call:
             models = self.colmap.map(comp, ids, self.work / f"scene_{comp.scene}", self.s.seed, start=start,
                                      fix_existing=start is not None)
             if comp.relaxed and models:
-                reason = relax.check(models[0], None, self.dbv.relative_rotations)
-                if reason is not None:
-                    self.log.warning("scene %d: relaxed model refused: %s", comp.scene, reason)
-                    comp.relax_refused, comp.relaxed = reason, False
-                    comp.thresholds = comp.start_thresholds
+                kept = self._vet(comp, models[0], start)
+                if kept is not None:
+                    models = [kept, *models[1:]]
+                else:
+                    comp.relaxed, comp.thresholds = False, comp.start_thresholds
                     models = self.colmap.map(comp, ids, self.work / f"scene_{comp.scene}", self.s.seed,
                                              start=start, fix_existing=start is not None)
             if models and (start is None or models[0].num_reg_images() >= start.num_reg_images()):
@@ -209,7 +223,10 @@ class _Call:
             chosen = rounds.share(wanted, self.room)
             taken = set(chosen)
             gets = {k for k in wanted if taken.intersection(wanted[k])}
-            relax_now = {k for k in open_ if incremental and relax.should_relax(self.s.relax, comps[k])}
+            # A component that gets no pair this round but left out photos with verified pairs to
+            # its model is blocked by the mapper's floors, not by missing evidence.
+            blocked = {k for k in open_ if k not in gets and relax.tied_out(comps[k], verified)}
+            relax_now = {k for k in open_ if incremental and relax.should_relax(self.s.relax, comps[k], k in blocked)}
             retry = {k for k in open_ if k not in relax_now and comps[k].relaxed and comps[k].no_growth < PATIENCE
                      and _scratch_pays(comps[k])}
             if not chosen and not relax_now and not retry:
@@ -286,6 +303,7 @@ def _components_from_state(previous: dict, models: dict[int, Any]) -> list[Compo
             if info.get("scene") == k and info.get("round") is not None:
                 comp.registered_in[name] = (int(info["run"]), int(info["round"]), bool(info["relaxed"]))
         comp.relax_refused = sc.get("relax_refused")
+        comp.left_out = dict(sc.get("left_out") or {})
         if k in models:
             comp.models = [models[k]]
             comp.default_model = None if comp.relaxed else models[k]
@@ -504,10 +522,11 @@ def _finish(call: _Call, plan: state.Plan, photos, comps: list[Component], label
         for n in c.images:
             run, r, relaxed = c.registered_in.get(n, (None, None, False)) if n in reg else (None, None, False)
             per_photo[n] = {"scene": c.scene, "scene_label": labels.get(n), "model": f"sparse/{c.scene}" if n in reg else None,
-                            "run": run, "round": r, "relaxed": relaxed, "reprojection_error": err.get(n)}
+                            "run": run, "round": r, "relaxed": relaxed, "reprojection_error": err.get(n),
+                            "left_out": c.left_out.get(n) if n not in reg else None}
     for n in photos:
         per_photo.setdefault(n, {"scene": None, "scene_label": None, "model": None, "run": None, "round": None,
-                                 "relaxed": False, "reprojection_error": None})
+                                 "relaxed": False, "reprojection_error": None, "left_out": None})
     runs = list(plan.previous.get("run_log", [])) if plan.kind == "add" else []
     runs.append({"run": call.run_index, "kind": plan.kind, "photos_added": len(plan.new) if plan.kind == "add" else len(photos),
                  "seconds": round(seconds, 2), "first_mapping_seconds": call.first_seconds,
@@ -522,7 +541,7 @@ def _finish(call: _Call, plan: state.Plan, photos, comps: list[Component], label
                     "other_models": [m.num_reg_images() for m in c.models[1:]],
                     "init_pair": list(c.init_pair) if c.init_pair else None,
                     "start_thresholds": list(c.start_thresholds), "thresholds": list(c.thresholds),
-                    "relaxed": c.relaxed, "relax_refused": c.relax_refused} for c in comps],
+                    "relaxed": c.relaxed, "relax_refused": c.relax_refused, "left_out": c.left_out} for c in comps],
         "photos": dict(sorted(per_photo.items())),
         "run_log": runs,
         "rounds": call.rounds,

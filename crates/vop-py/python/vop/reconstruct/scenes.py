@@ -28,6 +28,8 @@ class Component:
     relaxed: bool = False
     # Why not, when a relaxed model failed the check (its default model was kept).
     relax_refused: Optional[str] = None
+    # {photo: why}: photos a relaxed model placed and the check deregistered (relax.vet).
+    left_out: dict[str, str] = field(default_factory=dict)
     # The last round gave it new pairs and did not grow its model.
     stalled: bool = False
     # Rounds in a row, since the relaxation, that did not grow it.
