@@ -91,15 +91,38 @@ def _degenerate(model: Any) -> Optional[tuple[str, str]]:
     return None
 
 
-def _disagreeing(model: Any, rotations: dict[tuple[str, str], np.ndarray]) -> Optional[tuple[str, str]]:
-    """(photo, why) of the photo whose rotations disagree most with its verified pairs, when
-    that median is over the bound."""
+def _disagreeing(model: Any, rotations: dict[tuple[str, str], np.ndarray],
+                 among: Optional[set[str]] = None) -> Optional[tuple[str, str]]:
+    """(photo, why) of the photo (of ``among``, default all) whose rotations disagree most with
+    its verified pairs, when that median is over the bound."""
     errs = rotation_errors(model, rotations)
-    worst = max(((float(np.median(v)), k) for k, v in errs.items()), default=None)
+    worst = max(((float(np.median(v)), k) for k, v in errs.items() if among is None or k in among), default=None)
     if worst is None or worst[0] <= ROTATION_BOUND_DEG:
         return None
     return worst[1], (f"{worst[1]}'s rotations disagree with its verified pairs by {worst[0]:.1f}° "
                       f"(median; bound {ROTATION_BOUND_DEG}°)")
+
+
+def _moved(model: Any, reference: Any, names: set[str]) -> Optional[tuple[str, str]]:
+    """(photo, why) of the photo of ``names`` whose rotations relative to the others of
+    ``names`` changed most between ``reference`` and ``model``, when that median is over the
+    bound (no alignment needed: relative rotations do not depend on the models' frames)."""
+    def rot(m):
+        return {i.name: np.asarray(i.cam_from_world().rotation.matrix()) for i in m.images.values()
+                if i.has_pose and i.name in names}
+    now, then = rot(model), rot(reference)
+    both = sorted(set(now) & set(then))
+    change: dict[str, list[float]] = {}
+    for i, a in enumerate(both):
+        for b in both[i + 1:]:
+            d = _angle_deg((now[b] @ now[a].T) @ (then[b] @ then[a].T).T)
+            change.setdefault(a, []).append(d)
+            change.setdefault(b, []).append(d)
+    worst = max(((float(np.median(v)), k) for k, v in change.items()), default=None)
+    if worst is None or worst[0] <= ROTATION_BOUND_DEG:
+        return None
+    return worst[1], (f"{worst[1]}, placed by the default model, turned by {worst[0]:.1f}° relative to "
+                      f"its other photos (median; bound {ROTATION_BOUND_DEG}°)")
 
 
 def _without(model: Any, name: str) -> Any:
@@ -111,38 +134,40 @@ def _without(model: Any, name: str) -> Any:
 
 
 def vet(model: Any, reference: Optional[Any], evidence: Callable[[Any], dict],
-        trusted: Optional[set[str]] = None) -> tuple[Optional[Any], dict[str, str], Optional[str]]:
+        strict: bool = False) -> tuple[Optional[Any], dict[str, str], Optional[str]]:
     """A relaxed ``model`` checked against vop's own evidence: ``(model to keep or None, {photo
     left out: why}, why refused)``.
 
-    A photo whose camera is degenerate, or whose rotations disagree with its verified pairs
-    (``evidence(model)``: relative rotations decomposed with the model's cameras) by more than
-    :data:`ROTATION_BOUND_DEG`, is deregistered, the worst first, one at a time. Such a photo
-    among ``trusted`` refuses the whole model: relaxation may add photos, never move the ones the
-    default floors placed well. ``trusted`` defaults to the photos of ``reference`` (the scene's
-    default model) that pass this same check there: a photo the default model itself placed
-    against its pairs (lund, seed 4: by 42°) is not held against the relaxed model. The model left
-    must not be worse than ``reference`` in reprojection error and track length."""
-    if trusted is None:
-        trusted = set()
-        if reference is not None:
-            sound = vet(reference, None, evidence, trusted=set())[0] or reference
-            trusted = {i.name for i in sound.images.values() if i.has_pose}
+    A photo new to the model (not in ``reference``, the scene's default model) whose camera is
+    degenerate, or whose rotations disagree with its verified pairs (``evidence(model)``: relative
+    rotations decomposed with the model's cameras) by more than :data:`ROTATION_BOUND_DEG`, is
+    deregistered, the worst first, one at a time. The photos ``reference`` placed are held to it:
+    relaxation may add photos, never turn those (:func:`_moved`) or degenerate their cameras; a
+    photo that does refuses the whole model, as do more than a third of the photos failing, and a
+    reprojection error or track length worse than ``reference``'s. ``strict``: every photo is held
+    to its verified pairs and none is left out (:func:`check`)."""
+    held = set() if reference is None else {i.name for i in reference.images.values() if i.has_pose}
     rotations = evidence(model)
     first = model.num_reg_images()
     left: dict[str, str] = {}
     while True:
-        bad = _degenerate(model) or _disagreeing(model, rotations)
+        bad = _degenerate(model)
+        if bad is None:
+            bad = _disagreeing(model, rotations, among=None if strict else
+                               {i.name for i in model.images.values() if i.name not in held})
         if bad is None:
             break
         name, why = bad
-        if name in trusted:
+        if strict or name in held:
             return None, left, why
         model, left[name] = _without(model, name), why
         if 3 * len(left) > first:
             # So many photos disagree that the model, not the photos, is what is wrong.
             return None, left, f"{len(left)} of its {first} photos fail: {why}"
     if reference is not None and reference.num_reg_images() >= 2:
+        moved = _moved(model, reference, held)
+        if moved is not None:
+            return None, left, moved[1]
         e, e0 = model.compute_mean_reprojection_error(), reference.compute_mean_reprojection_error()
         if e > REPROJ_SLACK * e0 + 0.05:
             return None, left, f"mean reprojection error {e:.2f} px against the default model's {e0:.2f} px"
@@ -153,9 +178,9 @@ def vet(model: Any, reference: Optional[Any], evidence: Callable[[Any], dict],
 
 
 def check(model: Any, reference: Optional[Any], evidence: Callable[[Any], dict]) -> Optional[str]:
-    """Why ``model`` fails :func:`vet` with every photo trusted (nothing left out), or None."""
-    names = {i.name for i in model.images.values() if i.has_pose}
-    return vet(model, reference, evidence, trusted=names)[2]
+    """Why ``model`` fails :func:`vet` strictly (every photo held to its verified pairs, nothing
+    left out), or None."""
+    return vet(model, reference, evidence, strict=True)[2]
 
 
 def per_image_reprojection(model: Any) -> dict[str, float]:
