@@ -16,16 +16,28 @@ when the photo is registered, a camera centre. The *ground truth* gives every ph
 4. score = harmonic mean of mAA and clusterness; a collection's score = the mean over datasets.
 
 This follows the challenge's published scoring (its metric source, read through the search tools:
-``score()``, ``register_by_Horn``, ``mAA_on_cameras``, ``get_clusterness_score``,
-``get_mAA_score``, with its defaults ``inl_cf=0``, ``strict_cf=-1``, ``skip_top_thresholds=2``,
-``to_dec=3``, ``combo_mode='harmonic'``). Written anew; where it had to choose (docs/evaluation.md):
+``score()``, ``register_by_Horn``, ``affine_matrix_from_points``, ``mAA_on_cameras``,
+``get_clusterness_score``, ``get_mAA_score``, with its defaults ``inl_cf=0``, ``strict_cf=-1``,
+``skip_top_thresholds=2``, ``to_dec=3``, ``combo_mode='harmonic'``). Written anew, and agreeing
+with it on these points:
 
-- The similarity fits use Umeyama's SVD solution for both the triplets and the refinement (the
-  challenge uses Horn's quaternion method for triplets; both give the least-squares similarity).
-- A ground-truth photo may lack a camera centre (a pseudo-ground-truth model that did not register
-  it): it still belongs to its scene for clusterness, but is left out of m and of the alignment.
-- Thresholds are the scene's own (`scaled_thresholds`): fractions of its extent, because a
-  pseudo-ground truth has no metric scale; the challenge sets them per scene by hand, in metres.
+- Every refit (on one threshold's inliers) is tested at every threshold and replaces any
+  threshold's best model it beats (more inliers, or as many with a smaller sum of squared errors
+  over all cameras).
+- The similarity's scale is the ratio of RMS spreads √(Σ‖y′‖² / Σ‖x′‖²) about the centroids, not
+  Umeyama's least-squares scale; its rotation the least-squares one (Kabsch's SVD; the challenge
+  takes Horn's quaternion for triplets, the same rotation).
+- Errors are compared squared against squared thresholds, as there.
+- Clusters take part in submission order (first appearance), the submission's ``outliers``
+  included as a candidate that holds nothing: when a scene shares no photo with any cluster, the
+  first candidate wins, and only a real cluster then adds its size to clusterness's denominator.
+- A photo of a scene without a reference pose is not scored at all (the challenge's ground truth
+  has no row for it): it is dropped from the ground truth and the submission alike.
+- :func:`leaderboard` reports a collection as the challenge does, 100 × the mean over datasets.
+
+Where vop still differs: thresholds. The challenge's are absolute, per scene, in ground-truth
+units (metres where the scale is known); ``score_dataset`` takes any, and `scaled_thresholds`
+gives fractions of the scene's extent for a pseudo-ground truth, which has no metric scale.
 """
 import itertools
 
@@ -50,52 +62,55 @@ def scaled_thresholds(centres, fractions=THRESHOLD_FRACTIONS):
 
 
 def similarity(src, dst):
-    """The least-squares similarity (s, R, t) with dst ≈ s·R·src + t (Umeyama), rows are points."""
+    """The similarity (s, R, t) with dst ≈ s·R·src + t the challenge fits (rows are points): R the
+    least-squares rotation (Kabsch), s the ratio of the RMS spreads about the centroids."""
     mu_s, mu_d = src.mean(0), dst.mean(0)
     x, y = src - mu_s, dst - mu_d
-    u, sv, vt = np.linalg.svd(y.T @ x)
+    u, _sv, vt = np.linalg.svd(y.T @ x)
     d = np.ones(3)
     if np.linalg.det(u @ vt) < 0:
         d[2] = -1
     r = u @ np.diag(d) @ vt
     var = (x ** 2).sum()
-    s = float((sv * d).sum() / var) if var > 0 else 1.0
+    s = float(np.sqrt((y ** 2).sum() / var)) if var > 0 else 1.0
     return s, r, mu_d - s * r @ mu_s
 
 
-def _errors(model, src, dst):
+def _squared_errors(model, src, dst):
     s, r, t = model
-    return np.linalg.norm((s * (r @ src.T)).T + t - dst, axis=1)
+    return (((s * (r @ src.T)).T + t - dst) ** 2).sum(1)
 
 
 def register(user, gt, thresholds):
     """Camera-centre errors (n × T) of the best similarity per threshold, the challenge's RANSAC:
-    every triplet gives a model; for each threshold whose inliers number ≥ 3 the model is refit on
-    them, and the refit replaces that threshold's best when it has more inliers, or as many with
-    a smaller sum of squared errors over all cameras. Rows whose submitted centre is not finite are
-    left out (unregistered photos). Returns (errors of the kept rows, mask of kept rows)."""
+    every triplet gives a model; for each threshold where it has ≥ 3 inliers the model is refit on
+    them (once per inlier set), and the refit is tested at every threshold: it replaces a
+    threshold's best when it has more inliers there, or as many with a smaller sum of squared
+    errors over all cameras. Rows whose submitted centre is not finite are left out
+    (unregistered photos). Returns (errors of the kept rows, mask of kept rows)."""
     user, gt = np.asarray(user, dtype=float), np.asarray(gt, dtype=float)
     keep = np.all(np.isfinite(user), axis=1) & np.all(np.isfinite(gt), axis=1)
     u, g = user[keep], gt[keep]
-    th = np.asarray(thresholds, dtype=float)
-    n, k = len(u), len(th)
+    th2 = np.asarray(thresholds, dtype=float) ** 2
+    n, k = len(u), len(th2)
     best_err = np.full((n, k), np.inf)
     best_inl = np.zeros(k, dtype=int)
     best_sum = np.full(k, np.inf)
-    refits = {}
+    tried = set()
     for tri in itertools.combinations(range(n), 3):
-        err = _errors(similarity(u[list(tri)], g[list(tri)]), u, g)
+        inl = _squared_errors(similarity(u[list(tri)], g[list(tri)]), u, g)[:, None] < th2[None, :]
         for col in range(k):
-            inl = err < th[col]
-            if inl.sum() < 3:
+            if inl[:, col].sum() < 3:
                 continue
-            key = inl.tobytes()
-            if key not in refits:
-                refits[key] = _errors(similarity(u[inl], g[inl]), u, g)
-            e = refits[key]
-            count, total = int((e < th[col]).sum()), float((e ** 2).sum())
-            if count > best_inl[col] or (count == best_inl[col] and total < best_sum[col]):
-                best_inl[col], best_sum[col], best_err[:, col] = count, total, e
+            key = inl[:, col].tobytes()
+            if key in tried:
+                continue  # the same refit, already tested at every threshold
+            tried.add(key)
+            e2 = _squared_errors(similarity(u[inl[:, col]], g[inl[:, col]]), u, g)
+            counts, total = (e2[:, None] < th2[None, :]).sum(0), float(e2.sum())
+            better = (counts > best_inl) | ((counts == best_inl) & (total < best_sum))
+            best_inl[better], best_sum[better] = counts[better], total
+            best_err[:, better] = np.sqrt(e2)[:, None]
     return best_err, keep
 
 
@@ -112,55 +127,62 @@ def score_dataset(gt, user, thresholds):
     """The challenge's score of one dataset.
 
     gt: {image: (scene, centre or None)}; user: {image: (cluster, centre or None)}, the same
-    images; thresholds: {scene: sequence}. Returns {"score", "mAA", "clusterness", "matches":
-    {scene: cluster or None}}."""
+    images, in submission order; thresholds: {scene: sequence}. Returns {"score", "mAA",
+    "clusterness", "matches": {scene: cluster or None}, "unscored": [images]}."""
     if set(gt) != set(user):
         missing, extra = sorted(set(gt) - set(user)), sorted(set(user) - set(gt))
         raise ValueError(f"submission and ground truth differ: missing {missing[:3]}, extra {extra[:3]}")
+    # A scene's photo without a reference pose has no row in the challenge's ground truth.
+    unscored = sorted(im for im, (s, c) in gt.items() if s != OUTLIERS and c is None)
+    gt = {im: v for im, v in gt.items() if im not in set(unscored)}
+    user = {im: v for im, v in user.items() if im in gt}
     nan = np.full(3, np.nan)
     centre = lambda c: nan if c is None else np.asarray(c, dtype=float)  # noqa: E731
     scenes, clusters = {}, {}
     for im, (s, _) in gt.items():
         scenes.setdefault(s, []).append(im)
     for im, (c, _) in user.items():
-        clusters.setdefault(c, []).append(im)
+        clusters.setdefault(c, []).append(im)  # first appearance: the submission's order
     scenes.pop(OUTLIERS, None)
-    clusters.pop(OUTLIERS, None)
-    cluster_names = sorted(clusters)
     lt = None
     n_best, size_best, a_total, m_total, chosen = 0, 0, 0.0, 0, {}
     for s in sorted(scenes):
         th = np.asarray(thresholds[s], dtype=float)
         lt = len(th) - SKIP_TOP_THRESHOLDS
-        posed = [im for im in scenes[s] if gt[im][1] is not None]
-        m = len(posed)
-        best = None  # (n, mAA, index, a, size)
-        for j, c in enumerate(cluster_names):
-            members = set(clusters[c])
-            n = sum(1 for im in scenes[s] if im in members)
-            common = [im for im in posed if im in members]
-            a = 0.0
-            if len(common) >= 3:
-                err, _ = register([centre(user[im][1]) for im in common],
-                                  [centre(gt[im][1]) for im in common], th)
-                a = maa_numerator(err, th)
-            maa = a / (lt * (m - TO_DEC)) if lt * (m - TO_DEC) > 0 else 0.0
-            cand = (n, maa, -j, a, len(members))
+        m = len(scenes[s])
+        best = None  # (n, mAA, -index, a, size)
+        for j, (c, imgs) in enumerate(clusters.items()):
+            n, a, size = 0, 0.0, 0
+            if c != OUTLIERS:  # a candidate that holds nothing, as in the challenge's table
+                members = set(imgs)
+                common = [im for im in scenes[s] if im in members]
+                n, size = len(common), len(imgs)
+                if len(common) >= 3:
+                    err, _ = register([centre(user[im][1]) for im in common],
+                                      [centre(gt[im][1]) for im in common], th)
+                    a = maa_numerator(err, th)
+            maa = a / (lt * (m - TO_DEC)) if a > 0 else 0.0
+            cand = (n, maa, -j, a, size)
             if best is None or cand[:3] > best[:3]:
                 best = cand
         m_total += m
         if best is None:
             chosen[s] = None
             continue
-        chosen[s] = cluster_names[-best[2]]
+        chosen[s] = list(clusters)[-best[2]]
         n_best += best[0]
         size_best += best[4]
         a_total += best[3]
     clusterness = n_best / size_best if size_best else 0.0
-    denom = (lt or 0) * (m_total - TO_DEC * len(scenes))
+    denom = max(0, (lt or 0) * (m_total - TO_DEC * len(scenes)))
     maa = a_total / denom if denom > 0 else 0.0
     score = 2 * maa * clusterness / (maa + clusterness) if maa + clusterness > 0 else 0.0
-    return {"score": score, "mAA": maa, "clusterness": clusterness, "matches": chosen}
+    return {"score": score, "mAA": maa, "clusterness": clusterness, "matches": chosen, "unscored": unscored}
+
+
+def leaderboard(scores):
+    """A collection's score as the challenge reports it: 100 × the mean of its datasets' scores."""
+    return 100.0 * float(np.mean(scores)) if len(scores) else 0.0
 
 
 def submission_from_models(images, models):

@@ -9,8 +9,8 @@ it: the threaded mapper is random, so each run is reported).
 Per run: photos registered, median relative-rotation error over all pairs of registered photos
 (degrees, against gt_cameras.txt), the worst photo (its median error to every other photo), the mean
 reprojection error (px), and whether vop's check refused the relaxed model (then the default model
-is the result). A third mode, `forced`, keeps the relaxed model whatever the check says and records
-the check's verdict: the relaxed mapper's own accuracy, which `always` cannot show where the check
+is the result). A third mode, `forced`, keeps the relaxed model whatever the check (`relax.vet`) says and
+records the check's verdict (pass, the photos it would leave out, or why it would refuse): the relaxed mapper's own accuracy, which `always` cannot show where the check
 refuses (a refused run returns the default model and would pass by skipping). Writes
 docs/evaluation/relax_gt.{json,md}.
 """
@@ -52,12 +52,14 @@ def main():
     import vop  # noqa: PLC0415
 
     relax = importlib.import_module("vop.reconstruct.relax")
-    check = relax.check
+    vet = relax.vet
     verdicts: list = []
 
-    def forced(model, reference, evidence):
-        verdicts.append(check(model, reference, evidence))
-        return None
+    def forced(model, reference, evidence, **kw):
+        """The relaxed model kept as the mapper made it; what the check would have done, noted."""
+        _kept, left, reason = vet(model, reference, evidence, **kw)
+        verdicts.append(reason or (f"would leave out {', '.join(left)}" if left else None))
+        return model, {}, None
 
     seeds = [int(s) for s in a.seeds.split(",")]
     results = {}
@@ -71,13 +73,13 @@ def main():
             for seed in seeds:
                 out = os.path.join(work, f"{name}-{mode}-{seed}")
                 verdicts.clear()
-                relax.check = forced if mode == "forced" else check
+                relax.vet = forced if mode == "forced" else vet
                 t = time.time()
                 try:
                     res = vop.reconstruct(images, out, seed=seed, threads=a.threads,
                                           relax="always" if mode == "forced" else mode, database=base)
                 finally:
-                    relax.check = check
+                    relax.vet = vet
                 secs = time.time() - t
                 model = res.scenes.get(0)
                 row = {"registered": res.registered, "of": len(gt), "seconds": round(secs, 1)}
@@ -87,7 +89,7 @@ def main():
                     row.update(median_rot_deg=round(med, 3), worst_photo_deg=round(worst, 3), worst_photo=who,
                                reprojection_px=round(model.compute_mean_reprojection_error(), 3))
                 sc = res.report["scenes"][0]
-                row.update(relaxed=sc["relaxed"], refused=sc["relax_refused"])
+                row.update(relaxed=sc["relaxed"], refused=sc["relax_refused"], left_out=sorted(sc.get("left_out") or {}))
                 if mode == "forced":
                     row["check_verdicts"] = [v or "pass" for v in verdicts]
                 results.setdefault(name, {}).setdefault(mode, {})[str(seed)] = row
@@ -105,7 +107,8 @@ def main():
                 elif mode == "forced":
                     kept = "kept unchecked; the check said: " + "; ".join(r["check_verdicts"])
                 else:
-                    kept = "yes" if r["relaxed"] else f"refused: {r['refused']}"
+                    kept = ("yes" if r["relaxed"] else f"refused: {r['refused']}") + (
+                        f"; left out {', '.join(r['left_out'])}" if r.get("left_out") else "")
                 lines.append(f"| {name} | {mode} | {seed} | {r['registered']}/{r['of']} | {r.get('median_rot_deg')} | "
                              f"{r.get('worst_photo_deg')} ({r.get('worst_photo')}) | {r.get('reprojection_px')} | {kept} |")
     ce.write_table(a.out + ".md", "\n".join(lines) + "\n")

@@ -3,8 +3,8 @@ value worked out by hand in its comment. Run by scripts/test (pytest)."""
 import numpy as np
 import pytest
 
-from eval.imc_metric import (OUTLIERS, register, scaled_thresholds, score_dataset, similarity,
-                             submission_from_models)
+from eval.imc_metric import (OUTLIERS, leaderboard, register, scaled_thresholds, score_dataset,
+                             similarity, submission_from_models)
 
 # Thresholds as one scene's file would give them: the two smallest are skipped, L = 4 remain.
 TH = [0.001, 0.002, 0.01, 0.05, 0.1, 0.5]  # well below the scenes' extent (≈ 7)
@@ -96,16 +96,64 @@ def test_greedy_takes_the_cluster_with_more_photos():
     assert (r["clusterness"], r["mAA"], r["score"]) == pytest.approx((1, 0, 0))
 
 
-def test_a_photo_without_reference_pose_counts_for_clusterness_only():
-    # 6 photos, 5 with a reference pose: m = 5, mAA 1; the sixth is in the cluster, clusterness 6/6.
+def test_a_photo_without_reference_pose_is_not_scored():
+    # 6 photos, 5 with a reference pose: the sixth has no row in the challenge's ground truth, so
+    # it is dropped from both sides: clusterness 5/5 and mAA 1, wherever it was put.
     gt = gt_of(a=SCENE_A)
     gt["a_extra"] = ("a", None)
     user = {im: ("c", moved(c) if c is not None else np.zeros(3)) for im, (_, c) in gt.items()}
     r = score(gt, user)
-    assert (r["mAA"], r["clusterness"]) == pytest.approx((1, 1))
-    # Left out of the cluster it lowers nothing but n: clusterness 5/5, the scene's |S ∩ C| = 5.
-    user["a_extra"] = (OUTLIERS, None)
+    assert (r["mAA"], r["clusterness"]) == pytest.approx((1, 1)) and r["unscored"] == ["a_extra"]
+    user["a_extra"] = ("d", np.zeros(3))  # alone in a cluster of its own: still nothing
     assert score(gt, user)["clusterness"] == pytest.approx(1)
+
+
+def test_the_scale_is_the_ratio_of_rms_spreads():
+    # x stretched by 2, y kept: RMS spreads 1 and √(10/4) → s = √2.5 ≈ 1.581, where Umeyama's
+    # least-squares scale would be trace(diag(4, 2, 0)) / 4 = 1.5.
+    src = np.array([[1.0, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0]])
+    dst = src * np.array([2.0, 1.0, 1.0])
+    s, r, t = similarity(src, dst)
+    assert s == pytest.approx(np.sqrt(2.5)) and r == pytest.approx(np.eye(3)) and t == pytest.approx(0)
+
+
+def test_a_refit_counts_at_every_threshold():
+    # Six cameras, two far off. At 0.002 no triplet's model holds three cameras, so no refit is
+    # made there; the refit made on the 0.05 threshold's inliers is tested at 0.002 too and holds
+    # camera 4 (0.0015 off): that threshold counts 1, where testing each refit only at its own
+    # threshold leaves it at 0 (the challenge tests every refit at every threshold).
+    import itertools
+    g = np.array([[0.1257, -0.1321, 0.6404], [0.1049, -0.5357, 0.3616], [1.304, 0.9471, -0.7037],
+                  [-1.2654, -0.6233, 0.0413], [-2.325, -0.2188, -1.2459], [-0.7323, -0.5443, -0.3163]])
+    u = np.array([[0.0951, 0.1239, 1.0859], [-0.2455, -0.0948, 0.7724], [1.3221, 0.949, -0.7186],
+                  [-1.2839, -0.6324, 0.0457], [-2.3452, -0.223, -1.2491], [-0.7215, -0.54, -0.3092]])
+    th = np.array(TH)
+    for tri in itertools.combinations(range(6), 3):
+        s, r, t = similarity(u[list(tri)], g[list(tri)])
+        assert (np.linalg.norm((s * (r @ u.T)).T + t - g, axis=1) < 0.002).sum() < 3
+    err, _ = register(u, g, th)
+    counts = (err < th[None, :]).sum(0)
+    assert counts[1] == 1 and err[4, 1] < 0.002, counts
+    assert err[:, 1] == pytest.approx(err[:, 3]), "0.002 took the refit made at 0.05"
+
+
+def test_clusters_take_part_in_submission_order_outliers_included():
+    # Scene a (5 photos) is lost whole: all of it submitted as outliers; scene b (4) is cluster c,
+    # exact. a shares no photo with any cluster, so the first candidate in submission order wins.
+    # mAA either way: b's 4 terms of 4 − 3 = 1 over 4·(9 − 2·3) = 12 → 1/3.
+    gt = gt_of(a=SCENE_A, b=SCENE_B)
+    a_first = {im: (OUTLIERS, None) if s == "a" else ("c", moved(c)) for im, (s, c) in gt.items()}
+    r = score(gt, a_first)  # candidates [outliers, c]: a takes outliers, which adds no size
+    assert r["matches"]["a"] == OUTLIERS
+    assert (r["clusterness"], r["mAA"], r["score"]) == pytest.approx((1, 1 / 3, 0.5))
+    b_first = dict(sorted(a_first.items(), key=lambda kv: not kv[0].startswith("b")))
+    r = score(gt, b_first)  # candidates [c, outliers]: a takes c, whose 4 photos count: 4 / 8
+    assert r["matches"]["a"] == "c"
+    assert (r["clusterness"], r["mAA"], r["score"]) == pytest.approx((0.5, 1 / 3, 0.4))
+
+
+def test_a_collection_is_reported_as_the_leaderboard_does():
+    assert leaderboard([0.5, 1.0]) == pytest.approx(75.0)
 
 
 def test_models_become_clusters():
