@@ -705,11 +705,31 @@ fn write_candidates(
     Ok(list.pairs.len())
 }
 
+/// The numbers `vop.reconstruct` shares with the Rust side, written once: the looser
+/// registration a stalled or forward-moving scene is mapped with (the printed mapper start
+/// carries the same) and the inliers at which a verified pair ties two photos (the builder's
+/// recommended `min_inliers`).
+fn add_shared_constants(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    let r = vop_export::mapper::FORWARD_REGISTRATION;
+    let relaxed = pyo3::types::PyDict::new(m.py());
+    relaxed.set_item("abs_pose_min_num_inliers", r.abs_pose_min_num_inliers)?;
+    relaxed.set_item("abs_pose_min_inlier_ratio", r.abs_pose_min_inlier_ratio)?;
+    relaxed.set_item("filter_min_tri_angle", r.filter_min_tri_angle)?;
+    relaxed.set_item("triangulation_min_angle", r.tri_min_angle)?;
+    m.add("FORWARD_REGISTRATION", relaxed)?;
+    m.add(
+        "MIN_TIE_INLIERS",
+        vop_graph::BuilderConfig::recommended(0).min_inliers,
+    )?;
+    Ok(())
+}
+
 /// The extension module.
 #[pymodule]
 fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("VopError", m.py().get_type::<VopError>())?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    add_shared_constants(m)?;
     m.add_function(wrap_pyfunction!(run, m)?)?;
     m.add_class::<PyPlanner>()?;
     m.add_function(wrap_pyfunction!(read_candidates, m)?)?;

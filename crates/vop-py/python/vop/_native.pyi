@@ -6,6 +6,12 @@ import numpy as np
 import numpy.typing as npt
 
 __version__: str
+#: The looser registration a stalled or forward-moving scene is mapped with
+#: (``vop_export::mapper::FORWARD_REGISTRATION``): abs_pose_min_num_inliers,
+#: abs_pose_min_inlier_ratio, filter_min_tri_angle, triangulation_min_angle.
+FORWARD_REGISTRATION: dict[str, float]
+#: Inliers at which a verified pair ties two photos (the builder's recommended ``min_inliers``).
+MIN_TIE_INLIERS: int
 
 class VopError(Exception):
     """A vop command failed: ``args[0]`` is the CLI's one-line message, ``code`` its exit code

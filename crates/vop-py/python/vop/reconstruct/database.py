@@ -9,10 +9,11 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import _native
 from .settings import PathLike, error
 
-# Inliers for a verified pair to count as a tie (the builder's default `--min-inliers`).
-MIN_TIE_INLIERS = 15
+# Inliers for a verified pair to count as a tie: the builder's recommended `--min-inliers`, from Rust.
+MIN_TIE_INLIERS: int = _native.MIN_TIE_INLIERS
 
 
 def copy_database(src: PathLike, dst: PathLike) -> None:

@@ -13,13 +13,13 @@ from typing import Any, Callable, Optional
 
 import numpy as np
 
+from .. import _native
 from .scenes import Component
 
 # The mapper's registration and triangulation thresholds once relaxed (COLMAP's defaults: 30
-# inliers, ratio 0.25, 1.5°, 1.5°); the same numbers `vop pairs` prints for a forward scene
-# (vop_export::mapper::FORWARD_REGISTRATION).
-RELAXED = {"abs_pose_min_num_inliers": 15, "abs_pose_min_inlier_ratio": 0.1,
-           "filter_min_tri_angle": 0.5, "triangulation_min_angle": 0.5}
+# inliers, ratio 0.25, 1.5°, 1.5°): the numbers `vop pairs` prints for a forward scene, from Rust
+# (vop_export::mapper::FORWARD_REGISTRATION), so they are written once.
+RELAXED: dict[str, float] = dict(_native.FORWARD_REGISTRATION)
 # A relaxed model's photo fails when the median angle between its relative rotations in the model
 # and those of its verified two-view geometries (decomposed with the model's cameras) exceeds this
 # (degrees). A default model of Strecha fountain keeps every photo under 0.16°; a photo placed on
