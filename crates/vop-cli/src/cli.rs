@@ -150,12 +150,13 @@ mod tests {
         );
         assert!(unknown
             .unwrap_err()
+            .to_string()
             .contains("unknown option \"min_inlier\""));
         let wrong = from_json::<vop_pipeline::PairsRequest>(
             "vop.pairs",
             &json!({"image_dir": "img", "out": "p", "gps": "sometimes"}),
         );
-        let why = wrong.unwrap_err();
+        let why = wrong.unwrap_err().to_string();
         assert!(
             why.contains("option \"gps\"") && why.contains("sometimes"),
             "{why}"

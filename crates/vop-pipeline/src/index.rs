@@ -26,7 +26,7 @@ pub struct IndexOutcome {
 /// `vop index`: embeds every image under `req.image_dir` into `req.out`.
 pub fn index(req: &IndexRequest, run: Run) -> Result<IndexOutcome> {
     if let Some(s) = req.shard {
-        check_shard(s).map_err(usage)?;
+        check_shard(s)?;
     }
     let opts = IndexOptions {
         checkpoint_every: req.checkpoint_every,

@@ -250,27 +250,92 @@ fn default_map_sample() -> usize {
     100
 }
 
+/// Why a request given as text (a shard) or as keywords (the Python package) is refused: a usage
+/// error ([`crate::PipelineError::Usage`] in the pipeline, exit code 1).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[non_exhaustive]
+pub enum RequestError {
+    /// A shard that is not `I/N`.
+    #[error("expected I/N, got {0:?}")]
+    NotAShard(String),
+    /// `I` of `I/N` is no number.
+    #[error("bad shard index {0:?}")]
+    ShardIndex(String),
+    /// `N` of `I/N` is no number.
+    #[error("bad shard count {0:?}")]
+    ShardCount(String),
+    /// A shard outside 0 ≤ I < N.
+    #[error("shard {index}/{count}: need 0 ≤ I < N")]
+    ShardOutOfRange {
+        /// I.
+        index: usize,
+        /// N.
+        count: usize,
+    },
+    /// Keywords that are not a JSON object.
+    #[error("{what}: expected keyword arguments")]
+    NotKeywords {
+        /// The call (`vop.pairs`, …).
+        what: String,
+    },
+    /// A keyword the request has, with a value of the wrong type or out of range.
+    #[error("{what}: option {option:?}: {message}")]
+    BadValue {
+        /// The call.
+        what: String,
+        /// The keyword.
+        option: String,
+        /// serde's reason.
+        message: String,
+    },
+    /// Keywords that do not make a request, with no one keyword to blame (a missing one).
+    #[error("{what}: {message}")]
+    Unreadable {
+        /// The call.
+        what: String,
+        /// serde's reason.
+        message: String,
+    },
+    /// A command name no request has (the Python package's dispatch).
+    #[error("no command {0:?}")]
+    UnknownCommand(String),
+    /// A keyword that is no field of the request (refused rather than dropped).
+    #[error("{what}: unknown option {option:?}")]
+    UnknownOption {
+        /// The call.
+        what: String,
+        /// The keyword.
+        option: String,
+    },
+}
+
+impl From<RequestError> for crate::PipelineError {
+    fn from(e: RequestError) -> Self {
+        crate::PipelineError::Usage(e.to_string())
+    }
+}
+
 /// `I/N` with I < N (a shard or a query slice).
-pub fn parse_shard(s: &str) -> Result<(usize, usize), String> {
+pub fn parse_shard(s: &str) -> Result<(usize, usize), RequestError> {
     let (i, n) = s
         .split_once('/')
-        .ok_or_else(|| format!("expected I/N, got {s:?}"))?;
+        .ok_or_else(|| RequestError::NotAShard(s.to_string()))?;
     let (i, n): (usize, usize) = (
         i.trim()
             .parse()
-            .map_err(|_| format!("bad shard index {i:?}"))?,
+            .map_err(|_| RequestError::ShardIndex(i.to_string()))?,
         n.trim()
             .parse()
-            .map_err(|_| format!("bad shard count {n:?}"))?,
+            .map_err(|_| RequestError::ShardCount(n.to_string()))?,
     );
     check_shard((i, n))?;
     Ok((i, n))
 }
 
 /// Refuses a shard `(i, n)` outside 0 ≤ i < n.
-pub fn check_shard((i, n): (usize, usize)) -> Result<(), String> {
-    if n == 0 || i >= n {
-        return Err(format!("shard {i}/{n}: need 0 ≤ I < N"));
+pub fn check_shard((index, count): (usize, usize)) -> Result<(), RequestError> {
+    if count == 0 || index >= count {
+        return Err(RequestError::ShardOutOfRange { index, count });
     }
     Ok(())
 }
@@ -278,13 +343,14 @@ pub fn check_shard((i, n): (usize, usize)) -> Result<(), String> {
 /// A request from a JSON object of field names (the Python package's keyword arguments): absent
 /// fields take the command line's defaults, a name that is no field of the request is refused
 /// (rather than dropped), and so is a value of the wrong type.
-pub fn from_json<T>(what: &str, value: &serde_json::Value) -> Result<T, String>
+pub fn from_json<T>(what: &str, value: &serde_json::Value) -> Result<T, RequestError>
 where
     T: serde::de::DeserializeOwned + Serialize,
 {
+    let what = what.to_string();
     let given: Vec<String> = match value {
         serde_json::Value::Object(m) => m.keys().cloned().collect(),
-        _ => return Err(format!("{what}: expected keyword arguments")),
+        _ => return Err(RequestError::NotKeywords { what }),
     };
     let request: T = match T::deserialize(value) {
         Ok(r) => r,
@@ -296,17 +362,28 @@ where
                 without.as_object_mut().map(|m| m.remove(k.as_str()));
                 T::deserialize(&without).is_ok()
             });
+            let message = e.to_string();
             return Err(match culprit {
-                Some(k) => format!("{what}: option {k:?}: {e}"),
-                None => format!("{what}: {e}"),
+                Some(k) => RequestError::BadValue {
+                    what,
+                    option: k.clone(),
+                    message,
+                },
+                None => RequestError::Unreadable { what, message },
             });
         }
     };
     // Every field comes back on serialising (as null when unset), so a given name that does
     // not is one the request does not have.
-    let known = serde_json::to_value(&request).map_err(|e| format!("{what}: {e}"))?;
+    let known = serde_json::to_value(&request).map_err(|e| RequestError::Unreadable {
+        what: what.clone(),
+        message: e.to_string(),
+    })?;
     if let Some(unknown) = given.iter().find(|k| known.get(k.as_str()).is_none()) {
-        return Err(format!("{what}: unknown option {unknown:?}"));
+        return Err(RequestError::UnknownOption {
+            what,
+            option: unknown.clone(),
+        });
     }
     Ok(request)
 }

@@ -52,7 +52,7 @@ pub fn retrieve(req: &RetrieveRequest, run: Run) -> Result<RetrieveOutcome> {
         (Some(_), Some(_)) => return Err(usage("give --new-only or --queries, not both")),
         (Some(old), _) => Some(index.new_since(&crate::index::open(old)?)?),
         (None, Some((i, n))) => {
-            check_shard((i, n)).map_err(usage)?;
+            check_shard((i, n))?;
             Some(vop_score::indexer::shard_range(index.len(), i, n).collect())
         }
         (None, None) => None,

@@ -201,7 +201,7 @@ pub fn verify(req: &VerifyRequest, run: Run) -> Result<VerifyOutcome> {
         todo.push((a.min(b), a.max(b)));
     }
     if let Some((i, n)) = req.shard {
-        check_shard((i, n)).map_err(usage)?;
+        check_shard((i, n))?;
         todo = todo[vop_score::indexer::shard_range(todo.len(), i, n)].to_vec();
     }
     let vcfg = verify_config(&req.verify, None)?;
@@ -272,7 +272,7 @@ pub fn features(req: &FeaturesRequest, run: Run) -> Result<FeaturesOutcome> {
     )?;
     let mut images = found.images;
     if let Some((i, n)) = req.shard {
-        check_shard((i, n)).map_err(usage)?;
+        check_shard((i, n))?;
         images = images
             .drain(vop_score::indexer::shard_range(images.len(), i, n))
             .collect();

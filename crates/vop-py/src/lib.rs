@@ -214,7 +214,7 @@ fn run(
 ) -> PyResult<Option<usize>> {
     let value: serde_json::Value =
         serde_json::from_str(request).map_err(|e| vop_error(py, 1, format!("{command}: {e}")))?;
-    let command = Request::parse(command, value).map_err(|m| vop_error(py, 1, m))?;
+    let command = Request::parse(command, value).map_err(|e| vop_error(py, 1, e.to_string()))?;
     let logger = match logger {
         Some(l) => l,
         None => py
@@ -297,7 +297,7 @@ impl PyPlanner {
             .map_err(|e| vop_error(py, 1, format!("vop.Planner: {e}")))?;
         let req: vop_pipeline::GraphRequest =
             vop_pipeline::requests::from_json("vop.Planner", &value)
-                .map_err(|m| vop_error(py, 1, m))?;
+                .map_err(|e| vop_error(py, 1, e.to_string()))?;
         let inner = vop_pipeline::Planner::start(&req, seed).map_err(|e| pipeline_error(py, &e))?;
         Ok(PyPlanner {
             inner: Mutex::new(inner),
@@ -336,7 +336,10 @@ enum Request {
 }
 
 impl Request {
-    fn parse(command: &str, v: serde_json::Value) -> Result<Self, String> {
+    fn parse(
+        command: &str,
+        v: serde_json::Value,
+    ) -> Result<Self, vop_pipeline::requests::RequestError> {
         use vop_pipeline::requests::from_json;
         let what = format!("vop.{command}");
         Ok(match command {
@@ -349,7 +352,11 @@ impl Request {
             "verify" => Request::Verify(from_json(&what, &v)?),
             "features" => Request::Features(from_json(&what, &v)?),
             "positions" => Request::Positions(from_json(&what, &v)?),
-            _ => return Err(format!("no command {command:?}")),
+            _ => {
+                return Err(vop_pipeline::requests::RequestError::UnknownCommand(
+                    command.to_string(),
+                ))
+            }
         })
     }
 
@@ -468,7 +475,10 @@ fn retrieve_arrays<'py>(
     let gv = global.as_array().iter().copied().collect::<Vec<f32>>();
     let settings: vop_pipeline::settings::RetrieveSettings = serde_json::from_str(options)
         .map_err(|e| e.to_string())
-        .and_then(|v| vop_pipeline::requests::from_json("vop.pairs_from_overlap", &v))
+        .and_then(|v| {
+            vop_pipeline::requests::from_json("vop.pairs_from_overlap", &v)
+                .map_err(|e| e.to_string())
+        })
         .map_err(|m| vop_error(py, 1, m))?;
     let opts = vop_pipeline::presets::retrieve_options(&settings, seed);
     let result = py.detach(move || -> Result<CandidateList, String> {
@@ -599,8 +609,8 @@ fn graph_from_features<'py>(
 ) -> PyResult<Vec<EdgeMatches<'py>>> {
     let value: serde_json::Value =
         serde_json::from_str(request).map_err(|e| vop_error(py, 1, format!("graph: {e}")))?;
-    let req: vop_pipeline::GraphRequest =
-        vop_pipeline::requests::from_json("vop.graph", &value).map_err(|m| vop_error(py, 1, m))?;
+    let req: vop_pipeline::GraphRequest = vop_pipeline::requests::from_json("vop.graph", &value)
+        .map_err(|e| vop_error(py, 1, e.to_string()))?;
     let feats = features
         .iter()
         .enumerate()
