@@ -611,6 +611,41 @@ fn read_blob_part(
     )
 }
 
+/// Why a pair of COLMAP feature blobs cannot be decoded.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[non_exhaustive]
+pub enum BlobError {
+    /// Keypoint rows other than 2, 4 or 6 columns, or a negative row count.
+    #[error("keypoints blob has shape {rows}×{cols}")]
+    KeypointShape {
+        /// Rows the database says.
+        rows: i64,
+        /// Columns the database says.
+        cols: i64,
+    },
+    /// The declared keypoint shape does not fit in memory.
+    #[error("keypoint size overflows")]
+    KeypointOverflow,
+    /// The keypoint blob is not rows × cols float32s.
+    #[error("keypoints blob has {got} bytes, expected {expected}")]
+    KeypointBytes {
+        /// Bytes in the blob.
+        got: usize,
+        /// rows × cols × 4.
+        expected: usize,
+    },
+    /// The descriptors are not rows × 128 bytes.
+    #[error("descriptors blob has shape {rows}×{cols}, {bytes} bytes")]
+    DescriptorShape {
+        /// Rows the database says.
+        rows: i64,
+        /// Columns the database says.
+        cols: i64,
+        /// Bytes in the blob.
+        bytes: usize,
+    },
+}
+
 /// Decodes COLMAP keypoint (float32, 2/4/6 columns) and descriptor (uint8, 128 columns) blobs.
 pub fn decode_features(
     rows: i64,
@@ -619,30 +654,29 @@ pub fn decode_features(
     drows: i64,
     dcols: i64,
     desc: &[u8],
-) -> std::result::Result<Features, String> {
+) -> std::result::Result<Features, BlobError> {
     if rows < 0 || !(cols == 2 || cols == 4 || cols == 6) {
-        return Err(format!("keypoints blob has shape {rows}×{cols}"));
+        return Err(BlobError::KeypointShape { rows, cols });
     }
     let (rows, cols) = (rows as usize, cols as usize);
-    if kp.len()
-        != rows
-            .checked_mul(cols * 4)
-            .ok_or("keypoint size overflows")?
-    {
-        return Err(format!(
-            "keypoints blob has {} bytes, expected {}",
-            kp.len(),
-            rows * cols * 4
-        ));
+    let expected = rows
+        .checked_mul(cols * 4)
+        .ok_or(BlobError::KeypointOverflow)?;
+    if kp.len() != expected {
+        return Err(BlobError::KeypointBytes {
+            got: kp.len(),
+            expected,
+        });
     }
     if usize::try_from(drows) != Ok(rows)
         || usize::try_from(dcols) != Ok(DESC_DIM)
         || rows.checked_mul(DESC_DIM) != Some(desc.len())
     {
-        return Err(format!(
-            "descriptors blob has shape {drows}×{dcols}, {} bytes",
-            desc.len()
-        ));
+        return Err(BlobError::DescriptorShape {
+            rows: drows,
+            cols: dcols,
+            bytes: desc.len(),
+        });
     }
     let mut f = Features::default();
     for r in 0..rows {
