@@ -15,37 +15,26 @@ Per run: registered photos, pairs matched (per photo), median relative-rotation 
 pairs of registered photos and the worst photo (its median error to the others), degrees against
 gt_cameras.txt, and the mean reprojection error. Writes docs/evaluation/global_density.{json,md}.
 """
-import argparse
 import os
 import shutil
 import tempfile
 import time
 
 from eval import common as ce
-from eval.common import DATA, ROOT
-from eval.relax_gt import per_photo_worst
+from eval.relax_gt import gt_args, gt_sets, per_photo_worst
 
 MODES = ("incremental", "global", "global, extra=3", "global, exhaustive")
 
 
 def main():
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--sets", default="strecha_fountain_p11,strecha_herzjesu_p25")
-    ap.add_argument("--seeds", default="0,1,2,3,4")
-    ap.add_argument("--threads", type=int, default=2)
-    ap.add_argument("--out", default=os.path.join(ROOT, "docs", "evaluation", "global_density"))
-    a = ap.parse_args()
+    a = gt_args("global_density")
     import pycolmap  # noqa: PLC0415
     import vop  # noqa: PLC0415
 
     seeds = [int(s) for s in a.seeds.split(",")]
     results = {}
     work = tempfile.mkdtemp(prefix="global-density-")
-    for name in a.sets.split(","):
-        images = os.path.join(DATA, name, "images")
-        gt = ce.read_gt(os.path.join(DATA, name, "gt_cameras.txt"))
-        base = os.path.join(work, f"{name}.db")
-        ce.extract(base, images, max_features=8192, threads=a.threads)
+    for name, images, gt, base in gt_sets(a.sets, work, a.threads):
         exhaustive = os.path.join(work, f"{name}-exhaustive.db")
         shutil.copy(base, exhaustive)
         ce.match(exhaustive, None, threads=a.threads)

@@ -42,13 +42,28 @@ def per_photo_worst(rec, gt):
     return max((float(np.median(v)), n) for n, v in errs.items() if v)
 
 
-def main():
+def gt_sets(names, work, threads):
+    """(set, images, ground truth, its SIFT database) of each set of `names` (comma-separated),
+    the database extracted once (8 192 features) under `work`."""
+    for name in names.split(","):
+        images = os.path.join(DATA, name, "images")
+        base = os.path.join(work, f"{name}.db")
+        ce.extract(base, images, max_features=8192, threads=threads)
+        yield name, images, ce.read_gt(os.path.join(DATA, name, "gt_cameras.txt")), base
+
+
+def gt_args(name):
+    """The command line both ground-truth scripts take; writes docs/evaluation/<name>.{json,md}."""
     ap = argparse.ArgumentParser()
     ap.add_argument("--sets", default="strecha_fountain_p11,strecha_herzjesu_p25")
     ap.add_argument("--seeds", default="0,1,2,3,4")
     ap.add_argument("--threads", type=int, default=2)
-    ap.add_argument("--out", default=os.path.join(ROOT, "docs", "evaluation", "relax_gt"))
-    a = ap.parse_args()
+    ap.add_argument("--out", default=os.path.join(ROOT, "docs", "evaluation", name))
+    return ap.parse_args()
+
+
+def main():
+    a = gt_args("relax_gt")
     import vop  # noqa: PLC0415
 
     relax = importlib.import_module("vop.reconstruct.relax")
@@ -64,11 +79,7 @@ def main():
     seeds = [int(s) for s in a.seeds.split(",")]
     results = {}
     work = tempfile.mkdtemp(prefix="relax-gt-")
-    for name in a.sets.split(","):
-        images = os.path.join(DATA, name, "images")
-        gt = ce.read_gt(os.path.join(DATA, name, "gt_cameras.txt"))
-        base = os.path.join(work, f"{name}.db")
-        ce.extract(base, images, max_features=8192, threads=a.threads)
+    for name, images, gt, base in gt_sets(a.sets, work, a.threads):
         for mode in ("never", "always", "forced"):
             for seed in seeds:
                 out = os.path.join(work, f"{name}-{mode}-{seed}")
