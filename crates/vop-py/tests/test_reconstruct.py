@@ -227,6 +227,41 @@ def test_a_photo_a_relaxed_model_places_against_its_verified_pairs_is_left_out(t
     assert sum(1 for r in call.rounds for c in r["components"] if c["relaxed"]) == 1
 
 
+def test_a_refused_relaxed_model_is_mapped_again_once_with_another_seed(tmp_path, monkeypatch):
+    """The threaded mapper is random: the first relaxed model turns the default model's b by 30°
+    and is refused; the next round maps again (another seed) and that model, which places y and
+    leaves b where it was, is kept. A scene whose relaxed models keep failing is refused after
+    PATIENCE of them and keeps its default model."""
+    photos = ["a", "b", "c", "y"]
+    monkeypatch.setattr(rounds, "read_candidates", lambda _p: {"y": [("c", 0), ("b", 1)]})
+    truth = {"a": np.eye(3), "b": _rot_z(10), "c": _rot_z(20), "y": _rot_z(25)}
+    rel = {(p, q): truth[q] @ truth[p].T for p, q in [("a", "b"), ("b", "c"), ("a", "c"), ("c", "y")]}
+    turned = dict(truth, b=_rot_z(40))
+
+    def run_with(good_after):
+        relaxed_calls = []
+
+        def script(comp, start):
+            if not comp.relaxed:
+                return [_Model({"a", "b", "c"}, truth)]
+            relaxed_calls.append(1)
+            return [_Model(set(photos), truth if len(relaxed_calls) > good_after else turned)]
+
+        db = _Db({("a", "b"): 200, ("b", "c"): 200, ("c", "y"): 20}, rel)
+        call = _call(tmp_path / str(good_after), _Mapper(script), db)
+        comp = scenes.Component(0, photos, models=[_Model({"a", "b", "c"}, truth)])
+        comp.default_model = comp.models[0]
+        call.loop([comp], {n: i for i, n in enumerate(photos)})
+        return comp
+
+    comp = run_with(good_after=2)  # the relaxation round's two mappings turn b; the next do not
+    assert comp.registered() == set(photos) and comp.relaxed and comp.refused == 1
+    assert comp.relax_refused is None
+    comp = run_with(good_after=10**6)  # every relaxed model turns b
+    assert comp.registered() == {"a", "b", "c"} and not comp.relaxed and comp.refused == run.PATIENCE
+    assert comp.relax_refused and comp.relax_refused.startswith("b, placed by the default model, turned")
+
+
 def test_a_relaxed_model_that_moves_what_the_default_floors_placed_is_refused():
     """Relaxation may add photos, never move those of the default model: a relaxed model that
     turns b by 30° against the default model's a and c is refused whole, with the reason."""

@@ -143,10 +143,16 @@ class _Call:
         if best is None or (comp.models and best[0].num_reg_images() <= comp.models[0].num_reg_images()):
             return False
         if comp.relaxed:
-            kept = self._vet(comp, best[0], comp.default_model)
+            kept, reason = self._vet(comp, best[0], comp.default_model)
             if kept is None:
+                comp.refused += 1
+                if comp.refused < PATIENCE and _scratch_pays(comp):
+                    # The threaded mapper is random: the next round maps the scene again from
+                    # scratch with another seed, and the check judges that model afresh.
+                    self.log.info("scene %d: another relaxed mapping next round", comp.scene)
+                    return False
                 # Back to the default floors and vop's start: the scene keeps its default model.
-                comp.relaxed, comp.thresholds = False, comp.start_thresholds
+                comp.relax_refused, comp.relaxed, comp.thresholds = reason, False, comp.start_thresholds
                 return False
             if comp.models and kept.num_reg_images() <= comp.models[0].num_reg_images():
                 return False
@@ -154,17 +160,17 @@ class _Call:
         comp.models = best
         return True
 
-    def _vet(self, comp: Component, model: Any, reference: Optional[Any]) -> Optional[Any]:
-        """:func:`relax.vet` of a relaxed model, logged and noted on ``comp``: the model with its
-        disagreeing photos left out, or None (``comp.relax_refused`` says why)."""
+    def _vet(self, comp: Component, model: Any, reference: Optional[Any]) -> tuple[Optional[Any], Optional[str]]:
+        """:func:`relax.vet` of a relaxed model, logged and noted on ``comp``: (the model with its
+        disagreeing photos left out, or None; why it was refused)."""
         kept, left, reason = relax.vet(model, reference, self.dbv.relative_rotations)
         for name, why in left.items():
             self.log.warning("scene %d: relaxed model: %s left out: %s", comp.scene, name, why)
-        comp.left_out.update(left)
-        if kept is None:
+        if kept is not None:
+            comp.left_out.update(left)
+        else:
             self.log.warning("scene %d: relaxed model refused: %s", comp.scene, reason)
-            comp.relax_refused = reason
-        return kept
+        return kept, reason
 
     def publish(self, comp: Component, r: int) -> None:
         comp.note_registrations(self.run_index, r)
@@ -182,11 +188,11 @@ class _Call:
             models = self.colmap.map(comp, ids, self.work / f"scene_{comp.scene}", self.s.seed, start=start,
                                      fix_existing=start is not None)
             if comp.relaxed and models:
-                kept = self._vet(comp, models[0], start)
+                kept, reason = self._vet(comp, models[0], start)
                 if kept is not None:
                     models = [kept, *models[1:]]
                 else:
-                    comp.relaxed, comp.thresholds = False, comp.start_thresholds
+                    comp.relax_refused, comp.relaxed, comp.thresholds = reason, False, comp.start_thresholds
                     models = self.colmap.map(comp, ids, self.work / f"scene_{comp.scene}", self.s.seed,
                                              start=start, fix_existing=start is not None)
             if models and (start is None or models[0].num_reg_images() >= start.num_reg_images()):
@@ -541,7 +547,8 @@ def _finish(call: _Call, plan: state.Plan, photos, comps: list[Component], label
                     "other_models": [m.num_reg_images() for m in c.models[1:]],
                     "init_pair": list(c.init_pair) if c.init_pair else None,
                     "start_thresholds": list(c.start_thresholds), "thresholds": list(c.thresholds),
-                    "relaxed": c.relaxed, "relax_refused": c.relax_refused, "left_out": c.left_out} for c in comps],
+                    "relaxed": c.relaxed, "relax_refused": c.relax_refused,
+                    "left_out": {n: why for n, why in c.left_out.items() if n not in c.registered()}} for c in comps],
         "photos": dict(sorted(per_photo.items())),
         "run_log": runs,
         "rounds": call.rounds,

@@ -28,6 +28,8 @@ class Component:
     relaxed: bool = False
     # Why not, when a relaxed model failed the check (its default model was kept).
     relax_refused: Optional[str] = None
+    # Relaxed models the check refused whole so far (a later round may try another seed).
+    refused: int = 0
     # {photo: why}: photos a relaxed model placed and the check deregistered (relax.vet).
     left_out: dict[str, str] = field(default_factory=dict)
     # The last round gave it new pairs and did not grow its model.
