@@ -168,13 +168,28 @@ def vet(model: Any, reference: Optional[Any], evidence: Callable[[Any], dict],
         moved = _moved(model, reference, held)
         if moved is not None:
             return None, left, moved[1]
-        e, e0 = model.compute_mean_reprojection_error(), reference.compute_mean_reprojection_error()
+        # On the photos both models hold: the new photos answer to their pairs above, and a
+        # forward street's new photos have low-angle points that raise a whole-model mean
+        # (lund, seed 3: 0.70 px against 0.57 px) without anything being wrong.
+        both = held if strict else held & {i.name for i in model.images.values() if i.has_pose}
+        e, e0 = _mean_reprojection(model, both), _mean_reprojection(reference, both)
         if e > REPROJ_SLACK * e0 + 0.05:
-            return None, left, f"mean reprojection error {e:.2f} px against the default model's {e0:.2f} px"
+            return None, left, (f"mean reprojection error {e:.2f} px against the default model's {e0:.2f} px "
+                                f"(the {len(both)} photos it placed)")
         t, t0 = model.compute_mean_track_length(), reference.compute_mean_track_length()
         if t < TRACK_SLACK * t0:
             return None, left, f"mean track length {t:.2f} against the default model's {t0:.2f}"
     return model, left, None
+
+
+def _mean_reprojection(model: Any, names: set[str]) -> float:
+    """The mean over the photos ``names`` of each one's reprojection error (px), or the model's
+    mean over all observations where it holds no points to project (a summary, as in tests)."""
+    if not hasattr(model, "points3D"):
+        return float(model.compute_mean_reprojection_error())
+    per = per_image_reprojection(model)
+    vals = [per[n] for n in names if n in per]
+    return float(np.mean(vals)) if vals else float(model.compute_mean_reprojection_error())
 
 
 def check(model: Any, reference: Optional[Any], evidence: Callable[[Any], dict]) -> Optional[str]:
