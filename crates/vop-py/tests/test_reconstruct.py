@@ -146,10 +146,11 @@ class _Mapper:
     """Registers what ``script(comp, start)`` says; counts its calls and whether floors were relaxed."""
 
     def __init__(self, script):
-        self.script, self.calls, self.matched = script, [], []
+        self.script, self.calls, self.matched, self.fixed = script, [], [], []
 
     def map(self, comp, ids, work, seed, start=None, fix_existing=False):
         self.calls.append((comp.relaxed, start is not None))
+        self.fixed.append(fix_existing)
         return self.script(comp, start)
 
     def match(self, path):
@@ -260,6 +261,21 @@ def test_a_refused_relaxed_model_is_mapped_again_once_with_another_seed(tmp_path
     comp = run_with(good_after=10**6)  # every relaxed model turns b
     assert comp.registered() == {"a", "b", "c"} and not comp.relaxed and comp.refused == run.PATIENCE
     assert comp.relax_refused and comp.relax_refused.startswith("b, placed by the default model, turned")
+
+
+def test_photos_added_later_never_remap_a_scene_from_scratch(tmp_path, monkeypatch):
+    """Adding y to a scene whose model is kept: even relaxed, every mapping continues the model
+    with its poses fixed; none starts from scratch (which would move the old poses)."""
+    photos = ["a", "b", "c", "y"]
+    monkeypatch.setattr(rounds, "read_candidates", lambda _p: {"y": [("c", 0), ("b", 1)]})
+    mapper = _Mapper(lambda comp, start: [_Model({"a", "b", "c"})])
+    call = _call(tmp_path, mapper, _Db({("a", "b"): 200, ("b", "c"): 200}))
+    comp = scenes.Component(0, photos, models=[_Model({"a", "b", "c"})])
+    comp.default_model = comp.models[0]
+    call.loop([comp], {n: i for i, n in enumerate(photos)}, targets={"y"})
+    assert any(relaxed for relaxed, _ in mapper.calls), "y stalled: the scene was relaxed"
+    assert all(continued for _, continued in mapper.calls), mapper.calls
+    assert all(mapper.fixed), mapper.fixed
 
 
 def test_a_relaxed_model_that_moves_what_the_default_floors_placed_is_refused():

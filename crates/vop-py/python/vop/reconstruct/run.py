@@ -137,28 +137,35 @@ class _Call:
     # -- mapping ---------------------------------------------------------------------------------
 
     def _adopt(self, comp: Component, candidates: list[list[Any]]) -> bool:
-        """Takes the largest candidate model when it registers more than ``comp``'s; a relaxed one
-        only if it passes :func:`relax.check`. Returns whether the scene's model changed."""
-        best = max((m for m in candidates if m), key=lambda m: m[0].num_reg_images(), default=None)
-        if best is None or (comp.models and best[0].num_reg_images() <= comp.models[0].num_reg_images()):
+        """Takes the largest candidate model that registers more than ``comp``'s; with relaxed
+        floors, the largest that passes :func:`relax.vet` (the continued model, whose held photos
+        keep their refined cameras, may pass where a from-scratch one does not). Returns whether
+        the scene's model changed."""
+        have = comp.models[0].num_reg_images() if comp.models else 0
+        ranked = sorted((m for m in candidates if m and m[0].num_reg_images() > have),
+                        key=lambda m: -m[0].num_reg_images())
+        if not ranked:
             return False
-        if comp.relaxed:
-            kept, reason = self._vet(comp, best[0], comp.default_model)
-            if kept is None:
-                comp.refused += 1
-                if comp.refused < PATIENCE and _scratch_pays(comp):
-                    # The threaded mapper is random: the next round maps the scene again from
-                    # scratch with another seed, and the check judges that model afresh.
-                    self.log.info("scene %d: another relaxed mapping next round", comp.scene)
+        if not comp.relaxed:
+            comp.models = ranked[0]
+            return True
+        reason = None
+        for models in ranked:
+            kept, reason = self._vet(comp, models[0], comp.default_model)
+            if kept is not None:
+                if kept.num_reg_images() <= have:
                     return False
-                # Back to the default floors and vop's start: the scene keeps its default model.
-                comp.relax_refused, comp.relaxed, comp.thresholds = reason, False, comp.start_thresholds
-                return False
-            if comp.models and kept.num_reg_images() <= comp.models[0].num_reg_images():
-                return False
-            best = [kept, *best[1:]]
-        comp.models = best
-        return True
+                comp.models = [kept, *models[1:]]
+                return True
+        comp.refused += 1
+        if comp.refused < PATIENCE and _scratch_pays(comp):
+            # The threaded mapper is random: the next round maps the scene again from scratch
+            # with another seed, and the check judges that model afresh.
+            self.log.info("scene %d: another relaxed mapping next round", comp.scene)
+            return False
+        # Back to the default floors and vop's start: the scene keeps its default model.
+        comp.relax_refused, comp.relaxed, comp.thresholds = reason, False, comp.start_thresholds
+        return False
 
     def _vet(self, comp: Component, model: Any, reference: Optional[Any]) -> tuple[Optional[Any], Optional[str]]:
         """:func:`relax.vet` of a relaxed model, logged and noted on ``comp``: (the model with its
@@ -259,7 +266,9 @@ class _Call:
                     cont = self.colmap.map(comp, ids, work, self.s.seed, start=comp.models[0],
                                            fix_existing=targets is not None)
                     candidates.append(sorted(cont + comp.models[1:], key=lambda m: -m.num_reg_images()))
-                if not started or (comp.relaxed and _scratch_pays(comp)):
+                # From scratch only where no poses are to be kept: photos added later join the
+                # models as they are (the old poses fixed), never a re-map.
+                if not started or (comp.relaxed and targets is None and _scratch_pays(comp)):
                     candidates.append(self.colmap.map(comp, ids, work, _round_seed(self.s.seed, r)))
                 if self._adopt(comp, candidates):
                     self.publish(comp, r)
