@@ -279,13 +279,18 @@ def test_photos_added_later_never_remap_a_scene_from_scratch(tmp_path, monkeypat
 
 
 def test_a_relaxed_model_that_moves_what_the_default_floors_placed_is_refused():
-    """Relaxation may add photos, never move those of the default model: a relaxed model that
-    turns b by 30° against the default model's a and c is refused whole, with the reason."""
+    """Relaxation may add photos, not turn those of the default model away from their verified
+    pairs: a relaxed model that turns b by 30° against the default model's a and c, and against
+    b's pairs, is refused whole, with the reason."""
     truth = {"a": np.eye(3), "b": _rot_z(10), "c": _rot_z(20)}
     rel = {(p, q): truth[q] @ truth[p].T for p, q in [("a", "b"), ("b", "c"), ("a", "c")]}
     moved = _Model(set(truth) | {"y"}, dict(truth, b=_rot_z(40), y=_rot_z(25)))
     kept, left, reason = relax.vet(moved, _Model(set(truth), truth), lambda m: rel)
     assert kept is None and reason and reason.startswith("b, placed by the default model, turned by 30.0°"), reason
+    assert "disagrees with its verified pairs by 30.0°" in reason
+    # Turned towards its pairs (the default model had b wrong): the verified pairs decide, kept.
+    wrong_default = _Model(set(truth), dict(truth, b=_rot_z(40)))
+    assert relax.vet(_Model(set(truth) | {"y"}, dict(truth, y=_rot_z(25))), wrong_default, lambda m: rel)[2] is None
     # Unmoved, the same model passes; the strict check holds every photo to its verified pairs.
     assert relax.vet(_Model(set(truth) | {"y"}, dict(truth, y=_rot_z(25))), _Model(set(truth), truth), lambda m: rel)[2] is None
     assert relax.check(moved, None, lambda m: rel).startswith("b's rotations disagree")

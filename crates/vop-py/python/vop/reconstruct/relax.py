@@ -103,10 +103,13 @@ def _disagreeing(model: Any, rotations: dict[tuple[str, str], np.ndarray],
                       f"(median; bound {ROTATION_BOUND_DEG}°)")
 
 
-def _moved(model: Any, reference: Any, names: set[str]) -> Optional[tuple[str, str]]:
-    """(photo, why) of the photo of ``names`` whose rotations relative to the others of
-    ``names`` changed most between ``reference`` and ``model``, when that median is over the
-    bound (no alignment needed: relative rotations do not depend on the models' frames)."""
+def _moved(model: Any, reference: Any, names: set[str], rotations: dict[tuple[str, str], np.ndarray]
+           ) -> Optional[tuple[str, str]]:
+    """(photo, why) of the photo of ``names`` that turned most between ``reference`` and
+    ``model`` (the median change of its rotations relative to the others of ``names``; no
+    alignment needed) **and** disagrees with its verified pairs in ``model``, both over the bound.
+    A default photo that turned towards its pairs is not held against the relaxed model: when the
+    two models differ, the verified two-view geometries decide."""
     def rot(m):
         return {i.name: np.asarray(i.cam_from_world().rotation.matrix()) for i in m.images.values()
                 if i.has_pose and i.name in names}
@@ -118,11 +121,17 @@ def _moved(model: Any, reference: Any, names: set[str]) -> Optional[tuple[str, s
             d = _angle_deg((now[b] @ now[a].T) @ (then[b] @ then[a].T).T)
             change.setdefault(a, []).append(d)
             change.setdefault(b, []).append(d)
-    worst = max(((float(np.median(v)), k) for k, v in change.items()), default=None)
-    if worst is None or worst[0] <= ROTATION_BOUND_DEG:
-        return None
-    return worst[1], (f"{worst[1]}, placed by the default model, turned by {worst[0]:.1f}° relative to "
-                      f"its other photos (median; bound {ROTATION_BOUND_DEG}°)")
+    errs = rotation_errors(model, rotations)
+    turned = sorted(((float(np.median(v)), k) for k, v in change.items()), reverse=True)
+    for turn, name in turned:
+        if turn <= ROTATION_BOUND_DEG:
+            break
+        off = float(np.median(errs[name])) if errs.get(name) else 0.0
+        if off > ROTATION_BOUND_DEG:
+            return name, (f"{name}, placed by the default model, turned by {turn:.1f}° relative to its other "
+                          f"photos and disagrees with its verified pairs by {off:.1f}° (medians; bound "
+                          f"{ROTATION_BOUND_DEG}°)")
+    return None
 
 
 def _without(model: Any, name: str) -> Any:
@@ -142,8 +151,8 @@ def vet(model: Any, reference: Optional[Any], evidence: Callable[[Any], dict],
     degenerate, or whose rotations disagree with its verified pairs (``evidence(model)``: relative
     rotations decomposed with the model's cameras) by more than :data:`ROTATION_BOUND_DEG`, is
     deregistered, the worst first, one at a time. The photos ``reference`` placed are held to it:
-    relaxation may add photos, never turn those (:func:`_moved`) or degenerate their cameras; a
-    photo that does refuses the whole model, as do more than a third of the photos failing, and a
+    relaxation may add photos, not turn those away from their verified pairs (:func:`_moved`) nor
+    degenerate their cameras; a photo that does refuses the whole model, as do more than a third of the photos failing, and a
     reprojection error or track length worse than ``reference``'s. ``strict``: every photo is held
     to its verified pairs and none is left out (:func:`check`)."""
     held = set() if reference is None else {i.name for i in reference.images.values() if i.has_pose}
@@ -165,7 +174,7 @@ def vet(model: Any, reference: Optional[Any], evidence: Callable[[Any], dict],
             # So many photos disagree that the model, not the photos, is what is wrong.
             return None, left, f"{len(left)} of its {first} photos fail: {why}"
     if reference is not None and reference.num_reg_images() >= 2:
-        moved = _moved(model, reference, held)
+        moved = _moved(model, reference, held, rotations)
         if moved is not None:
             return None, left, moved[1]
         # On the photos both models hold: the new photos answer to their pairs above, and a
