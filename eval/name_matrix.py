@@ -17,6 +17,8 @@ seeds, threaded with default options: as users run `colmap mapper`.
   with the settings vop prints for it (the scene's photos, the start criteria, and for a forward
   scene the looser registration), as a user who follows vop's printed hint does; the other photos
   with COLMAP's defaults. On a set with no such scene it is `pairs` and not run.
+- exhaustive+start: every pair's matches, mapped as `pairs+start` maps (vop's printed start and,
+  for a forward scene, the looser registration): exhaustive matching with the same relaxed mapper.
 - reconstruct: `vop.reconstruct(IMAGES, OUT, seed=S, threads=T, database=base.db)`: the tool, whole
   per seed (vop's pairs, the permutation's extraction copied, matching, mapping, the loop).
 
@@ -158,13 +160,13 @@ def run_cell(method, work, images, base, scene_of, pf, seed, threads):
                             res.matched_pairs, len(scene_of))
         shutil.rmtree(d, ignore_errors=True)
         return row
-    if method == "exhaustive":
+    if method in ("exhaustive", "exhaustive+start"):
         src = nsl.matched_db(work, "exhaustive", None, threads)
     else:
         src = nsl.matched_db(work, os.path.basename(pf)[:-4], pf, threads)
     shutil.copy(src, db)
     pairs = ce.matched_pair_count(db)
-    if method == "pairs+start":
+    if method in ("pairs+start", "exhaustive+start"):
         recs = map_with_starts(db, images, os.path.join(d, "sparse"), starts_of(pf), seed, threads)
     else:
         _, recs = ce.mapping(db, images, os.path.join(d, "sparse"), seed=seed, threads=threads)
@@ -199,7 +201,7 @@ def table(results, perms, seeds):
              + " | runs at best | edges vs p0 |", "|---|---|---|" + "---|" * len(perms) + "---|---|"]
     for label in sorted((k for k in results if not k.startswith("_")), key=lambda s: (s == "mixed", s)):
         res = results[label]
-        for method in ("exhaustive", "pairs", "pairs+start", "reconstruct"):
+        for method in ("exhaustive", "exhaustive+start", "pairs", "pairs+start", "reconstruct"):
             cells, all_regs, ppi = [], [], set()
             for p in perms:
                 rows = [res.get(f"p{p}/{method}_s{s}") for s in seeds]
@@ -223,6 +225,8 @@ def table(results, perms, seeds):
             edges = ""
             if method == "pairs+start":
                 edges = "the pairs' matches, vop's printed start"
+            if method == "exhaustive+start":
+                edges = "every pair's matches, vop's printed start (the relaxed mapper, a fair baseline)"
             if method == "pairs":
                 same = [res.get(f"p{p}/edges", {}).get("same") for p in perms[1:]]
                 jac = [res.get(f"p{p}/edges", {}).get("jaccard") for p in perms[1:]]
@@ -291,7 +295,7 @@ def main():
             if a.edges_only:
                 continue
             for method in [m for m in a.methods.split(",") if m]:
-                if method == "pairs+start" and not starts_of(pf):
+                if method in ("pairs+start", "exhaustive+start") and not starts_of(pf):
                     continue
                 for s in seeds:
                     key = f"p{p}/{method}_s{s}"
