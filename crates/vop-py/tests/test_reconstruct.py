@@ -287,10 +287,13 @@ def test_a_relaxed_model_that_moves_what_the_default_floors_placed_is_refused():
     moved = _Model(set(truth) | {"y"}, dict(truth, b=_rot_z(40), y=_rot_z(25)))
     kept, left, reason = relax.vet(moved, _Model(set(truth), truth), lambda m: rel)
     assert kept is None and reason and reason.startswith("b, placed by the default model, turned by 30.0°"), reason
-    assert "disagrees with its verified pairs by 30.0°" in reason
+    assert "disagrees with its verified pairs by 30.0° (was 0.0°" in reason
     # Turned towards its pairs (the default model had b wrong): the verified pairs decide, kept.
     wrong_default = _Model(set(truth), dict(truth, b=_rot_z(40)))
     assert relax.vet(_Model(set(truth) | {"y"}, dict(truth, y=_rot_z(25))), wrong_default, lambda m: rel)[2] is None
+    # Turned by 25° and still 5° off its pairs, but 30° off before: closer to its pairs, kept.
+    closer = _Model(set(truth) | {"y"}, dict(truth, b=_rot_z(15), y=_rot_z(25)))
+    assert relax.vet(closer, wrong_default, lambda m: rel)[2] is None
     # Unmoved, the same model passes; the strict check holds every photo to its verified pairs.
     assert relax.vet(_Model(set(truth) | {"y"}, dict(truth, y=_rot_z(25))), _Model(set(truth), truth), lambda m: rel)[2] is None
     assert relax.check(moved, None, lambda m: rel).startswith("b's rotations disagree")

@@ -103,13 +103,14 @@ def _disagreeing(model: Any, rotations: dict[tuple[str, str], np.ndarray],
                       f"(median; bound {ROTATION_BOUND_DEG}°)")
 
 
-def _moved(model: Any, reference: Any, names: set[str], rotations: dict[tuple[str, str], np.ndarray]
-           ) -> Optional[tuple[str, str]]:
+def _moved(model: Any, reference: Any, names: set[str], rotations: dict[tuple[str, str], np.ndarray],
+           before: dict[tuple[str, str], np.ndarray]) -> Optional[tuple[str, str]]:
     """(photo, why) of the photo of ``names`` that turned most between ``reference`` and
     ``model`` (the median change of its rotations relative to the others of ``names``; no
-    alignment needed) **and** disagrees with its verified pairs in ``model``, both over the bound.
-    A default photo that turned towards its pairs is not held against the relaxed model: when the
-    two models differ, the verified two-view geometries decide."""
+    alignment needed) **and** disagrees with its verified pairs in ``model`` (``rotations``) more
+    than in ``reference`` (``before``) and over the bound. A default photo that turned towards its
+    pairs is not held against the relaxed model: when the two models differ, the verified two-view
+    geometries decide."""
     def rot(m):
         return {i.name: np.asarray(i.cam_from_world().rotation.matrix()) for i in m.images.values()
                 if i.has_pose and i.name in names}
@@ -121,16 +122,17 @@ def _moved(model: Any, reference: Any, names: set[str], rotations: dict[tuple[st
             d = _angle_deg((now[b] @ now[a].T) @ (then[b] @ then[a].T).T)
             change.setdefault(a, []).append(d)
             change.setdefault(b, []).append(d)
-    errs = rotation_errors(model, rotations)
+    errs, errs_before = rotation_errors(model, rotations), rotation_errors(reference, before)
     turned = sorted(((float(np.median(v)), k) for k, v in change.items()), reverse=True)
     for turn, name in turned:
         if turn <= ROTATION_BOUND_DEG:
             break
         off = float(np.median(errs[name])) if errs.get(name) else 0.0
-        if off > ROTATION_BOUND_DEG:
+        was = float(np.median(errs_before[name])) if errs_before.get(name) else 0.0
+        if off > ROTATION_BOUND_DEG and off > was:
             return name, (f"{name}, placed by the default model, turned by {turn:.1f}° relative to its other "
-                          f"photos and disagrees with its verified pairs by {off:.1f}° (medians; bound "
-                          f"{ROTATION_BOUND_DEG}°)")
+                          f"photos and disagrees with its verified pairs by {off:.1f}° (was {was:.1f}°; "
+                          f"medians; bound {ROTATION_BOUND_DEG}°)")
     return None
 
 
@@ -174,7 +176,7 @@ def vet(model: Any, reference: Optional[Any], evidence: Callable[[Any], dict],
             # So many photos disagree that the model, not the photos, is what is wrong.
             return None, left, f"{len(left)} of its {first} photos fail: {why}"
     if reference is not None and reference.num_reg_images() >= 2:
-        moved = _moved(model, reference, held, rotations)
+        moved = _moved(model, reference, held, rotations, evidence(reference))
         if moved is not None:
             return None, left, moved[1]
         # On the photos both models hold: the new photos answer to their pairs above, and a
