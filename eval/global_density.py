@@ -21,7 +21,7 @@ import tempfile
 import time
 
 from eval import common as ce
-from eval.relax_gt import gt_args, gt_sets, per_photo_worst
+from eval.relax_gt import accuracy, gt_args, gt_sets
 
 MODES = ("incremental", "global", "global, extra=3", "global, exhaustive")
 
@@ -56,11 +56,7 @@ def main():
                     model, registered, pairs = res.scenes.get(0), res.registered, res.matched_pairs
                 row = {"registered": registered, "of": len(gt), "pairs": pairs,
                        "pairs_per_photo": round(pairs / len(gt), 2), "seconds": round(time.time() - t, 1)}
-                if model is not None and model.num_reg_images() >= 3:
-                    med, _ = ce.pose_errors(model, gt)
-                    worst, who = per_photo_worst(model, gt)
-                    row.update(median_rot_deg=round(med, 3), worst_photo_deg=round(worst, 3), worst_photo=who,
-                               reprojection_px=round(model.compute_mean_reprojection_error(), 3))
+                row.update(accuracy(model, gt))
                 results.setdefault(name, {}).setdefault(mode, {})[str(seed)] = row
                 print(name, mode, seed, row, flush=True)
                 shutil.rmtree(out, ignore_errors=True)

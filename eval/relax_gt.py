@@ -42,6 +42,17 @@ def per_photo_worst(rec, gt):
     return max((float(np.median(v)), n) for n, v in errs.items() if v)
 
 
+def accuracy(model, gt):
+    """The row's accuracy fields of ``model`` against ``gt`` (none with fewer than 3 photos): the
+    median relative-rotation error, the worst photo and the mean reprojection error."""
+    if model is None or model.num_reg_images() < 3:
+        return {}
+    med, _ = ce.pose_errors(model, gt)
+    worst, who = per_photo_worst(model, gt)
+    return {"median_rot_deg": round(med, 3), "worst_photo_deg": round(worst, 3), "worst_photo": who,
+            "reprojection_px": round(model.compute_mean_reprojection_error(), 3)}
+
+
 def gt_sets(names, work, threads):
     """(set, images, ground truth, its SIFT database) of each set of `names` (comma-separated),
     the database extracted once (8 192 features) under `work`."""
@@ -94,11 +105,7 @@ def main():
                 secs = time.time() - t
                 model = res.scenes.get(0)
                 row = {"registered": res.registered, "of": len(gt), "seconds": round(secs, 1)}
-                if model is not None:
-                    med, _ = ce.pose_errors(model, gt)
-                    worst, who = per_photo_worst(model, gt)
-                    row.update(median_rot_deg=round(med, 3), worst_photo_deg=round(worst, 3), worst_photo=who,
-                               reprojection_px=round(model.compute_mean_reprojection_error(), 3))
+                row.update(accuracy(model, gt))
                 sc = res.report["scenes"][0]
                 row.update(relaxed=sc["relaxed"], refused=sc["relax_refused"], left_out=sorted(sc.get("left_out") or {}))
                 if mode == "forced":

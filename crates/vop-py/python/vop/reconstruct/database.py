@@ -69,9 +69,10 @@ class Database:
     def focal_known(self, names) -> bool:
         """Whether every photo of ``names`` the database holds has a camera whose focal length
         came from its EXIF (COLMAP's ``has_prior_focal_length``), not from COLMAP's guess."""
+        wanted = set(names)
         with self._open() as db:
             cams = {c.camera_id: c for c in db.read_all_cameras()}
-            imgs = [img for img in db.read_all_images() if img.name in set(names)]
+            imgs = [img for img in db.read_all_images() if img.name in wanted]
         return bool(imgs) and all(cams[img.camera_id].has_prior_focal_length for img in imgs)
 
     def _geometries(self):

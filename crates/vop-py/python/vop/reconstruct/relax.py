@@ -4,7 +4,7 @@ What stalls a forward-moving or small-baseline scene is not a missing pair but C
 registration and triangulation floors (30 inliers, ratio 0.25, 1.5°): measured on opensfm_lund,
 the defaults stall at the same photo whatever pairs are added, and :data:`RELAXED` registers the
 street. Looser floors can also admit a wrong pose, so a relaxed model is checked against vop's own
-evidence before it replaces a default one (:func:`check`)."""
+evidence before it replaces a default one (:func:`vet`)."""
 
 from __future__ import annotations
 
@@ -14,6 +14,7 @@ from typing import Any, Callable, Optional
 import numpy as np
 
 from .. import _native
+from .database import MIN_TIE_INLIERS
 from .scenes import Component
 
 # The mapper's registration and triangulation thresholds once relaxed (COLMAP's defaults: 30
@@ -39,8 +40,6 @@ TRACK_SLACK = 0.90
 
 def relaxed_start(thresholds: tuple[int, float, float]) -> tuple[int, float, float]:
     """The start criteria one step looser: half the inliers and angle, forward motion admitted."""
-    from .database import MIN_TIE_INLIERS  # noqa: PLC0415
-
     inl, angle, _fwd = thresholds
     return (max(MIN_TIE_INLIERS, inl // 2), max(1.0, angle / 2), 1.0)
 
@@ -66,11 +65,16 @@ def _angle_deg(r: np.ndarray) -> float:
     return math.degrees(math.acos(max(-1.0, min(1.0, (float(np.trace(r)) - 1.0) / 2.0))))
 
 
+def _rotations(model: Any, names: Optional[set[str]] = None) -> dict[str, np.ndarray]:
+    """``{photo: R}``, camera from world, of the registered photos (of ``names``, when given)."""
+    return {img.name: np.asarray(img.cam_from_world().rotation.matrix()) for img in model.images.values()
+            if img.has_pose and (names is None or img.name in names)}
+
+
 def rotation_errors(model: Any, rotations: dict[tuple[str, str], np.ndarray]) -> dict[str, list[float]]:
     """``{photo: [degrees]}``: for each verified pair of registered photos, the angle between the
     model's relative rotation and the two-view geometry's."""
-    pose = {img.name: np.asarray(img.cam_from_world().rotation.matrix())
-            for img in model.images.values() if img.has_pose}
+    pose = _rotations(model)
     out: dict[str, list[float]] = {}
     for (a, b), r_ab in rotations.items():
         if a in pose and b in pose:
@@ -104,17 +108,14 @@ def _disagreeing(model: Any, rotations: dict[tuple[str, str], np.ndarray],
 
 
 def _moved(model: Any, reference: Any, names: set[str], rotations: dict[tuple[str, str], np.ndarray],
-           before: dict[tuple[str, str], np.ndarray]) -> Optional[tuple[str, str]]:
+           before: Callable[[], dict[tuple[str, str], np.ndarray]]) -> Optional[tuple[str, str]]:
     """(photo, why) of the photo of ``names`` that turned most between ``reference`` and
     ``model`` (the median change of its rotations relative to the others of ``names``; no
     alignment needed) **and** disagrees with its verified pairs in ``model`` (``rotations``) more
-    than in ``reference`` (``before``) and over the bound. A default photo that turned towards its
-    pairs is not held against the relaxed model: when the two models differ, the verified two-view
-    geometries decide."""
-    def rot(m):
-        return {i.name: np.asarray(i.cam_from_world().rotation.matrix()) for i in m.images.values()
-                if i.has_pose and i.name in names}
-    now, then = rot(model), rot(reference)
+    than in ``reference`` (``before()``, read only once a photo turned) and over the bound. A
+    default photo that turned towards its pairs is not held against the relaxed model: when the
+    two models differ, the verified two-view geometries decide."""
+    now, then = _rotations(model, names), _rotations(reference, names)
     both = sorted(set(now) & set(then))
     change: dict[str, list[float]] = {}
     for i, a in enumerate(both):
@@ -122,11 +123,12 @@ def _moved(model: Any, reference: Any, names: set[str], rotations: dict[tuple[st
             d = _angle_deg((now[b] @ now[a].T) @ (then[b] @ then[a].T).T)
             change.setdefault(a, []).append(d)
             change.setdefault(b, []).append(d)
-    errs, errs_before = rotation_errors(model, rotations), rotation_errors(reference, before)
-    turned = sorted(((float(np.median(v)), k) for k, v in change.items()), reverse=True)
+    turned = [(t, k) for t, k in sorted(((float(np.median(v)), k) for k, v in change.items()), reverse=True)
+              if t > ROTATION_BOUND_DEG]
+    if not turned:
+        return None
+    errs, errs_before = rotation_errors(model, rotations), rotation_errors(reference, before())
     for turn, name in turned:
-        if turn <= ROTATION_BOUND_DEG:
-            break
         off = float(np.median(errs[name])) if errs.get(name) else 0.0
         was = float(np.median(errs_before[name])) if errs_before.get(name) else 0.0
         if off > ROTATION_BOUND_DEG and off > was:
@@ -154,9 +156,9 @@ def vet(model: Any, reference: Optional[Any], evidence: Callable[[Any], dict],
     rotations decomposed with the model's cameras) by more than :data:`ROTATION_BOUND_DEG`, is
     deregistered, the worst first, one at a time. The photos ``reference`` placed are held to it:
     relaxation may add photos, not turn those away from their verified pairs (:func:`_moved`) nor
-    degenerate their cameras; a photo that does refuses the whole model, as do more than a third of the photos failing, and a
-    reprojection error or track length worse than ``reference``'s. ``strict``: every photo is held
-    to its verified pairs and none is left out (:func:`check`)."""
+    degenerate their cameras; a photo that does refuses the whole model, as do more than a third
+    of the photos failing, and a reprojection error or track length worse than ``reference``'s.
+    ``strict``: every photo is held to its verified pairs and none is left out (:func:`check`)."""
     held = set() if reference is None else {i.name for i in reference.images.values() if i.has_pose}
     rotations = evidence(model)
     first = model.num_reg_images()
@@ -176,7 +178,7 @@ def vet(model: Any, reference: Optional[Any], evidence: Callable[[Any], dict],
             # So many photos disagree that the model, not the photos, is what is wrong.
             return None, left, f"{len(left)} of its {first} photos fail: {why}"
     if reference is not None and reference.num_reg_images() >= 2:
-        moved = _moved(model, reference, held, rotations, evidence(reference))
+        moved = _moved(model, reference, held, rotations, lambda: evidence(reference))
         if moved is not None:
             return None, left, moved[1]
         # On the photos both models hold: the new photos answer to their pairs above, and a

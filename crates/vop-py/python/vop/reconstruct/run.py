@@ -163,8 +163,7 @@ class _Call:
             # with another seed, and the check judges that model afresh.
             self.log.info("scene %d: another relaxed mapping next round", comp.scene)
             return False
-        # Back to the default floors and vop's start: the scene keeps its default model.
-        comp.relax_refused, comp.relaxed, comp.thresholds = reason, False, comp.start_thresholds
+        comp.stop_relaxing(reason)  # the scene keeps its default model
         return False
 
     def _vet(self, comp: Component, model: Any, reference: Optional[Any]) -> tuple[Optional[Any], Optional[str]]:
@@ -199,7 +198,7 @@ class _Call:
                 if kept is not None:
                     models = [kept, *models[1:]]
                 else:
-                    comp.relax_refused, comp.relaxed, comp.thresholds = reason, False, comp.start_thresholds
+                    comp.stop_relaxing(reason)
                     models = self.colmap.map(comp, ids, self.work / f"scene_{comp.scene}", self.s.seed,
                                              start=start, fix_existing=start is not None)
             if models and (start is None or models[0].num_reg_images() >= start.num_reg_images()):

@@ -50,6 +50,10 @@ class Component:
         """Whether the mapper made a start that grew: a model of ≥ 3 photos (or the whole scene)."""
         return len(self.registered()) >= min(3, len(self.images))
 
+    def stop_relaxing(self, reason: Optional[str]) -> None:
+        """A relaxed model was refused for good: back to the default floors and vop's start."""
+        self.relax_refused, self.relaxed, self.thresholds = reason, False, self.start_thresholds
+
     def note_registrations(self, run: int, r: int) -> None:
         for name in sorted(self.registered()):
             self.registered_in.setdefault(name, (run, r, self.relaxed))
