@@ -41,6 +41,7 @@ import argparse
 import json
 import os
 import shutil
+import sqlite3
 import subprocess
 import sys
 import time
@@ -174,8 +175,12 @@ def vocabtree_pairs(work, images, out, num_images=20):
     run(["colmap", "feature_extractor", "--database_path", db, "--image_path", images,
          "--SiftExtraction.use_gpu", "0", "--SiftExtraction.num_threads", "2",
          "--SiftExtraction.max_num_features", "8192"], env=env)
+    # At most 40 photos train the tree (COLMAP refuses more than the database holds).
+    con = sqlite3.connect(db)
+    n = con.execute("SELECT COUNT(*) FROM images").fetchone()[0]
+    con.close()
     run(["colmap", "vocab_tree_builder", "--database_path", db, "--vocab_tree_path", tree,
-         "--num_visual_words", "4096", "--max_num_images", "40"], env=env)
+         "--num_visual_words", "4096", "--max_num_images", str(min(40, n))], env=env)
     text = run(["colmap", "vocab_tree_retriever", "--database_path", db, "--vocab_tree_path", tree,
                 "--num_images", str(num_images + 1)], env=env)
     pairs, query = [], None

@@ -8,6 +8,7 @@
 //! - [`cache`]: features on disk, keyed by image bytes and settings.
 //! - [`memo`]: features in memory between two stages of one run, keyed by name and settings.
 //! - [`spill`]: the run's memory budget for features, and the folder that takes what exceeds it.
+//! - [`hloc`]: features another tool extracted, in hloc's layout, in vop's convention.
 //! - [`colmap_db`]: COLMAP's `database.db`: its schema, keypoint/descriptor/match blobs, read and
 //!   written side by side.
 
@@ -16,6 +17,7 @@ pub mod colmap_db;
 pub mod detect;
 pub mod error;
 pub mod heap;
+pub mod hloc;
 pub mod kernels;
 pub mod matching;
 pub mod memo;

@@ -481,16 +481,8 @@ fn retrieve_arrays<'py>(
         })
         .map_err(|m| vop_error(py, 1, m))?;
     let opts = vop_pipeline::presets::retrieve_options(&settings, seed);
-    let result = py.detach(move || -> Result<CandidateList, String> {
-        let mut h = blake3::Hasher::new();
-        for n in &names {
-            h.update(n.as_bytes());
-            h.update(b"\n");
-        }
-        for x in pv.iter().chain(&gv) {
-            h.update(&x.to_le_bytes());
-        }
-        let hash = h.finalize().to_hex().to_string();
+    let result = py.detach(move || {
+        let hash = vop_score::import::arrays_hash(&names, &pv, &gv);
         let ranked = || -> Result<CandidateList, vop_score::ScoreError> {
             let imp = vop_score::import::embeddings_from_arrays(
                 std::path::Path::new("<arrays>"),
@@ -506,9 +498,8 @@ fn retrieve_arrays<'py>(
         vop_pipeline::with_threads(threads, || {
             ranked().map_err(vop_pipeline::PipelineError::from)
         })
-        .map_err(|e| e.to_string())
     });
-    let c = result.map_err(|m| vop_error(py, 1, m))?;
+    let c = result.map_err(|e| pipeline_error(py, &e))?;
     Ok(candidate_arrays(py, &c))
 }
 
@@ -548,47 +539,24 @@ type LocalFeatures<'py> = (
     (u32, u32),
 );
 
-/// One image's features as vop's: keypoints shifted to COLMAP's pixel convention, descriptors
-/// transposed and L2-normalised, the score standing in for the scale that ranks keypoints.
-fn features_of(i: usize, given: &LocalFeatures<'_>) -> Result<vop_features::Features, String> {
-    let (kp, desc, scores, (width, height)) = given;
-    let (kp, desc) = (kp.as_array(), desc.as_array());
-    let n = kp.shape()[0];
-    if kp.shape()[1] != 2 {
-        return Err(format!(
-            "image {i}: keypoints must be N × 2, got {:?}",
-            kp.shape()
-        ));
+/// One image's features as vop's (`vop_features::hloc` holds the conventions).
+fn features_of(
+    i: usize,
+    (kp, desc, scores, size): &LocalFeatures<'_>,
+) -> Result<vop_features::Features, vop_features::hloc::HlocError> {
+    let shape = |a: &[usize]| [a[0], a[1]];
+    let keypoints: Vec<f32> = kp.as_array().iter().copied().collect();
+    let descriptors: Vec<f32> = desc.as_array().iter().copied().collect();
+    let scores: Option<Vec<f32>> = scores.as_ref().map(|s| s.as_array().to_vec());
+    vop_features::hloc::HlocFeatures {
+        keypoints: &keypoints,
+        kp_shape: shape(kp.as_array().shape()),
+        descriptors: &descriptors,
+        desc_shape: shape(desc.as_array().shape()),
+        scores: scores.as_deref(),
+        size: *size,
     }
-    if desc.shape() != [vop_features::DESC_DIM, n] {
-        return Err(format!(
-            "image {i}: descriptors must be {} × {n} (D × N, as hloc stores them), got {:?}: vop's matcher takes {}-d descriptors (SIFT, RootSIFT, HardNet, SOSNet)",
-            vop_features::DESC_DIM,
-            desc.shape(),
-            vop_features::DESC_DIM
-        ));
-    }
-    let score = |k: usize| scores.as_ref().map_or(1.0, |s| s.as_array()[k]);
-    let mut descriptors = Vec::with_capacity(n * vop_features::DESC_DIM);
-    let mut keypoints = Vec::with_capacity(n);
-    for k in 0..n {
-        let col = desc.column(k);
-        let norm = col.iter().map(|v| v * v).sum::<f32>().sqrt().max(1e-12);
-        descriptors.extend(col.iter().map(|v| v / norm));
-        keypoints.push(vop_features::Keypoint {
-            x: kp[[k, 0]] + 0.5,
-            y: kp[[k, 1]] + 0.5,
-            scale: score(k),
-            orientation: 0.0,
-            response: score(k),
-        });
-    }
-    Ok(vop_features::Features {
-        keypoints,
-        descriptors,
-        width: *width,
-        height: *height,
-    })
+    .to_features(i)
 }
 
 /// An output edge: (a, b, its inlier matches M × 2 into the keypoints of a and of b).
@@ -616,7 +584,7 @@ fn graph_from_features<'py>(
         .enumerate()
         .map(|(i, f)| features_of(i, f))
         .collect::<Result<Vec<_>, _>>()
-        .map_err(|m| vop_error(py, 1, m))?;
+        .map_err(|e| vop_error(py, 1, e.to_string()))?;
     let outcome = py.detach(|| {
         vop_pipeline::with_threads(threads, || {
             let cfg = vop_pipeline::presets::verify_config(&req.graph.verify, None)?;

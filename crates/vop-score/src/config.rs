@@ -238,15 +238,32 @@ impl Prefilter {
     }
 }
 
+/// Why a retrieval setting read from a file, a flag or a keyword was refused.
+#[derive(Debug, thiserror::Error)]
+pub enum SettingsError {
+    /// A prefilter that is neither a shortlist size nor `auto`.
+    #[error("expected a number or `auto`, got {0:?}")]
+    Prefilter(String),
+    /// Recorded settings that are not a JSON object.
+    #[error("retrieval settings: expected a JSON object")]
+    NotObject,
+    /// Recorded settings without a field every candidates file has.
+    #[error("retrieval settings: no {0}")]
+    Missing(&'static str),
+    /// A field of the wrong type or value.
+    #[error("retrieval settings: {0}")]
+    Json(#[from] serde_json::Error),
+}
+
 impl std::str::FromStr for Prefilter {
-    type Err = String;
+    type Err = SettingsError;
     fn from_str(s: &str) -> std::result::Result<Self, Self::Err> {
         if s == "auto" {
             return Ok(Prefilter::Auto);
         }
         s.parse()
             .map(Prefilter::Size)
-            .map_err(|_| format!("expected a number or `auto`, got {s:?}"))
+            .map_err(|_| SettingsError::Prefilter(s.to_string()))
     }
 }
 
@@ -340,27 +357,21 @@ impl From<CandidateSettings> for serde_json::Value {
 }
 
 impl TryFrom<serde_json::Value> for CandidateSettings {
-    type Error = String;
-    fn try_from(mut v: serde_json::Value) -> std::result::Result<Self, String> {
-        let o = v
-            .as_object_mut()
-            .ok_or_else(|| "retrieval settings: expected a JSON object".to_string())?;
-        let mut take = |k: &str| {
-            o.remove(k)
-                .ok_or_else(|| format!("retrieval settings: no {k}"))
-        };
-        let epsilon: f32 = serde_json::from_value(take("epsilon")?).map_err(|e| e.to_string())?;
-        let embedder = serde_json::from_value(take("embedder")?).map_err(|e| e.to_string())?;
+    type Error = SettingsError;
+    fn try_from(mut v: serde_json::Value) -> std::result::Result<Self, SettingsError> {
+        let o = v.as_object_mut().ok_or(SettingsError::NotObject)?;
+        let mut take = |k: &'static str| o.remove(k).ok_or(SettingsError::Missing(k));
+        let epsilon: f32 = serde_json::from_value(take("epsilon")?)?;
+        let embedder = serde_json::from_value(take("embedder")?)?;
         let scores_used = match o.remove("scores_used") {
-            Some(u) => Some(serde_json::from_value(u).map_err(|e| e.to_string())?),
+            Some(u) => Some(serde_json::from_value(u)?),
             None => None,
         };
         let all_zero_weighted_queries = match o.remove("all_zero_weighted_queries") {
-            Some(z) => Some(serde_json::from_value(z).map_err(|e| e.to_string())?),
+            Some(z) => Some(serde_json::from_value(z)?),
             None => None,
         };
-        let mut config: RetrieveConfig =
-            serde_json::from_value(v).map_err(|e| format!("retrieval settings: {e}"))?;
+        let mut config: RetrieveConfig = serde_json::from_value(v)?;
         config.epsilon = Some(epsilon);
         Ok(CandidateSettings {
             config,
@@ -390,8 +401,8 @@ impl From<Prefilter> for PrefilterRepr {
 }
 
 impl TryFrom<PrefilterRepr> for Prefilter {
-    type Error = String;
-    fn try_from(r: PrefilterRepr) -> std::result::Result<Self, String> {
+    type Error = SettingsError;
+    fn try_from(r: PrefilterRepr) -> std::result::Result<Self, SettingsError> {
         match r {
             PrefilterRepr::Size(n) => Ok(Prefilter::Size(n)),
             PrefilterRepr::Name(s) => s.parse(),

@@ -50,37 +50,112 @@ fn bad(path: &Path, reason: impl Into<String>) -> ScoreError {
     }
 }
 
+/// What is wrong with one array of an embeddings file: the array's name and the problem, which
+/// the caller reports as the file's one-line error.
+#[derive(Debug, PartialEq, thiserror::Error)]
+#[error("{array}: {problem}")]
+pub(crate) struct NpyError {
+    array: &'static str,
+    problem: NpyProblem,
+}
+
+#[derive(Debug, PartialEq, thiserror::Error)]
+pub(crate) enum NpyProblem {
+    #[error("not an .npy array")]
+    NotNpy,
+    #[error("truncated header")]
+    TruncatedHeader,
+    #[error("unsupported .npy version {0}")]
+    Version(u8),
+    #[error("header of {0} bytes")]
+    HugeHeader(usize),
+    #[error("header is not text")]
+    HeaderNotText,
+    #[error("header has no dtype")]
+    NoDtype,
+    #[error("Fortran-ordered array; save it with np.ascontiguousarray")]
+    FortranOrder,
+    #[error("header has no shape")]
+    NoShape,
+    #[error("bad shape {0:?}")]
+    BadShape(String),
+    #[error("dtype {0}, expected float32 (<f4)")]
+    NotFloat(String),
+    #[error("the data is shorter than its shape ({0} values)")]
+    Short(usize),
+    #[error("more data than its shape holds")]
+    Long,
+    #[error("shape {0:?}, expected [N]")]
+    NotVector(Vec<usize>),
+    #[error(
+        "dtype {0}; save names as fixed-width strings (np.array(names, dtype=str)), not objects"
+    )]
+    NotStrings(String),
+    #[error("bad string dtype {0}")]
+    BadStringDtype(String),
+    #[error("names of {chars} characters (dtype {dtype})")]
+    NameWidth { chars: usize, dtype: String },
+    #[error("the data ends after {got} of {of} names")]
+    NamesShort { got: usize, of: usize },
+    #[error("invalid character")]
+    BadChar,
+    #[error("a name is not UTF-8")]
+    NotUtf8,
+    #[error(
+        "{image} (patch {patch}, value {value}) is not finite or beyond ±65504, which f16 \
+         storage cannot hold"
+    )]
+    PatchValue {
+        image: String,
+        patch: usize,
+        value: f32,
+    },
+    #[error("{image} is not finite")]
+    GlobalValue { image: String },
+}
+
+impl NpyProblem {
+    fn of(self, array: &'static str) -> NpyError {
+        NpyError {
+            array,
+            problem: self,
+        }
+    }
+}
+
+type NpyResult<T> = std::result::Result<T, NpyError>;
+
 /// Reads the `.npy` preamble and header (format versions 1–3) from `r`, which is left at the
 /// first data byte: nothing of the data is read before its shape is known.
-fn read_npy_header(r: &mut impl Read, what: &str) -> std::result::Result<NpyHeader, String> {
+fn read_npy_header(r: &mut impl Read, what: &'static str) -> NpyResult<NpyHeader> {
+    use NpyProblem as P;
     let mut pre = [0u8; 8];
-    r.read_exact(&mut pre)
-        .map_err(|_| format!("{what}: not an .npy array"))?;
+    r.read_exact(&mut pre).map_err(|_| P::NotNpy.of(what))?;
     if &pre[..6] != b"\x93NUMPY" {
-        return Err(format!("{what}: not an .npy array"));
+        return Err(P::NotNpy.of(what));
     }
     let hlen = match pre[6] {
         1 => {
             let mut b = [0u8; 2];
             r.read_exact(&mut b)
-                .map_err(|_| format!("{what}: truncated header"))?;
+                .map_err(|_| P::TruncatedHeader.of(what))?;
             usize::from(u16::from_le_bytes(b))
         }
         2 | 3 => {
             let mut b = [0u8; 4];
             r.read_exact(&mut b)
-                .map_err(|_| format!("{what}: truncated header"))?;
+                .map_err(|_| P::TruncatedHeader.of(what))?;
             u32::from_le_bytes(b) as usize
         }
-        v => return Err(format!("{what}: unsupported .npy version {v}")),
+        v => return Err(P::Version(v).of(what)),
     };
     if hlen > MAX_HEADER {
-        return Err(format!("{what}: header of {hlen} bytes"));
+        return Err(P::HugeHeader(hlen).of(what));
     }
     let mut raw = vec![0u8; hlen];
     r.read_exact(&mut raw)
-        .map_err(|_| format!("{what}: truncated header"))?;
-    let header = std::str::from_utf8(&raw).map_err(|_| format!("{what}: header is not text"))?;
+        .map_err(|_| P::TruncatedHeader.of(what))?;
+    let header = std::str::from_utf8(&raw).map_err(|_| P::HeaderNotText.of(what))?;
     let field = |key: &str| -> Option<&str> {
         let k = header.find(&format!("'{key}'"))?;
         let rest = header[k + key.len() + 2..].trim_start().strip_prefix(':')?;
@@ -89,36 +164,34 @@ fn read_npy_header(r: &mut impl Read, what: &str) -> std::result::Result<NpyHead
     let descr = field("descr")
         .and_then(|r| r.strip_prefix('\''))
         .and_then(|r| r.split('\'').next())
-        .ok_or_else(|| format!("{what}: header has no dtype"))?
+        .ok_or(P::NoDtype.of(what))?
         .to_string();
     if field("fortran_order").is_some_and(|r| r.starts_with("True")) {
-        return Err(format!(
-            "{what}: Fortran-ordered array; save it with np.ascontiguousarray"
-        ));
+        return Err(P::FortranOrder.of(what));
     }
     let shape_txt = field("shape")
         .and_then(|r| r.strip_prefix('('))
         .and_then(|r| r.split(')').next())
-        .ok_or_else(|| format!("{what}: header has no shape"))?;
+        .ok_or(P::NoShape.of(what))?;
     let shape = shape_txt
         .split(',')
         .map(str::trim)
         .filter(|s| !s.is_empty())
         .map(|s| {
             s.parse::<usize>()
-                .map_err(|_| format!("{what}: bad shape {shape_txt:?}"))
+                .map_err(|_| P::BadShape(shape_txt.to_string()).of(what))
         })
-        .collect::<std::result::Result<Vec<_>, _>>()?;
+        .collect::<NpyResult<Vec<_>>>()?;
     Ok(NpyHeader { descr, shape })
 }
 
 impl NpyHeader {
     /// Bytes per value of a float array (little-endian float32 or float64).
-    fn float_width(&self, what: &str) -> std::result::Result<usize, String> {
+    fn float_width(&self, what: &'static str) -> NpyResult<usize> {
         match self.descr.as_str() {
             "<f4" => Ok(4),
             "<f8" => Ok(8),
-            d => Err(format!("{what}: dtype {d}, expected float32 (<f4)")),
+            d => Err(NpyProblem::NotFloat(d.to_string()).of(what)),
         }
     }
 }
@@ -129,15 +202,15 @@ fn stream_floats(
     r: &mut impl Read,
     count: usize,
     width: usize,
-    what: &str,
-    mut sink: impl FnMut(usize, f32) -> std::result::Result<(), String>,
-) -> std::result::Result<(), String> {
+    what: &'static str,
+    mut sink: impl FnMut(usize, f32) -> std::result::Result<(), NpyProblem>,
+) -> NpyResult<()> {
     let mut buf = vec![0u8; 64 * 1024 * width];
     let mut done = 0;
     while done < count {
         let n = (count - done).min(buf.len() / width);
         r.read_exact(&mut buf[..n * width])
-            .map_err(|_| format!("{what}: the data is shorter than its shape ({count} values)"))?;
+            .map_err(|_| NpyProblem::Short(count).of(what))?;
         for (k, c) in buf[..n * width].chunks_exact(width).enumerate() {
             let v = if width == 4 {
                 f32::from_le_bytes([c[0], c[1], c[2], c[3]])
@@ -146,30 +219,27 @@ fn stream_floats(
                 b.copy_from_slice(c);
                 f64::from_le_bytes(b) as f32
             };
-            sink(done + k, v)?;
+            sink(done + k, v).map_err(|p| p.of(what))?;
         }
         done += n;
     }
     ends_here(r, what)
 }
 
-fn ends_here(r: &mut impl Read, what: &str) -> std::result::Result<(), String> {
+fn ends_here(r: &mut impl Read, what: &'static str) -> NpyResult<()> {
     let mut one = [0u8; 1];
     match r.read(&mut one) {
         Ok(0) => Ok(()),
-        _ => Err(format!("{what}: more data than its shape holds")),
+        _ => Err(NpyProblem::Long.of(what)),
     }
 }
 
 /// The values of a string array (fixed-width `<U` UTF-32 or `|S` bytes, NUL-padded), `n` of
 /// them, read after its header.
-fn read_strings(
-    r: &mut impl Read,
-    h: &NpyHeader,
-    what: &str,
-) -> std::result::Result<Vec<String>, String> {
+fn read_strings(r: &mut impl Read, h: &NpyHeader, what: &'static str) -> NpyResult<Vec<String>> {
+    use NpyProblem as P;
     let [n] = h.shape[..] else {
-        return Err(format!("{what}: shape {:?}, expected [N]", h.shape));
+        return Err(P::NotVector(h.shape.clone()).of(what));
     };
     let d = h.descr.as_str();
     let (unicode, chars) = if let Some(w) = d.strip_prefix("<U") {
@@ -177,33 +247,33 @@ fn read_strings(
     } else if let Some(w) = d.strip_prefix("|S") {
         (false, w)
     } else {
-        return Err(format!(
-            "{what}: dtype {d}; save names as fixed-width strings (np.array(names, dtype=str)), \
-             not objects"
-        ));
+        return Err(P::NotStrings(d.to_string()).of(what));
     };
     let chars: usize = chars
         .parse()
-        .map_err(|_| format!("{what}: bad string dtype {d}"))?;
+        .map_err(|_| P::BadStringDtype(d.to_string()).of(what))?;
     if chars == 0 || chars > MAX_NAME_CHARS {
-        return Err(format!("{what}: names of {chars} characters (dtype {d})"));
+        return Err(P::NameWidth {
+            chars,
+            dtype: d.to_string(),
+        }
+        .of(what));
     }
     let item = if unicode { chars * 4 } else { chars };
     let mut c = vec![0u8; item];
     let mut out = Vec::new();
     for k in 0..n {
         r.read_exact(&mut c)
-            .map_err(|_| format!("{what}: the data ends after {k} of {n} names"))?;
+            .map_err(|_| P::NamesShort { got: k, of: n }.of(what))?;
         out.push(if unicode {
             c.chunks_exact(4)
                 .map(|u| u32::from_le_bytes([u[0], u[1], u[2], u[3]]))
                 .take_while(|&u| u != 0)
-                .map(|u| char::from_u32(u).ok_or_else(|| format!("{what}: invalid character")))
-                .collect::<std::result::Result<String, _>>()?
+                .map(|u| char::from_u32(u).ok_or(P::BadChar.of(what)))
+                .collect::<NpyResult<String>>()?
         } else {
             let end = c.iter().position(|&b| b == 0).unwrap_or(c.len());
-            String::from_utf8(c[..end].to_vec())
-                .map_err(|_| format!("{what}: a name is not UTF-8"))?
+            String::from_utf8(c[..end].to_vec()).map_err(|_| P::NotUtf8.of(what))?
         });
     }
     ends_here(r, what)?;
@@ -283,14 +353,14 @@ fn patch_value(
     v: f32,
     per: usize,
     d: usize,
-) -> std::result::Result<f16, String> {
+) -> std::result::Result<f16, NpyProblem> {
     if !v.is_finite() || v.abs() > F16_MAX {
         let (img, rest) = (k / per, k % per);
-        return Err(format!(
-            "patches of {} (patch {}, value {v}) is not finite or beyond ±65504, which f16 storage cannot hold",
-            names[img],
-            rest / d
-        ));
+        return Err(NpyProblem::PatchValue {
+            image: names[img].clone(),
+            patch: rest / d,
+            value: v,
+        });
     }
     Ok(f16::from_f32(v))
 }
@@ -321,29 +391,34 @@ pub fn read_npz(path: &Path) -> Result<ImportedEmbeddings> {
     for key in ["names", "patches", "global"] {
         member(key)?;
     }
-    let b = |r: String| bad(path, r);
+    let b = |r: NpyError| bad(path, r.to_string());
+    let zipped = |e: zip::result::ZipError| bad(path, e.to_string());
     let names = {
-        let mut e = zip.by_name("names.npy").map_err(|e| b(e.to_string()))?;
+        let mut e = zip.by_name("names.npy").map_err(zipped)?;
         let h = read_npy_header(&mut e, "names").map_err(b)?;
         read_strings(&mut e, &h, "names").map_err(b)?
     };
     let n = names.len();
     let slot = slots_of(path, &names)?;
     let (patches, d) = {
-        let mut e = zip.by_name("patches.npy").map_err(|e| b(e.to_string()))?;
+        let mut e = zip.by_name("patches.npy").map_err(zipped)?;
         let h = read_npy_header(&mut e, "patches").map_err(b)?;
         let d = match h.shape[..] {
             [pn, p, d] if pn == n && p == PATCHES && (1..=MAX_DIM).contains(&d) => d,
             [pn, p, _] if pn == n && p != PATCHES => {
-                return Err(b(format!(
-                    "patches has {p} patches per image; vop's grid is 16 × 16 = 256"
-                )))
+                return Err(bad(
+                    path,
+                    format!("patches has {p} patches per image; vop's grid is 16 × 16 = 256"),
+                ))
             }
             _ => {
-                return Err(b(format!(
-                    "patches has shape {:?}, expected [{n}, 256, D] with 1 ≤ D ≤ {MAX_DIM}",
-                    h.shape
-                )))
+                return Err(bad(
+                    path,
+                    format!(
+                        "patches has shape {:?}, expected [{n}, 256, D] with 1 ≤ D ≤ {MAX_DIM}",
+                        h.shape
+                    ),
+                ))
             }
         };
         let width = h.float_width("patches").map_err(b)?;
@@ -357,22 +432,27 @@ pub fn read_npz(path: &Path) -> Result<ImportedEmbeddings> {
         (out, d)
     };
     let (globals, g) = {
-        let mut e = zip.by_name("global.npy").map_err(|e| b(e.to_string()))?;
+        let mut e = zip.by_name("global.npy").map_err(zipped)?;
         let h = read_npy_header(&mut e, "global").map_err(b)?;
         let g = match h.shape[..] {
             [gn, g] if gn == n && (1..=MAX_DIM).contains(&g) => g,
             _ => {
-                return Err(b(format!(
-                    "global has shape {:?}, expected [{n}, G] with 1 ≤ G ≤ {MAX_DIM}",
-                    h.shape
-                )))
+                return Err(bad(
+                    path,
+                    format!(
+                        "global has shape {:?}, expected [{n}, G] with 1 ≤ G ≤ {MAX_DIM}",
+                        h.shape
+                    ),
+                ))
             }
         };
         let width = h.float_width("global").map_err(b)?;
         let mut out = vec![0f32; n * g];
         stream_floats(&mut e, n * g, width, "global", |k, v| {
             if !v.is_finite() {
-                return Err(format!("global of {} is not finite", names[k / g]));
+                return Err(NpyProblem::GlobalValue {
+                    image: names[k / g].clone(),
+                });
             }
             out[slot[k / g] * g + k % g] = v;
             Ok(())
@@ -388,6 +468,20 @@ pub fn read_npz(path: &Path) -> Result<ImportedEmbeddings> {
         (d, g),
         hash,
     ))
+}
+
+/// The identity of embeddings given as arrays (their names, then every patch and global value,
+/// little-endian): recorded as the index's model hash, so that an index knows which arrays made it.
+pub fn arrays_hash(names: &[String], patches: &[f32], global: &[f32]) -> String {
+    let mut h = blake3::Hasher::new();
+    for n in names {
+        h.update(n.as_bytes());
+        h.update(b"\n");
+    }
+    for x in patches.iter().chain(global) {
+        h.update(&x.to_le_bytes());
+    }
+    h.finalize().to_hex().to_string()
 }
 
 /// Checks embeddings given as arrays (flat values with their shapes: patches `[N, 256, D]`,
@@ -436,15 +530,15 @@ pub fn embeddings_from_arrays(
     let mut patches = vec![f16::ZERO; n * per];
     for (k, &v) in pv.iter().enumerate() {
         patches[slot[k / per] * per + k % per] =
-            patch_value(names, k, v, per, d).map_err(|r| bad(path, r))?;
+            patch_value(names, k, v, per, d).map_err(|r| bad(path, r.of("patches").to_string()))?;
     }
     let mut globals = vec![0f32; n * g];
     for (k, &v) in gv.iter().enumerate() {
         if !v.is_finite() {
-            return Err(bad(
-                path,
-                format!("global of {} is not finite", names[k / g]),
-            ));
+            let problem = NpyProblem::GlobalValue {
+                image: names[k / g].clone(),
+            };
+            return Err(bad(path, problem.of("global").to_string()));
         }
         globals[slot[k / g] * g + k % g] = v;
     }
@@ -586,7 +680,7 @@ mod tests {
         p
     }
 
-    fn header(bytes: &[u8], what: &str) -> std::result::Result<NpyHeader, String> {
+    fn header(bytes: &[u8], what: &'static str) -> NpyResult<NpyHeader> {
         read_npy_header(&mut std::io::Cursor::new(bytes), what)
     }
 
@@ -611,6 +705,7 @@ mod tests {
         let h = read_npy_header(&mut r, "names").unwrap();
         assert!(read_strings(&mut r, &h, "names")
             .unwrap_err()
+            .to_string()
             .contains("fixed-width"));
         assert!(header(&npy("<i8", "(1,)", &[0; 8]), "x")
             .unwrap()
@@ -625,10 +720,12 @@ mod tests {
         let mut short = std::io::Cursor::new(f32s(&[1.0]));
         assert!(stream_floats(&mut short, 2, 4, "x", |_, _| Ok(()))
             .unwrap_err()
+            .to_string()
             .contains("shorter than its shape (2 values)"));
         let mut long = std::io::Cursor::new(f32s(&[1.0, 2.0, 3.0]));
         assert!(stream_floats(&mut long, 2, 4, "x", |_, _| Ok(()))
             .unwrap_err()
+            .to_string()
             .contains("more data"));
     }
 

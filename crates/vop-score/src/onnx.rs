@@ -23,8 +23,28 @@ const INSTALL_HINT: &str =
     "install it with `pip install onnxruntime==1.31.1` and point ORT_DYLIB_PATH \
 (or --ort-lib) at site-packages/onnxruntime/capi/libonnxruntime.so.1.31.1";
 
-static RUNTIME: OnceLock<std::result::Result<ort::environment::Environment, String>> =
+static RUNTIME: OnceLock<std::result::Result<ort::environment::Environment, RuntimeError>> =
     OnceLock::new();
+
+/// Why the ONNX Runtime library could not be loaded; kept for the process, since a second try
+/// would fail the same way.
+#[derive(Debug, thiserror::Error)]
+enum RuntimeError {
+    #[error("no onnxruntime library given: {INSTALL_HINT}")]
+    NotGiven,
+    #[error("onnxruntime library {} does not exist: {INSTALL_HINT}", .0.display())]
+    Missing(std::path::PathBuf),
+    #[error("cannot load onnxruntime from {}: {reason}; {INSTALL_HINT}", .path.display())]
+    Load {
+        path: std::path::PathBuf,
+        reason: String,
+    },
+    #[error("onnxruntime from {} is unusable: {reason}; {INSTALL_HINT}", .path.display())]
+    Unusable {
+        path: std::path::PathBuf,
+        reason: String,
+    },
+}
 
 fn onnx_err(e: impl std::fmt::Display) -> ScoreError {
     ScoreError::Onnx(e.to_string())
@@ -37,29 +57,25 @@ fn runtime(lib: Option<&Path>) -> Result<&'static ort::environment::Environment>
             Some(p) => p.to_path_buf(),
             None => match std::env::var_os("ORT_DYLIB_PATH") {
                 Some(p) => p.into(),
-                None => return Err(format!("no onnxruntime library given: {INSTALL_HINT}")),
+                None => return Err(RuntimeError::NotGiven),
             },
         };
         if !path.is_file() {
-            return Err(format!(
-                "onnxruntime library {} does not exist: {INSTALL_HINT}",
-                path.display()
-            ));
+            return Err(RuntimeError::Missing(path));
         }
-        let builder = ort::init_from(&path).map_err(|e| {
-            format!(
-                "cannot load onnxruntime from {}: {e}; {INSTALL_HINT}",
-                path.display()
-            )
-        })?;
-        builder.build().map_err(|e| {
-            format!(
-                "onnxruntime from {} is unusable: {e}; {INSTALL_HINT}",
-                path.display()
-            )
+        let builder = match ort::init_from(&path) {
+            Ok(b) => b,
+            Err(e) => {
+                let reason = e.to_string();
+                return Err(RuntimeError::Load { path, reason });
+            }
+        };
+        builder.build().map_err(|e| RuntimeError::Unusable {
+            reason: e.to_string(),
+            path,
         })
     });
-    r.as_ref().map_err(|e| ScoreError::Onnx(e.clone()))
+    r.as_ref().map_err(|e| ScoreError::Onnx(e.to_string()))
 }
 
 /// DINOv2 + VOP head (or a model of the same contract) run by ONNX Runtime.
