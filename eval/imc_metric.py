@@ -31,6 +31,9 @@ with it on these points:
 - Clusters take part in submission order (first appearance), the submission's ``outliers``
   included as a candidate that holds nothing: when a scene shares no photo with any cluster, the
   first candidate wins, and only a real cluster then adds its size to clusterness's denominator.
+- A scene whose best candidate is the submission's ``outliers`` (it comes first and no real
+  cluster holds any of the scene's photos) adds nothing to mAA's denominator but its 3 deducted
+  photos, as the host's table leaves it at zero.
 - A photo of a scene without a reference pose is not scored at all (the challenge's ground truth
   has no row for it): it is dropped from the ground truth and the submission alike.
 - :func:`leaderboard` reports a collection as the challenge does, 100 × the mean over datasets.
@@ -165,11 +168,16 @@ def score_dataset(gt, user, thresholds):
             cand = (n, maa, -j, a, size)
             if best is None or cand[:3] > best[:3]:
                 best = cand
-        m_total += m
         if best is None:
             chosen[s] = None
+            m_total += m
             continue
         chosen[s] = list(clusters)[-best[2]]
+        # The host's table has no entry for a scene matched to `outliers`: its photos leave mAA's
+        # denominator, while its 3 deducted photos stay (so a lost scene can lift mAA, even
+        # above 1; eval/imc_host_check.py shows the host doing it).
+        if chosen[s] != OUTLIERS:
+            m_total += m
         n_best += best[0]
         size_best += best[4]
         a_total += best[3]

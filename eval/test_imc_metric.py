@@ -140,15 +140,17 @@ def test_a_refit_counts_at_every_threshold():
 def test_clusters_take_part_in_submission_order_outliers_included():
     # Scene a (5 photos) is lost whole: all of it submitted as outliers; scene b (4) is cluster c,
     # exact. a shares no photo with any cluster, so the first candidate in submission order wins.
-    # mAA either way: b's 4 terms of 4 − 3 = 1 over 4·(9 − 2·3) = 12 → 1/3.
+    # b's mAA numerator: 4 terms of 4 − 3 = 1.
     gt = gt_of(a=SCENE_A, b=SCENE_B)
     a_first = {im: (OUTLIERS, None) if s == "a" else ("c", moved(c)) for im, (s, c) in gt.items()}
     r = score(gt, a_first)  # candidates [outliers, c]: a takes outliers, which adds no size
     assert r["matches"]["a"] == OUTLIERS
-    assert (r["clusterness"], r["mAA"], r["score"]) == pytest.approx((1, 1 / 3, 0.5))
+    # ... and, as in the host's table, none of a's 5 photos to mAA's denominator, while both
+    # scenes' 3 stay deducted: 4·(4 − 2·3) < 0 → mAA 0 (eval/imc_host_check.py, the host agrees).
+    assert (r["clusterness"], r["mAA"], r["score"]) == pytest.approx((1, 0, 0))
     b_first = dict(sorted(a_first.items(), key=lambda kv: not kv[0].startswith("b")))
     r = score(gt, b_first)  # candidates [c, outliers]: a takes c, whose 4 photos count: 4 / 8
-    assert r["matches"]["a"] == "c"
+    assert r["matches"]["a"] == "c"  # and a's 5 photos count: 4 over 4·(9 − 2·3) = 12 → 1/3
     assert (r["clusterness"], r["mAA"], r["score"]) == pytest.approx((0.5, 1 / 3, 0.4))
 
 
@@ -171,3 +173,15 @@ def test_refuses_a_submission_missing_photos():
     gt = gt_of(a=SCENE_A)
     with pytest.raises(ValueError):
         score(gt, {"a_0": ("c", None)})
+
+
+def test_a_lost_scene_taking_outliers_can_lift_map_as_the_host_does():
+    # Scene a (5) lost, its photos first in the submission as outliers; scene b (9 exact photos,
+    # cluster c). b's numerator: 4 terms of 9 − 3 = 6 → 24. The host drops a's 5 photos from the
+    # denominator but deducts 3 for each scene: 4·(9 − 6) = 12 → mAA 2 (above 1: the host's rule).
+    b9 = RNG.normal(size=(9, 3)) * 5
+    gt = gt_of(a=SCENE_A, b=b9)
+    user = {im: (OUTLIERS, None) if s == "a" else ("c", moved(c)) for im, (s, c) in gt.items()}
+    r = score(gt, user)
+    assert r["matches"]["a"] == OUTLIERS
+    assert (r["clusterness"], r["mAA"]) == pytest.approx((1, 2))
