@@ -269,4 +269,57 @@ mod tests {
         };
         assert_eq!(graph_verify_config(&database).unwrap().dense_retry, None);
     }
+
+    /// The number a flag's help gives after "Default ", if any.
+    #[cfg(feature = "clap")]
+    fn documented_default(help: &str) -> Option<f64> {
+        let rest = &help[help.find("Default ")? + "Default ".len()..];
+        let end = rest
+            .find(|c: char| !(c.is_ascii_digit() || c == '.'))
+            .unwrap_or(rest.len());
+        rest[..end].trim_end_matches('.').parse().ok()
+    }
+
+    #[cfg(feature = "clap")]
+    #[test]
+    fn the_builder_defaults_the_flags_document_are_the_ones_a_run_uses() {
+        // The help's "Default N" is written by hand beside each flag; the value a run uses comes
+        // from BuilderConfig::recommended through builder_config. Every builder flag whose help
+        // names a default is compared with what the plain `vop pairs` run resolves.
+        use clap::Args;
+        let cfg = builder_config(&GraphSettings::default(), 0).unwrap();
+        let init = cfg.init_pair.as_ref().unwrap();
+        let resolved: &[(&str, f64)] = &[
+            ("min_inliers", cfg.min_inliers as f64),
+            ("extra", cfg.extra as f64),
+            ("densify_min_inliers", cfg.densify_min_inliers as f64),
+            ("densify_relative_floor", cfg.densify_relative_floor),
+            ("weak_extra", cfg.weak_extra as f64),
+            ("weak_inliers", cfg.weak_inliers as f64),
+            ("small_scene", cfg.small_scene as f64),
+            ("max_failures", cfg.max_failures as f64),
+            ("bridge_min_size", cfg.bridge_min_size as f64),
+            ("bridge_min_inliers", cfg.bridge_min_inliers as f64),
+            ("init_min_inliers", init.criteria.min_inliers as f64),
+            ("init_min_angle", init.criteria.min_tri_angle_deg),
+            ("init_max_ransacs", init.max_ransacs as f64),
+        ];
+        let cmd = GraphSettings::augment_args(clap::Command::new("vop"));
+        let mut checked = 0;
+        for (id, value) in resolved {
+            let arg = cmd
+                .get_arguments()
+                .find(|a| a.get_id().as_str() == *id)
+                .unwrap_or_else(|| panic!("no flag {id}"));
+            let help = arg.get_help().map(|h| h.to_string()).unwrap_or_default();
+            let doc = documented_default(&help)
+                .unwrap_or_else(|| panic!("--{id}'s help names no default: {help}"));
+            assert_eq!(
+                doc, *value,
+                "--{id}: the help says {doc}, a run uses {value}"
+            );
+            checked += 1;
+        }
+        assert_eq!(checked, 13);
+    }
 }

@@ -453,3 +453,31 @@ pub struct VerifierSettings {
     #[cfg_attr(feature = "clap", arg(long, value_name = "DIR"))]
     pub spill_dir: Option<PathBuf>,
 }
+
+#[cfg(all(test, feature = "clap"))]
+mod tests {
+    use super::*;
+    use clap::{Args, FromArgMatches};
+
+    /// The settings a command line with no flags gives: what clap's `default_value_t`s say.
+    fn from_no_flags<S: Args + FromArgMatches>() -> S {
+        let cmd = S::augment_args(clap::Command::new("vop"));
+        S::from_arg_matches(&cmd.get_matches_from(["vop"])).unwrap()
+    }
+
+    #[test]
+    fn every_flag_default_is_the_default_impl() {
+        // One source per setting: the `Default` impls (which Python's keywords start from too);
+        // a `default_value_t` that disagrees with them fails here.
+        assert_eq!(from_no_flags::<EmbedSettings>(), EmbedSettings::default());
+        assert_eq!(
+            from_no_flags::<RetrieveSettings>(),
+            RetrieveSettings::default()
+        );
+        assert_eq!(from_no_flags::<GraphSettings>(), GraphSettings::default());
+        assert_eq!(
+            from_no_flags::<VerifierSettings>(),
+            VerifierSettings::default()
+        );
+    }
+}
