@@ -14,7 +14,6 @@ use std::borrow::Cow;
 use std::collections::BTreeMap;
 use std::fmt;
 use std::fs::File;
-use std::io::{Read, Seek, SeekFrom, Write};
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex, PoisonError};
 use vop_io::IoError;
@@ -71,10 +70,50 @@ impl Stored {
 }
 
 /// The temporary file spilled matches wait in: unnamed where the system allows, removed when the
-/// last copy of the store is dropped, appended to by any of them.
+/// last copy of the store is dropped, appended to by any of them. Reads and writes are positioned
+/// (`pread`/`pwrite`), so the export's parallel readers never wait for each other; only an
+/// append takes the lock, for the end offset.
 struct SpillFile {
     parent: PathBuf,
-    file: Mutex<(File, u64)>,
+    file: File,
+    end: Mutex<u64>,
+}
+
+/// Reads `buf.len()` bytes at `at` without moving a shared cursor.
+#[cfg(unix)]
+fn read_at(f: &File, buf: &mut [u8], at: u64) -> std::io::Result<()> {
+    std::os::unix::fs::FileExt::read_exact_at(f, buf, at)
+}
+
+/// Writes `buf` at `at` without moving a shared cursor.
+#[cfg(unix)]
+fn write_at(f: &File, buf: &[u8], at: u64) -> std::io::Result<()> {
+    std::os::unix::fs::FileExt::write_all_at(f, buf, at)
+}
+
+#[cfg(windows)]
+fn read_at(f: &File, mut buf: &mut [u8], mut at: u64) -> std::io::Result<()> {
+    use std::os::windows::fs::FileExt;
+    while !buf.is_empty() {
+        let n = f.seek_read(buf, at)?;
+        if n == 0 {
+            return Err(std::io::ErrorKind::UnexpectedEof.into());
+        }
+        buf = &mut buf[n..];
+        at += n as u64;
+    }
+    Ok(())
+}
+
+#[cfg(windows)]
+fn write_at(f: &File, mut buf: &[u8], mut at: u64) -> std::io::Result<()> {
+    use std::os::windows::fs::FileExt;
+    while !buf.is_empty() {
+        let n = f.seek_write(buf, at)?;
+        buf = &buf[n..];
+        at += n as u64;
+    }
+    Ok(())
 }
 
 impl Default for Verifications {
@@ -142,7 +181,8 @@ impl Verifications {
             );
             let s = Arc::new(SpillFile {
                 parent,
-                file: Mutex::new((file, 0)),
+                file,
+                end: Mutex::new(0),
             });
             self.spill = Some(s.clone());
             s
@@ -156,12 +196,15 @@ impl Verifications {
         for a in angles {
             buf.extend_from_slice(&a.to_le_bytes());
         }
-        let mut g = spill.file.lock().unwrap_or_else(PoisonError::into_inner);
-        let at = g.1;
-        let io = |e| GraphError::from(IoError::write(&spill.parent, e));
-        g.0.seek(SeekFrom::Start(at)).map_err(io)?;
-        g.0.write_all(&buf).map_err(io)?;
-        g.1 = at + buf.len() as u64;
+        let at = {
+            // Reserve the bytes, then write them outside the lock.
+            let mut end = spill.end.lock().unwrap_or_else(PoisonError::into_inner);
+            let at = *end;
+            *end = at + buf.len() as u64;
+            at
+        };
+        write_at(&spill.file, &buf, at)
+            .map_err(|e| GraphError::from(IoError::write(&spill.parent, e)))?;
         let mut head = v.clone();
         head.inlier_matches = Vec::new();
         if let Some(p) = head.pose.as_mut() {
@@ -206,12 +249,7 @@ impl Verifications {
                 angles,
             }) => {
                 let mut buf = vec![0u8; matches * 8 + angles * 4];
-                {
-                    let mut g = spill.file.lock().unwrap_or_else(PoisonError::into_inner);
-                    let io = |e| IoError::read(&spill.parent, e);
-                    g.0.seek(SeekFrom::Start(*at)).map_err(io)?;
-                    g.0.read_exact(&mut buf).map_err(io)?;
-                }
+                read_at(&spill.file, &mut buf, *at).map_err(|e| IoError::read(&spill.parent, e))?;
                 let word = |i: usize| [buf[i], buf[i + 1], buf[i + 2], buf[i + 3]];
                 let mut v = head.clone();
                 v.inlier_matches = (0..*matches)
@@ -316,6 +354,32 @@ mod tests {
             }),
             ..Verification::default()
         }
+    }
+
+    #[test]
+    fn parallel_readers_of_spilled_entries_each_get_their_own_bytes() {
+        // Positioned reads share no cursor: 8 threads reading 64 spilled entries in different
+        // orders each get every entry exactly (a shared seek would hand one thread another's).
+        let dir = tempfile::tempdir().unwrap();
+        let mut s = Verifications::within(0, dir.path());
+        for i in 0..64u32 {
+            s.insert((i as usize, 99), Ok(verification(11 + i % 29)));
+        }
+        assert_eq!(s.spilled(), 64);
+        std::thread::scope(|scope| {
+            for t in 0..8usize {
+                let s = &s;
+                scope.spawn(move || {
+                    for round in 0..4usize {
+                        for k in 0..64usize {
+                            let i = (k * (2 * t + 1) + round * 7) % 64;
+                            let got = s.verified(&(i, 99)).unwrap().unwrap();
+                            assert_eq!(*got, verification(11 + i as u32 % 29), "entry {i}");
+                        }
+                    }
+                });
+            }
+        });
     }
 
     #[test]
