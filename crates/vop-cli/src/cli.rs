@@ -2,11 +2,7 @@
 //! Every other flag is a field of a `vop_pipeline` request or setting, whose doc comment is its
 //! help text (default, and why one would change it).
 
-use clap::{Args, Parser, Subcommand};
-use vop_pipeline::requests::{
-    FeaturesRequest, GraphRequest, IndexRequest, MergeRequest, PairsRequest, PositionsRequest,
-    RetrieveRequest, VerifyRequest, VocabRequest,
-};
+use clap::{Args, Parser};
 
 /// vop — choose which image pairs an SfM pipeline should match.
 ///
@@ -39,31 +35,9 @@ pub struct GlobalArgs {
     pub verbose: u8,
 }
 
-#[derive(Debug, Subcommand)]
-#[allow(clippy::large_enum_variant)] // parsed once; boxing would only obscure the clap derive
-pub enum Command {
-    /// Embed every image under IMAGE_DIR into an index file (images → embeddings).
-    Index(IndexRequest),
-    /// Rank candidate pairs from an index (embeddings → candidates).
-    Retrieve(RetrieveRequest),
-    /// Verify candidates into a pose graph and write the selected pairs (candidates → graph → pairs).
-    Graph(GraphRequest),
-    /// Run index, retrieve and graph in one go: IMAGE_DIR → pairs file.
-    Pairs(PairsRequest),
-    /// Learn the bag-of-words vocabulary of IMAGE_DIR once, for `vop index --vocab` on its shards.
-    Vocab(VocabRequest),
-    /// Join index shards (`vop index --shard i/n`) into the index of the whole collection, or
-    /// candidates files of query slices (`vop retrieve --queries i/n`) into one.
-    Merge(MergeRequest),
-    /// Verify a list of pairs (a `vop graph --plan` file) into a verified-pairs file, on any
-    /// machine: the builder's verification rounds for a scheduler (docs/scale.md).
-    Verify(VerifyRequest),
-    /// Extract the verifier's features of IMAGE_DIR (or one shard of it) into a feature cache.
-    Features(FeaturesRequest),
-    /// Read the candidates' photo positions (EXIF GPS or --pose-prior) once into a file for
-    /// `vop graph --positions` (the planning rounds of a sharded run).
-    Positions(PositionsRequest),
-}
+/// The sub-commands: vop-pipeline's [`Command`], whose variants' doc comments are their help, so
+/// the binary and the Python package dispatch the same requests.
+pub use vop_pipeline::Command;
 
 #[cfg(test)]
 mod tests {

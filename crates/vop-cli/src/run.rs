@@ -6,7 +6,7 @@ use crate::cli::{Cli, Command};
 use crate::progress::Bars;
 use vop_graph::builder::BuildResult;
 use vop_pipeline::graph::{Built, GraphOutcome};
-use vop_pipeline::{MergeOutcome, Result, Run};
+use vop_pipeline::{MergeOutcome, Outcome, Result, Run};
 
 /// Runs the parsed command line.
 pub fn run(cli: &Cli) -> Result<()> {
@@ -21,63 +21,47 @@ pub fn run(cli: &Cli) -> Result<()> {
             eprintln!("vop: {line}");
         }
     };
-    match &cli.command {
-        Command::Index(r) => {
-            let o = vop_pipeline::index(r, run)?;
+    let out = |o: &std::path::Path| o.display().to_string();
+    match (&cli.command, cli.command.run(run)?) {
+        (Command::Index(r), Outcome::Index(o)) => say(format!(
+            "indexed {} images ({} new, {} skipped) with {} → {}",
+            o.images,
+            o.new,
+            o.skipped,
+            o.embedder,
+            out(&r.out)
+        )),
+        (Command::Vocab(r), Outcome::Vocab(words)) => {
+            say(format!("vocabulary of {words} words → {}", out(&r.out)));
+        }
+        (Command::Merge(r), Outcome::Merge(MergeOutcome::Candidates { files, pairs })) => say(
+            format!("{files} candidates files, {pairs} pairs → {}", out(&r.out)),
+        ),
+        (Command::Merge(r), Outcome::Merge(MergeOutcome::Index { shards, images })) => {
             say(format!(
-                "indexed {} images ({} new, {} skipped) with {} → {}",
-                o.images,
-                o.new,
-                o.skipped,
-                o.embedder,
-                r.out.display()
-            ));
-        }
-        Command::Vocab(r) => {
-            let words = vop_pipeline::vocab(r, run)?;
-            say(format!("vocabulary of {words} words → {}", r.out.display()));
-        }
-        Command::Merge(r) => match vop_pipeline::merge(r)? {
-            MergeOutcome::Candidates { files, pairs } => say(format!(
-                "{files} candidates files, {pairs} pairs → {}",
-                r.out.display()
-            )),
-            MergeOutcome::Index { shards, images } => say(format!(
                 "{shards} shards, {images} images → {}",
-                r.out.display()
-            )),
-        },
-        Command::Retrieve(r) => {
-            let o = vop_pipeline::retrieve(r, run)?;
-            say(format!(
-                "{} candidate pairs for {} images → {}",
-                o.pairs,
-                o.images,
-                r.out.display()
+                out(&r.out)
             ));
         }
-        Command::Positions(r) => {
-            let o = vop_pipeline::positions(r)?;
-            say(format!(
-                "{} of {} photos have a position → {}",
-                o.with_position,
-                o.photos,
-                r.out.display()
-            ));
-        }
-        Command::Graph(r) => graph_summary(&vop_pipeline::graph(r, run)?, g.quiet),
-        Command::Pairs(r) => graph_summary(&vop_pipeline::pairs(r, run)?.graph, g.quiet),
-        Command::Verify(r) => {
-            let o = vop_pipeline::verify(r, run)?;
-            say(format!(
-                "verified {} pairs ({} could not be verified) → {}",
-                o.verified,
-                o.failed,
-                r.out.display()
-            ));
-        }
-        Command::Features(r) => {
-            let o = vop_pipeline::features(r, run)?;
+        (Command::Retrieve(r), Outcome::Retrieve(o)) => say(format!(
+            "{} candidate pairs for {} images → {}",
+            o.pairs,
+            o.images,
+            out(&r.out)
+        )),
+        (Command::Positions(r), Outcome::Positions(o)) => say(format!(
+            "{} of {} photos have a position → {}",
+            o.with_position,
+            o.photos,
+            out(&r.out)
+        )),
+        (Command::Verify(r), Outcome::Verify(o)) => say(format!(
+            "verified {} pairs ({} could not be verified) → {}",
+            o.verified,
+            o.failed,
+            out(&r.out)
+        )),
+        (_, Outcome::Features(o)) => {
             for f in &o.skipped {
                 eprintln!("vop: skipped {f}");
             }
@@ -87,6 +71,12 @@ pub fn run(cli: &Cli) -> Result<()> {
                 o.cached_before,
                 o.skipped.len()
             ));
+        }
+        // `graph` and `pairs`; the request and its outcome are the same command by construction.
+        (_, o) => {
+            if let Some(graph) = o.graph() {
+                graph_summary(graph, g.quiet);
+            }
         }
     }
     Ok(())

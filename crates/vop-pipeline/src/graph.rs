@@ -7,19 +7,20 @@ use crate::error::{check_cancelled, usage, Result};
 use crate::presets::{builder_config, graph_verify_config, verifier_kind, verifier_record};
 use crate::recording::{record_growth, RunView};
 use crate::requests::{GraphRequest, PositionsRequest};
+use crate::run::Run;
 use crate::settings::GraphSettings;
 use crate::verification::{open_verifier, verification_store, FeatureSources, Preloaded, Ticking};
-use crate::Run;
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 use vop_export::mapper::MapperStart;
 use vop_export::report::Report;
 use vop_features::colmap_db::DbSummary;
 use vop_graph::builder::BuildResult;
-use vop_graph::verify::{RecordedVerifier, Verifier, VerifierKind};
+use vop_graph::config::BuilderConfig;
+use vop_graph::verify::{RecordedVerifier, Verifier, VerifierKind, VerifierRecord, VerifyConfig};
 use vop_io::Skipped;
 use vop_score::candidates::CandidateList;
-use vop_score::gps::{GpsMode, SpatialConfig, SpatialPrior};
+use vop_score::gps::{GpsMode, SpatialPrior};
 use vop_score::index::Index;
 
 /// What a graph-building run did.
@@ -181,12 +182,7 @@ fn spatial(
         Some(f) => vop_score::gps::read_positions(f, &cands.names)?,
         None => found_positions(&cands.names, images, a.pose_prior.as_deref())?,
     };
-    let d = SpatialConfig::default();
-    let cfg = SpatialConfig {
-        k: a.gps_k.unwrap_or(d.k),
-        radius_factor: a.gps_radius_factor.unwrap_or(d.radius_factor),
-    };
-    cfg.validate()?;
+    let cfg = crate::presets::spatial_config(a)?;
     Ok(vop_score::gps::spatial_prior_from(cands, pos, &cfg))
 }
 
@@ -256,159 +252,27 @@ pub(crate) fn build_and_write(
     if let Some(s) = &spatial {
         cfg.bridge_exempt = Arc::new(s.neighbours.iter().copied().collect());
     }
-    let files = match &external {
+    let plan = match &external {
         Some(External::Files { plan, .. }) => Some(*plan),
         _ => None,
     };
     let in_process = external.is_none();
-    let mut asked = None;
-    let (verifier, mut record): (Box<dyn Verifier>, _) = match (external, given) {
-        (None, Some(given)) => given,
-        (None, None) => (
-            open_verifier(
-                &a.verify,
-                &cands.names,
-                &paths,
-                vcfg,
-                FeatureSources { preloaded, out },
-                false,
-                run.progress,
-            )?,
-            verifier_record(&a.verify, &vcfg),
-        ),
-        (Some(_), _) if a.database.is_some() => {
-            return Err(usage(
-                "--database needs the features: write it from an in-process run, not --verified",
-            ));
-        }
-        (Some(External::Files { verified, .. }), _) => {
-            let r = RecordedVerifier::read(&verified_files(verified)?, &cands.names)?;
-            r.check_seed(run.seed, &cands.names)?;
-            let record = r
-                .settings()
-                .copied()
-                .unwrap_or_else(|| verifier_record(&a.verify, &vcfg));
-            (Box::new(r), record)
-        }
-        (Some(External::Asked { verifier, records }), _) => {
-            asked = Some(records);
-            (verifier, verifier_record(&a.verify, &vcfg))
-        }
-    };
-    check_cancelled(run.progress)?;
-    run.progress.begin("ransac", cands.pairs.len());
-    let store = verification_store(&a.verify, out);
-    let build = if asked.is_some() {
-        // Its windows go to the planner whole; ticking would split them into single pairs.
-        vop_graph::build_in(cands, verifier.as_ref(), &cfg, store)
-    } else {
-        vop_graph::build_in(
-            cands,
-            &Ticking {
-                inner: verifier.as_ref(),
-                progress: run.progress,
-            },
-            &cfg,
-            store,
-        )
-    };
-    run.progress.end();
-    check_cancelled(run.progress)?;
-    if let Some(records) = &asked {
-        if !build.pending.is_empty() {
-            // The planner went away before the graph was complete.
-            return Err(crate::PipelineError::Cancelled);
-        }
-        if let Some(s) = records
-            .lock()
-            .unwrap_or_else(std::sync::PoisonError::into_inner)
-            .settings()
-        {
-            record = *s;
+    let sources = FeatureSources { preloaded, out };
+    let chosen = choose_verifier(a, cands, &paths, vcfg, sources, external, given, run)?;
+    let build = build_graph(cands, &chosen, &cfg, a, out, run)?;
+    let record = chosen.final_record(&build)?;
+    if let Some(plan) = plan {
+        if let Some(planned) = write_plan(plan, cands, &build)? {
+            return Ok(planned);
         }
     }
-    if let Some(plan) = files {
-        let todo = &build.pending;
-        if let Some(plan) = plan {
-            vop_score::pairs_file::write(
-                plan,
-                &cands.names,
-                todo,
-                vop_score::pairs_file::PairFormat::Colmap,
-            )?;
-        }
-        if !todo.is_empty() {
-            let Some(plan) = plan else {
-                return Err(usage(format!(
-                    "{} pairs still need verifying: give --plan FILE to have them listed",
-                    todo.len()
-                )));
-            };
-            return Ok(GraphOutcome::Planned {
-                pending: todo.len(),
-                plan: plan.to_path_buf(),
-            });
-        }
-    }
-    let could_not_verify = build
-        .verifications
-        .heads()
-        .filter_map(|((x, y), r)| {
-            r.as_ref()
-                .as_ref()
-                .err()
-                .map(|e| format!("{} {}: {e}", cands.names[x], cands.names[y]))
-        })
-        .collect();
+    let verifier = chosen.verifier.as_ref();
     let written = vop_export::pairs::export(out, cands, Some(&build), a.select, a.format)?;
-    // Scene labels: in every report, and as CSV with `--scenes`.
-    let min_size = a
-        .scene_min_size
-        .unwrap_or(vop_export::scenes::DEFAULT_MIN_SIZE);
-    let labels = vop_export::scenes::labels(cands.names.len(), &build.components, min_size);
-    if let Some(p) = &a.scenes {
-        vop_export::scenes::write_csv(p, &cands.names, &labels)?;
-    }
-    let mut outliers: Vec<String> = labels
-        .iter()
-        .zip(&cands.names)
-        .filter(|(l, _)| l.is_none())
-        .map(|(_, n)| n.clone())
-        .collect();
-    outliers.sort();
-    let scene_labels = vop_export::report::SceneLabels {
-        min_size,
-        scenes: labels.iter().flatten().max().map_or(0, |k| k + 1),
-        outliers,
-    };
+    let (labels, scene_labels) = scene_labels(a, cands, &build)?;
     if let Some(p) = &a.save_geometry {
         vop_graph::geometry_file::write(p, &cands.names, &build)?;
     }
-    let mut database = None;
-    if let Some(db) = &a.database {
-        let s = vop_export::colmap_db::write_run(
-            db,
-            &cands.names,
-            &paths,
-            &build,
-            verifier.as_ref(),
-            run.seed,
-            run.progress,
-        )?;
-        database = Some((db.clone(), s));
-    }
-    if let (VerifierKind::Colmap, Some(db), true) =
-        (verifier_kind(&a.verify), &a.verify.colmap_db, in_process)
-    {
-        vop_export::colmap_db::add_verified(
-            db,
-            &cands.names,
-            &build,
-            verifier.as_ref(),
-            run.seed,
-            run.progress,
-        )?;
-    }
+    let database = write_databases(a, cands, &paths, &build, verifier, in_process, run)?;
     // After the database writes: the start pairs' image ids are those of the database.
     let mapper_starts = starts(&cands.names, &build, &labels, a, database.as_ref())?;
     if let Some(p) = &a.report {
@@ -431,19 +295,238 @@ pub(crate) fn build_and_write(
             cands,
             paths: &paths,
             build: &build,
-            verifier: verifier.as_ref(),
+            verifier,
             positions: spatial.as_ref().map(|s| s.positions.as_slice()),
             index,
         },
     )?;
     Ok(GraphOutcome::Built(Box::new(Built {
+        could_not_verify: could_not_verify(cands, &build),
         build,
         written,
         out: out.to_path_buf(),
         database,
-        could_not_verify,
         mapper_starts,
     })))
+}
+
+/// The verifier a build uses and what the report says of it.
+struct Chosen {
+    verifier: Box<dyn Verifier>,
+    record: VerifierRecord,
+    /// A planner's records, when its windows are answered from outside.
+    asked: Option<Arc<Mutex<RecordedVerifier>>>,
+}
+
+impl Chosen {
+    /// The record the report gives: a planner's says which verifier made its records.
+    fn final_record(&self, build: &BuildResult) -> Result<VerifierRecord> {
+        let Some(records) = &self.asked else {
+            return Ok(self.record);
+        };
+        if !build.pending.is_empty() {
+            // The planner went away before the graph was complete.
+            return Err(crate::error::PipelineError::Cancelled);
+        }
+        let records = records
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        Ok(records.settings().copied().unwrap_or(self.record))
+    }
+}
+
+/// The verifier given by the caller, the one the settings open, recorded verifications, or a
+/// planner's.
+#[allow(clippy::too_many_arguments)] // the stage's inputs, each used once
+fn choose_verifier(
+    a: &GraphSettings,
+    cands: &CandidateList,
+    paths: &[PathBuf],
+    vcfg: VerifyConfig,
+    sources: FeatureSources,
+    external: Option<External>,
+    given: Option<(Box<dyn Verifier>, VerifierRecord)>,
+    run: Run,
+) -> Result<Chosen> {
+    let chosen = |verifier, record| Chosen {
+        verifier,
+        record,
+        asked: None,
+    };
+    Ok(match (external, given) {
+        (None, Some((verifier, record))) => chosen(verifier, record),
+        (None, None) => chosen(
+            open_verifier(
+                &a.verify,
+                &cands.names,
+                paths,
+                vcfg,
+                sources,
+                false,
+                run.progress,
+            )?,
+            verifier_record(&a.verify, &vcfg),
+        ),
+        (Some(_), _) if a.database.is_some() => {
+            return Err(usage(
+                "--database needs the features: write it from an in-process run, not --verified",
+            ));
+        }
+        (Some(External::Files { verified, .. }), _) => {
+            let r = RecordedVerifier::read(&verified_files(verified)?, &cands.names)?;
+            r.check_seed(run.seed, &cands.names)?;
+            let record = r
+                .settings()
+                .copied()
+                .unwrap_or_else(|| verifier_record(&a.verify, &vcfg));
+            chosen(Box::new(r), record)
+        }
+        (Some(External::Asked { verifier, records }), _) => Chosen {
+            verifier,
+            record: verifier_record(&a.verify, &vcfg),
+            asked: Some(records),
+        },
+    })
+}
+
+/// The builder's run, with a progress bar (per pair, except for a planner, whose windows go to it
+/// whole: ticking would split them into single pairs).
+fn build_graph(
+    cands: &CandidateList,
+    chosen: &Chosen,
+    cfg: &BuilderConfig,
+    a: &GraphSettings,
+    out: &Path,
+    run: Run,
+) -> Result<BuildResult> {
+    check_cancelled(run.progress)?;
+    run.progress.begin("ransac", cands.pairs.len());
+    let store = verification_store(&a.verify, out);
+    let verifier = chosen.verifier.as_ref();
+    let build = if chosen.asked.is_some() {
+        vop_graph::build_in(cands, verifier, cfg, store)
+    } else {
+        let ticking = Ticking {
+            inner: verifier,
+            progress: run.progress,
+        };
+        vop_graph::build_in(cands, &ticking, cfg, store)
+    };
+    run.progress.end();
+    check_cancelled(run.progress)?;
+    Ok(build)
+}
+
+/// With `--verified`: the pairs still to verify written to `plan`; the outcome when there are
+/// some (the run stops there), `None` when the graph is complete.
+fn write_plan(
+    plan: Option<&Path>,
+    cands: &CandidateList,
+    build: &BuildResult,
+) -> Result<Option<GraphOutcome>> {
+    let todo = &build.pending;
+    if let Some(plan) = plan {
+        vop_score::pairs_file::write(
+            plan,
+            &cands.names,
+            todo,
+            vop_score::pairs_file::PairFormat::Colmap,
+        )?;
+    }
+    if todo.is_empty() {
+        return Ok(None);
+    }
+    let Some(plan) = plan else {
+        return Err(usage(format!(
+            "{} pairs still need verifying: give --plan FILE to have them listed",
+            todo.len()
+        )));
+    };
+    Ok(Some(GraphOutcome::Planned {
+        pending: todo.len(),
+        plan: plan.to_path_buf(),
+    }))
+}
+
+/// "nameA nameB: why" of every pair whose verification failed.
+fn could_not_verify(cands: &CandidateList, build: &BuildResult) -> Vec<String> {
+    build
+        .verifications
+        .heads()
+        .filter_map(|((x, y), r)| {
+            r.as_ref()
+                .as_ref()
+                .err()
+                .map(|e| format!("{} {}: {e}", cands.names[x], cands.names[y]))
+        })
+        .collect()
+}
+
+/// Every photo's scene label (written as CSV with `--scenes`) and the report's summary of them.
+fn scene_labels(
+    a: &GraphSettings,
+    cands: &CandidateList,
+    build: &BuildResult,
+) -> Result<(Vec<Option<usize>>, vop_export::report::SceneLabels)> {
+    let min_size = a
+        .scene_min_size
+        .unwrap_or(vop_export::scenes::DEFAULT_MIN_SIZE);
+    let labels = vop_export::scenes::labels(cands.names.len(), &build.components, min_size);
+    if let Some(p) = &a.scenes {
+        vop_export::scenes::write_csv(p, &cands.names, &labels)?;
+    }
+    let mut outliers: Vec<String> = labels
+        .iter()
+        .zip(&cands.names)
+        .filter(|(l, _)| l.is_none())
+        .map(|(_, n)| n.clone())
+        .collect();
+    outliers.sort();
+    let summary = vop_export::report::SceneLabels {
+        min_size,
+        scenes: labels.iter().flatten().max().map_or(0, |k| k + 1),
+        outliers,
+    };
+    Ok((labels, summary))
+}
+
+/// `--database` written, and with COLMAP's verifier in process the verified edges added to
+/// `--colmap-db`; the written database's summary.
+fn write_databases(
+    a: &GraphSettings,
+    cands: &CandidateList,
+    paths: &[PathBuf],
+    build: &BuildResult,
+    verifier: &dyn Verifier,
+    in_process: bool,
+    run: Run,
+) -> Result<Option<(PathBuf, DbSummary)>> {
+    let mut database = None;
+    if let Some(db) = &a.database {
+        let s = vop_export::colmap_db::write_run(
+            db,
+            &cands.names,
+            paths,
+            build,
+            verifier,
+            run.seed,
+            run.progress,
+        )?;
+        database = Some((db.clone(), s));
+    }
+    if let (VerifierKind::Colmap, Some(db), true) =
+        (verifier_kind(&a.verify), &a.verify.colmap_db, in_process)
+    {
+        vop_export::colmap_db::add_verified(
+            db,
+            &cands.names,
+            build,
+            verifier,
+            run.seed,
+            run.progress,
+        )?;
+    }
+    Ok(database)
 }
 
 /// The start of every scene COLMAP's default initial-pair rule cannot start, with the image ids

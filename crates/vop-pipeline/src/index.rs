@@ -4,7 +4,7 @@
 use crate::error::Result;
 use crate::presets::index_options;
 use crate::requests::{check_shard, IndexRequest, MergeRequest, VocabRequest};
-use crate::{error::usage, Run};
+use crate::{error::usage, run::Run};
 use std::path::Path;
 use vop_score::candidates::CandidateList;
 use vop_score::index::Index;

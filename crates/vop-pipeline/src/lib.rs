@@ -10,6 +10,7 @@
 //! A function reports progress through [`vop_io::Progress`] (bars in the CLI, a callback in
 //! Python) and returns what it did as a typed outcome; printing is the caller's.
 
+pub mod command;
 pub mod error;
 pub mod graph;
 pub mod index;
@@ -19,9 +20,11 @@ pub mod presets;
 mod recording;
 pub mod requests;
 pub mod retrieval;
+pub mod run;
 pub mod settings;
 pub mod verification;
 
+pub use command::{graph, Command, Outcome};
 pub use error::{PipelineError, Result};
 pub use graph::{positions, GraphOutcome, PositionsOutcome};
 pub use index::{index, merge, vocab, IndexOutcome, MergeOutcome};
@@ -33,41 +36,5 @@ pub use requests::{
     RetrieveRequest, VerifyRequest, VocabRequest,
 };
 pub use retrieval::{retrieve, RetrieveOutcome};
+pub use run::{with_threads, Run};
 pub use verification::{features, verify, FeaturesOutcome, VerifyOutcome};
-
-use vop_io::Progress;
-
-/// `vop graph`: candidates verified into a pose graph, its pairs and every output asked for
-/// written (module [`graph`]); with `--each-round`, every verification round run from here by the
-/// persistent planner ([`planner`]).
-pub fn graph(req: &GraphRequest, run: Run) -> Result<GraphOutcome> {
-    match &req.each_round {
-        Some(command) => planner::each_round(req, command, run),
-        _ => graph::graph(req, run),
-    }
-}
-
-/// What every request runs with: the seed of every random choice and where progress goes.
-#[derive(Clone, Copy)]
-pub struct Run<'a> {
-    /// Seed of every random choice (ε sampling, visiting order, RANSAC).
-    pub seed: u64,
-    /// Stages, steps, notes and skipped files.
-    pub progress: &'a dyn Progress,
-}
-
-/// Runs `f` on a pool of `threads` workers (0: rayon's global pool, all cores). Results do not
-/// depend on the thread count; a pool of its own lets calls in one process differ in it.
-pub fn with_threads<T: Send>(threads: usize, f: impl FnOnce() -> Result<T> + Send) -> Result<T> {
-    if threads == 0 {
-        return f();
-    }
-    rayon::ThreadPoolBuilder::new()
-        .num_threads(threads)
-        .build()
-        .map_err(|e| PipelineError::Threads {
-            threads,
-            reason: e.to_string(),
-        })?
-        .install(f)
-}

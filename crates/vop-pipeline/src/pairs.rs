@@ -5,8 +5,8 @@ use crate::error::{check_cancelled, Result};
 use crate::graph::{build_and_write, Earlier, GraphOutcome};
 use crate::presets::{database_preset, index_options, verifier_kind, verify_config};
 use crate::requests::PairsRequest;
+use crate::run::Run;
 use crate::verification::{spill_for, Preloaded};
-use crate::Run;
 use std::sync::Arc;
 use vop_features::FeatureMemo;
 use vop_graph::verify::VerifierKind;
@@ -30,7 +30,7 @@ pub const DEFAULT_INDEX_MEMORY_MIB: u64 = 512;
 /// the user keeps none (`None` with `--save-index`).
 fn index_file(req: &PairsRequest) -> Result<(OnDisk, Option<tempfile::TempDir>)> {
     let mib = req.index_memory.unwrap_or(DEFAULT_INDEX_MEMORY_MIB);
-    let above = mib.saturating_mul(1 << 20);
+    let above = mib.saturating_mul(1 << 20); // the index's own u64 bound, not bytes_of's usize
     if let Some(p) = &req.save_index {
         return Ok((
             OnDisk {
@@ -40,12 +40,7 @@ fn index_file(req: &PairsRequest) -> Result<(OnDisk, Option<tempfile::TempDir>)>
             None,
         ));
     }
-    let parent = req
-        .graph
-        .verify
-        .spill_dir
-        .clone()
-        .unwrap_or_else(|| vop_io::atomic::parent_dir(&req.out).to_path_buf());
+    let parent = crate::presets::spill_parent(&req.graph.verify, &req.out);
     // Made now, empty, so that an unwritable folder fails before any photo is embedded.
     let dir = tempfile::Builder::new()
         .prefix(".vop-index-")

@@ -9,9 +9,11 @@
 //! the same windows in the same order, and once nothing is missing it writes exactly what an
 //! in-process run writes.
 
+use crate::error::{PipelineError, Result};
+use crate::graph::GraphOutcome;
 use crate::graph::{build_and_write, read_candidates, verified_files, Earlier, External};
 use crate::requests::GraphRequest;
-use crate::{GraphOutcome, PipelineError, Result, Run};
+use crate::run::Run;
 use std::collections::HashSet;
 use std::path::{Path, PathBuf};
 use std::sync::mpsc::{channel, Receiver, Sender};

@@ -6,6 +6,7 @@ use crate::error::{usage, Result};
 use crate::settings::{
     EmbedSettings, EmbedderKind, GraphSettings, RetrieveSettings, VerifierSettings,
 };
+use std::path::{Path, PathBuf};
 use vop_graph::builder::BuilderConfig;
 use vop_graph::verify::{VerifierKind, VerifierRecord, VerifyConfig};
 use vop_score::indexer::{EmbedderChoice, IndexOptions};
@@ -153,6 +154,29 @@ pub fn builder_config(a: &GraphSettings, seed: u64) -> Result<BuilderConfig> {
         set(&mut ic.criteria.min_inliers, a.init_min_inliers);
         ic.criteria.min_tri_angle_deg = a.init_min_angle.unwrap_or(ic.criteria.min_tri_angle_deg);
     }
+    cfg.validate()?;
+    Ok(cfg)
+}
+
+/// A `--*-memory` budget in bytes (saturating where the MiB do not fit).
+pub(crate) fn bytes_of(mib: u64) -> usize {
+    usize::try_from(mib.saturating_mul(1 << 20)).unwrap_or(usize::MAX)
+}
+
+/// Where what goes past a memory budget waits: `--spill-dir`, else the folder of `out`.
+pub(crate) fn spill_parent(a: &VerifierSettings, out: &Path) -> PathBuf {
+    a.spill_dir
+        .clone()
+        .unwrap_or_else(|| vop_io::atomic::parent_dir(out).to_path_buf())
+}
+
+/// The spatial neighbours' settings of a run with photo positions.
+pub fn spatial_config(a: &GraphSettings) -> Result<vop_score::gps::SpatialConfig> {
+    let d = vop_score::gps::SpatialConfig::default();
+    let cfg = vop_score::gps::SpatialConfig {
+        k: a.gps_k.unwrap_or(d.k),
+        radius_factor: a.gps_radius_factor.unwrap_or(d.radius_factor),
+    };
     cfg.validate()?;
     Ok(cfg)
 }
@@ -311,7 +335,7 @@ mod tests {
                 .get_arguments()
                 .find(|a| a.get_id().as_str() == *id)
                 .unwrap_or_else(|| panic!("no flag {id}"));
-            let help = arg.get_help().map(|h| h.to_string()).unwrap_or_default();
+            let help = arg.get_help().map(ToString::to_string).unwrap_or_default();
             let doc = documented_default(&help)
                 .unwrap_or_else(|| panic!("--{id}'s help names no default: {help}"));
             assert_eq!(

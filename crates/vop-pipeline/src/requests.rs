@@ -309,9 +309,9 @@ pub enum RequestError {
     },
 }
 
-impl From<RequestError> for crate::PipelineError {
+impl From<RequestError> for crate::error::PipelineError {
     fn from(e: RequestError) -> Self {
-        crate::PipelineError::Usage(e.to_string())
+        crate::error::PipelineError::Usage(e.to_string())
     }
 }
 

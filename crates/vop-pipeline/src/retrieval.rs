@@ -3,8 +3,8 @@
 use crate::error::{usage, Result};
 use crate::presets::retrieve_options;
 use crate::requests::{check_shard, RetrieveRequest};
+use crate::run::Run;
 use crate::settings::RetrieveSettings;
-use crate::Run;
 use vop_score::candidates::CandidateList;
 use vop_score::index::Index;
 

@@ -456,6 +456,7 @@ pub struct VerifierSettings {
 
 #[cfg(all(test, feature = "clap"))]
 mod tests {
+    #![allow(clippy::unwrap_used)]
     use super::*;
     use clap::{Args, FromArgMatches};
 

@@ -3,10 +3,11 @@
 //! `vop features` (the verifier's features of a shard into the shared cache).
 
 use crate::error::{usage, Result};
+use crate::presets::{bytes_of, spill_parent};
 use crate::presets::{verifier_kind, verifier_record, verify_config};
 use crate::requests::{check_shard, FeaturesRequest, VerifyRequest};
+use crate::run::Run;
 use crate::settings::VerifierSettings;
-use crate::Run;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -49,18 +50,6 @@ pub(crate) fn spill_for(a: &VerifierSettings, out: &Path) -> Arc<Spill> {
         Some(&spill_parent(a, out)),
         Arc::new(Budget::new(limit)),
     ))
-}
-
-/// A `--*-memory` budget in bytes (saturating where the MiB do not fit).
-fn bytes_of(mib: u64) -> usize {
-    usize::try_from(mib.saturating_mul(1 << 20)).unwrap_or(usize::MAX)
-}
-
-/// Where what goes past a memory budget waits: `--spill-dir`, else the folder of `out`.
-fn spill_parent(a: &VerifierSettings, out: &Path) -> PathBuf {
-    a.spill_dir
-        .clone()
-        .unwrap_or_else(|| vop_io::atomic::parent_dir(out).to_path_buf())
 }
 
 /// Default of `--verification-memory`, MiB.

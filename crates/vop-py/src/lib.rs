@@ -214,7 +214,8 @@ fn run(
 ) -> PyResult<Option<usize>> {
     let value: serde_json::Value =
         serde_json::from_str(request).map_err(|e| vop_error(py, 1, format!("{command}: {e}")))?;
-    let command = Request::parse(command, value).map_err(|e| vop_error(py, 1, e.to_string()))?;
+    let command = vop_pipeline::Command::from_keywords(command, &value)
+        .map_err(|e| vop_error(py, 1, e.to_string()))?;
     let logger = match logger {
         Some(l) => l,
         None => py
@@ -269,7 +270,9 @@ fn run(
         return Err(e);
     }
     match result {
-        Ok(r) => r.map_err(|e| pipeline_error(py, &e)),
+        Ok(r) => r
+            .map(|o| pending_of(&o))
+            .map_err(|e| pipeline_error(py, &e)),
         Err(_) => Err(vop_error(
             py,
             2,
@@ -322,67 +325,17 @@ impl PyPlanner {
     }
 }
 
-/// One of the pipeline's requests, by command name.
-enum Request {
-    Index(vop_pipeline::IndexRequest),
-    Vocab(vop_pipeline::VocabRequest),
-    Merge(vop_pipeline::MergeRequest),
-    Retrieve(vop_pipeline::RetrieveRequest),
-    Graph(vop_pipeline::GraphRequest),
-    Pairs(vop_pipeline::PairsRequest),
-    Verify(vop_pipeline::VerifyRequest),
-    Features(vop_pipeline::FeaturesRequest),
-    Positions(vop_pipeline::PositionsRequest),
-}
-
-impl Request {
-    fn parse(
-        command: &str,
-        v: serde_json::Value,
-    ) -> Result<Self, vop_pipeline::requests::RequestError> {
-        use vop_pipeline::requests::from_json;
-        let what = format!("vop.{command}");
-        Ok(match command {
-            "index" => Request::Index(from_json(&what, &v)?),
-            "vocab" => Request::Vocab(from_json(&what, &v)?),
-            "merge" => Request::Merge(from_json(&what, &v)?),
-            "retrieve" => Request::Retrieve(from_json(&what, &v)?),
-            "graph" => Request::Graph(from_json(&what, &v)?),
-            "pairs" => Request::Pairs(from_json(&what, &v)?),
-            "verify" => Request::Verify(from_json(&what, &v)?),
-            "features" => Request::Features(from_json(&what, &v)?),
-            "positions" => Request::Positions(from_json(&what, &v)?),
-            _ => {
-                return Err(vop_pipeline::requests::RequestError::UnknownCommand(
-                    command.to_string(),
-                ))
-            }
-        })
+/// What `run` returns of a command's outcome: the pairs still to verify when a `graph` or `pairs`
+/// stops at a round that needs more, else `None`.
+fn pending_of(o: &vop_pipeline::Outcome) -> Option<usize> {
+    if let vop_pipeline::Outcome::Features(f) = o {
+        for s in &f.skipped {
+            eprintln!("vop: skipped {s}");
+        }
     }
-
-    fn run(&self, run: vop_pipeline::Run) -> vop_pipeline::Result<Option<usize>> {
-        use vop_pipeline::GraphOutcome;
-        let planned = |g: GraphOutcome| match g {
-            GraphOutcome::Planned { pending, .. } => Some(pending),
-            GraphOutcome::Built(_) => None,
-        };
-        Ok(match self {
-            Request::Index(r) => vop_pipeline::index(r, run).map(|_| None)?,
-            Request::Vocab(r) => vop_pipeline::vocab(r, run).map(|_| None)?,
-            Request::Merge(r) => vop_pipeline::merge(r).map(|_| None)?,
-            Request::Retrieve(r) => vop_pipeline::retrieve(r, run).map(|_| None)?,
-            Request::Graph(r) => planned(vop_pipeline::graph(r, run)?),
-            Request::Pairs(r) => planned(vop_pipeline::pairs(r, run)?.graph),
-            Request::Verify(r) => vop_pipeline::verify(r, run).map(|_| None)?,
-            Request::Positions(r) => vop_pipeline::positions(r).map(|_| None)?,
-            Request::Features(r) => {
-                let o = vop_pipeline::features(r, run)?;
-                for f in &o.skipped {
-                    eprintln!("vop: skipped {f}");
-                }
-                None
-            }
-        })
+    match o.graph() {
+        Some(vop_pipeline::GraphOutcome::Planned { pending, .. }) => Some(*pending),
+        _ => None,
     }
 }
 
