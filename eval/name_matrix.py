@@ -15,7 +15,8 @@ seeds, threaded with default options: as users run `colmap mapper`.
 - pairs: `vop pairs IMAGES --seed 0` with its defaults, then `match_image_pairs` of that file.
 - pairs+start: the same matches; each scene the report's `mapper_starts` lists is mapped alone
   with the settings vop prints for it (the scene's photos, the start criteria, and for a forward
-  scene the looser registration), as a user who follows vop's printed hint does; the other photos
+  scene the looser registration, with the EXIF intrinsics kept where every photo has them), as a
+  user who follows vop's printed hint does; the other photos
   with COLMAP's defaults. On a set with no such scene it is `pairs` and not run.
 - exhaustive+start: every pair's matches, mapped as `pairs+start` maps (vop's printed start and,
   for a forward scene, the looser registration): exhaustive matching with the same relaxed mapper.
@@ -138,6 +139,9 @@ def map_with_starts(db, images, out, starts, seed, threads):
             opts.mapper.abs_pose_min_inlier_ratio = reg["abs_pose_min_inlier_ratio"]
             opts.mapper.filter_min_tri_angle = reg["filter_min_tri_angle"]
             opts.triangulation.min_angle = reg["tri_min_angle"]
+        if st.get("keep_intrinsics"):
+            opts.ba_refine_focal_length = False
+            opts.ba_refine_extra_params = False
         _, r = ce.mapping(db, images, f"{out}_start{k}", seed=seed, threads=threads, options=opts)
         recs.update({(k, i): m for i, m in r.items()})
         started |= set(st["scene_images"])

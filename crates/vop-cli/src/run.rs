@@ -47,7 +47,7 @@ pub fn run(cli: &Cli) -> Result<()> {
             "{} candidate pairs for {} images → {}",
             o.pairs,
             o.images,
-            out(&r.out)
+            r.out.as_deref().map_or_else(String::new, out)
         )),
         (Command::Positions(r), Outcome::Positions(o)) => say(format!(
             "{} of {} photos have a position → {}",

@@ -40,6 +40,14 @@ pub struct MapperStart {
     /// under 1.5° and poses under 30 inliers, so the default mapper stalls after the start).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub registration: Option<Registration>,
+    /// Keep every camera's focal length and distortion as COLMAP read them from EXIF
+    /// (`Mapper.ba_refine_focal_length 0`, `Mapper.ba_refine_extra_params 0`): set for a scene
+    /// with the looser registration whose photos all have an EXIF focal length. On the thin graph
+    /// of a forward street, bundle adjustment otherwise bends the intrinsics until the street
+    /// splits into models (opensfm_lund: 16 + 14 photos on some seeds; 29 of 29 with them kept;
+    /// docs/evaluation.md).
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub keep_intrinsics: bool,
 }
 
 /// `Mapper.abs_pose_min_num_inliers`, `Mapper.abs_pose_min_inlier_ratio`,
@@ -86,6 +94,9 @@ impl MapperStart {
                 r.tri_min_angle
             );
         }
+        if self.keep_intrinsics {
+            s.push_str(" --Mapper.ba_refine_focal_length 0 --Mapper.ba_refine_extra_params 0");
+        }
         s
     }
 
@@ -108,6 +119,11 @@ impl MapperStart {
                 r.abs_pose_min_inlier_ratio,
                 r.filter_min_tri_angle,
                 r.tri_min_angle
+            );
+        }
+        if self.keep_intrinsics {
+            s.push_str(
+                "; opts.ba_refine_focal_length = False; opts.ba_refine_extra_params = False",
             );
         }
         s
@@ -152,10 +168,20 @@ pub fn mapper_starts(
                     init_min_tri_angle: crit.1,
                     init_max_forward_motion: crit.2,
                     registration: forward.then_some(FORWARD_REGISTRATION),
+                    keep_intrinsics: false,
                 }
             },
         )
         .collect()
+}
+
+/// Sets `keep_intrinsics` on each start with the looser registration whose photos all have an
+/// EXIF focal length (`focal_known`, by name).
+pub fn with_known_focal(starts: &mut [MapperStart], focal_known: &dyn Fn(&str) -> bool) {
+    for s in starts {
+        s.keep_intrinsics =
+            s.registration.is_some() && s.scene_images.iter().all(|n| focal_known(n));
+    }
 }
 
 /// Sets each start's `image_ids` from `ids` (a name's image id in the run's COLMAP database);
@@ -291,5 +317,20 @@ mod tests {
         assert!(with_ids[1]
             .pycolmap()
             .contains("opts.triangulation.min_angle = 0.5"));
+        // EXIF intrinsics are kept only for the forward scene, and only when every photo has a
+        // focal length.
+        assert!(!with_ids[1].colmap_flags().contains("ba_refine"));
+        with_known_focal(&mut with_ids, &|_| true);
+        assert!(!with_ids[0].keep_intrinsics, "not a forward scene");
+        assert!(with_ids[1].keep_intrinsics);
+        assert!(with_ids[1]
+            .colmap_flags()
+            .ends_with("--Mapper.ba_refine_focal_length 0 --Mapper.ba_refine_extra_params 0"));
+        assert!(with_ids[1]
+            .pycolmap()
+            .ends_with("opts.ba_refine_focal_length = False; opts.ba_refine_extra_params = False"));
+        let first = with_ids[1].scene_images[0].clone();
+        with_known_focal(&mut with_ids, &|n| n != first);
+        assert!(!with_ids[1].keep_intrinsics, "one photo without EXIF focal");
     }
 }

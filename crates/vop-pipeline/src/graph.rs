@@ -52,6 +52,10 @@ pub struct Built {
     pub could_not_verify: Vec<String>,
     /// The scenes COLMAP's default initial-pair rule cannot start, and how to start each.
     pub mapper_starts: Vec<MapperStart>,
+    /// The report (written where `--report` says; here whether asked for or not).
+    pub report: Report,
+    /// Every photo with its scene label (`--scenes`' rows; `None`: an outlier), in index order.
+    pub scenes: Vec<(String, Option<usize>)>,
 }
 
 /// What the index and retrieval stages of the same run hand to the graph stage.
@@ -274,19 +278,26 @@ pub(crate) fn build_and_write(
     }
     let database = write_databases(a, cands, &paths, &build, verifier, in_process, run)?;
     // After the database writes: the start pairs' image ids are those of the database.
-    let mapper_starts = starts(&cands.names, &build, &labels, a, database.as_ref())?;
+    let mapper_starts = starts(
+        &cands.names,
+        &build,
+        &labels,
+        a,
+        database.as_ref(),
+        verifier,
+    )?;
+    let mut report = Report::new(
+        &cands.names,
+        &build,
+        &cfg,
+        cands.settings.clone(),
+        record,
+        skipped,
+    );
+    report.spatial = spatial.as_ref().map(|s| s.report.clone());
+    report.scene_labels = Some(scene_labels);
+    report.mapper_starts.clone_from(&mapper_starts);
     if let Some(p) = &a.report {
-        let mut report = Report::new(
-            &cands.names,
-            &build,
-            &cfg,
-            cands.settings.clone(),
-            record,
-            skipped,
-        );
-        report.spatial = spatial.as_ref().map(|s| s.report.clone());
-        report.scene_labels = Some(scene_labels);
-        report.mapper_starts.clone_from(&mapper_starts);
         report.write(p)?;
     }
     record_growth(
@@ -302,6 +313,8 @@ pub(crate) fn build_and_write(
     )?;
     Ok(GraphOutcome::Built(Box::new(Built {
         could_not_verify: could_not_verify(cands, &build),
+        report,
+        scenes: cands.names.iter().cloned().zip(labels).collect(),
         build,
         written,
         out: out.to_path_buf(),
@@ -537,11 +550,21 @@ fn starts(
     labels: &[Option<usize>],
     a: &GraphSettings,
     written: Option<&(PathBuf, DbSummary)>,
+    verifier: &dyn Verifier,
 ) -> Result<Vec<MapperStart>> {
     let db = written
         .map(|(p, _)| p.as_path())
         .or(a.verify.colmap_db.as_deref());
     let mut starts = vop_export::mapper::mapper_starts(names, build, labels);
+    let at: std::collections::HashMap<&str, usize> = names
+        .iter()
+        .enumerate()
+        .map(|(i, n)| (n.as_str(), i))
+        .collect();
+    vop_export::mapper::with_known_focal(&mut starts, &|n| {
+        at.get(n)
+            .is_some_and(|&i| verifier.exif_focal_px(i).is_some())
+    });
     if let (Some(db), false) = (db, starts.is_empty()) {
         let wanted: Vec<String> = starts.iter().flat_map(|s| s.images.clone()).collect();
         let refs: Vec<&str> = wanted.iter().map(String::as_str).collect();

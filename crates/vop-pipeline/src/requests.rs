@@ -86,9 +86,11 @@ pub struct MergeRequest {
 pub struct RetrieveRequest {
     /// Index file written by `vop index`.
     pub index: PathBuf,
-    /// Candidates file to write (`query db score rank` lines, see docs/formats.md).
-    #[cfg_attr(feature = "clap", arg(long))]
-    pub out: PathBuf,
+    /// Candidates file to write (`query db score rank` lines, see docs/formats.md). Required on
+    /// the command line; from Python none means the candidates come back as arrays only.
+    #[cfg_attr(feature = "clap", arg(long, required = true))]
+    #[serde(default)]
+    pub out: Option<PathBuf>,
     /// Rank only queries that are not in this earlier index (after `vop index --append`).
     #[cfg_attr(feature = "clap", arg(long))]
     #[serde(default)]

@@ -8,15 +8,17 @@ use crate::settings::RetrieveSettings;
 use vop_score::candidates::CandidateList;
 use vop_score::index::Index;
 
-/// What `vop retrieve` wrote.
-#[derive(Debug, Clone, Copy)]
+/// What `vop retrieve` ranked (and wrote, where `out` was given).
+#[derive(Debug, Clone)]
 pub struct RetrieveOutcome {
-    /// Candidate pairs written.
+    /// Candidate pairs ranked.
     pub pairs: usize,
     /// Images in the index.
     pub images: usize,
     /// The similarity threshold τ the votes used.
     pub epsilon: f32,
+    /// The candidates, as the file has them.
+    pub candidates: CandidateList,
 }
 
 /// Ranks the candidates of `queries` (all images when `None`) in `index`.
@@ -61,10 +63,13 @@ pub fn retrieve(req: &RetrieveRequest, run: Run) -> Result<RetrieveOutcome> {
     if req.dedup {
         cands.dedup_unordered();
     }
-    cands.write(&req.out)?;
+    if let Some(out) = &req.out {
+        cands.write(out)?;
+    }
     Ok(RetrieveOutcome {
         pairs: cands.pairs.len(),
         images: index.len(),
         epsilon,
+        candidates: cands,
     })
 }

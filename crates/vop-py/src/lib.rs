@@ -4,11 +4,14 @@
 //! between numpy and `vop-score`'s types. The Python-facing API (`vop.pairs`, `vop.retrieve`, …)
 //! lives in `python/vop/__init__.py`.
 
+mod convert;
+
 use numpy::{
     PyArray1, PyArray3, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2, PyReadonlyArray3,
 };
 use pyo3::exceptions::PyException;
 use pyo3::prelude::*;
+use pyo3::IntoPyObjectExt;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
@@ -193,27 +196,27 @@ fn pipeline_error(py: Python<'_>, e: &vop_pipeline::PipelineError) -> PyErr {
     vop_error(py, e.code(), e.message())
 }
 
-/// Runs the request `command` reads from `request` (a JSON object of its field names) on a worker
+/// Runs the request `command` reads from `request` (a dict of its field names) on a worker
 /// thread, the GIL released, while this thread watches for Ctrl-C (which stops the call at its next
 /// check and raises `KeyboardInterrupt`). Progress goes to `progress` (a tqdm-like factory) and
 /// messages and `tracing` events to `logger` (a `logging.Logger`), both per call. Returns the
-/// number of pairs still to verify when a `graph` with `verified` stops at a round that needs
-/// more, else `None`; raises `VopError` with the CLI's message and code.
+/// command's outcome as [`outcome_to_py`] gives it; raises `VopError` with the CLI's message and
+/// code.
 #[pyfunction]
 #[pyo3(signature = (command, request, seed=0, threads=0, quiet=true, logger=None, progress=None))]
 #[allow(clippy::too_many_arguments)] // the keyword arguments of every Python-facing command
-fn run(
-    py: Python<'_>,
+fn run<'py>(
+    py: Python<'py>,
     command: &str,
-    request: &str,
+    request: &Bound<'py, PyAny>,
     seed: u64,
     threads: usize,
     quiet: bool,
     logger: Option<Py<PyAny>>,
     progress: Option<Py<PyAny>>,
-) -> PyResult<Option<usize>> {
-    let value: serde_json::Value =
-        serde_json::from_str(request).map_err(|e| vop_error(py, 1, format!("{command}: {e}")))?;
+) -> PyResult<Bound<'py, PyAny>> {
+    let value =
+        convert::to_value(request).map_err(|e| vop_error(py, 1, format!("{command}: {e}")))?;
     let command = vop_pipeline::Command::from_keywords(command, &value)
         .map_err(|e| vop_error(py, 1, e.to_string()))?;
     let logger = match logger {
@@ -270,9 +273,7 @@ fn run(
         return Err(e);
     }
     match result {
-        Ok(r) => r
-            .map(|o| pending_of(&o))
-            .map_err(|e| pipeline_error(py, &e)),
+        Ok(r) => outcome_to_py(py, &r.map_err(|e| pipeline_error(py, &e))?),
         Err(_) => Err(vop_error(
             py,
             2,
@@ -291,12 +292,11 @@ struct PyPlanner {
 
 #[pymethods]
 impl PyPlanner {
-    /// Starts the builder on a `graph` request (a JSON object of its field names, with
-    /// `verified`); nothing is read from the verified folders before the first step.
+    /// Starts the builder on a `graph` request (a dict of its field names, with `verified`); nothing is read from the verified folders before the first step.
     #[new]
     #[pyo3(signature = (request, seed=0))]
-    fn new(py: Python<'_>, request: &str, seed: u64) -> PyResult<Self> {
-        let value: serde_json::Value = serde_json::from_str(request)
+    fn new(py: Python<'_>, request: &Bound<'_, PyAny>, seed: u64) -> PyResult<Self> {
+        let value = convert::to_value(request)
             .map_err(|e| vop_error(py, 1, format!("vop.Planner: {e}")))?;
         let req: vop_pipeline::GraphRequest =
             vop_pipeline::requests::from_json("vop.Planner", &value)
@@ -308,13 +308,16 @@ impl PyPlanner {
     }
 
     /// Reads the new verified files and lets the builder go on, the GIL released: returns the
-    /// number of pairs written to `plan` for the next round, or None once every output is written.
-    fn step(&self, py: Python<'_>, plan: &str) -> PyResult<Option<usize>> {
+    /// number of pairs written to `plan` for the next round, or, once every output is written,
+    /// the finished graph's dict (`run`'s: its report and scene labels).
+    fn step<'py>(&self, py: Python<'py>, plan: &str) -> PyResult<Bound<'py, PyAny>> {
         let plan = std::path::PathBuf::from(plan);
         let r = py.detach(|| lock(&self.inner).step(&plan));
         match r {
-            Ok(vop_pipeline::GraphOutcome::Planned { pending, .. }) => Ok(Some(pending)),
-            Ok(vop_pipeline::GraphOutcome::Built(_)) => Ok(None),
+            Ok(vop_pipeline::GraphOutcome::Planned { pending, .. }) => {
+                pending.into_bound_py_any(py)
+            }
+            Ok(vop_pipeline::GraphOutcome::Built(b)) => built_to_py(py, &b),
             Err(e) => Err(pipeline_error(py, &e)),
         }
     }
@@ -325,31 +328,55 @@ impl PyPlanner {
     }
 }
 
-/// What `run` returns of a command's outcome: the pairs still to verify when a `graph` or `pairs`
-/// stops at a round that needs more, else `None`.
-fn pending_of(o: &vop_pipeline::Outcome) -> Option<usize> {
+/// What `run` returns of a command's outcome: for `graph` and `pairs`, the pairs still to verify
+/// (an int) when the run stops at a round that needs more, else [`built_to_py`]'s dict; for
+/// `retrieve`, the candidates' arrays (`read_candidates`'); `None` for the other commands.
+fn outcome_to_py<'py>(py: Python<'py>, o: &vop_pipeline::Outcome) -> PyResult<Bound<'py, PyAny>> {
     if let vop_pipeline::Outcome::Features(f) = o {
         for s in &f.skipped {
             eprintln!("vop: skipped {s}");
         }
     }
+    if let vop_pipeline::Outcome::Retrieve(r) = o {
+        return candidate_arrays(py, &r.candidates)?.into_bound_py_any(py);
+    }
     match o.graph() {
-        Some(vop_pipeline::GraphOutcome::Planned { pending, .. }) => Some(*pending),
-        _ => None,
+        Some(vop_pipeline::GraphOutcome::Planned { pending, .. }) => pending.into_bound_py_any(py),
+        Some(vop_pipeline::GraphOutcome::Built(b)) => built_to_py(py, b),
+        None => Ok(py.None().into_bound(py)),
     }
 }
 
-/// Type of the arrays a candidate list comes back as: names, query, db, score, rank.
+/// A finished graph as `{"report": the report as the file has it, "scenes": {name: "scene_K" or
+/// None}}`.
+fn built_to_py<'py>(
+    py: Python<'py>,
+    b: &vop_pipeline::graph::Built,
+) -> PyResult<Bound<'py, PyAny>> {
+    let report =
+        convert::file_value(&b.report).map_err(|e| vop_error(py, 2, format!("the report: {e}")))?;
+    let scenes = pyo3::types::PyDict::new(py);
+    for (name, label) in &b.scenes {
+        scenes.set_item(name, label.map(|k| format!("scene_{k}")))?;
+    }
+    let out = pyo3::types::PyDict::new(py);
+    out.set_item("report", convert::to_py(py, &report)?)?;
+    out.set_item("scenes", scenes)?;
+    Ok(out.into_any())
+}
+
+/// Type of the arrays a candidate list comes back as: names, query, db, score, rank, and the
+/// settings they were ranked with (a dict, or None).
 type CandidateArrays<'py> = (
     Vec<String>,
     Bound<'py, PyArray1<i64>>,
     Bound<'py, PyArray1<i64>>,
     Bound<'py, PyArray1<f32>>,
     Bound<'py, PyArray1<i64>>,
-    String,
+    Bound<'py, PyAny>,
 );
 
-fn candidate_arrays<'py>(py: Python<'py>, c: &CandidateList) -> CandidateArrays<'py> {
+fn candidate_arrays<'py>(py: Python<'py>, c: &CandidateList) -> PyResult<CandidateArrays<'py>> {
     let col = |f: &dyn Fn(&vop_score::candidates::Candidate) -> usize| {
         PyArray1::from_vec(
             py,
@@ -359,29 +386,35 @@ fn candidate_arrays<'py>(py: Python<'py>, c: &CandidateList) -> CandidateArrays<
                 .collect(),
         )
     };
-    (
+    let settings = match &c.settings {
+        Some(s) => {
+            let v = convert::file_value(s)
+                .map_err(|e| vop_error(py, 2, format!("candidate settings: {e}")))?;
+            convert::to_py(py, &v)?
+        }
+        None => py.None().into_bound(py),
+    };
+    Ok((
         c.names.clone(),
         col(&|p| p.query),
         col(&|p| p.db),
         PyArray1::from_vec(py, c.pairs.iter().map(|p| p.score).collect()),
         col(&|p| p.rank),
-        c.settings
-            .as_ref()
-            .and_then(|s| serde_json::to_string(s).ok())
-            .unwrap_or_default(),
-    )
+        settings,
+    ))
 }
 
-/// Reads a candidates file: (names, query, db, score, rank, settings JSON).
+/// Reads a candidates file: (names, query, db, score, rank, settings dict or None).
 #[pyfunction]
 fn read_candidates(py: Python<'_>, path: PathBuf) -> PyResult<CandidateArrays<'_>> {
     let c = py
         .detach(|| CandidateList::read(&path))
         .map_err(|e| score_error(py, &e))?;
-    Ok(candidate_arrays(py, &c))
+    candidate_arrays(py, &c)
 }
 
-/// Reads an index file: (names, patches float32 [N, 256, D], global float32 [N, G], embedder JSON).
+/// Reads an index file: (names, patches float32 [N, 256, D], global float32 [N, G], the
+/// embedder's record as a dict).
 #[pyfunction]
 #[allow(clippy::type_complexity)]
 fn read_index(
@@ -391,7 +424,7 @@ fn read_index(
     Vec<String>,
     Bound<'_, PyArray3<f32>>,
     Bound<'_, numpy::PyArray2<f32>>,
-    String,
+    Bound<'_, PyAny>,
 )> {
     let index = py
         .detach(|| Index::open(&path))
@@ -405,20 +438,21 @@ fn read_index(
     let names = index.images().iter().map(|i| i.name.clone()).collect();
     let patches = PyArray1::from_vec(py, patches).reshape([n, vop_score::PATCHES, d])?;
     let global = PyArray1::from_vec(py, global).reshape([n, g])?;
-    let embedder = serde_json::to_string(index.embedder()).unwrap_or_default();
-    Ok((names, patches, global, embedder))
+    let embedder = convert::file_value(index.embedder())
+        .map_err(|e| vop_error(py, 2, format!("the index's embedder: {e}")))?;
+    Ok((names, patches, global, convert::to_py(py, &embedder)?))
 }
 
 /// Ranks candidate pairs from embeddings given as arrays (patches [N, 256, D], global [N, G],
-/// float32), with the retrieval settings of `options` (a JSON object of `vop retrieve`'s
-/// settings by their flag names; missing ones take the CLI's defaults) and `seed`.
+/// float32), with the retrieval settings of `options` (a dict of `vop retrieve`'s settings by
+/// their flag names; missing ones take the CLI's defaults) and `seed`.
 #[pyfunction]
 fn retrieve_arrays<'py>(
     py: Python<'py>,
     names: Vec<String>,
     patches: PyReadonlyArray3<'py, f32>,
     global: PyReadonlyArray2<'py, f32>,
-    options: &str,
+    options: &Bound<'py, PyAny>,
     seed: u64,
     threads: usize,
 ) -> PyResult<CandidateArrays<'py>> {
@@ -426,13 +460,11 @@ fn retrieve_arrays<'py>(
     let shape_g = global.as_array().shape().to_vec();
     let pv = patches.as_array().iter().copied().collect::<Vec<f32>>();
     let gv = global.as_array().iter().copied().collect::<Vec<f32>>();
-    let settings: vop_pipeline::settings::RetrieveSettings = serde_json::from_str(options)
-        .map_err(|e| e.to_string())
-        .and_then(|v| {
-            vop_pipeline::requests::from_json("vop.pairs_from_overlap", &v)
-                .map_err(|e| e.to_string())
-        })
-        .map_err(|m| vop_error(py, 1, m))?;
+    let value = convert::to_value(options)
+        .map_err(|e| vop_error(py, 1, format!("vop.pairs_from_overlap: {e}")))?;
+    let settings: vop_pipeline::settings::RetrieveSettings =
+        vop_pipeline::requests::from_json("vop.pairs_from_overlap", &value)
+            .map_err(|e| vop_error(py, 1, e.to_string()))?;
     let opts = vop_pipeline::presets::retrieve_options(&settings, seed);
     let result = py.detach(move || {
         let hash = vop_score::import::arrays_hash(&names, &pv, &gv);
@@ -453,7 +485,7 @@ fn retrieve_arrays<'py>(
         })
     });
     let c = result.map_err(|e| pipeline_error(py, &e))?;
-    Ok(candidate_arrays(py, &c))
+    candidate_arrays(py, &c)
 }
 
 /// Writes pairs (positions into `names`) as a pairs file, atomically: `format` is "hloc" (one
@@ -517,19 +549,18 @@ type EdgeMatches<'py> = (usize, usize, Bound<'py, numpy::PyArray2<u32>>);
 
 /// `vop graph` on a candidates file with features another tool extracted (hloc's local-feature
 /// file, one entry of `features` per name of the candidates file, in its order) instead of vop's
-/// own verifier. `request` is the graph request's JSON (`candidates`, `images`, `out`, settings).
+/// own verifier. `request` is the graph request's dict (`candidates`, `images`, `out`, settings).
 /// Returns every output edge as (a, b, inlier matches [M, 2] into the given keypoints).
 #[pyfunction]
 #[pyo3(signature = (request, features, seed=0, threads=0))]
 fn graph_from_features<'py>(
     py: Python<'py>,
-    request: &str,
+    request: &Bound<'py, PyAny>,
     features: Vec<LocalFeatures<'py>>,
     seed: u64,
     threads: usize,
 ) -> PyResult<Vec<EdgeMatches<'py>>> {
-    let value: serde_json::Value =
-        serde_json::from_str(request).map_err(|e| vop_error(py, 1, format!("graph: {e}")))?;
+    let value = convert::to_value(request).map_err(|e| vop_error(py, 1, format!("graph: {e}")))?;
     let req: vop_pipeline::GraphRequest = vop_pipeline::requests::from_json("vop.graph", &value)
         .map_err(|e| vop_error(py, 1, e.to_string()))?;
     let feats = features
@@ -580,7 +611,8 @@ fn graph_from_features<'py>(
 }
 
 /// Writes candidates (positions into `names`, scores, ranks, grouped by query) as a candidates
-/// file, atomically, with the settings JSON they were ranked with (empty: none recorded).
+/// file, atomically, with the settings they were ranked with (a dict; None or empty: none
+/// recorded).
 #[pyfunction]
 #[allow(clippy::too_many_arguments)] // the columns of a candidate list
 fn write_candidates(
@@ -591,7 +623,7 @@ fn write_candidates(
     db: Vec<usize>,
     score: Vec<f32>,
     rank: Vec<usize>,
-    settings: &str,
+    settings: &Bound<'_, PyAny>,
 ) -> PyResult<usize> {
     let n = names.len();
     if [db.len(), score.len(), rank.len()]
@@ -611,13 +643,15 @@ fn write_candidates(
             format!("a candidate is outside the {n} names"),
         ));
     }
-    let settings = if settings.trim().is_empty() || settings.trim() == "{}" {
-        None
-    } else {
-        Some(
-            serde_json::from_str(settings)
+    let value = convert::to_value(settings)
+        .map_err(|e| vop_error(py, 1, format!("candidate settings: {e}")))?;
+    let settings = match value {
+        serde_json::Value::Null => None,
+        serde_json::Value::Object(ref o) if o.is_empty() => None,
+        v => Some(
+            serde_json::from_value(v)
                 .map_err(|e| vop_error(py, 1, format!("candidate settings: {e}")))?,
-        )
+        ),
     };
     let list = CandidateList {
         names,
@@ -636,11 +670,12 @@ fn write_candidates(
     Ok(list.pairs.len())
 }
 
-/// The numbers `vop.reconstruct` shares with the Rust side, written once: the looser
+/// The numbers the Python side shares with the Rust side, written once: the looser
 /// registration a stalled or forward-moving scene is mapped with (the printed mapper start
 /// carries the same) and the inliers at which a verified pair ties two photos (the builder's
 /// recommended `min_inliers`).
 fn add_shared_constants(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    use vop_pipeline::settings::{EmbedSettings, GraphSettings, RetrieveSettings};
     let r = vop_export::mapper::FORWARD_REGISTRATION;
     let relaxed = pyo3::types::PyDict::new(m.py());
     relaxed.set_item("abs_pose_min_num_inliers", r.abs_pose_min_num_inliers)?;
@@ -652,6 +687,26 @@ fn add_shared_constants(m: &Bound<'_, PyModule>) -> PyResult<()> {
         "MIN_TIE_INLIERS",
         vop_graph::BuilderConfig::recommended(0).min_inliers,
     )?;
+    // Every setting's default, from the `Default` impls the flags are checked against, so that a
+    // Python signature that repeats one (`top_k=10`) is checked against it too (test_api.py).
+    let defaults = pyo3::types::PyDict::new(m.py());
+    let py = m.py();
+    let as_py = |v: Result<serde_json::Value, serde_json::Error>| -> PyResult<Bound<'_, PyAny>> {
+        convert::to_py(py, &v.map_err(|e| PyException::new_err(e.to_string()))?)
+    };
+    defaults.set_item(
+        "embed",
+        as_py(convert::file_value(&EmbedSettings::default()))?,
+    )?;
+    defaults.set_item(
+        "retrieve",
+        as_py(convert::file_value(&RetrieveSettings::default()))?,
+    )?;
+    defaults.set_item(
+        "graph",
+        as_py(convert::file_value(&GraphSettings::default()))?,
+    )?;
+    m.add("DEFAULTS", defaults)?;
     Ok(())
 }
 

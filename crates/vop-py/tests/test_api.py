@@ -18,6 +18,9 @@ def test_pairs_is_the_cli_byte_for_byte(tmp_path, fixtures, vop_bin):
     names = {p.name for p in images.glob("*.jpg")}
     assert sorted(n for c in r.components for n in c) == sorted(names)
     assert r.stats["ransac_runs"] > 0 and r.report["format"] == "vop-report"
+    # The report comes back as an object built from the run's outcome: the file's dict exactly.
+    import json
+    assert r.report == json.loads((tmp_path / "cli.json").read_text())
     # Scene labels for every photo: one set, one scene (or an outlier), as the report counts them.
     assert set(r.scenes) == names and set(r.scenes.values()) <= {"scene_0", None}
     assert r.report["scene_labels"]["outliers"] == sorted(n for n, s in r.scenes.items() if s is None)
@@ -357,3 +360,31 @@ def test_rerun_keyword_in_the_default_wheel_is_refused_before_any_work(tmp_path,
         vop.pairs(fixtures / "fountain", out, rerun=tmp_path / "g.rrd", progress=Seen)
     assert not out.exists() and not (tmp_path / "g.rrd").exists()
     assert "embed" not in stages, stages
+
+
+def test_python_signatures_repeat_the_rust_defaults():
+    # A default a Python signature writes again (top_k=10, embedder="bow") must be the one the
+    # Rust Default impls give (which the CLI's flags are checked against in vop-pipeline).
+    import inspect
+
+    import vop.ray
+    from vop import _native
+
+    settings = {k: v for stage in _native.DEFAULTS.values() for k, v in stage.items()}
+    assert settings["top_k"] == 10 and settings["embedder"] == "bow"
+    # Deliberately different: pairs_from_overlap writes hloc's convention, as hloc's own tool.
+    own = {("pairs_from_overlap", "format"): "hloc"}
+    alias = {"num_matched": "top_k"}
+    checked = 0
+    for f in (vop.pairs, vop.index, vop.retrieve, vop.build_graph, vop.verify, vop.pairs_from_overlap,
+              vop.ray.pairs, vop.reconstruct):
+        for name, p in inspect.signature(f).parameters.items():
+            key = alias.get(name, name)
+            if p.default is inspect.Parameter.empty or p.default is None or key not in settings:
+                continue
+            if (f.__name__, name) in own:
+                assert p.default == own[(f.__name__, name)]
+                continue
+            assert p.default == settings[key], f"{f.__module__}.{f.__name__}({name}={p.default!r}): Rust says {settings[key]!r}"
+            checked += 1
+    assert checked >= 6

@@ -19,7 +19,6 @@ component and closing the loop with the mapper where it leaves photos out.
 
 from __future__ import annotations
 
-import json
 import logging
 import os
 import tempfile
@@ -68,9 +67,11 @@ def _value(v: Any) -> Any:
 
 
 def _call(command: str, request: Mapping[str, Any], *, seed: int = 0, threads: int = 0, quiet: bool = True,
-          logger: Optional[logging.Logger] = None, progress: Optional[Callable[..., Any]] = None) -> Optional[int]:
+          logger: Optional[logging.Logger] = None, progress: Optional[Callable[..., Any]] = None) -> Any:
     """Runs one pipeline request (``vop <command>``'s fields as keywords; None means unset).
-    Returns the number of pairs still to verify when a graph with ``verified`` stops early.
+    Returns the command's outcome: for a graph, the number of pairs still to verify when a graph
+    with ``verified`` stops early, else ``{"report": …, "scenes": {name: label}}``; for retrieve,
+    the candidates' arrays; otherwise None.
 
     Every public function takes the same four keywords: ``threads`` (0 = all cores; results do not
     depend on it), ``quiet`` (False also prints notes and skipped files on stderr), ``logger`` (a
@@ -80,7 +81,7 @@ def _call(command: str, request: Mapping[str, Any], *, seed: int = 0, threads: i
     ``close()``). Ctrl-C stops a call at its next check (between images or pairs) and raises
     ``KeyboardInterrupt``; nothing is written then."""
     fields = {k: _value(v) for k, v in request.items() if v is not None}
-    return _native.run(command, json.dumps(fields), int(seed), int(threads), bool(quiet), logger, progress)
+    return _native.run(command, fields, int(seed), int(threads), bool(quiet), logger, progress)
 
 
 def read_pairs(path: PathLike) -> list[tuple[str, str]]:
@@ -109,29 +110,22 @@ class PairsResult:
         return self.report["stats"]
 
 
-def _report_files(request: dict, report: Optional[PathLike], tmp: str) -> tuple[Path, Path]:
-    """Where a graph-building request writes its report and scene labels (in ``tmp`` unless given)."""
-    rep = Path(report) if report is not None else Path(tmp) / "report.json"
-    labels = Path(request["scenes"]) if request.get("scenes") is not None else Path(tmp) / "scenes.csv"
-    return rep, labels
-
-
-def _result(output: Path, rep: Path, labels: Path) -> PairsResult:
-    """A finished graph's result, from its pairs file, report and scene labels."""
-    data = json.loads(rep.read_text())
-    rows = [line.split(",", 1) for line in labels.read_text().splitlines()[1:] if line]
-    scenes = {name: (label or None) for name, label in rows}
+def _result(output: Path, built: Mapping[str, Any]) -> PairsResult:
+    """A finished graph's result: its pairs file, and the report and scene labels the call
+    returned (the report is the file ``report=`` writes, as a dict)."""
+    data = built["report"]
     comps = [s["images"] for s in data.get("scenes", [])] + [[s] for s in data.get("singletons", [])]
-    return PairsResult(output=output, pairs=read_pairs(output), components=comps, report=data, scenes=scenes)
+    return PairsResult(output=output, pairs=read_pairs(output), components=comps, report=data,
+                       scenes=dict(sorted(built["scenes"].items())))
 
 
 def _with_report(command: str, request: dict, report: Optional[PathLike], output: Path, **run: Any) -> Optional[PairsResult]:
-    """Runs a graph-building request with a report; None when it stops at pairs still to verify."""
-    with tempfile.TemporaryDirectory(prefix="vop-") as tmp:
-        rep, labels = _report_files(request, report, tmp)
-        if _call(command, {**request, "report": rep, "scenes": labels}, **run) is not None:
-            return None
-        return _result(output, rep, labels)
+    """Runs a graph-building request (its report also written to ``report`` where given); None
+    when it stops at pairs still to verify."""
+    built = _call(command, {**request, "report": report}, **run)
+    if isinstance(built, int):
+        return None
+    return _result(output, built)
 
 
 def pairs(
@@ -228,13 +222,13 @@ class Candidates:
         ``vop graph``, :func:`build_graph` and :func:`load_candidates` read back."""
         _native.write_candidates(os.fspath(path), list(self.names), self.query.tolist(), self.db.tolist(),
                                  [float(s) for s in self.score.tolist()], self.rank.tolist(),
-                                 json.dumps(self.settings) if self.settings else "")
+                                 self.settings or None)
         return Path(path)
 
 
 def _candidates(t: tuple) -> Candidates:
     names, q, d, s, r, settings = t
-    return Candidates(names, q, d, s, r, json.loads(settings) if settings else {})
+    return Candidates(names, q, d, s, r, settings or {})
 
 
 def load_candidates(path: PathLike) -> Candidates:
@@ -256,13 +250,11 @@ def retrieve(
     **options: Any,
 ) -> Candidates:
     """Index → ranked candidates (``vop retrieve``): global prefilter, then patch radius voting.
-    Writes ``output`` (a temporary file when None) and returns the candidates as arrays.
+    Writes ``output`` (nothing when None) and returns the candidates as arrays.
     ``queries=(i, n)`` ranks only the i-th query slice (merge the files with :func:`merge`)."""
-    with tempfile.TemporaryDirectory(prefix="vop-") as tmp:
-        out = Path(output) if output is not None else Path(tmp) / "candidates.txt"
-        request = {"index": index_file, "out": out, "top_k": top_k, "queries": queries, **options}
-        _call("retrieve", request, seed=seed, threads=threads, quiet=quiet, logger=logger, progress=progress)
-        return load_candidates(out)
+    request = {"index": index_file, "out": output, "top_k": top_k, "queries": queries, **options}
+    return _candidates(_call("retrieve", request, seed=seed, threads=threads, quiet=quiet, logger=logger,
+                             progress=progress))
 
 
 def build_graph(
@@ -321,23 +313,18 @@ class Planner:
         **options: Any,
     ) -> None:
         self.output = Path(output)
-        self._tmp = tempfile.TemporaryDirectory(prefix="vop-planner-")
-        request = {"candidates": candidates, "images": image_dir, "out": self.output, "verified": list(verified), **options}
-        self._report, self._labels = _report_files(request, report, self._tmp.name)
-        request.update(report=self._report, scenes=self._labels)
+        request = {"candidates": candidates, "images": image_dir, "out": self.output, "verified": list(verified),
+                   "report": report, **options}
         fields = {k: _value(v) for k, v in request.items() if v is not None}
-        self._native = _native.Planner(json.dumps(fields), int(seed))
+        self._native = _native.Planner(fields, int(seed))
 
     def step(self, plan: PathLike) -> Union[int, PairsResult]:
         """The number of pairs the next round needs, written to ``plan`` (``vop graph --plan``'s
         format), or, once nothing is missing, the :class:`PairsResult` of the written outputs."""
-        pending = self._native.step(os.fspath(plan))
-        if pending is not None:
-            return pending
-        try:
-            return _result(self.output, self._report, self._labels)
-        finally:
-            self._tmp.cleanup()
+        step = self._native.step(os.fspath(plan))
+        if isinstance(step, int):
+            return step
+        return _result(self.output, step)
 
     @property
     def records(self) -> int:
@@ -398,11 +385,11 @@ class Embeddings:
 def load_index(path: PathLike) -> Embeddings:
     """Reads an index file into numpy arrays (float32)."""
     names, patches, glob, embedder = _native.read_index(os.fspath(path))
-    return Embeddings(names, patches, glob, json.loads(embedder) if embedder else {})
+    return Embeddings(names, patches, glob, embedder or {})
 
 
-def _retrieval_options(top_k: int, options: Mapping[str, Any]) -> str:
-    return json.dumps({"top_k": int(top_k), **{k: _value(v) for k, v in options.items() if v is not None}})
+def _retrieval_options(top_k: int, options: Mapping[str, Any]) -> dict:
+    return {"top_k": int(top_k), **{k: _value(v) for k, v in options.items() if v is not None}}
 
 
 def pairs_from_overlap(
@@ -456,7 +443,7 @@ def pairs_from_overlap(
             request = {"candidates": cands, "images": image_dir if image_dir is not None else tmp,
                        "out": output, "format": format, **({"gps": "off"} if image_dir is None else {}), **options}
             fields = {k: _value(v) for k, v in request.items() if v is not None}
-            edges = _native.graph_from_features(json.dumps(fields), local, int(seed), int(threads))
+            edges = _native.graph_from_features(fields, local, int(seed), int(threads))
         if matches is not None:
             _hloc.write_matches(matches, names, edges, [len(f[0]) for f in local])
         return c
