@@ -22,6 +22,7 @@ pub mod histogram;
 pub mod import;
 pub mod index;
 pub mod indexer;
+mod npy;
 #[cfg(feature = "onnx")]
 pub mod onnx;
 pub mod pairs_file;
