@@ -95,14 +95,35 @@ pub fn graph_with_verifier(
     run: Run,
 ) -> Result<GraphOutcome> {
     let cands = read_candidates(req)?;
-    build_and_write(
+    graph_of(
         &cands,
-        &req.images,
-        &req.out,
+        (&req.images, &req.out),
         &req.graph,
+        (verifier, record),
+        run,
+    )
+}
+
+/// [`graph_with_verifier`] on candidates in memory (ranked by the caller: another tool's
+/// retrieval, say) instead of a candidates file; `images` and `out` are the request's.
+pub fn graph_of(
+    cands: &CandidateList,
+    (images, out): (&Path, &Path),
+    settings: &GraphSettings,
+    given: (Box<dyn Verifier>, vop_graph::verify::VerifierRecord),
+    run: Run,
+) -> Result<GraphOutcome> {
+    if cands.names.len() < 2 {
+        return Err(usage("the candidates hold fewer than two images"));
+    }
+    build_and_write(
+        cands,
+        images,
+        out,
+        settings,
         run,
         Earlier {
-            given: Some((verifier, record)),
+            given: Some(given),
             ..Earlier::default()
         },
         None,

@@ -177,6 +177,20 @@ pub(crate) fn write_candidates(
     rank: Vec<usize>,
     settings: &Bound<'_, PyAny>,
 ) -> PyResult<usize> {
+    let list = candidate_list(py, names, (query, db, score, rank), settings)?;
+    py.detach(|| list.write(&path))
+        .map_err(|e| score_error(py, &e))?;
+    Ok(list.pairs.len())
+}
+
+/// The candidate list of the columns (positions into `names`, scores, ranks, grouped by query)
+/// and the settings they were ranked with (a dict; None or empty: none recorded).
+pub(crate) fn candidate_list(
+    py: Python<'_>,
+    names: Vec<String>,
+    (query, db, score, rank): (Vec<usize>, Vec<usize>, Vec<f32>, Vec<usize>),
+    settings: &Bound<'_, PyAny>,
+) -> PyResult<CandidateList> {
     let n = names.len();
     if [db.len(), score.len(), rank.len()]
         .iter()
@@ -205,7 +219,7 @@ pub(crate) fn write_candidates(
                 .map_err(|e| vop_error(py, 1, format!("candidate settings: {e}")))?,
         ),
     };
-    let list = CandidateList {
+    Ok(CandidateList {
         names,
         pairs: (0..query.len())
             .map(|i| vop_score::candidates::Candidate {
@@ -216,8 +230,5 @@ pub(crate) fn write_candidates(
             })
             .collect(),
         settings,
-    };
-    py.detach(|| list.write(&path))
-        .map_err(|e| score_error(py, &e))?;
-    Ok(list.pairs.len())
+    })
 }

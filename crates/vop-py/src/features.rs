@@ -1,9 +1,11 @@
 //! Features another tool extracted (hloc's files) verified by vop's builder.
 
+use crate::arrays::candidate_list;
 use crate::convert;
 use crate::errors::{pipeline_error, vop_error};
 use numpy::{PyArray1, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2};
 use pyo3::prelude::*;
+use std::path::PathBuf;
 
 /// Keypoints (N × 2, hloc's pixel convention: the centre of the top-left pixel is (0, 0)),
 /// descriptors (D × N, hloc's layout), scores (N) and the image size (width, height) of one image.
@@ -37,22 +39,37 @@ pub(crate) fn features_of(
 /// An output edge: (a, b, its inlier matches M × 2 into the keypoints of a and of b).
 pub(crate) type EdgeMatches<'py> = (usize, usize, Bound<'py, numpy::PyArray2<u32>>);
 
-/// `vop graph` on a candidates file with features another tool extracted (hloc's local-feature
-/// file, one entry of `features` per name of the candidates file, in its order) instead of vop's
-/// own verifier. `request` is the graph request's dict (`candidates`, `images`, `out`, settings).
-/// Returns every output edge as (a, b, inlier matches [M, 2] into the given keypoints).
+/// `vop graph` on candidates given as arrays (`names` and the columns `query`, `db`, `score`,
+/// `rank`) with features another tool extracted (hloc's local-feature file, one entry of
+/// `features` per name, in its order) instead of vop's own verifier. `request` holds `images`,
+/// `out` and the graph settings by their keyword names. Returns every output edge as (a, b,
+/// inlier matches [M, 2] into the given keypoints).
 #[pyfunction]
-#[pyo3(signature = (request, features, seed=0, threads=0))]
+#[pyo3(signature = (request, names, columns, features, seed=0, threads=0))]
+#[allow(clippy::type_complexity)] // the columns of a candidate list
 pub(crate) fn graph_from_features<'py>(
     py: Python<'py>,
     request: &Bound<'py, PyAny>,
+    names: Vec<String>,
+    columns: (Vec<usize>, Vec<usize>, Vec<f32>, Vec<usize>),
     features: Vec<LocalFeatures<'py>>,
     seed: u64,
     threads: usize,
 ) -> PyResult<Vec<EdgeMatches<'py>>> {
-    let value = convert::to_value(request).map_err(|e| vop_error(py, 1, format!("graph: {e}")))?;
-    let req: vop_pipeline::GraphRequest = vop_pipeline::requests::from_json("vop.graph", &value)
-        .map_err(|e| vop_error(py, 1, e.to_string()))?;
+    let what = "vop.pairs_from_overlap";
+    let mut value =
+        convert::to_value(request).map_err(|e| vop_error(py, 1, format!("{what}: {e}")))?;
+    let mut path_of = |key: &str| -> PyResult<PathBuf> {
+        match value.as_object_mut().and_then(|o| o.remove(key)) {
+            Some(serde_json::Value::String(p)) => Ok(PathBuf::from(p)),
+            _ => Err(vop_error(py, 1, format!("{what}: `{key}` must be a path"))),
+        }
+    };
+    let (images, out) = (path_of("images")?, path_of("out")?);
+    let settings: vop_pipeline::settings::GraphSettings =
+        vop_pipeline::requests::from_json(what, &value)
+            .map_err(|e| vop_error(py, 1, e.to_string()))?;
+    let cands = candidate_list(py, names, columns, &py.None().into_bound(py))?;
     let feats = features
         .iter()
         .enumerate()
@@ -61,16 +78,17 @@ pub(crate) fn graph_from_features<'py>(
         .map_err(|e| vop_error(py, 1, e.to_string()))?;
     let outcome = py.detach(|| {
         vop_pipeline::with_threads(threads, || {
-            let cfg = vop_pipeline::presets::verify_config(&req.graph.verify, None)?;
+            let cfg = vop_pipeline::presets::verify_config(&settings.verify, None)?;
             let verifier = vop_graph::verify::ColmapVerifier::from_features(feats, cfg)?;
             let record = vop_graph::verify::VerifierRecord {
                 kind: vop_graph::verify::VerifierKind::Colmap,
                 config: cfg,
             };
-            vop_pipeline::graph::graph_with_verifier(
-                &req,
-                Box::new(verifier),
-                record,
+            vop_pipeline::graph::graph_of(
+                &cands,
+                (&images, &out),
+                &settings,
+                (Box::new(verifier), record),
                 vop_pipeline::Run {
                     seed,
                     progress: &vop_io::NoProgress,

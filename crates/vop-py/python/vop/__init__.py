@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import logging
 import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Mapping, Optional, Sequence, Union
@@ -438,12 +437,12 @@ def pairs_from_overlap(
             _native.write_pairs(os.fspath(output), names, list(zip(q.tolist(), d.tolist())), format)
             return c
         local = _hloc.read_local(features, names)
-        with tempfile.TemporaryDirectory(prefix="vop-") as tmp:
-            cands = c.save(Path(tmp) / "candidates.txt")
-            request = {"candidates": cands, "images": image_dir if image_dir is not None else tmp,
-                       "out": output, "format": format, **({"gps": "off"} if image_dir is None else {}), **options}
-            fields = {k: _value(v) for k, v in request.items() if v is not None}
-            edges = _native.graph_from_features(fields, local, int(seed), int(threads))
+        # Without the photos there are no positions to read: GPS off, and `images` names nothing.
+        request = {"images": image_dir if image_dir is not None else ".", "out": output, "format": format,
+                   **({"gps": "off"} if image_dir is None else {}), **options}
+        fields = {k: _value(v) for k, v in request.items() if v is not None}
+        columns = (q.tolist(), d.tolist(), [float(x) for x in s.tolist()], r.tolist())
+        edges = _native.graph_from_features(fields, list(names), columns, local, int(seed), int(threads))
         if matches is not None:
             _hloc.write_matches(matches, names, edges, [len(f[0]) for f in local])
         return c

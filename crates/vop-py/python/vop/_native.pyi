@@ -68,3 +68,12 @@ def write_pairs(path: str, names: list[str], pairs: list[tuple[int, int]], forma
 def write_candidates(path: str, names: list[str], query: list[int], db: list[int], score: list[float],
                      rank: list[int], settings: Optional[dict[str, Any]]) -> int:
     """Writes a candidates file atomically (settings: what it was ranked with, or None)."""
+
+def graph_from_features(request: dict[str, Any], names: list[str],
+                        columns: tuple[list[int], list[int], list[float], list[int]],
+                        features: list[tuple[Any, Any, Optional[Any], tuple[int, int]]],
+                        seed: int = 0, threads: int = 0) -> list[tuple[int, int, npt.NDArray[np.uint32]]]:
+    """``vop graph`` on candidates given as arrays (query, db, score, rank into ``names``) with
+    features another tool extracted (hloc's: keypoints N × 2, descriptors D × N, scores, image
+    size, one per name); ``request`` holds ``images``, ``out`` and graph settings. Returns every
+    output edge with its inlier matches."""
