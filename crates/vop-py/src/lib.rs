@@ -2,7 +2,7 @@
 //! deserialises its keyword arguments into the same `vop_pipeline` request the `vop` binary
 //! builds from its flags (same defaults, same outputs) and runs it; the array functions convert
 //! between numpy and `vop-score`'s types. The Python-facing API (`vop.pairs`, `vop.retrieve`, …)
-//! lives in `python/vop/__init__.py`.
+//! lives in `python/vop/api.py` (re-exported by `python/vop/__init__.py`).
 
 mod arrays;
 mod bridge;

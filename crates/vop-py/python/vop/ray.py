@@ -32,7 +32,7 @@ import time
 from pathlib import Path
 from typing import Any, Callable, Mapping, Optional
 
-from . import PairsResult, Planner, VopError, _call
+from .api import PairsResult, Planner, VopError, _call
 
 __all__ = ["pairs"]
 

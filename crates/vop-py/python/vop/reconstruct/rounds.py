@@ -7,6 +7,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Optional
 
+from .. import api
 from .scenes import Component
 
 Pair = tuple[str, str]
@@ -14,9 +15,7 @@ Pair = tuple[str, str]
 
 def read_candidates(path: Path) -> dict[str, list[tuple[str, int]]]:
     """``{photo: [(partner, rank)]}``, both directions of every ranked candidate, best rank first."""
-    from .. import load_candidates  # noqa: PLC0415
-
-    c = load_candidates(path)
+    c = api.load_candidates(path)
     out: dict[str, dict[str, int]] = {}
     for q, d, rank in zip(c.query.tolist(), c.db.tolist(), c.rank.tolist()):
         q, d = c.names[q], c.names[d]

@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Optional
 
+from .. import api
 from . import output, relax, rounds, state
 from .colmap import Colmap, quiet_glog
 from .database import Database, copy_database, verified_graph
@@ -102,13 +103,11 @@ class _Call:
     # -- vop's pairs and COLMAP's matches --------------------------------------------------------
 
     def vop_pairs(self):
-        import vop  # noqa: PLC0415 - the package this module belongs to
-
         self.work.mkdir(parents=True, exist_ok=True)
         opts = dict(self.s.pairs_options)
         if self.s.matcher == "vop":
             opts["database"] = str(self.db)
-        res = vop.pairs(self.images, self.work / "pairs.txt", top_k=self.s.top_k, seed=self.s.seed,
+        res = api.pairs(self.images, self.work / "pairs.txt", top_k=self.s.top_k, seed=self.s.seed,
                          threads=self.threads, quiet=self.quiet, logger=self.logger, progress=self.progress,
                          report=self.work / "report.json", save_candidates=str(self.work / "candidates.txt"),
                          **opts)
