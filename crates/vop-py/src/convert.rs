@@ -49,6 +49,15 @@ pub(crate) fn to_value(v: &Bound<'_, PyAny>) -> PyResult<Value> {
     if let Ok(p) = v.extract::<std::path::PathBuf>() {
         return Ok(Value::String(p.to_string_lossy().into_owned()));
     }
+    // numpy's scalars (np.int64 through `__index__`, np.float32 through `__float__`).
+    if v.hasattr("__index__")? {
+        if let Ok(i) = v.extract::<i64>() {
+            return Ok(Value::from(i));
+        }
+    }
+    if let Ok(f) = v.extract::<f64>() {
+        return Ok(serde_json::Number::from_f64(f).map_or(Value::Null, Value::Number));
+    }
     Err(pyo3::exceptions::PyTypeError::new_err(format!(
         "a keyword value must be a string, number, bool, path, list or dict, got {}",
         v.get_type().name()?

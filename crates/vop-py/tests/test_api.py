@@ -388,3 +388,14 @@ def test_python_signatures_repeat_the_rust_defaults():
             assert p.default == settings[key], f"{f.__module__}.{f.__name__}({name}={p.default!r}): Rust says {settings[key]!r}"
             checked += 1
     assert checked >= 6
+
+
+def test_numpy_scalars_are_keyword_values(tmp_path, fixtures):
+    # Keywords cross into Rust as values, not JSON text: numpy's scalars are numbers there.
+    images = fixtures / "sacre_coeur"
+    idx = tmp_path / "i.vopi"
+    vop.index(images, idx, seed=0)
+    c = vop.retrieve(idx, top_k=np.int64(3))
+    assert set(np.bincount(c.query.astype(np.int64)).tolist()) <= {3}
+    with pytest.raises(vop.VopError, match="top_k"):
+        vop.retrieve(idx, top_k=np.float32(2.5))
