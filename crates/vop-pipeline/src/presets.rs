@@ -306,14 +306,18 @@ mod tests {
 
     #[cfg(feature = "clap")]
     #[test]
-    fn the_builder_defaults_the_flags_document_are_the_ones_a_run_uses() {
+    fn every_default_the_graph_flags_document_is_the_one_a_run_uses() {
         // The help's "Default N" is written by hand beside each flag; the value a run uses comes
-        // from BuilderConfig::recommended through builder_config. Every builder flag whose help
-        // names a default is compared with what the plain `vop pairs` run resolves.
+        // from the libraries' defaults through the presets. Every flag of `vop graph` / `vop
+        // pairs` whose help names a default is compared with what the plain run resolves, and a
+        // documented default with no resolved value here fails too.
         use clap::Args;
-        let cfg = builder_config(&GraphSettings::default(), 0).unwrap();
+        let a = GraphSettings::default();
+        let cfg = builder_config(&a, 0).unwrap();
         let init = cfg.init_pair.as_ref().unwrap();
-        let resolved: &[(&str, f64)] = &[
+        let spatial = spatial_config(&a).unwrap();
+        let v = verify_config(&a.verify, None).unwrap();
+        let resolved: std::collections::HashMap<&str, f64> = [
             ("min_inliers", cfg.min_inliers as f64),
             ("extra", cfg.extra as f64),
             ("densify_min_inliers", cfg.densify_min_inliers as f64),
@@ -327,23 +331,53 @@ mod tests {
             ("init_min_inliers", init.criteria.min_inliers as f64),
             ("init_min_angle", init.criteria.min_tri_angle_deg),
             ("init_max_ransacs", init.max_ransacs as f64),
-        ];
+            ("gps_k", spatial.k as f64),
+            ("gps_radius_factor", spatial.radius_factor),
+            ("database_keypoints", MAPPER_PRESET.max_keypoints as f64),
+            (
+                "scene_min_size",
+                vop_export::scenes::DEFAULT_MIN_SIZE as f64,
+            ),
+            ("ransac_threshold", v.ransac.threshold_px),
+            ("max_keypoints", v.features.max_keypoints as f64),
+            (
+                "contrast_threshold",
+                f64::from(v.features.contrast_threshold),
+            ),
+            ("max_side", f64::from(v.features.max_side)),
+            (
+                "feature_memory",
+                crate::verification::DEFAULT_FEATURE_MEMORY_MIB as f64,
+            ),
+            (
+                "verification_memory",
+                crate::verification::DEFAULT_VERIFICATION_MEMORY_MIB as f64,
+            ),
+        ]
+        .into_iter()
+        .collect();
         let cmd = GraphSettings::augment_args(clap::Command::new("vop"));
         let mut checked = 0;
-        for (id, value) in resolved {
-            let arg = cmd
-                .get_arguments()
-                .find(|a| a.get_id().as_str() == *id)
-                .unwrap_or_else(|| panic!("no flag {id}"));
+        for arg in cmd.get_arguments() {
+            let id = arg.get_id().as_str();
             let help = arg.get_help().map(ToString::to_string).unwrap_or_default();
-            let doc = documented_default(&help)
-                .unwrap_or_else(|| panic!("--{id}'s help names no default: {help}"));
-            assert_eq!(
-                doc, *value,
+            let Some(doc) = documented_default(&help) else {
+                continue;
+            };
+            let value = resolved
+                .get(id)
+                .unwrap_or_else(|| panic!("--{id} documents default {doc}, not checked here"));
+            // f32 settings (the contrast threshold) compare at f32 precision.
+            assert!(
+                (doc - value).abs() <= 1e-6 * doc.abs().max(1.0),
                 "--{id}: the help says {doc}, a run uses {value}"
             );
             checked += 1;
         }
-        assert_eq!(checked, 13);
+        assert_eq!(
+            checked,
+            resolved.len(),
+            "a resolved default no flag documents"
+        );
     }
 }
