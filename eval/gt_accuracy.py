@@ -219,10 +219,11 @@ def main():
             for m in methods:
                 for s in range(a.seeds):
                     key = f"p{p}/{m}_s{s}"
-                    if key in res and not a.redo and res[key].get("build") in (tag, None if m == "exhaustive" else tag):
+                    build = None if m == "exhaustive" else tag  # exhaustive does not run vop
+                    if key in res and not a.redo and res[key].get("build") == build:
                         continue
                     res[key] = run_cell(m, work, images, gt, rename, s, a.threads)
-                    res[key]["build"] = None if m == "exhaustive" else tag
+                    res[key]["build"] = build
                     r = res[key]
                     print(f"{name} {key}: {r['registered']}/{r['of']} AUC {r['auc']} median "
                           f"{r.get('median_rot_deg')}° worst {r.get('worst_photo_deg')}°", flush=True)

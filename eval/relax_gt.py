@@ -21,25 +21,14 @@ import shutil
 import tempfile
 import time
 
-import numpy as np
-
 from eval import common as ce
+from eval import gt_accuracy as ga
 from eval.common import DATA, ROOT
 
 
 def per_photo_worst(rec, gt):
     """The largest over photos of each photo's median relative-rotation error to the others."""
-    est = {img.name: img.cam_from_world().rotation.matrix() for img in rec.images.values()
-           if img.has_pose and img.name in gt}
-    names = sorted(est)
-    errs = {n: [] for n in names}
-    for i, a in enumerate(names):
-        for b in names[i + 1:]:
-            c = (np.trace((est[b] @ est[a].T).T @ (gt[b][0] @ gt[a][0].T)) - 1) / 2
-            e = float(np.degrees(np.arccos(np.clip(c, -1, 1))))
-            errs[a].append(e)
-            errs[b].append(e)
-    return max((float(np.median(v)), n) for n, v in errs.items() if v)
+    return ga.worst_photo(ga.pair_errors(ga.poses(rec, {}), gt))
 
 
 def accuracy(model, gt):

@@ -40,6 +40,11 @@ pub fn labels(n: usize, components: &[Vec<usize>], min_size: usize) -> Vec<Optio
     out
 }
 
+/// The name of scene `k` in `--scenes` files and Python's labels: `scene_K`.
+pub fn label_name(k: usize) -> String {
+    format!("scene_{k}")
+}
+
 /// Writes `image,scene` lines (names sorted; the scene empty for an outlier) atomically.
 pub fn write_csv(path: &Path, names: &[String], labels: &[Option<usize>]) -> Result<usize> {
     let mut rows: Vec<(&str, Option<usize>)> = names
@@ -53,8 +58,7 @@ pub fn write_csv(path: &Path, names: &[String], labels: &[Option<usize>]) -> Res
         text.push_str(name);
         text.push(',');
         if let Some(k) = label {
-            text.push_str("scene_");
-            text.push_str(&k.to_string());
+            text.push_str(&label_name(*k));
         }
         text.push('\n');
     }

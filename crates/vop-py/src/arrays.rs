@@ -177,19 +177,28 @@ pub(crate) fn write_candidates(
     rank: Vec<usize>,
     settings: &Bound<'_, PyAny>,
 ) -> PyResult<usize> {
-    let list = candidate_list(py, names, (query, db, score, rank), settings)?;
+    let mut list = candidate_list(py, names, (query, db, score, rank))?;
+    let value = convert::to_value(settings)
+        .map_err(|e| vop_error(py, 1, format!("candidate settings: {e}")))?;
+    list.settings = match value {
+        serde_json::Value::Null => None,
+        serde_json::Value::Object(ref o) if o.is_empty() => None,
+        v => Some(
+            serde_json::from_value(v)
+                .map_err(|e| vop_error(py, 1, format!("candidate settings: {e}")))?,
+        ),
+    };
     py.detach(|| list.write(&path))
         .map_err(|e| score_error(py, &e))?;
     Ok(list.pairs.len())
 }
 
-/// The candidate list of the columns (positions into `names`, scores, ranks, grouped by query)
-/// and the settings they were ranked with (a dict; None or empty: none recorded).
+/// The candidate list of the columns (positions into `names`, scores, ranks, grouped by query),
+/// no settings recorded.
 pub(crate) fn candidate_list(
     py: Python<'_>,
     names: Vec<String>,
     (query, db, score, rank): (Vec<usize>, Vec<usize>, Vec<f32>, Vec<usize>),
-    settings: &Bound<'_, PyAny>,
 ) -> PyResult<CandidateList> {
     let n = names.len();
     if [db.len(), score.len(), rank.len()]
@@ -209,16 +218,6 @@ pub(crate) fn candidate_list(
             format!("a candidate is outside the {n} names"),
         ));
     }
-    let value = convert::to_value(settings)
-        .map_err(|e| vop_error(py, 1, format!("candidate settings: {e}")))?;
-    let settings = match value {
-        serde_json::Value::Null => None,
-        serde_json::Value::Object(ref o) if o.is_empty() => None,
-        v => Some(
-            serde_json::from_value(v)
-                .map_err(|e| vop_error(py, 1, format!("candidate settings: {e}")))?,
-        ),
-    };
     Ok(CandidateList {
         names,
         pairs: (0..query.len())
@@ -229,6 +228,6 @@ pub(crate) fn candidate_list(
                 rank: rank[i],
             })
             .collect(),
-        settings,
+        settings: None,
     })
 }

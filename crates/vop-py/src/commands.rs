@@ -118,13 +118,7 @@ impl PyPlanner {
     fn step<'py>(&self, py: Python<'py>, plan: &str) -> PyResult<Bound<'py, PyAny>> {
         let plan = std::path::PathBuf::from(plan);
         let r = py.detach(|| lock(&self.inner).step(&plan));
-        match r {
-            Ok(vop_pipeline::GraphOutcome::Planned { pending, .. }) => {
-                pending.into_bound_py_any(py)
-            }
-            Ok(vop_pipeline::GraphOutcome::Built(b)) => built_to_py(py, &b),
-            Err(e) => Err(pipeline_error(py, &e)),
-        }
+        graph_to_py(py, &r.map_err(|e| pipeline_error(py, &e))?)
     }
 
     /// Verified pairs read so far.
@@ -149,9 +143,20 @@ pub(crate) fn outcome_to_py<'py>(
         return candidate_arrays(py, &r.candidates)?.into_bound_py_any(py);
     }
     match o.graph() {
-        Some(vop_pipeline::GraphOutcome::Planned { pending, .. }) => pending.into_bound_py_any(py),
-        Some(vop_pipeline::GraphOutcome::Built(b)) => built_to_py(py, b),
+        Some(g) => graph_to_py(py, g),
         None => Ok(py.None().into_bound(py)),
+    }
+}
+
+/// A graph-building outcome: the pairs still to verify (an int) when it stopped at a round that
+/// needs more, else [`built_to_py`]'s dict.
+fn graph_to_py<'py>(
+    py: Python<'py>,
+    g: &vop_pipeline::GraphOutcome,
+) -> PyResult<Bound<'py, PyAny>> {
+    match g {
+        vop_pipeline::GraphOutcome::Planned { pending, .. } => pending.into_bound_py_any(py),
+        vop_pipeline::GraphOutcome::Built(b) => built_to_py(py, b),
     }
 }
 
@@ -165,7 +170,7 @@ pub(crate) fn built_to_py<'py>(
         convert::file_value(&b.report).map_err(|e| vop_error(py, 2, format!("the report: {e}")))?;
     let scenes = pyo3::types::PyDict::new(py);
     for (name, label) in &b.scenes {
-        scenes.set_item(name, label.map(|k| format!("scene_{k}")))?;
+        scenes.set_item(name, label.map(vop_export::scenes::label_name))?;
     }
     let out = pyo3::types::PyDict::new(py);
     out.set_item("report", convert::to_py(py, &report)?)?;

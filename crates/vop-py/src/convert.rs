@@ -2,7 +2,7 @@
 //! go out as dicts, lists and numbers, never as JSON text or a file read back.
 
 use pyo3::prelude::*;
-use pyo3::types::{PyBool, PyDict, PyFloat, PyInt, PyList, PyString, PyTuple};
+use pyo3::types::{PyBool, PyDict, PyInt, PyList, PyString, PyTuple};
 use pyo3::IntoPyObjectExt;
 use serde_json::Value;
 
@@ -15,14 +15,12 @@ pub(crate) fn to_value(v: &Bound<'_, PyAny>) -> PyResult<Value> {
     if let Ok(b) = v.cast::<PyBool>() {
         return Ok(Value::Bool(b.is_true()));
     }
-    if v.is_instance_of::<PyInt>() {
+    // Integers, numpy's (np.int64) included through `__index__`.
+    if v.is_instance_of::<PyInt>() || v.hasattr("__index__")? {
         if let Ok(i) = v.extract::<i64>() {
             return Ok(Value::from(i));
         }
         return Ok(Value::from(v.extract::<u64>()?));
-    }
-    if let Ok(f) = v.cast::<PyFloat>() {
-        return Ok(serde_json::Number::from_f64(f.value()).map_or(Value::Null, Value::Number));
     }
     if let Ok(s) = v.cast::<PyString>() {
         return Ok(Value::String(s.extract::<String>()?));
@@ -49,12 +47,7 @@ pub(crate) fn to_value(v: &Bound<'_, PyAny>) -> PyResult<Value> {
     if let Ok(p) = v.extract::<std::path::PathBuf>() {
         return Ok(Value::String(p.to_string_lossy().into_owned()));
     }
-    // numpy's scalars (np.int64 through `__index__`, np.float32 through `__float__`).
-    if v.hasattr("__index__")? {
-        if let Ok(i) = v.extract::<i64>() {
-            return Ok(Value::from(i));
-        }
-    }
+    // Floats, numpy's (np.float32) included through `__float__`.
     if let Ok(f) = v.extract::<f64>() {
         return Ok(serde_json::Number::from_f64(f).map_or(Value::Null, Value::Number));
     }

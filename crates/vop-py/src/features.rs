@@ -69,7 +69,7 @@ pub(crate) fn graph_from_features<'py>(
     let settings: vop_pipeline::settings::GraphSettings =
         vop_pipeline::requests::from_json(what, &value)
             .map_err(|e| vop_error(py, 1, e.to_string()))?;
-    let cands = candidate_list(py, names, columns, &py.None().into_bound(py))?;
+    let cands = candidate_list(py, names, columns)?;
     let feats = features
         .iter()
         .enumerate()

@@ -18,13 +18,10 @@ from ._native import VopError
 PathLike = Union[str, "os.PathLike[str]"]
 
 
-def _value(v: Any) -> Any:
-    """A keyword value as the request's JSON wants it: paths as strings, tuples as lists."""
-    if isinstance(v, os.PathLike):
-        return os.fspath(v)
-    if isinstance(v, (list, tuple)):
-        return [_value(x) for x in v]
-    return v
+def _fields(request: Mapping[str, Any]) -> dict:
+    """The request's set fields (None means unset); paths, tuples and numpy scalars cross into
+    Rust as they are."""
+    return {k: v for k, v in request.items() if v is not None}
 
 
 def _call(command: str, request: Mapping[str, Any], *, seed: int = 0, threads: int = 0, quiet: bool = True,
@@ -41,7 +38,7 @@ def _call(command: str, request: Mapping[str, Any], *, seed: int = 0, threads: i
     ``tqdm.tqdm``: called as ``progress(total=N, desc=STAGE)`` per stage, then ``update(n)`` and
     ``close()``). Ctrl-C stops a call at its next check (between images or pairs) and raises
     ``KeyboardInterrupt``; nothing is written then."""
-    fields = {k: _value(v) for k, v in request.items() if v is not None}
+    fields = _fields(request)
     return _native.run(command, fields, int(seed), int(threads), bool(quiet), logger, progress)
 
 
@@ -276,7 +273,7 @@ class Planner:
         self.output = Path(output)
         request = {"candidates": candidates, "images": image_dir, "out": self.output, "verified": list(verified),
                    "report": report, **options}
-        fields = {k: _value(v) for k, v in request.items() if v is not None}
+        fields = _fields(request)
         self._native = _native.Planner(fields, int(seed))
 
     def step(self, plan: PathLike) -> Union[int, PairsResult]:
@@ -350,7 +347,7 @@ def load_index(path: PathLike) -> Embeddings:
 
 
 def _retrieval_options(top_k: int, options: Mapping[str, Any]) -> dict:
-    return {"top_k": int(top_k), **{k: _value(v) for k, v in options.items() if v is not None}}
+    return {"top_k": int(top_k), **_fields(options)}
 
 
 def pairs_from_overlap(
@@ -402,7 +399,7 @@ def pairs_from_overlap(
         # Without the photos there are no positions to read: GPS off, and `images` names nothing.
         request = {"images": image_dir if image_dir is not None else ".", "out": output, "format": format,
                    **({"gps": "off"} if image_dir is None else {}), **options}
-        fields = {k: _value(v) for k, v in request.items() if v is not None}
+        fields = _fields(request)
         columns = (q.tolist(), d.tolist(), [float(x) for x in s.tolist()], r.tolist())
         edges = _native.graph_from_features(fields, list(names), columns, local, int(seed), int(threads))
         if matches is not None:
